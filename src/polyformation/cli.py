@@ -1,0 +1,304 @@
+"""The ``polyform`` command line: ``estimate``, ``stability``, ``run``.
+
+Human-readable output by default; ``--json`` prints exactly one JSON object on stdout. Every
+error is one line on stderr and exit code 2 (130 on Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from . import __version__, defaults
+from .analysis import PHASES, stability_report
+from .errors import InputError, PolyformError, UnstableError
+from .estimators import STRATEGY_SIGMA, strategy_sigma
+from .ring import Ring
+from .stability import estimation_spectral_radius, max_stable_delta, path_modes
+
+app = typer.Typer(
+    name="polyform",
+    help="Self-organized polygon formation of robot swarms by distributed estimation.",
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _finite_positive(value: float, name: str) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a finite number > 0, got {value:g}")
+    return value
+
+
+def _check_strategy(strategy: str) -> str:
+    if strategy not in STRATEGY_SIGMA:
+        raise InputError(f"unknown strategy '{strategy}' (choose from {', '.join(STRATEGY_SIGMA)})")
+    return strategy
+
+
+def _emit_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+
+
+@contextmanager
+def _progress(enabled: bool, label: str):
+    """A rich progress display on stderr, or a no-op callback."""
+    if not (enabled and sys.stderr.isatty()):
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                  TextColumn("{task.completed:,.0f} steps"), TimeElapsedColumn(),
+                  console=Console(stderr=True), transient=True) as prog:
+        task = prog.add_task(label, total=None)
+        yield lambda n: prog.update(task, advance=n)
+
+
+@app.command()
+def estimate(
+    robots: int = typer.Option(..., "--robots", "-n", help="the paper's n: robots 0..N-1 "
+                               "(robot 0 fixed, N-1 move); the virtual robot N estimates N"),
+    strategy: str = typer.Option(defaults.ESTIMATION_STRATEGY, help="latest | two-instant | "
+                                 "two-instant-as-printed"),
+    alpha: float = typer.Option(defaults.ESTIMATION_ALPHA, help="gain alpha"),
+    dt: float = typer.Option(defaults.ESTIMATION_DT, help="sampling interval [s]"),
+    seed: int = typer.Option(defaults.INITIAL_SEED, help="seed of the random initial positions"),
+    spread: float = typer.Option(defaults.INITIAL_SPREAD, help="initial positions uniform in "
+                                 "[-spread, spread]^2"),
+    init: Optional[Path] = typer.Option(None, help="text file of N-1 lines 'x,y', one per "
+                                        "moving robot"),
+    max_steps: int = typer.Option(defaults.ESTIMATION_MAX_STEPS, help="step cap"),
+    force: bool = typer.Option(False, help="run even if the dynamics are unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Estimate the size of one chain (paper, Section III)."""
+    from .engine import run_estimation
+    from .scenario import read_positions
+
+    if robots < 2:
+        raise InputError(f"--robots must be >= 2, got {robots}")
+    _check_strategy(strategy)
+    _finite_positive(alpha, "--alpha")
+    _finite_positive(dt, "--dt")
+    _finite_positive(spread, "--spread")
+    if max_steps < 1:
+        raise InputError(f"--max-steps must be >= 1, got {max_steps}")
+    sigma = strategy_sigma(strategy)
+    delta = alpha * dt
+    rho = estimation_spectral_radius(robots - 1, delta, sigma)
+    if not rho < 1.0 and not force:
+        limit = max_stable_delta(path_modes(robots - 1), sigma)
+        raise UnstableError(
+            f"unstable: a chain of {robots} robots with strategy {strategy} (sigma={sigma}) has "
+            f"spectral radius {rho:.6f} at alpha*dt={delta:g}; it is stable only for "
+            f"alpha*dt < {limit:.6g} (--force runs it anyway)"
+        )
+    # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
+    ring = Ring(robots + 1, (0, robots), min_vertices=2)
+    q0 = np.zeros((robots + 1, 2))
+    if init is not None:
+        q0[1:robots] = read_positions(init, robots - 1)
+    else:
+        q0[1:robots] = np.random.default_rng(seed).uniform(-spread, spread, (robots - 1, 2))
+    with _progress(not (quiet or json_out), f"estimating a chain of {robots}") as prog, \
+            np.errstate(over="ignore", invalid="ignore"):
+        est = run_estimation(ring, q0, strategy=strategy, alpha=alpha, dt=dt,
+                             max_steps=max_steps, continue_for=1.0, record_every=None,
+                             progress=prog)
+    stopped = int(est.stopped_step[0])
+    settled = int(est.settled_step([robots, 1])[0])
+    final_ratio = float(est.ratio[-1, 0])
+    value = float(est.value[est.steps, 0])
+    result = {
+        "robots": robots,
+        "strategy": strategy,
+        "estimate": int(est.estimate[0]) if est.estimate[0] >= 1 else None,
+        "estimate_value": value if math.isfinite(value) else None,
+        "stopped_step": stopped if stopped >= 0 else None,
+        "settled_step": settled if settled >= 0 else None,
+        "steps_simulated": est.horizon,
+        "ratio": final_ratio if math.isfinite(final_ratio) else None,
+        "spectral_radius": rho,
+        "stable": bool(rho < 1.0),
+        "alpha": alpha,
+        "dt": dt,
+    }
+    if json_out:
+        _emit_json(result)
+        return
+    print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy} (sigma={sigma}), "
+          f"alpha*dt = {delta:g}")
+    if result["estimate"] is None:
+        print("estimate: none (the measured ratio never gave a finite estimate)")
+    else:
+        when = (f"declared final at step {stopped} (t = {stopped * dt:.4g} s)" if stopped >= 0
+                else f"the stopping rule never fired within {max_steps} steps; rounded last value")
+        print(f"estimate: {result['estimate']}  ({when}; real value {value:.6f})")
+    if settled >= 0:
+        print(f"rounded estimate equals {robots} from step {settled} (t = {settled * dt:.4g} s) "
+              f"to the end of the {est.horizon}-step run")
+    else:
+        print(f"rounded estimate does not settle on {robots} within {est.horizon} steps")
+    print(f"final ratio |v_n'|/|v_n| = {final_ratio:.9g}; spectral radius {rho:.9f} "
+          f"({'stable' if rho < 1 else 'UNSTABLE'})")
+
+
+@app.command()
+def stability(
+    robots: int = typer.Option(..., "--robots", "-n", help="estimation: the paper's n "
+                               "(n' = N-1 move); formation: robots in the chain incl. its vertex"),
+    alpha: float = typer.Option(..., help="gain alpha"),
+    dt: float = typer.Option(..., help="sampling interval [s]"),
+    strategy: str = typer.Option(defaults.ESTIMATION_STRATEGY, help="sets sigma: latest -> 1, "
+                                 "two-instant(-as-printed) -> 2"),
+    sigma: Optional[int] = typer.Option(None, help="1 or 2; overrides the strategy's sigma"),
+    phase: str = typer.Option("estimation", help="estimation | formation"),
+    tolerance: float = typer.Option(defaults.FORMATION_TOLERANCE, help="formation tolerance "
+                                    "used for the predicted steps"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Exact stability of one chain, beside the paper's sufficient bound."""
+    _check_strategy(strategy)
+    if phase not in PHASES:
+        raise InputError(f"unknown phase '{phase}' (choose from {', '.join(PHASES)})")
+    _finite_positive(alpha, "--alpha")
+    _finite_positive(dt, "--dt")
+    _finite_positive(tolerance, "--tolerance")
+    if sigma is None:
+        sigma = strategy_sigma(strategy)
+    if sigma not in (1, 2):
+        raise InputError(f"--sigma must be 1 or 2, got {sigma}")
+    min_robots = 2 if phase == "estimation" else 1
+    if robots < min_robots:
+        raise InputError(f"--robots must be >= {min_robots} for the {phase} phase, got {robots}")
+    rep = stability_report(phase, robots, alpha, dt, sigma, tolerance=tolerance)
+    d = rep.to_dict()
+    if json_out:
+        _emit_json(d)
+        return
+    what = (f"estimation chain of {robots} robots ({robots - 1} move)" if phase == "estimation"
+            else f"formation chain of {robots} robots (vertex robot last)")
+    print(f"{what}, sigma = {sigma}, alpha*dt = {rep.delta:g}")
+    print(f"  spectral radius      {rep.spectral_radius:.12f}  "
+          f"({'stable' if rep.stable else 'UNSTABLE'})")
+    print(f"  stable exactly for   0 < alpha*dt < {rep.max_stable_delta:.6g}")
+    thm = "Theorem 1" if sigma == 1 else "Theorem 3"
+    print(f"  paper's bound        alpha*dt < {rep.paper_bound:.6g} ({thm}, sufficient only): "
+          f"{'holds' if rep.paper_bound_holds else 'does not hold'}")
+    print(f"  fastest alpha*dt     {rep.best_delta:.6g} (spectral radius "
+          f"{rep.best_spectral_radius:.9f})")
+    if rep.predicted_steps is None:
+        print("  predicted steps      none: unstable")
+    else:
+        print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
+
+
+@app.command()
+def run(
+    scenario: str = typer.Argument(..., help="TOML file or built-in name (hexagon-120, "
+                                   "triangle-7)"),
+    skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
+    out: Optional[Path] = typer.Option(None, help="write summary.json, trajectories and PNG "
+                                       "figures here"),
+    force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Run a scenario: estimation on every chain, then the formation."""
+    from .output import write_run
+    from .simulation import run_scenario
+
+    with _progress(not (quiet or json_out), f"running {scenario}") as prog:
+        result = run_scenario(scenario, skip_estimation=skip_estimation, force=force,
+                              progress=prog)
+    summary = result.summary()
+    written = []
+    if out is not None:
+        written = write_run(result, out)
+    if json_out:
+        _emit_json(summary)
+        return
+    if not summary["stable"]:
+        print("warning: unstable parameters (forced); see `polyform stability`", file=sys.stderr)
+    est = result.estimation
+    print(f"{summary['scenario'] or scenario}: {summary['robots']} robots, "
+          f"{len(summary['vertices'])} vertex robots {summary['vertices']}")
+    print(f"{'chain':>5} {'from':>5} {'to':>5} {'robots':>6} {'estimate':>8} {'stopped':>8}")
+    for i, c in enumerate(summary["chains"]):
+        e = "-" if c["estimate"] is None else str(c["estimate"])
+        s = "-" if c["stopped_step"] is None else str(c["stopped_step"])
+        flag = "" if c["estimate"] in (None, c["robots"]) else "  WRONG"
+        print(f"{i:>5} {c['from']:>5} {c['to']:>5} {c['robots']:>6} {e:>8} {s:>8}{flag}")
+    if est is not None:
+        print(f"estimation: {summary['estimation_steps']} steps "
+              f"({result.estimation_time:.4g} s, {est.strategy}, alpha*dt = {est.delta:g})"
+              + ("" if est.complete else "; some vertex robots never stopped"))
+    f = result.formation
+    conv = summary["formation_converged_step"]
+    if conv is None:
+        print(f"formation: not within tolerance {f.tolerance:g} after {f.steps} steps "
+              f"({f.steps * f.dt:.4g} s)")
+    else:
+        print(f"formation: within tolerance {f.tolerance:g} from step {conv} "
+              f"(t = {conv * f.dt:.4g} s into the formation, sigma = {f.sigma})")
+    print(f"final vertex error {summary['final_vertex_error']:.3g} m, "
+          f"final max speed {summary['final_max_speed']:.3g} m/s")
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
+@app.command()
+def version() -> None:
+    """Print the version."""
+    print(__version__)
+
+
+def _kinds(exc: BaseException) -> set[str]:
+    """Class names in an exception's hierarchy (typer may ship click under another module)."""
+    return {c.__name__ for c in type(exc).__mro__}
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
+    command = typer.main.get_command(app)
+    try:
+        rv = command.main(args=argv, prog_name="polyform", standalone_mode=False)
+    except PolyformError as e:
+        sys.stderr.write(f"polyform: error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("polyform: interrupted\n")
+        return 130
+    except Exception as e:
+        kinds = _kinds(e)
+        if "Exit" in kinds:
+            return int(getattr(e, "exit_code", 0) or 0)
+        if "NoArgsIsHelpError" in kinds:
+            sys.stdout.write(e.ctx.get_help() + "\n")
+            return 0
+        if "ClickException" in kinds:
+            msg = " ".join(e.format_message().split())
+            sys.stderr.write(f"polyform: error: {msg} (see polyform --help)\n")
+            return 2
+        if "Abort" in kinds:
+            sys.stderr.write("polyform: interrupted\n")
+            return 130
+        raise
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

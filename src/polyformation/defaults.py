@@ -1,0 +1,41 @@
+"""Default parameters, in one place.
+
+Every default that a user can override (CLI flag, scenario key, keyword argument) is read from here,
+so that the CLI, the Python API and the docs agree.
+"""
+
+from __future__ import annotations
+
+#: Estimation phase (paper, Section V-A): alpha = 0.5, dt = 0.01 s.
+ESTIMATION_ALPHA = 0.5
+ESTIMATION_DT = 0.01
+#: Hard cap on estimation steps; the phase normally ends when every vertex robot has stopped.
+ESTIMATION_MAX_STEPS = 500_000
+#: Strategy names. ``latest`` is Theorem 2 (sigma = 1); ``two-instant`` the corrected Theorem 4
+#: (sigma = 2); ``two-instant-as-printed`` the formula as printed in the paper (biased).
+STRATEGIES = ("latest", "two-instant", "two-instant-as-printed")
+ESTIMATION_STRATEGY = "latest"
+#: Magnitude (and direction) of the virtual excitation velocity v_n(0) sent by a vertex robot.
+EXCITATION = (1.0, 0.0)
+
+#: Remark 2's stopping rule, made concrete (see ``estimators.StopRule``).
+STOP_BAND = 0.25
+STOP_WINDOW_FACTOR = 3.0
+STOP_MIN_WINDOW = 50
+
+#: Formation phase (paper, Section V-B): alpha = 0.5, dt = 0.05 s, sigma = 1.
+FORMATION_ALPHA = 0.5
+FORMATION_DT = 0.05
+FORMATION_SIGMA = 1
+FORMATION_TOLERANCE = 1e-3
+FORMATION_MAX_STEPS = 20_000
+
+#: Initial positions: uniform in a square of this half-width, from this seed.
+INITIAL_SPREAD = 10.0
+INITIAL_SEED = 0
+
+#: Trajectory recording: keep every k-th state (the first and last state are always kept).
+RECORD_EVERY = 10
+
+#: Relative tolerance on the closure of the polygon: |sum r*| <= CLOSURE_RTOL * sum |r*_i|.
+CLOSURE_RTOL = 1e-9

@@ -1,0 +1,416 @@
+"""The vectorized ring engine: the estimation phase on all chains at once, then the formation.
+
+State arrays have shape ``(..., n, 2)``: any leading axes are a batch of independent rings with
+the same topology. Every robot is moved by the functions of ``laws`` and nothing else.
+
+Timing convention: ``step k`` takes the ring from instant ``k`` to ``k + 1``. At instant ``k``
+every robot broadcasts its position and velocity (a vertex robot that estimates reports its
+virtual velocity to its predecessor instead); with sigma = 1 the laws use the velocities of
+instant ``k``, with sigma = 2 those of instant ``k - 1``. Velocities start at zero and nothing was
+sent before instant 0.
+
+Examples
+--------
+>>> import numpy as np
+>>> from polyformation.ring import Ring
+>>> ring = Ring(7, (0, 2, 5))
+>>> q0 = np.random.default_rng(0).uniform(-1, 1, (7, 2))
+>>> est = run_estimation(ring, q0, strategy="latest", alpha=0.1, dt=1.0)
+>>> est.estimate.tolist()
+[2, 3, 2]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import defaults, laws
+from .estimators import StopRule, estimate_count, stop_update, strategy_sigma
+from .ring import Ring
+
+__all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation"]
+
+Progress = Callable[[int], None]
+
+
+class _Recorder:
+    """Keeps every ``every``-th state (and always the last one)."""
+
+    def __init__(self, every: int | None, dt: float, t0: float = 0.0) -> None:
+        self.every = every
+        self.dt = dt
+        self.t0 = t0
+        self.steps: list[int] = []
+        self.q: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+
+    def add(self, k: int, q: np.ndarray, v: np.ndarray, force: bool = False) -> None:
+        if self.every is None:
+            return
+        if force or k % self.every == 0:
+            if self.steps and self.steps[-1] == k:
+                return
+            self.steps.append(k)
+            self.q.append(q.copy())
+            self.v.append(v.copy())
+
+    def arrays(self, shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.steps:
+            empty = np.zeros((0,) + tuple(shape))
+            return np.zeros(0, dtype=np.int64), empty, empty.copy()
+        return np.asarray(self.steps), np.stack(self.q), np.stack(self.v)
+
+
+@dataclass
+class EstimationPhase:
+    """What the estimation phase produced.
+
+    Attributes
+    ----------
+    strategy, alpha, dt, sigma : the phase's parameters.
+    steps : int
+        Instant at which the last vertex robot declared its estimate final (the phase's end),
+        or ``max_steps`` if some did not.
+    horizon : int
+        Number of steps actually simulated (``>= steps`` when the run went on to check).
+    ratio, value : arrays ``(horizon + 1, ..., m)``
+        Measured ``|v_{n'}|/|v_n|`` and the real-valued count estimate, per chain and instant.
+    estimate : int array ``(..., m)``
+        Final integer estimate of each chain (the rounded last value where the rule never stopped).
+    stopped_step : int array ``(..., m)``
+        Instant at which the rule declared the estimate final, ``-1`` if it never did.
+    q, v, v_old : final state at instant ``steps`` (for the formation phase).
+    record_steps, positions, velocities : recorded trajectory.
+    """
+
+    strategy: str
+    alpha: float
+    dt: float
+    sigma: int
+    steps: int
+    horizon: int
+    ratio: np.ndarray
+    value: np.ndarray
+    estimate: np.ndarray
+    stopped_step: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    v_old: np.ndarray
+    record_steps: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    complete: bool = field(default=True)
+
+    @property
+    def delta(self) -> float:
+        return self.alpha * self.dt
+
+    def settled_step(self, truth) -> np.ndarray:
+        """First instant after which the rounded estimate equals ``truth`` for the rest of the
+        simulated horizon (``-1`` if it never does); for evaluation only."""
+        truth = np.asarray(truth)
+        ok = np.rint(np.nan_to_num(self.value, nan=-1.0)) == truth
+        bad = ~ok
+        # last bad index per chain; settled = last bad + 1
+        idx = np.arange(bad.shape[0]).reshape((-1,) + (1,) * (bad.ndim - 1))
+        last_bad = np.where(bad, idx, -1).max(axis=0)
+        settled = last_bad + 1
+        return np.where(settled >= bad.shape[0], -1, settled)
+
+
+def _check_q0(ring: Ring, q0) -> np.ndarray:
+    q0 = np.array(q0, dtype=float)
+    if q0.ndim < 2 or q0.shape[-2:] != (ring.n, 2):
+        raise ValueError(f"initial positions must have shape (..., {ring.n}, 2), got {q0.shape}")
+    if not np.all(np.isfinite(q0)):
+        raise ValueError("initial positions must be finite")
+    return q0
+
+
+def run_estimation(
+    ring: Ring,
+    q0,
+    *,
+    strategy: str = defaults.ESTIMATION_STRATEGY,
+    alpha: float = defaults.ESTIMATION_ALPHA,
+    dt: float = defaults.ESTIMATION_DT,
+    max_steps: int = defaults.ESTIMATION_MAX_STEPS,
+    excitation=defaults.EXCITATION,
+    rule: StopRule | None = None,
+    continue_for: float = 0.0,
+    record_every: int | None = defaults.RECORD_EVERY,
+    progress: Progress | None = None,
+) -> EstimationPhase:
+    """Run the estimation phase (paper, Section III) on every chain of the ring at once.
+
+    Vertex robots hold still; towards its predecessor each one acts as the virtual robot ``n``
+    (alternating velocity ``excitation``, ``-excitation``, ...), towards its successor it is a
+    still neighbour. Non-vertex robots run ``laws.midpoint_law``. Each vertex robot turns its
+    measured ratio into an estimate (``estimators.estimate_count``) and applies the stopping
+    rule. The phase ends when every vertex robot has stopped (or after ``max_steps``).
+
+    Parameters
+    ----------
+    continue_for : float
+        After the phase's end, keep simulating ``ceil(continue_for * steps)`` more steps (capped
+        at ``max_steps``) so that ``settled_step`` can be checked over a longer horizon. The
+        returned state is always the one at the phase's end.
+
+    Examples
+    --------
+    >>> ring = Ring(21, (0, 20), min_vertices=1)
+    >>> q0 = np.zeros((21, 2)); q0[1:20, 0] = np.arange(1, 20)
+    >>> est = run_estimation(ring, q0, strategy="two-instant", alpha=0.5, dt=0.01)
+    >>> int(est.estimate[0])
+    20
+    """
+    sigma = strategy_sigma(strategy)
+    rule = rule or StopRule()
+    q = _check_q0(ring, q0)
+    batch = q.shape[:-2]
+    delta = alpha * dt
+    # chain i is estimated by s_{i+1}: arrays over chains use these robots
+    est_idx = np.roll(np.asarray(ring.vertices), -1)
+    pred_of_est = (est_idx - 1) % ring.n
+    prv, nxt = ring.prev_index, ring.next_index
+    isv = ring.is_vertex[:, None]
+
+    v = np.zeros_like(q)
+    old_to_next = np.zeros_like(q)
+    old_to_prev = np.zeros_like(q)
+    virt = np.broadcast_to(np.asarray(excitation, dtype=float), batch + (ring.m, 2)).copy()
+    if not np.all(np.linalg.norm(virt, axis=-1) > 0):
+        raise ValueError("the excitation velocity must be non-zero")
+
+    m_shape = batch + (ring.m,)
+    nhat = np.full(m_shape, -1, dtype=np.int64)
+    run = np.zeros(m_shape, dtype=np.int64)
+    done = np.zeros(m_shape, dtype=bool)
+    stopped = np.full(m_shape, -1, dtype=np.int64)
+    estimate = np.zeros(m_shape, dtype=np.int64)
+    ratios: list[np.ndarray] = []
+    values: list[np.ndarray] = []
+    rec = _Recorder(record_every, dt)
+
+    end_state = None
+    phase_end = None
+    horizon = max_steps
+    k = 0
+    while True:
+        to_prev = v.copy()
+        to_prev[..., est_idx, :] = virt
+        to_next = v  # a vertex robot's velocity is zero: a still neighbour
+        ratio = laws.velocity_ratio(to_next[..., pred_of_est, :], virt)
+        x = estimate_count(ratio, delta, strategy)
+        ratios.append(ratio)
+        values.append(x)
+        if phase_end is None:
+            nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
+            newly = final & ~done
+            stopped[newly] = k
+            estimate[newly] = nhat[newly]
+            done |= newly
+            if done.all() or k >= max_steps:
+                phase_end = k
+                end_state = (q.copy(), v.copy(), old_to_next.copy())
+                extra = int(math.ceil(continue_for * k))
+                horizon = min(max_steps, k + extra)
+        rec.add(k, q, v, force=(phase_end == k))
+        if phase_end is not None and k >= horizon:
+            break
+        if sigma == 1:
+            v_from_prev, v_from_next = to_next[..., prv, :], to_prev[..., nxt, :]
+        else:
+            v_from_prev, v_from_next = old_to_next[..., prv, :], old_to_prev[..., nxt, :]
+        mid = laws.midpoint_law(q, q[..., prv, :], q[..., nxt, :], v_from_prev, v_from_next, alpha)
+        v_new = np.where(isv, laws.hold_law(q), mid)
+        q = laws.move(q, v, dt)
+        old_to_next, old_to_prev = to_next, to_prev
+        v = v_new
+        virt = laws.excitation_law(virt)
+        k += 1
+        if progress is not None and k % 1000 == 0:
+            progress(1000)
+    rec.add(k, q, v, force=True)
+
+    not_done = ~done
+    if not_done.any():
+        last = values[phase_end][not_done]
+        estimate[not_done] = np.where(np.isfinite(last), np.rint(np.nan_to_num(last)), -1)
+    q_end, v_end, v_old_end = end_state
+    steps, pos, vel = rec.arrays(q.shape)
+    return EstimationPhase(
+        strategy=strategy,
+        alpha=float(alpha),
+        dt=float(dt),
+        sigma=sigma,
+        steps=int(phase_end),
+        horizon=int(k),
+        ratio=np.stack(ratios),
+        value=np.stack(values),
+        estimate=estimate,
+        stopped_step=stopped,
+        q=q_end,
+        v=v_end,
+        v_old=v_old_end,
+        record_steps=steps,
+        positions=pos,
+        velocities=vel,
+        complete=bool(done.all()),
+    )
+
+
+@dataclass
+class FormationPhase:
+    """What the formation phase produced.
+
+    Attributes
+    ----------
+    sigma, alpha, dt, tolerance : the phase's parameters.
+    counts : int array ``(m,)``
+        Chain sizes the vertex robots used (estimated or true).
+    steps : int
+        Steps simulated.
+    vertex_errors : array ``(steps + 1, ..., m)``
+        ``||r_i - r*_i||`` per instant and vertex pair.
+    vertex_speeds : array ``(steps + 1, ..., m)``
+        Speed of each vertex robot per instant.
+    max_speed : array ``(steps + 1, ...)``
+        Largest robot speed per instant.
+    q, v : final state.
+    record_steps, positions, velocities : recorded trajectory.
+    """
+
+    sigma: int
+    alpha: float
+    dt: float
+    tolerance: float
+    counts: np.ndarray
+    steps: int
+    vertex_errors: np.ndarray
+    vertex_speeds: np.ndarray
+    max_speed: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    record_steps: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+
+    @property
+    def max_error(self) -> np.ndarray:
+        """``max_i ||r_i - r*_i||`` per instant."""
+        return self.vertex_errors.max(axis=-1)
+
+    def converged_step(self) -> np.ndarray:
+        """First instant after which the max vertex error stays below ``tolerance`` for the rest
+        of the run; ``-1`` where it never does."""
+        bad = ~(self.max_error < self.tolerance)
+        idx = np.arange(bad.shape[0]).reshape((-1,) + (1,) * (bad.ndim - 1))
+        settled = np.where(bad, idx, -1).max(axis=0) + 1
+        return np.where(settled >= bad.shape[0], -1, settled)
+
+
+def l_star(ring: Ring, r_star, counts) -> np.ndarray:
+    """Offsets ``l*`` per robot: ``r*_{j-1} / n^s_{j-1}`` at vertex ``s_j`` (``j >= 1``), else 0.
+
+    Examples
+    --------
+    >>> l_star(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2])[[2, 5]].tolist()
+    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
+    """
+    r_star = np.asarray(r_star, dtype=float)
+    counts = np.asarray(counts)
+    out = np.zeros((ring.n, 2))
+    for j in range(1, ring.m):
+        out[ring.vertices[j]] = r_star[j - 1] / counts[j - 1]
+    return out
+
+
+def run_formation(
+    ring: Ring,
+    r_star,
+    counts,
+    q0,
+    v0=None,
+    v_old0=None,
+    *,
+    sigma: int = defaults.FORMATION_SIGMA,
+    alpha: float = defaults.FORMATION_ALPHA,
+    dt: float = defaults.FORMATION_DT,
+    max_steps: int = defaults.FORMATION_MAX_STEPS,
+    tolerance: float = defaults.FORMATION_TOLERANCE,
+    record_every: int | None = defaults.RECORD_EVERY,
+    progress: Progress | None = None,
+) -> FormationPhase:
+    """Run the formation law (22) for ``max_steps`` steps.
+
+    Non-vertex robots run ``laws.midpoint_law``, vertex robots ``s_1..s_{m-1}`` run
+    ``laws.vertex_law`` with ``l* = r*_{j-1} / counts[j-1]``, the anchor holds still.
+
+    Examples
+    --------
+    >>> ring = Ring(7, (0, 2, 5))
+    >>> q0 = np.random.default_rng(1).uniform(-2, 2, (7, 2))
+    >>> f = run_formation(ring, [[1, -2], [2, 2], [-3, 0]], [2, 3, 2], q0, alpha=0.3, dt=0.2,
+    ...                   max_steps=2000)
+    >>> bool(f.max_error[-1] < 1e-9)
+    True
+    """
+    if sigma not in (1, 2):
+        raise ValueError(f"sigma must be 1 or 2, got {sigma!r}")
+    q = _check_q0(ring, q0)
+    v = np.zeros_like(q) if v0 is None else np.array(v0, dtype=float)
+    v_old = np.zeros_like(q) if v_old0 is None else np.array(v_old0, dtype=float)
+    r_star = np.asarray(r_star, dtype=float)
+    ls = l_star(ring, r_star, counts)
+    s_idx = np.asarray(ring.vertices)
+    s_next = np.roll(s_idx, -1)
+    prv, nxt = ring.prev_index, ring.next_index
+    isv = ring.is_vertex[:, None]
+    anchor = ring.anchor
+    errors = np.empty((max_steps + 1,) + q.shape[:-2] + (ring.m,))
+    vspeeds = np.empty_like(errors)
+    maxspeed = np.empty((max_steps + 1,) + q.shape[:-2])
+    rec = _Recorder(record_every, dt)
+
+    for k in range(max_steps + 1):
+        r = q[..., s_idx, :] - q[..., s_next, :]
+        errors[k] = np.linalg.norm(r - r_star, axis=-1)
+        speed = np.linalg.norm(v, axis=-1)
+        vspeeds[k] = speed[..., s_idx]
+        maxspeed[k] = speed.max(axis=-1)
+        rec.add(k, q, v, force=(k == max_steps))
+        if k == max_steps:
+            break
+        vm = v if sigma == 1 else v_old
+        qp, vp = q[..., prv, :], vm[..., prv, :]
+        mid = laws.midpoint_law(q, qp, q[..., nxt, :], vp, vm[..., nxt, :], alpha)
+        ver = laws.vertex_law(q, qp, vp, ls, alpha)
+        v_new = np.where(isv, ver, mid)
+        v_new[..., anchor, :] = laws.hold_law(q[..., anchor, :])
+        q = laws.move(q, v, dt)
+        v_old, v = v, v_new
+        if progress is not None and (k + 1) % 1000 == 0:
+            progress(1000)
+
+    steps, pos, vel = rec.arrays(q.shape)
+    return FormationPhase(
+        sigma=int(sigma),
+        alpha=float(alpha),
+        dt=float(dt),
+        tolerance=float(tolerance),
+        counts=np.asarray(counts),
+        steps=int(max_steps),
+        vertex_errors=errors,
+        vertex_speeds=vspeeds,
+        max_speed=maxspeed,
+        q=q,
+        v=v,
+        record_steps=steps,
+        positions=pos,
+        velocities=vel,
+    )

@@ -1,0 +1,100 @@
+"""The per-robot laws of the paper, written once.
+
+Each function is the update of one robot from its own memory and the data of its two ring
+neighbours. All arguments are arrays whose last axis is the plane (size 2); any leading axes are
+robots and batches, so the same function serves a single robot (shape ``(2,)``), a whole ring
+(``(n, 2)``) or a batch of rings (``(B, n, 2)``). The vectorized engine, the per-robot agent and
+any hardware loop call these functions and nothing else to move robots.
+
+Notation (paper, eqs. (1), (3), (16), (22)): ``q`` position, ``v`` velocity, ``alpha`` gain,
+``dt`` sampling interval. ``v_prev`` / ``v_next`` are the velocities the neighbours reported at
+the instant the law uses: ``k`` for sigma = 1, ``k - 1`` for sigma = 2.
+
+Examples
+--------
+>>> import numpy as np
+>>> midpoint_law(np.zeros(2), np.array([1.0, 0.0]), np.array([3.0, 0.0]),
+...              np.zeros(2), np.zeros(2), alpha=0.5)
+array([1., 0.])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def move(q, v, dt):
+    """Kinematics (1): ``q(k+1) = q(k) + dt * v(k)``.
+
+    Examples
+    --------
+    >>> move(np.array([1.0, 2.0]), np.array([2.0, 0.0]), 0.5)
+    array([2., 2.])
+    """
+    return q + dt * v
+
+
+def midpoint_law(q, q_prev, q_next, v_prev, v_next, alpha):
+    """Non-vertex robot, estimation (3)/(16) and formation (22):
+
+    ``v(k+1) = alpha/2 (q_next + q_prev - 2 q) + (v_next + v_prev)/2``.
+
+    The robot moves towards the midpoint of its two neighbours and averages their velocities.
+
+    Examples
+    --------
+    >>> midpoint_law(np.zeros(2), np.array([0.0, 2.0]), np.array([0.0, 2.0]),
+    ...              np.array([1.0, 0.0]), np.array([3.0, 0.0]), alpha=1.0)
+    array([2., 2.])
+    """
+    return 0.5 * alpha * (q_next + q_prev - 2.0 * q) + 0.5 * (v_next + v_prev)
+
+
+def vertex_law(q, q_prev, v_prev, l_star, alpha):
+    """Vertex robot in the formation phase (22), ``i in S - {s_0}``:
+
+    ``v(k+1) = alpha (q_prev - q - l*) + v_prev`` with ``l* = r*_{i-1} / n^s_{i-1}``: the robot
+    tracks the offset ``l*`` from its predecessor and copies the predecessor's velocity.
+
+    Examples
+    --------
+    >>> vertex_law(np.zeros(2), np.array([1.0, 1.0]), np.zeros(2), np.array([1.0, 0.0]), 0.5)
+    array([0. , 0.5])
+    """
+    return alpha * (q_prev - q - l_star) + v_prev
+
+
+def hold_law(q):
+    """A robot that holds still: the anchor ``s_0`` always, every vertex robot while estimating.
+
+    Examples
+    --------
+    >>> hold_law(np.array([3.0, 4.0]))
+    array([0., 0.])
+    """
+    return np.zeros_like(q)
+
+
+def excitation_law(v_virtual):
+    """The virtual robot's velocity, alternating: ``v_n(k+1) = -v_n(k)`` (eqs. (3), (16)).
+
+    Examples
+    --------
+    >>> excitation_law(np.array([1.0, 0.0]))
+    array([-1., -0.])
+    """
+    return -v_virtual
+
+
+def velocity_ratio(v_pred, v_virtual):
+    """What an estimating vertex robot measures: ``|v_{n'}(k)| / |v_n(k)|``.
+
+    ``v_pred`` is its predecessor's velocity, ``v_virtual`` its own virtual velocity at the same
+    instant.
+
+    Examples
+    --------
+    >>> float(velocity_ratio(np.array([0.3, 0.4]), np.array([1.0, 0.0])))
+    0.5
+    """
+    return np.linalg.norm(v_pred, axis=-1) / np.linalg.norm(v_virtual, axis=-1)

@@ -1,0 +1,197 @@
+"""Figures made from result objects (never during stepping). Each function returns a figure.
+
+Examples
+--------
+>>> from polyformation.simulation import run_scenario
+>>> fig = plot_vertex_errors(run_scenario("triangle-7"))
+>>> fig.axes[0].get_yscale()
+'log'
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+__all__ = [
+    "plot_snapshots",
+    "plot_vertex_errors",
+    "plot_vertex_speeds",
+    "plot_estimates",
+    "plot_formation",
+]
+
+_STYLE = {"font.size": 11, "axes.titlesize": 12, "axes.labelsize": 11, "legend.fontsize": 9}
+
+
+def _draw_ring(ax, q, ring, target=None, title=None):
+    closed = np.vstack([q, q[:1]])
+    ax.plot(closed[:, 0], closed[:, 1], "-", color="0.65", lw=0.8, zorder=1)
+    mask = ring.is_vertex
+    ax.scatter(q[~mask, 0], q[~mask, 1], s=10, color="tab:blue", zorder=2, label="robots")
+    ax.scatter(q[mask, 0], q[mask, 1], s=40, color="tab:red", zorder=3, label="vertex robots")
+    ax.scatter(q[ring.anchor, 0], q[ring.anchor, 1], s=90, marker="*", color="black", zorder=4,
+               label=f"anchor $s_0$ = {ring.anchor}")
+    if target is not None:
+        t = np.vstack([target, target[:1]])
+        ax.plot(t[:, 0], t[:, 1], "--", color="tab:green", lw=1.2, zorder=0, label="target")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if title:
+        ax.set_title(title)
+
+
+def _formation_frames(result):
+    form = result.formation
+    t = result.estimation_time + form.record_steps * form.dt
+    return form.record_steps, t
+
+
+def plot_snapshots(result, times=None):
+    """Formation snapshots, with the target polygon as a dashed outline.
+
+    Parameters
+    ----------
+    times : sequence of float, optional
+        Formation-phase times in seconds. Default: the start, three evenly spaced instants up to
+        convergence (or the end), and the end.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> len(plot_snapshots(run_scenario("triangle-7")).axes)
+    5
+    """
+    form = result.formation
+    steps, _ = _formation_frames(result)
+    conv = int(form.converged_step())
+    last = conv if conv > 0 else form.steps
+    if times is None:
+        times = [f * last * form.dt for f in (0.0, 0.25, 0.5, 0.75)] + [form.steps * form.dt]
+    target = result.target()
+    with plt.rc_context(_STYLE):
+        fig, axes = plt.subplots(1, len(times), figsize=(3.4 * len(times), 3.8),
+                                 constrained_layout=True)
+        axes = np.atleast_1d(axes)
+        for ax, t in zip(axes, times):
+            i = int(np.argmin(np.abs(steps * form.dt - t)))
+            label = f"t = {steps[i] * form.dt:.4g} s"
+            if conv >= 0 and steps[i] >= conv:
+                label += " (formed)"
+            _draw_ring(ax, form.positions[i], result.ring, target, title=label)
+        axes[0].legend(loc="best", fontsize=8)
+        name = result.scenario.name or "scenario"
+        fig.suptitle(f"{name}: formation phase, sigma = {form.sigma} (time from formation start)")
+    return fig
+
+
+def plot_formation(result, step=-1):
+    """One frame of the formation (default: the final state), with the target outline.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> plot_formation(run_scenario("triangle-7")).axes[0].get_xlabel()
+    'x [m]'
+    """
+    form = result.formation
+    with plt.rc_context(_STYLE):
+        fig, ax = plt.subplots(figsize=(5.5, 5.0), constrained_layout=True)
+        t = form.record_steps[step] * form.dt
+        _draw_ring(ax, form.positions[step], result.ring, result.target(),
+                   title=f"{result.scenario.name or 'scenario'}: t = {t:.4g} s into the formation")
+        ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def plot_vertex_errors(result):
+    """``e_i = ||r_i - r*_i||`` over formation time (log scale), with the tolerance.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> len(plot_vertex_errors(run_scenario("triangle-7")).axes[0].lines) >= 3
+    True
+    """
+    form = result.formation
+    t = np.arange(form.steps + 1) * form.dt
+    with plt.rc_context(_STYLE):
+        fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+        ring = result.ring
+        for i in range(ring.m):
+            a, b = ring.vertices[i], ring.vertices[(i + 1) % ring.m]
+            ax.plot(t, np.maximum(form.vertex_errors[:, i], 1e-16), lw=1.2,
+                    label=f"$e_{i}$: $s_{i}$={a} to $s_{{{(i + 1) % ring.m}}}$={b}")
+        ax.axhline(form.tolerance, color="k", ls=":", lw=1, label=f"tolerance {form.tolerance:g}")
+        conv = int(form.converged_step())
+        if conv >= 0:
+            ax.axvline(conv * form.dt, color="0.4", ls="--", lw=1,
+                       label=f"converged at {conv * form.dt:.4g} s")
+        ax.set_yscale("log")
+        ax.set_xlabel("time since formation start [s]")
+        ax.set_ylabel(r"$\|r_i - r_i^*\|$ [m]")
+        ax.set_title("Relative position errors between neighbouring vertex robots")
+        ax.legend(loc="upper right", ncol=2, fontsize=8)
+        ax.grid(True, which="major", alpha=0.3)
+    return fig
+
+
+def plot_vertex_speeds(result):
+    """Speed of each vertex robot over formation time.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> len(plot_vertex_speeds(run_scenario("triangle-7")).axes[0].lines)
+    3
+    """
+    form = result.formation
+    t = np.arange(form.steps + 1) * form.dt
+    with plt.rc_context(_STYLE):
+        fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+        for j, s in enumerate(result.ring.vertices):
+            ax.plot(t, form.vertex_speeds[:, j], lw=1.2, label=f"$s_{j}$ = robot {s}")
+        ax.set_xlabel("time since formation start [s]")
+        ax.set_ylabel(r"speed $\|v_{s_j}\|$ [m/s]")
+        ax.set_title("Vertex robot speeds")
+        ax.legend(loc="upper right", ncol=2, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def plot_estimates(result):
+    """Each vertex robot's real-valued estimate of its chain size over time, with the truth and
+    the instant its stopping rule declared it final.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> plot_estimates(run_scenario("triangle-7")).axes[0].get_ylabel()
+    'estimated chain size'
+    """
+    est = result.estimation
+    if est is None:
+        raise ValueError("this run skipped the estimation phase")
+    t = np.arange(est.value.shape[0]) * est.dt
+    ring = result.ring
+    with plt.rc_context(_STYLE):
+        fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+        for i, size in enumerate(ring.chain_sizes):
+            (line,) = ax.plot(t, est.value[:, i], lw=1.2, label=f"chain {i} ({size} robots)")
+            ax.axhline(size, color=line.get_color(), ls=":", lw=0.8)
+            if est.stopped_step[i] >= 0:
+                k = est.stopped_step[i]
+                ax.plot(k * est.dt, est.value[k, i], "o", color=line.get_color(), ms=5)
+        top = float(np.max(ring.chain_sizes))
+        ax.set_ylim(0, 2.0 * top + 1)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("estimated chain size")
+        ax.set_title(f"Estimation ({est.strategy}); dots: stopping rule fires")
+        ax.legend(loc="upper right", ncol=2, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    return fig

@@ -1,0 +1,172 @@
+"""Ring topology: robots, vertex robots, chains, and the desired polygon.
+
+Conventions (``NOTES``): robots ``0..n-1`` on a ring, robot ``i`` senses ``i-1`` (predecessor) and
+``i+1`` (successor) mod ``n``. Vertex robots ``S = [s_0, ..., s_{m-1}]`` in ring order, ``s_0`` the
+anchor. Chain ``i`` runs from ``s_i`` up to, not including, ``s_{i+1}``; its size is
+``n^s_i = s_{i+1} - s_i (mod n)``, and ``s_{i+1}`` estimates it. ``r_i = q_{s_i} - q_{s_{i+1}}``.
+
+Examples
+--------
+>>> ring = Ring(7, (0, 2, 5))
+>>> ring.chain_sizes.tolist()
+[2, 3, 2]
+>>> ring.chain_robots(2)
+[5, 6]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import defaults
+from .errors import InputError
+
+__all__ = ["Ring", "r_star_from_polygon", "check_r_star"]
+
+
+@dataclass(frozen=True)
+class Ring:
+    """``n`` robots on a ring with vertex robots ``vertices`` (ring order, anchor first).
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+    vertices : sequence of int
+        Vertex robot indices in ring order starting at the anchor ``s_0``.
+    min_vertices : int
+        Smallest admissible number of vertex robots (3 for a polygon).
+
+    Examples
+    --------
+    >>> Ring(120, (1, 21, 41, 61, 81, 101)).chain_sizes.tolist()
+    [20, 20, 20, 20, 20, 20]
+    """
+
+    n: int
+    vertices: tuple[int, ...]
+    min_vertices: int = field(default=3, compare=False)
+
+    def __post_init__(self) -> None:
+        n = self.n
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise InputError(f"robots must be an integer >= 2, got {n!r}")
+        verts = tuple(self.vertices)
+        for s in verts:
+            if isinstance(s, bool) or not isinstance(s, (int, np.integer)):
+                raise InputError(f"vertex indices must be integers, got {s!r}")
+        if len(verts) < self.min_vertices:
+            raise InputError(
+                f"need at least {self.min_vertices} vertex robots, got {len(verts)}"
+            )
+        bad = [s for s in verts if not 0 <= s < n]
+        if bad:
+            raise InputError(f"vertex index {bad[0]} out of range 0..{n - 1}")
+        if len(set(verts)) != len(verts):
+            dup = next(s for s in verts if verts.count(s) > 1)
+            raise InputError(f"vertex index {dup} is duplicated")
+        offsets = [(s - verts[0]) % n for s in verts]
+        if any(b <= a for a, b in zip(offsets, offsets[1:])):
+            raise InputError(
+                f"vertices {list(verts)} are not in ring order (each must follow the previous "
+                "one going round the ring from the anchor)"
+            )
+        object.__setattr__(self, "n", int(n))
+        object.__setattr__(self, "vertices", tuple(int(s) for s in verts))
+
+    @property
+    def m(self) -> int:
+        """Number of vertex robots (and of chains)."""
+        return len(self.vertices)
+
+    @property
+    def anchor(self) -> int:
+        """The anchor ``s_0``: it never moves."""
+        return self.vertices[0]
+
+    @property
+    def chain_sizes(self) -> np.ndarray:
+        """``n^s_i = s_{i+1} - s_i (mod n)`` (a single vertex robot gives one chain of ``n``)."""
+        s = np.asarray(self.vertices)
+        sizes = (np.roll(s, -1) - s) % self.n
+        sizes[sizes == 0] = self.n
+        return sizes
+
+    @property
+    def prev_index(self) -> np.ndarray:
+        """Index of each robot's predecessor."""
+        return (np.arange(self.n) - 1) % self.n
+
+    @property
+    def next_index(self) -> np.ndarray:
+        """Index of each robot's successor."""
+        return (np.arange(self.n) + 1) % self.n
+
+    @property
+    def is_vertex(self) -> np.ndarray:
+        """Boolean mask of the vertex robots."""
+        mask = np.zeros(self.n, dtype=bool)
+        mask[list(self.vertices)] = True
+        return mask
+
+    def chain_robots(self, i: int) -> list[int]:
+        """Robots of chain ``i``: ``s_i`` up to, not including, ``s_{i+1}``."""
+        start = self.vertices[i]
+        return [(start + k) % self.n for k in range(int(self.chain_sizes[i]))]
+
+    def estimator_of(self, i: int) -> int:
+        """The vertex robot that estimates chain ``i``: ``s_{i+1}``."""
+        return self.vertices[(i + 1) % self.m]
+
+    def describe_chain(self, i: int) -> str:
+        """``'chain 2 (robots 41..60, 20 robots)'``."""
+        robots = self.chain_robots(i)
+        return f"chain {i} (robots {robots[0]}..{robots[-1]}, {len(robots)} robots)"
+
+
+def r_star_from_polygon(polygon) -> np.ndarray:
+    """``r*_i = p_i - p_{i+1}`` from vertex coordinates in ring order (closed by construction).
+
+    Examples
+    --------
+    >>> r_star_from_polygon([[0, 0], [1, 0], [0, 1]]).tolist()
+    [[-1.0, 0.0], [1.0, -1.0], [0.0, 1.0]]
+    """
+    p = np.asarray(polygon, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError("polygon must be a list of [x, y] vertex coordinates")
+    if not np.all(np.isfinite(p)):
+        raise InputError("polygon coordinates must be finite numbers")
+    return p - np.roll(p, -1, axis=0)
+
+
+def check_r_star(r_star, m: int) -> np.ndarray:
+    """Validate ``r*`` against ``m`` vertex robots: shape ``(m, 2)``, finite, closed polygon.
+
+    Examples
+    --------
+    >>> check_r_star([[1, -2], [2, 2], [-3, 0]], 3).shape
+    (3, 2)
+    """
+    r = np.asarray(r_star, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 2:
+        raise InputError("r_star must be a list of [x, y] pairs")
+    if r.shape[0] != m:
+        raise InputError(f"r_star has {r.shape[0]} entries but there are {m} vertex robots")
+    if not np.all(np.isfinite(r)):
+        raise InputError("r_star entries must be finite numbers")
+    total = np.linalg.norm(r.sum(axis=0))
+    scale = float(np.linalg.norm(r, axis=1).sum())
+    if scale == 0.0:
+        raise InputError("r_star is all zeros: the polygon has no size")
+    if total > defaults.CLOSURE_RTOL * scale:
+        raise InputError(
+            f"polygon not closed: sum of r_star is ({r.sum(axis=0)[0]:.6g}, "
+            f"{r.sum(axis=0)[1]:.6g}), relative {total / scale:.3g} > {defaults.CLOSURE_RTOL:g}"
+        )
+    if math.isnan(total):  # pragma: no cover - guarded by isfinite above
+        raise InputError("r_star is not finite")
+    return r

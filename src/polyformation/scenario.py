@@ -1,0 +1,320 @@
+"""Scenarios: the TOML schema (validated by pydantic), the built-in scenarios, and loading.
+
+A scenario file::
+
+    robots = 7
+    vertices = [0, 2, 5]
+    r_star = [[1, -2], [2, 2], [-3, 0]]     # or: polygon = [[x, y], ...] in ring order
+
+    [estimation]
+    strategy = "latest"        # latest | two-instant | two-instant-as-printed
+    alpha = 0.1
+    dt = 1.0
+    max_steps = 500000
+
+    [formation]
+    sigma = 1
+    alpha = 0.3
+    dt = 0.2
+    tolerance = 1e-3
+    max_steps = 2000
+
+    [initial]
+    seed = 0
+    spread = 2.0               # uniform in [-spread, spread]^2
+    # positions = "start.csv"  # n lines "x,y", relative to this file
+
+Examples
+--------
+>>> sc = load_scenario("triangle-7")
+>>> sc.robots, sc.vertices
+(7, [0, 2, 5])
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import defaults
+from .errors import InputError
+from .ring import Ring, check_r_star, r_star_from_polygon
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "Scenario",
+    "EstimationConfig",
+    "FormationConfig",
+    "InitialConfig",
+    "BUILTIN",
+    "load_scenario",
+    "scenario_from_dict",
+    "read_positions",
+]
+
+Strategy = Literal["latest", "two-instant", "two-instant-as-printed"]
+
+
+def _positive_finite(v: float, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{name} must be a number")
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {v}")
+    return float(v)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class EstimationConfig(_Strict):
+    """``[estimation]``: parameters of the estimation phase (Section III)."""
+
+    strategy: Strategy = Field(defaults.ESTIMATION_STRATEGY, description="estimator")
+    alpha: float = Field(defaults.ESTIMATION_ALPHA, description="gain alpha (> 0)")
+    dt: float = Field(defaults.ESTIMATION_DT, description="sampling interval in s (> 0)")
+    max_steps: int = Field(defaults.ESTIMATION_MAX_STEPS, gt=0, description="step cap")
+
+    @field_validator("alpha", "dt", mode="before")
+    @classmethod
+    def _pos(cls, v, info):
+        return _positive_finite(v, info.field_name)
+
+
+class FormationConfig(_Strict):
+    """``[formation]``: parameters of the formation phase (Section IV)."""
+
+    sigma: Literal[1, 2] = Field(defaults.FORMATION_SIGMA, description="1: latest, 2: k-1")
+    alpha: float = Field(defaults.FORMATION_ALPHA, description="gain alpha (> 0)")
+    dt: float = Field(defaults.FORMATION_DT, description="sampling interval in s (> 0)")
+    tolerance: float = Field(defaults.FORMATION_TOLERANCE, description="vertex error tolerance")
+    max_steps: int = Field(defaults.FORMATION_MAX_STEPS, gt=0, description="steps simulated")
+
+    @field_validator("alpha", "dt", "tolerance", mode="before")
+    @classmethod
+    def _pos(cls, v, info):
+        return _positive_finite(v, info.field_name)
+
+
+class InitialConfig(_Strict):
+    """``[initial]``: initial positions (random by seed and spread, or from a CSV file)."""
+
+    seed: int = Field(defaults.INITIAL_SEED, description="random seed")
+    spread: float = Field(defaults.INITIAL_SPREAD, description="half-width of the square")
+    positions: Optional[str] = Field(None, description="CSV of n lines 'x,y' (relative path)")
+
+    @field_validator("spread", mode="before")
+    @classmethod
+    def _pos(cls, v, info):
+        return _positive_finite(v, info.field_name)
+
+
+class Scenario(_Strict):
+    """A whole scenario: ring, polygon, both phases, initial positions."""
+
+    name: Optional[str] = Field(None, description="label used in outputs")
+    robots: int = Field(..., description="number of robots n")
+    vertices: list[int] = Field(..., description="vertex robots in ring order, anchor first")
+    r_star: Optional[list[tuple[float, float]]] = Field(None, description="r*_i = q_si - q_si+1")
+    polygon: Optional[list[tuple[float, float]]] = Field(None, description="vertex coordinates")
+    estimation: EstimationConfig = Field(default_factory=EstimationConfig)
+    formation: FormationConfig = Field(default_factory=FormationConfig)
+    initial: InitialConfig = Field(default_factory=InitialConfig)
+    base_dir: Optional[str] = Field(None, exclude=True, description="where relative paths start")
+
+    @field_validator("robots")
+    @classmethod
+    def _robots(cls, v):
+        if v < 3:
+            raise ValueError(f"robots must be >= 3, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self):
+        if (self.r_star is None) == (self.polygon is None):
+            raise ValueError("give exactly one of r_star and polygon")
+        ring = Ring(self.robots, tuple(self.vertices))  # raises InputError
+        given = self.r_star if self.r_star is not None else self.polygon
+        if len(given) != ring.m:
+            key = "r_star" if self.r_star is not None else "polygon"
+            raise InputError(f"{key} has {len(given)} entries but there are {ring.m} vertex robots")
+        check_r_star(self.desired_r_star(), ring.m)
+        return self
+
+    def ring(self) -> Ring:
+        """The scenario's ring."""
+        return Ring(self.robots, tuple(self.vertices))
+
+    def desired_r_star(self) -> np.ndarray:
+        """``r*`` as an ``(m, 2)`` array (from ``r_star`` or from ``polygon``)."""
+        if self.r_star is not None:
+            return np.asarray(self.r_star, dtype=float)
+        return r_star_from_polygon(self.polygon)
+
+    def initial_positions(self) -> np.ndarray:
+        """Initial positions ``(n, 2)``: the CSV file if given, else seeded uniform."""
+        if self.initial.positions is not None:
+            path = Path(self.initial.positions)
+            if not path.is_absolute() and self.base_dir is not None:
+                path = Path(self.base_dir) / path
+            return read_positions(path, self.robots)
+        rng = np.random.default_rng(self.initial.seed)
+        s = self.initial.spread
+        return rng.uniform(-s, s, size=(self.robots, 2))
+
+
+def read_positions(path, rows: int) -> np.ndarray:
+    """Read ``rows`` lines of ``x,y`` (blank lines and ``#`` comments ignored).
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
+    ...     _ = f.write("0,1\\n2.5,-3\\n")
+    >>> read_positions(f.name, 2).tolist()
+    [[0.0, 1.0], [2.5, -3.0]]
+    >>> os.unlink(f.name)
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"positions file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read positions file {path}: {e}") from None
+    out = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) != 2:
+            raise InputError(f"{path}:{lineno}: expected 'x,y', got {raw.strip()!r}")
+        try:
+            x, y = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: not a number in {raw.strip()!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InputError(f"{path}:{lineno}: coordinates must be finite, got {raw.strip()!r}")
+        out.append((x, y))
+    if len(out) != rows:
+        raise InputError(f"{path}: expected {rows} rows of 'x,y', found {len(out)}")
+    return np.asarray(out, dtype=float)
+
+
+#: Built-in scenarios.
+BUILTIN: dict[str, dict] = {
+    # Section V-B: 120 robots, hexagon, S = {1, 21, ..., 101}, dt = 0.05, alpha = 0.5.
+    # The paper does not state sigma; sigma = 2 is unstable here (chains of 20 need
+    # alpha*dt < 0.00308). Estimation uses Section V-A's alpha = 0.5, dt = 0.01.
+    "hexagon-120": {
+        "name": "hexagon-120",
+        "robots": 120,
+        "vertices": [1, 21, 41, 61, 81, 101],
+        "r_star": [[-4, -8], [-8, 0], [-4, 8], [4, 8], [8, 0], [4, -8]],
+        "estimation": {"strategy": "latest", "alpha": 0.5, "dt": 0.01},
+        "formation": {"sigma": 1, "alpha": 0.5, "dt": 0.05, "tolerance": 1e-3,
+                      "max_steps": 24000},
+        "initial": {"seed": 0, "spread": 10.0},
+    },
+    # Section V-C: 7 Crazyflies, triangle, S = {0, 2, 5}; estimation dt = 1, alpha = 0.1;
+    # formation dt = 0.2, alpha = 0.3 and r* columns (1,-2), (2,2), (-3,0).
+    "triangle-7": {
+        "name": "triangle-7",
+        "robots": 7,
+        "vertices": [0, 2, 5],
+        "r_star": [[1, -2], [2, 2], [-3, 0]],
+        "estimation": {"strategy": "latest", "alpha": 0.1, "dt": 1.0},
+        "formation": {"sigma": 1, "alpha": 0.3, "dt": 0.2, "tolerance": 1e-3,
+                      "max_steps": 1500},
+        "initial": {"seed": 0, "spread": 2.0},
+    },
+}
+
+
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"] if not isinstance(p, int)) or "scenario"
+    idx = [p for p in e["loc"] if isinstance(p, int)]
+    if e["type"] == "extra_forbidden":
+        section = ".".join(str(p) for p in e["loc"][:-1])
+        where = f" in [{section}]" if section else ""
+        return f"{source}: unknown key '{e['loc'][-1]}'{where}"
+    msg = e["msg"]
+    ctx = e.get("ctx") or {}
+    inner = ctx.get("error")
+    if isinstance(inner, Exception):
+        msg = str(inner)
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+    if e["type"] == "missing":
+        return f"{source}: missing key '{loc}'"
+    if loc == "scenario" or e["loc"] == ():
+        return f"{source}: {msg}"
+    at = f"[{idx[0]}]" if idx else ""
+    return f"{source}: {loc}{at}: {msg}"
+
+
+def scenario_from_dict(data: dict, source: str = "scenario", base_dir=None) -> Scenario:
+    """Validate a scenario given as a dictionary (raises ``InputError`` with one line).
+
+    Examples
+    --------
+    >>> scenario_from_dict({"robots": 6, "vertices": [0, 2, 4],
+    ...                     "polygon": [[0, 0], [1, 0], [0, 1]]}).ring().chain_sizes.tolist()
+    [2, 2, 2]
+    """
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: a scenario must be a table of keys")
+    data = dict(data)
+    if base_dir is not None:
+        data["base_dir"] = str(base_dir)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise InputError(_format_validation_error(err, source)) from None
+    except InputError as err:
+        raise InputError(f"{source}: {err}") from None
+
+
+def load_scenario(spec) -> Scenario:
+    """A scenario from a built-in name, a TOML file path, a dict, or a ``Scenario``.
+
+    Examples
+    --------
+    >>> load_scenario("hexagon-120").ring().chain_sizes.tolist()
+    [20, 20, 20, 20, 20, 20]
+    """
+    if isinstance(spec, Scenario):
+        return spec
+    if isinstance(spec, dict):
+        return scenario_from_dict(spec)
+    name = str(spec)
+    if name in BUILTIN:
+        return scenario_from_dict(BUILTIN[name], source=name)
+    path = Path(name)
+    if not path.exists():
+        raise InputError(
+            f"no scenario file '{name}' and no built-in of that name "
+            f"(built-ins: {', '.join(BUILTIN)})"
+        )
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: invalid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read {path}: {e}") from None
+    if "base_dir" in data:
+        raise InputError(f"{path}: unknown key 'base_dir'")
+    return scenario_from_dict(data, source=str(path), base_dir=path.parent)

@@ -1,0 +1,205 @@
+"""Run a whole scenario: stability check, estimation phase, formation phase, one result object.
+
+Examples
+--------
+>>> res = run_scenario("triangle-7")
+>>> [c["estimate"] for c in res.summary()["chains"]]
+[2, 3, 2]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .analysis import ChainCheck, check_ring, require_stable
+from .engine import EstimationPhase, FormationPhase, run_estimation, run_formation
+from .estimators import strategy_sigma
+from .ring import Ring
+from .scenario import Scenario, load_scenario
+
+__all__ = ["RunResult", "run_scenario", "target_polygon"]
+
+
+def target_polygon(ring: Ring, r_star: np.ndarray, anchor_position) -> np.ndarray:
+    """Where the vertex robots should end: ``q*_{s_0} = q_{s_0}``,
+    ``q*_{s_{j+1}} = q*_{s_j} - r*_j``.
+
+    Examples
+    --------
+    >>> target_polygon(Ring(7, (0, 2, 5)), np.array([[1., -2], [2, 2], [-3, 0]]), [0, 0]).tolist()
+    [[0.0, 0.0], [-1.0, 2.0], [-3.0, 0.0]]
+    """
+    out = np.empty((ring.m, 2))
+    out[0] = anchor_position
+    for j in range(1, ring.m):
+        out[j] = out[j - 1] - r_star[j - 1]
+    return out
+
+
+@dataclass
+class RunResult:
+    """Everything a scenario run produced; files and figures are made from it.
+
+    Attributes
+    ----------
+    scenario : the validated scenario.
+    ring : its ring.
+    r_star : ``(m, 2)`` desired relative positions.
+    estimation : the estimation phase, or ``None`` when the true counts were given.
+    formation : the formation phase.
+    checks : exact stability of every chain in both phases.
+    """
+
+    scenario: Scenario
+    ring: Ring
+    r_star: np.ndarray
+    estimation: EstimationPhase | None
+    formation: FormationPhase
+    checks: list[ChainCheck] = field(default_factory=list)
+
+    @property
+    def estimation_time(self) -> float:
+        """Duration of the estimation phase in seconds."""
+        if self.estimation is None:
+            return 0.0
+        return self.estimation.steps * self.estimation.dt
+
+    @property
+    def time(self) -> np.ndarray:
+        """Time in seconds of every recorded frame (estimation frames first)."""
+        parts = []
+        if self.estimation is not None:
+            parts.append(self.estimation.record_steps * self.estimation.dt)
+        parts.append(self.estimation_time + self.formation.record_steps * self.formation.dt)
+        return np.concatenate(parts)
+
+    @property
+    def phase(self) -> np.ndarray:
+        """``"estimation"`` or ``"formation"`` for every recorded frame."""
+        parts = []
+        if self.estimation is not None:
+            parts.append(np.full(self.estimation.record_steps.size, "estimation"))
+        parts.append(np.full(self.formation.record_steps.size, "formation"))
+        return np.concatenate(parts)
+
+    def _stack(self, name: str) -> np.ndarray:
+        parts = []
+        if self.estimation is not None:
+            parts.append(getattr(self.estimation, name))
+        parts.append(getattr(self.formation, name))
+        return np.concatenate(parts)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Recorded positions ``(T, n, 2)``."""
+        return self._stack("positions")
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Recorded velocities ``(T, n, 2)``."""
+        return self._stack("velocities")
+
+    def target(self) -> np.ndarray:
+        """The desired vertex positions, anchored at the anchor's position."""
+        return target_polygon(self.ring, self.r_star, self.formation.q[self.ring.anchor])
+
+    def summary(self) -> dict:
+        """The JSON object of ``polyform run --json``."""
+        ring, est, form = self.ring, self.estimation, self.formation
+        chains = []
+        for i, size in enumerate(ring.chain_sizes):
+            stopped = None if est is None else int(est.stopped_step[i])
+            chains.append({
+                "from": ring.vertices[i],
+                "to": ring.vertices[(i + 1) % ring.m],
+                "robots": int(size),
+                "estimate": None if est is None else int(est.estimate[i]),
+                "stopped_step": None if stopped is None or stopped < 0 else stopped,
+            })
+        conv = int(form.converged_step())
+        return {
+            "scenario": self.scenario.name,
+            "robots": ring.n,
+            "vertices": list(ring.vertices),
+            "chains": chains,
+            "estimation_strategy": None if est is None else est.strategy,
+            "estimation_steps": 0 if est is None else int(est.steps),
+            "estimation_complete": True if est is None else bool(est.complete),
+            "formation_sigma": form.sigma,
+            "formation_steps": form.steps,
+            "formation_converged_step": None if conv < 0 else conv,
+            "formation_converged_time": None if conv < 0 else conv * form.dt,
+            "final_vertex_error": float(form.max_error[-1]),
+            "final_max_speed": float(form.max_speed[-1]),
+            "stable": all(c.stable for c in self.checks),
+        }
+
+
+def run_scenario(
+    scenario,
+    *,
+    skip_estimation: bool = False,
+    force: bool = False,
+    record_every: int | None = None,
+    progress=None,
+) -> RunResult:
+    """Run a scenario (built-in name, TOML path, dict or ``Scenario``).
+
+    Parameters
+    ----------
+    skip_estimation : bool
+        Give the vertex robots the true chain sizes (the paper's formation simulation).
+    force : bool
+        Run even if the exact analysis says some chain is unstable.
+    record_every : int, optional
+        Keep every k-th state in the trajectory (default: about 2000 frames in all).
+    progress : callable, optional
+        Called with a number of steps done, now and then.
+
+    Raises
+    ------
+    UnstableError
+        If some chain is unstable in either phase and ``force`` is false.
+
+    Examples
+    --------
+    >>> res = run_scenario("triangle-7", skip_estimation=True)
+    >>> res.summary()["chains"][0]["estimate"] is None
+    True
+    """
+    sc: Scenario = load_scenario(scenario)
+    ring = sc.ring()
+    r_star = sc.desired_r_star()
+    e, f = sc.estimation, sc.formation
+    checks = check_ring(
+        ring,
+        estimation_sigma=None if skip_estimation else strategy_sigma(e.strategy),
+        estimation_delta=None if skip_estimation else e.alpha * e.dt,
+        formation_sigma=f.sigma,
+        formation_delta=f.alpha * f.dt,
+    )
+    if not force:
+        require_stable(ring, checks)
+    q0 = sc.initial_positions()
+    if record_every is None:
+        record_every = max(1, f.max_steps // 1500)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if skip_estimation:
+            est = None
+            counts = ring.chain_sizes
+            q, v, v_old = q0, None, None
+        else:
+            est = run_estimation(ring, q0, strategy=e.strategy, alpha=e.alpha, dt=e.dt,
+                                 max_steps=e.max_steps, record_every=record_every,
+                                 progress=progress)
+            counts = est.estimate.copy()
+            bad = counts < 1
+            counts[bad] = ring.chain_sizes[bad]  # pragma: no cover - only for diverged runs
+            q, v, v_old = est.q, est.v, est.v_old
+        form = run_formation(ring, r_star, counts, q, v, v_old, sigma=f.sigma, alpha=f.alpha,
+                             dt=f.dt, max_steps=f.max_steps, tolerance=f.tolerance,
+                             record_every=record_every, progress=progress)
+    return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
+                     checks=checks)

@@ -1,0 +1,261 @@
+"""The polyform CLI: JSON contract, files written, and one-line errors with exit code 2."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from polyformation.cli import main
+
+
+def call(capsys, *args):
+    rc = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def call_json(capsys, *args):
+    rc, out, err = call(capsys, *args, "--json")
+    assert rc == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 1
+    return json.loads(lines[0])
+
+
+def assert_one_line_error(rc, out, err, *fragments):
+    assert rc == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def test_estimate_json_contract(capsys):
+    d = call_json(capsys, "estimate", "--robots", 20)
+    types = {"robots": int, "strategy": str, "estimate": int, "stopped_step": int,
+             "settled_step": int, "ratio": float, "spectral_radius": float, "stable": bool}
+    for key, typ in types.items():
+        assert isinstance(d[key], typ), key
+    assert d["robots"] == 20 and d["estimate"] == 20 and d["stable"]
+    assert 0 <= d["settled_step"] <= d["stopped_step"]
+
+
+@pytest.mark.parametrize("strategy", ["latest", "two-instant"])
+def test_estimate_strategies_and_seeds(capsys, strategy):
+    for seed in (0, 1):
+        d = call_json(capsys, "estimate", "-n", 9, "--strategy", strategy, "--seed", seed)
+        assert d["estimate"] == 9 and d["strategy"] == strategy
+
+
+def test_estimate_printed_strategy_is_biased(capsys):
+    d = call_json(capsys, "estimate", "-n", 20, "--strategy", "two-instant-as-printed",
+                  "--max-steps", 8000)
+    assert d["estimate"] == 18 and d["stopped_step"] is None
+    assert abs(d["estimate_value"] - 18.2688) < 1e-3
+
+
+def test_estimate_init_file(tmp_path, capsys):
+    f = tmp_path / "init.txt"
+    f.write_text("\n".join(f"{i},{-i * 0.5}" for i in range(1, 7)) + "\n")
+    d = call_json(capsys, "estimate", "-n", 7, "--init", f)
+    assert d["estimate"] == 7
+    f.write_text("1,2\n3,4\n")
+    assert_one_line_error(*call(capsys, "estimate", "-n", 7, "--init", f), "expected 6 rows")
+    f.write_text("\n".join(["1,2"] * 5 + ["1,abc"]) + "\n")
+    assert_one_line_error(*call(capsys, "estimate", "-n", 7, "--init", f), "not a number")
+
+
+def test_estimate_unstable_refused_then_forced(capsys):
+    rc, out, err = call(capsys, "estimate", "-n", 40, "--strategy", "two-instant")
+    assert_one_line_error(rc, out, err, "unstable", "alpha*dt < 0.00308267", "--force")
+    d = call_json(capsys, "estimate", "-n", 40, "--strategy", "two-instant", "--force",
+                  "--max-steps", 3000)
+    assert d["stable"] is False and d["spectral_radius"] > 1
+
+
+def test_stability_json_contract(capsys):
+    d = call_json(capsys, "stability", "--robots", 20, "--alpha", 0.5, "--dt", 0.01)
+    types = {"spectral_radius": float, "stable": bool, "paper_bound": float,
+             "paper_bound_holds": bool, "max_stable_delta": float, "best_delta": float,
+             "best_spectral_radius": float}
+    for key, typ in types.items():
+        assert isinstance(d[key], typ), key
+    assert d["stable"] and d["max_stable_delta"] == 1.0
+    f = call_json(capsys, "stability", "-n", 20, "--alpha", 0.5, "--dt", 0.05, "--phase",
+                  "formation", "--strategy", "two-instant")
+    assert f["stable"] is False and abs(f["max_stable_delta"] - 0.0030826663) < 1e-9
+
+
+def test_stability_human_output(capsys):
+    rc, out, err = call(capsys, "stability", "-n", 20, "--alpha", 0.5, "--dt", 0.01, "--sigma", 2)
+    assert rc == 0 and "spectral radius" in out and "Theorem 3" in out
+
+
+def test_run_builtin_json_and_files(tmp_path, capsys):
+    out_dir = tmp_path / "tri"
+    d = call_json(capsys, "run", "triangle-7", "--out", out_dir)
+    assert d["robots"] == 7 and d["vertices"] == [0, 2, 5]
+    assert [c["estimate"] for c in d["chains"]] == [2, 3, 2]
+    for c in d["chains"]:
+        assert set(c) >= {"from", "to", "robots", "estimate", "stopped_step"}
+        assert isinstance(c["stopped_step"], int)
+    assert isinstance(d["estimation_steps"], int) and d["estimation_steps"] > 0
+    assert isinstance(d["formation_converged_step"], int)
+    assert isinstance(d["final_vertex_error"], float) and d["final_vertex_error"] < 1e-9
+    assert isinstance(d["final_max_speed"], float)
+    assert json.loads((out_dir / "summary.json").read_text()) == d
+    for name in ("snapshots.png", "vertex_errors.png", "vertex_speeds.png", "estimates.png",
+                 "formation.png"):
+        data = (out_dir / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert (out_dir / "trajectories.npz").stat().st_size > 0
+    header = (out_dir / "trajectories.csv").read_text().splitlines()[0]
+    assert header == "time,phase,robot,x,y,vx,vy"
+
+
+def test_run_skip_estimation(capsys):
+    d = call_json(capsys, "run", "triangle-7", "--skip-estimation")
+    assert all(c["estimate"] is None and c["stopped_step"] is None for c in d["chains"])
+    assert d["estimation_steps"] == 0
+
+
+def test_run_hexagon_human(capsys):
+    rc, out, err = call(capsys, "run", "hexagon-120", "--quiet")
+    assert rc == 0, err
+    assert "within tolerance" in out and "WRONG" not in out
+
+
+SCENARIO = """
+robots = 12
+vertices = [0, 4, 8]
+{shape}
+[estimation]
+alpha = {alpha}
+dt = 0.01
+[formation]
+sigma = {sigma}
+alpha = 0.3
+dt = 0.1
+max_steps = 3000
+[initial]
+{initial}
+"""
+
+
+def write_scenario(tmp_path, shape="polygon = [[0, 0], [4, 0], [2, 3]]", alpha="0.5", sigma=1,
+                   initial="seed = 3", extra=""):
+    f = tmp_path / "s.toml"
+    f.write_text(SCENARIO.format(shape=shape, alpha=alpha, sigma=sigma, initial=initial) + extra)
+    return f
+
+
+def test_run_toml_scenario(tmp_path, capsys):
+    d = call_json(capsys, "run", write_scenario(tmp_path))
+    assert [c["estimate"] for c in d["chains"]] == [4, 4, 4]
+    assert d["formation_converged_step"] is not None
+
+
+def test_run_positions_file(tmp_path, capsys):
+    (tmp_path / "start.csv").write_text("\n".join(f"{i},{(i * 7) % 5}" for i in range(12)))
+    f = write_scenario(tmp_path, initial='positions = "start.csv"')
+    d = call_json(capsys, "run", f)
+    assert d["final_vertex_error"] < 1e-6
+    (tmp_path / "start.csv").write_text("1,2\n")
+    assert_one_line_error(*call(capsys, "run", f), "expected 12 rows")
+    (tmp_path / "start.csv").write_text("\n".join(["1,2"] * 11 + ["x,1"]))
+    assert_one_line_error(*call(capsys, "run", f), "not a number")
+    (tmp_path / "start.csv").write_text("\n".join(["1,2"] * 11 + ["inf,1"]))
+    assert_one_line_error(*call(capsys, "run", f), "finite")
+
+
+@pytest.mark.parametrize("kwargs,fragment", [
+    ({"shape": "r_star = [[1, 0], [0, 1], [-1, 0]]"}, "polygon not closed"),
+    ({"shape": "r_star = [[1, 0], [-1, 0]]"}, "2 entries but there are 3"),
+    ({"alpha": "-0.5"}, "alpha must be a finite number > 0"),
+    ({"alpha": "nan"}, "alpha must be a finite number > 0"),
+    ({"alpha": "inf"}, "alpha must be a finite number > 0"),
+    ({"alpha": "0"}, "alpha must be a finite number > 0"),
+    ({"sigma": 3}, "sigma"),
+    ({"extra": "\n[formation2]\nx = 1\n"}, "unknown key 'formation2'"),
+    ({"initial": "seed = 1\ncolour = 'red'"}, "unknown key 'colour' in [initial]"),
+    ({"initial": "spread = -1"}, "spread must be a finite number > 0"),
+])
+def test_bad_scenarios(tmp_path, capsys, kwargs, fragment):
+    f = write_scenario(tmp_path, **kwargs)
+    assert_one_line_error(*call(capsys, "run", f), fragment)
+
+
+@pytest.mark.parametrize("vertices,fragment", [
+    ("[0, 6]", "at least 3 vertex robots"),
+    ("[0, 4, 4]", "duplicated"),
+    ("[0, 4, 12]", "out of range"),
+    ("[0, 8, 4]", "not in ring order"),
+    ("[0, -1, 4]", "out of range"),
+])
+def test_bad_vertices(tmp_path, capsys, vertices, fragment):
+    text = write_scenario(tmp_path).read_text().replace("vertices = [0, 4, 8]",
+                                                        f"vertices = {vertices}")
+    if vertices == "[0, 6]":
+        text = text.replace("[[0, 0], [4, 0], [2, 3]]", "[[0, 0], [4, 0]]")
+    (tmp_path / "s.toml").write_text(text)
+    assert_one_line_error(*call(capsys, "run", tmp_path / "s.toml"), fragment)
+
+
+def test_bad_dt_in_estimation_section(tmp_path, capsys):
+    text = write_scenario(tmp_path).read_text().replace("dt = 0.01", "dt = -1")
+    (tmp_path / "s.toml").write_text(text)
+    assert_one_line_error(*call(capsys, "run", tmp_path / "s.toml"), "estimation.dt")
+
+
+def test_invalid_toml_and_missing_file(tmp_path, capsys):
+    f = tmp_path / "broken.toml"
+    f.write_text("robots = 5\nvertices = [0, 1,\n")
+    assert_one_line_error(*call(capsys, "run", f), "invalid TOML")
+    assert_one_line_error(*call(capsys, "run", tmp_path / "none.toml"), "no scenario file")
+
+
+def test_unstable_run_refused_then_forced(tmp_path, capsys):
+    f = write_scenario(tmp_path, sigma=2)
+    text = f.read_text().replace("alpha = 0.3", "alpha = 2.0")
+    f.write_text(text)
+    assert_one_line_error(*call(capsys, "run", f), "unstable", "chain 0", "formation phase",
+                          "alpha*dt <")
+    text = text.replace("max_steps = 3000", "max_steps = 50")
+    f.write_text(text)
+    d = call_json(capsys, "run", f, "--force")
+    assert d["stable"] is False
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["estimate"], "Missing option"),
+    (["estimate", "--robots", "x"], "valid integer"),
+    (["estimate", "--robots", "1"], "--robots must be >= 2"),
+    (["estimate", "--robots", "5", "--alpha", "nan"], "--alpha must be"),
+    (["estimate", "--robots", "5", "--dt", "0"], "--dt must be"),
+    (["estimate", "--robots", "5", "--dt", "-inf"], "--dt must be"),
+    (["estimate", "--robots", "5", "--strategy", "fast"], "unknown strategy"),
+    (["estimate", "--robots", "5", "--max-steps", "0"], "--max-steps"),
+    (["stability", "--robots", "5", "--alpha", "1", "--dt", "1", "--phase", "x"],
+     "unknown phase"),
+    (["stability", "--robots", "5", "--alpha", "1", "--dt", "1", "--sigma", "3"], "--sigma"),
+    (["stability", "--robots", "0", "--alpha", "1", "--dt", "1", "--phase", "formation"],
+     "--robots must be >= 1"),
+    (["run", "no-such-scenario"], "no scenario file"),
+    (["frobnicate"], "No such command"),
+])
+def test_bad_cli_input(capsys, args, fragment):
+    assert_one_line_error(*call(capsys, *args), fragment)
+
+
+def test_console_script_end_to_end(tmp_path):
+    """The installed entry point: no traceback, exit 2, one line."""
+    exe = [sys.executable, "-m", "polyformation.cli"]
+    p = subprocess.run(exe + ["estimate", "--robots", "abc"], capture_output=True, text=True)
+    assert p.returncode == 2 and p.stdout == "" and len(p.stderr.strip().splitlines()) == 1
+    p = subprocess.run(exe + ["estimate", "--robots", "6", "--json"], capture_output=True,
+                       text=True)
+    assert p.returncode == 0 and json.loads(p.stdout)["estimate"] == 6
