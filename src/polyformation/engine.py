@@ -32,7 +32,8 @@ from . import defaults, laws
 from .estimators import StopRule, estimate_count, stop_update, strategy_sigma
 from .ring import Ring
 
-__all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation"]
+__all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
+           "first_ok_for_good"]
 
 Progress = Callable[[int], None]
 
@@ -63,6 +64,23 @@ class _Recorder:
             empty = np.zeros((0,) + tuple(shape))
             return np.zeros(0, dtype=np.int64), empty, empty.copy()
         return np.asarray(self.steps), np.stack(self.q), np.stack(self.v)
+
+
+def first_ok_for_good(ok: np.ndarray) -> np.ndarray:
+    """First index along axis 0 from which ``ok`` holds to the end; ``-1`` where it never does
+    (including when the last entry is not ok).
+
+    Examples
+    --------
+    >>> first_ok_for_good(np.array([True, False, True, True])).item()
+    2
+    >>> first_ok_for_good(np.array([True, False])).item()
+    -1
+    """
+    ok = np.asarray(ok, dtype=bool)
+    idx = np.arange(ok.shape[0]).reshape((-1,) + (1,) * (ok.ndim - 1))
+    start = np.where(~ok, idx, -1).max(axis=0) + 1
+    return np.where(start >= ok.shape[0], -1, start)
 
 
 @dataclass
@@ -112,14 +130,8 @@ class EstimationPhase:
     def settled_step(self, truth) -> np.ndarray:
         """First instant after which the rounded estimate equals ``truth`` for the rest of the
         simulated horizon (``-1`` if it never does); for evaluation only."""
-        truth = np.asarray(truth)
-        ok = np.rint(np.nan_to_num(self.value, nan=-1.0)) == truth
-        bad = ~ok
-        # last bad index per chain; settled = last bad + 1
-        idx = np.arange(bad.shape[0]).reshape((-1,) + (1,) * (bad.ndim - 1))
-        last_bad = np.where(bad, idx, -1).max(axis=0)
-        settled = last_bad + 1
-        return np.where(settled >= bad.shape[0], -1, settled)
+        ok = np.rint(np.nan_to_num(self.value, nan=-1.0)) == np.asarray(truth)
+        return first_ok_for_good(ok)
 
 
 def _check_q0(ring: Ring, q0) -> np.ndarray:
@@ -308,10 +320,7 @@ class FormationPhase:
     def converged_step(self) -> np.ndarray:
         """First instant after which the max vertex error stays below ``tolerance`` for the rest
         of the run; ``-1`` where it never does."""
-        bad = ~(self.max_error < self.tolerance)
-        idx = np.arange(bad.shape[0]).reshape((-1,) + (1,) * (bad.ndim - 1))
-        settled = np.where(bad, idx, -1).max(axis=0) + 1
-        return np.where(settled >= bad.shape[0], -1, settled)
+        return first_ok_for_good(self.max_error < self.tolerance)
 
 
 def l_star(ring: Ring, r_star, counts) -> np.ndarray:
