@@ -134,6 +134,21 @@ class EstimationPhase:
         return first_ok_for_good(ok)
 
 
+def _padded(x: np.ndarray) -> np.ndarray:
+    """Copy ``(..., n, 2)`` into ``(..., n + 2, 2)`` with wrap-around rows: row 0 mirrors robot
+    ``n - 1`` and row ``n + 1`` mirrors robot 0, so every robot's predecessor and successor are
+    plain slices ``[..., :-2, :]`` and ``[..., 2:, :]`` (views, no gathering)."""
+    out = np.empty(x.shape[:-2] + (x.shape[-2] + 2, x.shape[-1]))
+    out[..., 1:-1, :] = x
+    _wrap(out)
+    return out
+
+
+def _wrap(p: np.ndarray) -> None:
+    p[..., 0, :] = p[..., -2, :]
+    p[..., -1, :] = p[..., 1, :]
+
+
 def _check_q0(ring: Ring, q0) -> np.ndarray:
     q0 = np.array(q0, dtype=float)
     if q0.ndim < 2 or q0.shape[-2:] != (ring.n, 2):
@@ -188,12 +203,15 @@ def run_estimation(
     # chain i is estimated by s_{i+1}: arrays over chains use these robots
     est_idx = np.roll(np.asarray(ring.vertices), -1)
     pred_of_est = (est_idx - 1) % ring.n
-    prv, nxt = ring.prev_index, ring.next_index
-    isv = ring.is_vertex[:, None]
+    vidx = np.asarray(ring.vertices)
 
-    v = np.zeros_like(q)
-    old_to_next = np.zeros_like(q)
-    old_to_prev = np.zeros_like(q)
+    # padded state: Q positions, V velocities (= what each robot reports to its successor),
+    # TP what each robot reports to its predecessor (a vertex robot: its virtual velocity);
+    # OV, OTP the same reports one instant earlier (for sigma = 2; nothing was sent before 0)
+    Q = _padded(q)
+    V = np.zeros_like(Q)
+    OV = np.zeros_like(Q)
+    OTP = np.zeros_like(Q)
     virt = np.broadcast_to(np.asarray(excitation, dtype=float), batch + (ring.m, 2)).copy()
     if not np.all(np.linalg.norm(virt, axis=-1) > 0):
         raise ValueError("the excitation velocity must be non-zero")
@@ -213,10 +231,11 @@ def run_estimation(
     horizon = max_steps
     k = 0
     while True:
-        to_prev = v.copy()
-        to_prev[..., est_idx, :] = virt
-        to_next = v  # a vertex robot's velocity is zero: a still neighbour
-        ratio = laws.velocity_ratio(to_next[..., pred_of_est, :], virt)
+        TP = V.copy()
+        TP[..., est_idx + 1, :] = virt
+        _wrap(TP)
+        # a vertex robot's own velocity is zero: towards its successor it is a still neighbour
+        ratio = laws.velocity_ratio(V[..., pred_of_est + 1, :], virt)
         x = estimate_count(ratio, delta, strategy)
         ratios.append(ratio)
         values.append(x)
@@ -228,26 +247,27 @@ def run_estimation(
             done |= newly
             if done.all() or k >= max_steps:
                 phase_end = k
-                end_state = (q.copy(), v.copy(), old_to_next.copy())
+                end_state = (Q[..., 1:-1, :].copy(), V[..., 1:-1, :].copy(),
+                             OV[..., 1:-1, :].copy())
                 extra = int(math.ceil(continue_for * k))
                 horizon = min(max_steps, k + extra)
-        rec.add(k, q, v, force=(phase_end == k))
+        rec.add(k, Q[..., 1:-1, :], V[..., 1:-1, :], force=(phase_end == k))
         if phase_end is not None and k >= horizon:
             break
-        if sigma == 1:
-            v_from_prev, v_from_next = to_next[..., prv, :], to_prev[..., nxt, :]
-        else:
-            v_from_prev, v_from_next = old_to_next[..., prv, :], old_to_prev[..., nxt, :]
-        mid = laws.midpoint_law(q, q[..., prv, :], q[..., nxt, :], v_from_prev, v_from_next, alpha)
-        v_new = np.where(isv, laws.hold_law(q), mid)
-        q = laws.move(q, v, dt)
-        old_to_next, old_to_prev = to_next, to_prev
-        v = v_new
+        src_prev, src_next = (V, TP) if sigma == 1 else (OV, OTP)
+        qc = Q[..., 1:-1, :]
+        mid = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], src_prev[..., :-2, :],
+                                src_next[..., 2:, :], alpha)
+        mid[..., vidx, :] = laws.hold_law(qc[..., vidx, :])
+        Q[..., 1:-1, :] = laws.move(qc, V[..., 1:-1, :], dt)
+        _wrap(Q)
+        OV, OTP = V, TP
+        V = _padded(mid)
         virt = laws.excitation_law(virt)
         k += 1
         if progress is not None and k % 1000 == 0:
             progress(1000)
-    rec.add(k, q, v, force=True)
+    rec.add(k, Q[..., 1:-1, :], V[..., 1:-1, :], force=True)
 
     not_done = ~done
     if not_done.any():
@@ -378,34 +398,38 @@ def run_formation(
     ls = l_star(ring, r_star, counts)
     s_idx = np.asarray(ring.vertices)
     s_next = np.roll(s_idx, -1)
-    prv, nxt = ring.prev_index, ring.next_index
-    isv = ring.is_vertex[:, None]
+    movers = s_idx[1:]  # vertex robots that follow their predecessor
     anchor = ring.anchor
     errors = np.empty((max_steps + 1,) + q.shape[:-2] + (ring.m,))
     vspeeds = np.empty_like(errors)
     maxspeed = np.empty((max_steps + 1,) + q.shape[:-2])
     rec = _Recorder(record_every, dt)
+    Q, V, VO = _padded(q), _padded(v), _padded(v_old)
 
     for k in range(max_steps + 1):
-        r = q[..., s_idx, :] - q[..., s_next, :]
+        qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
+        r = qc[..., s_idx, :] - qc[..., s_next, :]
         errors[k] = np.linalg.norm(r - r_star, axis=-1)
-        speed = np.linalg.norm(v, axis=-1)
+        speed = np.linalg.norm(vc, axis=-1)
         vspeeds[k] = speed[..., s_idx]
         maxspeed[k] = speed.max(axis=-1)
-        rec.add(k, q, v, force=(k == max_steps))
+        rec.add(k, qc, vc, force=(k == max_steps))
         if k == max_steps:
             break
-        vm = v if sigma == 1 else v_old
-        qp, vp = q[..., prv, :], vm[..., prv, :]
-        mid = laws.midpoint_law(q, qp, q[..., nxt, :], vp, vm[..., nxt, :], alpha)
-        ver = laws.vertex_law(q, qp, vp, ls, alpha)
-        v_new = np.where(isv, ver, mid)
-        v_new[..., anchor, :] = laws.hold_law(q[..., anchor, :])
-        q = laws.move(q, v, dt)
-        v_old, v = v, v_new
+        VM = V if sigma == 1 else VO
+        vp = VM[..., :-2, :]
+        new = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vp, VM[..., 2:, :], alpha)
+        pm = (movers - 1) % ring.n
+        new[..., movers, :] = laws.vertex_law(qc[..., movers, :], qc[..., pm, :],
+                                              vp[..., movers, :], ls[movers], alpha)
+        new[..., anchor, :] = laws.hold_law(qc[..., anchor, :])
+        Q[..., 1:-1, :] = laws.move(qc, vc, dt)
+        _wrap(Q)
+        VO, V = V, _padded(new)
         if progress is not None and (k + 1) % 1000 == 0:
             progress(1000)
 
+    q, v = Q[..., 1:-1, :].copy(), V[..., 1:-1, :].copy()
     steps, pos, vel = rec.arrays(q.shape)
     return FormationPhase(
         sigma=int(sigma),

@@ -47,7 +47,13 @@ def midpoint_law(q, q_prev, q_next, v_prev, v_next, alpha):
     ...              np.array([1.0, 0.0]), np.array([3.0, 0.0]), alpha=1.0)
     array([2., 2.])
     """
-    return 0.5 * alpha * (q_next + q_prev - 2.0 * q) + 0.5 * (v_next + v_prev)
+    out = q_next + q_prev
+    out = out - 2.0 * q
+    out *= 0.5 * alpha
+    vel = v_next + v_prev
+    vel *= 0.5
+    out += vel
+    return out
 
 
 def vertex_law(q, q_prev, v_prev, l_star, alpha):
