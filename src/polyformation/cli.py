@@ -261,6 +261,44 @@ def run(
 
 
 @app.command()
+def reproduce(
+    out: Path = typer.Option(Path("reproduction"), help="folder for report.md, report.html, "
+                             "claims.json and the figures"),
+    quick: bool = typer.Option(False, help="smaller grids and fewer runs (about 30 s)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print claims.json's object"),
+) -> None:
+    """Regenerate Section V of the paper and check every claim: report.md, report.html,
+    claims.json."""
+    from .reproduce import build_report, work_units, write_reproduction
+
+    show = not (quiet or json_out) and sys.stderr.isatty()
+    if show:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("reproducing Section V"), BarColumn(), TextColumn(
+                "{task.completed}/{task.total}"), TimeElapsedColumn(),
+                console=Console(stderr=True), transient=True) as prog:
+            task = prog.add_task("reproduce", total=work_units(quick))
+            rep = build_report(quick=quick, progress=lambda n: prog.update(task, advance=n))
+    else:
+        rep = build_report(quick=quick)
+    write_reproduction(rep, out)
+    if json_out:
+        _emit_json(rep.claims_json())
+        return
+    verdicts = [c.verdict for c in rep.claims]
+    print(f"{len(rep.claims)} claims checked: {verdicts.count('agree')} agree, "
+          f"{verdicts.count('partly')} partly, {verdicts.count('differ')} differ "
+          f"({rep.facts['elapsed_s']:.0f} s)")
+    for c in rep.claims:
+        print(f"  {c.verdict:<7} {c.source}: {c.claim}")
+    print(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'claims.json'} and "
+          f"{len(rep.figures)} figures")
+
+
+@app.command()
 def version() -> None:
     """Print the version."""
     print(__version__)
