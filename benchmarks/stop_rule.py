@@ -43,12 +43,13 @@ def main() -> None:
                            for s in range(args.seeds)])
             t0 = time.perf_counter()
             est = run_estimation(ring, q0, strategy=strategy, alpha=args.alpha, dt=args.dt,
-                                 continue_for=1.0, record_every=None)
+                                 continue_for=1.0, record_every=None, history=False,
+                                 truth=sizes)
             elapsed = time.perf_counter() - t0
             truth = np.broadcast_to(sizes, est.estimate.shape)
             wrong = int((est.estimate != truth).sum())
             nostop = int((est.stopped_step < 0).sum())
-            settled = est.settled_step(truth)
+            settled = est.settled
             ok = (est.stopped_step >= 0) & (settled > 0)
             ratio = np.median(est.stopped_step[ok] / settled[ok])
             print(f"{strategy:<12} {f'2..{top}':>7} {spread:>6g} {truth.size:>6} {wrong:>5} "

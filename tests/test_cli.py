@@ -175,6 +175,10 @@ def test_run_positions_file(tmp_path, capsys):
 @pytest.mark.parametrize("kwargs,fragment", [
     ({"shape": "r_star = [[1, 0], [0, 1], [-1, 0]]"}, "polygon not closed"),
     ({"shape": "r_star = [[1, 0], [-1, 0]]"}, "2 entries but there are 3"),
+    ({"shape": "polygon = [[0, 0], [4, 0]]"}, "at least 3 vertices"),
+    ({"shape": "polygon = [[0, 0], [4, 0], [4, 0]]"}, "repeated"),
+    ({"shape": "polygon = [[0, 0], [2, 0], [4, 0]]"}, "collinear"),
+    ({"shape": "r_star = [[1, 0], [0, 0], [-1, 0]]"}, "repeated"),
     ({"alpha": "-0.5"}, "alpha must be a finite number > 0"),
     ({"alpha": "nan"}, "alpha must be a finite number > 0"),
     ({"alpha": "inf"}, "alpha must be a finite number > 0"),
@@ -199,8 +203,6 @@ def test_bad_scenarios(tmp_path, capsys, kwargs, fragment):
 def test_bad_vertices(tmp_path, capsys, vertices, fragment):
     text = write_scenario(tmp_path).read_text().replace("vertices = [0, 4, 8]",
                                                         f"vertices = {vertices}")
-    if vertices == "[0, 6]":
-        text = text.replace("[[0, 0], [4, 0], [2, 3]]", "[[0, 0], [4, 0]]")
     (tmp_path / "s.toml").write_text(text)
     assert_one_line_error(*call(capsys, "run", tmp_path / "s.toml"), fragment)
 

@@ -18,7 +18,8 @@ def batch_positions(n, seeds, spread=10.0):
 def exact_estimation(strategy, sizes, seeds, spread=10.0):
     ring = chains_ring(sizes)
     q0 = batch_positions(ring.n, seeds, spread)
-    est = run_estimation(ring, q0, strategy=strategy, alpha=0.5, dt=0.01, record_every=None)
+    est = run_estimation(ring, q0, strategy=strategy, alpha=0.5, dt=0.01, record_every=None,
+                         history=False)
     assert est.complete
     np.testing.assert_array_equal(est.estimate, np.broadcast_to(sizes, est.estimate.shape))
     return est
@@ -219,3 +220,17 @@ def test_bad_initial_positions_rejected():
         run_estimation(ring, np.zeros((6, 2)))
     with pytest.raises(ValueError, match="finite"):
         run_formation(ring, [[1, -2], [2, 2], [-3, 0]], [2, 3, 2], np.full((7, 2), np.nan))
+
+
+def test_without_history_same_outcome_and_online_settling():
+    ring = chains_ring([6, 2, 11, 4])
+    q0 = batch_positions(ring.n, [8, 9])
+    full = run_estimation(ring, q0, strategy="latest", alpha=0.5, dt=0.01, continue_for=0.5,
+                          record_every=None)
+    lean = run_estimation(ring, q0, strategy="latest", alpha=0.5, dt=0.01, continue_for=0.5,
+                          record_every=None, history=False, truth=ring.chain_sizes)
+    assert lean.value.shape[0] == 1 and full.value.shape[0] == full.horizon + 1
+    np.testing.assert_array_equal(lean.estimate, full.estimate)
+    np.testing.assert_array_equal(lean.stopped_step, full.stopped_step)
+    np.testing.assert_array_equal(lean.settled, full.settled_step(ring.chain_sizes))
+    np.testing.assert_array_equal(lean.ratio[-1], full.ratio[-1])

@@ -96,12 +96,16 @@ class EstimationPhase:
     horizon : int
         Number of steps actually simulated (``>= steps`` when the run went on to check).
     ratio, value : arrays ``(horizon + 1, ..., m)``
-        Measured ``|v_{n'}|/|v_n|`` and the real-valued count estimate, per chain and instant.
+        Measured ``|v_{n'}|/|v_n|`` and the real-valued count estimate, per chain and instant
+        (only the last instant, shape ``(1, ..., m)``, when run without history).
     estimate : int array ``(..., m)``
         Final integer estimate of each chain (the rounded last value where the rule never stopped).
     stopped_step : int array ``(..., m)``
         Instant at which the rule declared the estimate final, ``-1`` if it never did.
     q, v, v_old : final state at instant ``steps`` (for the formation phase).
+    settled : int array ``(..., m)`` or None
+        With ``truth`` given: first instant from which the rounded estimate equals the truth to
+        the end of the horizon (``-1`` if never).
     record_steps, positions, velocities : recorded trajectory.
     """
 
@@ -122,6 +126,7 @@ class EstimationPhase:
     positions: np.ndarray
     velocities: np.ndarray
     complete: bool = field(default=True)
+    settled: np.ndarray | None = None
 
     @property
     def delta(self) -> float:
@@ -170,6 +175,8 @@ def run_estimation(
     rule: StopRule | None = None,
     continue_for: float = 0.0,
     record_every: int | None = defaults.RECORD_EVERY,
+    history: bool = True,
+    truth=None,
     progress: Progress | None = None,
 ) -> EstimationPhase:
     """Run the estimation phase (paper, Section III) on every chain of the ring at once.
@@ -186,6 +193,11 @@ def run_estimation(
         After the phase's end, keep simulating ``ceil(continue_for * steps)`` more steps (capped
         at ``max_steps``) so that ``settled_step`` can be checked over a longer horizon. The
         returned state is always the one at the phase's end.
+    history : bool
+        Keep the ratio and estimate of every instant (``False``: only the last one, so that
+        memory does not grow with the run).
+    truth : array of int, optional
+        True chain sizes; if given, ``settled`` is tracked as the run goes (no history needed).
 
     Examples
     --------
@@ -225,6 +237,10 @@ def run_estimation(
     ratios: list[np.ndarray] = []
     values: list[np.ndarray] = []
     rec = _Recorder(record_every, dt)
+    if truth is not None:
+        truth = np.asarray(truth)
+        last_wrong = np.full(m_shape, -1, dtype=np.int64)
+    value_at_end = None
 
     end_state = None
     phase_end = None
@@ -237,8 +253,13 @@ def run_estimation(
         # a vertex robot's own velocity is zero: towards its successor it is a still neighbour
         ratio = laws.velocity_ratio(V[..., pred_of_est + 1, :], virt)
         x = estimate_count(ratio, delta, strategy)
-        ratios.append(ratio)
-        values.append(x)
+        if history or not ratios:
+            ratios.append(ratio)
+            values.append(x)
+        else:
+            ratios[0], values[0] = ratio, x
+        if truth is not None:
+            last_wrong[np.rint(np.nan_to_num(x, nan=-1.0)) != truth] = k
         if phase_end is None:
             nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
             newly = final & ~done
@@ -247,6 +268,7 @@ def run_estimation(
             done |= newly
             if done.all() or k >= max_steps:
                 phase_end = k
+                value_at_end = x
                 end_state = (Q[..., 1:-1, :].copy(), V[..., 1:-1, :].copy(),
                              OV[..., 1:-1, :].copy())
                 extra = int(math.ceil(continue_for * k))
@@ -271,7 +293,7 @@ def run_estimation(
 
     not_done = ~done
     if not_done.any():
-        last = values[phase_end][not_done]
+        last = value_at_end[not_done]
         estimate[not_done] = np.where(np.isfinite(last), np.rint(np.nan_to_num(last)), -1)
     q_end, v_end, v_old_end = end_state
     steps, pos, vel = rec.arrays(q.shape)
@@ -293,6 +315,7 @@ def run_estimation(
         positions=pos,
         velocities=vel,
         complete=bool(done.all()),
+        settled=None if truth is None else np.where(last_wrong + 1 > k, -1, last_wrong + 1),
     )
 
 

@@ -145,6 +145,7 @@ def fig3(ctx):
                   "settled_s": settle * dt if settle >= 0 else None,
                   "final_value": float(r.value[-1, 0])}
     ctx.facts["fig3"] = out
+    ctx.tick(1)
 
 
 # ------------------------------------------------------------------------------------------
@@ -164,9 +165,9 @@ def _convergence_times(strategy, sizes, seeds, alpha, dt, progress):
                        for s in seeds])
         # every chain of the ring starts at a vertex robot; the chains do not interact
         est = run_estimation(ring, q0, strategy=strategy, alpha=alpha, dt=dt, continue_for=0.1,
-                             record_every=None)
+                             record_every=None, history=False, truth=group)
         truth = np.broadcast_to(group, est.estimate.shape)
-        st = est.settled_step(truth)
+        st = est.settled
         settle[:, g:g + len(group)] = np.where(st >= 0, st * dt, np.nan)
         stop[:, g:g + len(group)] = np.where(est.stopped_step >= 0, est.stopped_step * dt, np.nan)
         final_ratio[:, g:g + len(group)] = est.ratio[-1]
@@ -272,6 +273,7 @@ def fig5(ctx):
             ts.append(time.perf_counter() - t)
         cost[s] = float(np.median(ts))
     ctx.facts["fig5"]["formula_seconds_per_1e6"] = cost
+    ctx.tick(1)
 
 
 # ------------------------------------------------------------------------------------------
@@ -473,7 +475,13 @@ class _Ctx:
 
 
 def work_units(quick: bool, parts=PARTS) -> int:
-    """How many progress ticks ``build_report`` will make."""
+    """How many progress ticks ``build_report`` will make.
+
+    Examples
+    --------
+    >>> work_units(quick=True, parts=("fig3", "stability"))
+    2
+    """
     n_sizes = 5 if quick else 26
     units = {"fig3": 1, "fig4": 2 * math.ceil(n_sizes / 5), "fig5": 1, "hexagon": 3,
              "experiment": 1, "stability": 1}
@@ -491,6 +499,12 @@ def build_report(quick: bool = False, progress=None, parts=PARTS) -> Reproductio
         Called with a number of finished work units (``work_units`` in all).
     parts : tuple of str
         Which experiments to run (default: all of ``PARTS``).
+
+    Examples
+    --------
+    >>> rep = build_report(quick=True, parts=("stability",))
+    >>> {c.id: c.verdict for c in rep.claims}["thm1"]
+    'agree'
     """
     t0 = time.perf_counter()
     ctx = _Ctx(quick, progress)
@@ -501,10 +515,6 @@ def build_report(quick: bool = False, progress=None, parts=PARTS) -> Reproductio
             t = time.perf_counter()
             steps[p](ctx)
             ctx.facts.setdefault("timings", {})[p] = time.perf_counter() - t
-            if p == "fig3":
-                ctx.tick(1)
-            if p == "fig5":
-                ctx.tick(1)
     ctx.facts["elapsed_s"] = time.perf_counter() - t0
     rep = Reproduction(figures=ctx.figures, facts=ctx.facts)
     rep.claims = _claims(ctx.facts)

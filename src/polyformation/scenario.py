@@ -36,14 +36,16 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
+                      model_validator)
 
 from . import defaults
 from .errors import InputError
 from .ring import Ring, check_r_star, r_star_from_polygon
+from .shapes import auto_vertices, check_polygon, load_polygon_file, shape_polygon
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -119,17 +121,30 @@ class InitialConfig(_Strict):
 
 
 class Scenario(_Strict):
-    """A whole scenario: ring, polygon, both phases, initial positions."""
+    """A whole scenario: ring, polygon, both phases, initial positions.
+
+    The polygon is given by exactly one of ``r_star``, ``polygon``, ``shape`` (with ``radius``)
+    and ``polygon_file``. ``vertices = "auto"`` places the vertex robots so that robots are
+    spread along the edges in proportion to their lengths.
+    """
 
     name: Optional[str] = Field(None, description="label used in outputs")
-    robots: int = Field(..., description="number of robots n")
-    vertices: list[int] = Field(..., description="vertex robots in ring order, anchor first")
-    r_star: Optional[list[tuple[float, float]]] = Field(None, description="r*_i = q_si - q_si+1")
-    polygon: Optional[list[tuple[float, float]]] = Field(None, description="vertex coordinates")
+    robots: int = Field(..., description="number of robots n (>= 3)")
+    vertices: Union[list[int], Literal["auto"]] = Field(
+        ..., description='vertex robots in ring order, anchor first; or "auto"')
+    r_star: Optional[list[tuple[float, float]]] = Field(
+        None, description="desired r_i = q_{s_i} - q_{s_{i+1}}, one [x, y] per vertex robot")
+    polygon: Optional[list[tuple[float, float]]] = Field(
+        None, description="polygon vertex coordinates in ring order")
+    shape: Optional[str] = Field(None, description='"regular:K", "star:K" or "star:K:RATIO"')
+    radius: Optional[float] = Field(None, description="circumradius for shape (default 1)")
+    polygon_file: Optional[str] = Field(
+        None, description="CSV (x,y lines) or JSON file of vertex coordinates, relative path")
     estimation: EstimationConfig = Field(default_factory=EstimationConfig)
     formation: FormationConfig = Field(default_factory=FormationConfig)
     initial: InitialConfig = Field(default_factory=InitialConfig)
     base_dir: Optional[str] = Field(None, exclude=True, description="where relative paths start")
+    _r_star: Optional[np.ndarray] = PrivateAttr(None)
 
     @field_validator("robots")
     @classmethod
@@ -138,16 +153,48 @@ class Scenario(_Strict):
             raise ValueError(f"robots must be >= 3, got {v}")
         return v
 
+    @field_validator("radius", mode="before")
+    @classmethod
+    def _radius(cls, v, info):
+        return None if v is None else _positive_finite(v, info.field_name)
+
+    def _path(self, name: str) -> Path:
+        path = Path(name)
+        if not path.is_absolute() and self.base_dir is not None:
+            path = Path(self.base_dir) / path
+        return path
+
     @model_validator(mode="after")
     def _check(self):
-        if (self.r_star is None) == (self.polygon is None):
-            raise ValueError("give exactly one of r_star and polygon")
+        given = [k for k in ("r_star", "polygon", "shape", "polygon_file")
+                 if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("give exactly one of r_star, polygon, shape and polygon_file"
+                             + (f" (got {', '.join(given)})" if given else ""))
+        if self.radius is not None and self.shape is None:
+            raise ValueError("radius goes with shape")
+        if self.r_star is not None:
+            r_star = np.asarray(self.r_star, dtype=float)
+            corners = -np.concatenate([np.zeros((1, 2)), np.cumsum(r_star, axis=0)[:-1]])
+            if len(r_star) >= 3 and np.all(np.isfinite(r_star)):
+                check_polygon(corners, source="r_star")
+        else:
+            if self.polygon is not None:
+                poly = check_polygon(self.polygon, source="polygon")
+            elif self.shape is not None:
+                poly = shape_polygon(self.shape, 1.0 if self.radius is None else self.radius)
+            else:
+                poly = load_polygon_file(self._path(self.polygon_file))
+            r_star = r_star_from_polygon(poly)
+        if self.vertices == "auto":
+            corners = -np.concatenate([np.zeros((1, 2)), np.cumsum(r_star, axis=0)[:-1]])
+            self.vertices = auto_vertices(self.robots, corners)
         ring = Ring(self.robots, tuple(self.vertices))  # raises InputError
-        given = self.r_star if self.r_star is not None else self.polygon
-        if len(given) != ring.m:
-            key = "r_star" if self.r_star is not None else "polygon"
-            raise InputError(f"{key} has {len(given)} entries but there are {ring.m} vertex robots")
-        check_r_star(self.desired_r_star(), ring.m)
+        if len(r_star) != ring.m:
+            key = given[0]
+            raise InputError(f"{key} has {len(r_star)} entries but there are {ring.m} vertex "
+                             "robots")
+        self._r_star = check_r_star(r_star, ring.m)
         return self
 
     def ring(self) -> Ring:
@@ -155,18 +202,13 @@ class Scenario(_Strict):
         return Ring(self.robots, tuple(self.vertices))
 
     def desired_r_star(self) -> np.ndarray:
-        """``r*`` as an ``(m, 2)`` array (from ``r_star`` or from ``polygon``)."""
-        if self.r_star is not None:
-            return np.asarray(self.r_star, dtype=float)
-        return r_star_from_polygon(self.polygon)
+        """``r*`` as an ``(m, 2)`` array (from whichever polygon key was given)."""
+        return self._r_star.copy()
 
     def initial_positions(self) -> np.ndarray:
         """Initial positions ``(n, 2)``: the CSV file if given, else seeded uniform."""
         if self.initial.positions is not None:
-            path = Path(self.initial.positions)
-            if not path.is_absolute() and self.base_dir is not None:
-                path = Path(self.base_dir) / path
-            return read_positions(path, self.robots)
+            return read_positions(self._path(self.initial.positions), self.robots)
         rng = np.random.default_rng(self.initial.seed)
         s = self.initial.spread
         return rng.uniform(-s, s, size=(self.robots, 2))
