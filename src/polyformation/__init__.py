@@ -20,9 +20,11 @@ from .engine import run_estimation, run_formation  # noqa: E402
 from .errors import InputError, PolyformError, UnstableError  # noqa: E402
 from .ring import Ring  # noqa: E402
 from .scenario import Scenario, load_scenario  # noqa: E402
+from .output import load_run  # noqa: E402
 from .simulation import RunResult, run_scenario  # noqa: E402
 
 run = run_scenario
+load = load_run
 
 __all__ = [
     "__version__",
@@ -39,4 +41,6 @@ __all__ = [
     "load_scenario",
     "run_scenario",
     "run",
+    "load",
+    "load_run",
 ]

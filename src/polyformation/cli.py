@@ -206,10 +206,59 @@ def stability(
         print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
 
 
+def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices):
+    """A scenario dict from a file or built-in, with the command line's polygon options."""
+    from .scenario import scenario_data, scenario_from_dict
+
+    if scenario is None and shape is None and polygon is None:
+        raise InputError("give a SCENARIO (TOML file or built-in name) or --shape / --polygon")
+    if scenario is not None:
+        data, source, base = scenario_data(scenario)
+    else:
+        data, source, base = {"name": shape or Path(polygon).stem, "robots": 12,
+                              "vertices": "auto"}, "command line", None
+    if shape is not None or polygon is not None:
+        if shape is not None and polygon is not None:
+            raise InputError("give --shape or --polygon, not both")
+        for key in ("r_star", "polygon", "shape", "radius", "polygon_file"):
+            data.pop(key, None)
+        if shape is not None:
+            data["shape"] = shape
+            if radius is not None:
+                data["radius"] = radius
+        else:
+            data["polygon_file"] = str(Path(polygon).resolve())
+        if vertices is None:
+            data["vertices"] = "auto"
+    elif radius is not None:
+        data["radius"] = radius
+    if robots is not None:
+        data["robots"] = robots
+        if vertices is None:
+            data["vertices"] = "auto"
+    if vertices is not None:
+        if vertices == "auto":
+            data["vertices"] = "auto"
+        else:
+            try:
+                data["vertices"] = [int(x) for x in vertices.split(",")]
+            except ValueError:
+                raise InputError(f"--vertices must be 'auto' or a comma-separated list of "
+                                 f"integers, got '{vertices}'") from None
+    return scenario_from_dict(data, source=source, base_dir=base)
+
+
 @app.command()
 def run(
-    scenario: str = typer.Argument(..., help="TOML file or built-in name (hexagon-120, "
-                                   "triangle-7)"),
+    scenario: Optional[str] = typer.Argument(None, help="TOML file or built-in name "
+                                             "(hexagon-120, triangle-7)"),
+    shape: Optional[str] = typer.Option(None, help="regular:K, star:K or star:K:RATIO "
+                                        "(replaces the scenario's polygon)"),
+    radius: Optional[float] = typer.Option(None, help="circumradius for --shape [m]"),
+    polygon: Optional[Path] = typer.Option(None, help="CSV or JSON file of vertex coordinates"),
+    robots: Optional[int] = typer.Option(None, "--robots", "-n", help="number of robots "
+                                         "(vertices then placed automatically)"),
+    vertices: Optional[str] = typer.Option(None, help="'auto' or a list like 0,5,9"),
     skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
     out: Optional[Path] = typer.Option(None, help="write summary.json, trajectories and PNG "
                                        "figures here"),
@@ -221,9 +270,9 @@ def run(
     from .output import write_run
     from .simulation import run_scenario
 
-    with _progress(not (quiet or json_out), f"running {scenario}") as prog:
-        result = run_scenario(scenario, skip_estimation=skip_estimation, force=force,
-                              progress=prog)
+    sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices)
+    with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
+        result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog)
     summary = result.summary()
     written = []
     if out is not None:

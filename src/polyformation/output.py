@@ -7,11 +7,12 @@ Examples
 >>> from polyformation.simulation import run_scenario
 >>> d = tempfile.mkdtemp()
 >>> sorted(p.name for p in write_run(run_scenario("triangle-7"), d, figures=False))
-['summary.json', 'trajectories.csv', 'trajectories.npz']
+['result.npz', 'run.json', 'summary.json', 'trajectories.csv', 'trajectories.npz']
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "write_run", "FIGURES"]
+__all__ = ["atomic_write_bytes", "write_run", "load_run", "FIGURES"]
 
 #: Figure files written by ``write_run`` and the plotting function behind each.
 FIGURES = {
@@ -76,6 +77,8 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
     and, when estimated, ``estimates`` (estimation steps + 1, m).
     ``trajectories.csv`` has one row per recorded frame and robot:
     ``time,phase,robot,x,y,vx,vy``.
+    ``result.npz`` and ``run.json`` hold everything else, so that ``load_run`` gives back an
+    identical result object.
 
     Examples
     --------
@@ -89,6 +92,7 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
     written = []
     summary = json.dumps(result.summary(), indent=2) + "\n"
     written.append(atomic_write_bytes(out / "summary.json", summary.encode()))
+    written.extend(_write_state(result, out))
 
     arrays = {
         "time": result.time,
@@ -124,3 +128,84 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
             fig = getattr(plotting, func)(result)
             written.append(atomic_write_bytes(out / name, _figure_bytes(fig)))
     return written
+
+
+def _phase_arrays(prefix: str, phase) -> dict:
+    out = {}
+    for f in dataclasses.fields(phase):
+        value = getattr(phase, f.name)
+        if value is None:
+            continue
+        out[f"{prefix}.{f.name}"] = np.asarray(value)
+    return out
+
+
+def _write_state(result, out: Path) -> list[Path]:
+    from . import __version__
+
+    sc = result.scenario
+    data = sc.model_dump(mode="json", exclude={"base_dir"})
+    for key in ("polygon", "shape", "radius", "polygon_file"):
+        data[key] = None
+    data["r_star"] = result.r_star.tolist()  # the resolved polygon, exactly
+    data["vertices"] = list(result.ring.vertices)
+    if sc.initial.positions is not None and sc.base_dir is not None:
+        data["initial"]["positions"] = str(Path(sc.base_dir) / sc.initial.positions)
+    meta = {"format": 1, "version": __version__, "scenario": data,
+            "checks": [dataclasses.asdict(c) for c in result.checks]}
+    arrays = _phase_arrays("form", result.formation)
+    if result.estimation is not None:
+        arrays.update(_phase_arrays("est", result.estimation))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return [atomic_write_bytes(out / "result.npz", buf.getvalue()),
+            atomic_write_bytes(out / "run.json", (json.dumps(meta, indent=2) + "\n").encode())]
+
+
+def _phase_from(cls, prefix: str, z) -> object:
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}.{f.name}"
+        if key not in z:
+            continue
+        value = z[key]
+        kwargs[f.name] = value.item() if value.ndim == 0 else value
+    return cls(**kwargs)
+
+
+def load_run(directory):
+    """Read a run written by ``write_run`` / ``RunResult.save`` back into a ``RunResult``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from polyformation.simulation import run_scenario
+    >>> res = run_scenario("triangle-7")
+    >>> d = tempfile.mkdtemp()
+    >>> _ = write_run(res, d, figures=False)
+    >>> again = load_run(d)
+    >>> bool((again.positions == res.positions).all()), again.summary() == res.summary()
+    (True, True)
+    """
+    from .analysis import ChainCheck
+    from .engine import EstimationPhase, FormationPhase
+    from .errors import InputError
+    from .scenario import scenario_from_dict
+    from .simulation import RunResult
+
+    d = Path(directory)
+    try:
+        meta = json.loads((d / "run.json").read_text())
+        z = np.load(d / "result.npz", allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{d} is not a run folder (no run.json / result.npz; write one with "
+                         "`polyform run SCENARIO --out DIR`)") from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read the run in {d}: {e}") from None
+    sc = scenario_from_dict(meta["scenario"], source=str(d / "run.json"))
+    with z:
+        form = _phase_from(FormationPhase, "form", z)
+        est = _phase_from(EstimationPhase, "est", z) if "est.strategy" in z else None
+    checks = [ChainCheck(**c) for c in meta.get("checks", [])]
+    return RunResult(scenario=sc, ring=sc.ring(), r_star=sc.desired_r_star(), estimation=est,
+                     formation=form, checks=checks)

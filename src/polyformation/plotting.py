@@ -23,6 +23,7 @@ __all__ = [
     "plot_vertex_speeds",
     "plot_estimates",
     "plot_formation",
+    "plot_overview",
 ]
 
 _STYLE = {"font.size": 11, "axes.titlesize": 12, "axes.labelsize": 11, "legend.fontsize": 9}
@@ -194,4 +195,54 @@ def plot_estimates(result):
         ax.set_title(f"Estimation ({est.strategy}); dots: stopping rule fires")
         ax.legend(loc="upper right", ncol=2, fontsize=8)
         ax.grid(True, alpha=0.3)
+    return fig
+
+
+def plot_overview(result):
+    """Final formation, vertex errors, vertex speeds and estimates in one 2 x 2 figure.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> len(plot_overview(run_scenario("triangle-7", skip_estimation=True)).axes)
+    4
+    """
+    form = result.formation
+    t = np.arange(form.steps + 1) * form.dt
+    ring = result.ring
+    with plt.rc_context(_STYLE):
+        fig, axes = plt.subplots(2, 2, figsize=(12, 9), constrained_layout=True)
+        _draw_ring(axes[0, 0], form.q, ring, result.target(), title="final formation")
+        axes[0, 0].legend(loc="best", fontsize=8)
+        ax = axes[0, 1]
+        ax.semilogy(t, np.maximum(form.vertex_errors, 1e-16), lw=1)
+        ax.axhline(form.tolerance, color="k", ls=":", lw=1)
+        ax.set_xlabel("time since formation start [s]")
+        ax.set_ylabel(r"$\|r_i - r_i^*\|$ [m]")
+        ax.set_title("vertex errors")
+        ax.grid(alpha=0.3)
+        ax = axes[1, 0]
+        ax.plot(t, form.vertex_speeds, lw=1)
+        ax.set_xlabel("time since formation start [s]")
+        ax.set_ylabel("speed [m/s]")
+        ax.set_title("vertex robot speeds")
+        ax.grid(alpha=0.3)
+        ax = axes[1, 1]
+        est = result.estimation
+        if est is None:
+            ax.text(0.5, 0.5, "estimation skipped:\ntrue chain sizes given", ha="center",
+                    va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+        else:
+            te = np.arange(est.value.shape[0]) * est.dt
+            for i, size in enumerate(ring.chain_sizes):
+                (ln,) = ax.plot(te, est.value[:, i], lw=1, label=f"chain {i} ({size})")
+                ax.axhline(size, color=ln.get_color(), ls=":", lw=0.8)
+            ax.set_ylim(0, 2 * float(ring.chain_sizes.max()) + 1)
+            ax.set_xlabel("time [s]")
+            ax.set_ylabel("estimated chain size")
+            ax.set_title(f"estimation ({est.strategy})")
+            ax.legend(fontsize=7, ncol=2)
+            ax.grid(alpha=0.3)
+        fig.suptitle(result.scenario.name or "scenario")
     return fig

@@ -59,6 +59,7 @@ __all__ = [
     "InitialConfig",
     "BUILTIN",
     "load_scenario",
+    "scenario_data",
     "scenario_from_dict",
     "read_positions",
 ]
@@ -329,21 +330,20 @@ def scenario_from_dict(data: dict, source: str = "scenario", base_dir=None) -> S
         raise InputError(f"{source}: {err}") from None
 
 
-def load_scenario(spec) -> Scenario:
-    """A scenario from a built-in name, a TOML file path, a dict, or a ``Scenario``.
+def scenario_data(spec) -> tuple[dict, str, Optional[Path]]:
+    """The raw table of a built-in name or a TOML file, with its source label and folder.
 
     Examples
     --------
-    >>> load_scenario("hexagon-120").ring().chain_sizes.tolist()
-    [20, 20, 20, 20, 20, 20]
+    >>> data, source, base = scenario_data("triangle-7")
+    >>> data["vertices"], source, base
+    ([0, 2, 5], 'triangle-7', None)
     """
-    if isinstance(spec, Scenario):
-        return spec
-    if isinstance(spec, dict):
-        return scenario_from_dict(spec)
     name = str(spec)
     if name in BUILTIN:
-        return scenario_from_dict(BUILTIN[name], source=name)
+        import copy
+
+        return copy.deepcopy(BUILTIN[name]), name, None
     path = Path(name)
     if not path.exists():
         raise InputError(
@@ -359,4 +359,20 @@ def load_scenario(spec) -> Scenario:
         raise InputError(f"cannot read {path}: {e}") from None
     if "base_dir" in data:
         raise InputError(f"{path}: unknown key 'base_dir'")
-    return scenario_from_dict(data, source=str(path), base_dir=path.parent)
+    return data, str(path), path.parent
+
+
+def load_scenario(spec) -> Scenario:
+    """A scenario from a built-in name, a TOML file path, a dict, or a ``Scenario``.
+
+    Examples
+    --------
+    >>> load_scenario("hexagon-120").ring().chain_sizes.tolist()
+    [20, 20, 20, 20, 20, 20]
+    """
+    if isinstance(spec, Scenario):
+        return spec
+    if isinstance(spec, dict):
+        return scenario_from_dict(spec)
+    data, source, base = scenario_data(spec)
+    return scenario_from_dict(data, source=source, base_dir=base)

@@ -66,12 +66,18 @@ class RunResult:
             return 0.0
         return self.estimation.steps * self.estimation.dt
 
+    def _est_frames(self) -> slice:
+        """Recorded estimation frames before the switch (the switch instant is the formation's
+        first frame)."""
+        steps = self.estimation.record_steps
+        return slice(0, int(np.searchsorted(steps, self.estimation.steps)))
+
     @property
     def time(self) -> np.ndarray:
         """Time in seconds of every recorded frame (estimation frames first)."""
         parts = []
         if self.estimation is not None:
-            parts.append(self.estimation.record_steps * self.estimation.dt)
+            parts.append(self.estimation.record_steps[self._est_frames()] * self.estimation.dt)
         parts.append(self.estimation_time + self.formation.record_steps * self.formation.dt)
         return np.concatenate(parts)
 
@@ -80,14 +86,15 @@ class RunResult:
         """``"estimation"`` or ``"formation"`` for every recorded frame."""
         parts = []
         if self.estimation is not None:
-            parts.append(np.full(self.estimation.record_steps.size, "estimation"))
+            n_est = self._est_frames().stop
+            parts.append(np.full(n_est, "estimation"))
         parts.append(np.full(self.formation.record_steps.size, "formation"))
         return np.concatenate(parts)
 
     def _stack(self, name: str) -> np.ndarray:
         parts = []
         if self.estimation is not None:
-            parts.append(getattr(self.estimation, name))
+            parts.append(getattr(self.estimation, name)[self._est_frames()])
         parts.append(getattr(self.formation, name))
         return np.concatenate(parts)
 
@@ -100,6 +107,75 @@ class RunResult:
     def velocities(self) -> np.ndarray:
         """Recorded velocities ``(T, n, 2)``."""
         return self._stack("velocities")
+
+    @property
+    def vertex_errors(self) -> np.ndarray:
+        """``||r_i - r*_i||`` per formation step and vertex pair, ``(formation steps + 1, m)``."""
+        return self.formation.vertex_errors
+
+    @property
+    def estimates(self) -> np.ndarray | None:
+        """Real-valued chain-size estimates per estimation step, ``(steps + 1, m)``; ``None``
+        when the estimation was skipped."""
+        return None if self.estimation is None else self.estimation.value
+
+    def plot(self):
+        """A 2 x 2 overview figure: final formation, vertex errors, vertex speeds, estimates.
+
+        Examples
+        --------
+        >>> len(run_scenario("triangle-7").plot().axes)
+        4
+        """
+        from .plotting import plot_overview
+
+        return plot_overview(self)
+
+    def to_pandas(self):
+        """The recorded trajectory as a long ``pandas.DataFrame``: one row per frame and robot,
+        columns ``time, phase, robot, role, x, y, vx, vy``.
+
+        Examples
+        --------
+        >>> df = run_scenario("triangle-7").to_pandas()
+        >>> list(df.columns)
+        ['time', 'phase', 'robot', 'role', 'x', 'y', 'vx', 'vy']
+        """
+        try:
+            import pandas as pd
+        except ImportError:  # pragma: no cover - depends on the environment
+            raise ImportError("to_pandas() needs pandas: pip install 'polyformation[pandas]'")
+        t, ph, pos, vel = self.time, self.phase, self.positions, self.velocities
+        n = self.ring.n
+        role = np.where(self.ring.is_vertex, "vertex", "robot").astype(object)
+        role[self.ring.anchor] = "anchor"
+        return pd.DataFrame({
+            "time": np.repeat(t, n),
+            "phase": np.repeat(ph, n),
+            "robot": np.tile(np.arange(n), t.size),
+            "role": np.tile(role, t.size),
+            "x": pos[..., 0].ravel(),
+            "y": pos[..., 1].ravel(),
+            "vx": vel[..., 0].ravel(),
+            "vy": vel[..., 1].ravel(),
+        })
+
+    def save(self, directory, figures: bool = True):
+        """Write the run to ``directory`` (see ``output.write_run``); ``load`` reads it back.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from polyformation import load
+        >>> res = run_scenario("triangle-7")
+        >>> d = tempfile.mkdtemp()
+        >>> _ = res.save(d, figures=False)
+        >>> load(d).summary() == res.summary()
+        True
+        """
+        from .output import write_run
+
+        return write_run(self, directory, figures=figures)
 
     def target(self) -> np.ndarray:
         """The desired vertex positions, anchored at the anchor's position."""
