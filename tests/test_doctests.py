@@ -28,3 +28,14 @@ def test_every_public_function_has_an_example():
             if inspect.isfunction(obj) and ">>>" not in (obj.__doc__ or ""):
                 missing.append(f"{name}.{attr}")
     assert not missing, missing
+
+
+def test_scenario_reference_is_up_to_date():
+    """docs/scenario-reference.md is generated from the schema; regenerate it when this fails:
+    python -m polyformation.schema_doc > docs/scenario-reference.md"""
+    from pathlib import Path
+
+    from polyformation.schema_doc import scenario_reference
+
+    page = Path(__file__).parent.parent / "docs" / "scenario-reference.md"
+    assert page.read_text() == scenario_reference()

@@ -53,7 +53,7 @@ def _emit_json(obj) -> None:
 @contextmanager
 def _progress(enabled: bool, label: str):
     """A rich progress display on stderr, or a no-op callback."""
-    if not (enabled and sys.stderr.isatty()):
+    if not (enabled and sys.stderr.isatty() and sys.stdout.isatty()):
         yield None
         return
     from rich.console import Console
@@ -321,7 +321,7 @@ def reproduce(
     claims.json."""
     from .reproduce import build_report, work_units, write_reproduction
 
-    show = not (quiet or json_out) and sys.stderr.isatty()
+    show = not (quiet or json_out) and sys.stderr.isatty() and sys.stdout.isatty()
     if show:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -345,6 +345,60 @@ def reproduce(
         print(f"  {c.verdict:<7} {c.source}: {c.claim}")
     print(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'claims.json'} and "
           f"{len(rep.figures)} figures")
+
+
+def _load_or_run(source: str, quiet: bool):
+    """A run folder written by ``run --out``, or a scenario to run now."""
+    from .output import load_run
+    from .simulation import run_scenario
+
+    p = Path(source)
+    if p.is_dir():
+        return load_run(p)
+    with _progress(not quiet, f"running {source}") as prog:
+        return run_scenario(source, progress=prog)
+
+
+@app.command()
+def animate(
+    source: str = typer.Argument(..., help="run folder (from run --out) or scenario"),
+    out: Path = typer.Option(..., help="FILE.gif or FILE.mp4"),
+    fps: int = typer.Option(15, help="frames per second"),
+    duration: float = typer.Option(10.0, help="length of the animation [s]; frames are "
+                                   "sampled evenly in time"),
+    size: int = typer.Option(520, help="frame width and height [px]"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+) -> None:
+    """Animate a run: ring edges, vertex robots, target outline, time and phase."""
+    from .animate import write_animation
+
+    if not 100 <= size <= 2000:
+        raise InputError(f"--size must be in 100..2000, got {size}")
+    result = _load_or_run(source, quiet)
+    with _progress(not quiet, f"rendering {out.name}"):
+        path = write_animation(result, out, fps=fps, duration=duration, size_px=size)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {max(2, round(fps * duration))} "
+          f"frames)")
+
+
+@app.command()
+def view(
+    source: str = typer.Argument(..., help="run folder (from run --out) or scenario"),
+    out: Optional[Path] = typer.Option(None, help="HTML file (default: RUN_DIR/view.html)"),
+    max_frames: int = typer.Option(600, help="frames kept, evenly in time"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+) -> None:
+    """Write one self-contained HTML page that plays a run (no network needed)."""
+    from .output import atomic_write_bytes
+    from .view import viewer_html
+
+    if max_frames < 2:
+        raise InputError(f"--max-frames must be >= 2, got {max_frames}")
+    result = _load_or_run(source, quiet)
+    if out is None:
+        out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
+    path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
 
 
 @app.command()

@@ -1,0 +1,199 @@
+"""Animations of a run: GIF (Pillow) or MP4 (imageio-ffmpeg, optional extra ``video``).
+
+Frames are sampled evenly in time from the recorded trajectory. Each frame shows the ring edges,
+the robots, the vertex robots (red), the anchor (black star), the target polygon as a dashed
+ghost, and the time and phase. The view follows the swarm: the formation can sweep far from
+its target before it settles.
+
+Examples
+--------
+>>> from polyformation.simulation import run_scenario
+>>> res = run_scenario("triangle-7")
+>>> frame_indices(res.time, 5).tolist()
+[0, 196, 652, 1109, 1565]
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["frame_indices", "render_frames", "write_animation", "view_boxes"]
+
+
+def frame_indices(times: np.ndarray, count: int) -> np.ndarray:
+    """Indices of ``count`` recorded frames evenly spaced in time (nearest recorded frame).
+
+    Examples
+    --------
+    >>> frame_indices(np.array([0.0, 1.0, 2.0, 10.0]), 3).tolist()
+    [0, 2, 3]
+    """
+    times = np.asarray(times, dtype=float)
+    count = max(1, min(int(count), times.size))
+    wanted = np.linspace(times[0], times[-1], count)
+    idx = np.clip(np.searchsorted(times, wanted), 0, times.size - 1)
+    prev = np.clip(idx - 1, 0, times.size - 1)
+    closer = np.abs(times[prev] - wanted) < np.abs(times[idx] - wanted)
+    return np.where(closer, prev, idx)
+
+
+def view_boxes(positions: np.ndarray, target: np.ndarray, smooth: float = 0.25) -> np.ndarray:
+    """A square view ``(cx, cy, half_width)`` per frame that holds the robots and the target,
+    smoothed over frames (it widens at once and narrows gradually).
+
+    Examples
+    --------
+    >>> pos = np.array([[[0, 0], [1, 1]], [[0, 0], [4, 4]]], float)
+    >>> view_boxes(pos, np.zeros((3, 2))).round(2).tolist()
+    [[0.5, 0.5, 0.55], [0.88, 0.88, 3.32]]
+    """
+    out = np.empty((positions.shape[0], 3))
+    prev = None
+    for k, q in enumerate(positions):
+        pts = np.vstack([q, target])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        c = (lo + hi) / 2
+        half = max(float((hi - lo).max()) / 2 * 1.1, 1e-6)
+        box = np.array([c[0], c[1], half])
+        if prev is not None:
+            blend = prev + smooth * (box - prev)
+            # never crop the swarm: grow the blended box until it holds the new one
+            need = max(abs(box[0] - blend[0]) + box[2], abs(box[1] - blend[1]) + box[2])
+            blend[2] = max(blend[2], need)
+            box = blend
+        out[k] = box
+        prev = box
+    return out
+
+
+def render_frames(result, count: int, size_px: int = 520):
+    """Yield ``count`` RGB frames (``uint8`` arrays ``(H, W, 3)``) of the run.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> frames = list(render_frames(run_scenario("triangle-7"), 2, size_px=200))
+    >>> frames[0].shape, frames[0].dtype.name
+    ((200, 200, 3), 'uint8')
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ring = result.ring
+    times, phases, pos = result.time, result.phase, result.positions
+    idx = frame_indices(times, count)
+    target = result.target()
+    boxes = view_boxes(pos[idx], target)
+    dpi = 100
+    fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    ax = fig.add_axes([0.02, 0.02, 0.96, 0.90])
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    tclosed = np.vstack([target, target[:1]])
+    ax.plot(tclosed[:, 0], tclosed[:, 1], "--", color="tab:green", lw=1.2, alpha=0.7)
+    (edges,) = ax.plot([], [], "-", color="0.6", lw=0.8)
+    mask = ring.is_vertex
+    dots = ax.scatter([], [], s=9, color="tab:blue")
+    verts = ax.scatter([], [], s=36, color="tab:red", zorder=3)
+    anchor = ax.scatter([], [], s=90, marker="*", color="black", zorder=4)
+    title = fig.text(0.5, 0.955, "", ha="center", va="center", fontsize=11)
+    name = result.scenario.name or "scenario"
+    try:
+        for j, k in enumerate(idx):
+            q = pos[k]
+            closed = np.vstack([q, q[:1]])
+            edges.set_data(closed[:, 0], closed[:, 1])
+            dots.set_offsets(q[~mask])
+            verts.set_offsets(q[mask])
+            anchor.set_offsets(q[[ring.anchor]])
+            cx, cy, h = boxes[j]
+            ax.set_xlim(cx - h, cx + h)
+            ax.set_ylim(cy - h, cy + h)
+            title.set_text(f"{name}   t = {times[k]:7.1f} s   {phases[k]} phase   "
+                           f"(view {2 * h:.3g} m wide)")
+            fig.canvas.draw()
+            buf = np.asarray(fig.canvas.buffer_rgba())
+            yield buf[..., :3].copy()
+    finally:
+        plt.close(fig)
+
+
+_SWATCH = ["#1f77b4", "#d62728", "#2ca02c", "#000000", "#999999", "#ffffff", "#9ecae1",
+           "#f4a6a6", "#a8d8a8"]
+
+
+def _palette(rgb: np.ndarray):
+    """The first frame plus blocks of every drawing colour, so the shared GIF palette holds
+    them all (the vertex robots may be off the first frame's colours)."""
+    from PIL import Image
+
+    h, w, _ = rgb.shape
+    strip = np.zeros((h // 4, w, 3), dtype=np.uint8)
+    blocks = np.array_split(np.arange(w), len(_SWATCH))
+    for cols, hexcol in zip(blocks, _SWATCH):
+        strip[:, cols] = [int(hexcol[i:i + 2], 16) for i in (1, 3, 5)]
+    return Image.fromarray(np.vstack([rgb, strip, strip]))
+
+
+def write_animation(result, path, fps: int = 15, duration: float = 10.0,
+                    size_px: int = 520) -> Path:
+    """Write a GIF or MP4 (by the file's suffix) of ``duration`` seconds at ``fps``.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> from polyformation.simulation import run_scenario
+    >>> p = write_animation(run_scenario("triangle-7"), os.path.join(tempfile.mkdtemp(), "a.gif"),
+    ...                     fps=5, duration=1.0, size_px=200)
+    >>> p.read_bytes()[:6]
+    b'GIF89a'
+    """
+    from .output import atomic_write_bytes
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise InputError(f"animation file must end in .gif or .mp4, got '{path.name}'")
+    if not (0 < fps <= 60):
+        raise InputError(f"--fps must be in 1..60, got {fps}")
+    if not (0 < duration <= 600):
+        raise InputError(f"--duration must be in (0, 600] seconds, got {duration}")
+    count = max(2, int(round(fps * duration)))
+    frames = render_frames(result, count, size_px=size_px)
+    if suffix == ".gif":
+        from PIL import Image
+
+        images = []
+        palette = None
+        for rgb in frames:
+            im = Image.fromarray(rgb)
+            if palette is None:
+                palette = _palette(rgb).quantize(colors=64, method=Image.Quantize.MEDIANCUT)
+            images.append(im.quantize(palette=palette, dither=Image.Dither.NONE))
+        buf = io.BytesIO()
+        images[0].save(buf, format="GIF", save_all=True, append_images=images[1:],
+                       duration=int(round(1000 / fps)), loop=0, optimize=True)
+        return atomic_write_bytes(path, buf.getvalue())
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise InputError("MP4 needs imageio-ffmpeg: pip install 'polyformation[video]' "
+                         "(or write a .gif)") from None
+    from .output import atomic_target
+
+    with atomic_target(path) as tmp:
+        writer = imageio_ffmpeg.write_frames(str(tmp), (size_px, size_px), fps=fps, quality=7,
+                                             macro_block_size=8)
+        writer.send(None)
+        for rgb in frames:
+            writer.send(np.ascontiguousarray(rgb))
+        writer.close()
+    return path
