@@ -163,6 +163,122 @@ def _check_q0(ring: Ring, q0) -> np.ndarray:
     return q0
 
 
+ENGINES = ("auto", "numpy", "fused")
+#: Steps per kernel call; also the granularity at which the stopping rule is applied.
+CHUNK = 256
+
+
+def _engine(engine: str) -> str:
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "auto":
+        from . import fused
+
+        return "fused" if fused.available() else "numpy"
+    return engine
+
+
+class _NumpyEstimation:
+    """The reference stepper: whole-ring NumPy expressions, one step at a time."""
+
+    def __init__(self, ring, q, excitation, alpha, dt, sigma):
+        self.batch = q.shape[:-2]
+        self.alpha, self.dt, self.sigma = alpha, dt, sigma
+        # chain i is estimated by s_{i+1}: arrays over chains use these robots
+        self.est_idx = np.roll(np.asarray(ring.vertices), -1)
+        self.pred_idx = (self.est_idx - 1) % ring.n
+        self.vidx = np.asarray(ring.vertices)
+        # padded state: Q positions, V velocities (= what each robot reports to its successor);
+        # OV, OTP what each robot reported to its successor and predecessor one instant
+        # earlier (a vertex robot reports its virtual velocity to its predecessor)
+        self.Q = _padded(q)
+        self.V = np.zeros_like(self.Q)
+        self.OV = np.zeros_like(self.Q)
+        self.OTP = np.zeros_like(self.Q)
+        self.virt = np.broadcast_to(np.asarray(excitation, dtype=float),
+                                    self.batch + (ring.m, 2)).copy()
+
+    def measure(self) -> np.ndarray:
+        # a vertex robot's own velocity is zero: towards its successor it is a still neighbour
+        return laws.velocity_ratio(self.V[..., self.pred_idx + 1, :], self.virt)
+
+    def step(self, steps: int) -> np.ndarray:
+        out = np.empty((steps,) + self.batch + (self.est_idx.size,))
+        for j in range(steps):
+            Q, V = self.Q, self.V
+            TP = V.copy()
+            TP[..., self.est_idx + 1, :] = self.virt
+            _wrap(TP)
+            src_prev, src_next = (V, TP) if self.sigma == 1 else (self.OV, self.OTP)
+            qc = Q[..., 1:-1, :]
+            mid = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], src_prev[..., :-2, :],
+                                    src_next[..., 2:, :], self.alpha)
+            mid[..., self.vidx, :] = laws.hold_law(qc[..., self.vidx, :])
+            Q[..., 1:-1, :] = laws.move(qc, V[..., 1:-1, :], self.dt)
+            _wrap(Q)
+            self.OV, self.OTP = V, TP
+            self.V = _padded(mid)
+            self.virt = laws.excitation_law(self.virt)
+            out[j] = self.measure()
+        return out
+
+    def snapshot(self):
+        return tuple(a.copy() for a in (self.Q, self.V, self.OV, self.OTP, self.virt))
+
+    def restore(self, snap) -> None:
+        self.Q, self.V, self.OV, self.OTP, self.virt = (a.copy() for a in snap)
+
+    def state(self):
+        """Unpadded copies of positions, velocities and the previous velocities."""
+        return (self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy(),
+                self.OV[..., 1:-1, :].copy())
+
+
+class _FusedEstimation:
+    """The numba stepper: one parallel pass over the ring per step (``fused``)."""
+
+    def __init__(self, ring, q, excitation, alpha, dt, sigma):
+        from . import fused
+
+        self.fused = fused
+        self.batch = q.shape[:-2]
+        n, m = ring.n, ring.m
+        B = int(np.prod(self.batch, dtype=np.int64)) if self.batch else 1
+        vidx = np.roll(np.asarray(ring.vertices), -1).astype(np.int64)  # estimator of chain j
+        pred = (vidx - 1) % n
+        self.consts = {"vidx": vidx, "pred_idx": pred.astype(np.int64),
+                       "pred_pred": ((pred - 1) % n).astype(np.int64),
+                       "alpha": float(alpha), "dt": float(dt), "sigma": int(sigma)}
+        z = np.zeros((B, 2, n))
+        virt = np.broadcast_to(np.asarray(excitation, dtype=float), (B, m, 2))
+        self.st = {"q": fused.to_soa(q.reshape(B, n, 2).astype(float)), "v": z.copy(),
+                   "vo": z.copy(), "qn": z.copy(), "vn": z.copy(),
+                   "virt": fused.to_soa(virt), "old_virt": np.zeros((B, 2, m))}
+        self.n, self.m = n, m
+
+    def measure(self) -> np.ndarray:
+        st, c = self.st, self.consts
+        v = self.fused.from_soa(st["v"])
+        r = laws.velocity_ratio(v[:, c["pred_idx"], :], self.fused.from_soa(st["virt"]))
+        return r.reshape(self.batch + (self.m,))
+
+    def step(self, steps: int) -> np.ndarray:
+        r = self.fused.estimation_steps(self.st, self.consts, steps)
+        return r.reshape((steps,) + self.batch + (self.m,))
+
+    def snapshot(self):
+        return {k: a.copy() for k, a in self.st.items()}
+
+    def restore(self, snap) -> None:
+        self.st = {k: a.copy() for k, a in snap.items()}
+
+    def state(self):
+        shape = self.batch + (self.n, 2)
+        f = self.fused.from_soa
+        return (f(self.st["q"]).reshape(shape), f(self.st["v"]).reshape(shape),
+                f(self.st["vo"]).reshape(shape))
+
+
 def run_estimation(
     ring: Ring,
     q0,
@@ -177,6 +293,7 @@ def run_estimation(
     record_every: int | None = defaults.RECORD_EVERY,
     history: bool = True,
     truth=None,
+    engine: str = "auto",
     progress: Progress | None = None,
 ) -> EstimationPhase:
     """Run the estimation phase (paper, Section III) on every chain of the ring at once.
@@ -198,6 +315,9 @@ def run_estimation(
         memory does not grow with the run).
     truth : array of int, optional
         True chain sizes; if given, ``settled`` is tracked as the run goes (no history needed).
+    engine : ``"auto"``, ``"numpy"`` or ``"fused"``
+        ``numpy`` is the reference; ``fused`` runs the same laws compiled with numba (extra
+        ``fast``); ``auto`` takes ``fused`` when numba is installed. Both give the same numbers.
 
     Examples
     --------
@@ -212,21 +332,11 @@ def run_estimation(
     q = _check_q0(ring, q0)
     batch = q.shape[:-2]
     delta = alpha * dt
-    # chain i is estimated by s_{i+1}: arrays over chains use these robots
-    est_idx = np.roll(np.asarray(ring.vertices), -1)
-    pred_of_est = (est_idx - 1) % ring.n
-    vidx = np.asarray(ring.vertices)
-
-    # padded state: Q positions, V velocities (= what each robot reports to its successor),
-    # TP what each robot reports to its predecessor (a vertex robot: its virtual velocity);
-    # OV, OTP the same reports one instant earlier (for sigma = 2; nothing was sent before 0)
-    Q = _padded(q)
-    V = np.zeros_like(Q)
-    OV = np.zeros_like(Q)
-    OTP = np.zeros_like(Q)
-    virt = np.broadcast_to(np.asarray(excitation, dtype=float), batch + (ring.m, 2)).copy()
-    if not np.all(np.linalg.norm(virt, axis=-1) > 0):
+    if not np.all(np.linalg.norm(np.asarray(excitation, dtype=float), axis=-1) > 0):
         raise ValueError("the excitation velocity must be non-zero")
+    kind = _engine(engine)
+    stepper = (_FusedEstimation if kind == "fused" else _NumpyEstimation)(
+        ring, q, excitation, alpha, dt, sigma)
 
     m_shape = batch + (ring.m,)
     nhat = np.full(m_shape, -1, dtype=np.int64)
@@ -237,59 +347,71 @@ def run_estimation(
     ratios: list[np.ndarray] = []
     values: list[np.ndarray] = []
     rec = _Recorder(record_every, dt)
+    last_wrong = None
     if truth is not None:
         truth = np.asarray(truth)
         last_wrong = np.full(m_shape, -1, dtype=np.int64)
-    value_at_end = None
 
-    end_state = None
     phase_end = None
+    value_at_end = None
+    end_state = None
     horizon = max_steps
-    k = 0
-    while True:
-        TP = V.copy()
-        TP[..., est_idx + 1, :] = virt
-        _wrap(TP)
-        # a vertex robot's own velocity is zero: towards its successor it is a still neighbour
-        ratio = laws.velocity_ratio(V[..., pred_of_est + 1, :], virt)
+
+    def process(k: int, ratio: np.ndarray) -> bool:
+        """Bookkeeping of instant k; True when the phase ends at k."""
+        nonlocal nhat, run, phase_end, value_at_end, horizon
         x = estimate_count(ratio, delta, strategy)
         if history or not ratios:
             ratios.append(ratio)
             values.append(x)
         else:
             ratios[0], values[0] = ratio, x
-        if truth is not None:
+        if last_wrong is not None:
             last_wrong[np.rint(np.nan_to_num(x, nan=-1.0)) != truth] = k
-        if phase_end is None:
-            nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
-            newly = final & ~done
-            stopped[newly] = k
-            estimate[newly] = nhat[newly]
-            done |= newly
-            if done.all() or k >= max_steps:
-                phase_end = k
-                value_at_end = x
-                end_state = (Q[..., 1:-1, :].copy(), V[..., 1:-1, :].copy(),
-                             OV[..., 1:-1, :].copy())
-                extra = int(math.ceil(continue_for * k))
-                horizon = min(max_steps, k + extra)
-        rec.add(k, Q[..., 1:-1, :], V[..., 1:-1, :], force=(phase_end == k))
+        if phase_end is not None:
+            return False
+        nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
+        newly = final & ~done
+        stopped[newly] = k
+        estimate[newly] = nhat[newly]
+        done[...] |= newly
+        if done.all() or k >= max_steps:
+            phase_end = k
+            value_at_end = x
+            horizon = min(max_steps, k + int(math.ceil(continue_for * k)))
+            return True
+        return False
+
+    k = 0
+    ended = process(0, stepper.measure())
+    if ended:
+        end_state = stepper.state()
+    every = record_every
+    while True:
+        if every is not None and k % every == 0:
+            q_, v_, _ = stepper.state()
+            rec.add(k, q_, v_)
         if phase_end is not None and k >= horizon:
             break
-        src_prev, src_next = (V, TP) if sigma == 1 else (OV, OTP)
-        qc = Q[..., 1:-1, :]
-        mid = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], src_prev[..., :-2, :],
-                                src_next[..., 2:, :], alpha)
-        mid[..., vidx, :] = laws.hold_law(qc[..., vidx, :])
-        Q[..., 1:-1, :] = laws.move(qc, V[..., 1:-1, :], dt)
-        _wrap(Q)
-        OV, OTP = V, TP
-        V = _padded(mid)
-        virt = laws.excitation_law(virt)
-        k += 1
-        if progress is not None and k % 1000 == 0:
-            progress(1000)
-    rec.add(k, Q[..., 1:-1, :], V[..., 1:-1, :], force=True)
+        size = min(CHUNK, (horizon if phase_end is not None else max_steps) - k)
+        if every is not None:
+            size = min(size, every - k % every)
+        snap = stepper.snapshot() if phase_end is None else None
+        out = stepper.step(size)
+        for j in range(size):
+            if process(k + 1 + j, out[j]):
+                # rewind to the instant the phase ended: its state starts the formation
+                stepper.restore(snap)
+                stepper.step(j + 1)
+                end_state = stepper.state()
+                rec.add(k + 1 + j, end_state[0], end_state[1], force=True)
+                size = j + 1
+                break
+        k += size
+        if progress is not None:
+            progress(size)
+    q_, v_, _ = stepper.state()
+    rec.add(k, q_, v_, force=True)
 
     not_done = ~done
     if not_done.any():
@@ -338,6 +460,8 @@ class FormationPhase:
         Largest robot speed per instant.
     q, v : final state.
     record_steps, positions, velocities : recorded trajectory.
+    converged : int array ``(...)`` or None
+        The formation's ``converged_step``, tracked as the run went.
     """
 
     sigma: int
@@ -354,6 +478,7 @@ class FormationPhase:
     record_steps: np.ndarray
     positions: np.ndarray
     velocities: np.ndarray
+    converged: np.ndarray | None = None
 
     @property
     def max_error(self) -> np.ndarray:
@@ -363,6 +488,8 @@ class FormationPhase:
     def converged_step(self) -> np.ndarray:
         """First instant after which the max vertex error stays below ``tolerance`` for the rest
         of the run; ``-1`` where it never does."""
+        if self.converged is not None:
+            return self.converged
         return first_ok_for_good(self.max_error < self.tolerance)
 
 
@@ -382,6 +509,86 @@ def l_star(ring: Ring, r_star, counts) -> np.ndarray:
     return out
 
 
+class _NumpyFormation:
+    """The reference formation stepper: whole-ring NumPy expressions, one step at a time."""
+
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma):
+        self.alpha, self.dt, self.sigma, self.ls, self.r_star = alpha, dt, sigma, ls, r_star
+        self.s_idx = np.asarray(ring.vertices)
+        self.s_next = np.roll(self.s_idx, -1)
+        self.movers = self.s_idx[1:]  # vertex robots that follow their predecessor
+        self.pm = (self.movers - 1) % ring.n
+        self.anchor = ring.anchor
+        self.Q, self.V, self.VO = _padded(q), _padded(v), _padded(v_old)
+
+    def measure(self):
+        qc, vc = self.Q[..., 1:-1, :], self.V[..., 1:-1, :]
+        r = qc[..., self.s_idx, :] - qc[..., self.s_next, :]
+        speed = np.linalg.norm(vc, axis=-1)
+        return (np.linalg.norm(r - self.r_star, axis=-1), speed[..., self.s_idx],
+                speed.max(axis=-1))
+
+    def step(self, steps: int):
+        outs = []
+        for _ in range(steps):
+            Q, V = self.Q, self.V
+            qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
+            VM = V if self.sigma == 1 else self.VO
+            vp = VM[..., :-2, :]
+            new = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vp, VM[..., 2:, :],
+                                    self.alpha)
+            mv = self.movers
+            new[..., mv, :] = laws.vertex_law(qc[..., mv, :], qc[..., self.pm, :],
+                                              vp[..., mv, :], self.ls[mv], self.alpha)
+            new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
+            Q[..., 1:-1, :] = laws.move(qc, vc, self.dt)
+            _wrap(Q)
+            self.VO, self.V = V, _padded(new)
+            outs.append(self.measure())
+        return tuple(np.stack(x) for x in zip(*outs))
+
+    def state(self):
+        return self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy()
+
+
+class _FusedFormation:
+    """The numba formation stepper (``fused``)."""
+
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, every_step=True):
+        from . import fused
+
+        self.fused = fused
+        self.every_step = every_step
+        self.batch = q.shape[:-2]
+        n = ring.n
+        B = int(np.prod(self.batch, dtype=np.int64)) if self.batch else 1
+        s_idx = np.asarray(ring.vertices, dtype=np.int64)
+        movers = s_idx[1:]
+        self.consts = {"s_idx": s_idx, "s_next": np.roll(s_idx, -1), "movers": movers,
+                       "anchor": int(ring.anchor), "lstar": np.ascontiguousarray(ls[movers].T),
+                       "r_star": np.asarray(r_star, dtype=float), "alpha": float(alpha),
+                       "dt": float(dt), "sigma": int(sigma)}
+        soa = fused.to_soa
+        self.st = {"q": soa(q.reshape(B, n, 2)), "v": soa(v.reshape(B, n, 2)),
+                   "vo": soa(v_old.reshape(B, n, 2)), "qn": np.zeros((B, 2, n)),
+                   "vn": np.zeros((B, 2, n))}
+        self._np = _NumpyFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma)
+        self.n, self.m = n, ring.m
+
+    def measure(self):
+        return self._np.measure()  # instant 0 only: the reference computes it
+
+    def step(self, steps: int):
+        err, vs, ms = self.fused.formation_steps(self.st, self.consts, steps, self.every_step)
+        shape = (steps,) + self.batch
+        return err.reshape(shape + (self.m,)), vs.reshape(shape + (self.m,)), ms.reshape(shape)
+
+    def state(self):
+        shape = self.batch + (self.n, 2)
+        f = self.fused.from_soa
+        return f(self.st["q"]).reshape(shape), f(self.st["v"]).reshape(shape)
+
+
 def run_formation(
     ring: Ring,
     r_star,
@@ -396,12 +603,25 @@ def run_formation(
     max_steps: int = defaults.FORMATION_MAX_STEPS,
     tolerance: float = defaults.FORMATION_TOLERANCE,
     record_every: int | None = defaults.RECORD_EVERY,
+    history: bool = True,
+    engine: str = "auto",
     progress: Progress | None = None,
 ) -> FormationPhase:
     """Run the formation law (22) for ``max_steps`` steps.
 
     Non-vertex robots run ``laws.midpoint_law``, vertex robots ``s_1..s_{m-1}`` run
     ``laws.vertex_law`` with ``l* = r*_{j-1} / counts[j-1]``, the anchor holds still.
+
+    Parameters
+    ----------
+    record_every : int or None
+        Keep every k-th state in the trajectory; ``None`` keeps none (memory stays bounded by
+        the state).
+    history : bool
+        Keep the vertex errors and speeds of every instant (``False``: only the last one;
+        ``converged_step`` is still exact, tracked as the run goes).
+    engine : ``"auto"``, ``"numpy"`` or ``"fused"``
+        As for ``run_estimation``.
 
     Examples
     --------
@@ -419,40 +639,48 @@ def run_formation(
     v_old = np.zeros_like(q) if v_old0 is None else np.array(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
     ls = l_star(ring, r_star, counts)
-    s_idx = np.asarray(ring.vertices)
-    s_next = np.roll(s_idx, -1)
-    movers = s_idx[1:]  # vertex robots that follow their predecessor
-    anchor = ring.anchor
-    errors = np.empty((max_steps + 1,) + q.shape[:-2] + (ring.m,))
+    kind = _engine(engine)
+    if kind == "fused":  # without history only the last instant's largest speed is kept
+        stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history)
+    else:
+        stepper = _NumpyFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma)
+    batch = q.shape[:-2]
+    rows = max_steps + 1 if history else 1
+    errors = np.empty((rows,) + batch + (ring.m,))
     vspeeds = np.empty_like(errors)
-    maxspeed = np.empty((max_steps + 1,) + q.shape[:-2])
+    maxspeed = np.empty((rows,) + batch)
+    last_bad = np.full(batch, -1, dtype=np.int64)
     rec = _Recorder(record_every, dt)
-    Q, V, VO = _padded(q), _padded(v), _padded(v_old)
 
-    for k in range(max_steps + 1):
-        qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
-        r = qc[..., s_idx, :] - qc[..., s_next, :]
-        errors[k] = np.linalg.norm(r - r_star, axis=-1)
-        speed = np.linalg.norm(vc, axis=-1)
-        vspeeds[k] = speed[..., s_idx]
-        maxspeed[k] = speed.max(axis=-1)
-        rec.add(k, qc, vc, force=(k == max_steps))
-        if k == max_steps:
+    def keep(k0, err, vs, ms):
+        bad = ~(err.max(axis=-1) < tolerance)
+        steps_ = np.arange(k0, k0 + err.shape[0]).reshape((-1,) + (1,) * len(batch))
+        last_bad[...] = np.maximum(last_bad, np.where(bad, steps_, -1).max(axis=0))
+        if history:
+            errors[k0:k0 + err.shape[0]] = err
+            vspeeds[k0:k0 + err.shape[0]] = vs
+            maxspeed[k0:k0 + err.shape[0]] = ms
+        else:
+            errors[0], vspeeds[0], maxspeed[0] = err[-1], vs[-1], ms[-1]
+
+    e0, s0, m0 = stepper.measure()
+    keep(0, e0[None], s0[None], np.asarray(m0)[None])
+    k = 0
+    every = record_every
+    while True:
+        if every is not None and k % every == 0:
+            rec.add(k, *stepper.state())
+        if k >= max_steps:
             break
-        VM = V if sigma == 1 else VO
-        vp = VM[..., :-2, :]
-        new = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vp, VM[..., 2:, :], alpha)
-        pm = (movers - 1) % ring.n
-        new[..., movers, :] = laws.vertex_law(qc[..., movers, :], qc[..., pm, :],
-                                              vp[..., movers, :], ls[movers], alpha)
-        new[..., anchor, :] = laws.hold_law(qc[..., anchor, :])
-        Q[..., 1:-1, :] = laws.move(qc, vc, dt)
-        _wrap(Q)
-        VO, V = V, _padded(new)
-        if progress is not None and (k + 1) % 1000 == 0:
-            progress(1000)
-
-    q, v = Q[..., 1:-1, :].copy(), V[..., 1:-1, :].copy()
+        size = min(CHUNK, max_steps - k)
+        if every is not None:
+            size = min(size, every - k % every)
+        keep(k + 1, *stepper.step(size))
+        k += size
+        if progress is not None:
+            progress(size)
+    q, v = stepper.state()
+    rec.add(k, q, v, force=True)
     steps, pos, vel = rec.arrays(q.shape)
     return FormationPhase(
         sigma=int(sigma),
@@ -469,4 +697,5 @@ def run_formation(
         record_steps=steps,
         positions=pos,
         velocities=vel,
+        converged=np.where(last_bad + 1 > max_steps, -1, last_bad + 1),
     )

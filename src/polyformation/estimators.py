@@ -286,5 +286,9 @@ def stop_update(rule: StopRule, x, nhat, run, delta: float, sigma: int):
     inband = finite & (near >= 1) & (np.abs(x - near) <= rule.band)
     near = np.where(inband, near, -1)
     run = np.where(inband, np.where(near == nhat, run + 1, 1), 0)
-    final = inband & (run >= rule.windows(near, delta, sigma))
+    # every window is at least max(min_window, 4 N): look the exact one up only past that
+    due = inband & (run >= np.maximum(rule.min_window, 4 * near))
+    final = np.zeros(run.shape, dtype=bool)
+    if due.any():
+        final[due] = run[due] >= rule.windows(near[due], delta, sigma)
     return near, run, final

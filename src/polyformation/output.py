@@ -187,7 +187,8 @@ def _phase_from(cls, prefix: str, z) -> object:
         if key not in z:
             continue
         value = z[key]
-        kwargs[f.name] = value.item() if value.ndim == 0 else value
+        scalar = str(f.type) in ("int", "float", "str", "bool")
+        kwargs[f.name] = value.item() if scalar else value
     return cls(**kwargs)
 
 
