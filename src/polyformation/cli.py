@@ -401,6 +401,59 @@ def view(
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
 
 
+def bench_table(rows) -> str:
+    """Human-readable benchmark table with the ratios measured in the same run."""
+    lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<6} "
+             f"{'robot-steps/s':>14} {'vs numpy':>9} {'peak mem':>10} {'peak/state':>10}"]
+    base = {(r["phase"], r["sigma"], r["robots"], r["batch"]): r["robot_steps_per_s"]
+            for r in rows if r["engine"] == "numpy"}
+    for r in rows:
+        key = (r["phase"], r["sigma"], r["robots"], r["batch"])
+        ratio = r["robot_steps_per_s"] / base[key] if key in base else float("nan")
+        lines.append(f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
+                     f"{r['engine']:<6} {r['robot_steps_per_s']:>14.3g} {ratio:>8.2f}x "
+                     f"{r['peak_mem_bytes'] / 1e6:>8.1f}MB "
+                     f"{r['peak_mem_bytes'] / r['state_bytes']:>10.2f}")
+    return "\n".join(lines)
+
+
+@app.command()
+def bench(
+    robots: Optional[list[int]] = typer.Option(None, "--robots", "-n", help="ring sizes "
+                                               "(repeat the option); default 1e3, 1e5, 1e6"),
+    quick: bool = typer.Option(False, help="fewer steps and no 1e6 case"),
+    engine: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print a JSON list of rows"),
+) -> None:
+    """Robot-steps per second and peak memory of each engine, measured in one run."""
+    from . import fused
+    from .bench import default_cases, measure
+
+    engines = tuple(engine) if engine else ("fused", "numpy", "python")
+    for e in engines:
+        if e not in ("fused", "numpy", "python"):
+            raise InputError(f"unknown engine '{e}' (choose from fused, numpy, python)")
+    if "fused" in engines and not fused.available():
+        if engine:
+            raise InputError("the fused engine needs numba: pip install 'polyformation[fast]'")
+        engines = tuple(e for e in engines if e != "fused")
+    for n in robots or []:
+        if n < 12:
+            raise InputError(f"--robots must be >= 12, got {n}")
+    cases = default_cases(quick=quick, robots=robots, engines=engines)
+    rows = []
+    with _progress(not (quiet or json_out), "benchmarking") as prog:
+        for case in cases:
+            rows.append(measure(*case))
+            if prog:
+                prog(1)
+    if json_out:
+        sys.stdout.write(json.dumps(rows) + "\n")
+        return
+    print(bench_table(rows))
+
+
 @app.command()
 def version() -> None:
     """Print the version."""

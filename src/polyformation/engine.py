@@ -154,8 +154,8 @@ def _wrap(p: np.ndarray) -> None:
     p[..., -1, :] = p[..., 1, :]
 
 
-def _check_q0(ring: Ring, q0) -> np.ndarray:
-    q0 = np.array(q0, dtype=float)
+def _check_q0(ring: Ring, q0, copy: bool = True) -> np.ndarray:
+    q0 = np.array(q0, dtype=float) if copy else np.asarray(q0, dtype=float)
     if q0.ndim < 2 or q0.shape[-2:] != (ring.n, 2):
         raise ValueError(f"initial positions must have shape (..., {ring.n}, 2), got {q0.shape}")
     if not np.all(np.isfinite(q0)):
@@ -164,8 +164,15 @@ def _check_q0(ring: Ring, q0) -> np.ndarray:
 
 
 ENGINES = ("auto", "numpy", "fused")
-#: Steps per kernel call; also the granularity at which the stopping rule is applied.
+#: Most steps per kernel call (fewer when the per-step outputs of a large batch would outgrow
+#: the state: see ``_chunk``).
 CHUNK = 256
+
+
+def _chunk(batch_size: int, m: int, n: int) -> int:
+    """Steps per kernel call such that the per-step outputs (a few numbers per chain and run)
+    stay below the state's size."""
+    return int(max(1, min(CHUNK, (2 * n) // max(1, 3 * m))))
 
 
 def _engine(engine: str) -> str:
@@ -222,12 +229,6 @@ class _NumpyEstimation:
             out[j] = self.measure()
         return out
 
-    def snapshot(self):
-        return tuple(a.copy() for a in (self.Q, self.V, self.OV, self.OTP, self.virt))
-
-    def restore(self, snap) -> None:
-        self.Q, self.V, self.OV, self.OTP, self.virt = (a.copy() for a in snap)
-
     def state(self):
         """Unpadded copies of positions, velocities and the previous velocities."""
         return (self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy(),
@@ -258,25 +259,39 @@ class _FusedEstimation:
 
     def measure(self) -> np.ndarray:
         st, c = self.st, self.consts
-        v = self.fused.from_soa(st["v"])
-        r = laws.velocity_ratio(v[:, c["pred_idx"], :], self.fused.from_soa(st["virt"]))
+        f = self.fused.from_soa
+        r = laws.velocity_ratio(f(st["v"][..., c["pred_idx"]]), f(st["virt"]))
         return r.reshape(self.batch + (self.m,))
+
+    def release(self):
+        """The final state, freeing the work buffers first (keeps the peak memory low)."""
+        self.st.pop("qn")
+        self.st.pop("vn")
+        shape = self.batch + (self.n, 2)
+        f = self.fused.from_soa
+        return tuple(f(self.st.pop(k)).reshape(shape) for k in ("q", "v", "vo"))
 
     def step(self, steps: int) -> np.ndarray:
         r = self.fused.estimation_steps(self.st, self.consts, steps)
         return r.reshape((steps,) + self.batch + (self.m,))
-
-    def snapshot(self):
-        return {k: a.copy() for k, a in self.st.items()}
-
-    def restore(self, snap) -> None:
-        self.st = {k: a.copy() for k, a in snap.items()}
 
     def state(self):
         shape = self.batch + (self.n, 2)
         f = self.fused.from_soa
         return (f(self.st["q"]).reshape(shape), f(self.st["v"]).reshape(shape),
                 f(self.st["vo"]).reshape(shape))
+
+
+def _earliest_end(rule, nhat, run, done, delta, sigma) -> int:
+    """Lower bound on the steps until every estimating robot may have stopped."""
+    todo = ~done
+    if not todo.any():
+        return 1
+    inband = todo & (nhat >= 1)
+    need = np.full(run.shape, rule.min_window, dtype=np.int64)
+    if inband.any():
+        need[inband] = rule.windows(nhat[inband], delta, sigma) - run[inband]
+    return int(min(need[todo].max(), 2**40))
 
 
 def run_estimation(
@@ -329,14 +344,16 @@ def run_estimation(
     """
     sigma = strategy_sigma(strategy)
     rule = rule or StopRule()
-    q = _check_q0(ring, q0)
+    q = _check_q0(ring, q0, copy=False)
     batch = q.shape[:-2]
+    shape = q.shape
     delta = alpha * dt
     if not np.all(np.linalg.norm(np.asarray(excitation, dtype=float), axis=-1) > 0):
         raise ValueError("the excitation velocity must be non-zero")
     kind = _engine(engine)
     stepper = (_FusedEstimation if kind == "fused" else _NumpyEstimation)(
         ring, q, excitation, alpha, dt, sigma)
+    del q
 
     m_shape = batch + (ring.m,)
     nhat = np.full(m_shape, -1, dtype=np.int64)
@@ -382,10 +399,17 @@ def run_estimation(
             return True
         return False
 
+    def end_state_now():
+        # the run stops here: hand over the state itself; else a copy, and go on
+        if horizon == phase_end and hasattr(stepper, "release"):
+            return None
+        return stepper.state()
+
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n)
     k = 0
     ended = process(0, stepper.measure())
     if ended:
-        end_state = stepper.state()
+        end_state = end_state_now()
     every = record_every
     while True:
         if every is not None and k % every == 0:
@@ -393,32 +417,36 @@ def run_estimation(
             rec.add(k, q_, v_)
         if phase_end is not None and k >= horizon:
             break
-        size = min(CHUNK, (horizon if phase_end is not None else max_steps) - k)
+        size = min(chunk, (horizon if phase_end is not None else max_steps) - k)
         if every is not None:
             size = min(size, every - k % every)
-        snap = stepper.snapshot() if phase_end is None else None
+        if phase_end is None:
+            # no vertex robot can finish before its run reaches its window: step no further
+            # than the earliest instant at which all of them could have, so that the phase's
+            # end always falls on a chunk's last instant and its state is at hand
+            size = max(1, min(size, _earliest_end(rule, nhat, run, done, delta, sigma)))
         out = stepper.step(size)
         for j in range(size):
             if process(k + 1 + j, out[j]):
-                # rewind to the instant the phase ended: its state starts the formation
-                stepper.restore(snap)
-                stepper.step(j + 1)
-                end_state = stepper.state()
-                rec.add(k + 1 + j, end_state[0], end_state[1], force=True)
-                size = j + 1
-                break
+                assert j == size - 1
+                end_state = end_state_now()
         k += size
         if progress is not None:
             progress(size)
-    q_, v_, _ = stepper.state()
-    rec.add(k, q_, v_, force=True)
+    if end_state is None:
+        end_state = stepper.release()
+        final = end_state
+    else:
+        final = stepper.state()
+    rec.add(int(phase_end), end_state[0], end_state[1], force=True)
+    rec.add(k, final[0], final[1], force=True)
 
     not_done = ~done
     if not_done.any():
         last = value_at_end[not_done]
         estimate[not_done] = np.where(np.isfinite(last), np.rint(np.nan_to_num(last)), -1)
     q_end, v_end, v_old_end = end_state
-    steps, pos, vel = rec.arrays(q.shape)
+    steps, pos, vel = rec.arrays(shape)
     return EstimationPhase(
         strategy=strategy,
         alpha=float(alpha),
@@ -539,7 +567,7 @@ class _NumpyFormation:
                                     self.alpha)
             mv = self.movers
             new[..., mv, :] = laws.vertex_law(qc[..., mv, :], qc[..., self.pm, :],
-                                              vp[..., mv, :], self.ls[mv], self.alpha)
+                                              vp[..., mv, :], self.ls, self.alpha)
             new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
             Q[..., 1:-1, :] = laws.move(qc, vc, self.dt)
             _wrap(Q)
@@ -565,18 +593,27 @@ class _FusedFormation:
         s_idx = np.asarray(ring.vertices, dtype=np.int64)
         movers = s_idx[1:]
         self.consts = {"s_idx": s_idx, "s_next": np.roll(s_idx, -1), "movers": movers,
-                       "anchor": int(ring.anchor), "lstar": np.ascontiguousarray(ls[movers].T),
+                       "anchor": int(ring.anchor), "lstar": np.ascontiguousarray(ls.T),
                        "r_star": np.asarray(r_star, dtype=float), "alpha": float(alpha),
                        "dt": float(dt), "sigma": int(sigma)}
-        soa = fused.to_soa
-        self.st = {"q": soa(q.reshape(B, n, 2)), "v": soa(v.reshape(B, n, 2)),
-                   "vo": soa(v_old.reshape(B, n, 2)), "qn": np.zeros((B, 2, n)),
+        def soa(x):
+            return np.zeros((B, 2, n)) if x is None else fused.to_soa(x.reshape(B, n, 2))
+
+        self.st = {"q": soa(q), "v": soa(v), "vo": soa(v_old), "qn": np.zeros((B, 2, n)),
                    "vn": np.zeros((B, 2, n))}
-        self._np = _NumpyFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma)
         self.n, self.m = n, ring.m
 
     def measure(self):
-        return self._np.measure()  # instant 0 only: the reference computes it
+        """Instant 0's vertex errors, vertex speeds and largest speed (as the reference),
+        without copying the whole state."""
+        c, q, v = self.consts, self.st["q"], self.st["v"]
+        f = self.fused.from_soa
+        r = f(q[..., c["s_idx"]]) - f(q[..., c["s_next"]])
+        speed = np.hypot(v[:, 0], v[:, 1])
+        shape = self.batch
+        return (np.linalg.norm(r - c["r_star"], axis=-1).reshape(shape + (self.m,)),
+                np.linalg.norm(f(v[..., c["s_idx"]]), axis=-1).reshape(shape + (self.m,)),
+                speed.max(axis=-1).reshape(shape))
 
     def step(self, steps: int):
         err, vs, ms = self.fused.formation_steps(self.st, self.consts, steps, self.every_step)
@@ -587,6 +624,14 @@ class _FusedFormation:
         shape = self.batch + (self.n, 2)
         f = self.fused.from_soa
         return f(self.st["q"]).reshape(shape), f(self.st["v"]).reshape(shape)
+
+    def release(self):
+        """The final state, freeing the work buffers first (keeps the peak memory low)."""
+        for key in ("qn", "vn", "vo"):
+            self.st.pop(key)
+        shape = self.batch + (self.n, 2)
+        q = self.fused.from_soa(self.st.pop("q")).reshape(shape)
+        return q, self.fused.from_soa(self.st.pop("v")).reshape(shape)
 
 
 def run_formation(
@@ -634,16 +679,21 @@ def run_formation(
     """
     if sigma not in (1, 2):
         raise ValueError(f"sigma must be 1 or 2, got {sigma!r}")
-    q = _check_q0(ring, q0)
-    v = np.zeros_like(q) if v0 is None else np.array(v0, dtype=float)
-    v_old = np.zeros_like(q) if v_old0 is None else np.array(v_old0, dtype=float)
+    q = _check_q0(ring, q0, copy=False)
+    v = None if v0 is None else np.asarray(v0, dtype=float)
+    v_old = None if v_old0 is None else np.asarray(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
-    ls = l_star(ring, r_star, counts)
+    # l* of the vertex robots s_1..s_{m-1}, in that order
+    ls = np.asarray([r_star[j - 1] / np.asarray(counts)[j - 1] for j in range(1, ring.m)],
+                    dtype=float).reshape(-1, 2)
     kind = _engine(engine)
     if kind == "fused":  # without history only the last instant's largest speed is kept
         stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history)
     else:
-        stepper = _NumpyFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma)
+        zero = np.zeros_like(q)
+        stepper = _NumpyFormation(ring, q, zero if v is None else v,
+                                  zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma)
+    del v, v_old  # the stepper holds its own copies
     batch = q.shape[:-2]
     rows = max_steps + 1 if history else 1
     errors = np.empty((rows,) + batch + (ring.m,))
@@ -665,6 +715,7 @@ def run_formation(
 
     e0, s0, m0 = stepper.measure()
     keep(0, e0[None], s0[None], np.asarray(m0)[None])
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n)
     k = 0
     every = record_every
     while True:
@@ -672,14 +723,14 @@ def run_formation(
             rec.add(k, *stepper.state())
         if k >= max_steps:
             break
-        size = min(CHUNK, max_steps - k)
+        size = min(chunk, max_steps - k)
         if every is not None:
             size = min(size, every - k % every)
         keep(k + 1, *stepper.step(size))
         k += size
         if progress is not None:
             progress(size)
-    q, v = stepper.state()
+    q, v = stepper.release() if hasattr(stepper, "release") else stepper.state()
     rec.add(k, q, v, force=True)
     steps, pos, vel = rec.arrays(q.shape)
     return FormationPhase(

@@ -1,0 +1,127 @@
+"""Throughput and memory of the engines: robot-steps per second and peak memory.
+
+``measure(...)`` times one configuration (median of ``repeats`` after a warm-up) with
+recording and history off, so the memory it reports is the engine's working set.
+``default_cases(quick)`` is the grid that ``polyform bench`` and ``benchmarks/bench_engines.py``
+run.
+
+Examples
+--------
+>>> row = measure("numpy", "formation", 1, robots=200, batch=1, steps=20, repeats=1)
+>>> sorted(row)[:3]
+['batch', 'engine', 'peak_mem_bytes']
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+
+import numpy as np
+
+from .agent import Swarm
+from .engine import run_estimation, run_formation
+from .estimators import StopRule
+from .ring import Ring
+
+__all__ = ["measure", "default_cases", "state_bytes"]
+
+_NEVER = StopRule(min_window=2**62)  # the estimation phase then runs exactly max_steps
+
+
+def _ring(n: int) -> Ring:
+    m = 6 if n >= 12 else 3
+    return Ring(n, tuple(int(i * n // m) for i in range(m)))
+
+
+def state_bytes(robots: int, batch: int) -> int:
+    """Bytes of the state a step needs: positions, velocities, previous velocities (float64).
+
+    Examples
+    --------
+    >>> state_bytes(1000, 1)
+    48000
+    """
+    return 3 * robots * batch * 2 * 8
+
+
+def _python_steps(phase, sigma, ring, q0, steps):
+    strategy = "latest" if sigma == 1 else "two-instant"
+    swarm = Swarm(ring, q0, strategy=strategy, alpha=0.5, dt=0.01)
+    if phase == "estimation":
+        for _ in range(steps):
+            swarm.step_estimation()
+    else:
+        r_star = np.zeros((ring.m, 2))
+        swarm.start_formation(r_star, ring.chain_sizes)
+        for _ in range(steps):
+            swarm.step_formation(sigma, 0.5, 0.01)
+
+
+def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
+            repeats: int = 3) -> dict:
+    """One row: ``engine``, ``phase``, ``sigma``, ``robots``, ``batch``, ``robot_steps_per_s``
+    (median of ``repeats``), ``peak_mem_bytes`` (tracemalloc peak of one run).
+
+    Examples
+    --------
+    >>> measure("python", "estimation", 1, robots=30, batch=1, steps=5, repeats=1)["engine"]
+    'python'
+    """
+    ring = _ring(robots)
+    shape = (robots, 2) if batch == 1 else (batch, robots, 2)
+    q0 = np.random.default_rng(0).uniform(-10, 10, shape)
+    r_star = np.zeros((ring.m, 2))
+
+    def once():
+        if engine == "python":
+            _python_steps(phase, sigma, ring, q0, steps)
+        elif phase == "estimation":
+            run_estimation(ring, q0, strategy="latest" if sigma == 1 else "two-instant",
+                           alpha=0.5, dt=0.01, max_steps=steps, rule=_NEVER,
+                           record_every=None, history=False, engine=engine)
+        else:
+            run_formation(ring, r_star, ring.chain_sizes, q0, sigma=sigma, alpha=0.5,
+                          dt=0.01 if sigma == 2 else 0.05, max_steps=steps, record_every=None,
+                          history=False, engine=engine)
+
+    if engine != "python":
+        once()  # warm-up (and compilation for the fused engine)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        once()
+        times.append(time.perf_counter() - t)
+    tracemalloc.start()
+    once()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"engine": engine, "phase": phase, "sigma": sigma, "robots": robots, "batch": batch,
+            "steps": steps, "robot_steps_per_s": robots * batch * steps / float(np.median(times)),
+            "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch)}
+
+
+def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python")):
+    """The benchmark grid: ``(engine, phase, sigma, robots, batch, steps)``.
+
+    Examples
+    --------
+    >>> len(default_cases(quick=True, engines=("numpy",))) > 0
+    True
+    """
+    sizes = robots or ([1_000, 100_000] if quick else [1_000, 100_000, 1_000_000])
+    work = {"fused": 3e7, "numpy": 4e6, "python": 3e4}
+    if quick:
+        work = {k: v / 10 for k, v in work.items()}
+    cases = []
+    for phase in ("estimation", "formation"):
+        for sigma in (1, 2):
+            for eng in engines:
+                for n in sizes:
+                    if eng == "python" and n > 1_000:
+                        continue
+                    cases.append((eng, phase, sigma, n, 1, max(3, int(work[eng] / n))))
+                if eng != "python" and robots is None:
+                    b, n = (100, 120) if quick else (1000, 120)
+                    cases.append((eng, phase, sigma, n, b, max(3, int(work[eng] / (b * n)))))
+    return cases
