@@ -455,6 +455,62 @@ def bench(
 
 
 @app.command()
+def sweep(
+    spec: Path = typer.Argument(..., help="sweep spec (TOML)"),
+    out: Path = typer.Option(..., help="results: FILE.csv (or FILE.parquet with pyarrow)"),
+    scheduler: Optional[str] = typer.Option(None, help="existing Dask scheduler, "
+                                            "tcp://HOST:PORT (default: a local cluster)"),
+    workers: Optional[int] = typer.Option(None, help="local cluster workers (default: cores)"),
+    serial: bool = typer.Option(False, help="run in this process, without Dask"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
+) -> None:
+    """Run a grid of runs on Dask, one row per run; resumable with the same --out."""
+    from .sweep import load_spec, read_rows, run_sweep
+
+    sp = load_spec(spec)
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    parquet = out.suffix.lower() == ".parquet"
+    if parquet:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise InputError("Parquet output needs pyarrow (pip install pyarrow), or write "
+                             "a .csv") from None
+    journal = out.with_suffix(".csv") if parquet else out
+    total = len(sp.points())
+    show = not (quiet or json_out) and sys.stderr.isatty() and sys.stdout.isatty()
+    if show:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/"
+                      "{task.total}"), TimeElapsedColumn(), console=Console(stderr=True),
+                      transient=True) as prog:
+            task = prog.add_task("sweep", total=total,
+                                 completed=len(read_rows(journal)))
+            info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial,
+                             progress=lambda n: prog.update(task, advance=n))
+    else:
+        info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial)
+    if parquet:
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        from .output import atomic_target
+
+        with atomic_target(out) as tmp:
+            pq.write_table(pacsv.read_csv(str(journal)), str(tmp))
+        info["out"] = str(out)
+    if json_out:
+        _emit_json(info)
+        return
+    print(f"{info['total']} runs: {info['ran']} ran now, {info['skipped']} already in "
+          f"{journal}; results in {info['out']}")
+
+
+@app.command()
 def version() -> None:
     """Print the version."""
     print(__version__)

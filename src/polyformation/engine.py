@@ -170,18 +170,24 @@ CHUNK = 256
 
 
 def _chunk(batch_size: int, m: int, n: int) -> int:
-    """Steps per kernel call such that the per-step outputs (a few numbers per chain and run)
-    stay below the state's size."""
-    return int(max(1, min(CHUNK, (2 * n) // max(1, 3 * m))))
+    """Steps per kernel call such that the per-step outputs (three numbers per chain and run)
+    stay below the state's size, or 64 Ki numbers for small rings."""
+    room = max(6 * n * batch_size, 65536)
+    return int(max(1, min(CHUNK, room // max(1, 3 * m * batch_size))))
 
 
-def _engine(engine: str) -> str:
+#: ``auto`` takes the fused engine from this many robots (ring size times batch) on; below
+#: it, loading the compiled kernels costs more than they save.
+AUTO_FUSED_ROBOTS = 4096
+
+
+def _engine(engine: str, robots: int = AUTO_FUSED_ROBOTS) -> str:
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     if engine == "auto":
         from . import fused
 
-        return "fused" if fused.available() else "numpy"
+        return "fused" if fused.available() and robots >= AUTO_FUSED_ROBOTS else "numpy"
     return engine
 
 
@@ -308,6 +314,7 @@ def run_estimation(
     record_every: int | None = defaults.RECORD_EVERY,
     history: bool = True,
     truth=None,
+    settle_until_stop: bool = False,
     engine: str = "auto",
     progress: Progress | None = None,
 ) -> EstimationPhase:
@@ -330,9 +337,13 @@ def run_estimation(
         memory does not grow with the run).
     truth : array of int, optional
         True chain sizes; if given, ``settled`` is tracked as the run goes (no history needed).
+    settle_until_stop : bool
+        Judge ``settled`` only up to each robot's own stop (then a run's ``settled`` does not
+        depend on how long the rest of a batch keeps going).
     engine : ``"auto"``, ``"numpy"`` or ``"fused"``
         ``numpy`` is the reference; ``fused`` runs the same laws compiled with numba (extra
-        ``fast``); ``auto`` takes ``fused`` when numba is installed. Both give the same numbers.
+        ``fast``); ``auto`` takes ``fused`` when numba is installed and the run has at least
+        ``AUTO_FUSED_ROBOTS`` robots in all. Both give the same numbers.
 
     Examples
     --------
@@ -350,7 +361,7 @@ def run_estimation(
     delta = alpha * dt
     if not np.all(np.linalg.norm(np.asarray(excitation, dtype=float), axis=-1) > 0):
         raise ValueError("the excitation velocity must be non-zero")
-    kind = _engine(engine)
+    kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     stepper = (_FusedEstimation if kind == "fused" else _NumpyEstimation)(
         ring, q, excitation, alpha, dt, sigma)
     del q
@@ -384,7 +395,10 @@ def run_estimation(
         else:
             ratios[0], values[0] = ratio, x
         if last_wrong is not None:
-            last_wrong[np.rint(np.nan_to_num(x, nan=-1.0)) != truth] = k
+            wrong = np.rint(np.nan_to_num(x, nan=-1.0)) != truth
+            if settle_until_stop:
+                wrong &= ~done
+            last_wrong[wrong] = k
         if phase_end is not None:
             return False
         nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
@@ -686,7 +700,7 @@ def run_formation(
     # l* of the vertex robots s_1..s_{m-1}, in that order
     ls = np.asarray([r_star[j - 1] / np.asarray(counts)[j - 1] for j in range(1, ring.m)],
                     dtype=float).reshape(-1, 2)
-    kind = _engine(engine)
+    kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     if kind == "fused":  # without history only the last instant's largest speed is kept
         stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history)
     else:

@@ -42,18 +42,12 @@ def available() -> bool:
     return _HAVE_NUMBA
 
 
-_kernels = {}
-
-
-def _build():
-    if _kernels:
-        return _kernels
-    if not _HAVE_NUMBA:  # pragma: no cover
-        raise ImportError("the fused engine needs numba: pip install 'polyformation[fast]'")
+if _HAVE_NUMBA:  # pragma: no branch
     njit, prange = numba.njit, numba.prange
-    mid = njit(inline="always")(laws.midpoint_law)
-    ver = njit(inline="always")(laws.vertex_law)
-    move = njit(inline="always")(laws.move)
+    # the laws themselves, compiled for scalars
+    mid = njit(inline="always", cache=True)(laws.midpoint_law)
+    ver = njit(inline="always", cache=True)(laws.vertex_law)
+    move = njit(inline="always", cache=True)(laws.move)
 
     @njit(parallel=True, cache=True)
     def _interior(q, v, vs, qn, vn, alpha, dt, chunks):
@@ -189,9 +183,12 @@ def _build():
                     best = part[b, h]
             out[b] = np.sqrt(best)
 
-    _kernels["estimation"] = estimation_kernel
-    _kernels["formation"] = formation_kernel
-    return _kernels
+
+
+def _build():
+    if not _HAVE_NUMBA:  # pragma: no cover
+        raise ImportError("the fused engine needs numba: pip install 'polyformation[fast]'")
+    return {"estimation": estimation_kernel, "formation": formation_kernel}
 
 
 def _chunks(B: int, n: int) -> int:

@@ -1,0 +1,469 @@
+"""Parameter sweeps: a grid of runs, one row each, on Dask, resumable.
+
+A sweep spec (TOML)::
+
+    kind = "estimate"            # "estimate": one chain (Section III); "run": whole scenarios
+    base = "hexagon-120"         # kind = "run": built-in name or scenario file (relative path)
+
+    [grid]                       # every combination of these lists is one run
+    robots = [5, 10, 20]
+    strategy = ["latest", "two-instant"]
+    alpha = [0.5]
+    dt = [0.01]
+    seed = { start = 0, count = 1000 }   # a range, or a list
+
+For ``kind = "run"`` the grid keys are scenario keys, dotted for tables
+(``"formation.sigma" = [1, 2]``, ``"initial.seed" = {start = 0, count = 10}``, ``robots``...).
+
+Each finished run is appended to the output CSV at once (one line, flushed and synced); a run
+is keyed by its parameters (``run_id``), so starting the same sweep again with the same
+``--out`` skips the finished runs and loses none.
+
+Examples
+--------
+>>> spec = parse_spec({"kind": "estimate", "grid": {"robots": [4, 6], "seed": [0, 1]}})
+>>> [p["robots"] for p in spec.points()]
+[4, 4, 6, 6]
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import defaults
+from .errors import InputError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["SweepSpec", "parse_spec", "load_spec", "run_point", "run_task", "tasks", "run_sweep",
+           "read_rows", "run_id"]
+
+KINDS = ("estimate", "run")
+ESTIMATE_KEYS = {"robots", "strategy", "alpha", "dt", "seed", "spread", "max_steps"}
+
+
+@dataclass
+class SweepSpec:
+    """A validated sweep: its kind, base scenario (for ``run``) and grid."""
+
+    kind: str
+    base: object
+    grid: dict
+    skip_estimation: bool = False
+
+    def points(self) -> list[dict]:
+        """Every combination of the grid, in a fixed order."""
+        keys = list(self.grid)
+        return [dict(zip(keys, combo)) for combo in itertools.product(*(self.grid[k]
+                                                                         for k in keys))]
+
+
+def _values(key: str, value, source: str) -> list:
+    if isinstance(value, dict):
+        if set(value) != {"start", "count"}:
+            raise InputError(f"{source}: grid.{key}: a range is {{start = A, count = N}}")
+        start, count = value["start"], value["count"]
+        if not (isinstance(start, int) and isinstance(count, int) and count > 0):
+            raise InputError(f"{source}: grid.{key}: start and count must be integers, "
+                             "count > 0")
+        return list(range(start, start + count))
+    if isinstance(value, list):
+        if not value:
+            raise InputError(f"{source}: grid.{key} is empty")
+        return value
+    return [value]
+
+
+def parse_spec(data: dict, source: str = "sweep", base_dir=None) -> SweepSpec:
+    """Validate a sweep spec given as a dictionary.
+
+    Examples
+    --------
+    >>> parse_spec({"kind": "run", "base": "triangle-7",
+    ...             "grid": {"formation.sigma": [1, 2]}}).points()
+    [{'formation.sigma': 1}, {'formation.sigma': 2}]
+    """
+    from .scenario import scenario_data
+
+    unknown = set(data) - {"kind", "base", "grid", "skip_estimation"}
+    if unknown:
+        raise InputError(f"{source}: unknown key '{sorted(unknown)[0]}'")
+    kind = data.get("kind", "run")
+    if kind not in KINDS:
+        raise InputError(f"{source}: kind must be one of {', '.join(KINDS)}, got '{kind}'")
+    grid_in = data.get("grid")
+    if not isinstance(grid_in, dict) or not grid_in:
+        raise InputError(f"{source}: a [grid] table with at least one key is needed")
+    grid = {k: _values(k, v, source) for k, v in grid_in.items()}
+    base = None
+    if kind == "estimate":
+        bad = set(grid) - ESTIMATE_KEYS
+        if bad:
+            raise InputError(f"{source}: grid.{sorted(bad)[0]} is not a parameter of an "
+                             f"estimate run ({', '.join(sorted(ESTIMATE_KEYS))})")
+        if "robots" not in grid:
+            raise InputError(f"{source}: an estimate sweep needs grid.robots")
+    else:
+        if "base" not in data:
+            raise InputError(f"{source}: a run sweep needs base (a built-in or scenario file)")
+        name = str(data["base"])
+        if base_dir is not None and not Path(name).is_absolute() and \
+                (Path(base_dir) / name).exists():
+            name = str(Path(base_dir) / name)
+        base = scenario_data(name)
+    spec = SweepSpec(kind=kind, base=base, grid=grid,
+                     skip_estimation=bool(data.get("skip_estimation", False)))
+    # validate every point now, so a bad value fails before any worker starts
+    for point in spec.points():
+        _check_point(spec, point, source)
+    return spec
+
+
+def load_spec(path) -> SweepSpec:
+    """Read and validate a sweep spec file.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+    ...     _ = f.write('kind = "estimate"\\n[grid]\\nrobots = [5]\\n')
+    >>> len(load_spec(f.name).points())
+    1
+    >>> os.unlink(f.name)
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise InputError(f"sweep spec not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: invalid TOML: {e}") from None
+    return parse_spec(data, source=str(path), base_dir=path.parent)
+
+
+def _scenario_for(spec: SweepSpec, point: dict, source: str = "sweep"):
+    import copy
+
+    from .scenario import scenario_from_dict
+
+    data, src, base_dir = spec.base
+    data = copy.deepcopy(data)
+    for key, value in point.items():
+        parts = key.split(".")
+        target = data
+        for p in parts[:-1]:
+            target = target.setdefault(p, {})
+            if not isinstance(target, dict):
+                raise InputError(f"{source}: grid.{key}: {p} is not a table")
+        target[parts[-1]] = value
+        if key == "robots" and "vertices" not in point:
+            data["vertices"] = "auto"
+    return scenario_from_dict(data, source=f"{source} point {point}", base_dir=base_dir)
+
+
+def _check_point(spec: SweepSpec, point: dict, source: str) -> None:
+    if spec.kind == "run":
+        _scenario_for(spec, point, source)
+        return
+    p = _estimate_params(point)
+    from .estimators import STRATEGY_SIGMA
+
+    if not (isinstance(p["robots"], int) and p["robots"] >= 2):
+        raise InputError(f"{source}: robots must be an integer >= 2, got {p['robots']!r}")
+    if p["strategy"] not in STRATEGY_SIGMA:
+        raise InputError(f"{source}: unknown strategy '{p['strategy']}'")
+    for key in ("alpha", "dt", "spread"):
+        v = p[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v <= 0:
+            raise InputError(f"{source}: {key} must be a finite number > 0, got {v!r}")
+
+
+def _estimate_params(point: dict) -> dict:
+    p = {"strategy": defaults.ESTIMATION_STRATEGY, "alpha": defaults.ESTIMATION_ALPHA,
+         "dt": defaults.ESTIMATION_DT, "seed": defaults.INITIAL_SEED,
+         "spread": defaults.INITIAL_SPREAD, "max_steps": defaults.ESTIMATION_MAX_STEPS}
+    p.update(point)
+    return p
+
+
+def run_id(point: dict) -> str:
+    """A stable key for a point of the grid.
+
+    Examples
+    --------
+    >>> run_id({"a": 1, "b": 2}) == run_id({"b": 2, "a": 1})
+    True
+    """
+    text = json.dumps(point, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def run_point(spec: SweepSpec, point: dict) -> dict:
+    """Run one point and return its row (parameters, then results).
+
+    Examples
+    --------
+    >>> spec = parse_spec({"kind": "estimate", "grid": {"robots": [6]}})
+    >>> run_point(spec, spec.points()[0])["estimate"]
+    6
+    """
+    row = {"run_id": run_id(point)}
+    if spec.kind == "estimate":
+        params = _estimate_params(point)
+        row.update(params)
+        row.update(_run_estimate(params))
+        return row
+    row.update(point)
+    from .simulation import run_scenario
+
+    res = run_scenario(_scenario_for(spec, point), skip_estimation=spec.skip_estimation,
+                       force=False, record_every=10**9)
+    summ = res.summary()
+    chains = summ.pop("chains")
+    summ["estimates"] = json.dumps([c["estimate"] for c in chains])
+    summ["chain_robots"] = json.dumps([c["robots"] for c in chains])
+    summ["correct"] = all(c["estimate"] in (None, c["robots"]) for c in chains)
+    summ["vertices"] = json.dumps(summ["vertices"])
+    row.update(summ)
+    return row
+
+
+def run_task(spec: SweepSpec, points: list) -> list[dict]:
+    """Run a group of points; an estimate group differs only by seed and runs as one batch.
+
+    Examples
+    --------
+    >>> spec = parse_spec({"kind": "estimate", "grid": {"robots": [5], "seed": [0, 1]}})
+    >>> [r["estimate"] for r in run_task(spec, spec.points())]
+    [5, 5]
+    """
+    if spec.kind != "estimate" or len(points) == 1:
+        return [run_point(spec, p) for p in points]
+    params = [_estimate_params(p) for p in points]
+    results = _run_estimate_batch(params)
+    rows = []
+    for p, prm, res in zip(points, params, results):
+        row = {"run_id": run_id(p)}
+        row.update(prm)
+        row.update(res)
+        rows.append(row)
+    return rows
+
+
+def tasks(spec: SweepSpec, points: list, batch: int = 200) -> list[list[dict]]:
+    """Group points into tasks: estimate points that differ only by seed, ``batch`` at a time.
+
+    Examples
+    --------
+    >>> spec = parse_spec({"kind": "estimate", "grid": {"robots": [5, 6], "seed": [0, 1, 2]}})
+    >>> [len(t) for t in tasks(spec, spec.points(), batch=2)]
+    [2, 1, 2, 1]
+    """
+    if spec.kind != "estimate":
+        return [[p] for p in points]
+    groups: dict = {}
+    for p in points:
+        key = json.dumps({k: v for k, v in p.items() if k != "seed"}, sort_keys=True)
+        groups.setdefault(key, []).append(p)
+    out = []
+    for g in groups.values():
+        out.extend(g[i:i + batch] for i in range(0, len(g), batch))
+    return out
+
+
+def _run_estimate(p: dict) -> dict:
+    return _run_estimate_batch([p])[0]
+
+
+def _run_estimate_batch(ps: list) -> list[dict]:
+    """Runs that differ only by seed, as one batch (same per-run results as one by one)."""
+    from .engine import run_estimation
+    from .estimators import strategy_sigma
+    from .ring import Ring
+    from .stability import estimation_spectral_radius
+
+    p = ps[0]
+    n = int(p["robots"])
+    ring = Ring(n + 1, (0, n), min_vertices=2)
+    q0 = np.zeros((len(ps), n + 1, 2))
+    for b, pb in enumerate(ps):
+        q0[b, 1:n] = np.random.default_rng(int(pb["seed"])).uniform(
+            -pb["spread"], pb["spread"], (n - 1, 2))
+    rho = estimation_spectral_radius(n - 1, p["alpha"] * p["dt"], strategy_sigma(p["strategy"]))
+    if not rho < 1.0:
+        return [{"estimate": None, "stopped_step": None, "settled_step": None,
+                 "correct": False, "stopped_time": None, "settled_time": None,
+                 "spectral_radius": rho, "stable": False} for _ in ps]
+    est = run_estimation(ring, q0, strategy=p["strategy"], alpha=p["alpha"], dt=p["dt"],
+                         max_steps=int(p["max_steps"]), record_every=None, history=False,
+                         truth=[n, 1], settle_until_stop=True, engine="auto")
+    out = []
+    for b in range(len(ps)):
+        stopped, settled = int(est.stopped_step[b, 0]), int(est.settled[b, 0])
+        out.append({"estimate": int(est.estimate[b, 0]),
+                    "stopped_step": stopped if stopped >= 0 else None,
+                    "settled_step": settled if settled >= 0 else None,
+                    "correct": bool(est.estimate[b, 0] == n),
+                    "stopped_time": stopped * p["dt"] if stopped >= 0 else None,
+                    "settled_time": settled * p["dt"] if settled >= 0 else None,
+                    "spectral_radius": rho, "stable": True})
+    return out
+
+
+ESTIMATE_RESULTS = ["estimate", "stopped_step", "settled_step", "correct", "stopped_time",
+                    "settled_time", "spectral_radius", "stable"]
+RUN_RESULTS = ["scenario", "robots", "vertices", "estimation_strategy", "estimation_steps",
+               "estimation_complete", "formation_sigma", "formation_steps",
+               "formation_converged_step", "formation_converged_time", "final_vertex_error",
+               "final_max_speed", "stable", "estimates", "chain_robots", "correct"]
+ESTIMATE_PARAMS = ["robots", "strategy", "alpha", "dt", "seed", "spread", "max_steps"]
+
+
+def _columns(spec: SweepSpec) -> list[str]:
+    if spec.kind == "estimate":
+        return ["run_id"] + ESTIMATE_PARAMS + ESTIMATE_RESULTS
+    grid = [k for k in spec.grid if k not in RUN_RESULTS]
+    return ["run_id"] + grid + RUN_RESULTS
+
+
+def read_rows(path) -> list[dict]:
+    """The complete rows of a sweep's CSV (a torn last line from a crash is ignored).
+
+    Examples
+    --------
+    >>> read_rows("/nonexistent.csv")
+    []
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]  # torn write
+    rows = list(csv.DictReader(io.StringIO("".join(lines))))
+    if not rows:
+        return []
+    width = len(rows[0])
+    return [r for r in rows if len(r) == width and None not in r.values()]
+
+
+def _repair(path: Path) -> None:
+    """Cut a torn last line so that appends start on a fresh line."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with path.open("r+b") as f:
+            f.truncate(cut)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def run_sweep(spec: SweepSpec, out, scheduler: str | None = None, workers: int | None = None,
+              serial: bool = False, progress=None) -> dict:
+    """Run every point not already in ``out`` (CSV), appending one line per finished run.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://HOST:PORT``); default: an embedded
+        ``LocalCluster`` with one worker process per core.
+    serial : bool
+        Run in this process, without Dask (a reference for tests).
+
+    Returns
+    -------
+    dict
+        ``{"total", "skipped", "ran", "out"}``.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> spec = parse_spec({"kind": "estimate", "grid": {"robots": [3, 4]}})
+    >>> out = os.path.join(tempfile.mkdtemp(), "s.csv")
+    >>> run_sweep(spec, out, serial=True)["ran"]
+    2
+    >>> run_sweep(spec, out, serial=True)["skipped"]
+    2
+    """
+    out = Path(out)
+    points = spec.points()
+    done = {r["run_id"] for r in read_rows(out)}
+    todo = [p for p in points if run_id(p) not in done]
+    info = {"total": len(points), "skipped": len(points) - len(todo), "ran": 0, "out": str(out)}
+    if not todo:
+        return info
+    _repair(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    new_file = not out.exists() or out.stat().st_size == 0
+    columns = _columns(spec) if new_file else next(csv.reader(out.open()))
+
+    with out.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new_file:
+            writer.writerow(columns)
+            f.flush()
+
+        def write(rows):
+            for row in rows:
+                writer.writerow([_fmt(row.get(c)) for c in columns])
+            f.flush()
+            os.fsync(f.fileno())
+            info["ran"] += len(rows)
+            if progress:
+                progress(len(rows))
+
+        groups = tasks(spec, todo)
+        if serial:
+            for g in groups:
+                write(run_task(spec, g))
+            return info
+        try:
+            from dask.distributed import Client, LocalCluster, as_completed
+        except ImportError:
+            raise InputError("sweeps run on Dask: pip install 'polyformation[sweep]' "
+                             "(or use --serial)") from None
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as e:
+                raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+        try:
+            futures = [client.submit(run_task, spec, g, pure=False) for g in groups]
+            for fut in as_completed(futures):
+                write(fut.result())
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return info
