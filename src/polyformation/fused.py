@@ -197,25 +197,20 @@ def _chunks(B: int, n: int) -> int:
 
 
 def to_soa(x: np.ndarray) -> np.ndarray:
-    """``(B, n, 2)`` to the kernels' layout ``(B, 2, n)`` (a contiguous copy).
+    """Swap the last two axes into a contiguous copy: ``(B, n, 2)`` to the kernels' layout
+    ``(B, 2, n)``; the same call (``from_soa``) goes back.
 
     Examples
     --------
     >>> to_soa(np.zeros((1, 5, 2))).shape
     (1, 2, 5)
-    """
-    return np.ascontiguousarray(np.swapaxes(x, -1, -2))
-
-
-def from_soa(x: np.ndarray) -> np.ndarray:
-    """The kernels' ``(B, 2, n)`` back to ``(B, n, 2)`` (a copy).
-
-    Examples
-    --------
     >>> from_soa(np.zeros((1, 2, 5))).shape
     (1, 5, 2)
     """
     return np.ascontiguousarray(np.swapaxes(x, -1, -2))
+
+
+from_soa = to_soa
 
 
 def estimation_steps(state: dict, consts: dict, steps: int) -> np.ndarray:

@@ -45,7 +45,8 @@ from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 from . import defaults
 from .errors import InputError
 from .ring import Ring, check_r_star, r_star_from_polygon
-from .shapes import auto_vertices, check_polygon, load_polygon_file, shape_polygon
+from .shapes import (auto_vertices, check_polygon, load_polygon_file, parse_xy_lines, read_text,
+                     shape_polygon)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -228,30 +229,10 @@ def read_positions(path, rows: int) -> np.ndarray:
     >>> os.unlink(f.name)
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"positions file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read positions file {path}: {e}") from None
-    out = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        parts = [p.strip() for p in line.split(",")]
-        if len(parts) != 2:
-            raise InputError(f"{path}:{lineno}: expected 'x,y', got {raw.strip()!r}")
-        try:
-            x, y = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise InputError(f"{path}:{lineno}: not a number in {raw.strip()!r}") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise InputError(f"{path}:{lineno}: coordinates must be finite, got {raw.strip()!r}")
-        out.append((x, y))
+    out = parse_xy_lines(read_text(path, "positions file"), path)
     if len(out) != rows:
         raise InputError(f"{path}: expected {rows} rows of 'x,y', found {len(out)}")
-    return np.asarray(out, dtype=float)
+    return out
 
 
 #: Built-in scenarios.

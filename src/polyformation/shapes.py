@@ -28,7 +28,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["shape_polygon", "load_polygon_file", "check_polygon", "auto_vertices"]
+__all__ = ["shape_polygon", "load_polygon_file", "check_polygon", "auto_vertices", "read_text",
+           "parse_xy_lines"]
 
 
 def shape_polygon(spec: str, radius: float = 1.0) -> np.ndarray:
@@ -82,12 +83,7 @@ def load_polygon_file(path) -> np.ndarray:
     >>> os.unlink(f.name)
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"polygon file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read polygon file {path}: {e}") from None
+    text = read_text(path, "polygon file")
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
@@ -102,20 +98,54 @@ def load_polygon_file(path) -> np.ndarray:
         if pts is None or pts.ndim != 2 or pts.shape[1] != 2:
             raise InputError(f"{path}: expected a list of [x, y] pairs")
     else:
-        rows = []
-        for lineno, raw in enumerate(text.splitlines(), start=1):
-            line = raw.split("#", 1)[0].strip()
-            if not line:
-                continue
-            parts = [p.strip() for p in line.split(",")]
-            try:
-                if len(parts) != 2:
-                    raise ValueError
-                rows.append((float(parts[0]), float(parts[1])))
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: expected 'x,y', got {raw.strip()!r}") from None
-        pts = np.asarray(rows, dtype=float).reshape(-1, 2)
+        pts = parse_xy_lines(text, path)
     return check_polygon(pts, source=str(path))
+
+
+def read_text(path, what: str) -> str:
+    """A text file's content, or one clear ``InputError`` naming ``what`` it should be.
+
+    Examples
+    --------
+    >>> read_text("/nonexistent.csv", "positions file")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: positions file not found: /nonexistent.csv
+    """
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{what} not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read {what} {path}: {e}") from None
+
+
+def parse_xy_lines(text: str, path) -> np.ndarray:
+    """Lines ``x,y`` (blank lines and ``#`` comments skipped) as an ``(k, 2)`` array of finite
+    numbers; a bad line is an ``InputError`` naming its file and number.
+
+    Examples
+    --------
+    >>> parse_xy_lines(chr(10).join(["0,1", "# c", "2.5, -3"]), "p.csv").tolist()
+    [[0.0, 1.0], [2.5, -3.0]]
+    """
+    rows = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) != 2:
+            raise InputError(f"{path}:{lineno}: expected 'x,y', got {raw.strip()!r}")
+        try:
+            x, y = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: not a number in {raw.strip()!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InputError(f"{path}:{lineno}: coordinates must be finite, got {raw.strip()!r}")
+        rows.append((x, y))
+    return np.asarray(rows, dtype=float).reshape(-1, 2)
 
 
 def check_polygon(polygon, source: str = "polygon") -> np.ndarray:
