@@ -219,8 +219,16 @@ def estimation_steps(state: dict, consts: dict, steps: int) -> np.ndarray:
 
     Examples
     --------
-    >>> available() or True
-    True
+    A ring of 4 robots with vertex robots 0 and 3: the estimator's predecessor first answers
+    with half the excitation (the midpoint law averages its neighbours' velocities).
+
+    >>> z = np.zeros((1, 2, 4))
+    >>> st = {"q": z.copy(), "v": z.copy(), "vo": z.copy(), "qn": z.copy(), "vn": z.copy(),
+    ...       "virt": np.array([[[1.0, 1.0], [0.0, 0.0]]]), "old_virt": np.zeros((1, 2, 2))}
+    >>> c = {"vidx": np.array([3, 0]), "pred_idx": np.array([2, 3]),
+    ...      "pred_pred": np.array([1, 2]), "alpha": 0.5, "dt": 0.01, "sigma": 1}
+    >>> estimation_steps(st, c, 2)[:, 0, 0].tolist()
+    [0.5, 0.5]
     """
     k = _build()["estimation"]
     B, n = state["q"].shape[0], state["q"].shape[2]
@@ -240,8 +248,19 @@ def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = Tr
 
     Examples
     --------
-    >>> available() or True
-    True
+    Three robots, all vertex robots, already on the triangle: nothing moves.
+
+    >>> q = np.array([[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
+    >>> z = np.zeros_like(q)
+    >>> st = {"q": q.copy(), "v": z.copy(), "vo": z.copy(), "qn": z.copy(), "vn": z.copy()}
+    >>> r_star = np.array([[-1.0, 0.0], [1.0, -1.0], [0.0, 1.0]])
+    >>> c = {"s_idx": np.array([0, 1, 2]), "s_next": np.array([1, 2, 0]),
+    ...      "movers": np.array([1, 2]), "anchor": 0,
+    ...      "lstar": np.ascontiguousarray(r_star[:2].T), "r_star": r_star, "alpha": 0.5,
+    ...      "dt": 0.1, "sigma": 1}
+    >>> err, vs, ms = formation_steps(st, c, 3)
+    >>> float(err.max()), float(ms.max())
+    (0.0, 0.0)
     """
     k = _build()["formation"]
     B, n = state["q"].shape[0], state["q"].shape[2]
