@@ -70,16 +70,51 @@ if _HAVE_NUMBA:  # pragma: no branch
         """Every robot by the midpoint law (neighbours' velocities from ``vs``), every robot
         moved; SoA arrays (B, 2, n), double-buffered; the interior in parallel, free of
         branches, the two ends of the ring (wrap-around) after it."""
-        B, n = q.shape[0], q.shape[2]
         _interior(q, v, vs, qn, vn, alpha, dt, chunks)
-        for b in range(B):
-            for d in range(2):
-                for e in (0, n - 1):
-                    ep = e - 1 if e > 0 else n - 1
-                    ex = e + 1 if e < n - 1 else 0
-                    vn[b, d, e] = mid(q[b, d, e], q[b, d, ep], q[b, d, ex], vs[b, d, ep],
-                                      vs[b, d, ex], alpha)
-                    qn[b, d, e] = move(q[b, d, e], v[b, d, e], dt)
+        _ends(q, v, vs, qn, vn, alpha, dt)
+
+    @njit(parallel=True, cache=True)
+    def _ends(q, v, vs, qn, vn, alpha, dt):
+        """The two wrap-around robots of every run and coordinate."""
+        B, n = q.shape[0], q.shape[2]
+        last = n - 1
+        nxt = 1 % n
+        for c in prange(B * 2):
+            b = c // 2
+            d = c - 2 * b
+            vn[b, d, 0] = mid(q[b, d, 0], q[b, d, last], q[b, d, nxt], vs[b, d, last],
+                              vs[b, d, nxt], alpha)
+            qn[b, d, 0] = move(q[b, d, 0], v[b, d, 0], dt)
+            if n > 1:
+                vn[b, d, last] = mid(q[b, d, last], q[b, d, last - 1], q[b, d, 0],
+                                     vs[b, d, last - 1], vs[b, d, 0], alpha)
+                qn[b, d, last] = move(q[b, d, last], v[b, d, last], dt)
+
+    @njit(parallel=True, cache=True)
+    def _vertex_fix(q, vs, vn, movers, anchor, lstar, alpha):
+        """Vertex robots by the vertex law, the anchor still, for every run and coordinate."""
+        B, n = q.shape[0], q.shape[2]
+        for c in prange(B * 2):
+            b = c // 2
+            d = c - 2 * b
+            for j in range(movers.shape[0]):
+                i = movers[j]
+                ip = i - 1 if i > 0 else n - 1
+                vn[b, d, i] = ver(q[b, d, i], q[b, d, ip], vs[b, d, ip], lstar[d, j], alpha)
+            vn[b, d, anchor] = 0.0
+
+    @njit(parallel=True, cache=True)
+    def _vertex_errors(q, v, s_idx, s_next, r_star, err, vsp):
+        """Each run's vertex errors and vertex speeds."""
+        B = q.shape[0]
+        m = s_idx.shape[0]
+        for b in prange(B):
+            for j in range(m):
+                a, c2 = s_idx[j], s_next[j]
+                ex = q[b, 0, a] - q[b, 0, c2] - r_star[j, 0]
+                ey = q[b, 1, a] - q[b, 1, c2] - r_star[j, 1]
+                err[b, j] = np.sqrt(ex * ex + ey * ey)
+                vsp[b, j] = np.sqrt(v[b, 0, a] ** 2 + v[b, 1, a] ** 2)
 
     @njit(cache=True)
     def estimation_kernel(q, v, vo, qn, vn, virt, old_virt, vidx, pred_idx, pred_slot_next,
@@ -128,19 +163,10 @@ if _HAVE_NUMBA:  # pragma: no branch
                          alpha, dt, sigma, steps, chunks, err_out, vspeed_out, maxspeed_out,
                          every_step):
         # movers: vertex robots s_1..s_{m-1} (vertex law); lstar: (2, len(movers))
-        B, n = q.shape[0], q.shape[2]
-        m = s_idx.shape[0]
         for k in range(steps):
             vs = v if sigma == 1 else vo
             _sweep(q, v, vs, qn, vn, alpha, dt, chunks)
-            for b in range(B):
-                for d in range(2):
-                    for j in range(movers.shape[0]):
-                        i = movers[j]
-                        ip = i - 1 if i > 0 else n - 1
-                        vn[b, d, i] = ver(q[b, d, i], q[b, d, ip], vs[b, d, ip], lstar[d, j],
-                                          alpha)
-                    vn[b, d, anchor] = 0.0
+            _vertex_fix(q, vs, vn, movers, anchor, lstar, alpha)
             t = vo
             vo = v
             v = vn
@@ -152,13 +178,7 @@ if _HAVE_NUMBA:  # pragma: no branch
                 _speeds(v, maxspeed_out[k], chunks)
             else:
                 maxspeed_out[k, :] = np.nan
-            for b in range(B):
-                for j in range(m):
-                    a, c2 = s_idx[j], s_next[j]
-                    ex = q[b, 0, a] - q[b, 0, c2] - r_star[j, 0]
-                    ey = q[b, 1, a] - q[b, 1, c2] - r_star[j, 1]
-                    err_out[k, b, j] = np.sqrt(ex * ex + ey * ey)
-                    vspeed_out[k, b, j] = np.sqrt(v[b, 0, a] ** 2 + v[b, 1, a] ** 2)
+            _vertex_errors(q, v, s_idx, s_next, r_star, err_out[k], vspeed_out[k])
         return q, v, vo, qn, vn
 
     @njit(parallel=True, cache=True)
