@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import defaults, laws
+from .engine import vertex_offsets
 from .estimators import estimate_count, strategy_sigma
 from .ring import Ring
 
@@ -110,8 +111,8 @@ class Swarm:
     def start_formation(self, r_star, counts) -> None:
         """Switch to the formation phase with the given chain sizes."""
         ring = self.ring
-        for j in range(1, ring.m):
-            self.robots[ring.vertices[j]].l_star = np.asarray(r_star[j - 1], float) / counts[j - 1]
+        for s, ls in zip(ring.vertices[1:], vertex_offsets(ring, r_star, counts)):
+            self.robots[s].l_star = ls
         # a vertex robot's true velocity was zero while it estimated: what its predecessor
         # remembers of it becomes that, not the virtual velocity
         n = ring.n

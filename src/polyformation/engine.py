@@ -33,7 +33,7 @@ from .estimators import StopRule, estimate_count, stop_update, strategy_sigma
 from .ring import Ring
 
 __all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
-           "first_ok_for_good"]
+           "vertex_offsets", "first_ok_for_good"]
 
 Progress = Callable[[int], None]
 
@@ -535,6 +535,20 @@ class FormationPhase:
         return first_ok_for_good(self.max_error < self.tolerance)
 
 
+def vertex_offsets(ring: Ring, r_star, counts) -> np.ndarray:
+    """``l* = r*_{j-1} / n^s_{j-1}`` of the vertex robots ``s_1..s_{m-1}``, in that order,
+    ``(m - 1, 2)``.
+
+    Examples
+    --------
+    >>> vertex_offsets(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2]).tolist()
+    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
+    """
+    r_star = np.asarray(r_star, dtype=float)
+    counts = np.asarray(counts)
+    return (r_star[:-1] / counts[:-1, None]).reshape(max(ring.m - 1, 0), 2)
+
+
 def l_star(ring: Ring, r_star, counts) -> np.ndarray:
     """Offsets ``l*`` per robot: ``r*_{j-1} / n^s_{j-1}`` at vertex ``s_j`` (``j >= 1``), else 0.
 
@@ -543,11 +557,8 @@ def l_star(ring: Ring, r_star, counts) -> np.ndarray:
     >>> l_star(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2])[[2, 5]].tolist()
     [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
     """
-    r_star = np.asarray(r_star, dtype=float)
-    counts = np.asarray(counts)
     out = np.zeros((ring.n, 2))
-    for j in range(1, ring.m):
-        out[ring.vertices[j]] = r_star[j - 1] / counts[j - 1]
+    out[list(ring.vertices[1:])] = vertex_offsets(ring, r_star, counts)
     return out
 
 
@@ -697,9 +708,7 @@ def run_formation(
     v = None if v0 is None else np.asarray(v0, dtype=float)
     v_old = None if v_old0 is None else np.asarray(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
-    # l* of the vertex robots s_1..s_{m-1}, in that order
-    ls = np.asarray([r_star[j - 1] / np.asarray(counts)[j - 1] for j in range(1, ring.m)],
-                    dtype=float).reshape(-1, 2)
+    ls = vertex_offsets(ring, r_star, counts)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     if kind == "fused":  # without history only the last instant's largest speed is kept
         stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history)
