@@ -51,18 +51,26 @@ def _emit_json(obj) -> None:
 
 
 @contextmanager
-def _progress(enabled: bool, label: str):
-    """A rich progress display on stderr, or a no-op callback."""
+def _progress(enabled: bool, label: str, total: int | None = None, completed: int = 0,
+              unit: str = "steps"):
+    """A rich progress display on stderr (a bar when ``total`` is known, else a spinner with a
+    count), or ``None`` when disabled or when stdout or stderr is not a terminal. Yields the
+    callback that advances it."""
     if not (enabled and sys.stderr.isatty() and sys.stdout.isatty()):
         yield None
         return
     from rich.console import Console
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
-    with Progress(SpinnerColumn(), TextColumn("{task.description}"),
-                  TextColumn("{task.completed:,.0f} steps"), TimeElapsedColumn(),
-                  console=Console(stderr=True), transient=True) as prog:
-        task = prog.add_task(label, total=None)
+    if total is None:
+        columns = (SpinnerColumn(), TextColumn("{task.description}"),
+                   TextColumn("{task.completed:,.0f} " + unit))
+    else:
+        columns = (TextColumn("{task.description}"), BarColumn(),
+                   TextColumn("{task.completed}/{task.total} " + unit))
+    with Progress(*columns, TimeElapsedColumn(), console=Console(stderr=True),
+                  transient=True) as prog:
+        task = prog.add_task(label, total=total, completed=completed)
         yield lambda n: prog.update(task, advance=n)
 
 
@@ -321,18 +329,9 @@ def reproduce(
     claims.json."""
     from .reproduce import build_report, work_units, write_reproduction
 
-    show = not (quiet or json_out) and sys.stderr.isatty() and sys.stdout.isatty()
-    if show:
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("reproducing Section V"), BarColumn(), TextColumn(
-                "{task.completed}/{task.total}"), TimeElapsedColumn(),
-                console=Console(stderr=True), transient=True) as prog:
-            task = prog.add_task("reproduce", total=work_units(quick))
-            rep = build_report(quick=quick, progress=lambda n: prog.update(task, advance=n))
-    else:
-        rep = build_report(quick=quick)
+    with _progress(not (quiet or json_out), "reproducing Section V", total=work_units(quick),
+                   unit="parts") as prog:
+        rep = build_report(quick=quick, progress=prog)
     write_reproduction(rep, out)
     if json_out:
         _emit_json(rep.claims_json())
@@ -443,7 +442,8 @@ def bench(
             raise InputError(f"--robots must be >= 12, got {n}")
     cases = default_cases(quick=quick, robots=robots, engines=engines)
     rows = []
-    with _progress(not (quiet or json_out), "benchmarking") as prog:
+    with _progress(not (quiet or json_out), "benchmarking", total=len(cases),
+                   unit="cases") as prog:
         for case in cases:
             rows.append(measure(*case))
             if prog:
@@ -480,20 +480,10 @@ def sweep(
                              "a .csv") from None
     journal = out.with_suffix(".csv") if parquet else out
     total = len(sp.points())
-    show = not (quiet or json_out) and sys.stderr.isatty() and sys.stdout.isatty()
-    if show:
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/"
-                      "{task.total}"), TimeElapsedColumn(), console=Console(stderr=True),
-                      transient=True) as prog:
-            task = prog.add_task("sweep", total=total,
-                                 completed=len(read_rows(journal)))
-            info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial,
-                             progress=lambda n: prog.update(task, advance=n))
-    else:
-        info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial)
+    with _progress(not (quiet or json_out), "sweep", total=total,
+                   completed=len(read_rows(journal)), unit="runs") as prog:
+        info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial,
+                         progress=prog)
     if parquet:
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
