@@ -116,6 +116,12 @@ if _HAVE_NUMBA:  # pragma: no branch
                 err[b, j] = np.sqrt(ex * ex + ey * ey)
                 vsp[b, j] = np.sqrt(v[b, 0, a] ** 2 + v[b, 1, a] ** 2)
 
+    @njit(cache=True, inline="always")
+    def _rotate(q, v, vo, qn, vn):
+        """Double buffering: the new state becomes the current one, the current velocities
+        the previous ones, and the freed buffers the next outputs (no copies)."""
+        return qn, vn, v, q, vo
+
     @njit(cache=True)
     def estimation_kernel(q, v, vo, qn, vn, virt, old_virt, vidx, pred_idx, pred_slot_next,
                           alpha, dt, sigma, steps, chunks, ratio_out):
@@ -139,14 +145,7 @@ if _HAVE_NUMBA:  # pragma: no branch
                             vn[b, d, p] = mid(q[b, d, p], q[b, d, pp], q[b, d, x], u, w, alpha)
                     for j in range(m):  # vertex robots hold still
                         vn[b, d, vidx[j]] = 0.0
-            # rotate buffers: vo <- v, v <- vn, q <- qn
-            t = vo
-            vo = v
-            v = vn
-            vn = t
-            t2 = q
-            q = qn
-            qn = t2
+            q, v, vo, qn, vn = _rotate(q, v, vo, qn, vn)
             for b in range(B):
                 for j in range(m):
                     for d in range(2):
@@ -167,13 +166,7 @@ if _HAVE_NUMBA:  # pragma: no branch
             vs = v if sigma == 1 else vo
             _sweep(q, v, vs, qn, vn, alpha, dt, chunks)
             _vertex_fix(q, vs, vn, movers, anchor, lstar, alpha)
-            t = vo
-            vo = v
-            v = vn
-            vn = t
-            t2 = q
-            q = qn
-            qn = t2
+            q, v, vo, qn, vn = _rotate(q, v, vo, qn, vn)
             if every_step or k == steps - 1:  # the largest speed is a full pass: when asked
                 _speeds(v, maxspeed_out[k], chunks)
             else:
