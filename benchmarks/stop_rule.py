@@ -37,7 +37,7 @@ def main() -> None:
         if sigma == 2:
             top = min(top, 28)  # the last stable sizes need ~1e5 steps; see the slow tests
         sizes = np.arange(2, top + 1)
-        ring = Ring(int(sizes.sum()), tuple(int(x) for x in np.concatenate([[0], np.cumsum(sizes)[:-1]])))
+        ring = Ring.from_chain_sizes(sizes)
         for spread in (float(s) for s in args.spreads.split(",")):
             q0 = np.stack([np.random.default_rng(s).uniform(-spread, spread, (ring.n, 2))
                            for s in range(args.seeds)])

@@ -6,9 +6,7 @@ from polyformation.ring import Ring
 
 def chains_ring(sizes, min_vertices=1):
     """A ring whose chains have the given sizes, in order, anchor at robot 0."""
-    sizes = np.asarray(sizes)
-    vertices = tuple(int(x) for x in np.concatenate([[0], np.cumsum(sizes)[:-1]]))
-    return Ring(int(sizes.sum()), vertices, min_vertices=min_vertices)
+    return Ring.from_chain_sizes(sizes, min_vertices=min_vertices)
 
 
 @pytest.fixture

@@ -91,12 +91,6 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def _chain_ring(sizes) -> Ring:
-    sizes = np.asarray(sizes)
-    return Ring(int(sizes.sum()), tuple(int(x) for x in np.concatenate([[0], np.cumsum(sizes)[:-1]])),
-                min_vertices=1)
-
-
 def _single_chain(n):
     """Section III: robots 0..n-1 with robot 0 at the origin, virtual robot n at the origin."""
     return Ring(n + 1, (0, n), min_vertices=2)
@@ -160,7 +154,7 @@ def _convergence_times(strategy, sizes, seeds, alpha, dt, progress):
     final_ratio = np.full_like(settle, np.nan)
     for g in range(0, len(sizes), 5):
         group = sizes[g:g + 5]
-        ring = _chain_ring(group)
+        ring = Ring.from_chain_sizes(group)
         q0 = np.stack([np.random.default_rng(1000 + s).uniform(-10, 10, (ring.n, 2))
                        for s in seeds])
         # every chain of the ring starts at a vertex robot; the chains do not interact

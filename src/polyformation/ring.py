@@ -77,6 +77,21 @@ class Ring:
         object.__setattr__(self, "n", int(n))
         object.__setattr__(self, "vertices", tuple(int(s) for s in verts))
 
+    @classmethod
+    def from_chain_sizes(cls, sizes, min_vertices: int = 1) -> "Ring":
+        """The ring whose chains have these sizes, in order, with the anchor at robot 0.
+
+        Examples
+        --------
+        >>> Ring.from_chain_sizes([2, 3, 2]).vertices
+        (0, 2, 5)
+        """
+        sizes = [int(x) for x in sizes]
+        if not sizes or min(sizes) < 1:
+            raise InputError(f"chain sizes must be integers >= 1, got {sizes}")
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        return cls(int(sum(sizes)), tuple(starts.tolist()), min_vertices=min_vertices)
+
     @property
     def m(self) -> int:
         """Number of vertex robots (and of chains)."""

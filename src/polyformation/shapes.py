@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .ring import Ring
 
 __all__ = ["shape_polygon", "load_polygon_file", "check_polygon", "auto_vertices", "read_text",
            "parse_xy_lines"]
@@ -206,4 +207,4 @@ def auto_vertices(n: int, polygon) -> list[int]:
     while sizes.sum() > n:
         over = np.where(sizes > 1, sizes - target, -np.inf)
         sizes[int(np.argmax(over))] -= 1
-    return [0] + np.cumsum(sizes)[:-1].astype(int).tolist()
+    return list(Ring.from_chain_sizes(sizes, min_vertices=0).vertices)
