@@ -115,12 +115,12 @@ def estimate(
             f"alpha*dt < {limit:.6g} (--force runs it anyway)"
         )
     # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
-    ring = Ring(robots + 1, (0, robots), min_vertices=2)
-    q0 = np.zeros((robots + 1, 2))
+    ring = Ring.single_chain(robots)
     if init is not None:
-        q0[1:robots] = read_positions(init, robots - 1)
+        moving = read_positions(init, robots - 1)
     else:
-        q0[1:robots] = np.random.default_rng(seed).uniform(-spread, spread, (robots - 1, 2))
+        moving = np.random.default_rng(seed).uniform(-spread, spread, (robots - 1, 2))
+    q0 = Ring.single_chain_positions(moving)
     with _progress(not (quiet or json_out), f"estimating a chain of {robots}") as prog, \
             np.errstate(over="ignore", invalid="ignore"):
         est = run_estimation(ring, q0, strategy=strategy, alpha=alpha, dt=dt,

@@ -91,20 +91,14 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def _single_chain(n):
-    """Section III: robots 0..n-1 with robot 0 at the origin, virtual robot n at the origin."""
-    return Ring(n + 1, (0, n), min_vertices=2)
-
-
 # ------------------------------------------------------------------------------------------
 # Fig. 3: estimate over time, 20-robot chain
 
 
 def fig3(ctx):
     n, alpha, dt = 20, 0.5, 0.01
-    ring = _single_chain(n)
-    q0 = np.zeros((n + 1, 2))
-    q0[1:n] = np.random.default_rng(3).uniform(-10, 10, (n - 1, 2))
+    ring = Ring.single_chain(n)
+    q0 = Ring.single_chain_positions(np.random.default_rng(3).uniform(-10, 10, (n - 1, 2)))
     runs = {s: run_estimation(ring, q0, strategy=s, alpha=alpha, dt=dt, continue_for=0.5,
                               record_every=None) for s in STRATS}
     horizon = max(r.horizon for r in runs.values())

@@ -92,6 +92,33 @@ class Ring:
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
         return cls(int(sum(sizes)), tuple(starts.tolist()), min_vertices=min_vertices)
 
+    @classmethod
+    def single_chain(cls, n: int) -> "Ring":
+        """Section III's chain as a ring: robots ``0..n-1`` (robot 0 still), the estimating
+        virtual robot ``n`` as vertex robot ``n``; chain 0 is the paper's chain of ``n``.
+
+        Examples
+        --------
+        >>> Ring.single_chain(20).chain_sizes.tolist()
+        [20, 1]
+        """
+        return cls(int(n) + 1, (0, int(n)), min_vertices=2)
+
+    @staticmethod
+    def single_chain_positions(moving) -> np.ndarray:
+        """Positions for ``single_chain``: the ``n - 1`` moving robots (``(..., n-1, 2)``)
+        between robot 0 and the virtual robot ``n``, both at the origin.
+
+        Examples
+        --------
+        >>> Ring.single_chain_positions(np.ones((2, 2))).tolist()
+        [[0.0, 0.0], [1.0, 1.0], [1.0, 1.0], [0.0, 0.0]]
+        """
+        moving = np.asarray(moving, dtype=float)
+        out = np.zeros(moving.shape[:-2] + (moving.shape[-2] + 2, 2))
+        out[..., 1:-1, :] = moving
+        return out
+
     @property
     def m(self) -> int:
         """Number of vertex robots (and of chains)."""

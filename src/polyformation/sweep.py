@@ -300,11 +300,10 @@ def _run_estimate_batch(ps: list) -> list[dict]:
 
     p = ps[0]
     n = int(p["robots"])
-    ring = Ring(n + 1, (0, n), min_vertices=2)
-    q0 = np.zeros((len(ps), n + 1, 2))
-    for b, pb in enumerate(ps):
-        q0[b, 1:n] = np.random.default_rng(int(pb["seed"])).uniform(
-            -pb["spread"], pb["spread"], (n - 1, 2))
+    ring = Ring.single_chain(n)
+    q0 = Ring.single_chain_positions(np.stack([
+        np.random.default_rng(int(pb["seed"])).uniform(-pb["spread"], pb["spread"], (n - 1, 2))
+        for pb in ps]))
     rho = estimation_spectral_radius(n - 1, p["alpha"] * p["dt"], strategy_sigma(p["strategy"]))
     if not rho < 1.0:
         return [{"estimate": None, "stopped_step": None, "settled_step": None,
