@@ -74,6 +74,62 @@ def _progress(enabled: bool, label: str, total: int | None = None, completed: in
         yield lambda n: prog.update(task, advance=n)
 
 
+# Perturbation flags, shared by ``run`` and ``estimate`` (each replaces the scenario's key).
+NOISE_POSITION = typer.Option(None, "--noise-position", help="std of the noise on sensed "
+                              "relative positions [m]")
+NOISE_VELOCITY = typer.Option(None, "--noise-velocity", help="std of the noise on received "
+                              "velocities [m/s]")
+MAX_SPEED = typer.Option(None, "--max-speed", help="velocity saturation [m/s]")
+DELAY = typer.Option(None, "--delay", help="communication delay [steps]")
+LOSS = typer.Option(None, "--loss", help="probability that a message is lost")
+CRASH = typer.Option(None, "--crash", help="ROBOT@STEP: the robot stops moving and answering "
+                     "at that instant (repeat the option)")
+PERTURBATION_SEED = typer.Option(None, "--perturbation-seed", help="seed of noise and losses")
+LOST_MESSAGES = typer.Option(None, "--lost-messages", help="reuse | alternate: what a robot "
+                             "of a chain being counted does with a lost message")
+
+
+def _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss, crash,
+                          seed) -> dict:
+    """The ``[perturbations]`` keys given on the command line, each checked with its flag's
+    name."""
+    from .perturb import Crash, Perturbations
+
+    out: dict = {}
+    for flag, key, value in (("--noise-position", "noise_position", noise_position),
+                             ("--noise-velocity", "noise_velocity", noise_velocity),
+                             ("--max-speed", "max_speed", max_speed), ("--delay", "delay", delay),
+                             ("--loss", "loss", loss), ("--perturbation-seed", "seed", seed)):
+        if value is None:
+            continue
+        try:
+            Perturbations(**{key: value})
+        except InputError as e:
+            raise InputError(f"{flag}: {e}") from None
+        out[key] = value
+    if crash:
+        crashes = []
+        for text in crash:
+            robot, at, step = text.partition("@")
+            try:
+                crashes.append(Crash(int(robot), int(step)))
+            except ValueError:
+                raise InputError(f"--crash must be ROBOT@STEP with two integers >= 0, got "
+                                 f"'{text}'") from None
+        Perturbations(crashes=tuple(crashes))
+        out["crashes"] = [{"robot": c.robot, "step": c.step} for c in crashes]
+    return out
+
+
+def _check_lost_messages(value):
+    from .mission import LOST_MESSAGES
+
+    if value is not None and value not in LOST_MESSAGES:
+        raise InputError(f"--lost-messages must be one of {', '.join(LOST_MESSAGES)}, got "
+                         f"'{value}'")
+    return value
+
+
 @app.command()
 def estimate(
     robots: int = typer.Option(..., "--robots", "-n", help="the paper's n: robots 0..N-1 "
@@ -89,10 +145,18 @@ def estimate(
                                         "moving robot"),
     max_steps: int = typer.Option(defaults.ESTIMATION_MAX_STEPS, help="step cap"),
     force: bool = typer.Option(False, help="run even if the dynamics are unstable"),
+    noise_position: Optional[float] = NOISE_POSITION,
+    noise_velocity: Optional[float] = NOISE_VELOCITY,
+    max_speed: Optional[float] = MAX_SPEED,
+    delay: Optional[int] = DELAY,
+    loss: Optional[float] = LOSS,
+    crash: Optional[list[str]] = CRASH,
+    perturbation_seed: Optional[int] = PERTURBATION_SEED,
+    lost_messages: Optional[str] = LOST_MESSAGES,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Estimate the size of one chain (paper, Section III)."""
+    """Estimate the size of one chain (paper, Section III), optionally under perturbations."""
     from .engine import run_estimation
     from .scenario import read_positions
 
@@ -121,6 +185,13 @@ def estimate(
     else:
         moving = np.random.default_rng(seed).uniform(-spread, spread, (robots - 1, 2))
     q0 = Ring.single_chain_positions(moving)
+    changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
+                                    crash, perturbation_seed)
+    _check_lost_messages(lost_messages)
+    if changes or lost_messages is not None:
+        _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, changes,
+                            lost_messages or "reuse", rho, quiet or json_out, json_out)
+        return
     with _progress(not (quiet or json_out), f"estimating a chain of {robots}") as prog, \
             np.errstate(over="ignore", invalid="ignore"):
         est = run_estimation(ring, q0, strategy=strategy, alpha=alpha, dt=dt,
@@ -162,6 +233,58 @@ def estimate(
         print(f"rounded estimate does not settle on {robots} within {est.horizon} steps")
     print(f"final ratio |v_n'|/|v_n| = {final_ratio:.9g}; spectral radius {rho:.9f} "
           f"({'stable' if rho < 1 else 'UNSTABLE'})")
+
+
+def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, changes, lost,
+                        rho, quiet, json_out) -> None:
+    """``estimate`` under perturbations: the mission engine, estimation only."""
+    from .mission import run_mission
+    from .perturb import Perturbations
+    from .scenario import EstimationConfig
+
+    for c in changes.get("crashes", []):
+        if c["robot"] >= robots:
+            raise InputError(f"--crash: robot {c['robot']} is not in the chain (0..{robots - 1})")
+    pert = Perturbations(**{**changes, "crashes": tuple(changes.get("crashes", ()))})
+    cfg = EstimationConfig(strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
+                           lost_messages=lost)
+    with _progress(not quiet, f"estimating a chain of {robots} (perturbed)") as prog, \
+            np.errstate(over="ignore", invalid="ignore"):
+        res = run_mission(ring, [[1.0, 0.0], [-1.0, 0.0]], q0, estimation=cfg,
+                          perturbations=pert, progress=prog)
+    mine = [e for e in res.estimates if e["chain"] == [0, robots]]
+    e = mine[0] if mine else None
+    stopped = None if e is None or e["forced"] else e["stopped"]
+    estimate = None if e is None or e["estimate"] < 1 else e["estimate"]
+    result = {
+        "robots": robots,
+        "strategy": strategy,
+        "estimate": estimate,
+        "estimate_value": None if e is None else e["value"],
+        "stopped_step": stopped,
+        "settled_step": None,
+        "steps_simulated": res.steps,
+        "spectral_radius": rho,
+        "stable": bool(rho < 1.0),
+        "alpha": alpha,
+        "dt": dt,
+        "perturbations": pert.to_dict(),
+        "lost_messages": lost,
+        "correct": estimate == robots and stopped is not None,
+    }
+    if json_out:
+        _emit_json(result)
+        return
+    print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy}, alpha*dt = "
+          f"{alpha * dt:g}; perturbations: {pert.describe()}"
+          + (f"; lost messages: {lost}" if pert.loss else ""))
+    if stopped is None:
+        print(f"estimate: the stopping rule never fired within {max_steps} steps"
+              + ("" if estimate is None else f"; rounded last value {estimate}"))
+    else:
+        print(f"estimate: {estimate} (declared final at step {stopped}, t = {stopped * dt:.4g} "
+              f"s; real value {e['value']:.6f})"
+              + ("" if estimate == robots else f"  WRONG: the chain has {robots}"))
 
 
 @app.command()
@@ -214,8 +337,42 @@ def stability(
         print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
 
 
-def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices):
-    """A scenario dict from a file or built-in, with the command line's polygon options."""
+def _print_mission(result, summary) -> None:
+    """The human-readable report of a mission run."""
+    if not summary["stable"]:
+        print("warning: unstable parameters (forced); see `polyform stability`", file=sys.stderr)
+    print(f"{summary['scenario'] or 'mission'}: {summary['initial_robots']} robots, vertex "
+          f"robots {summary['initial_vertices']}; perturbations: "
+          f"{result.perturbations.describe()}")
+    start = summary["formation_start"]
+    print("first estimates complete at step " + ("-" if start is None else
+                                                  f"{start} (t = {start * result.dt:.4g} s)"))
+    for ev in summary["events"]:
+        extra = f", {ev['heir']} takes over its role" if "heir" in ev else ""
+        extra += f", new robot id {ev['id']}" if "id" in ev else ""
+        print(f"  event at instant {ev['instant']} (t = {ev['time']:.4g} s): "
+              f"{ev['what']}{extra}")
+    print(f"{'chain':>10} {'robots':>6} {'estimate':>8} {'started':>8} {'stopped':>8}  trigger")
+    for e in summary["estimates"]:
+        flag = "  WRONG" if e["estimate"] != e["robots"] else ""
+        flag += "  (step cap)" if e["forced"] else ""
+        print(f"{e['chain'][0]:>4} ->{e['chain'][1]:>4} {e['robots']:>6} {e['estimate']:>8} "
+              f"{e['started']:>8} {e['stopped']:>8}  {e['trigger']}{flag}")
+    for r in summary["recovery"]:
+        back = ("not back within tolerance" if r["recovered_instant"] is None else
+                f"back within tolerance after {r['recovery_time']:.4g} s")
+        print(f"  after {r['event']}: {back}")
+    conv = summary["converged_instant"]
+    print(f"formation: " + ("not within tolerance at the end" if conv is None else
+                            f"within tolerance {summary['tolerance']:g} from step {conv} "
+                            f"(t = {conv * result.dt:.4g} s) to the end")
+          + f"; final vertex error {summary['final_vertex_error']:.3g} m")
+
+
+def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
+                             perturbations=None, lost_messages=None):
+    """A scenario dict from a file or built-in, with the command line's polygon and
+    perturbation options."""
     from .scenario import scenario_data, scenario_from_dict
 
     if scenario is None and shape is None and polygon is None:
@@ -244,6 +401,10 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices)
         data["robots"] = robots
         if vertices is None:
             data["vertices"] = "auto"
+    if perturbations:
+        data["perturbations"] = {**(data.get("perturbations") or {}), **perturbations}
+    if lost_messages is not None:
+        data["estimation"] = {**(data.get("estimation") or {}), "lost_messages": lost_messages}
     if vertices is not None:
         if vertices == "auto":
             data["vertices"] = "auto"
@@ -271,22 +432,39 @@ def run(
     out: Optional[Path] = typer.Option(None, help="write summary.json, trajectories and PNG "
                                        "figures here"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    noise_position: Optional[float] = NOISE_POSITION,
+    noise_velocity: Optional[float] = NOISE_VELOCITY,
+    max_speed: Optional[float] = MAX_SPEED,
+    delay: Optional[int] = DELAY,
+    loss: Optional[float] = LOSS,
+    crash: Optional[list[str]] = CRASH,
+    perturbation_seed: Optional[int] = PERTURBATION_SEED,
+    lost_messages: Optional[str] = LOST_MESSAGES,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Run a scenario: estimation on every chain, then the formation."""
-    from .output import write_run
+    """Run a scenario: estimation on every chain, then the formation (with perturbations or
+    [[events]]: a mission, every chain on its own)."""
     from .simulation import run_scenario
 
-    sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices)
+    changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
+                                    crash, perturbation_seed)
+    _check_lost_messages(lost_messages)
+    sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
+                                  changes, lost_messages)
     with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
         result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog)
     summary = result.summary()
     written = []
     if out is not None:
-        written = write_run(result, out)
+        written = result.save(out)
     if json_out:
         _emit_json(summary)
+        return
+    if summary.get("mission"):
+        _print_mission(result, summary)
+        if written:
+            print(f"wrote {len(written)} files to {out}")
         return
     if not summary["stable"]:
         print("warning: unstable parameters (forced); see `polyform stability`", file=sys.stderr)

@@ -104,3 +104,21 @@ def velocity_ratio(v_pred, v_virtual):
     0.5
     """
     return np.linalg.norm(v_pred, axis=-1) / np.linalg.norm(v_virtual, axis=-1)
+
+
+def saturate(v, max_speed):
+    """Velocity saturation: scale ``v`` down to the speed ``max_speed`` where it is faster
+    (direction kept); ``max_speed=None`` leaves it as it is.
+
+    Examples
+    --------
+    >>> saturate(np.array([3.0, 4.0]), 1.0)
+    array([0.6, 0.8])
+    >>> saturate(np.array([0.3, 0.4]), 1.0)
+    array([0.3, 0.4])
+    """
+    if max_speed is None:
+        return v
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    scale = np.minimum(1.0, max_speed / np.maximum(speed, np.finfo(float).tiny))
+    return v * scale

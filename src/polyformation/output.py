@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_target", "atomic_write_bytes", "write_run", "load_run", "FIGURES"]
+__all__ = ["atomic_target", "atomic_write_bytes", "write_run", "write_mission", "load_run",
+           "FIGURES"]
 
 #: Figure files written by ``write_run`` and the plotting function behind each.
 FIGURES = {
@@ -145,6 +146,34 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
                 continue
             fig = getattr(plotting, func)(result)
             written.append(atomic_write_bytes(out / name, _figure_bytes(fig)))
+    return written
+
+
+def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
+    """Write a mission's ``summary.json`` (events, every estimate, recovery times),
+    ``mission.npz`` (``time`` (T,), ``positions`` (T, B, ids, 2) with NaN for robots not in the
+    ring, ``max_error`` (steps + 1, B), final ``q`` and ``v``, ``order``, ``vertices``,
+    ``r_star``) and ``mission.png``; each file atomically.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from polyformation.simulation import run_scenario
+    >>> res = run_scenario("triangle-7", perturbations={"delay": 1})
+    >>> sorted(f.name for f in write_mission(res, tempfile.mkdtemp()))
+    ['mission.npz', 'mission.png', 'summary.json']
+    """
+    out = Path(out_dir)
+    written = [atomic_write_bytes(out / "summary.json",
+                                  (json.dumps(result.summary(), indent=2) + "\n").encode())]
+    buf = io.BytesIO()
+    np.savez_compressed(buf, time=result.record_steps * result.dt, steps=result.record_steps,
+                        positions=result.positions, max_error=result.max_error, q=result.q,
+                        v=result.v, order=np.asarray(result.order),
+                        vertices=np.asarray(result.vertices), r_star=result.r_star)
+    written.append(atomic_write_bytes(out / "mission.npz", buf.getvalue()))
+    if figures:
+        written.append(atomic_write_bytes(out / "mission.png", _figure_bytes(result.plot())))
     return written
 
 

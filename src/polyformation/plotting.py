@@ -24,6 +24,7 @@ __all__ = [
     "plot_estimates",
     "plot_formation",
     "plot_overview",
+    "plot_mission",
 ]
 
 _STYLE = {"font.size": 11, "axes.titlesize": 12, "axes.labelsize": 11, "legend.fontsize": 9}
@@ -245,4 +246,69 @@ def plot_overview(result):
             ax.legend(fontsize=7, ncol=2)
             ax.grid(alpha=0.3)
         fig.suptitle(result.scenario.name or "scenario")
+    return fig
+
+
+def mission_target(result) -> np.ndarray:
+    """Desired positions of a mission's final vertex robots, anchored at its anchor."""
+    verts, r_star = result.vertices, result.r_star
+    out = np.empty((len(verts), 2))
+    out[0] = result.q[0, verts[0]]
+    for j in range(1, len(verts)):
+        out[j] = out[j - 1] - r_star[j - 1]
+    return out
+
+
+def plot_mission(result):
+    """A mission (first run of a batch): its final formation with the target polygon, and the
+    largest vertex error over time with the formation's start and every event marked.
+
+    Examples
+    --------
+    >>> from polyformation.simulation import run_scenario
+    >>> res = run_scenario("triangle-7", perturbations={"loss": 0.05})
+    >>> [ax.get_title() for ax in plot_mission(res).axes][1]
+    'largest vertex error'
+    """
+    order, verts = result.order, result.vertices
+    q = result.q[0]
+    with plt.rc_context(_STYLE):
+        fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.6), constrained_layout=True)
+        ring_q = q[order]
+        closed = np.vstack([ring_q, ring_q[:1]])
+        ax0.plot(closed[:, 0], closed[:, 1], "-", color="0.65", lw=0.8, zorder=1)
+        others = [r for r in order if r not in set(verts)]
+        ax0.scatter(q[others, 0], q[others, 1], s=10, color="tab:blue", zorder=2,
+                    label="robots")
+        ax0.scatter(q[verts, 0], q[verts, 1], s=40, color="tab:red", zorder=3,
+                    label="vertex robots")
+        ax0.scatter(q[verts[0], 0], q[verts[0], 1], s=90, marker="*", color="black",
+                    zorder=4, label=f"anchor = {verts[0]}")
+        joined = [r for r in order if r >= len(result.initial_order)
+                  and r not in result.initial_order]
+        if joined:
+            ax0.scatter(q[joined, 0], q[joined, 1], s=60, facecolors="none",
+                        edgecolors="tab:purple", zorder=5, label="joined")
+        t = mission_target(result)
+        t = np.vstack([t, t[:1]])
+        ax0.plot(t[:, 0], t[:, 1], "--", color="tab:green", lw=1.2, zorder=0, label="target")
+        ax0.set_aspect("equal", adjustable="datalim")
+        ax0.set_xlabel("x [m]")
+        ax0.set_ylabel("y [m]")
+        ax0.set_title(f"final formation ({len(order)} robots)")
+        ax0.legend(loc="best")
+        err = result.max_error[:, 0]
+        time = np.arange(err.size) * result.dt
+        ax1.semilogy(time, np.where(err > 0, err, np.nan), color="tab:red", lw=1.0)
+        ax1.axhline(result.tolerance, color="0.4", ls=":", lw=1.0, label="tolerance")
+        if result.formation_start is not None:
+            ax1.axvline(result.formation_start * result.dt, color="tab:green", lw=1.0,
+                        label="first estimates complete")
+        for i, ev in enumerate(result.events):
+            ax1.axvline(ev["time"], color="tab:purple", ls="--", lw=1.0,
+                        label="events" if i == 0 else None)
+        ax1.set_xlabel("time [s]")
+        ax1.set_ylabel(r"max $\|r_i - r^*_i\|$ [m]")
+        ax1.set_title("largest vertex error")
+        ax1.legend(loc="best")
     return fig

@@ -44,6 +44,8 @@ from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 
 from . import defaults
 from .errors import InputError
+from .mission import check_events
+from .perturb import Crash, Event, Perturbations
 from .ring import Ring, check_r_star, r_star_from_polygon
 from .shapes import (auto_vertices, check_polygon, load_polygon_file, parse_xy_lines, read_text,
                      shape_polygon)
@@ -58,6 +60,8 @@ __all__ = [
     "EstimationConfig",
     "FormationConfig",
     "InitialConfig",
+    "PerturbationsConfig",
+    "CrashConfig",
     "BUILTIN",
     "load_scenario",
     "scenario_data",
@@ -87,6 +91,9 @@ class EstimationConfig(_Strict):
     alpha: float = Field(defaults.ESTIMATION_ALPHA, description="gain alpha (> 0)")
     dt: float = Field(defaults.ESTIMATION_DT, description="sampling interval in s (> 0)")
     max_steps: int = Field(defaults.ESTIMATION_MAX_STEPS, gt=0, description="step cap")
+    lost_messages: Literal["reuse", "alternate"] = Field(
+        "reuse", description="a lost message while counting: reuse the last value, or its "
+                             "negation (the excitation alternates)")
 
     @field_validator("alpha", "dt", mode="before")
     @classmethod
@@ -122,6 +129,37 @@ class InitialConfig(_Strict):
         return _positive_finite(v, info.field_name)
 
 
+class CrashConfig(_Strict):
+    """One crashed robot: it stops moving and stops answering at ``step``."""
+
+    robot: int = Field(..., ge=0, description="robot id")
+    step: int = Field(..., ge=0, description="instant of the crash, from the start of the run")
+
+
+class PerturbationsConfig(_Strict):
+    """``[perturbations]``: sensing noise, speed limit, late and lost messages, crashes
+    (applied to every robot by the same law code; see docs/robustness.md)."""
+
+    noise_position: float = Field(0.0, ge=0, allow_inf_nan=False,
+                                  description="std of the noise on sensed relative positions [m]")
+    noise_velocity: float = Field(0.0, ge=0, allow_inf_nan=False,
+                                  description="std of the noise on received velocities [m/s]")
+    max_speed: Optional[float] = Field(None, gt=0, allow_inf_nan=False,
+                                       description="velocity saturation [m/s]")
+    delay: int = Field(0, ge=0, le=1000, description="communication delay [steps]")
+    loss: float = Field(0.0, ge=0, lt=1, allow_inf_nan=False,
+                        description="probability that a message is lost")
+    crashes: list[CrashConfig] = Field(default_factory=list,
+                                       description="tables {robot, step} of crashed robots")
+    seed: int = Field(0, ge=0, description="seed of the noise and the losses")
+
+    def model(self) -> Perturbations:
+        """The engine's ``Perturbations``."""
+        return Perturbations(self.noise_position, self.noise_velocity, self.max_speed,
+                             self.delay, self.loss,
+                             tuple(Crash(c.robot, c.step) for c in self.crashes), self.seed)
+
+
 class Scenario(_Strict):
     """A whole scenario: ring, polygon, both phases, initial positions.
 
@@ -145,8 +183,15 @@ class Scenario(_Strict):
     estimation: EstimationConfig = Field(default_factory=EstimationConfig)
     formation: FormationConfig = Field(default_factory=FormationConfig)
     initial: InitialConfig = Field(default_factory=InitialConfig)
+    perturbations: PerturbationsConfig = Field(default_factory=PerturbationsConfig)
+    events: list[dict] = Field(
+        default_factory=list,
+        description="[[events]] tables, each with a formation `step` and one of `leave = ID`, "
+                    "`join = {after = ID, position = [x, y]}`, `r_star = [...]`, "
+                    "`vertices = [...]` (with `r_star` when their number changes)")
     base_dir: Optional[str] = Field(None, exclude=True, description="where relative paths start")
     _r_star: Optional[np.ndarray] = PrivateAttr(None)
+    _events: list = PrivateAttr(default_factory=list)
 
     @field_validator("robots")
     @classmethod
@@ -197,7 +242,34 @@ class Scenario(_Strict):
             raise InputError(f"{key} has {len(r_star)} entries but there are {ring.m} vertex "
                              "robots")
         self._r_star = check_r_star(r_star, ring.m)
+        events = []
+        for i, e in enumerate(self.events, 1):
+            try:
+                events.append(Event.make(e))
+            except InputError as err:
+                raise InputError(f"event {i}: {err}") from None
+        check_events(ring, self._r_star, events, max_steps=self.formation.max_steps)
+        for c in self.perturbations.crashes:
+            if c.robot >= self.robots:
+                raise InputError(f"perturbations.crashes: robot {c.robot} is not in the ring "
+                                 f"(0..{self.robots - 1})")
+        self._events = events
         return self
+
+    @property
+    def is_mission(self) -> bool:
+        """Whether the scenario needs the mission engine (perturbations or events)."""
+        return bool(self._events) or self.perturbations.model().active
+
+    def with_perturbations(self, changes: dict) -> "Scenario":
+        """A copy with some ``[perturbations]`` keys replaced (validated like the file)."""
+        data = self.model_dump(exclude_none=True)
+        data["perturbations"] = {**data.get("perturbations", {}), **changes}
+        return scenario_from_dict(data, source=self.name or "scenario", base_dir=self.base_dir)
+
+    def event_list(self) -> list:
+        """The validated events (``perturb.Event``), in the order given."""
+        return list(self._events)
 
     def ring(self) -> Ring:
         """The scenario's ring."""

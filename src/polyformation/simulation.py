@@ -220,8 +220,13 @@ def run_scenario(
     force: bool = False,
     record_every: int | None = None,
     progress=None,
-) -> RunResult:
+    perturbations: dict | None = None,
+):
     """Run a scenario (built-in name, TOML path, dict or ``Scenario``).
+
+    A scenario with perturbations or events runs on the mission engine (``mission``) and
+    returns a ``MissionResult``; otherwise the phase engine runs and this returns a
+    ``RunResult``.
 
     Parameters
     ----------
@@ -233,6 +238,8 @@ def run_scenario(
         Keep every k-th state in the trajectory (default: about 2000 frames in all).
     progress : callable, optional
         Called with a number of steps done, now and then.
+    perturbations : dict, optional
+        Keys of ``[perturbations]`` that replace the scenario's.
 
     Raises
     ------
@@ -246,6 +253,8 @@ def run_scenario(
     True
     """
     sc: Scenario = load_scenario(scenario)
+    if perturbations:
+        sc = sc.with_perturbations(perturbations)
     ring = sc.ring()
     r_star = sc.desired_r_star()
     e, f = sc.estimation, sc.formation
@@ -259,6 +268,9 @@ def run_scenario(
     if not force:
         require_stable(ring, checks)
     q0 = sc.initial_positions()
+    if sc.is_mission:
+        return _mission(sc, ring, r_star, q0, checks, skip_estimation, force, record_every,
+                        progress)
     if record_every is None:
         record_every = max(1, f.max_steps // 1500)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -279,3 +291,31 @@ def run_scenario(
                              record_every=record_every, progress=progress)
     return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
                      checks=checks)
+
+
+def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, record_every,
+             progress):
+    """A scenario with perturbations or events, on the mission engine."""
+    from .mission import check_events, run_mission
+
+    e, f = sc.estimation, sc.formation
+    stable = [all(c.stable for c in checks)]
+
+    def check(r):
+        later = check_ring(r, estimation_sigma=strategy_sigma(e.strategy),
+                           estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
+                           formation_delta=f.alpha * f.dt)
+        stable[0] &= all(c.stable for c in later)
+        if not force:
+            require_stable(r, later)
+
+    events = sc.event_list()
+    check_events(ring, r_star, events, checks=check)
+    with np.errstate(over="ignore", invalid="ignore"):
+        res = run_mission(ring, r_star, q0, estimation=e, formation=f,
+                          perturbations=sc.perturbations.model(), events=events,
+                          counts=ring.chain_sizes if skip_estimation else None,
+                          record_every=record_every, progress=progress)
+    res.name = sc.name
+    res.stable = stable[0]
+    return res

@@ -1,0 +1,254 @@
+"""The mission engine: equal to the phase engine where nothing goes wrong, local re-estimation
+after leaves, joins and role changes, and every perturbation doing what it says."""
+
+import numpy as np
+import pytest
+
+from polyformation.engine import run_estimation, run_formation
+from polyformation.errors import InputError
+from polyformation.mission import Topology, check_events, run_mission
+from polyformation.perturb import Event, Perturbations
+from polyformation.ring import Ring, r_star_from_polygon
+from polyformation.scenario import EstimationConfig, FormationConfig
+from polyformation.shapes import shape_polygon
+
+from conftest import chains_ring
+
+# a square of 24 robots, chains of 6; quick parameters (alpha*dt = 0.1 and 0.06)
+SQUARE = [[0.0, -6.0], [6.0, 0.0], [0.0, 6.0], [-6.0, 0.0]]
+EST = EstimationConfig(alpha=0.1, dt=1.0)
+FORM = FormationConfig(alpha=0.3, dt=0.2, max_steps=3000)
+
+
+def square_ring():
+    return chains_ring([6, 6, 6, 6], min_vertices=3)
+
+
+def q_start(n=24, seed=0, batch=None):
+    shape = (n, 2) if batch is None else (batch, n, 2)
+    return np.random.default_rng(seed).uniform(-3, 3, shape)
+
+
+def by_chain(res, run=0):
+    """Estimates of one run, per chain, in the order they were made."""
+    out = {}
+    for e in res.estimates:
+        if e["run"] == run:
+            out.setdefault(tuple(e["chain"]), []).append(e)
+    return out
+
+
+@pytest.mark.parametrize("strategy", ["latest", "two-instant"])
+def test_estimation_equals_phase_engine(strategy):
+    ring = chains_ring([10, 15, 15, 12, 8], min_vertices=3)
+    q0 = np.random.default_rng(3).uniform(-5, 5, (60, 2))
+    est = run_estimation(ring, q0, strategy=strategy, alpha=0.5, dt=0.01, engine="numpy")
+    pentagon = r_star_from_polygon(shape_polygon("regular:5", 5.0))
+    res = run_mission(ring, pentagon, q0,
+                      estimation=EstimationConfig(strategy=strategy, alpha=0.5, dt=0.01))
+    chains = by_chain(res)
+    for i in range(ring.m):
+        (e,) = chains[(ring.vertices[i], ring.vertices[(i + 1) % ring.m])]
+        assert e["estimate"] == est.estimate[i]
+        assert e["stopped"] == est.stopped_step[i]
+    assert res.formation_start == est.steps
+
+
+def test_estimation_on_the_formation_clock_gives_the_same_counts_and_steps():
+    """One clock: a chain being counted at the formation's dt with alpha*dt kept."""
+    ring = square_ring()
+    q0 = q_start()
+    est = run_estimation(ring, q0, strategy="latest", alpha=0.1, dt=1.0, engine="numpy")
+    res = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM)
+    chains = by_chain(res)
+    for i in range(ring.m):
+        (e,) = chains[(ring.vertices[i], ring.vertices[(i + 1) % ring.m])]
+        assert (e["estimate"], e["stopped"]) == (est.estimate[i], est.stopped_step[i])
+
+
+@pytest.mark.parametrize("sigma", [1, 2])
+def test_formation_equals_phase_engine(sigma):
+    ring = square_ring()
+    q0 = q_start()
+    form = FormationConfig(sigma=sigma, alpha=0.3 if sigma == 1 else 0.05, dt=0.2,
+                           max_steps=1500)
+    ref = run_formation(ring, SQUARE, ring.chain_sizes, q0, sigma=sigma, alpha=form.alpha,
+                        dt=0.2, max_steps=1500, engine="numpy")
+    res = run_mission(ring, SQUARE, q0, estimation=EST, formation=form,
+                      counts=ring.chain_sizes)
+    np.testing.assert_allclose(res.max_error[:, 0], ref.max_error, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(res.q[0], ref.q, rtol=1e-12, atol=1e-12)
+    assert res.converged[0] == ref.converged_step()
+
+
+def test_batch_equals_loop_of_single_runs():
+    """With the counts given every run starts its formation at instant 0, so the events fall
+    on the same instants in the batch as alone (in a batch they follow the slowest run)."""
+    ring = square_ring()
+    q0 = q_start(batch=3)
+    events = [{"step": 100, "leave": 3}]
+    batch = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM, events=events,
+                        counts=ring.chain_sizes)
+    for b in range(3):
+        one = run_mission(ring, SQUARE, q0[b], estimation=EST, formation=FORM, events=events,
+                          counts=ring.chain_sizes)
+        assert one.steps == batch.steps
+        np.testing.assert_array_equal(one.q[0], batch.q[b])
+        mine = [{**e, "run": 0} for e in batch.estimates if e["run"] == b]
+        assert sorted(mine, key=str) == sorted(one.estimates, key=str)
+
+
+def test_leave_recount_only_the_chain_that_changed_and_recover():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      events=[{"step": 1000, "leave": 8}])
+    chains = by_chain(res)
+    first, again = chains[(6, 12)]
+    assert (first["estimate"], again["estimate"], again["robots"]) == (6, 5, 5)
+    assert again["trigger"] in ("leave", "news")
+    assert again["started"] >= res.formation_start + 1000
+    for c in [(0, 6), (12, 18), (18, 0)]:
+        assert len(chains[c]) == 1  # the rest kept its formation
+    (rec,) = res.recovery()
+    assert rec["recovered_instant"] is not None
+    assert res.final_error < FORM.tolerance
+    assert 8 not in res.order and len(res.order) == 23
+
+
+def test_join_is_counted_and_the_formation_recovers():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      events=[{"step": 800, "join": {"after": 14, "position": [5.0, 5.0]}}])
+    (ev,) = res.events
+    assert ev["id"] == 24
+    first, again = by_chain(res)[(12, 18)]
+    assert (again["estimate"], again["robots"]) == (7, 7)
+    assert res.order.index(24) == res.order.index(14) + 1
+    assert res.final_error < FORM.tolerance
+
+
+def test_vertex_leave_hands_over_to_its_predecessor():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      events=[{"step": 800, "leave": 12}])
+    assert res.events[0]["heir"] == 11
+    assert res.vertices == [0, 6, 11, 18]
+    chains = by_chain(res)
+    assert [(e["estimate"], e["robots"]) for e in chains[(6, 11)]] == [(5, 5)]
+    assert [(e["estimate"], e["robots"]) for e in chains[(11, 18)]] == [(6, 6)]
+    assert res.final_error < FORM.tolerance
+
+
+def test_anchor_leave_hands_the_anchor_over():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      events=[{"step": 500, "leave": 0}])
+    assert res.vertices[0] == 23
+    assert res.final_error < FORM.tolerance
+
+
+def test_vertex_leave_between_two_vertex_robots_is_refused():
+    ring = chains_ring([1, 1, 11, 11], min_vertices=3)  # vertices 0, 1, 2, 13
+    with pytest.raises(InputError, match="both its neighbours are vertex robots"):
+        check_events(ring, SQUARE, [{"step": 5, "leave": 1}])
+
+
+def test_new_polygon_and_new_vertex_robots():
+    ring = square_ring()
+    triangle = [[6.0, -6.0], [0.0, 12.0], [-6.0, -6.0]]
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      events=[{"step": 300, "r_star": [[0, -5], [5, 0], [0, 5], [-5, 0]]},
+                              {"step": 1200, "vertices": [0, 8, 16], "r_star": triangle}])
+    assert res.vertices == [0, 8, 16]
+    chains = by_chain(res)
+    assert [e["estimate"] for e in chains[(0, 8)]] == [8]
+    assert [e["estimate"] for e in chains[(8, 16)]] == [8]
+    assert [e["estimate"] for e in chains[(16, 0)]] == [8]
+    assert len(chains[(0, 6)]) == 1  # the polygon change needed no recount
+    np.testing.assert_allclose(res.r_star, triangle)
+    assert res.final_error < FORM.tolerance
+
+
+def test_topology_ids_and_refusals():
+    t = Topology(square_ring(), SQUARE, capacity=25)
+    t.join(after=23, new=24)
+    assert t.order()[-1] == 24 and t.chain_sizes().tolist() == [6, 6, 6, 7]
+    with pytest.raises(InputError, match="robot 99 is not in the ring"):
+        t.leave(99)
+    with pytest.raises(InputError, match="give r_star"):
+        t.set_vertices([0, 12, 18])
+    with pytest.raises(InputError, match="ring order"):
+        t.set_vertices([0, 18, 12, 6])
+    with pytest.raises(InputError, match="formation runs only"):
+        check_events(square_ring(), SQUARE, [{"step": 10**6, "leave": 2}], max_steps=3000)
+
+
+def test_events_are_validated_one_line():
+    for bad, msg in [({"step": 1}, "exactly one of"),
+                     ({"step": 1, "leave": 2, "join": {}}, "exactly one of"),
+                     ({"step": 1, "leave": 2, "extra": 1}, "unknown key 'extra'"),
+                     ({"step": -2, "leave": 2}, ">= 0"),
+                     ({"step": 1, "join": {"after": 1, "position": [1]}}, "pair"),
+                     ({"step": 1, "r_star": "abc"}, r"list of \[x, y\] pairs")]:
+        with pytest.raises(InputError, match=msg):
+            Event.make(bad)
+
+
+def test_saturation_bounds_every_speed():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      perturbations=Perturbations(max_speed=0.5), record_every=1)
+    speeds = np.linalg.norm(np.diff(res.positions[:, 0], axis=0), axis=-1) / res.dt
+    assert np.nanmax(speeds) <= 0.5 + 1e-9
+    assert res.final_error < FORM.tolerance
+
+
+def test_a_crashed_robot_stays_where_it_stopped():
+    ring = square_ring()
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      perturbations=Perturbations(crashes=({"robot": 3, "step": 200},)),
+                      record_every=1)
+    pos = res.positions[:, 0, 3]
+    assert np.ptp(pos[201:], axis=0).max() == 0.0
+    assert np.ptp(pos[:201], axis=0).max() > 0.0
+
+
+def test_noise_is_seeded_and_zero_perturbations_are_ideal():
+    ring = square_ring()
+    q0 = q_start()
+    ideal = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM)
+    zero = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM,
+                       perturbations=Perturbations(seed=5))
+    np.testing.assert_array_equal(ideal.q, zero.q)
+    noisy = [run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM,
+                         perturbations=Perturbations(noise_position=0.01, seed=s))
+             for s in (1, 1, 2)]
+    np.testing.assert_array_equal(noisy[0].q, noisy[1].q)
+    assert not np.array_equal(noisy[0].q, noisy[2].q)
+    assert noisy[0].final_error > ideal.final_error
+
+
+def test_delay_and_loss_change_what_a_robot_hears():
+    ring = square_ring()
+    q0 = q_start()
+    ideal = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM)
+    late = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM,
+                       perturbations=Perturbations(delay=1))
+    assert not np.array_equal(late.q, ideal.q)
+    ring1 = Ring.single_chain(8)
+    q1 = Ring.single_chain_positions(np.random.default_rng(0).uniform(-2, 2, (7, 2)))
+    lossy = EstimationConfig(alpha=0.1, dt=1.0, max_steps=3000, lost_messages="alternate")
+    res = run_mission(ring1, [[1.0, 0.0], [-1.0, 0.0]], q1, estimation=lossy,
+                      perturbations=Perturbations(loss=0.05, seed=3))
+    (e,) = by_chain(res)[(0, 8)]
+    assert (e["estimate"], e["forced"]) == (8, False)
+
+
+def test_estimation_cap_forces_a_round_to_end():
+    ring1 = Ring.single_chain(8)
+    q1 = Ring.single_chain_positions(np.random.default_rng(0).uniform(-2, 2, (7, 2)))
+    res = run_mission(ring1, [[1.0, 0.0], [-1.0, 0.0]], q1,
+                      estimation=EstimationConfig(alpha=0.1, dt=1.0, max_steps=40),
+                      perturbations=Perturbations(noise_velocity=0.5))
+    (e,) = by_chain(res)[(0, 8)]
+    assert e["forced"] and e["stopped"] == 40
