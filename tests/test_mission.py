@@ -237,7 +237,7 @@ def test_delay_and_loss_change_what_a_robot_hears():
     assert not np.array_equal(late.q, ideal.q)
     ring1 = Ring.single_chain(8)
     q1 = Ring.single_chain_positions(np.random.default_rng(0).uniform(-2, 2, (7, 2)))
-    lossy = EstimationConfig(alpha=0.1, dt=1.0, max_steps=3000, lost_messages="alternate")
+    lossy = EstimationConfig(alpha=0.1, dt=1.0, max_steps=3000, stale_messages="alternate")
     res = run_mission(ring1, [[1.0, 0.0], [-1.0, 0.0]], q1, estimation=lossy,
                       perturbations=Perturbations(loss=0.05, seed=3))
     (e,) = by_chain(res)[(0, 8)]

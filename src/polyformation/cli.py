@@ -85,8 +85,8 @@ LOSS = typer.Option(None, "--loss", help="probability that a message is lost")
 CRASH = typer.Option(None, "--crash", help="ROBOT@STEP: the robot stops moving and answering "
                      "at that instant (repeat the option)")
 PERTURBATION_SEED = typer.Option(None, "--perturbation-seed", help="seed of noise and losses")
-LOST_MESSAGES = typer.Option(None, "--lost-messages", help="reuse | alternate: what a robot "
-                             "of a chain being counted does with a lost message")
+STALE_MESSAGES = typer.Option(None, "--stale-messages", help="reuse | alternate: what a robot "
+                             "of a chain being counted does with a delayed or stale message")
 
 
 def _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss, crash,
@@ -121,11 +121,11 @@ def _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss
     return out
 
 
-def _check_lost_messages(value):
-    from .mission import LOST_MESSAGES
+def _check_stale_messages(value):
+    from .mission import STALE_MESSAGES
 
-    if value is not None and value not in LOST_MESSAGES:
-        raise InputError(f"--lost-messages must be one of {', '.join(LOST_MESSAGES)}, got "
+    if value is not None and value not in STALE_MESSAGES:
+        raise InputError(f"--stale-messages must be one of {', '.join(STALE_MESSAGES)}, got "
                          f"'{value}'")
     return value
 
@@ -152,7 +152,7 @@ def estimate(
     loss: Optional[float] = LOSS,
     crash: Optional[list[str]] = CRASH,
     perturbation_seed: Optional[int] = PERTURBATION_SEED,
-    lost_messages: Optional[str] = LOST_MESSAGES,
+    stale_messages: Optional[str] = STALE_MESSAGES,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -166,8 +166,9 @@ def estimate(
     _finite_positive(alpha, "--alpha")
     _finite_positive(dt, "--dt")
     _finite_positive(spread, "--spread")
-    if max_steps < 1:
-        raise InputError(f"--max-steps must be >= 1, got {max_steps}")
+    if not 1 <= max_steps <= defaults.MAX_ESTIMATION_STEPS:
+        raise InputError(f"--max-steps must be in 1..{defaults.MAX_ESTIMATION_STEPS:,}, got "
+                         f"{max_steps}")
     sigma = strategy_sigma(strategy)
     delta = alpha * dt
     rho = estimation_spectral_radius(robots - 1, delta, sigma)
@@ -187,10 +188,10 @@ def estimate(
     q0 = Ring.single_chain_positions(moving)
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
-    _check_lost_messages(lost_messages)
-    if changes or lost_messages is not None:
+    _check_stale_messages(stale_messages)
+    if changes or stale_messages is not None:
         _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, changes,
-                            lost_messages or "reuse", rho, quiet or json_out, json_out)
+                            stale_messages or "reuse", rho, quiet or json_out, json_out)
         return
     with _progress(not (quiet or json_out), f"estimating a chain of {robots}") as prog, \
             np.errstate(over="ignore", invalid="ignore"):
@@ -247,7 +248,7 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
             raise InputError(f"--crash: robot {c['robot']} is not in the chain (0..{robots - 1})")
     pert = Perturbations(**{**changes, "crashes": tuple(changes.get("crashes", ()))})
     cfg = EstimationConfig(strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
-                           lost_messages=lost)
+                           stale_messages=lost)
     with _progress(not quiet, f"estimating a chain of {robots} (perturbed)") as prog, \
             np.errstate(over="ignore", invalid="ignore"):
         res = run_mission(ring, [[1.0, 0.0], [-1.0, 0.0]], q0, estimation=cfg,
@@ -269,7 +270,7 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
         "alpha": alpha,
         "dt": dt,
         "perturbations": pert.to_dict(),
-        "lost_messages": lost,
+        "stale_messages": lost,
         "correct": estimate == robots and stopped is not None,
     }
     if json_out:
@@ -277,7 +278,7 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
         return
     print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy}, alpha*dt = "
           f"{alpha * dt:g}; perturbations: {pert.describe()}"
-          + (f"; lost messages: {lost}" if pert.loss else ""))
+          + (f"; stale messages: {lost}" if pert.loss or pert.delay else ""))
     if stopped is None:
         print(f"estimate: the stopping rule never fired within {max_steps} steps"
               + ("" if estimate is None else f"; rounded last value {estimate}"))
@@ -370,7 +371,7 @@ def _print_mission(result, summary) -> None:
 
 
 def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                             perturbations=None, lost_messages=None):
+                             perturbations=None, stale_messages=None):
     """A scenario dict from a file or built-in, with the command line's polygon and
     perturbation options."""
     from .scenario import scenario_data, scenario_from_dict
@@ -380,8 +381,8 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
     if scenario is not None:
         data, source, base = scenario_data(scenario)
     else:
-        data, source, base = {"name": shape or Path(polygon).stem, "robots": 12,
-                              "vertices": "auto"}, "command line", None
+        name = shape if shape is not None else Path(polygon).stem
+        data, source, base = {"name": name, "robots": 12, "vertices": "auto"}, "command line", None
     if shape is not None or polygon is not None:
         if shape is not None and polygon is not None:
             raise InputError("give --shape or --polygon, not both")
@@ -403,8 +404,8 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
             data["vertices"] = "auto"
     if perturbations:
         data["perturbations"] = {**(data.get("perturbations") or {}), **perturbations}
-    if lost_messages is not None:
-        data["estimation"] = {**(data.get("estimation") or {}), "lost_messages": lost_messages}
+    if stale_messages is not None:
+        data["estimation"] = {**(data.get("estimation") or {}), "stale_messages": stale_messages}
     if vertices is not None:
         if vertices == "auto":
             data["vertices"] = "auto"
@@ -439,7 +440,7 @@ def run(
     loss: Optional[float] = LOSS,
     crash: Optional[list[str]] = CRASH,
     perturbation_seed: Optional[int] = PERTURBATION_SEED,
-    lost_messages: Optional[str] = LOST_MESSAGES,
+    stale_messages: Optional[str] = STALE_MESSAGES,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -449,9 +450,9 @@ def run(
 
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
-    _check_lost_messages(lost_messages)
+    _check_stale_messages(stale_messages)
     sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                                  changes, lost_messages)
+                                  changes, stale_messages)
     with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
         result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog)
     summary = result.summary()
@@ -522,6 +523,37 @@ def reproduce(
         print(f"  {c.verdict:<7} {c.source}: {c.claim}")
     print(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'claims.json'} and "
           f"{len(rep.figures)} figures")
+
+
+@app.command()
+def robustness(
+    out: Path = typer.Option(Path("robustness"), help="folder for robustness.md, .html, "
+                             ".json and the figures"),
+    runs: int = typer.Option(200, help="Monte Carlo runs per point"),
+    quick: bool = typer.Option(False, help="small grids and a 7-robot join/leave (about a "
+                               "minute with --runs 20)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print the tolerated limits as JSON"),
+) -> None:
+    """Measure what holds under noise, loss, delay, leaving and joining: Monte Carlo report."""
+    from .robustness import build_study, work_units, write_robustness
+
+    if not 1 <= runs <= 100_000:
+        raise InputError(f"--runs must be in 1..100000, got {runs}")
+    with _progress(not (quiet or json_out), "robustness study", total=work_units(quick),
+                   unit="points") as prog:
+        study = build_study(quick=quick, runs=runs, progress=prog)
+    written = write_robustness(study, out)
+    if json_out:
+        _emit_json({"tolerates": study["tolerates"], "runs": runs,
+                    "recovery": study["join_leave"].recovery()})
+        return
+    for key, value in study["tolerates"].items():
+        print(f"{key.replace('_', ' ')} tolerated up to: {value}")
+    for r in study["join_leave"].recovery():
+        print(f"{study['join_leave'].name}: {r['event']}: recovered after "
+              + ("never" if r["recovery_time"] is None else f"{r['recovery_time']:.1f} s"))
+    print(f"wrote {len(written)} files to {out} ({study['elapsed_s']:.0f} s)")
 
 
 def _load_or_run(source: str, quiet: bool):
@@ -649,6 +681,8 @@ def sweep(
     sp = load_spec(spec)
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
+    if not str(out) or out.is_dir() or out.suffix.lower() not in (".csv", ".parquet"):
+        raise InputError(f"--out must be a file ending in .csv or .parquet, got '{out}'")
     parquet = out.suffix.lower() == ".parquet"
     if parquet:
         try:
@@ -689,18 +723,41 @@ def _kinds(exc: BaseException) -> set[str]:
     return {c.__name__ for c in type(exc).__mro__}
 
 
+def _one_line(msg: str) -> str:
+    """The message with every unprintable character (newlines included) escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(msg))
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among an exception's causes."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def main(argv=None) -> int:
     """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
     command = typer.main.get_command(app)
     try:
         rv = command.main(args=argv, prog_name="polyform", standalone_mode=False)
     except PolyformError as e:
-        sys.stderr.write(f"polyform: error: {e}\n")
+        sys.stderr.write(f"polyform: error: {_one_line(e)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("polyform: interrupted\n")
         return 130
+    except MemoryError:
+        sys.stderr.write("polyform: error: not enough memory for this run (fewer robots, "
+                         "steps or a sparser recording)\n")
+        return 2
     except Exception as e:
+        if _interrupted(e):  # Ctrl-C inside a library (numba turns it into SystemError)
+            sys.stderr.write("polyform: interrupted\n")
+            return 130
         kinds = _kinds(e)
         if "Exit" in kinds:
             return int(getattr(e, "exit_code", 0) or 0)
@@ -708,13 +765,15 @@ def main(argv=None) -> int:
             sys.stdout.write(e.ctx.get_help() + "\n")
             return 0
         if "ClickException" in kinds:
-            msg = " ".join(e.format_message().split())
+            msg = _one_line(" ".join(e.format_message().split()))
             sys.stderr.write(f"polyform: error: {msg} (see polyform --help)\n")
             return 2
         if "Abort" in kinds:
             sys.stderr.write("polyform: interrupted\n")
             return 130
         raise
+    if rv == 130:  # typer turns Ctrl-C into Exit(130), which click returns
+        sys.stderr.write("polyform: interrupted\n")
     return rv if isinstance(rv, int) else 0
 
 

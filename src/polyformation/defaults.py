@@ -39,3 +39,10 @@ RECORD_EVERY = 10
 
 #: Relative tolerance on the closure of the polygon: |sum r*| <= CLOSURE_RTOL * sum |r*_i|.
 CLOSURE_RTOL = 1e-9
+
+#: Largest ring any command accepts, and the step caps (a run keeps per-step outputs).
+MAX_ROBOTS = 10_000_000
+MAX_ESTIMATION_STEPS = 100_000_000
+MAX_FORMATION_STEPS = 10_000_000
+#: Longest communication delay accepted [steps].
+MAX_DELAY = 1000

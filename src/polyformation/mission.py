@@ -36,6 +36,16 @@ counting response in its chain then stays below the limit once the chain has set
 steady ratio, and the count, are those of the unsaturated law (the ratio does not depend on the
 excitation's size).
 
+Averaging out noise
+-------------------
+With ``smoothing = L > 1`` an estimating vertex robot does not take the ratio of one
+measurement: it demodulates what it hears from its predecessor (times the sign its own
+virtual velocity had when that value was sent) and averages it, over all samples so far and
+then exponentially with weight ``1/L``; the ratio is that average's norm over the excitation's.
+In the steady state the demodulated velocity is constant, so the average is exact there and
+the noise on it falls like ``1/sqrt(L)``. Since the average lags by about ``L`` steps, the
+stopping rule's window grows by ``3 L``. ``L = 1`` is the paper's estimator.
+
 One clock
 ---------
 All robots sample at the formation's ``dt`` (or the estimation's when there is no formation).
@@ -75,9 +85,11 @@ from .ring import Ring, check_r_star
 __all__ = ["Topology", "MissionResult", "run_mission", "check_events"]
 
 
-#: What a robot of a chain being counted does with a lost message: ``reuse`` the last value
-#: received, or take its negation (``alternate``: the counting excitation alternates in sign).
-LOST_MESSAGES = ("reuse", "alternate")
+#: What a robot of a chain being counted does with a message that is not from the current
+#: instant (delayed, or the last one before some were lost): ``reuse`` it as it is, or
+#: ``alternate`` it: a value ``a`` instants old is taken times ``(-1)^a``, since the counting
+#: excitation alternates in sign at every instant.
+STALE_MESSAGES = ("reuse", "alternate")
 
 
 def _next_odd(v):
@@ -397,8 +409,9 @@ class MissionResult:
 
 class _Channel:
     """Messages between ring neighbours: each robot broadcasts a velocity towards each side and
-    its chain versions; a message sent at ``k`` arrives at ``k + delay`` unless lost; the
-    receiver keeps the last value it got (and the one before, for sigma = 2)."""
+    its chain versions; a message sent at ``k`` arrives at ``k + delay`` unless lost. The
+    receiver keeps the last value it got and its age (instants since it was sent); the laws
+    hear ``rp_v`` / ``rs_v`` (and the previous instant's, for sigma = 2)."""
 
     def __init__(self, B, cap, p: Perturbations, rng):
         self.d = p.delay
@@ -409,10 +422,12 @@ class _Channel:
         self.hs_ver = np.zeros((self.D, B, cap), dtype=np.int64)
         self.hp_ver = np.zeros((self.D, B, cap), dtype=np.int64)
         self.h_ok = np.zeros((self.D, cap), dtype=bool)
-        self.rp_v = np.zeros((B, cap, 2))           # last heard from the predecessor
-        self.rs_v = np.zeros((B, cap, 2))           # ... from the successor
-        self.rp_old = np.zeros((B, cap, 2))
-        self.rs_old = np.zeros((B, cap, 2))
+        self.raw_p = np.zeros((B, cap, 2))          # last value from the predecessor
+        self.raw_s = np.zeros((B, cap, 2))          # ... from the successor
+        self.age_p = np.zeros((B, cap), dtype=np.int64)
+        self.age_s = np.zeros((B, cap), dtype=np.int64)
+        self.rp_v, self.rs_v = self.raw_p.copy(), self.raw_s.copy()
+        self.rp_old, self.rs_old = self.raw_p.copy(), self.raw_s.copy()
         self.rp_ver = np.zeros((B, cap), dtype=np.int64)
         self.rs_ver = np.zeros((B, cap), dtype=np.int64)
         self.fresh_p = np.zeros((B, cap), dtype=bool)
@@ -424,45 +439,48 @@ class _Channel:
         self.h_ok[s] = ok
 
     def deliver(self, k, pred, succ, alive, alternate=None):
-        """Messages of instant ``k``. Where one is lost the receiver keeps the last value, or,
-        where ``alternate`` is set (a chain being counted, whose velocities alternate in
-        sign), its negation."""
-        self.rp_old = self.rp_v.copy()
-        self.rs_old = self.rs_v.copy()
+        """Messages of instant ``k``. Where ``alternate`` is set (a robot of a chain being
+        counted, whose velocities alternate in sign) a value ``a`` instants old is heard as
+        ``(-1)^a`` times itself; elsewhere as it is."""
+        self.rp_old, self.rs_old = self.rp_v, self.rs_v
+        self.age_p += 1
+        self.age_s += 1
+        self.fresh_p = np.zeros(self.age_p.shape, dtype=bool)
+        if k >= self.d:
+            s = (k - self.d) % self.D
+            B = self.raw_p.shape[0]
+            ok_p = np.broadcast_to(self.h_ok[s][pred] & alive, (B, alive.size))
+            ok_s = np.broadcast_to(self.h_ok[s][succ] & alive, (B, alive.size))
+            if self.loss:
+                ok_p = ok_p & (self.rng.random(ok_p.shape) >= self.loss)
+                ok_s = ok_s & (self.rng.random(ok_s.shape) >= self.loss)
+            vp, vs = self.hs_v[s][:, pred], self.hp_v[s][:, succ]
+            if self.noise:
+                vp = vp + self.rng.normal(0.0, self.noise, vp.shape)
+                vs = vs + self.rng.normal(0.0, self.noise, vs.shape)
+            self.raw_p = np.where(ok_p[..., None], vp, self.raw_p)
+            self.raw_s = np.where(ok_s[..., None], vs, self.raw_s)
+            self.age_p = np.where(ok_p, self.d, self.age_p)
+            self.age_s = np.where(ok_s, self.d, self.age_s)
+            self.rp_ver = np.where(ok_p, self.hs_ver[s][:, pred], self.rp_ver)
+            self.rs_ver = np.where(ok_s, self.hp_ver[s][:, succ], self.rs_ver)
+            self.fresh_p = ok_p
+        self.rp_v, self.rs_v = self.raw_p, self.raw_s
         if alternate is not None:
-            self.rp_v = np.where(alternate[..., None], -self.rp_v, self.rp_v)
-            self.rs_v = np.where(alternate[..., None], -self.rs_v, self.rs_v)
-        if k < self.d:
-            self.fresh_p[...] = False
-            return
-        s = (k - self.d) % self.D
-        B = self.rp_v.shape[0]
-        ok_p = np.broadcast_to(self.h_ok[s][pred] & alive, (B, alive.size))
-        ok_s = np.broadcast_to(self.h_ok[s][succ] & alive, (B, alive.size))
-        if self.loss:
-            ok_p = ok_p & (self.rng.random(ok_p.shape) >= self.loss)
-            ok_s = ok_s & (self.rng.random(ok_s.shape) >= self.loss)
-        vp, vs = self.hs_v[s][:, pred], self.hp_v[s][:, succ]
-        if self.noise:
-            vp = vp + self.rng.normal(0.0, self.noise, vp.shape)
-            vs = vs + self.rng.normal(0.0, self.noise, vs.shape)
-        self.rp_v = np.where(ok_p[..., None], vp, self.rp_v)
-        self.rs_v = np.where(ok_s[..., None], vs, self.rs_v)
-        self.rp_ver = np.where(ok_p, self.hs_ver[s][:, pred], self.rp_ver)
-        self.rs_ver = np.where(ok_s, self.hp_ver[s][:, succ], self.rs_ver)
-        self.fresh_p = ok_p
+            flip_p = (alternate & (self.age_p % 2 == 1))[..., None]
+            flip_s = (alternate & (self.age_s % 2 == 1))[..., None]
+            self.rp_v = np.where(flip_p, -self.raw_p, self.raw_p)
+            self.rs_v = np.where(flip_s, -self.raw_s, self.raw_s)
 
     def forget(self, robots, side):
         """A robot's neighbour on ``side`` changed: nothing heard from the new one yet."""
         robots = list(robots)
-        if side == "pred":
-            for a in (self.rp_v, self.rp_old):
-                a[:, robots] = 0.0
-            self.rp_ver[:, robots] = 0
-        else:
-            for a in (self.rs_v, self.rs_old):
-                a[:, robots] = 0.0
-            self.rs_ver[:, robots] = 0
+        names = ("raw_p", "rp_v", "rp_old") if side == "pred" else ("raw_s", "rs_v", "rs_old")
+        for name in names:
+            arr = getattr(self, name).copy()
+            arr[:, robots] = 0.0
+            setattr(self, name, arr)
+        (self.rp_ver if side == "pred" else self.rs_ver)[:, robots] = 0
 
 
 def run_mission(
@@ -546,10 +564,10 @@ def run_mission(
     alpha_e = delta_e / dt
     exc = exc * (estimation.dt / dt)
     est_cap = int(estimation.max_steps)
-    lost = getattr(estimation, "lost_messages", "reuse")
-    if lost not in LOST_MESSAGES:
-        raise ValueError(f"lost_messages must be one of {LOST_MESSAGES}, got {lost!r}")
-    alternate_lost = lost == "alternate" and p.loss > 0
+    stale = getattr(estimation, "stale_messages", "reuse")
+    if stale not in STALE_MESSAGES:
+        raise ValueError(f"stale_messages must be one of {STALE_MESSAGES}, got {stale!r}")
+    alternate = stale == "alternate" and (p.loss > 0 or p.delay > 0)
     if p.max_speed is not None:  # keep the counting response out of saturation
         exc = exc * min(1.0, 0.5 * p.max_speed / max(float(np.linalg.norm(exc)), 1e-300))
     exc_norm = float(np.linalg.norm(exc))
@@ -573,6 +591,12 @@ def run_mission(
     run = np.zeros((B, cap), dtype=np.int64)
     started = np.zeros((B, cap), dtype=np.int64)
     last_x = np.full((B, cap), np.nan)
+    smoothing = int(getattr(estimation, "smoothing", 1))
+    if smoothing < 1:
+        raise ValueError(f"smoothing must be >= 1, got {smoothing}")
+    lockin = np.zeros((B, cap, 2))   # averaged demodulated velocity of the predecessor
+    heard = np.zeros((B, cap, 2))
+    samples = np.zeros((B, cap), dtype=np.int64)
     trigger = np.full((B, cap), "start", dtype=object)
     if counts is not None:
         c = np.asarray(counts, dtype=np.int64)
@@ -619,6 +643,7 @@ def run_mission(
         """These vertex robots count their upstream chain again from instant k."""
         for v in robots:
             nhat[:, v], run[:, v], started[:, v] = -1, 0, k
+            samples[:, v], lockin[:, v] = 0, 0.0
             virt[:, v] = exc
             trigger[:, v] = why
             last_x[:, v] = np.nan
@@ -708,7 +733,7 @@ def run_mission(
             ok = alive & ~crashed
             chan.send(k, V, to_pred, vd, vu, ok)
             chan.deliver(k, topo.pred, topo.succ, alive,
-                         (vu % 2 == 1) if alternate_lost else None)
+                         (vu % 2 == 1) if alternate else None)
             listening = (alive & ~crashed)[None]
             old_vu = vu.copy()
             up = np.where(listening, np.maximum(vu, chan.rp_ver), vu)
@@ -718,6 +743,7 @@ def run_mission(
             vd = np.where(is_v[None], down, single)
             for b, r in zip(*np.nonzero(is_v[None] & (vu > old_vu) & (vu % 2 == 1))):
                 nhat[b, r], run[b, r], started[b, r] = -1, 0, k
+                samples[b, r], lockin[b, r] = 0, 0.0
                 virt[b, r] = exc
                 trigger[b, r] = "news"
             # --- estimators: measure, decide
@@ -725,10 +751,20 @@ def run_mission(
             if est_now.any():
                 fresh = est_now & chan.fresh_p
                 if fresh.any():
-                    ratio = np.linalg.norm(chan.rp_v[fresh], axis=-1) / exc_norm
+                    # demodulate: the heard value is chan.age_p old; the virtual velocity had
+                    # the sign (-1)^(instants since the round began) then
+                    sign = np.where((k - chan.age_p - started) % 2 == 0, 1.0, -1.0)
+                    heard[fresh] = (chan.raw_p * sign[..., None])[fresh]
+                    samples[fresh] += 1
+                    w = 1.0 / np.minimum(samples, smoothing)[..., None]
+                    lockin = np.where(fresh[..., None], lockin + w * (heard - lockin), lockin)
+                    ratio = np.linalg.norm(lockin[fresh], axis=-1) / exc_norm
                     x = estimate_count(ratio, delta_e, strategy)
                     last_x[fresh] = x
                     nh, rn, fin = stop_update(rule, x, nhat[fresh], run[fresh], delta_e, sig_e)
+                    if smoothing > 1 and fin.any():  # the average lags by about L steps
+                        fin[fin] = rn[fin] >= (rule.windows(nh[fin], delta_e, sig_e)
+                                               + 3 * smoothing)
                     nhat[fresh], run[fresh] = nh, rn
                     done = np.zeros_like(fresh)
                     done[fresh] = fin

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import defaults
 from .errors import InputError
 
 __all__ = ["Perturbations", "Crash", "Event", "EVENT_KINDS"]
@@ -32,10 +33,10 @@ def _number(value, name: str, *, minimum: float = 0.0, strict: bool = False,
     value = float(value)
     low_ok = value > minimum if strict else value >= minimum
     if not (math.isfinite(value) and low_ok and (below is None or value < below)):
-        rng = f"> {minimum:g}" if strict else f">= {minimum:g}"
+        rng = "" if minimum == -math.inf else f" > {minimum:g}" if strict else f" >= {minimum:g}"
         if below is not None:
             rng += f" and < {below:g}"
-        raise InputError(f"{name} must be a finite number {rng}, got {value:g}")
+        raise InputError(f"{name} must be a finite number{rng}, got {value:g}")
     return value
 
 
@@ -99,6 +100,8 @@ class Perturbations:
         if self.max_speed is not None:
             set_(self, "max_speed", _number(self.max_speed, "max_speed", strict=True))
         set_(self, "delay", _count(self.delay, "delay"))
+        if self.delay > defaults.MAX_DELAY:
+            raise InputError(f"delay must be <= {defaults.MAX_DELAY} steps, got {self.delay}")
         set_(self, "loss", _number(self.loss, "loss", below=1.0))
         crashes = tuple(c if isinstance(c, Crash) else Crash(**c) for c in self.crashes)
         robots = [c.robot for c in crashes]
@@ -144,6 +147,8 @@ def _xy(value, name: str) -> tuple[float, float]:
     if (isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2):
         raise InputError(f"{name} must be a pair [x, y], got {value!r}")
     x, y = (_number(v, name, minimum=-math.inf) for v in value)
+    if max(abs(x), abs(y)) > 1e150:
+        raise InputError(f"{name} must be within +-1e150 m, got {value!r}")
     return (x, y)
 
 

@@ -54,6 +54,8 @@ class Ring:
         n = self.n
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
             raise InputError(f"robots must be an integer >= 2, got {n!r}")
+        if n > defaults.MAX_ROBOTS:
+            raise InputError(f"robots must be <= {defaults.MAX_ROBOTS:,}, got {n:,}")
         verts = tuple(self.vertices)
         for s in verts:
             if isinstance(s, bool) or not isinstance(s, (int, np.integer)):

@@ -90,10 +90,15 @@ class EstimationConfig(_Strict):
     strategy: Strategy = Field(defaults.ESTIMATION_STRATEGY, description="estimator")
     alpha: float = Field(defaults.ESTIMATION_ALPHA, description="gain alpha (> 0)")
     dt: float = Field(defaults.ESTIMATION_DT, description="sampling interval in s (> 0)")
-    max_steps: int = Field(defaults.ESTIMATION_MAX_STEPS, gt=0, description="step cap")
-    lost_messages: Literal["reuse", "alternate"] = Field(
+    max_steps: int = Field(defaults.ESTIMATION_MAX_STEPS, gt=0,
+                           le=defaults.MAX_ESTIMATION_STEPS, description="step cap")
+    stale_messages: Literal["reuse", "alternate"] = Field(
         "reuse", description="a lost message while counting: reuse the last value, or its "
                              "negation (the excitation alternates)")
+
+    smoothing: int = Field(1, ge=1, le=1_000_000,
+                           description="average the demodulated measurement over about this "
+                                       "many steps (1: the paper's single measurement)")
 
     @field_validator("alpha", "dt", mode="before")
     @classmethod
@@ -108,7 +113,8 @@ class FormationConfig(_Strict):
     alpha: float = Field(defaults.FORMATION_ALPHA, description="gain alpha (> 0)")
     dt: float = Field(defaults.FORMATION_DT, description="sampling interval in s (> 0)")
     tolerance: float = Field(defaults.FORMATION_TOLERANCE, description="vertex error tolerance")
-    max_steps: int = Field(defaults.FORMATION_MAX_STEPS, gt=0, description="steps simulated")
+    max_steps: int = Field(defaults.FORMATION_MAX_STEPS, gt=0,
+                           le=defaults.MAX_FORMATION_STEPS, description="steps simulated")
 
     @field_validator("alpha", "dt", "tolerance", mode="before")
     @classmethod
@@ -138,7 +144,7 @@ class CrashConfig(_Strict):
 
 class PerturbationsConfig(_Strict):
     """``[perturbations]``: sensing noise, speed limit, late and lost messages, crashes
-    (applied to every robot by the same law code; see docs/robustness.md)."""
+    (applied to every robot by the same law code; see docs/robustness-model.md)."""
 
     noise_position: float = Field(0.0, ge=0, allow_inf_nan=False,
                                   description="std of the noise on sensed relative positions [m]")
@@ -146,7 +152,7 @@ class PerturbationsConfig(_Strict):
                                   description="std of the noise on received velocities [m/s]")
     max_speed: Optional[float] = Field(None, gt=0, allow_inf_nan=False,
                                        description="velocity saturation [m/s]")
-    delay: int = Field(0, ge=0, le=1000, description="communication delay [steps]")
+    delay: int = Field(0, ge=0, le=defaults.MAX_DELAY, description="communication delay [steps]")
     loss: float = Field(0.0, ge=0, lt=1, allow_inf_nan=False,
                         description="probability that a message is lost")
     crashes: list[CrashConfig] = Field(default_factory=list,
@@ -198,6 +204,8 @@ class Scenario(_Strict):
     def _robots(cls, v):
         if v < 3:
             raise ValueError(f"robots must be >= 3, got {v}")
+        if v > defaults.MAX_ROBOTS:
+            raise ValueError(f"robots must be <= {defaults.MAX_ROBOTS:,}, got {v:,}")
         return v
 
     @field_validator("radius", mode="before")

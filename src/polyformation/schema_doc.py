@@ -14,7 +14,8 @@ from __future__ import annotations
 import sys
 import typing
 
-from .scenario import EstimationConfig, FormationConfig, InitialConfig, Scenario
+from .scenario import (CrashConfig, EstimationConfig, FormationConfig, InitialConfig,
+                       PerturbationsConfig, Scenario)
 
 __all__ = ["scenario_reference"]
 
@@ -74,12 +75,33 @@ def scenario_reference() -> str:
         "Exactly one of `r_star`, `polygon`, `shape` and `polygon_file` gives the polygon.",
         "",
         head,
-        *_rows(Scenario, skip=("estimation", "formation", "initial")),
+        *_rows(Scenario, skip=("estimation", "formation", "initial", "perturbations",
+                               "events")),
         "",
     ]
     for title, model in (("[estimation]", EstimationConfig), ("[formation]", FormationConfig),
-                         ("[initial]", InitialConfig)):
+                         ("[initial]", InitialConfig), ("[perturbations]", PerturbationsConfig),
+                         ("[[perturbations.crashes]]", CrashConfig)):
         parts += [f"## `{title}`", "", (model.__doc__ or "").strip(), "", head, *_rows(model), ""]
+    parts += [
+        "## `[[events]]`",
+        "",
+        "Each event is a table with `step` (formation steps: step 0 is the instant the last "
+        "vertex robot finished its first estimate) and exactly one of these keys. Robots that "
+        "join get the ids n, n + 1, ... in the order of their events. Impossible events are "
+        "refused before the run.",
+        "",
+        "| key | type | meaning |",
+        "|---|---|---|",
+        "| `leave` | integer | this robot leaves; its neighbours become neighbours (a vertex "
+        "robot hands its role to a non-vertex neighbour) |",
+        "| `join` | table `{after = ID, position = [x, y]}` | a new robot joins behind robot "
+        "`after` |",
+        "| `r_star` | list of [x, y] | a new polygon for the current vertex robots |",
+        "| `vertices` | list of integer | new vertex robots in ring order, anchor first (add "
+        "`r_star` when their number changes) |",
+        "",
+    ]
     return "\n".join(parts)
 
 

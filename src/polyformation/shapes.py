@@ -54,6 +54,8 @@ def shape_polygon(spec: str, radius: float = 1.0) -> np.ndarray:
         raise InputError(f"shape '{spec}': K must be an integer") from None
     if k < 3:
         raise InputError(f"shape '{spec}': K must be >= 3")
+    if k > MAX_SHAPE_CORNERS:
+        raise InputError(f"shape '{spec}': K must be <= {MAX_SHAPE_CORNERS:,}")
     if kind == "regular":
         ang = np.pi / 2 + 2 * np.pi * np.arange(k) / k
         return radius * np.column_stack([np.cos(ang), np.sin(ang)])
@@ -149,6 +151,12 @@ def parse_xy_lines(text: str, path) -> np.ndarray:
     return np.asarray(rows, dtype=float).reshape(-1, 2)
 
 
+#: Coordinates beyond this (in metres) are refused: their squares would overflow.
+MAX_COORDINATE = 1e150
+#: Most corners a built-in shape may have.
+MAX_SHAPE_CORNERS = 100_000
+
+
 def check_polygon(polygon, source: str = "polygon") -> np.ndarray:
     """Refuse polygons with fewer than 3 vertices, non-finite coordinates, repeated consecutive
     vertices or three collinear consecutive vertices (the middle one would not be a vertex).
@@ -168,6 +176,8 @@ def check_polygon(polygon, source: str = "polygon") -> np.ndarray:
         raise InputError(f"{source}: a polygon needs at least 3 vertices, got {m}")
     if not np.all(np.isfinite(p)):
         raise InputError(f"{source}: coordinates must be finite numbers")
+    if np.abs(p).max() > MAX_COORDINATE:
+        raise InputError(f"{source}: coordinates must be within +-{MAX_COORDINATE:g} m")
     scale = float(np.abs(p - p.mean(axis=0)).max())
     if scale == 0.0:
         raise InputError(f"{source}: all vertices coincide")

@@ -153,6 +153,8 @@ def load_spec(path) -> SweepSpec:
         raise InputError(f"sweep spec not found: {path}") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: invalid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read sweep spec {path}: {e}") from None
     return parse_spec(data, source=str(path), base_dir=path.parent)
 
 
@@ -352,7 +354,10 @@ def read_rows(path) -> list[dict]:
     path = Path(path)
     if not path.exists():
         return []
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read the sweep results {path}: {e}") from None
     lines = text.splitlines(keepends=True)
     if lines and not lines[-1].endswith("\n"):
         lines = lines[:-1]  # torn write

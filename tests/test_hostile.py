@@ -1,0 +1,238 @@
+"""Hostile input never gives a traceback: property-based tests of the scenario loader and of
+every CLI command, atomic writes, and Ctrl-C."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from polyformation.cli import app, main
+from polyformation.errors import InputError
+from polyformation.output import atomic_write_bytes
+from polyformation.scenario import BUILTIN, Scenario, load_scenario
+
+SETTINGS = settings(max_examples=int(os.environ.get("POLYFORM_FUZZ_EXAMPLES", 60)), deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+# ---------------------------------------------------------------- a tiny TOML writer
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(v)
+
+
+def to_toml(data: dict) -> str:
+    return "\n".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in data.items()) + "\n"
+
+
+# ---------------------------------------------------------------- strategies
+numbers = st.one_of(st.integers(-10**20, 10**20), st.floats(allow_nan=True, allow_infinity=True),
+                    st.sampled_from([0, 1, 2, 3, 7, -1, 0.5, 1e-300, 1e300]))
+scalars = st.one_of(numbers, st.booleans(), st.text(max_size=12))
+values = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+    max_leaves=12)
+KEYS = list(Scenario.model_fields) + ["bogus"]
+SECTION_KEYS = {
+    "estimation": ["strategy", "alpha", "dt", "max_steps", "stale_messages", "smoothing", "x"],
+    "formation": ["sigma", "alpha", "dt", "tolerance", "max_steps", "x"],
+    "initial": ["seed", "spread", "positions", "x"],
+    "perturbations": ["noise_position", "noise_velocity", "max_speed", "delay", "loss",
+                      "crashes", "seed", "x"],
+}
+event = st.fixed_dictionaries({"step": st.one_of(st.integers(-3, 30000), values)}, optional={
+    "leave": st.one_of(st.integers(-2, 10), values),
+    "join": st.one_of(st.fixed_dictionaries({"after": st.integers(-1, 9),
+                                             "position": st.lists(numbers, max_size=3)}),
+                      values),
+    "r_star": st.one_of(st.lists(st.lists(numbers, min_size=2, max_size=2), max_size=5), values),
+    "vertices": st.one_of(st.lists(st.integers(-1, 9), max_size=5), values)})
+
+
+@st.composite
+def scenario_dicts(draw):
+    """Mostly plausible scenarios (a built-in, mutated) and some junk."""
+    base = dict(BUILTIN[draw(st.sampled_from(sorted(BUILTIN)))])
+    for _ in range(draw(st.integers(0, 4))):
+        key = draw(st.sampled_from(KEYS))
+        if key in SECTION_KEYS:
+            section = dict(base.get(key) or {})
+            for _ in range(draw(st.integers(1, 3))):
+                section[draw(st.sampled_from(SECTION_KEYS[key]))] = draw(values)
+            base[key] = section
+        elif key == "events":
+            base[key] = draw(st.lists(event, max_size=3))
+        elif key in ("robots",):
+            base[key] = draw(st.one_of(st.integers(-5, 10**12), values))
+        elif key in ("vertices",):
+            base[key] = draw(st.one_of(st.lists(st.integers(-2, 130), max_size=7),
+                                       st.just("auto"), values))
+        else:
+            base[key] = draw(values)
+    for key in draw(st.lists(st.sampled_from(KEYS), max_size=2)):
+        base.pop(key, None)
+    return base
+
+
+@SETTINGS
+@given(scenario_dicts())
+def test_scenario_loader_never_crashes(data):
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "s.toml"
+        path.write_text(to_toml(data))
+        try:
+            sc = load_scenario(str(path))
+        except InputError as e:
+            msg = str(e)
+            assert msg and "\n" not in msg and "Traceback" not in msg
+        else:
+            assert isinstance(sc, Scenario)
+
+
+@SETTINGS
+@given(st.binary(max_size=200))
+def test_scenario_loader_on_arbitrary_bytes(blob):
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "s.toml"
+        path.write_bytes(blob)
+        try:
+            load_scenario(str(path))
+        except InputError as e:
+            assert "\n" not in str(e)
+
+
+# ---------------------------------------------------------------- every CLI command
+def _commands():
+    import typer.main
+
+    return sorted(typer.main.get_command(app).commands)
+
+
+COMMANDS = _commands()
+JUNK = ["", "-", "--", "x", "nan", "inf", "-inf", "-1", "0", "1", "2", "3", "7", "0.5", "1e308",
+        "1e-320", "é", "20", "triangle-7", "hexagon-120", "regular:4", "star:5:0.4",
+        "/nonexistent/file.toml", "/dev/null", ".", "3@2", "a@b", "latest", "two-instant",
+        "formation", "estimation", "reuse", "alternate", "auto", "0,2,5", "fused", "numpy"]
+
+
+def _option_names(command_name):
+    import typer.main
+
+    cmd = typer.main.get_command(app).commands[command_name]
+    names = []
+    for p in cmd.params:
+        names.extend(o for o in p.opts if o.startswith("-"))
+    return [n for n in names if n not in ("--help", "-h")]
+
+
+class _Timeout(Exception):
+    pass
+
+
+@st.composite
+def command_lines(draw):
+    name = draw(st.sampled_from(COMMANDS))
+    opts = _option_names(name)
+    args = [name]
+    for _ in range(draw(st.integers(0, 5))):
+        kind = draw(st.integers(0, 3))
+        if kind == 0 or not opts:
+            args.append(draw(st.sampled_from(JUNK)))
+        else:
+            args.append(draw(st.sampled_from(opts)))
+            if kind < 3:
+                args.append(draw(st.one_of(st.sampled_from(JUNK), st.text(max_size=6))))
+    return args
+
+
+@settings(max_examples=int(os.environ.get("POLYFORM_FUZZ_EXAMPLES", 150)), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(args=command_lines())
+def test_every_command_fails_cleanly(args, capsys):
+    """Exit 0, or 2 with exactly one line on stderr; a run that is still going after a few
+    seconds is interrupted (as by Ctrl-C) and must stop with 130 and one line."""
+    capsys.readouterr()
+    with tempfile.TemporaryDirectory() as d:
+        cwd = os.getcwd()
+        os.chdir(d)
+
+        def stop(signum, frame):
+            raise KeyboardInterrupt
+
+        old = signal.signal(signal.SIGALRM, stop)
+        signal.setitimer(signal.ITIMER_REAL, 4.0)
+        try:
+            rc = main(args)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old)
+            os.chdir(cwd)
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err
+    assert rc in (0, 2, 130), (args, rc, err)
+    if rc != 0:
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, (args, err)
+        assert lines[0].startswith("polyform: "), lines[0]
+
+
+# ---------------------------------------------------------------- atomic writes
+def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):
+    target = tmp_path / "summary.json"
+    atomic_write_bytes(target, b"old complete file")
+
+    def fail(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_bytes(target, b"new")
+    assert target.read_bytes() == b"old complete file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    first = subprocess.run([sys.executable, "-m", "polyformation.cli", "run", "triangle-7",
+                            "--out", str(out), "--quiet"], capture_output=True, text=True,
+                           env=env)
+    assert first.returncode == 0, first.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    # a mission of 120 robots: well over ten seconds
+    proc = subprocess.Popen([sys.executable, "-m", "polyformation.cli", "run", "hexagon-120",
+                             "--noise-position", "1e-6", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(5.0)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert stderr.strip().splitlines() == ["polyform: interrupted"]
+    after = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert after == before  # nothing half-written, no temporary files left
