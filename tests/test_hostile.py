@@ -20,7 +20,10 @@ from polyformation.errors import InputError
 from polyformation.output import atomic_write_bytes
 from polyformation.scenario import BUILTIN, Scenario, load_scenario
 
-SETTINGS = settings(max_examples=int(os.environ.get("POLYFORM_FUZZ_EXAMPLES", 60)), deadline=None,
+# Derandomized, so that the suite is the same on every machine; POLYFORM_FUZZ_EXAMPLES=5000
+# python -m pytest tests/test_hostile.py searches longer.
+FUZZ = int(os.environ.get("POLYFORM_FUZZ_EXAMPLES", 0))
+SETTINGS = settings(max_examples=FUZZ or 60, deadline=None, derandomize=not FUZZ,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -169,7 +172,7 @@ def command_lines(draw):
     return args
 
 
-@settings(max_examples=int(os.environ.get("POLYFORM_FUZZ_EXAMPLES", 150)), deadline=None,
+@settings(max_examples=FUZZ or 150, deadline=None, derandomize=not FUZZ,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(args=command_lines())
 def test_every_command_fails_cleanly(args, capsys):
@@ -184,7 +187,7 @@ def test_every_command_fails_cleanly(args, capsys):
             raise KeyboardInterrupt
 
         old = signal.signal(signal.SIGALRM, stop)
-        signal.setitimer(signal.ITIMER_REAL, 4.0)
+        signal.setitimer(signal.ITIMER_REAL, 3.0)
         try:
             rc = main(args)
         finally:

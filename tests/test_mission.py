@@ -16,7 +16,7 @@ from conftest import chains_ring
 
 # a square of 24 robots, chains of 6; quick parameters (alpha*dt = 0.1 and 0.06)
 SQUARE = [[0.0, -6.0], [6.0, 0.0], [0.0, 6.0], [-6.0, 0.0]]
-EST = EstimationConfig(alpha=0.1, dt=1.0)
+EST = EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000)  # a normal round stops in < 200
 FORM = FormationConfig(alpha=0.3, dt=0.2, max_steps=3000)
 
 

@@ -123,8 +123,8 @@ def join_leave(quick: bool = False):
         form = sc.formation.model_copy(update={"max_steps": 2000})
     else:
         events = [{"step": 16000, "leave": 30},
-                  {"step": 20000, "join": {"after": 70, "position": [0.0, 0.0]}}]
-        form = sc.formation.model_copy(update={"max_steps": 32000})
+                  {"step": 28000, "join": {"after": 70, "position": [0.0, 0.0]}}]
+        form = sc.formation.model_copy(update={"max_steps": 40000})
     res = run_mission(sc.ring(), sc.desired_r_star(), sc.initial_positions(),
                       estimation=sc.estimation, formation=form, events=events)
     res.name = name
