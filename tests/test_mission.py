@@ -252,3 +252,89 @@ def test_estimation_cap_forces_a_round_to_end():
                       perturbations=Perturbations(noise_velocity=0.5))
     (e,) = by_chain(res)[(0, 8)]
     assert e["forced"] and e["stopped"] == 40
+
+
+SQUARE_EVENTS = {
+    "name": "square-24", "robots": 24, "vertices": [0, 6, 12, 18], "r_star": SQUARE,
+    "estimation": {"alpha": 0.1, "dt": 1.0, "max_steps": 2000},
+    "formation": {"alpha": 0.3, "dt": 0.2, "max_steps": 2500}, "initial": {"spread": 3.0},
+    "events": [{"step": 600, "leave": 8},
+               {"step": 1200, "join": {"after": 14, "position": [5.0, 5.0]}}]}
+
+
+def test_run_json_reports_events_and_every_estimate(tmp_path, capsys):
+    import json
+
+    from polyformation.cli import main
+
+    path = tmp_path / "sq.toml"
+    path.write_text(
+        'name = "square-24"\nrobots = 24\nvertices = [0, 6, 12, 18]\n'
+        "r_star = [[0, -6], [6, 0], [0, 6], [-6, 0]]\n"
+        "[estimation]\nalpha = 0.1\ndt = 1.0\nmax_steps = 2000\n"
+        "[formation]\nalpha = 0.3\ndt = 0.2\nmax_steps = 2500\n[initial]\nspread = 3.0\n"
+        "[[events]]\nstep = 600\nleave = 8\n"
+        "[[events]]\nstep = 1200\njoin = { after = 14, position = [5.0, 5.0] }\n")
+    assert main(["run", str(path), "--json", "--out", str(tmp_path / "out")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [e["what"] for e in d["events"]] == ["step 600: robot 8 leaves",
+                                               "step 1200: a robot joins after robot 14 at "
+                                               "[5.0, 5.0]"]
+    assert d["events"][1]["id"] == 24
+    per_chain = {}
+    for e in d["estimates"]:
+        per_chain.setdefault(tuple(e["chain"]), []).append((e["estimate"], e["robots"]))
+    assert per_chain[(6, 12)] == [(6, 6), (5, 5)]
+    assert per_chain[(12, 18)] == [(6, 6), (7, 7)]
+    assert all(est == true for v in per_chain.values() for est, true in v)
+    assert all(r["recovered_instant"] is not None for r in d["recovery"])
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "mission.npz", "mission.png", "summary.json"]
+
+
+def test_mission_save_load_and_animation_follow_the_changing_ring(tmp_path):
+    from polyformation.animate import render_frames
+    from polyformation.output import load_run
+    from polyformation.simulation import run_scenario
+
+    res = run_scenario(SQUARE_EVENTS)
+    res.save(tmp_path)
+    again = load_run(tmp_path)
+    assert again.summary() == res.summary()
+    np.testing.assert_array_equal(again.positions, res.positions)
+    sizes = {len(res.frame_ring(k)["order"]) for k in range(res.record_steps.size)}
+    assert sizes == {23, 24}
+    assert {"estimation", "formation", "re-counting"} <= set(res.phase)
+    frames = list(render_frames(again, 4, size_px=160))
+    assert len(frames) == 4 and frames[0].shape == (160, 160, 3)
+
+
+def test_estimate_cli_under_perturbations(capsys):
+    import json
+
+    from polyformation.cli import main
+
+    assert main(["estimate", "-n", "8", "--loss", "0.05", "--stale-messages", "alternate",
+                 "--alpha", "0.1", "--dt", "1", "--max-steps", "3000", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert (d["estimate"], d["correct"], d["perturbations"]["loss"]) == (8, True, 0.05)
+    assert main(["estimate", "-n", "8", "--delay", "1", "--strategy", "two-instant",
+                 "--alpha", "0.05", "--dt", "1", "--max-steps", "3000", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["correct"] is False  # an odd delay fools the estimator
+
+
+@pytest.mark.slow
+def test_robustness_command_quick(tmp_path, capsys):
+    import json
+
+    from polyformation.cli import main
+
+    assert main(["robustness", "--quick", "--runs", "10", "--out", str(tmp_path),
+                 "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["tolerates"]["formation_delay"] >= 1
+    assert d["tolerates"]["estimation_loss"]["latest, alternate"] is not None
+    assert {p.name for p in tmp_path.iterdir()} >= {
+        "robustness.md", "robustness.html", "robustness.json", "estimation-noise.png",
+        "estimation-loss-delay.png", "formation.png", "join-leave.png"}

@@ -56,7 +56,7 @@ def view_boxes(positions: np.ndarray, target: np.ndarray, smooth: float = 0.25) 
     prev = None
     for k, q in enumerate(positions):
         pts = np.vstack([q, target])
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
         c = (lo + hi) / 2
         half = max(float((hi - lo).max()) / 2 * 1.1, 1e-6)
         box = np.array([c[0], c[1], half])
@@ -69,6 +69,27 @@ def view_boxes(positions: np.ndarray, target: np.ndarray, smooth: float = 0.25) 
         out[k] = box
         prev = box
     return out
+
+
+def _frame(result, k: int):
+    """Frame ``k`` of a run or of a mission (run 0): positions in ring order, which of them
+    are vertex robots, the anchor's place among them, and the target polygon."""
+    if hasattr(result, "frame_ring"):
+        ring = result.frame_ring(k)
+        order = ring["order"]
+        q = result.positions[k, 0][order]
+        vmask = np.isin(order, ring["vertices"])
+        return q, vmask, order.index(ring["vertices"][0]), result.frame_target(k)
+    ring = result.ring
+    return result.positions[k], ring.is_vertex, ring.anchor, result.target()
+
+
+def _padded_frames(frames):
+    """The frames' points padded with NaN to one length (the ring may change size)."""
+    size = max(len(f[0]) + len(f[3]) for f in frames)
+    for q, vmask, a, goal in frames:
+        pad = size - len(q) - len(goal)
+        yield (np.vstack([q, np.full((pad, 2), np.nan)]), vmask, a, goal)
 
 
 def render_frames(result, count: int, size_px: int = 520):
@@ -86,34 +107,36 @@ def render_frames(result, count: int, size_px: int = 520):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ring = result.ring
-    times, phases, pos = result.time, result.phase, result.positions
+    times, phases = result.time, result.phase
     idx = frame_indices(times, count)
-    target = result.target()
-    boxes = view_boxes(pos[idx], target)
+    frames = [_frame(result, k) for k in idx]
+    target = frames[-1][3]
+    boxes = view_boxes(np.stack([np.vstack([f[0], f[3]]) for f in _padded_frames(frames)]),
+                       target)
     dpi = 100
     fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
     ax = fig.add_axes([0.02, 0.02, 0.96, 0.90])
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    tclosed = np.vstack([target, target[:1]])
-    ax.plot(tclosed[:, 0], tclosed[:, 1], "--", color="tab:green", lw=1.2, alpha=0.7)
+    (ghost,) = ax.plot([], [], "--", color="tab:green", lw=1.2, alpha=0.7)
     (edges,) = ax.plot([], [], "-", color="0.6", lw=0.8)
-    mask = ring.is_vertex
     dots = ax.scatter([], [], s=9, color="tab:blue")
     verts = ax.scatter([], [], s=36, color="tab:red", zorder=3)
     anchor = ax.scatter([], [], s=90, marker="*", color="black", zorder=4)
     title = fig.text(0.5, 0.955, "", ha="center", va="center", fontsize=11)
-    name = result.scenario.name or "scenario"
+    name = getattr(getattr(result, "scenario", None), "name", None) or \
+        getattr(result, "name", None) or "scenario"
     try:
         for j, k in enumerate(idx):
-            q = pos[k]
+            q, vmask, anchor_at, goal = frames[j]
             closed = np.vstack([q, q[:1]])
             edges.set_data(closed[:, 0], closed[:, 1])
-            dots.set_offsets(q[~mask])
-            verts.set_offsets(q[mask])
-            anchor.set_offsets(q[[ring.anchor]])
+            tclosed = np.vstack([goal, goal[:1]])
+            ghost.set_data(tclosed[:, 0], tclosed[:, 1])
+            dots.set_offsets(q[~vmask])
+            verts.set_offsets(q[vmask])
+            anchor.set_offsets(q[[anchor_at]])
             cx, cy, h = boxes[j]
             ax.set_xlim(cx - h, cx + h)
             ax.set_ylim(cy - h, cy + h)

@@ -604,6 +604,9 @@ def view(
     if max_frames < 2:
         raise InputError(f"--max-frames must be >= 2, got {max_frames}")
     result = _load_or_run(source, quiet)
+    if not hasattr(result, "ring"):
+        raise InputError(f"{source} is a mission (perturbations or events): the HTML viewer "
+                         "plays runs of a fixed ring; use `polyform animate` for a mission")
     if out is None:
         out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
     path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())

@@ -334,6 +334,37 @@ class MissionResult:
     initial_vertices: list = field(default_factory=list)
     name: str | None = None
     stable: bool = True
+    topologies: list = field(default_factory=list)
+    frame_topology: np.ndarray | None = None
+    frame_counting: np.ndarray | None = None
+
+    @property
+    def time(self) -> np.ndarray:
+        """Time [s] of every recorded frame."""
+        return self.record_steps * self.dt
+
+    @property
+    def phase(self) -> np.ndarray:
+        """Per frame: ``"estimation"`` before the first estimates are complete, then
+        ``"formation"``, or ``"re-counting"`` while some chain counts itself again."""
+        start = np.inf if self.formation_start is None else self.formation_start
+        out = np.where(self.record_steps < start, "estimation", "formation").astype(object)
+        out[(self.record_steps >= start) & self.frame_counting] = "re-counting"
+        return out.astype(str)
+
+    def frame_ring(self, k: int) -> dict:
+        """The ring at recorded frame ``k``: ``order``, ``vertices`` and ``r_star``."""
+        return self.topologies[int(self.frame_topology[k])]
+
+    def frame_target(self, k: int, run: int = 0) -> np.ndarray:
+        """The polygon the vertex robots aim at in frame ``k``, anchored at the anchor."""
+        ring = self.frame_ring(k)
+        r_star = np.asarray(ring["r_star"])
+        out = np.empty((len(ring["vertices"]), 2))
+        out[0] = self.positions[k, run, ring["vertices"][0]]
+        for j in range(1, len(out)):
+            out[j] = out[j - 1] - r_star[j - 1]
+        return out
 
     @property
     def batch_size(self) -> int:
@@ -623,6 +654,25 @@ def run_mission(
     last_bad = np.full(B, -1, dtype=np.int64)
     last_err = np.zeros(B)
 
+    topologies: list[dict] = []
+    rec_topology: list[int] = []
+    rec_counting: list[bool] = []
+
+    def record(k, Q, vu):
+        """Keep the frame of instant k, with the ring as it is and whether any chain counts."""
+        if rec_steps and rec_steps[-1] == k:
+            return
+        now = {"order": topo.order(), "vertices": list(topo.vertices),
+               "r_star": topo.r_star.tolist()}
+        if not topologies or topologies[-1] != now:
+            topologies.append(now)
+        pos = Q.copy()
+        pos[:, ~topo.alive] = np.nan
+        rec_steps.append(k)
+        rec_pos.append(pos)
+        rec_topology.append(len(topologies) - 1)
+        rec_counting.append(bool((vu[0, topo.vertices] % 2 == 1).any()))
+
     def chain_of(v):
         """Start vertex and true size of the chain that ends at vertex robot v."""
         order = topo.order()
@@ -720,11 +770,7 @@ def run_mission(
             if E is not None:
                 last_bad = np.where(err < tol, last_bad, k)
             if k % rec_every == 0 or k == horizon:
-                if not rec_steps or rec_steps[-1] != k:
-                    pos = Q.copy()
-                    pos[:, ~alive] = np.nan
-                    rec_steps.append(k)
-                    rec_pos.append(pos)
+                record(k, Q, vu)
             if k >= horizon:
                 break
             # --- communicate instant k
@@ -817,11 +863,7 @@ def run_mission(
             if progress is not None and k % 256 == 0:
                 progress(256)
 
-    if rec_steps[-1] != k:
-        pos = Q.copy()
-        pos[:, ~topo.alive] = np.nan
-        rec_steps.append(k)
-        rec_pos.append(pos)
+    record(k, Q, vu)
     if E is None:
         converged = np.full(B, -1, dtype=np.int64)
     else:
@@ -835,4 +877,5 @@ def run_mission(
         converged=converged, q=qf, v=V, record_steps=np.asarray(rec_steps),
         positions=np.stack(rec_pos), order=topo.order(), vertices=list(topo.vertices),
         r_star=topo.r_star.copy(), initial_order=initial_order,
-        initial_vertices=initial_vertices)
+        initial_vertices=initial_vertices, topologies=topologies,
+        frame_topology=np.asarray(rec_topology), frame_counting=np.asarray(rec_counting))

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_target", "atomic_write_bytes", "write_run", "write_mission", "load_run",
-           "FIGURES"]
+           "load_mission", "FIGURES"]
 
 #: Figure files written by ``write_run`` and the plotting function behind each.
 FIGURES = {
@@ -170,7 +170,11 @@ def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
     np.savez_compressed(buf, time=result.record_steps * result.dt, steps=result.record_steps,
                         positions=result.positions, max_error=result.max_error, q=result.q,
                         v=result.v, order=np.asarray(result.order),
-                        vertices=np.asarray(result.vertices), r_star=result.r_star)
+                        vertices=np.asarray(result.vertices), r_star=result.r_star,
+                        converged=result.converged, frame_topology=result.frame_topology,
+                        frame_counting=result.frame_counting,
+                        topologies=np.asarray(json.dumps(result.topologies)),
+                        initial_order=np.asarray(result.initial_order))
     written.append(atomic_write_bytes(out / "mission.npz", buf.getvalue()))
     if figures:
         written.append(atomic_write_bytes(out / "mission.png", _figure_bytes(result.plot())))
@@ -221,6 +225,53 @@ def _phase_from(cls, prefix: str, z) -> object:
     return cls(**kwargs)
 
 
+def load_mission(directory):
+    """Read a mission written by ``write_mission`` back (``load_run`` calls this for a mission
+    folder).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from polyformation.simulation import run_scenario
+    >>> res = run_scenario("triangle-7", perturbations={"loss": 0.1})
+    >>> d = tempfile.mkdtemp()
+    >>> _ = write_mission(res, d, figures=False)
+    >>> again = load_mission(d)
+    >>> bool((again.q == res.q).all()), again.summary() == res.summary()
+    (True, True)
+    """
+    from .errors import InputError
+    from .mission import MissionResult
+    from .perturb import Perturbations
+
+    d = Path(directory)
+    try:
+        meta = json.loads((d / "summary.json").read_text())
+        z = np.load(d / "mission.npz", allow_pickle=False)
+    except FileNotFoundError:
+        raise InputError(f"{d} is not a mission folder (no summary.json / mission.npz)") from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read the mission in {d}: {e}") from None
+    try:
+        with z:
+            p = dict(meta["perturbations"])
+            p["crashes"] = tuple(p.get("crashes", ()))
+            res = MissionResult(
+                dt=meta["dt"], steps=meta["steps"], formation_start=meta["formation_start"],
+                tolerance=meta["tolerance"], perturbations=Perturbations(**p),
+                events=meta["events"], estimates=meta["estimates"], max_error=z["max_error"],
+                converged=z["converged"], q=z["q"], v=z["v"], record_steps=z["steps"],
+                positions=z["positions"], order=z["order"].tolist(),
+                vertices=z["vertices"].tolist(), r_star=z["r_star"],
+                initial_order=z["initial_order"].tolist(),
+                initial_vertices=meta["initial_vertices"], name=meta["scenario"],
+                stable=meta["stable"], topologies=json.loads(str(z["topologies"])),
+                frame_topology=z["frame_topology"], frame_counting=z["frame_counting"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"cannot read the mission in {d}: {e}") from None
+    return res
+
+
 def load_run(directory):
     """Read a run written by ``write_run`` / ``RunResult.save`` back into a ``RunResult``.
 
@@ -242,6 +293,8 @@ def load_run(directory):
     from .simulation import RunResult
 
     d = Path(directory)
+    if (d / "mission.npz").exists() and not (d / "run.json").exists():
+        return load_mission(d)
     try:
         meta = json.loads((d / "run.json").read_text())
         z = np.load(d / "result.npz", allow_pickle=False)
