@@ -231,11 +231,11 @@ def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
                              "--noise-position", "1e-6", "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(5.0)
-    assert proc.poll() is None
+    time.sleep(6.0)
+    assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
-    assert stderr.strip().splitlines() == ["polyform: interrupted"]
+    assert proc.returncode == 130, (stdout, stderr)
+    assert stderr.strip().splitlines() == ["polyform: interrupted"], (stdout, stderr)
     after = {p.name: p.read_bytes() for p in out.iterdir()}
     assert after == before  # nothing half-written, no temporary files left

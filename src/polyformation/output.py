@@ -159,7 +159,7 @@ def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
     --------
     >>> import tempfile
     >>> from polyformation.simulation import run_scenario
-    >>> res = run_scenario("triangle-7", perturbations={"delay": 1})
+    >>> res = run_scenario("triangle-7", perturbations={"delay": 2})
     >>> sorted(f.name for f in write_mission(res, tempfile.mkdtemp()))
     ['mission.npz', 'mission.png', 'summary.json']
     """
@@ -233,7 +233,7 @@ def load_mission(directory):
     --------
     >>> import tempfile
     >>> from polyformation.simulation import run_scenario
-    >>> res = run_scenario("triangle-7", perturbations={"loss": 0.1})
+    >>> res = run_scenario("triangle-7", perturbations={"noise_velocity": 1e-4})
     >>> d = tempfile.mkdtemp()
     >>> _ = write_mission(res, d, figures=False)
     >>> again = load_mission(d)

@@ -266,7 +266,7 @@ def plot_mission(result):
     Examples
     --------
     >>> from polyformation.simulation import run_scenario
-    >>> res = run_scenario("triangle-7", perturbations={"loss": 0.05})
+    >>> res = run_scenario("triangle-7", perturbations={"max_speed": 0.5})
     >>> [ax.get_title() for ax in plot_mission(res).axes][1]
     'largest vertex error'
     """
