@@ -80,7 +80,7 @@ from . import defaults, laws
 from .errors import InputError, PolyformError
 from .estimators import StopRule, estimate_count, stop_update, strategy_sigma
 from .perturb import Event, Perturbations
-from .ring import Ring, check_r_star
+from .ring import Ring, check_r_star, polygon_corners
 
 __all__ = ["Topology", "MissionResult", "run_mission", "check_events"]
 
@@ -359,12 +359,11 @@ class MissionResult:
     def frame_target(self, k: int, run: int = 0) -> np.ndarray:
         """The polygon the vertex robots aim at in frame ``k``, anchored at the anchor."""
         ring = self.frame_ring(k)
-        r_star = np.asarray(ring["r_star"])
-        out = np.empty((len(ring["vertices"]), 2))
-        out[0] = self.positions[k, run, ring["vertices"][0]]
-        for j in range(1, len(out)):
-            out[j] = out[j - 1] - r_star[j - 1]
-        return out
+        return polygon_corners(ring["r_star"], self.positions[k, run, ring["vertices"][0]])
+
+    def target(self) -> np.ndarray:
+        """The final vertex robots' desired positions, anchored at the final anchor (run 0)."""
+        return polygon_corners(self.r_star, self.q[0, self.vertices[0]])
 
     @property
     def batch_size(self) -> int:

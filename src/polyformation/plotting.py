@@ -249,16 +249,6 @@ def plot_overview(result):
     return fig
 
 
-def mission_target(result) -> np.ndarray:
-    """Desired positions of a mission's final vertex robots, anchored at its anchor."""
-    verts, r_star = result.vertices, result.r_star
-    out = np.empty((len(verts), 2))
-    out[0] = result.q[0, verts[0]]
-    for j in range(1, len(verts)):
-        out[j] = out[j - 1] - r_star[j - 1]
-    return out
-
-
 def plot_mission(result):
     """A mission (first run of a batch): its final formation with the target polygon, and the
     largest vertex error over time with the formation's start and every event marked.
@@ -289,7 +279,7 @@ def plot_mission(result):
         if joined:
             ax0.scatter(q[joined, 0], q[joined, 1], s=60, facecolors="none",
                         edgecolors="tab:purple", zorder=5, label="joined")
-        t = mission_target(result)
+        t = result.target()
         t = np.vstack([t, t[:1]])
         ax0.plot(t[:, 0], t[:, 1], "--", color="tab:green", lw=1.2, zorder=0, label="target")
         ax0.set_aspect("equal", adjustable="datalim")

@@ -24,7 +24,7 @@ import numpy as np
 from . import defaults
 from .errors import InputError
 
-__all__ = ["Ring", "r_star_from_polygon", "check_r_star"]
+__all__ = ["Ring", "r_star_from_polygon", "polygon_corners", "check_r_star"]
 
 
 @dataclass(frozen=True)
@@ -185,6 +185,23 @@ def r_star_from_polygon(polygon) -> np.ndarray:
     if not np.all(np.isfinite(p)):
         raise InputError("polygon coordinates must be finite numbers")
     return p - np.roll(p, -1, axis=0)
+
+
+def polygon_corners(r_star, anchor_position=(0.0, 0.0)) -> np.ndarray:
+    """The inverse of ``r_star_from_polygon``: corner ``j`` is corner ``j - 1`` minus
+    ``r*_{j-1}``, starting at ``anchor_position``.
+
+    Examples
+    --------
+    >>> polygon_corners([[-1, 0], [1, -1], [0, 1]]).tolist()
+    [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
+    """
+    r_star = np.asarray(r_star, dtype=float)
+    out = np.empty((len(r_star), 2))
+    out[0] = anchor_position
+    for j in range(1, len(r_star)):
+        out[j] = out[j - 1] - r_star[j - 1]
+    return out
 
 
 def check_r_star(r_star, m: int) -> np.ndarray:

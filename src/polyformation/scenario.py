@@ -46,7 +46,7 @@ from . import defaults
 from .errors import InputError
 from .mission import check_events
 from .perturb import Crash, Event, Perturbations
-from .ring import Ring, check_r_star, r_star_from_polygon
+from .ring import Ring, check_r_star, polygon_corners, r_star_from_polygon
 from .shapes import (auto_vertices, check_polygon, load_polygon_file, parse_xy_lines, read_text,
                      shape_polygon)
 
@@ -230,7 +230,7 @@ class Scenario(_Strict):
             raise ValueError("radius goes with shape")
         if self.r_star is not None:
             r_star = np.asarray(self.r_star, dtype=float)
-            corners = -np.concatenate([np.zeros((1, 2)), np.cumsum(r_star, axis=0)[:-1]])
+            corners = polygon_corners(r_star)
             if len(r_star) >= 3 and np.all(np.isfinite(r_star)):
                 check_polygon(corners, source="r_star")
         else:
@@ -242,7 +242,7 @@ class Scenario(_Strict):
                 poly = load_polygon_file(self._path(self.polygon_file))
             r_star = r_star_from_polygon(poly)
         if self.vertices == "auto":
-            corners = -np.concatenate([np.zeros((1, 2)), np.cumsum(r_star, axis=0)[:-1]])
+            corners = polygon_corners(r_star)
             self.vertices = auto_vertices(self.robots, corners)
         ring = Ring(self.robots, tuple(self.vertices))  # raises InputError
         if len(r_star) != ring.m:

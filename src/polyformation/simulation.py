@@ -16,7 +16,7 @@ import numpy as np
 from .analysis import ChainCheck, check_ring, require_stable
 from .engine import EstimationPhase, FormationPhase, run_estimation, run_formation
 from .estimators import strategy_sigma
-from .ring import Ring
+from .ring import Ring, polygon_corners
 from .scenario import Scenario, load_scenario
 
 __all__ = ["RunResult", "run_scenario", "target_polygon"]
@@ -31,11 +31,7 @@ def target_polygon(ring: Ring, r_star: np.ndarray, anchor_position) -> np.ndarra
     >>> target_polygon(Ring(7, (0, 2, 5)), np.array([[1., -2], [2, 2], [-3, 0]]), [0, 0]).tolist()
     [[0.0, 0.0], [-1.0, 2.0], [-3.0, 0.0]]
     """
-    out = np.empty((ring.m, 2))
-    out[0] = anchor_position
-    for j in range(1, ring.m):
-        out[j] = out[j - 1] - r_star[j - 1]
-    return out
+    return polygon_corners(r_star, anchor_position)
 
 
 @dataclass
