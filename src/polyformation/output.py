@@ -79,11 +79,12 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return Path(path)
 
 
-def _figure_bytes(fig) -> bytes:
+def figure_png(fig, dpi: int = 110) -> bytes:
+    """A figure as PNG bytes (the figure is closed)."""
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
 
@@ -145,7 +146,7 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
             if name == "estimates.png" and result.estimation is None:
                 continue
             fig = getattr(plotting, func)(result)
-            written.append(atomic_write_bytes(out / name, _figure_bytes(fig)))
+            written.append(atomic_write_bytes(out / name, figure_png(fig)))
     return written
 
 
@@ -177,7 +178,7 @@ def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
                         initial_order=np.asarray(result.initial_order))
     written.append(atomic_write_bytes(out / "mission.npz", buf.getvalue()))
     if figures:
-        written.append(atomic_write_bytes(out / "mission.png", _figure_bytes(result.plot())))
+        written.append(atomic_write_bytes(out / "mission.png", figure_png(result.plot())))
     return written
 
 

@@ -14,7 +14,6 @@ Examples
 
 from __future__ import annotations
 
-import io
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -25,6 +24,7 @@ from . import __version__
 from .analysis import check_ring
 from .engine import run_estimation
 from .estimators import estimate_count, steady_ratio
+from .output import figure_png
 from .report import Document
 from .ring import Ring
 from .scenario import BUILTIN
@@ -84,13 +84,6 @@ class Reproduction:
                 "claims": [asdict(c) for c in self.claims]}
 
 
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
-
-
 # ------------------------------------------------------------------------------------------
 # Fig. 3: estimate over time, 20-robot chain
 
@@ -124,7 +117,7 @@ def fig3(ctx):
         ax.set_title(f"Fig. 3: estimate over time, {n}-robot chain, dt = {dt} s, alpha = {alpha}")
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
-    ctx.figures["fig3_estimates.png"] = _png(fig)
+    ctx.figures["fig3_estimates.png"] = figure_png(fig, dpi=100)
     out = {}
     for s, r in runs.items():
         st = int(r.stopped_step[0])
@@ -202,7 +195,7 @@ def fig4(ctx):
         ax.set_title(f"{many} runs per size: the distribution")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, which="both")
-    ctx.figures["fig4_convergence.png"] = _png(fig)
+    ctx.figures["fig4_convergence.png"] = figure_png(fig, dpi=100)
     ctx.facts["fig4"] = {
         "sizes": sizes.tolist(), "runs": many, "paper_runs": few,
         "mean_settle_few": {s: np.nanmean(res[s]["settle"][:few], 0).tolist() for s in STRATS},
@@ -246,7 +239,7 @@ def fig5(ctx):
         axes[1].set_title("Sensitivity: what one more robot changes")
         axes[1].legend(fontsize=8)
         axes[1].grid(alpha=0.3, which="both")
-    ctx.figures["fig5_sensitivity.png"] = _png(fig)
+    ctx.figures["fig5_sensitivity.png"] = figure_png(fig, dpi=100)
     i20 = int(np.where(ns == 20)[0][0])
     ctx.facts["fig5"] = {s: {"change_at_20": float(sens[s]["change"][i20]),
                              "change_at_40": float(sens[s]["change"][-1])} for s in STRATS}
@@ -276,9 +269,9 @@ def hexagon(ctx):
     conv = int(r1.formation.converged_step())
     dt = r1.formation.dt
     times = [0, 50, 100, 150] + ([conv * dt] if conv >= 0 else [])
-    ctx.figures["fig6_hexagon_snapshots.png"] = _png(plot_snapshots(r1, times=times))
-    ctx.figures["fig7_hexagon_errors.png"] = _png(plot_vertex_errors(r1))
-    ctx.figures["fig8_hexagon_speeds.png"] = _png(plot_vertex_speeds(r1))
+    ctx.figures["fig6_hexagon_snapshots.png"] = figure_png(plot_snapshots(r1, times=times), dpi=100)
+    ctx.figures["fig7_hexagon_errors.png"] = figure_png(plot_vertex_errors(r1), dpi=100)
+    ctx.figures["fig8_hexagon_speeds.png"] = figure_png(plot_vertex_speeds(r1), dpi=100)
     err = r1.formation.max_error
     at = {t: float(err[int(round(t / dt))]) for t in (50, 100, 150)}
     ctx.tick(1)
@@ -300,7 +293,7 @@ def hexagon(ctx):
         ax.set_title("Hexagon with sigma = 2 at alpha = 0.5, dt = 0.05: unstable (forced run)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, which="both")
-    ctx.figures["fig7b_hexagon_sigma2.png"] = _png(fig)
+    ctx.figures["fig7b_hexagon_sigma2.png"] = figure_png(fig, dpi=100)
     ctx.tick(1)
     # the whole pipeline, estimation included (the built-in run)
     full = run_scenario("hexagon-120").summary()
@@ -362,7 +355,7 @@ def experiment(ctx):
         axes[3].legend(fontsize=8)
         axes[3].grid(alpha=0.3, which="both")
         fig.suptitle("Section V-C: 7 robots, triangle, S = {0, 2, 5}")
-    ctx.figures["fig9_experiment.png"] = _png(fig)
+    ctx.figures["fig9_experiment.png"] = figure_png(fig, dpi=100)
     # even distribution of the in-between robots
     q = forms[1].formation.q
     dev = 0.0
@@ -446,7 +439,7 @@ def stability(ctx):
                     "bound_points": int(below.sum()),
                     "bound_points_unstable": int((below & (R >= 1)).sum()),
                 }
-    ctx.figures["stability.png"] = _png(fig)
+    ctx.figures["stability.png"] = figure_png(fig, dpi=100)
     ctx.facts["stability"] = {f"{k}-{s}": v for (k, s), v in checks.items()}
     ctx.tick(1)
 

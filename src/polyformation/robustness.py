@@ -12,13 +12,13 @@ Examples
 
 from __future__ import annotations
 
-import io
 import time
 
 import numpy as np
 
 from . import defaults
 from .mission import run_mission
+from .output import figure_png
 from .perturb import Perturbations
 from .report import Document
 from .ring import Ring
@@ -233,15 +233,6 @@ def build_study(quick: bool = False, runs: int = 200, parts=PARTS, progress=None
             "quick": quick, "parts": list(parts), "elapsed_s": time.perf_counter() - t0}
 
 
-def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
-
-
 def _rate(r):
     return (r["correct"] / r["runs"], r["wrong"] / r["runs"], r["no_stop"] / r["runs"])
 
@@ -282,7 +273,7 @@ def _figures(study) -> dict:
         if form:
             figs["formation.png"] = _formation_figure(form)
     if study["join_leave"] is not None:
-        figs["join-leave.png"] = _png(study["join_leave"].plot())
+        figs["join-leave.png"] = figure_png(study["join_leave"].plot(), dpi=100)
     return figs
 
 
@@ -298,7 +289,7 @@ def _estimation_figures(panel, smooth) -> dict:
     axes[1].set_xlabel("relative-position noise std [m]")
     axes[1].set_title("vs position noise")
     axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    figs["estimation-noise.png"] = _png(fig)
+    figs["estimation-noise.png"] = figure_png(fig, dpi=100)
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
     panel(axes[0], "loss", "stale_messages", ("reuse", "alternate"), str)
@@ -308,7 +299,7 @@ def _estimation_figures(panel, smooth) -> dict:
     axes[1].set_xlabel("delay [steps]")
     axes[1].set_title("vs delay")
     axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    figs["estimation-loss-delay.png"] = _png(fig)
+    figs["estimation-loss-delay.png"] = figure_png(fig, dpi=100)
     return figs
 
 
@@ -336,7 +327,7 @@ def _formation_figure(form) -> bytes:
     axes[1].set_title("vs loss")
     axes[2].set_title("vs delay")
     axes[0].legend()
-    return _png(fig)
+    return figure_png(fig, dpi=100)
 
 
 def _steps(r) -> str:
