@@ -688,14 +688,14 @@ def run_mission(
                           "started": int(started[b, v]), "stopped": int(k),
                           "trigger": str(trigger[b, v]), "forced": bool(forced)})
 
-    def restart(robots, why, k):
-        """These vertex robots count their upstream chain again from instant k."""
-        for v in robots:
-            nhat[:, v], run[:, v], started[:, v] = -1, 0, k
-            samples[:, v], lockin[:, v] = 0, 0.0
-            virt[:, v] = exc
-            trigger[:, v] = why
-            last_x[:, v] = np.nan
+    def restart(mask, why, k):
+        """The vertex robots where ``mask`` (B, capacity) count their upstream chain again
+        from instant k."""
+        nhat[mask], run[mask], started[mask] = -1, 0, k
+        samples[mask], lockin[mask] = 0, 0.0
+        virt[mask] = exc
+        trigger[mask] = why
+        last_x[mask] = np.nan
 
     def apply_event(ev, k):
         nonlocal new_id
@@ -735,7 +735,9 @@ def run_mission(
                     recount.append(r)
                 if r in bump_down:
                     vd[:, r] = _next_odd(vd[:, r])
-        restart(recount, ev.kind, k)
+        mask = np.zeros((B, cap), dtype=bool)
+        mask[:, recount] = True
+        restart(mask, ev.kind, k)
         entry = {"step": ev.step, "instant": k, "time": k * dt, "what": ev.describe(),
                  **ev.to_dict(), "robots": len(topo.order()), "vertices": list(topo.vertices)}
         if info.get("heir") is not None:
@@ -745,18 +747,19 @@ def run_mission(
         entry["recount"] = sorted({int(v) for v in topo.vertices if vu[0, v] % 2 == 1})
         events_log.append(entry)
 
+    is_v, up_r_star = topo.is_vertex(), topo.upstream_r_star()  # refreshed at each event
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         k = 0
         while True:
             # --- events (their steps count from the formation's start) and crashes
             while E is not None and pending and E + pending[0].step == k:
                 apply_event(pending.pop(0), k)
+                is_v, up_r_star = topo.is_vertex(), topo.upstream_r_star()
             for r in crash_at.get(k, []):
                 if topo.alive[r]:
                     crashed[r] = True
                     V[:, r] = 0.0
             alive = topo.alive
-            is_v = topo.is_vertex()
             # --- measure instant k
             verts = np.asarray(topo.vertices)
             nxt = np.roll(verts, -1)
@@ -786,11 +789,7 @@ def run_mission(
             single = np.maximum(up, down)
             vu = np.where(is_v[None], up, single)
             vd = np.where(is_v[None], down, single)
-            for b, r in zip(*np.nonzero(is_v[None] & (vu > old_vu) & (vu % 2 == 1))):
-                nhat[b, r], run[b, r], started[b, r] = -1, 0, k
-                samples[b, r], lockin[b, r] = 0, 0.0
-                virt[b, r] = exc
-                trigger[b, r] = "news"
+            restart(is_v[None] & (vu > old_vu) & (vu % 2 == 1), "news", k)
             # --- estimators: measure, decide
             est_now = is_v[None] & (vu % 2 == 1) & listening
             if est_now.any():
@@ -848,7 +847,7 @@ def run_mission(
             follow = (is_v[None] & (vu % 2 == 0) & (vd % 2 == 0) & (count > 0))
             follow[:, topo.anchor] = False
             if follow.any():
-                ls = topo.upstream_r_star()[None] / np.maximum(count, 1)[..., None]
+                ls = up_r_star[None] / np.maximum(count, 1)[..., None]
                 vl = laws.vertex_law(Q, qp, vp, ls, alpha_f)
                 new = np.where(follow[..., None], vl, new)
             hold = (is_v[None] & ~follow) | crashed[None] | ~alive[None]
