@@ -239,3 +239,20 @@ def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
     assert stderr.strip().splitlines() == ["polyform: interrupted"], (stdout, stderr)
     after = {p.name: p.read_bytes() for p in out.iterdir()}
     assert after == before  # nothing half-written, no temporary files left
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["estimate", "-n", "20000000"], "robots must be <= 10,000,000"),
+    (["estimate", "-n", "5", "--max-steps", "1000000000"], "--max-steps must be in"),
+    (["run", "triangle-7", "--delay", "5000"], "delay must be <= 1000"),
+    (["run", "--shape", "regular:1000000"], "K must be <= 100,000"),
+    (["run", "/tmp/no\x85such.toml"], "no\\x85such"),
+    (["sweep", str(Path(__file__).parent.parent / "examples/sweeps/fig4-1000-seeds.toml"),
+      "--out", "."],
+     "--out must be a file ending in .csv"),
+    (["sweep", ".", "--out", "x.csv"], "cannot read sweep spec ."),
+])
+def test_limits_and_odd_names_give_one_line(args, fragment, capsys):
+    assert main(args) == 2
+    out, err = capsys.readouterr()
+    assert err.count("\n") == 1 and fragment in err, err

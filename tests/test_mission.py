@@ -338,3 +338,29 @@ def test_robustness_command_quick(tmp_path, capsys):
     assert {p.name for p in tmp_path.iterdir()} >= {
         "robustness.md", "robustness.html", "robustness.json", "estimation-noise.png",
         "estimation-loss-delay.png", "formation.png", "join-leave.png"}
+
+
+def test_smoothing_counts_through_noise_that_stops_the_single_measurement():
+    ring1 = Ring.single_chain(10)
+    q1 = Ring.single_chain_positions(np.random.default_rng(0).uniform(-10, 10, (4, 9, 2)))
+    noise = Perturbations(noise_velocity=1e-3, seed=1)
+    out = {}
+    for smoothing in (1, 300):
+        res = run_mission(ring1, [[1.0, 0.0], [-1.0, 0.0]], q1, perturbations=noise,
+                          estimation=EstimationConfig(max_steps=6000, smoothing=smoothing),
+                          history=False)
+        out[smoothing] = [(e["estimate"], e["forced"]) for e in res.estimates
+                          if e["chain"] == [0, 10]]
+    assert all(forced for _, forced in out[1])  # the paper's rule never settles
+    assert out[300] == [(10, False)] * 4
+
+
+def test_view_refuses_a_mission_with_one_line(tmp_path, capsys):
+    from polyformation.cli import main
+
+    assert main(["run", "triangle-7", "--noise-position", "1e-4", "--out", str(tmp_path),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["view", str(tmp_path)]) == 2
+    out, err = capsys.readouterr()
+    assert err.count("\n") == 1 and "use `polyform animate` for a mission" in err
