@@ -226,9 +226,14 @@ def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
                            env=env)
     assert first.returncode == 0, first.stderr
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    # a mission of 120 robots: well over ten seconds
-    proc = subprocess.Popen([sys.executable, "-m", "polyformation.cli", "run", "hexagon-120",
-                             "--noise-position", "1e-6", "--out", str(out), "--quiet"],
+    # a mission of 120 robots for a million formation steps: minutes, so still going
+    long = dict(BUILTIN["hexagon-120"])
+    long["formation"] = {**long["formation"], "max_steps": 1_000_000}
+    long["perturbations"] = {"noise_position": 1e-6}
+    spec = tmp_path / "long.toml"
+    spec.write_text(to_toml(long))
+    proc = subprocess.Popen([sys.executable, "-m", "polyformation.cli", "run", str(spec),
+                             "--out", str(out), "--quiet"],
                             stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(6.0)
