@@ -169,11 +169,13 @@ ENGINES = ("auto", "numpy", "fused")
 CHUNK = 256
 
 
-def _chunk(batch_size: int, m: int, n: int) -> int:
-    """Steps per kernel call such that the per-step outputs (three numbers per chain and run)
-    stay below the state's size, or 64 Ki numbers for small rings."""
-    room = max(6 * n * batch_size, 65536)
-    return int(max(1, min(CHUNK, room // max(1, 3 * m * batch_size))))
+def _chunk(batch_size: int, m: int, n: int, per_step: int) -> int:
+    """Steps per kernel call such that what a call keeps per step (``per_step`` numbers per
+    chain and run: the fused kernels record 4, the outputs are 1 to 3) stays within two
+    thirds of the state's size (positions, velocities, previous velocities), or 64 Ki
+    numbers for small rings."""
+    room = max(4 * n * batch_size, 65536)
+    return int(max(1, min(CHUNK, room // max(1, per_step * m * batch_size))))
 
 
 #: ``auto`` takes the fused engine from this many robots (ring size times batch) on; below
@@ -242,7 +244,7 @@ class _NumpyEstimation:
 
 
 class _FusedEstimation:
-    """The numba stepper: one parallel pass over the ring per step (``fused``)."""
+    """The numba stepper (``fused``): the ring stepped in place, blocked in time."""
 
     def __init__(self, ring, q, excitation, alpha, dt, sigma):
         from . import fused
@@ -259,8 +261,7 @@ class _FusedEstimation:
         z = np.zeros((B, 2, n))
         virt = np.broadcast_to(np.asarray(excitation, dtype=float), (B, m, 2))
         self.st = {"q": fused.to_soa(q.reshape(B, n, 2).astype(float)), "v": z.copy(),
-                   "vo": z.copy(), "qn": z.copy(), "vn": z.copy(),
-                   "virt": fused.to_soa(virt), "old_virt": np.zeros((B, 2, m))}
+                   "vo": z.copy(), "virt": fused.to_soa(virt), "old_virt": np.zeros((B, 2, m))}
         self.n, self.m = n, m
 
     def measure(self) -> np.ndarray:
@@ -270,9 +271,8 @@ class _FusedEstimation:
         return r.reshape(self.batch + (self.m,))
 
     def release(self):
-        """The final state, freeing the work buffers first (keeps the peak memory low)."""
-        self.st.pop("qn")
-        self.st.pop("vn")
+        """The final state, releasing the kernel's arrays one by one (keeps the peak memory
+        low)."""
         shape = self.batch + (self.n, 2)
         f = self.fused.from_soa
         return tuple(f(self.st.pop(k)).reshape(shape) for k in ("q", "v", "vo"))
@@ -419,7 +419,7 @@ def run_estimation(
             return None
         return stepper.state()
 
-    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n)
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n, 5)
     k = 0
     ended = process(0, stepper.measure())
     if ended:
@@ -607,11 +607,12 @@ class _NumpyFormation:
 class _FusedFormation:
     """The numba formation stepper (``fused``)."""
 
-    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, every_step=True):
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, every_step=True,
+                 tolerance=0.0):
         from . import fused
 
         self.fused = fused
-        self.every_step = every_step
+        self.every_step, self.tolerance = every_step, tolerance
         self.batch = q.shape[:-2]
         n = ring.n
         B = int(np.prod(self.batch, dtype=np.int64)) if self.batch else 1
@@ -624,8 +625,7 @@ class _FusedFormation:
         def soa(x):
             return np.zeros((B, 2, n)) if x is None else fused.to_soa(x.reshape(B, n, 2))
 
-        self.st = {"q": soa(q), "v": soa(v), "vo": soa(v_old), "qn": np.zeros((B, 2, n)),
-                   "vn": np.zeros((B, 2, n))}
+        self.st = {"q": soa(q), "v": soa(v), "vo": soa(v_old)}
         self.n, self.m = n, ring.m
 
     def measure(self):
@@ -641,9 +641,15 @@ class _FusedFormation:
                 speed.max(axis=-1).reshape(shape))
 
     def step(self, steps: int):
-        err, vs, ms = self.fused.formation_steps(self.st, self.consts, steps, self.every_step)
-        shape = (steps,) + self.batch
-        return err.reshape(shape + (self.m,)), vs.reshape(shape + (self.m,)), ms.reshape(shape)
+        """Every step's outputs with ``every_step``, else the last step's; and, per run, the
+        last of these steps whose vertex errors were not all below the tolerance (the kernel
+        tracks it, so no per-step arrays are needed)."""
+        err, vs, ms, bad = self.fused.formation_steps(self.st, self.consts, steps,
+                                                      self.every_step,
+                                                      tolerance=self.tolerance)
+        shape = (err.shape[0],) + self.batch
+        return (err.reshape(shape + (self.m,)), vs.reshape(shape + (self.m,)),
+                ms.reshape(shape), bad.reshape(self.batch))
 
     def state(self):
         shape = self.batch + (self.n, 2)
@@ -651,9 +657,9 @@ class _FusedFormation:
         return f(self.st["q"]).reshape(shape), f(self.st["v"]).reshape(shape)
 
     def release(self):
-        """The final state, freeing the work buffers first (keeps the peak memory low)."""
-        for key in ("qn", "vn", "vo"):
-            self.st.pop(key)
+        """The final state, freeing the previous velocities first (keeps the peak memory
+        low)."""
+        self.st.pop("vo")
         shape = self.batch + (self.n, 2)
         q = self.fused.from_soa(self.st.pop("q")).reshape(shape)
         return q, self.fused.from_soa(self.st.pop("v")).reshape(shape)
@@ -711,7 +717,8 @@ def run_formation(
     ls = vertex_offsets(ring, r_star, counts)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     if kind == "fused":  # without history only the last instant's largest speed is kept
-        stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history)
+        stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
+                                  tolerance)
     else:
         zero = np.zeros_like(q)
         stepper = _NumpyFormation(ring, q, zero if v is None else v,
@@ -725,10 +732,15 @@ def run_formation(
     last_bad = np.full(batch, -1, dtype=np.int64)
     rec = _Recorder(record_every, dt)
 
-    def keep(k0, err, vs, ms):
-        bad = ~(err.max(axis=-1) < tolerance)
-        steps_ = np.arange(k0, k0 + err.shape[0]).reshape((-1,) + (1,) * len(batch))
-        last_bad[...] = np.maximum(last_bad, np.where(bad, steps_, -1).max(axis=0))
+    def keep(k0, err, vs, ms, bad=None):
+        """Store a chunk's outputs (instants ``k0 ..``) and track the last instant with a
+        vertex error not below the tolerance; ``bad``: that instant's offset in the chunk
+        per run, -1 for none (the fused stepper tracks it itself)."""
+        if bad is None:
+            out = ~(err.max(axis=-1) < tolerance)
+            steps_ = np.arange(err.shape[0]).reshape((-1,) + (1,) * len(batch))
+            bad = np.where(out, steps_, -1).max(axis=0)
+        last_bad[...] = np.maximum(last_bad, np.where(bad >= 0, k0 + bad, -1))
         if history:
             errors[k0:k0 + err.shape[0]] = err
             vspeeds[k0:k0 + err.shape[0]] = vs
@@ -738,7 +750,8 @@ def run_formation(
 
     e0, s0, m0 = stepper.measure()
     keep(0, e0[None], s0[None], np.asarray(m0)[None])
-    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n)
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
+                   7 if history else 4)
     k = 0
     every = record_every
     while True:

@@ -1,12 +1,29 @@
-"""Fused kernels (numba, optional extra ``fast``): the same laws, compiled, one pass per step.
+"""Fused kernels (numba, optional extra ``fast``): the same laws, compiled, blocked in time.
 
 The per-robot laws of ``laws`` are compiled as they are (``numba.njit(laws.midpoint_law)``,
-...) and called robot by robot inside a parallel loop over the ring (and the batch), so the
-kernels cannot drift from the reference NumPy engine: they run the same arithmetic in the same
-order, and the tests check equality to 1e-12.
+...) and called robot by robot, so the kernels cannot drift from the reference NumPy engine:
+they run the same arithmetic in the same order, and the tests check equality (in practice the
+results are bitwise equal).
 
-The kernels only move robots. Recording, the stopping rule and the phase switch stay in
-``engine``, which runs the kernels in chunks of steps.
+Every law reads only a robot's own state and its two ring neighbours', and the two coordinates
+of the plane never mix. So the kernels step each coordinate of a stretch of the ring on its
+own, many steps at a time, inside the CPU's fastest cache (temporal blocking):
+
+- **Small rings** (``n <= PERIODIC_MAX``, e.g. a batch of 1000 rings of 120 robots) are
+  stepped whole, one ring and coordinate per thread, for all the steps of a call.
+- **Long rings** are cut into chunks of about ``CHUNK_ROBOTS`` robots. A chunk is copied into
+  a small local buffer together with ``BLOCK_STEPS`` robots on either side (its halo), stepped
+  ``BLOCK_STEPS`` times (the valid stretch shrinks by one robot on each side per step), and
+  its own robots written back. The halos are taken before any chunk writes, so the state is
+  updated in place: no second copy of the ring.
+
+Robots with another law than the midpoint law (vertex robots, the anchor, an estimator's
+predecessor) are listed per chunk and fixed up after each step's sweep, as the reference does.
+The robots a phase watches (the vertex robots, or the estimators' predecessors) are recorded
+at every step, so vertex errors, speeds and measured ratios are exact per step.
+
+The kernels only move robots. The stopping rule and the phase switch stay in ``engine``, which
+calls the kernels in chunks of steps.
 
 Examples
 --------
@@ -20,7 +37,7 @@ import numpy as np
 
 from . import laws
 
-__all__ = ["available", "estimation_steps", "formation_steps", "to_soa", "from_soa"]
+__all__ = ["available", "estimation_steps", "formation_steps", "to_soa", "from_soa", "layout"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
@@ -29,6 +46,19 @@ try:  # pragma: no cover - depends on the environment
 except ImportError:  # pragma: no cover
     numba = None
     _HAVE_NUMBA = False
+
+#: Rings up to this size are stepped whole (no halos).
+PERIODIC_MAX = 2048
+#: Robots per chunk of a long ring, one coordinate at a time: five buffers of
+#: ``CHUNK_ROBOTS + 2 BLOCK_STEPS`` floats (40 KiB) stay in a 48 KiB L1 data cache.
+CHUNK_ROBOTS = 896
+#: Steps per block of a long ring (the halo on each side of a chunk).
+BLOCK_STEPS = 64
+#: The same when both coordinates share a chunk (needed for each step's largest speed).
+JOINT_CHUNK_ROBOTS, JOINT_BLOCK_STEPS = 448, 32
+
+# special robots, fixed up after the sweep
+KIND_VERTEX, KIND_HOLD, KIND_EXCITED = 0, 1, 2
 
 
 def available() -> bool:
@@ -42,149 +72,301 @@ def available() -> bool:
     return _HAVE_NUMBA
 
 
+def layout(n: int, joint: bool = False, block=None) -> tuple[int, int]:
+    """How a ring of ``n`` robots is stepped: ``(chunks, block_steps)``; one chunk means the
+    whole ring at once (no halos). ``joint``: both coordinates in one chunk. ``block``:
+    ``(chunk_robots, block_steps)`` instead of the defaults (tests use small ones).
+
+    Examples
+    --------
+    >>> layout(120)
+    (1, 0)
+    >>> layout(1_000_000)
+    (1117, 64)
+    """
+    if block is None:
+        if n <= PERIODIC_MAX:
+            return 1, 0
+        block = (JOINT_CHUNK_ROBOTS, JOINT_BLOCK_STEPS) if joint else (CHUNK_ROBOTS,
+                                                                      BLOCK_STEPS)
+    size, steps = int(block[0]), int(block[1])
+    chunks = -(-n // size)
+    if chunks < 3 or n // chunks < steps or steps < 1:
+        raise ValueError(f"a ring of {n} robots cannot be blocked as {block}: it needs at "
+                         "least 3 chunks of at least block_steps robots")
+    return chunks, steps
+
+
+def batch_group(n: int, B: int) -> int:
+    """How many small rings of a batch one thread steps back to back: as many as keep one
+    coordinate's five buffers within 40 KiB (the L1 data cache), at most ``B``.
+
+    Examples
+    --------
+    >>> batch_group(120, 1000), batch_group(1000, 1000), batch_group(120, 3)
+    (8, 1, 3)
+    """
+    return int(max(1, min(B, 1024 // max(n, 1))))
+
+
 if _HAVE_NUMBA:  # pragma: no branch
-    njit, prange = numba.njit, numba.prange
+    njit, prange, uint64 = numba.njit, numba.prange, numba.uint64
     # the laws themselves, compiled for scalars
     mid = njit(inline="always", cache=True)(laws.midpoint_law)
     ver = njit(inline="always", cache=True)(laws.vertex_law)
     move = njit(inline="always", cache=True)(laws.move)
 
-    @njit(parallel=True, cache=True)
-    def _interior(q, v, vs, qn, vn, alpha, dt, chunks):
-        B, n = q.shape[0], q.shape[2]
-        size = (n + chunks - 1) // chunks
-        for c in prange(B * 2 * chunks):
-            b = c // (2 * chunks)
-            r = c - b * 2 * chunks
-            d = r // chunks
-            h = r - d * chunks
-            a = max(h * size, 1)
-            z = min((h + 1) * size, n - 1)
-            qq, vv, ss, qo, vo = q[b, d], v[b, d], vs[b, d], qn[b, d], vn[b, d]
-            for i in range(a, z):
-                vo[i] = mid(qq[i], qq[i - 1], qq[i + 1], ss[i - 1], ss[i + 1], alpha)
-                qo[i] = move(qq[i], vv[i], dt)
+    @njit(inline="always", cache=True)
+    def _line(q, v, s, qo, vo, lo, hi, alpha, dt):
+        """The midpoint law and the move for robots ``lo .. hi - 1`` of one coordinate's
+        buffers (neighbours' velocities from ``s``). Unsigned indices: no wrap-around test
+        per access, so the loop vectorizes."""
+        one = uint64(1)
+        for i in range(uint64(lo), uint64(hi)):
+            vo[i] = mid(q[i], q[i - one], q[i + one], s[i - one], s[i + one], alpha)
+            qo[i] = move(q[i], v[i], dt)
 
-    @njit(cache=True)
-    def _sweep(q, v, vs, qn, vn, alpha, dt, chunks):
-        """Every robot by the midpoint law (neighbours' velocities from ``vs``), every robot
-        moved; SoA arrays (B, 2, n), double-buffered; the interior in parallel, free of
-        branches, the two ends of the ring (wrap-around) after it."""
-        _interior(q, v, vs, qn, vn, alpha, dt, chunks)
-        _ends(q, v, vs, qn, vn, alpha, dt)
+    @njit(inline="always", cache=True)
+    def _fix(q, s, vo, base, lo, hi, period, x0, x1, loc, ent, kind, idx, par, exc, k, b, d,
+             alpha):
+        """Special robots ``ent[x0 .. x1 - 1]`` at indices ``loc[..]`` of a stretch of
+        ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1``: the
+        vertex law (offset ``par[d, idx]``), holding still, or the midpoint law with the
+        successor's velocity replaced by the excitation ``exc[k, b, d, idx]``."""
+        for x in range(x0, x1):
+            r = loc[x]
+            if r < lo or r >= hi:
+                continue
+            e = ent[x]
+            i = base + r
+            ip = base + (r - 1 if r > 0 else period - 1)
+            kd = kind[e]
+            if kd == 0:
+                vo[i] = ver(q[i], q[ip], s[ip], par[d, idx[e]], alpha)
+            elif kd == 1:
+                vo[i] = 0.0
+            else:
+                inx = base + (r + 1 if r + 1 < period else 0)
+                vo[i] = mid(q[i], q[ip], q[inx], s[ip], exc[k, b, d, idx[e]], alpha)
 
     @njit(parallel=True, cache=True)
-    def _ends(q, v, vs, qn, vn, alpha, dt):
-        """The two wrap-around robots of every run and coordinate."""
+    def _whole(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, par, exc, probe,
+               rec, ms, need_ms, joint, G):
+        """Small rings: ``G`` rings of a batch back to back in one buffer per thread (and
+        coordinate), stepped whole for ``steps`` steps: one sweep over all of them, then each
+        ring's two ends (its wrap-around) and special robots."""
         B, n = q.shape[0], q.shape[2]
+        nd = 2 if joint else 1
+        per = 2 // nd
+        E = loc.shape[0]
         last = n - 1
         nxt = 1 % n
-        for c in prange(B * 2):
-            b = c // 2
-            d = c - 2 * b
-            vn[b, d, 0] = mid(q[b, d, 0], q[b, d, last], q[b, d, nxt], vs[b, d, last],
-                              vs[b, d, nxt], alpha)
-            qn[b, d, 0] = move(q[b, d, 0], v[b, d, 0], dt)
-            if n > 1:
-                vn[b, d, last] = mid(q[b, d, last], q[b, d, last - 1], q[b, d, 0],
-                                     vs[b, d, last - 1], vs[b, d, 0], alpha)
-                qn[b, d, last] = move(q[b, d, last], v[b, d, last], dt)
+        un = uint64(n)
+        P = probe.shape[0]
+        for task in prange(((B + G - 1) // G) * per):
+            g = task // per
+            d0 = (task - g * per) * (2 - nd)
+            b0 = g * G
+            W = min(G, B - b0)
+            N = W * n
+            buf = np.empty((nd, 5, N))
+            mine = np.empty(nd * P * 2 * steps * W)
+            for dd in range(nd):
+                for r in range(W):
+                    for i in range(n):
+                        buf[dd, 0, r * n + i] = q[b0 + r, d0 + dd, i]
+                        buf[dd, 1, r * n + i] = v[b0 + r, d0 + dd, i]
+                        buf[dd, 2, r * n + i] = vo[b0 + r, d0 + dd, i]
+            iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
+            for k in range(steps):
+                for dd in range(nd):
+                    d = d0 + dd
+                    lq, lv, lqn, lvn = buf[dd, iq], buf[dd, iv], buf[dd, iqn], buf[dd, ivn]
+                    s = lv if sigma == 1 else buf[dd, iw]
+                    _line(lq, lv, s, lqn, lvn, 1, N - 1, alpha, dt)
+                    for r in range(W):
+                        o = r * n
+                        lvn[o] = mid(lq[o], lq[o + last], lq[o + nxt], s[o + last],
+                                     s[o + nxt], alpha)
+                        lqn[o] = move(lq[o], lv[o], dt)
+                        if n > 1:
+                            z = o + last
+                            lvn[z] = mid(lq[z], lq[z - 1], lq[o], s[z - 1], s[o], alpha)
+                            lqn[z] = move(lq[z], lv[z], dt)
+                        _fix(lq, s, lvn, o, 0, n, n, 0, E, loc, ent, kind, idx, par, exc, k,
+                             b0 + r, d, alpha)
+                iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
+                for dd in range(nd):
+                    bq, bv = buf[dd, iq], buf[dd, iv]
+                    for p in range(P):  # into the thread's own records, copied out at the end
+                        src = uint64(probe[p])
+                        o = uint64(((dd * P + p) * 2 * steps + k) * W)
+                        ov = o + uint64(steps * W)
+                        for r in range(uint64(W)):
+                            mine[o + r] = bq[src + r * un]
+                            mine[ov + r] = bv[src + r * un]
+                if joint and need_ms[k]:
+                    for r in range(W):
+                        best = 0.0
+                        for i in range(r * n, r * n + n):
+                            s2 = buf[0, iv, i] * buf[0, iv, i] + buf[1, iv, i] * buf[1, iv, i]
+                            if s2 > best:
+                                best = s2
+                        ms[k, b0 + r, 0] = best
+            for dd in range(nd):
+                for p in range(P):
+                    for c in range(2):
+                        for k in range(steps):
+                            o = (((dd * P + p) * 2 + c) * steps + k) * W
+                            for r in range(W):
+                                rec[p, 2 * c + d0 + dd, k, b0 + r] = mine[o + r]
+                for r in range(W):
+                    for i in range(n):
+                        q[b0 + r, d0 + dd, i] = buf[dd, iq, r * n + i]
+                        v[b0 + r, d0 + dd, i] = buf[dd, iv, r * n + i]
+                        vo[b0 + r, d0 + dd, i] = buf[dd, iw, r * n + i]
 
-    @njit(parallel=True, cache=True)
-    def _vertex_fix(q, vs, vn, movers, anchor, lstar, alpha):
-        """Vertex robots by the vertex law, the anchor still, for every run and coordinate."""
-        B, n = q.shape[0], q.shape[2]
-        for c in prange(B * 2):
-            b = c // 2
-            d = c - 2 * b
-            for j in range(movers.shape[0]):
-                i = movers[j]
-                ip = i - 1 if i > 0 else n - 1
-                vn[b, d, i] = ver(q[b, d, i], q[b, d, ip], vs[b, d, ip], lstar[d, j], alpha)
-            vn[b, d, anchor] = 0.0
+    @njit(inline="always", cache=True)
+    def _start(h, n, H):
+        return (h * n) // H
 
-    @njit(parallel=True, cache=True)
-    def _vertex_errors(q, v, s_idx, s_next, r_star, err, vsp):
-        """Each run's vertex errors and vertex speeds."""
-        B = q.shape[0]
-        m = s_idx.shape[0]
-        for b in prange(B):
-            for j in range(m):
-                a, c2 = s_idx[j], s_next[j]
-                ex = q[b, 0, a] - q[b, 0, c2] - r_star[j, 0]
-                ey = q[b, 1, a] - q[b, 1, c2] - r_star[j, 1]
-                err[b, j] = np.sqrt(ex * ex + ey * ey)
-                vsp[b, j] = np.sqrt(v[b, 0, a] ** 2 + v[b, 1, a] ** 2)
-
-    @njit(cache=True, inline="always")
-    def _rotate(q, v, vo, qn, vn):
-        """Double buffering: the new state becomes the current one, the current velocities
-        the previous ones, and the freed buffers the next outputs (no copies)."""
-        return qn, vn, v, q, vo
-
-    @njit(cache=True)
-    def estimation_kernel(q, v, vo, qn, vn, virt, old_virt, vidx, pred_idx, pred_slot_next,
-                          alpha, dt, sigma, steps, chunks, ratio_out):
-        # q, v, vo (velocities one instant earlier): (B, 2, n); virt, old_virt: (B, 2, m).
-        # Chain j is estimated by vertex robot vidx[j]; its predecessor pred_idx[j] hears the
-        # virtual velocity from it. pred_slot_next[j] is the predecessor's own predecessor.
-        B, n = q.shape[0], q.shape[2]
-        m = vidx.shape[0]
-        for k in range(steps):
-            vs = v if sigma == 1 else vo
-            _sweep(q, v, vs, qn, vn, alpha, dt, chunks)
-            for b in range(B):
-                for d in range(2):
-                    for j in range(m):
-                        p = pred_idx[j]
-                        if vidx[j] != p:  # a non-vertex predecessor hears the excitation
-                            pp = pred_slot_next[j]
-                            x = vidx[j]
-                            w = virt[b, d, j] if sigma == 1 else old_virt[b, d, j]
-                            u = v[b, d, pp] if sigma == 1 else vo[b, d, pp]
-                            vn[b, d, p] = mid(q[b, d, p], q[b, d, pp], q[b, d, x], u, w, alpha)
-                    for j in range(m):  # vertex robots hold still
-                        vn[b, d, vidx[j]] = 0.0
-            q, v, vo, qn, vn = _rotate(q, v, vo, qn, vn)
-            for b in range(B):
-                for j in range(m):
-                    for d in range(2):
-                        old_virt[b, d, j] = virt[b, d, j]
-                        virt[b, d, j] = -virt[b, d, j]
-                    p = pred_idx[j]
-                    num = np.sqrt(v[b, 0, p] ** 2 + v[b, 1, p] ** 2)
-                    den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
-                    ratio_out[k, b, j] = num / den
-        return q, v, vo, qn, vn
+    @njit(inline="always", cache=True)
+    def _owner(g, n, H):
+        """The chunk that owns robot ``g``."""
+        return ((g + 1) * H + n - 1) // n - 1
 
     @njit(cache=True)
-    def formation_kernel(q, v, vo, qn, vn, movers, anchor, lstar, s_idx, s_next, r_star,
-                         alpha, dt, sigma, steps, chunks, err_out, vspeed_out, maxspeed_out,
-                         every_step):
-        # movers: vertex robots s_1..s_{m-1} (vertex law); lstar: (2, len(movers))
-        for k in range(steps):
-            vs = v if sigma == 1 else vo
-            _sweep(q, v, vs, qn, vn, alpha, dt, chunks)
-            _vertex_fix(q, vs, vn, movers, anchor, lstar, alpha)
-            q, v, vo, qn, vn = _rotate(q, v, vo, qn, vn)
-            if every_step or k == steps - 1:  # the largest speed is a full pass: when asked
-                _speeds(v, maxspeed_out[k], chunks)
-            else:
-                maxspeed_out[k, :] = np.nan
-            _vertex_errors(q, v, s_idx, s_next, r_star, err_out[k], vspeed_out[k])
-        return q, v, vo, qn, vn
+    def _group(H, key, x, y):
+        """Pairs ``(x, y)`` grouped by chunk ``key`` (CSR): ``ptr, xs, ys``."""
+        cnt = np.zeros(H + 1, np.int64)
+        for c in range(key.shape[0]):
+            cnt[key[c] + 1] += 1
+        ptr = np.cumsum(cnt)
+        fill = ptr[:-1].copy()
+        xs = np.empty(key.shape[0], np.int64)
+        ys = np.empty(key.shape[0], np.int64)
+        for c in range(key.shape[0]):
+            h = key[c]
+            xs[fill[h]], ys[fill[h]] = x[c], y[c]
+            fill[h] += 1
+        return ptr, xs, ys
+
+    @njit(cache=True)
+    def _tables(n, H, T, special, probe):
+        """Per chunk (CSR): the special robots in its extended stretch (buffer index, entry),
+        and the probes it owns (buffer index, probe)."""
+        E, P = special.shape[0], probe.shape[0]
+        sp_h = np.empty(3 * E, np.int64)
+        sp_l = np.empty(3 * E, np.int64)
+        sp_e = np.empty(3 * E, np.int64)
+        c = 0
+        for e in range(E):
+            g = special[e]
+            h0 = _owner(g, n, H)
+            for dh in range(-1, 2):
+                h = (h0 + dh) % H
+                a, z = _start(h, n, H), _start(h + 1, n, H)
+                i = (g - (a - T)) % n
+                if i < z - a + 2 * T:
+                    sp_h[c], sp_l[c], sp_e[c] = h, i, e
+                    c += 1
+        sp_ptr, sp_loc, sp_ent = _group(H, sp_h[:c], sp_l[:c], sp_e[:c])
+        own = np.empty(P, np.int64)
+        at = np.empty(P, np.int64)
+        for p in range(P):
+            own[p] = _owner(probe[p], n, H)
+            at[p] = probe[p] - _start(own[p], n, H) + T
+        pr_ptr, pr_loc, pr_idx = _group(H, own, at, np.arange(P))
+        return sp_ptr, sp_loc, sp_ent, pr_ptr, pr_loc, pr_idx
+
+    @njit(parallel=True, cache=True)
+    def _gather(q, v, vo, halo, H, T):
+        """Every chunk's halos, taken before any chunk writes."""
+        B, n = q.shape[0], q.shape[2]
+        for task in prange(B * H):
+            b = task // H
+            h = task - b * H
+            a, z = _start(h, n, H), _start(h + 1, n, H)
+            for d in range(2):
+                for i in range(T):
+                    g = (a - T + i) % n
+                    halo[task, 0, 0, d, i] = q[b, d, g]
+                    halo[task, 0, 1, d, i] = v[b, d, g]
+                    halo[task, 0, 2, d, i] = vo[b, d, g]
+                    g = (z + i) % n
+                    halo[task, 1, 0, d, i] = q[b, d, g]
+                    halo[task, 1, 1, d, i] = v[b, d, g]
+                    halo[task, 1, 2, d, i] = vo[b, d, g]
+
+    @njit(parallel=True, cache=True)
+    def _blocks(q, v, vo, halo, H, T, k0, sigma, alpha, dt, tables, kind, idx, par, exc,
+                rec, ms, need_ms, joint):
+        """Long rings: ``T`` steps of every chunk (and coordinate) in its local buffer."""
+        sp_ptr, sp_loc, sp_ent, pr_ptr, pr_loc, pr_idx = tables
+        B, n = q.shape[0], q.shape[2]
+        nd = 2 if joint else 1
+        for task in prange(B * H * (2 // nd)):
+            bh = task // (2 // nd)
+            d0 = (task - bh * (2 // nd)) * (2 - nd)
+            b = bh // H
+            h = bh - b * H
+            a, z = _start(h, n, H), _start(h + 1, n, H)
+            L = z - a + 2 * T
+            buf = np.empty((nd, 5, L))
+            for dd in range(nd):
+                d = d0 + dd
+                for i in range(T):
+                    buf[dd, 0, i] = halo[bh, 0, 0, d, i]
+                    buf[dd, 1, i] = halo[bh, 0, 1, d, i]
+                    buf[dd, 2, i] = halo[bh, 0, 2, d, i]
+                    buf[dd, 0, L - T + i] = halo[bh, 1, 0, d, i]
+                    buf[dd, 1, L - T + i] = halo[bh, 1, 1, d, i]
+                    buf[dd, 2, L - T + i] = halo[bh, 1, 2, d, i]
+                for i in range(a, z):
+                    buf[dd, 0, i - a + T] = q[b, d, i]
+                    buf[dd, 1, i - a + T] = v[b, d, i]
+                    buf[dd, 2, i - a + T] = vo[b, d, i]
+            iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
+            for t in range(T):
+                lo, hi = t + 1, L - t - 1
+                for dd in range(nd):
+                    d = d0 + dd
+                    lq, lv, lqn, lvn = buf[dd, iq], buf[dd, iv], buf[dd, iqn], buf[dd, ivn]
+                    s = lv if sigma == 1 else buf[dd, iw]
+                    _line(lq, lv, s, lqn, lvn, lo, hi, alpha, dt)
+                    _fix(lq, s, lvn, 0, lo, hi, L, sp_ptr[h], sp_ptr[h + 1], sp_loc, sp_ent,
+                         kind, idx, par, exc, k0 + t, b, d, alpha)
+                iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
+                for dd in range(nd):
+                    d = d0 + dd
+                    for x in range(pr_ptr[h], pr_ptr[h + 1]):
+                        rec[pr_idx[x], d, k0 + t, b] = buf[dd, iq, pr_loc[x]]
+                        rec[pr_idx[x], 2 + d, k0 + t, b] = buf[dd, iv, pr_loc[x]]
+                if joint and need_ms[k0 + t]:
+                    best = 0.0
+                    for i in range(T, L - T):
+                        s2 = buf[0, iv, i] * buf[0, iv, i] + buf[1, iv, i] * buf[1, iv, i]
+                        if s2 > best:
+                            best = s2
+                    ms[k0 + t, b, h] = best
+            for dd in range(nd):
+                d = d0 + dd
+                for i in range(a, z):
+                    q[b, d, i] = buf[dd, iq, i - a + T]
+                    v[b, d, i] = buf[dd, iv, i - a + T]
+                    vo[b, d, i] = buf[dd, iw, i - a + T]
 
     @njit(parallel=True, cache=True)
     def _speeds(v, out, chunks):
+        """Each run's largest speed, in ``chunks`` parallel parts per run."""
         B, n = v.shape[0], v.shape[2]
-        size = (n + chunks - 1) // chunks
         part = np.zeros((B, chunks))
         for c in prange(B * chunks):
             b = c // chunks
             h = c - b * chunks
             best = 0.0
             vx, vy = v[b, 0], v[b, 1]
-            for i in range(h * size, min(n, (h + 1) * size)):
+            for i in range(_start(h, n, chunks), _start(h + 1, n, chunks)):
                 s2 = vx[i] * vx[i] + vy[i] * vy[i]
                 if s2 > best:
                     best = s2
@@ -196,17 +378,95 @@ if _HAVE_NUMBA:  # pragma: no branch
                     best = part[b, h]
             out[b] = np.sqrt(best)
 
+    @njit(parallel=True, cache=True)
+    def _vertex_errors(rec, r_star, err, vsp, tolerance, last_bad):
+        """Vertex errors ``|q_j - q_{j+1} - r*_j|`` and vertex speeds from the records: every
+        step's if ``err`` has a row per step, else the last step's; ``last_bad[b]``: the last
+        step at which some vertex error of run ``b`` was not below ``tolerance`` (-1: none)."""
+        m, K, B = rec.shape[0], rec.shape[2], rec.shape[3]
+        every = err.shape[0] == K
+        for b in prange(B):
+            last_bad[b] = -1
+            for k in range(K):
+                row = k if every else 0
+                bad = False
+                for j in range(m):
+                    c2 = j + 1 if j + 1 < m else 0
+                    ex = rec[j, 0, k, b] - rec[c2, 0, k, b] - r_star[j, 0]
+                    ey = rec[j, 1, k, b] - rec[c2, 1, k, b] - r_star[j, 1]
+                    e = np.sqrt(ex * ex + ey * ey)
+                    if not e < tolerance:  # NaN is not below it either
+                        bad = True
+                    if every or k == K - 1:
+                        err[row, b, j] = e
+                        vsp[row, b, j] = np.sqrt(rec[j, 2, k, b] ** 2 + rec[j, 3, k, b] ** 2)
+                if bad:
+                    last_bad[b] = k
+
+    @njit(parallel=True, cache=True)
+    def _ratios(rec, virt, out):
+        """What each estimating vertex robot measures: ``|v_pred| / |v_virtual|``."""
+        m, K, B = rec.shape[0], rec.shape[2], rec.shape[3]
+        for k in prange(K):
+            for b in range(B):
+                for j in range(m):
+                    den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
+                    num = np.sqrt(rec[j, 2, k, b] ** 2 + rec[j, 3, k, b] ** 2)
+                    out[k, b, j] = num / den
 
 
-def _build():
+def _need():
     if not _HAVE_NUMBA:  # pragma: no cover
         raise ImportError("the fused engine needs numba: pip install 'polyformation[fast]'")
-    return {"estimation": estimation_kernel, "formation": formation_kernel}
 
 
-def _chunks(B: int, n: int) -> int:
-    """Chunks per ring and coordinate for the parallel sweep."""
-    return int(max(1, min(64, n // 8192))) if B < 4 else 1
+def _advance(st, special, kind, idx, par, exc, probe, steps, alpha, dt, sigma, need_ms,
+             block=None, group=None):
+    """Step the SoA state ``st`` (``q``, ``v``, ``vo``: ``(B, 2, n)``, updated in place)
+    ``steps`` times. Returns the probes' records ``(P, 4, steps, B)`` (x, y, vx, vy after
+    each step) and, where ``need_ms`` asks and both coordinates were stepped together, each
+    run's largest squared speed per chunk ``(steps, B, chunks)`` (else ``None``)."""
+    _need()
+    q, v, vo = st["q"], st["v"], st["vo"]
+    B, n = q.shape[0], q.shape[2]
+    joint = bool(need_ms[:-1].any())  # the last step's is taken from the state afterwards
+    H, T = layout(n, joint, block)
+    rec = np.empty((probe.shape[0], 4, steps, B))
+    ms = np.zeros((steps, B, H)) if joint else np.zeros((1, 1, 1))
+    if H == 1:
+        ent = np.arange(special.shape[0], dtype=np.int64)
+        _whole(q, v, vo, sigma, alpha, dt, steps, special, ent, kind, idx, par, exc, probe,
+               rec, ms, need_ms, joint, batch_group(n, B) if group is None else group)
+    else:
+        done, tables, Tt = 0, None, -1
+        while done < steps:
+            Tb = min(T, steps - done)
+            if Tb != Tt:
+                tables, Tt = _tables(n, H, Tb, special, probe), Tb
+                halo = np.empty((B * H, 2, 3, 2, Tb))
+            _gather(q, v, vo, halo, H, Tb)
+            _blocks(q, v, vo, halo, H, Tb, done, sigma, alpha, dt, tables, kind, idx, par,
+                    exc, rec, ms, need_ms, joint)
+            done += Tb
+    return rec, (ms if joint else None), H
+
+
+def _largest_speeds(st, ms_part, H, need_ms):
+    """Each step's largest speed where asked (NaN elsewhere); the last step's from the
+    state."""
+    steps, B = need_ms.shape[0], st["q"].shape[0]
+    out = np.full((steps, B), np.nan)
+    if ms_part is not None:
+        rows = np.flatnonzero(need_ms)
+        out[rows] = np.sqrt(ms_part[rows].max(axis=-1))
+    if need_ms[-1]:
+        last = np.empty(B)
+        _speeds(st["v"], last, max(1, min(H, 64)) if B < 4 else 1)
+        out[-1] = last
+    return out
+
+
+_NO_EXC = np.zeros((1, 1, 2, 1))
 
 
 def to_soa(x: np.ndarray) -> np.ndarray:
@@ -226,9 +486,19 @@ def to_soa(x: np.ndarray) -> np.ndarray:
 from_soa = to_soa
 
 
-def estimation_steps(state: dict, consts: dict, steps: int) -> np.ndarray:
-    """Advance the estimation state (SoA arrays) ``steps`` steps; returns the measured ratios
-    ``(steps, B, m)`` of instants ``k0 + 1 .. k0 + steps`` (``k0`` the state's instant).
+def _i64(x):
+    return np.ascontiguousarray(x, dtype=np.int64)
+
+
+def estimation_steps(state: dict, consts: dict, steps: int, block=None,
+                     group=None) -> np.ndarray:
+    """Advance the estimation state (SoA arrays, in place) ``steps`` steps; returns the
+    measured ratios ``(steps, B, m)`` of instants ``k0 + 1 .. k0 + steps`` (``k0`` the state's
+    instant).
+
+    Every vertex robot holds still; the predecessor of the estimator of chain ``j``
+    (``vidx[j]``) hears the virtual velocity ``virt`` (sigma = 1) or the previous one
+    ``old_virt`` (sigma = 2) instead of its successor's, which alternates each step.
 
     Examples
     --------
@@ -236,28 +506,43 @@ def estimation_steps(state: dict, consts: dict, steps: int) -> np.ndarray:
     with half the excitation (the midpoint law averages its neighbours' velocities).
 
     >>> z = np.zeros((1, 2, 4))
-    >>> st = {"q": z.copy(), "v": z.copy(), "vo": z.copy(), "qn": z.copy(), "vn": z.copy(),
+    >>> st = {"q": z.copy(), "v": z.copy(), "vo": z.copy(),
     ...       "virt": np.array([[[1.0, 1.0], [0.0, 0.0]]]), "old_virt": np.zeros((1, 2, 2))}
     >>> c = {"vidx": np.array([3, 0]), "pred_idx": np.array([2, 3]),
     ...      "pred_pred": np.array([1, 2]), "alpha": 0.5, "dt": 0.01, "sigma": 1}
     >>> estimation_steps(st, c, 2)[:, 0, 0].tolist()
     [0.5, 0.5]
     """
-    k = _build()["estimation"]
-    B, n = state["q"].shape[0], state["q"].shape[2]
-    m = state["virt"].shape[2]
-    out = np.empty((steps, B, m))
-    res = k(state["q"], state["v"], state["vo"], state["qn"], state["vn"], state["virt"],
-            state["old_virt"], consts["vidx"], consts["pred_idx"], consts["pred_pred"],
-            consts["alpha"], consts["dt"], consts["sigma"], steps, _chunks(B, n), out)
-    state["q"], state["v"], state["vo"], state["qn"], state["vn"] = res
+    vidx, pred = _i64(consts["vidx"]), _i64(consts["pred_idx"])
+    n = state["q"].shape[2]
+    vertex = np.zeros(n, dtype=bool)
+    vertex[vidx] = True
+    excited = np.flatnonzero(~vertex[pred] & (pred != vidx))
+    special = np.concatenate([pred[excited], vidx])
+    kind = np.concatenate([np.full(excited.size, KIND_EXCITED), np.full(vidx.size, KIND_HOLD)])
+    idx = np.concatenate([excited, np.zeros(vidx.size, np.int64)])
+    virt0, old0 = state["virt"], state["old_virt"]
+    sign = np.where(np.arange(steps + 1) % 2 == 0, 1.0, -1.0)[:, None, None, None]
+    virts = sign * virt0  # virt at instants k0 .. k0 + steps: negation is exact
+    heard = virts[:-1] if consts["sigma"] == 1 else np.concatenate([old0[None], virts[:-2]])
+    rec, _, _ = _advance(state, _i64(special), _i64(kind), _i64(idx), np.zeros((2, 1)),
+                         np.ascontiguousarray(heard), pred, steps, float(consts["alpha"]),
+                         float(consts["dt"]), int(consts["sigma"]),
+                         np.zeros(steps, dtype=np.bool_), block, group)
+    out = np.empty((steps, rec.shape[3], rec.shape[0]))
+    _ratios(rec, virt0, out)
+    state["virt"], state["old_virt"] = np.ascontiguousarray(virts[-1]), np.ascontiguousarray(
+        virts[-2])
     return out
 
 
-def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = True):
-    """Advance the formation state (SoA arrays) ``steps`` steps; returns vertex errors, vertex
-    speeds ``(steps, B, m)`` and the largest speed ``(steps, B)`` of instants ``k0+1 ..``
-    (the largest speed only at the last of them unless ``every_step``).
+def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = True,
+                    block=None, group=None, tolerance: float = 0.0):
+    """Advance the formation state (SoA arrays, in place) ``steps`` steps; returns vertex
+    errors, vertex speeds ``(rows, B, m)``, the largest speed ``(rows, B)`` and, per run, the
+    last of these steps (0-based, -1 if none) at which a vertex error was not below
+    ``tolerance``. With ``every_step`` the rows are instants ``k0 + 1 .. k0 + steps``, else
+    only the last of them.
 
     Examples
     --------
@@ -265,25 +550,35 @@ def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = Tr
 
     >>> q = np.array([[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
     >>> z = np.zeros_like(q)
-    >>> st = {"q": q.copy(), "v": z.copy(), "vo": z.copy(), "qn": z.copy(), "vn": z.copy()}
+    >>> st = {"q": q.copy(), "v": z.copy(), "vo": z.copy()}
     >>> r_star = np.array([[-1.0, 0.0], [1.0, -1.0], [0.0, 1.0]])
-    >>> c = {"s_idx": np.array([0, 1, 2]), "s_next": np.array([1, 2, 0]),
-    ...      "movers": np.array([1, 2]), "anchor": 0,
+    >>> c = {"s_idx": np.array([0, 1, 2]), "movers": np.array([1, 2]), "anchor": 0,
     ...      "lstar": np.ascontiguousarray(r_star[:2].T), "r_star": r_star, "alpha": 0.5,
     ...      "dt": 0.1, "sigma": 1}
-    >>> err, vs, ms = formation_steps(st, c, 3)
-    >>> float(err.max()), float(ms.max())
-    (0.0, 0.0)
+    >>> err, vs, ms, bad = formation_steps(st, c, 3, tolerance=1e-9)
+    >>> err.shape, float(err.max()), float(ms.max()), bad.tolist()
+    ((3, 1, 3), 0.0, 0.0, [-1])
     """
-    k = _build()["formation"]
-    B, n = state["q"].shape[0], state["q"].shape[2]
-    m = consts["s_idx"].shape[0]
-    err = np.empty((steps, B, m))
-    vs = np.empty((steps, B, m))
-    ms = np.empty((steps, B))
-    res = k(state["q"], state["v"], state["vo"], state["qn"], state["vn"], consts["movers"],
-            consts["anchor"], consts["lstar"], consts["s_idx"], consts["s_next"],
-            consts["r_star"], consts["alpha"], consts["dt"], consts["sigma"], steps,
-            _chunks(B, n), err, vs, ms, every_step)
-    state["q"], state["v"], state["vo"], state["qn"], state["vn"] = res
-    return err, vs, ms
+    movers = _i64(consts["movers"])
+    special = np.concatenate([movers, [int(consts["anchor"])]])
+    kind = np.concatenate([np.full(movers.size, KIND_VERTEX), [KIND_HOLD]])
+    idx = np.concatenate([np.arange(movers.size), [0]])
+    need = np.zeros(steps, dtype=np.bool_)
+    need[:] = every_step
+    need[-1] = True
+    par = np.ascontiguousarray(consts["lstar"], dtype=float).reshape(2, -1)
+    if par.shape[1] == 0:
+        par = np.zeros((2, 1))
+    rec, ms_part, H = _advance(state, _i64(special), _i64(kind), _i64(idx), par, _NO_EXC,
+                               _i64(consts["s_idx"]), steps, float(consts["alpha"]),
+                               float(consts["dt"]), int(consts["sigma"]), need, block,
+                               group)
+    rows = steps if every_step else 1
+    err = np.empty((rows, rec.shape[3], rec.shape[0]))
+    vs = np.empty_like(err)
+    bad = np.empty(rec.shape[3], dtype=np.int64)
+    _vertex_errors(rec, np.ascontiguousarray(consts["r_star"], dtype=float), err, vs,
+                   float(tolerance), bad)
+    del rec
+    ms = _largest_speeds(state, ms_part, H, need)
+    return err, vs, (ms if every_step else ms[-1:]), bad
