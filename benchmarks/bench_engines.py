@@ -5,7 +5,10 @@
 Runs the same grid as `polyform bench`: robot-steps per second for each engine (fused numba
 kernel, NumPy reference, per-robot Python loop for small rings), both phases and both sigma,
 n in {1e3, 1e5, 1e6} and a batch of 1000 runs of 120 robots, all in one process so that ratios
-compare like with like. Peak memory is tracemalloc's peak for a run with recording off.
+compare like with like: every case is warmed up, then the cases are timed in turns (each once,
+then each again, three times), so a machine whose speed drifts shifts all of them alike. Each
+figure is the median of the three. Peak memory is tracemalloc's peak for a run with recording
+off.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import argparse
 import json
 import sys
 
-from polyformation.bench import default_cases, measure
+from polyformation.bench import default_cases, measure_all
 from polyformation.cli import bench_table
 
 
@@ -23,11 +26,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args()
-    rows = []
-    for case in default_cases(quick=args.quick):
-        rows.append(measure(*case))
-        print(f"  {case[0]:<6} {case[1]:<10} sigma={case[2]} n={case[3]} batch={case[4]}: "
-              f"{rows[-1]['robot_steps_per_s']:.3g} robot-steps/s", file=sys.stderr)
+    cases = default_cases(quick=args.quick)
+    done = [0]
+
+    def progress(k):
+        done[0] += k
+        print(f"\r  {done[0]} of {5 * len(cases)} runs", end="", file=sys.stderr, flush=True)
+
+    rows = measure_all(cases, repeats=3, progress=progress)
+    print(file=sys.stderr)
     print(bench_table(rows))
     fused = {(r["phase"], r["sigma"], r["batch"]): r for r in rows
              if r["engine"] == "fused" and r["robots"] in (120, 1_000_000)}

@@ -1,7 +1,8 @@
 """Throughput and memory of the engines: robot-steps per second and peak memory.
 
-``measure(...)`` times one configuration (median of ``repeats`` after a warm-up) with
-recording and history off, so the memory it reports is the engine's working set.
+``measure_all(cases)`` times configurations in turns (median of ``repeats`` after a warm-up)
+with recording and history off, so the memory it reports is the engine's working set;
+``measure(...)`` times one.
 ``default_cases(quick)`` is the grid that ``polyform bench`` and ``benchmarks/bench_engines.py``
 run.
 
@@ -24,7 +25,7 @@ from .engine import run_estimation, run_formation
 from .estimators import StopRule
 from .ring import Ring
 
-__all__ = ["measure", "default_cases", "state_bytes"]
+__all__ = ["measure", "measure_all", "default_cases", "state_bytes"]
 
 _NEVER = StopRule(min_window=2**62)  # the estimation phase then runs exactly max_steps
 
@@ -58,16 +59,8 @@ def _python_steps(phase, sigma, ring, q0, steps):
             swarm.step_formation(sigma, 0.5, 0.01)
 
 
-def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
-            repeats: int = 3) -> dict:
-    """One row: ``engine``, ``phase``, ``sigma``, ``robots``, ``batch``, ``robot_steps_per_s``
-    (median of ``repeats``), ``peak_mem_bytes`` (tracemalloc peak of one run).
-
-    Examples
-    --------
-    >>> measure("python", "estimation", 1, robots=30, batch=1, steps=5, repeats=1)["engine"]
-    'python'
-    """
+def _runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int):
+    """One run of a case, ready to time: a function of no arguments."""
     ring = _ring(robots)
     shape = (robots, 2) if batch == 1 else (batch, robots, 2)
     q0 = np.random.default_rng(0).uniform(-10, 10, shape)
@@ -85,20 +78,63 @@ def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps:
                           dt=0.01 if sigma == 2 else 0.05, max_steps=steps, record_every=None,
                           history=False, engine=engine)
 
-    if engine != "python":
-        once()  # warm-up (and compilation for the fused engine)
-    times = []
+    return once
+
+
+def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
+    """One row per case ``(engine, phase, sigma, robots, batch, steps)``: ``robot_steps_per_s``
+    (median of ``repeats``) and ``peak_mem_bytes`` (tracemalloc peak of one run).
+
+    The cases are timed in turns (every case once, then every case again, ...), after a
+    warm-up of each (which includes numba's compilation), so that a machine that slows down
+    or speeds up for a while shifts every case alike and the ratios between cases hold.
+    ``progress(k)`` is called with the number of runs done since the last call.
+
+    Examples
+    --------
+    >>> rows = measure_all([("numpy", "formation", 1, 200, 1, 10),
+    ...                     ("numpy", "formation", 1, 400, 1, 10)], repeats=1)
+    >>> [r["robots"] for r in rows]
+    [200, 400]
+    """
+    cases = [tuple(c) for c in cases]
+    runs = [_runner(*c) for c in cases]
+    tick = progress or (lambda k: None)
+    for case, once in zip(cases, runs):
+        if case[0] != "python":
+            once()  # warm-up (and compilation for the fused engine)
+        tick(1)
+    times = [[] for _ in cases]
     for _ in range(repeats):
-        t = time.perf_counter()
+        for t, once in zip(times, runs):
+            start = time.perf_counter()
+            once()
+            t.append(time.perf_counter() - start)
+            tick(1)
+    rows = []
+    for (engine, phase, sigma, robots, batch, steps), once, t in zip(cases, runs, times):
+        tracemalloc.start()
         once()
-        times.append(time.perf_counter() - t)
-    tracemalloc.start()
-    once()
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return {"engine": engine, "phase": phase, "sigma": sigma, "robots": robots, "batch": batch,
-            "steps": steps, "robot_steps_per_s": robots * batch * steps / float(np.median(times)),
-            "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch)}
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        tick(1)
+        rows.append({"engine": engine, "phase": phase, "sigma": sigma, "robots": robots,
+                     "batch": batch, "steps": steps,
+                     "robot_steps_per_s": robots * batch * steps / float(np.median(t)),
+                     "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch)})
+    return rows
+
+
+def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
+            repeats: int = 3) -> dict:
+    """One case on its own: the row ``measure_all`` gives for it.
+
+    Examples
+    --------
+    >>> measure("python", "estimation", 1, robots=30, batch=1, steps=5, repeats=1)["engine"]
+    'python'
+    """
+    return measure_all([(engine, phase, sigma, robots, batch, steps)], repeats)[0]
 
 
 def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python")):
@@ -110,7 +146,7 @@ def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "
     True
     """
     sizes = robots or ([1_000, 100_000] if quick else [1_000, 100_000, 1_000_000])
-    work = {"fused": 3e7, "numpy": 4e6, "python": 3e4}
+    work = {"fused": 3e8, "numpy": 4e6, "python": 3e4}
     if quick:
         work = {k: v / 10 for k, v in work.items()}
     cases = []

@@ -640,7 +640,7 @@ def bench(
 ) -> None:
     """Robot-steps per second and peak memory of each engine, measured in one run."""
     from . import fused
-    from .bench import default_cases, measure
+    from .bench import default_cases, measure_all
 
     engines = tuple(engine) if engine else ("fused", "numpy", "python")
     for e in engines:
@@ -654,13 +654,9 @@ def bench(
         if n < 12:
             raise InputError(f"--robots must be >= 12, got {n}")
     cases = default_cases(quick=quick, robots=robots, engines=engines)
-    rows = []
-    with _progress(not (quiet or json_out), "benchmarking", total=len(cases),
-                   unit="cases") as prog:
-        for case in cases:
-            rows.append(measure(*case))
-            if prog:
-                prog(1)
+    with _progress(not (quiet or json_out), "benchmarking", total=len(cases) * 5,
+                   unit="runs") as prog:
+        rows = measure_all(cases, repeats=3, progress=prog)
     if json_out:
         sys.stdout.write(json.dumps(rows) + "\n")
         return

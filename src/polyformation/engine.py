@@ -170,10 +170,9 @@ CHUNK = 256
 
 
 def _chunk(batch_size: int, m: int, n: int, per_step: int) -> int:
-    """Steps per kernel call such that what a call keeps per step (``per_step`` numbers per
-    chain and run: the fused kernels record 4, the outputs are 1 to 3) stays within two
-    thirds of the state's size (positions, velocities, previous velocities), or 64 Ki
-    numbers for small rings."""
+    """Steps per kernel call such that what a call keeps per step (the stepper's
+    ``per_step`` numbers per chain and run) stays within two thirds of the state's size
+    (positions, velocities, previous velocities), or 64 Ki numbers for small rings."""
     room = max(4 * n * batch_size, 65536)
     return int(max(1, min(CHUNK, room // max(1, per_step * m * batch_size))))
 
@@ -263,6 +262,8 @@ class _FusedEstimation:
         self.st = {"q": fused.to_soa(q.reshape(B, n, 2).astype(float)), "v": z.copy(),
                    "vo": z.copy(), "virt": fused.to_soa(virt), "old_virt": np.zeros((B, 2, m))}
         self.n, self.m = n, m
+        # numbers kept per chain, run and step: the ratio, and the records of long rings
+        self.per_step = 1 + (4 if fused.records_needed(n) else 0)
 
     def measure(self) -> np.ndarray:
         st, c = self.st, self.consts
@@ -419,7 +420,8 @@ def run_estimation(
             return None
         return stepper.state()
 
-    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n, 5)
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
+                   getattr(stepper, "per_step", 1))
     k = 0
     ended = process(0, stepper.measure())
     if ended:
@@ -627,6 +629,9 @@ class _FusedFormation:
 
         self.st = {"q": soa(q), "v": soa(v), "vo": soa(v_old)}
         self.n, self.m = n, ring.m
+        # numbers kept per chain, run and step: the outputs with history, and the records of
+        # long rings
+        self.per_step = (3 if every_step else 0) + (4 if fused.records_needed(n) else 0)
 
     def measure(self):
         """Instant 0's vertex errors, vertex speeds and largest speed (as the reference),
@@ -751,7 +756,7 @@ def run_formation(
     e0, s0, m0 = stepper.measure()
     keep(0, e0[None], s0[None], np.asarray(m0)[None])
     chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
-                   7 if history else 4)
+                   getattr(stepper, "per_step", 3))
     k = 0
     every = record_every
     while True:

@@ -98,15 +98,15 @@ def layout(n: int, joint: bool = False, block=None) -> tuple[int, int]:
 
 
 def batch_group(n: int, B: int) -> int:
-    """How many small rings of a batch one thread steps back to back: as many as keep one
-    coordinate's five buffers within 40 KiB (the L1 data cache), at most ``B``.
+    """How many small rings of a batch one thread steps back to back: as many as keep both
+    coordinates' five buffers within 40 KiB (the L1 data cache is 48 KiB); at most ``B``.
 
     Examples
     --------
     >>> batch_group(120, 1000), batch_group(1000, 1000), batch_group(120, 3)
-    (8, 1, 3)
+    (4, 1, 3)
     """
-    return int(max(1, min(B, 1024 // max(n, 1))))
+    return int(max(1, min(B, 512 // max(n, 1))))
 
 
 if _HAVE_NUMBA:  # pragma: no branch
@@ -128,61 +128,69 @@ if _HAVE_NUMBA:  # pragma: no branch
 
     @njit(inline="always", cache=True)
     def _fix(q, s, vo, base, lo, hi, period, x0, x1, loc, ent, kind, idx, par, exc, k, b, d,
-             alpha):
+             alpha, rings=1):
         """Special robots ``ent[x0 .. x1 - 1]`` at indices ``loc[..]`` of a stretch of
-        ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1``: the
-        vertex law (offset ``par[d, idx]``), holding still, or the midpoint law with the
-        successor's velocity replaced by the excitation ``exc[k, b, d, idx]``."""
+        ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1``, in each
+        of ``rings`` such stretches back to back (runs ``b, b + 1, ...``): the vertex law
+        (offset ``par[d, idx]``), holding still, or the midpoint law with the successor's
+        velocity replaced by the excitation ``exc[k, b, d, idx]``."""
         for x in range(x0, x1):
-            r = loc[x]
-            if r < lo or r >= hi:
+            r0 = loc[x]
+            if r0 < lo or r0 >= hi:
                 continue
             e = ent[x]
-            i = base + r
-            ip = base + (r - 1 if r > 0 else period - 1)
+            rp = r0 - 1 if r0 > 0 else period - 1
+            rn = r0 + 1 if r0 + 1 < period else 0
             kd = kind[e]
-            if kd == 0:
-                vo[i] = ver(q[i], q[ip], s[ip], par[d, idx[e]], alpha)
-            elif kd == 1:
-                vo[i] = 0.0
-            else:
-                inx = base + (r + 1 if r + 1 < period else 0)
-                vo[i] = mid(q[i], q[ip], q[inx], s[ip], exc[k, b, d, idx[e]], alpha)
+            j = idx[e]
+            for w in range(rings):
+                o = base + w * period
+                i, ip = o + r0, o + rp
+                if kd == 0:
+                    vo[i] = ver(q[i], q[ip], s[ip], par[d, j], alpha)
+                elif kd == 1:
+                    vo[i] = 0.0
+                else:
+                    vo[i] = mid(q[i], q[ip], q[o + rn], s[ip], exc[k, b + w, d, j], alpha)
 
     @njit(parallel=True, cache=True)
-    def _whole(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, par, exc, probe,
-               rec, ms, need_ms, joint, G):
-        """Small rings: ``G`` rings of a batch back to back in one buffer per thread (and
-        coordinate), stepped whole for ``steps`` steps: one sweep over all of them, then each
-        ring's two ends (its wrap-around) and special robots."""
+    def _whole(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, par, exc, probe, G,
+               mode, r_star, virt, tolerance, err, vsp, ms, need_ms, last_bad, ratio):
+        """Small rings: ``G`` rings of a batch back to back in one buffer per thread, both
+        coordinates, stepped whole for ``steps`` steps: one sweep over all of them, then
+        each ring's two ends (its wrap-around) and special robots. The outputs are made
+        here, from the buffer, after each step:
+
+        - ``mode`` 1 (formation), probes the vertex robots: the vertex errors against
+          ``r_star`` and the vertex speeds (``err``, ``vsp``: every step's if they have a row
+          per step, else the last step's), each run's last step with a vertex error not below
+          ``tolerance`` (``last_bad``), and the largest squared speed where ``need_ms`` asks
+          (``ms``, rows as ``err``);
+        - ``mode`` 2 (estimation), probes the estimators' predecessors: the ratio of their
+          speed to the virtual robot's (``virt``) per step (``ratio``).
+        """
         B, n = q.shape[0], q.shape[2]
-        nd = 2 if joint else 1
-        per = 2 // nd
         E = loc.shape[0]
+        P = probe.shape[0]
         last = n - 1
         nxt = 1 % n
-        un = uint64(n)
-        P = probe.shape[0]
-        for task in prange(((B + G - 1) // G) * per):
-            g = task // per
-            d0 = (task - g * per) * (2 - nd)
+        every = err.shape[0] == steps
+        for g in prange((B + G - 1) // G):
             b0 = g * G
             W = min(G, B - b0)
             N = W * n
-            buf = np.empty((nd, 5, N))
-            mine = np.empty(nd * P * 2 * steps * W)
-            for dd in range(nd):
+            buf = np.empty((2, 5, N))
+            for d in range(2):
                 for r in range(W):
                     for i in range(n):
-                        buf[dd, 0, r * n + i] = q[b0 + r, d0 + dd, i]
-                        buf[dd, 1, r * n + i] = v[b0 + r, d0 + dd, i]
-                        buf[dd, 2, r * n + i] = vo[b0 + r, d0 + dd, i]
+                        buf[d, 0, r * n + i] = q[b0 + r, d, i]
+                        buf[d, 1, r * n + i] = v[b0 + r, d, i]
+                        buf[d, 2, r * n + i] = vo[b0 + r, d, i]
             iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
             for k in range(steps):
-                for dd in range(nd):
-                    d = d0 + dd
-                    lq, lv, lqn, lvn = buf[dd, iq], buf[dd, iv], buf[dd, iqn], buf[dd, ivn]
-                    s = lv if sigma == 1 else buf[dd, iw]
+                for d in range(2):
+                    lq, lv, lqn, lvn = buf[d, iq], buf[d, iv], buf[d, iqn], buf[d, ivn]
+                    s = lv if sigma == 1 else buf[d, iw]
                     _line(lq, lv, s, lqn, lvn, 1, N - 1, alpha, dt)
                     for r in range(W):
                         o = r * n
@@ -193,38 +201,49 @@ if _HAVE_NUMBA:  # pragma: no branch
                             z = o + last
                             lvn[z] = mid(lq[z], lq[z - 1], lq[o], s[z - 1], s[o], alpha)
                             lqn[z] = move(lq[z], lv[z], dt)
-                        _fix(lq, s, lvn, o, 0, n, n, 0, E, loc, ent, kind, idx, par, exc, k,
-                             b0 + r, d, alpha)
+                    for x in range(E):  # each special robot in every ring of the buffer
+                        _fix(lq, s, lvn, 0, 0, n, n, x, x + 1, loc, ent, kind, idx, par, exc,
+                             k, b0, d, alpha, W)
                 iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
-                for dd in range(nd):
-                    bq, bv = buf[dd, iq], buf[dd, iv]
-                    for p in range(P):  # into the thread's own records, copied out at the end
-                        src = uint64(probe[p])
-                        o = uint64(((dd * P + p) * 2 * steps + k) * W)
-                        ov = o + uint64(steps * W)
-                        for r in range(uint64(W)):
-                            mine[o + r] = bq[src + r * un]
-                            mine[ov + r] = bv[src + r * un]
-                if joint and need_ms[k]:
-                    for r in range(W):
-                        best = 0.0
-                        for i in range(r * n, r * n + n):
-                            s2 = buf[0, iv, i] * buf[0, iv, i] + buf[1, iv, i] * buf[1, iv, i]
-                            if s2 > best:
-                                best = s2
-                        ms[k, b0 + r, 0] = best
-            for dd in range(nd):
-                for p in range(P):
-                    for c in range(2):
-                        for k in range(steps):
-                            o = (((dd * P + p) * 2 + c) * steps + k) * W
-                            for r in range(W):
-                                rec[p, 2 * c + d0 + dd, k, b0 + r] = mine[o + r]
+                qx, qy, vx, vy = buf[0, iq], buf[1, iq], buf[0, iv], buf[1, iv]
+                for r in range(W):
+                    o = r * n
+                    b = b0 + r
+                    if mode == 1:
+                        row = k if every else 0
+                        store = every or k == steps - 1
+                        bad = False
+                        for j in range(P):
+                            a_ = o + probe[j]
+                            c_ = o + probe[j + 1 if j + 1 < P else 0]
+                            ex = qx[a_] - qx[c_] - r_star[j, 0]
+                            ey = qy[a_] - qy[c_] - r_star[j, 1]
+                            e = np.sqrt(ex * ex + ey * ey)
+                            if not e < tolerance:  # NaN is not below it either
+                                bad = True
+                            if store:
+                                err[row, b, j] = e
+                                vsp[row, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2)
+                        if bad:
+                            last_bad[b] = k
+                        if need_ms[k]:
+                            best = 0.0
+                            for i in range(o, o + n):
+                                s2 = vx[i] * vx[i] + vy[i] * vy[i]
+                                if s2 > best:
+                                    best = s2
+                            ms[k if every else 0, b, 0] = best
+                    else:
+                        for j in range(P):
+                            a_ = o + probe[j]
+                            den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
+                            ratio[k, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2) / den
+            for d in range(2):
                 for r in range(W):
                     for i in range(n):
-                        q[b0 + r, d0 + dd, i] = buf[dd, iq, r * n + i]
-                        v[b0 + r, d0 + dd, i] = buf[dd, iv, r * n + i]
-                        vo[b0 + r, d0 + dd, i] = buf[dd, iw, r * n + i]
+                        q[b0 + r, d, i] = buf[d, iq, r * n + i]
+                        v[b0 + r, d, i] = buf[d, iv, r * n + i]
+                        vo[b0 + r, d, i] = buf[d, iw, r * n + i]
 
     @njit(inline="always", cache=True)
     def _start(h, n, H):
@@ -340,8 +359,8 @@ if _HAVE_NUMBA:  # pragma: no branch
                 for dd in range(nd):
                     d = d0 + dd
                     for x in range(pr_ptr[h], pr_ptr[h + 1]):
-                        rec[pr_idx[x], d, k0 + t, b] = buf[dd, iq, pr_loc[x]]
-                        rec[pr_idx[x], 2 + d, k0 + t, b] = buf[dd, iv, pr_loc[x]]
+                        rec[b, d, k0 + t, pr_idx[x]] = buf[dd, iq, pr_loc[x]]
+                        rec[b, 2 + d, k0 + t, pr_idx[x]] = buf[dd, iv, pr_loc[x]]
                 if joint and need_ms[k0 + t]:
                     best = 0.0
                     for i in range(T, L - T):
@@ -383,7 +402,7 @@ if _HAVE_NUMBA:  # pragma: no branch
         """Vertex errors ``|q_j - q_{j+1} - r*_j|`` and vertex speeds from the records: every
         step's if ``err`` has a row per step, else the last step's; ``last_bad[b]``: the last
         step at which some vertex error of run ``b`` was not below ``tolerance`` (-1: none)."""
-        m, K, B = rec.shape[0], rec.shape[2], rec.shape[3]
+        B, K, m = rec.shape[0], rec.shape[2], rec.shape[3]
         every = err.shape[0] == K
         for b in prange(B):
             last_bad[b] = -1
@@ -392,26 +411,26 @@ if _HAVE_NUMBA:  # pragma: no branch
                 bad = False
                 for j in range(m):
                     c2 = j + 1 if j + 1 < m else 0
-                    ex = rec[j, 0, k, b] - rec[c2, 0, k, b] - r_star[j, 0]
-                    ey = rec[j, 1, k, b] - rec[c2, 1, k, b] - r_star[j, 1]
+                    ex = rec[b, 0, k, j] - rec[b, 0, k, c2] - r_star[j, 0]
+                    ey = rec[b, 1, k, j] - rec[b, 1, k, c2] - r_star[j, 1]
                     e = np.sqrt(ex * ex + ey * ey)
                     if not e < tolerance:  # NaN is not below it either
                         bad = True
                     if every or k == K - 1:
                         err[row, b, j] = e
-                        vsp[row, b, j] = np.sqrt(rec[j, 2, k, b] ** 2 + rec[j, 3, k, b] ** 2)
+                        vsp[row, b, j] = np.sqrt(rec[b, 2, k, j] ** 2 + rec[b, 3, k, j] ** 2)
                 if bad:
                     last_bad[b] = k
 
     @njit(parallel=True, cache=True)
     def _ratios(rec, virt, out):
         """What each estimating vertex robot measures: ``|v_pred| / |v_virtual|``."""
-        m, K, B = rec.shape[0], rec.shape[2], rec.shape[3]
-        for k in prange(K):
-            for b in range(B):
+        B, K, m = rec.shape[0], rec.shape[2], rec.shape[3]
+        for b in prange(B):
+            for k in range(K):
                 for j in range(m):
                     den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
-                    num = np.sqrt(rec[j, 2, k, b] ** 2 + rec[j, 3, k, b] ** 2)
+                    num = np.sqrt(rec[b, 2, k, j] ** 2 + rec[b, 3, k, j] ** 2)
                     out[k, b, j] = num / den
 
 
@@ -421,52 +440,70 @@ def _need():
 
 
 def _advance(st, special, kind, idx, par, exc, probe, steps, alpha, dt, sigma, need_ms,
-             block=None, group=None):
+             block, group, mode, out):
     """Step the SoA state ``st`` (``q``, ``v``, ``vo``: ``(B, 2, n)``, updated in place)
-    ``steps`` times. Returns the probes' records ``(P, 4, steps, B)`` (x, y, vx, vy after
-    each step) and, where ``need_ms`` asks and both coordinates were stepped together, each
-    run's largest squared speed per chunk ``(steps, B, chunks)`` (else ``None``)."""
+    ``steps`` times. A small ring fills ``out`` itself (see ``_whole``) and returns
+    ``None``. A long ring returns the probes' records ``(B, 4, steps, P)`` (x, y, vx, vy
+    after each step), and, where ``need_ms`` asks for more than the last step and so both
+    coordinates share a chunk, fills ``out["ms"]`` with each run's largest squared speed
+    per chunk."""
     _need()
     q, v, vo = st["q"], st["v"], st["vo"]
     B, n = q.shape[0], q.shape[2]
     joint = bool(need_ms[:-1].any())  # the last step's is taken from the state afterwards
     H, T = layout(n, joint, block)
-    rec = np.empty((probe.shape[0], 4, steps, B))
-    ms = np.zeros((steps, B, H)) if joint else np.zeros((1, 1, 1))
     if H == 1:
         ent = np.arange(special.shape[0], dtype=np.int64)
         _whole(q, v, vo, sigma, alpha, dt, steps, special, ent, kind, idx, par, exc, probe,
-               rec, ms, need_ms, joint, batch_group(n, B) if group is None else group)
-    else:
-        done, tables, Tt = 0, None, -1
-        while done < steps:
-            Tb = min(T, steps - done)
-            if Tb != Tt:
-                tables, Tt = _tables(n, H, Tb, special, probe), Tb
-                halo = np.empty((B * H, 2, 3, 2, Tb))
-            _gather(q, v, vo, halo, H, Tb)
-            _blocks(q, v, vo, halo, H, Tb, done, sigma, alpha, dt, tables, kind, idx, par,
-                    exc, rec, ms, need_ms, joint)
-            done += Tb
-    return rec, (ms if joint else None), H
+               batch_group(n, B) if group is None else group, mode, out["r_star"],
+               out["virt"], out["tolerance"], out["err"], out["vs"], out["ms"], need_ms,
+               out["bad"], out["ratio"])
+        return None
+    rec = np.empty((B, 4, steps, probe.shape[0]))
+    out["ms"] = np.zeros((steps, B, H)) if joint else None
+    done, tables, Tt = 0, None, -1
+    while done < steps:
+        Tb = min(T, steps - done)
+        if Tb != Tt:
+            tables, Tt = _tables(n, H, Tb, special, probe), Tb
+            halo = np.empty((B * H, 2, 3, 2, Tb))
+        _gather(q, v, vo, halo, H, Tb)
+        _blocks(q, v, vo, halo, H, Tb, done, sigma, alpha, dt, tables, kind, idx, par, exc,
+                rec, out["ms"] if joint else _NO_MS, need_ms, joint)
+        done += Tb
+    return rec
 
 
-def _largest_speeds(st, ms_part, H, need_ms):
-    """Each step's largest speed where asked (NaN elsewhere); the last step's from the
-    state."""
-    steps, B = need_ms.shape[0], st["q"].shape[0]
-    out = np.full((steps, B), np.nan)
+def records_needed(n: int) -> bool:
+    """Whether the kernels record the probes of a ring of ``n`` robots at every step (4
+    numbers per chain, run and step; long rings), rather than making the outputs in place
+    (small rings). The engine sizes its calls by it.
+
+    Examples
+    --------
+    >>> records_needed(120), records_needed(1_000_000)
+    (False, True)
+    """
+    return layout(n)[0] > 1
+
+
+def _largest_speeds(st, ms_part, need_ms, rows):
+    """The largest speed of each run ``(rows, B)``: every step's (NaN where not asked) if
+    ``rows`` is the number of steps, else the last step's; from the squared speeds per chunk
+    ``ms_part`` ``(rows, B, chunks)``, or, if there are none, from the state."""
+    B = st["q"].shape[0]
+    out = np.full((rows, B), np.nan)
     if ms_part is not None:
-        rows = np.flatnonzero(need_ms)
-        out[rows] = np.sqrt(ms_part[rows].max(axis=-1))
-    if need_ms[-1]:
-        last = np.empty(B)
-        _speeds(st["v"], last, max(1, min(H, 64)) if B < 4 else 1)
-        out[-1] = last
+        asked = np.flatnonzero(need_ms) if rows == need_ms.shape[0] else [0]
+        out[asked] = np.sqrt(ms_part[asked].max(axis=-1))
+    else:
+        n = st["v"].shape[2]
+        _speeds(st["v"], out[-1], max(1, min(n // 8192, 64)) if B < 4 else 1)
     return out
 
 
 _NO_EXC = np.zeros((1, 1, 2, 1))
+_NO_MS = np.zeros((1, 1, 1))
 
 
 def to_soa(x: np.ndarray) -> np.ndarray:
@@ -525,15 +562,20 @@ def estimation_steps(state: dict, consts: dict, steps: int, block=None,
     sign = np.where(np.arange(steps + 1) % 2 == 0, 1.0, -1.0)[:, None, None, None]
     virts = sign * virt0  # virt at instants k0 .. k0 + steps: negation is exact
     heard = virts[:-1] if consts["sigma"] == 1 else np.concatenate([old0[None], virts[:-2]])
-    rec, _, _ = _advance(state, _i64(special), _i64(kind), _i64(idx), np.zeros((2, 1)),
-                         np.ascontiguousarray(heard), pred, steps, float(consts["alpha"]),
-                         float(consts["dt"]), int(consts["sigma"]),
-                         np.zeros(steps, dtype=np.bool_), block, group)
-    out = np.empty((steps, rec.shape[3], rec.shape[0]))
-    _ratios(rec, virt0, out)
+    B = state["q"].shape[0]
+    ratio = np.empty((steps, B, vidx.size))
+    out = {"r_star": np.zeros((1, 2)), "virt": virt0, "tolerance": 0.0,
+           "err": np.empty((1, 1, 1)), "vs": np.empty((1, 1, 1)), "ms": np.zeros((1, 1, 1)),
+           "bad": np.empty(1, np.int64), "ratio": ratio}
+    rec = _advance(state, _i64(special), _i64(kind), _i64(idx), np.zeros((2, 1)),
+                   np.ascontiguousarray(heard), pred, steps, float(consts["alpha"]),
+                   float(consts["dt"]), int(consts["sigma"]), np.zeros(steps, dtype=np.bool_),
+                   block, group, 2, out)
+    if rec is not None:
+        _ratios(rec, virt0, ratio)
     state["virt"], state["old_virt"] = np.ascontiguousarray(virts[-1]), np.ascontiguousarray(
         virts[-2])
-    return out
+    return ratio
 
 
 def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = True,
@@ -569,16 +611,19 @@ def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = Tr
     par = np.ascontiguousarray(consts["lstar"], dtype=float).reshape(2, -1)
     if par.shape[1] == 0:
         par = np.zeros((2, 1))
-    rec, ms_part, H = _advance(state, _i64(special), _i64(kind), _i64(idx), par, _NO_EXC,
-                               _i64(consts["s_idx"]), steps, float(consts["alpha"]),
-                               float(consts["dt"]), int(consts["sigma"]), need, block,
-                               group)
+    B = state["q"].shape[0]
+    m = consts["s_idx"].shape[0]
     rows = steps if every_step else 1
-    err = np.empty((rows, rec.shape[3], rec.shape[0]))
-    vs = np.empty_like(err)
-    bad = np.empty(rec.shape[3], dtype=np.int64)
-    _vertex_errors(rec, np.ascontiguousarray(consts["r_star"], dtype=float), err, vs,
-                   float(tolerance), bad)
-    del rec
-    ms = _largest_speeds(state, ms_part, H, need)
-    return err, vs, (ms if every_step else ms[-1:]), bad
+    r_star = np.ascontiguousarray(consts["r_star"], dtype=float)
+    out = {"r_star": r_star, "virt": np.ones((1, 2, 1)), "tolerance": float(tolerance),
+           "err": np.empty((rows, B, m)), "vs": np.empty((rows, B, m)),
+           "ms": np.zeros((rows, B, 1)), "bad": np.full(B, -1, np.int64),
+           "ratio": np.empty((1, 1, 1))}
+    rec = _advance(state, _i64(special), _i64(kind), _i64(idx), par, _NO_EXC,
+                   _i64(consts["s_idx"]), steps, float(consts["alpha"]), float(consts["dt"]),
+                   int(consts["sigma"]), need, block, group, 1, out)
+    if rec is not None:
+        _vertex_errors(rec, r_star, out["err"], out["vs"], float(tolerance), out["bad"])
+        del rec
+    ms = _largest_speeds(state, out["ms"], need, rows)
+    return out["err"], out["vs"], ms, out["bad"]
