@@ -262,8 +262,9 @@ class _FusedEstimation:
         self.st = {"q": fused.to_soa(q.reshape(B, n, 2).astype(float)), "v": z.copy(),
                    "vo": z.copy(), "virt": fused.to_soa(virt), "old_virt": np.zeros((B, 2, m))}
         self.n, self.m = n, m
-        # numbers kept per chain, run and step: the ratio, and the records of long rings
-        self.per_step = 1 + (4 if fused.records_needed(n) else 0)
+        # numbers kept per chain, run and step: the ratio and its estimate, and the records
+        # of long rings
+        self.per_step = 2 + (4 if fused.records_needed(n) else 0)
 
     def measure(self) -> np.ndarray:
         st, c = self.st, self.consts

@@ -127,13 +127,25 @@ if _HAVE_NUMBA:  # pragma: no branch
             qo[i] = move(q[i], v[i], dt)
 
     @njit(inline="always", cache=True)
+    def _heard(exc, sigma, k, b, d, j):
+        """The virtual velocity an estimator's predecessor hears at step ``k`` of a call:
+        ``exc[0]`` is the virtual velocity at the call's first instant, ``exc[1]`` the one
+        before it; it alternates every step (negation is exact), and sigma = 2 hears it one
+        instant late."""
+        if sigma == 2:
+            if k == 0:
+                return exc[1, b, d, j]
+            k -= 1
+        return exc[0, b, d, j] if k % 2 == 0 else -exc[0, b, d, j]
+
+    @njit(inline="always", cache=True)
     def _fix(q, s, vo, base, lo, hi, period, x0, x1, loc, ent, kind, idx, par, exc, k, b, d,
-             alpha, rings=1):
+             alpha, sigma, rings=1):
         """Special robots ``ent[x0 .. x1 - 1]`` at indices ``loc[..]`` of a stretch of
         ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1``, in each
         of ``rings`` such stretches back to back (runs ``b, b + 1, ...``): the vertex law
         (offset ``par[d, idx]``), holding still, or the midpoint law with the successor's
-        velocity replaced by the excitation ``exc[k, b, d, idx]``."""
+        velocity replaced by the excitation it hears at step ``k`` (``_heard``)."""
         for x in range(x0, x1):
             r0 = loc[x]
             if r0 < lo or r0 >= hi:
@@ -151,7 +163,8 @@ if _HAVE_NUMBA:  # pragma: no branch
                 elif kd == 1:
                     vo[i] = 0.0
                 else:
-                    vo[i] = mid(q[i], q[ip], q[o + rn], s[ip], exc[k, b + w, d, j], alpha)
+                    vo[i] = mid(q[i], q[ip], q[o + rn], s[ip],
+                                _heard(exc, sigma, k, b + w, d, j), alpha)
 
     @njit(parallel=True, cache=True)
     def _whole(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, par, exc, probe, G,
@@ -203,7 +216,7 @@ if _HAVE_NUMBA:  # pragma: no branch
                             lqn[z] = move(lq[z], lv[z], dt)
                     for x in range(E):  # each special robot in every ring of the buffer
                         _fix(lq, s, lvn, 0, 0, n, n, x, x + 1, loc, ent, kind, idx, par, exc,
-                             k, b0, d, alpha, W)
+                             k, b0, d, alpha, sigma, W)
                 iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
                 qx, qy, vx, vy = buf[0, iq], buf[1, iq], buf[0, iv], buf[1, iv]
                 for r in range(W):
@@ -354,7 +367,7 @@ if _HAVE_NUMBA:  # pragma: no branch
                     s = lv if sigma == 1 else buf[dd, iw]
                     _line(lq, lv, s, lqn, lvn, lo, hi, alpha, dt)
                     _fix(lq, s, lvn, 0, lo, hi, L, sp_ptr[h], sp_ptr[h + 1], sp_loc, sp_ent,
-                         kind, idx, par, exc, k0 + t, b, d, alpha)
+                         kind, idx, par, exc, k0 + t, b, d, alpha, sigma)
                 iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
                 for dd in range(nd):
                     d = d0 + dd
@@ -502,7 +515,7 @@ def _largest_speeds(st, ms_part, need_ms, rows):
     return out
 
 
-_NO_EXC = np.zeros((1, 1, 2, 1))
+_NO_EXC = np.zeros((2, 1, 2, 1))
 _NO_MS = np.zeros((1, 1, 1))
 
 
@@ -559,22 +572,21 @@ def estimation_steps(state: dict, consts: dict, steps: int, block=None,
     kind = np.concatenate([np.full(excited.size, KIND_EXCITED), np.full(vidx.size, KIND_HOLD)])
     idx = np.concatenate([excited, np.zeros(vidx.size, np.int64)])
     virt0, old0 = state["virt"], state["old_virt"]
-    sign = np.where(np.arange(steps + 1) % 2 == 0, 1.0, -1.0)[:, None, None, None]
-    virts = sign * virt0  # virt at instants k0 .. k0 + steps: negation is exact
-    heard = virts[:-1] if consts["sigma"] == 1 else np.concatenate([old0[None], virts[:-2]])
     B = state["q"].shape[0]
     ratio = np.empty((steps, B, vidx.size))
     out = {"r_star": np.zeros((1, 2)), "virt": virt0, "tolerance": 0.0,
            "err": np.empty((1, 1, 1)), "vs": np.empty((1, 1, 1)), "ms": np.zeros((1, 1, 1)),
            "bad": np.empty(1, np.int64), "ratio": ratio}
     rec = _advance(state, _i64(special), _i64(kind), _i64(idx), np.zeros((2, 1)),
-                   np.ascontiguousarray(heard), pred, steps, float(consts["alpha"]),
+                   np.ascontiguousarray(np.stack([virt0, old0])), pred, steps,
+                   float(consts["alpha"]),
                    float(consts["dt"]), int(consts["sigma"]), np.zeros(steps, dtype=np.bool_),
                    block, group, 2, out)
     if rec is not None:
         _ratios(rec, virt0, ratio)
-    state["virt"], state["old_virt"] = np.ascontiguousarray(virts[-1]), np.ascontiguousarray(
-        virts[-2])
+    # the virtual velocity alternates: after an even number of steps it is back (exactly)
+    last, before = (virt0, -virt0) if steps % 2 == 0 else (-virt0, virt0)
+    state["virt"], state["old_virt"] = np.ascontiguousarray(last), np.ascontiguousarray(before)
     return ratio
 
 
