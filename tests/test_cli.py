@@ -261,3 +261,23 @@ def test_console_script_end_to_end(tmp_path):
     p = subprocess.run(exe + ["estimate", "--robots", "6", "--json"], capture_output=True,
                        text=True)
     assert p.returncode == 0 and json.loads(p.stdout)["estimate"] == 6
+
+
+def test_bench_rows_and_table(capsys):
+    """`bench --json`: one row per engine, phase and sigma, with the documented fields and a
+    positive rate; the table compares with NumPy only where NumPy ran."""
+    rows = call_json(capsys, "bench", "--quick", "-n", "200", "--engine", "numpy",
+                     "--engine", "fused")
+    assert {(r["engine"], r["phase"], r["sigma"]) for r in rows} == {
+        (e, p, s) for e in ("numpy", "fused") for p in ("estimation", "formation")
+        for s in (1, 2)}
+    for r in rows:
+        assert set(r) == {"engine", "phase", "sigma", "robots", "batch", "steps",
+                          "robot_steps_per_s", "peak_mem_bytes", "state_bytes"}
+        assert r["robots"] == 200 and r["batch"] == 1 and r["robot_steps_per_s"] > 0
+        assert r["peak_mem_bytes"] > 0
+    rc, out, err = call(capsys, "bench", "--quick", "-n", "200", "--engine", "fused", "-q")
+    assert rc == 0, err
+    table = out.strip().splitlines()
+    assert len(table) == 5 and all(line.split()[6] == "-" for line in table[1:])
+    assert_one_line_error(*call(capsys, "bench", "--engine", "gpu"), "unknown engine")

@@ -621,9 +621,10 @@ def bench_table(rows) -> str:
             for r in rows if r["engine"] == "numpy"}
     for r in rows:
         key = (r["phase"], r["sigma"], r["robots"], r["batch"])
-        ratio = r["robot_steps_per_s"] / base[key] if key in base else float("nan")
+        ratio = (f"{r['robot_steps_per_s'] / base[key]:>8.2f}x" if key in base
+                 else f"{'-':>9}")  # no NumPy row to compare with
         lines.append(f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
-                     f"{r['engine']:<6} {r['robot_steps_per_s']:>14.3g} {ratio:>8.2f}x "
+                     f"{r['engine']:<6} {r['robot_steps_per_s']:>14.3g} {ratio} "
                      f"{r['peak_mem_bytes'] / 1e6:>8.1f}MB "
                      f"{r['peak_mem_bytes'] / r['state_bytes']:>10.2f}")
     return "\n".join(lines)
