@@ -6,11 +6,14 @@ they run the same arithmetic in the same order, and the tests check equality (in
 results are bitwise equal).
 
 Every law reads only a robot's own state and its two ring neighbours', and the two coordinates
-of the plane never mix. So the kernels step each coordinate of a stretch of the ring on its
-own, many steps at a time, inside the CPU's fastest cache (temporal blocking):
+of the plane never mix. So the kernels step a stretch of the ring (a long ring's stretches one
+coordinate at a time) many steps at a time, inside the CPU's fastest cache (temporal
+blocking):
 
 - **Small rings** (``n <= PERIODIC_MAX``, e.g. a batch of 1000 rings of 120 robots) are
-  stepped whole, one ring and coordinate per thread, for all the steps of a call.
+  stepped whole for all the steps of a call, several rings back to back in one buffer per
+  thread (``batch_group``), both coordinates; the vertex errors, speeds and measured ratios
+  are made there, from the buffer.
 - **Long rings** are cut into chunks of about ``CHUNK_ROBOTS`` robots. A chunk is copied into
   a small local buffer together with ``BLOCK_STEPS`` robots on either side (its halo), stepped
   ``BLOCK_STEPS`` times (the valid stretch shrinks by one robot on each side per step), and
@@ -19,8 +22,8 @@ own, many steps at a time, inside the CPU's fastest cache (temporal blocking):
 
 Robots with another law than the midpoint law (vertex robots, the anchor, an estimator's
 predecessor) are listed per chunk and fixed up after each step's sweep, as the reference does.
-The robots a phase watches (the vertex robots, or the estimators' predecessors) are recorded
-at every step, so vertex errors, speeds and measured ratios are exact per step.
+In a long ring the robots a phase watches (the vertex robots, or the estimators' predecessors)
+are recorded at every step, so vertex errors, speeds and measured ratios are exact per step.
 
 The kernels only move robots. The stopping rule and the phase switch stay in ``engine``, which
 calls the kernels in chunks of steps.
@@ -37,7 +40,8 @@ import numpy as np
 
 from . import laws
 
-__all__ = ["available", "estimation_steps", "formation_steps", "to_soa", "from_soa", "layout"]
+__all__ = ["available", "estimation_steps", "formation_steps", "to_soa", "from_soa", "layout",
+           "batch_group", "records_needed"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
