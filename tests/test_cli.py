@@ -276,8 +276,10 @@ def test_bench_rows_and_table(capsys):
                           "robot_steps_per_s", "peak_mem_bytes", "state_bytes"}
         assert r["robots"] == 200 and r["batch"] == 1 and r["robot_steps_per_s"] > 0
         assert r["peak_mem_bytes"] > 0
-    rc, out, err = call(capsys, "bench", "--quick", "-n", "200", "--engine", "fused", "-q")
-    assert rc == 0, err
-    table = out.strip().splitlines()
-    assert len(table) == 5 and all(line.split()[6] == "-" for line in table[1:])
+    from polyformation.cli import bench_table
+
+    both = bench_table(rows).splitlines()[1:]
+    assert all(line.split()[6].endswith("x") for line in both)
+    alone = bench_table([r for r in rows if r["engine"] == "fused"]).splitlines()[1:]
+    assert len(alone) == 4 and all(line.split()[6] == "-" for line in alone)
     assert_one_line_error(*call(capsys, "bench", "--engine", "gpu"), "unknown engine")

@@ -138,7 +138,9 @@ def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps:
 
 
 def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python")):
-    """The benchmark grid: ``(engine, phase, sigma, robots, batch, steps)``.
+    """The benchmark grid: ``(engine, phase, sigma, robots, batch, steps)``: each run does
+    a fixed amount of work (robot-steps) per engine, in at most 300,000 steps (3,000 with
+    ``quick``, which also does a tenth of the work).
 
     Examples
     --------
@@ -146,9 +148,11 @@ def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "
     True
     """
     sizes = robots or ([1_000, 100_000] if quick else [1_000, 100_000, 1_000_000])
-    work = {"fused": 3e8, "numpy": 4e6, "python": 3e4}
+    work = {"fused": 3e8, "numpy": 4e6, "python": 3e4}  # robot-steps per timed run
+    cap = 300_000  # steps: an estimation step costs its bookkeeping however small the ring
     if quick:
         work = {k: v / 10 for k, v in work.items()}
+        cap = 3_000
     cases = []
     for phase in ("estimation", "formation"):
         for sigma in (1, 2):
@@ -156,8 +160,10 @@ def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "
                 for n in sizes:
                     if eng == "python" and n > 1_000:
                         continue
-                    cases.append((eng, phase, sigma, n, 1, max(3, int(work[eng] / n))))
+                    cases.append((eng, phase, sigma, n, 1,
+                                  max(3, min(cap, int(work[eng] / n)))))
                 if eng != "python" and robots is None:
                     b, n = (100, 120) if quick else (1000, 120)
-                    cases.append((eng, phase, sigma, n, b, max(3, int(work[eng] / (b * n)))))
+                    cases.append((eng, phase, sigma, n, b,
+                                  max(3, min(cap, int(work[eng] / (b * n))))))
     return cases
