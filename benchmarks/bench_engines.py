@@ -17,7 +17,7 @@ import argparse
 import json
 import sys
 
-from polyformation.bench import default_cases, measure_all
+from polyformation.bench import default_cases, measure_all, runs_made
 from polyformation.cli import bench_table
 
 
@@ -31,7 +31,8 @@ def main() -> None:
 
     def progress(k):
         done[0] += k
-        print(f"\r  {done[0]} of {5 * len(cases)} runs", end="", file=sys.stderr, flush=True)
+        print(f"\r  {done[0]} of {runs_made(cases)} runs", end="", file=sys.stderr,
+              flush=True)
 
     rows = measure_all(cases, repeats=3, progress=progress)
     print(file=sys.stderr)

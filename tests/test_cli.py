@@ -283,3 +283,12 @@ def test_bench_rows_and_table(capsys):
     alone = bench_table([r for r in rows if r["engine"] == "fused"]).splitlines()[1:]
     assert len(alone) == 4 and all(line.split()[6] == "-" for line in alone)
     assert_one_line_error(*call(capsys, "bench", "--engine", "gpu"), "unknown engine")
+
+
+def test_bench_progress_counts_every_run():
+    from polyformation.bench import measure_all, runs_made
+
+    cases = [("numpy", "formation", 1, 50, 1, 5), ("python", "estimation", 2, 50, 1, 5)]
+    ticks = []
+    measure_all(cases, repeats=2, progress=ticks.append)
+    assert sum(ticks) == runs_made(cases, repeats=2) == 8

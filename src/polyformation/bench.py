@@ -25,7 +25,7 @@ from .engine import run_estimation, run_formation
 from .estimators import StopRule
 from .ring import Ring
 
-__all__ = ["measure", "measure_all", "default_cases", "state_bytes"]
+__all__ = ["measure", "measure_all", "runs_made", "default_cases", "state_bytes"]
 
 _NEVER = StopRule(min_window=2**62)  # the estimation phase then runs exactly max_steps
 
@@ -123,6 +123,18 @@ def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
                      "robot_steps_per_s": robots * batch * steps / float(np.median(t)),
                      "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch)})
     return rows
+
+
+def runs_made(cases, repeats: int = 3) -> int:
+    """How many runs ``measure_all(cases, repeats)`` makes (and reports to ``progress``): a
+    warm-up, ``repeats`` timed runs and one traced for memory per case.
+
+    Examples
+    --------
+    >>> runs_made([("numpy", "formation", 1, 200, 1, 10)] * 4)
+    20
+    """
+    return len(cases) * (repeats + 2)
 
 
 def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,

@@ -641,7 +641,7 @@ def bench(
 ) -> None:
     """Robot-steps per second and peak memory of each engine, measured in one run."""
     from . import fused
-    from .bench import default_cases, measure_all
+    from .bench import default_cases, measure_all, runs_made
 
     engines = tuple(engine) if engine else ("fused", "numpy", "python")
     for e in engines:
@@ -655,7 +655,7 @@ def bench(
         if n < 12:
             raise InputError(f"--robots must be >= 12, got {n}")
     cases = default_cases(quick=quick, robots=robots, engines=engines)
-    with _progress(not (quiet or json_out), "benchmarking", total=len(cases) * 5,
+    with _progress(not (quiet or json_out), "benchmarking", total=runs_made(cases),
                    unit="runs") as prog:
         rows = measure_all(cases, repeats=3, progress=prog)
     if json_out:

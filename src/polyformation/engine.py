@@ -195,6 +195,8 @@ def _engine(engine: str, robots: int = AUTO_FUSED_ROBOTS) -> str:
 class _NumpyEstimation:
     """The reference stepper: whole-ring NumPy expressions, one step at a time."""
 
+    per_step = 1  # numbers kept per chain, run and step: the ratio
+
     def __init__(self, ring, q, excitation, alpha, dt, sigma):
         self.batch = q.shape[:-2]
         self.alpha, self.dt, self.sigma = alpha, dt, sigma
@@ -422,7 +424,7 @@ def run_estimation(
         return stepper.state()
 
     chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
-                   getattr(stepper, "per_step", 1))
+                   stepper.per_step)
     k = 0
     ended = process(0, stepper.measure())
     if ended:
@@ -567,6 +569,8 @@ def l_star(ring: Ring, r_star, counts) -> np.ndarray:
 
 class _NumpyFormation:
     """The reference formation stepper: whole-ring NumPy expressions, one step at a time."""
+
+    per_step = 3  # numbers kept per chain, run and step: vertex error, speed, largest speed
 
     def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma):
         self.alpha, self.dt, self.sigma, self.ls, self.r_star = alpha, dt, sigma, ls, r_star
@@ -757,7 +761,7 @@ def run_formation(
     e0, s0, m0 = stepper.measure()
     keep(0, e0[None], s0[None], np.asarray(m0)[None])
     chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
-                   getattr(stepper, "per_step", 3))
+                   stepper.per_step)
     k = 0
     every = record_every
     while True:

@@ -162,9 +162,9 @@ if _HAVE_NUMBA:  # pragma: no branch
             for w in range(rings):
                 o = base + w * period
                 i, ip = o + r0, o + rp
-                if kd == 0:
+                if kd == KIND_VERTEX:
                     vo[i] = ver(q[i], q[ip], s[ip], par[d, j], alpha)
-                elif kd == 1:
+                elif kd == KIND_HOLD:
                     vo[i] = 0.0
                 else:
                     vo[i] = mid(q[i], q[ip], q[o + rn], s[ip],
@@ -188,7 +188,6 @@ if _HAVE_NUMBA:  # pragma: no branch
         """
         B, n = q.shape[0], q.shape[2]
         E = loc.shape[0]
-        P = probe.shape[0]
         last = n - 1
         nxt = 1 % n
         every = err.shape[0] == steps
@@ -227,21 +226,8 @@ if _HAVE_NUMBA:  # pragma: no branch
                     o = r * n
                     b = b0 + r
                     if mode == 1:
-                        row = k if every else 0
-                        store = every or k == steps - 1
-                        bad = False
-                        for j in range(P):
-                            a_ = o + probe[j]
-                            c_ = o + probe[j + 1 if j + 1 < P else 0]
-                            ex = qx[a_] - qx[c_] - r_star[j, 0]
-                            ey = qy[a_] - qy[c_] - r_star[j, 1]
-                            e = np.sqrt(ex * ex + ey * ey)
-                            if not e < tolerance:  # NaN is not below it either
-                                bad = True
-                            if store:
-                                err[row, b, j] = e
-                                vsp[row, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2)
-                        if bad:
+                        if _errors(qx, qy, vx, vy, o, probe, r_star, tolerance, err, vsp,
+                                   k if every else 0, b, every or k == steps - 1):
                             last_bad[b] = k
                         if need_ms[k]:
                             best = 0.0
@@ -251,16 +237,43 @@ if _HAVE_NUMBA:  # pragma: no branch
                                     best = s2
                             ms[k if every else 0, b, 0] = best
                     else:
-                        for j in range(P):
-                            a_ = o + probe[j]
-                            den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
-                            ratio[k, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2) / den
+                        _ratio_row(vx, vy, o, probe, virt, ratio, k, b)
             for d in range(2):
                 for r in range(W):
                     for i in range(n):
                         q[b0 + r, d, i] = buf[d, iq, r * n + i]
                         v[b0 + r, d, i] = buf[d, iv, r * n + i]
                         vo[b0 + r, d, i] = buf[d, iw, r * n + i]
+
+    @njit(inline="always", cache=True)
+    def _errors(qx, qy, vx, vy, base, at, r_star, tolerance, err, vsp, row, b, store):
+        """Run ``b``'s vertex errors ``|q_j - q_{j+1} - r*_j|`` at one step, the vertex robots
+        at ``base + at[j]`` of ``qx``, ``qy``; with ``store``, they and the vertex speeds go
+        to ``err[row, b]``, ``vsp[row, b]``. True when an error is not below ``tolerance``
+        (NaN is not below it either)."""
+        P = at.shape[0]
+        bad = False
+        for j in range(P):
+            a_ = base + at[j]
+            c_ = base + at[j + 1 if j + 1 < P else 0]
+            ex = qx[a_] - qx[c_] - r_star[j, 0]
+            ey = qy[a_] - qy[c_] - r_star[j, 1]
+            e = np.sqrt(ex * ex + ey * ey)
+            if not e < tolerance:
+                bad = True
+            if store:
+                err[row, b, j] = e
+                vsp[row, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2)
+        return bad
+
+    @njit(inline="always", cache=True)
+    def _ratio_row(vx, vy, base, at, virt, ratio, k, b):
+        """What each estimating vertex robot of run ``b`` measures at step ``k``:
+        ``|v_pred| / |v_virtual|``, the predecessors at ``base + at[j]`` of ``vx``, ``vy``."""
+        for j in range(at.shape[0]):
+            a_ = base + at[j]
+            den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
+            ratio[k, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2) / den
 
     @njit(inline="always", cache=True)
     def _start(h, n, H):
@@ -421,34 +434,23 @@ if _HAVE_NUMBA:  # pragma: no branch
         step at which some vertex error of run ``b`` was not below ``tolerance`` (-1: none)."""
         B, K, m = rec.shape[0], rec.shape[2], rec.shape[3]
         every = err.shape[0] == K
+        at = np.arange(m)
         for b in prange(B):
             last_bad[b] = -1
             for k in range(K):
-                row = k if every else 0
-                bad = False
-                for j in range(m):
-                    c2 = j + 1 if j + 1 < m else 0
-                    ex = rec[b, 0, k, j] - rec[b, 0, k, c2] - r_star[j, 0]
-                    ey = rec[b, 1, k, j] - rec[b, 1, k, c2] - r_star[j, 1]
-                    e = np.sqrt(ex * ex + ey * ey)
-                    if not e < tolerance:  # NaN is not below it either
-                        bad = True
-                    if every or k == K - 1:
-                        err[row, b, j] = e
-                        vsp[row, b, j] = np.sqrt(rec[b, 2, k, j] ** 2 + rec[b, 3, k, j] ** 2)
-                if bad:
+                if _errors(rec[b, 0, k], rec[b, 1, k], rec[b, 2, k], rec[b, 3, k], 0, at,
+                           r_star, tolerance, err, vsp, k if every else 0, b,
+                           every or k == K - 1):
                     last_bad[b] = k
 
     @njit(parallel=True, cache=True)
     def _ratios(rec, virt, out):
         """What each estimating vertex robot measures: ``|v_pred| / |v_virtual|``."""
         B, K, m = rec.shape[0], rec.shape[2], rec.shape[3]
+        at = np.arange(m)
         for b in prange(B):
             for k in range(K):
-                for j in range(m):
-                    den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
-                    num = np.sqrt(rec[b, 2, k, j] ** 2 + rec[b, 3, k, j] ** 2)
-                    out[k, b, j] = num / den
+                _ratio_row(rec[b, 2, k], rec[b, 3, k], 0, at, virt, out, k, b)
 
 
 def _need():
