@@ -3,7 +3,7 @@
     python benchmarks/bench_blocking.py
 
 1. The inner loop (the midpoint law and the move over one coordinate's buffers, from
-   ``polyformation.laws``) with signed and with unsigned indices and bounds known only at run
+   ``polyformation.model.laws``) with signed and with unsigned indices and bounds known only at run
    time, as in the kernels, on a buffer of 1024 robots that stays in the L1 cache: updates
    per second.
 2. The formation kernel on a ring of 1e6 robots with chunks of about 900, 2000 and 4000
@@ -19,7 +19,8 @@ import time
 import numpy as np
 from numba import njit, uint64
 
-from polyformation import fused, laws
+from polyformation.model import laws
+from polyformation.sim import fused
 
 mid = njit(inline="always")(laws.midpoint_law)
 move = njit(inline="always")(laws.move)

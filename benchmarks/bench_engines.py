@@ -17,8 +17,8 @@ import argparse
 import json
 import sys
 
-from polyformation.bench import default_cases, measure_all, runs_made
 from polyformation.cli import bench_table
+from polyformation.studies.bench import default_cases, measure_all, runs_made
 
 
 def main() -> None:

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from polyformation.mission import run_mission
-from polyformation.perturb import Perturbations
-from polyformation.ring import Ring
-from polyformation.scenario import EstimationConfig, load_scenario
+from polyformation.io.scenario import EstimationConfig, load_scenario
+from polyformation.model.perturb import Perturbations
+from polyformation.model.ring import Ring
+from polyformation.sim.mission import run_mission
 
 
 def hexagon():

@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
-from polyformation.engine import run_estimation
-from polyformation.ring import Ring
-from polyformation.stability import estimation_spectral_radius
+from polyformation.model.ring import Ring
+from polyformation.model.stability import estimation_spectral_radius
+from polyformation.sim.engine import run_estimation
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from polyformation.ring import Ring
+from polyformation.model.ring import Ring
 
 
 def chains_ring(sizes, min_vertices=1):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from polyformation.animate import frame_indices, view_boxes
 from polyformation.cli import main
-from polyformation.view import viewer_data
+from polyformation.viz.animate import frame_indices, view_boxes
+from polyformation.viz.view import viewer_data
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_view_page_is_self_contained(run_dir, tmp_path, capsys):
 
 
 def test_viewer_data_roles_and_info():
-    from polyformation.simulation import run_scenario
+    from polyformation.sim.simulation import run_scenario
 
     d = viewer_data(run_scenario("hexagon-120", skip_estimation=True), max_frames=20)
     assert d["roles"][1] == "anchor" and d["roles"][21] == "vertex"

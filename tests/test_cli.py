@@ -286,7 +286,7 @@ def test_bench_rows_and_table(capsys):
 
 
 def test_bench_progress_counts_every_run():
-    from polyformation.bench import measure_all, runs_made
+    from polyformation.studies.bench import measure_all, runs_made
 
     cases = [("numpy", "formation", 1, 50, 1, 5), ("python", "estimation", 2, 50, 1, 5)]
     ticks = []

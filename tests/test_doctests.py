@@ -9,7 +9,7 @@ import pytest
 
 import polyformation
 
-MODULES = sorted(m.name for m in pkgutil.iter_modules(polyformation.__path__, "polyformation."))
+MODULES = sorted(m.name for m in pkgutil.walk_packages(polyformation.__path__, "polyformation."))
 
 
 @pytest.mark.parametrize("name", ["polyformation"] + MODULES)
@@ -32,10 +32,10 @@ def test_every_public_function_has_an_example():
 
 def test_scenario_reference_is_up_to_date():
     """docs/scenario-reference.md is generated from the schema; regenerate it when this fails:
-    python -m polyformation.schema_doc > docs/scenario-reference.md"""
+    python -m polyformation.io.schema_doc > docs/scenario-reference.md"""
     from pathlib import Path
 
-    from polyformation.schema_doc import scenario_reference
+    from polyformation.io.schema_doc import scenario_reference
 
     page = Path(__file__).parent.parent / "docs" / "scenario-reference.md"
     assert page.read_text() == scenario_reference()

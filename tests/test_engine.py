@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-
-from polyformation import stability as S
-from polyformation.agent import Swarm
-from polyformation.engine import l_star, run_estimation, run_formation
-from polyformation.ring import Ring, r_star_from_polygon
-
 from conftest import chains_ring
+
+from polyformation.model import stability as S
+from polyformation.model.ring import Ring, r_star_from_polygon
+from polyformation.robot.agent import Swarm
+from polyformation.sim.engine import l_star, run_estimation, run_formation
 
 
 def batch_positions(n, seeds, spread=10.0):

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from polyformation import estimators as E
-from polyformation.stability import estimation_matrix
+from polyformation.model import estimators as E
+from polyformation.model.stability import estimation_matrix
 
 
 def direct_steady_ratio(nprime, alpha, dt, sigma):

@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
-
-from polyformation import fused
-from polyformation.engine import run_estimation, run_formation
-from polyformation.ring import Ring, r_star_from_polygon
-
 from conftest import chains_ring
+
+from polyformation.model.ring import Ring, r_star_from_polygon
+from polyformation.sim import fused
+from polyformation.sim.engine import run_estimation, run_formation
 
 assert fused.available(), "numba is part of the test extra"
 

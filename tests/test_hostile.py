@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 
 from polyformation.cli import app, main
 from polyformation.errors import InputError
-from polyformation.output import atomic_write_bytes
-from polyformation.scenario import BUILTIN, Scenario, load_scenario
+from polyformation.io.files import atomic_write_bytes
+from polyformation.io.scenario import BUILTIN, Scenario, load_scenario
 
 # Derandomized, so that the suite is the same on every machine; POLYFORM_FUZZ_EXAMPLES=5000
 # python -m pytest tests/test_hostile.py searches longer.

@@ -3,7 +3,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from polyformation import laws
+from polyformation.model import laws
 
 vec = arrays(np.float64, 2, elements=st.floats(-1e3, 1e3))
 

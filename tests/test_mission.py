@@ -3,16 +3,16 @@ after leaves, joins and role changes, and every perturbation doing what it says.
 
 import numpy as np
 import pytest
-
-from polyformation.engine import run_estimation, run_formation
-from polyformation.errors import InputError
-from polyformation.mission import Topology, check_events, run_mission
-from polyformation.perturb import Event, Perturbations
-from polyformation.ring import Ring, r_star_from_polygon
-from polyformation.scenario import EstimationConfig, FormationConfig
-from polyformation.shapes import shape_polygon
-
 from conftest import chains_ring
+
+from polyformation.errors import InputError
+from polyformation.io.scenario import EstimationConfig, FormationConfig
+from polyformation.model.perturb import Event, Perturbations
+from polyformation.model.ring import Ring, r_star_from_polygon
+from polyformation.model.shapes import shape_polygon
+from polyformation.model.topology import Topology, check_events
+from polyformation.sim.engine import run_estimation, run_formation
+from polyformation.sim.mission import run_mission
 
 # a square of 24 robots, chains of 6; quick parameters (alpha*dt = 0.1 and 0.06)
 SQUARE = [[0.0, -6.0], [6.0, 0.0], [0.0, 6.0], [-6.0, 0.0]]
@@ -75,10 +75,16 @@ def test_formation_equals_phase_engine(sigma):
     ref = run_formation(ring, SQUARE, ring.chain_sizes, q0, sigma=sigma, alpha=form.alpha,
                         dt=0.2, max_steps=1500, engine="numpy")
     res = run_mission(ring, SQUARE, q0, estimation=EST, formation=form,
-                      counts=ring.chain_sizes)
+                      counts=ring.chain_sizes, stop_when_formed=False)
     np.testing.assert_allclose(res.max_error[:, 0], ref.max_error, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(res.q[0], ref.q, rtol=1e-12, atol=1e-12)
     assert res.converged[0] == ref.converged_step()
+    # by default the mission ends at the first instant within tolerance, on the same path
+    short = run_mission(ring, SQUARE, q0, estimation=EST, formation=form,
+                        counts=ring.chain_sizes)
+    first = int(np.flatnonzero(ref.max_error < form.tolerance)[0])
+    assert short.steps == first == short.converged[0]
+    np.testing.assert_array_equal(short.max_error[:, 0], res.max_error[:first + 1, 0])
 
 
 def test_batch_equals_loop_of_single_runs():
@@ -88,10 +94,10 @@ def test_batch_equals_loop_of_single_runs():
     q0 = q_start(batch=3)
     events = [{"step": 100, "leave": 3}]
     batch = run_mission(ring, SQUARE, q0, estimation=EST, formation=FORM, events=events,
-                        counts=ring.chain_sizes)
+                        counts=ring.chain_sizes, stop_when_formed=False)
     for b in range(3):
         one = run_mission(ring, SQUARE, q0[b], estimation=EST, formation=FORM, events=events,
-                          counts=ring.chain_sizes)
+                          counts=ring.chain_sizes, stop_when_formed=False)
         assert one.steps == batch.steps
         np.testing.assert_array_equal(one.q[0], batch.q[b])
         mine = [{**e, "run": 0} for e in batch.estimates if e["run"] == b]
@@ -203,14 +209,38 @@ def test_saturation_bounds_every_speed():
     assert res.final_error < FORM.tolerance
 
 
-def test_a_crashed_robot_stays_where_it_stopped():
+def test_a_crashed_robot_stays_where_it_stopped_until_its_silence_is_detected():
     ring = square_ring()
     res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
-                      perturbations=Perturbations(crashes=({"robot": 3, "step": 200},)),
+                      perturbations=Perturbations(crashes=({"robot": 3, "step": 200},),
+                                                  silence_timeout=0),
                       record_every=1)
     pos = res.positions[:, 0, 3]
     assert np.ptp(pos[201:], axis=0).max() == 0.0
     assert np.ptp(pos[:201], axis=0).max() > 0.0
+    assert res.events == [] and 3 in res.order  # never detected: still sensed where it stopped
+
+
+@pytest.mark.parametrize("robot, heir", [(3, None), (6, 5)])
+def test_a_crash_is_detected_by_silence_and_the_ring_repaired(robot, heir):
+    """Both neighbours of a robot that crashed hear nothing from it; after silence_timeout
+    instants it is removed from the ring as by a leave (a vertex role goes to its heir), its
+    chain is counted again and the formation recovers."""
+    ring = square_ring()
+    T = 20
+    res = run_mission(ring, SQUARE, q_start(), estimation=EST, formation=FORM,
+                      perturbations=Perturbations(crashes=({"robot": robot, "step": 400},),
+                                                  silence_timeout=T), record_every=1)
+    (ev,) = res.events
+    # the last message arrived at instant 399; by 400 + T - 1 the robots missed T of them
+    assert ev["instant"] == 400 + T and ev["silent"] == robot and ev["crashed"]
+    assert ev["detected_by"] == sorted([robot - 1, robot + 1]) and ev["repaired"]
+    assert ev.get("heir") == heir and robot not in res.order
+    assert np.ptp(res.positions[201:400 + T, 0, robot], axis=0).max() > 0.0
+    assert np.all(np.isnan(res.positions[-1, 0, robot]))
+    recount = [e for e in res.estimates if e["started"] >= 400 + T]
+    assert recount and all(e["estimate"] == e["robots"] for e in recount)
+    assert res.final_error < FORM.tolerance and res.converged[0] > 400 + T
 
 
 def test_noise_is_seeded_and_zero_perturbations_are_ideal():
@@ -293,9 +323,8 @@ def test_run_json_reports_events_and_every_estimate(tmp_path, capsys):
 
 
 def test_mission_save_load_and_animation_follow_the_changing_ring(tmp_path):
-    from polyformation.animate import render_frames
-    from polyformation.output import load_run
-    from polyformation.simulation import run_scenario
+    from polyformation.sim.simulation import load_run, run_scenario
+    from polyformation.viz.animate import render_frames
 
     res = run_scenario(SQUARE_EVENTS)
     res.save(tmp_path)

@@ -7,7 +7,7 @@ import struct
 import pytest
 
 from polyformation.cli import main
-from polyformation.reproduce import PARTS, build_report
+from polyformation.studies.reproduce import PARTS, build_report
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,12 @@ import pytest
 
 from polyformation.cli import main
 from polyformation.errors import InputError
-from polyformation.shapes import auto_vertices, check_polygon, load_polygon_file, shape_polygon
+from polyformation.model.shapes import (
+    auto_vertices,
+    check_polygon,
+    load_polygon_file,
+    shape_polygon,
+)
 
 
 def test_regular_polygon_is_regular():

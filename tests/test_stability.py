@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-
-from polyformation import stability as S
-from polyformation.analysis import check_ring, stability_report
-
 from conftest import chains_ring
+
+from polyformation.model import stability as S
+from polyformation.model.analysis import check_ring, stability_report
 
 PARAMS = [(0.5, 0.01), (0.5, 0.05), (0.1, 1.0), (0.3, 0.2), (1.0, 0.5), (0.05, 0.05)]
 

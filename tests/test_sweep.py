@@ -9,7 +9,7 @@ import time
 import pytest
 
 from polyformation.cli import main
-from polyformation.sweep import load_spec, read_rows, run_sweep
+from polyformation.studies.sweep import load_spec, read_rows, run_sweep
 
 SPEC = """
 kind = "estimate"

@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from polyformation.simulation import run_scenario
-from polyformation.view import viewer_html
+from polyformation.sim.simulation import run_scenario
+from polyformation.viz.view import viewer_html
 
 pytestmark = pytest.mark.browser
 

@@ -13,15 +13,13 @@ Examples
 True
 """
 
-__version__ = "0.1.0"
-
-from .analysis import check_ring, stability_report  # noqa: E402
-from .engine import run_estimation, run_formation  # noqa: E402
+from ._version import __version__  # noqa: E402
 from .errors import InputError, PolyformError, UnstableError  # noqa: E402
-from .ring import Ring  # noqa: E402
-from .scenario import Scenario, load_scenario  # noqa: E402
-from .output import load_run  # noqa: E402
-from .simulation import RunResult, run_scenario  # noqa: E402
+from .io.scenario import Scenario, load_scenario  # noqa: E402
+from .model.analysis import check_ring, stability_report  # noqa: E402
+from .model.ring import Ring  # noqa: E402
+from .sim.engine import run_estimation, run_formation  # noqa: E402
+from .sim.simulation import RunResult, load_run, run_scenario  # noqa: E402
 
 run = run_scenario
 load = load_run

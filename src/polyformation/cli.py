@@ -16,12 +16,13 @@ from typing import Optional
 import numpy as np
 import typer
 
-from . import __version__, defaults
-from .analysis import PHASES, stability_report
+from . import defaults
+from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
-from .estimators import STRATEGY_SIGMA, strategy_sigma
-from .ring import Ring
-from .stability import estimation_spectral_radius, max_stable_delta, path_modes
+from .model.analysis import PHASES, stability_report
+from .model.estimators import STRATEGY_SIGMA, strategy_sigma
+from .model.ring import Ring
+from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
 
 app = typer.Typer(
     name="polyform",
@@ -60,7 +61,13 @@ def _progress(enabled: bool, label: str, total: int | None = None, completed: in
         yield None
         return
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+    )
 
     if total is None:
         columns = (SpinnerColumn(), TextColumn("{task.description}"),
@@ -93,7 +100,7 @@ def _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss
                           seed) -> dict:
     """The ``[perturbations]`` keys given on the command line, each checked with its flag's
     name."""
-    from .perturb import Crash, Perturbations
+    from .model.perturb import Crash, Perturbations
 
     out: dict = {}
     for flag, key, value in (("--noise-position", "noise_position", noise_position),
@@ -122,7 +129,7 @@ def _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss
 
 
 def _check_stale_messages(value):
-    from .mission import STALE_MESSAGES
+    from .sim.mission import STALE_MESSAGES
 
     if value is not None and value not in STALE_MESSAGES:
         raise InputError(f"--stale-messages must be one of {', '.join(STALE_MESSAGES)}, got "
@@ -157,8 +164,8 @@ def estimate(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Estimate the size of one chain (paper, Section III), optionally under perturbations."""
-    from .engine import run_estimation
-    from .scenario import read_positions
+    from .io.scenario import read_positions
+    from .sim.engine import run_estimation
 
     if robots < 2:
         raise InputError(f"--robots must be >= 2, got {robots}")
@@ -239,9 +246,9 @@ def estimate(
 def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, changes, lost,
                         rho, quiet, json_out) -> None:
     """``estimate`` under perturbations: the mission engine, estimation only."""
-    from .mission import run_mission
-    from .perturb import Perturbations
-    from .scenario import EstimationConfig
+    from .io.scenario import EstimationConfig
+    from .model.perturb import Perturbations
+    from .sim.mission import run_mission
 
     for c in changes.get("crashes", []):
         if c["robot"] >= robots:
@@ -374,7 +381,7 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
                              perturbations=None, stale_messages=None):
     """A scenario dict from a file or built-in, with the command line's polygon and
     perturbation options."""
-    from .scenario import scenario_data, scenario_from_dict
+    from .io.scenario import scenario_data, scenario_from_dict
 
     if scenario is None and shape is None and polygon is None:
         raise InputError("give a SCENARIO (TOML file or built-in name) or --shape / --polygon")
@@ -446,7 +453,7 @@ def run(
 ) -> None:
     """Run a scenario: estimation on every chain, then the formation (with perturbations or
     [[events]]: a mission, every chain on its own)."""
-    from .simulation import run_scenario
+    from .sim.simulation import run_scenario
 
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
@@ -506,7 +513,7 @@ def reproduce(
 ) -> None:
     """Regenerate Section V of the paper and check every claim: report.md, report.html,
     claims.json."""
-    from .reproduce import build_report, work_units, write_reproduction
+    from .studies.reproduce import build_report, work_units, write_reproduction
 
     with _progress(not (quiet or json_out), "reproducing Section V", total=work_units(quick),
                    unit="parts") as prog:
@@ -536,7 +543,7 @@ def robustness(
     json_out: bool = typer.Option(False, "--json", help="print the tolerated limits as JSON"),
 ) -> None:
     """Measure what holds under noise, loss, delay, leaving and joining: Monte Carlo report."""
-    from .robustness import build_study, work_units, write_robustness
+    from .studies.robustness import build_study, work_units, write_robustness
 
     if not 1 <= runs <= 100_000:
         raise InputError(f"--runs must be in 1..100000, got {runs}")
@@ -558,8 +565,7 @@ def robustness(
 
 def _load_or_run(source: str, quiet: bool):
     """A run folder written by ``run --out``, or a scenario to run now."""
-    from .output import load_run
-    from .simulation import run_scenario
+    from .sim.simulation import load_run, run_scenario
 
     p = Path(source)
     if p.is_dir():
@@ -579,7 +585,7 @@ def animate(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
 ) -> None:
     """Animate a run: ring edges, vertex robots, target outline, time and phase."""
-    from .animate import write_animation
+    from .viz.animate import write_animation
 
     if not 100 <= size <= 2000:
         raise InputError(f"--size must be in 100..2000, got {size}")
@@ -598,8 +604,8 @@ def view(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
 ) -> None:
     """Write one self-contained HTML page that plays a run (no network needed)."""
-    from .output import atomic_write_bytes
-    from .view import viewer_html
+    from .io.files import atomic_write_bytes
+    from .viz.view import viewer_html
 
     if max_frames < 2:
         raise InputError(f"--max-frames must be >= 2, got {max_frames}")
@@ -640,8 +646,8 @@ def bench(
     json_out: bool = typer.Option(False, "--json", help="print a JSON list of rows"),
 ) -> None:
     """Robot-steps per second and peak memory of each engine, measured in one run."""
-    from . import fused
-    from .bench import default_cases, measure_all, runs_made
+    from .sim import fused
+    from .studies.bench import default_cases, measure_all, runs_made
 
     engines = tuple(engine) if engine else ("fused", "numpy", "python")
     for e in engines:
@@ -676,7 +682,7 @@ def sweep(
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
     """Run a grid of runs on Dask, one row per run; resumable with the same --out."""
-    from .sweep import load_spec, read_rows, run_sweep
+    from .studies.sweep import load_spec, read_rows, run_sweep
 
     sp = load_spec(spec)
     if workers is not None and workers < 1:
@@ -700,7 +706,7 @@ def sweep(
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
 
-        from .output import atomic_target
+        from .io.files import atomic_target
 
         with atomic_target(out) as tmp:
             pq.write_table(pacsv.read_csv(str(journal)), str(tmp))

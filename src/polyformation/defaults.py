@@ -46,3 +46,8 @@ MAX_ESTIMATION_STEPS = 100_000_000
 MAX_FORMATION_STEPS = 10_000_000
 #: Longest communication delay accepted [steps].
 MAX_DELAY = 1000
+
+#: A robot that has heard nothing from a ring neighbour for this many instants treats it as gone
+#: (crash detection by silence; 0: never). It must exceed the delay; with message loss ``l`` a
+#: live neighbour is taken for gone with probability ``l^T`` per instant.
+SILENCE_TIMEOUT = 50

@@ -18,18 +18,14 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 
+import matplotlib
 import numpy as np
 
-from . import __version__
-from .analysis import check_ring
-from .engine import run_estimation
-from .estimators import estimate_count, steady_ratio
-from .output import figure_png
-from .report import Document
-from .ring import Ring
-from .scenario import BUILTIN
-from .simulation import run_scenario
-from .stability import (
+from .._version import __version__
+from ..io.scenario import BUILTIN
+from ..model.estimators import estimate_count, steady_ratio
+from ..model.ring import Ring
+from ..model.stability import (
     estimation_matrix,
     estimation_spectral_radius,
     formation_matrix,
@@ -40,8 +36,10 @@ from .stability import (
     paper_bound,
     path_modes,
 )
-
-import matplotlib
+from ..sim.engine import run_estimation
+from ..sim.simulation import run_scenario
+from ..viz.plotting import figure_png
+from ..viz.report import Document
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -262,7 +260,7 @@ def fig5(ctx):
 
 
 def hexagon(ctx):
-    from .plotting import plot_snapshots, plot_vertex_errors, plot_vertex_speeds
+    from ..viz.plotting import plot_snapshots, plot_vertex_errors, plot_vertex_speeds
 
     base = BUILTIN["hexagon-120"]
     r1 = run_scenario(base, skip_estimation=True)
@@ -314,8 +312,8 @@ def hexagon(ctx):
 
 
 def experiment(ctx):
-    from .plotting import _draw_ring
-    from .simulation import target_polygon
+    from ..sim.simulation import target_polygon
+    from ..viz.plotting import _draw_ring
 
     base = BUILTIN["triangle-7"]
     ring = Ring(7, (0, 2, 5))
@@ -753,7 +751,7 @@ def write_reproduction(rep: Reproduction, out_dir) -> list:
     import json
     from pathlib import Path
 
-    from .output import atomic_write_bytes
+    from ..io.files import atomic_write_bytes
 
     out = Path(out_dir)
     written = [atomic_write_bytes(out / name, data) for name, data in rep.figures.items()]

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import laws
+from ..model import laws
 
 __all__ = ["available", "estimation_steps", "formation_steps", "to_soa", "from_soa", "layout",
            "batch_group", "records_needed"]

@@ -10,16 +10,21 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from .analysis import ChainCheck, check_ring, require_stable
+from ..errors import InputError
+from ..io.files import is_mission_folder, phase_kwargs, read_run_folder, write_run
+from ..io.scenario import Scenario, load_scenario, scenario_from_dict
+from ..model.analysis import ChainCheck, check_ring, require_stable
+from ..model.estimators import strategy_sigma
+from ..model.ring import Ring, polygon_corners
+from ..model.topology import check_events
 from .engine import EstimationPhase, FormationPhase, run_estimation, run_formation
-from .estimators import strategy_sigma
-from .ring import Ring, polygon_corners
-from .scenario import Scenario, load_scenario
+from .mission import MissionResult, run_mission
 
-__all__ = ["RunResult", "run_scenario", "target_polygon"]
+__all__ = ["RunResult", "run_scenario", "target_polygon", "load_run"]
 
 
 def target_polygon(ring: Ring, r_star: np.ndarray, anchor_position) -> np.ndarray:
@@ -123,7 +128,7 @@ class RunResult:
         >>> len(run_scenario("triangle-7").plot().axes)
         4
         """
-        from .plotting import plot_overview
+        from ..viz.plotting import plot_overview
 
         return plot_overview(self)
 
@@ -157,7 +162,8 @@ class RunResult:
         })
 
     def save(self, directory, figures: bool = True):
-        """Write the run to ``directory`` (see ``output.write_run``); ``load`` reads it back.
+        """Write the run to ``directory`` (see ``io.files.write_run``) with its figures;
+        ``load`` reads it back.
 
         Examples
         --------
@@ -169,9 +175,24 @@ class RunResult:
         >>> load(d).summary() == res.summary()
         True
         """
-        from .output import write_run
+        from ..viz.plotting import run_figures
 
-        return write_run(self, directory, figures=figures)
+        return write_run(self, directory, run_figures(self) if figures else None)
+
+    @classmethod
+    def load(cls, directory) -> "RunResult":
+        """Read a run folder written by ``save`` back into an identical ``RunResult``."""
+        meta, z = read_run_folder(directory)
+        try:
+            sc = scenario_from_dict(meta["scenario"], source=str(Path(directory) / "run.json"))
+            form = FormationPhase(**phase_kwargs(FormationPhase, "form", z))
+            est = (EstimationPhase(**phase_kwargs(EstimationPhase, "est", z))
+                   if "est.strategy" in z else None)
+            checks = [ChainCheck(**c) for c in meta.get("checks", [])]
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"cannot read the run in {directory}: {e}") from None
+        return cls(scenario=sc, ring=sc.ring(), r_star=sc.desired_r_star(), estimation=est,
+                   formation=form, checks=checks)
 
     def target(self) -> np.ndarray:
         """The desired vertex positions, anchored at the anchor's position."""
@@ -292,7 +313,6 @@ def run_scenario(
 def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, record_every,
              progress):
     """A scenario with perturbations or events, on the mission engine."""
-    from .mission import check_events, run_mission
 
     e, f = sc.estimation, sc.formation
     stable = [all(c.stable for c in checks)]
@@ -315,3 +335,22 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
     res.name = sc.name
     res.stable = stable[0]
     return res
+
+
+def load_run(directory):
+    """Read a run or mission folder written by ``save`` back into its result object
+    (``RunResult`` or ``MissionResult``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> res = run_scenario("triangle-7")
+    >>> d = tempfile.mkdtemp()
+    >>> _ = res.save(d, figures=False)
+    >>> again = load_run(d)
+    >>> bool((again.positions == res.positions).all()), again.summary() == res.summary()
+    (True, True)
+    """
+    if is_mission_folder(directory):
+        return MissionResult.load(directory)
+    return RunResult.load(directory)

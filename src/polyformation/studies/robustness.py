@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 
-from . import defaults
-from .mission import run_mission
-from .output import figure_png
-from .perturb import Perturbations
-from .report import Document
-from .ring import Ring
-from .scenario import EstimationConfig, FormationConfig, load_scenario
+from .. import defaults
+from ..io.scenario import EstimationConfig, load_scenario
+from ..model.perturb import Perturbations
+from ..model.ring import Ring
+from ..sim.mission import run_mission
+from ..viz.plotting import figure_png
+from ..viz.report import Document
 
 __all__ = ["estimation_point", "formation_point", "join_leave", "build_study",
            "write_robustness", "STRATEGIES", "PARTS", "work_units"]
@@ -238,7 +238,7 @@ def _rate(r):
 
 
 def _figures(study) -> dict:
-    from .plotting import plt, _STYLE
+    from ..viz.plotting import _STYLE, plt
 
     rows = [r for r in study["rows"] if r["phase"] == "estimation"]
     figs = {}
@@ -278,7 +278,7 @@ def _figures(study) -> dict:
 
 
 def _estimation_figures(panel, smooth) -> dict:
-    from .plotting import plt
+    from ..viz.plotting import plt
 
     figs = {}
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
@@ -304,7 +304,7 @@ def _estimation_figures(panel, smooth) -> dict:
 
 
 def _formation_figure(form) -> bytes:
-    from .plotting import plt
+    from ..viz.plotting import plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.0), constrained_layout=True)
     for ax, key, xlabel in zip(axes, ("noise_position", "loss", "delay"),
@@ -431,7 +431,7 @@ def write_robustness(study, out_dir) -> list:
     import json
     from pathlib import Path
 
-    from .output import atomic_write_bytes
+    from ..io.files import atomic_write_bytes
 
     out = Path(out_dir)
     figs = _figures(study)

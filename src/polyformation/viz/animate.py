@@ -7,7 +7,7 @@ its target before it settles.
 
 Examples
 --------
->>> from polyformation.simulation import run_scenario
+>>> from polyformation.sim.simulation import run_scenario
 >>> res = run_scenario("triangle-7")
 >>> frame_indices(res.time, 5).tolist()
 [0, 196, 652, 1109, 1565]
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["frame_indices", "render_frames", "write_animation", "view_boxes"]
 
@@ -97,7 +97,7 @@ def render_frames(result, count: int, size_px: int = 520):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> frames = list(render_frames(run_scenario("triangle-7"), 2, size_px=200))
     >>> frames[0].shape, frames[0].dtype.name
     ((200, 200, 3), 'uint8')
@@ -173,13 +173,13 @@ def write_animation(result, path, fps: int = 15, duration: float = 10.0,
     Examples
     --------
     >>> import tempfile, os
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> p = write_animation(run_scenario("triangle-7"), os.path.join(tempfile.mkdtemp(), "a.gif"),
     ...                     fps=5, duration=1.0, size_px=200)
     >>> p.read_bytes()[:6]
     b'GIF89a'
     """
-    from .output import atomic_write_bytes
+    from ..io.files import atomic_write_bytes
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -210,7 +210,7 @@ def write_animation(result, path, fps: int = 15, duration: float = 10.0,
     except ImportError:
         raise InputError("MP4 needs imageio-ffmpeg: pip install 'polyformation[video]' "
                          "(or write a .gif)") from None
-    from .output import atomic_target
+    from ..io.files import atomic_target
 
     with atomic_target(path) as tmp:
         writer = imageio_ffmpeg.write_frames(str(tmp), (size_px, size_px), fps=fps, quality=7,

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import defaults
-from .errors import InputError
+from .. import defaults
+from ..errors import InputError
 
 __all__ = ["Perturbations", "Crash", "Event", "EVENT_KINDS"]
 
@@ -83,6 +83,9 @@ class Perturbations:
         Robots that stop moving and stop answering.
     seed : int
         Seed of the noise and of the losses.
+    silence_timeout : int
+        A robot that has heard nothing from a neighbour for this many instants treats it as
+        gone, and the ring is repaired around it (0: never). Must exceed ``delay``.
     """
 
     noise_position: float = 0.0
@@ -92,6 +95,7 @@ class Perturbations:
     loss: float = 0.0
     crashes: tuple = field(default_factory=tuple)
     seed: int = 0
+    silence_timeout: int = defaults.SILENCE_TIMEOUT
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -110,6 +114,10 @@ class Perturbations:
                              "twice")
         set_(self, "crashes", crashes)
         set_(self, "seed", _count(self.seed, "perturbation seed"))
+        set_(self, "silence_timeout", _count(self.silence_timeout, "silence_timeout"))
+        if 0 < self.silence_timeout <= self.delay:
+            raise InputError(f"silence_timeout must exceed the delay of {self.delay} instants "
+                             f"(or be 0: never), got {self.silence_timeout}")
 
     @property
     def active(self) -> bool:
@@ -137,7 +145,7 @@ class Perturbations:
         return {"noise_position": self.noise_position, "noise_velocity": self.noise_velocity,
                 "max_speed": self.max_speed, "delay": self.delay, "loss": self.loss,
                 "crashes": [{"robot": c.robot, "step": c.step} for c in self.crashes],
-                "seed": self.seed}
+                "seed": self.seed, "silence_timeout": self.silence_timeout}
 
 
 EVENT_KINDS = ("leave", "join", "r_star", "vertices")

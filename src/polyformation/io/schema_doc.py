@@ -1,6 +1,6 @@
 """The scenario TOML reference, generated from the pydantic schema.
 
-``python -m polyformation.schema_doc > docs/scenario-reference.md`` regenerates the page; a test
+``python -m polyformation.io.schema_doc > docs/scenario-reference.md`` regenerates the page; a test
 checks that the committed page equals what this module produces.
 
 Examples
@@ -14,8 +14,14 @@ from __future__ import annotations
 import sys
 import typing
 
-from .scenario import (CrashConfig, EstimationConfig, FormationConfig, InitialConfig,
-                       PerturbationsConfig, Scenario)
+from .scenario import (
+    CrashConfig,
+    EstimationConfig,
+    FormationConfig,
+    InitialConfig,
+    PerturbationsConfig,
+    Scenario,
+)
 
 __all__ = ["scenario_reference"]
 
@@ -67,7 +73,7 @@ def scenario_reference() -> str:
     parts = [
         "# Scenario file reference",
         "",
-        "Generated from the pydantic schema by `python -m polyformation.schema_doc`; see "
+        "Generated from the pydantic schema by `python -m polyformation.io.schema_doc`; see "
         "[scenarios.md](scenarios.md) for the rules and examples. Unknown keys are errors.",
         "",
         "## Top level",

@@ -12,7 +12,7 @@ sent before instant 0.
 Examples
 --------
 >>> import numpy as np
->>> from polyformation.ring import Ring
+>>> from polyformation.model.ring import Ring
 >>> ring = Ring(7, (0, 2, 5))
 >>> q0 = np.random.default_rng(0).uniform(-1, 1, (7, 2))
 >>> est = run_estimation(ring, q0, strategy="latest", alpha=0.1, dt=1.0)
@@ -28,9 +28,10 @@ from typing import Callable
 
 import numpy as np
 
-from . import defaults, laws
-from .estimators import StopRule, estimate_count, stop_update, strategy_sigma
-from .ring import Ring
+from .. import defaults
+from ..model import laws
+from ..model.estimators import StopRule, estimate_count, stop_update, strategy_sigma
+from ..model.ring import Ring, l_star, vertex_offsets
 
 __all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
            "vertex_offsets", "first_ok_for_good"]
@@ -538,33 +539,6 @@ class FormationPhase:
         if self.converged is not None:
             return self.converged
         return first_ok_for_good(self.max_error < self.tolerance)
-
-
-def vertex_offsets(ring: Ring, r_star, counts) -> np.ndarray:
-    """``l* = r*_{j-1} / n^s_{j-1}`` of the vertex robots ``s_1..s_{m-1}``, in that order,
-    ``(m - 1, 2)``.
-
-    Examples
-    --------
-    >>> vertex_offsets(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2]).tolist()
-    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
-    """
-    r_star = np.asarray(r_star, dtype=float)
-    counts = np.asarray(counts)
-    return (r_star[:-1] / counts[:-1, None]).reshape(max(ring.m - 1, 0), 2)
-
-
-def l_star(ring: Ring, r_star, counts) -> np.ndarray:
-    """Offsets ``l*`` per robot: ``r*_{j-1} / n^s_{j-1}`` at vertex ``s_j`` (``j >= 1``), else 0.
-
-    Examples
-    --------
-    >>> l_star(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2])[[2, 5]].tolist()
-    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
-    """
-    out = np.zeros((ring.n, 2))
-    out[list(ring.vertices[1:])] = vertex_offsets(ring, r_star, counts)
-    return out
 
 
 class _NumpyFormation:

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import defaults
-from .errors import InputError
+from .. import defaults
+from ..errors import InputError
 
-__all__ = ["Ring", "r_star_from_polygon", "polygon_corners", "check_r_star"]
+__all__ = ["Ring", "r_star_from_polygon", "polygon_corners", "check_r_star", "vertex_offsets",
+           "l_star"]
 
 
 @dataclass(frozen=True)
@@ -231,3 +232,30 @@ def check_r_star(r_star, m: int) -> np.ndarray:
     if math.isnan(total):  # pragma: no cover - guarded by isfinite above
         raise InputError("r_star is not finite")
     return r
+
+
+def vertex_offsets(ring: Ring, r_star, counts) -> np.ndarray:
+    """``l* = r*_{j-1} / n^s_{j-1}`` of the vertex robots ``s_1..s_{m-1}``, in that order,
+    ``(m - 1, 2)``.
+
+    Examples
+    --------
+    >>> vertex_offsets(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2]).tolist()
+    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
+    """
+    r_star = np.asarray(r_star, dtype=float)
+    counts = np.asarray(counts)
+    return (r_star[:-1] / counts[:-1, None]).reshape(max(ring.m - 1, 0), 2)
+
+
+def l_star(ring: Ring, r_star, counts) -> np.ndarray:
+    """Offsets ``l*`` per robot: ``r*_{j-1} / n^s_{j-1}`` at vertex ``s_j`` (``j >= 1``), else 0.
+
+    Examples
+    --------
+    >>> l_star(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2])[[2, 5]].tolist()
+    [[0.5, -1.0], [0.6666666666666666, 0.6666666666666666]]
+    """
+    out = np.zeros((ring.n, 2))
+    out[list(ring.vertices[1:])] = vertex_offsets(ring, r_star, counts)
+    return out

@@ -1,12 +1,15 @@
-"""Writing results to disk: ``summary.json``, trajectories, figures. Every file is written to a
-temporary name and renamed into place, so an interrupted write never leaves half a file.
+"""Result folders on disk: ``summary.json``, trajectories, the exact state, and any figures
+handed in as PNG bytes. Every file is written to a temporary name and renamed into place, so an
+interrupted write never leaves half a file. Reading gives back the raw metadata and arrays; the
+result classes (``sim``) rebuild themselves from them, so nothing here imports an engine or a
+plotting library.
 
 Examples
 --------
 >>> import tempfile
->>> from polyformation.simulation import run_scenario
+>>> from polyformation.sim.simulation import run_scenario
 >>> d = tempfile.mkdtemp()
->>> sorted(p.name for p in write_run(run_scenario("triangle-7"), d, figures=False))
+>>> sorted(p.name for p in write_run(run_scenario("triangle-7"), d))
 ['result.npz', 'run.json', 'summary.json', 'trajectories.csv', 'trajectories.npz']
 """
 
@@ -22,17 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_target", "atomic_write_bytes", "write_run", "write_mission", "load_run",
-           "load_mission", "FIGURES"]
+from ..errors import InputError
 
-#: Figure files written by ``write_run`` and the plotting function behind each.
-FIGURES = {
-    "snapshots.png": "plot_snapshots",
-    "formation.png": "plot_formation",
-    "vertex_errors.png": "plot_vertex_errors",
-    "vertex_speeds.png": "plot_vertex_speeds",
-    "estimates.png": "plot_estimates",
-}
+__all__ = ["atomic_target", "atomic_write_bytes", "check_writable", "write_run",
+           "write_mission", "read_run_folder", "read_mission_folder", "phase_arrays",
+           "phase_kwargs"]
 
 
 @contextlib.contextmanager
@@ -79,17 +76,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return Path(path)
 
 
-def figure_png(fig, dpi: int = 110) -> bytes:
-    """A figure as PNG bytes (the figure is closed)."""
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def write_run(result, out_dir, figures: bool = True) -> list[Path]:
+def write_run(result, out_dir, figures: dict | None = None) -> list[Path]:
     """Write a run's ``summary.json``, ``trajectories.npz`` / ``.csv`` and PNG figures.
 
     ``trajectories.npz`` holds ``time`` (T,), ``phase`` (T,), ``positions`` and ``velocities``
@@ -98,14 +85,15 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
     ``trajectories.csv`` has one row per recorded frame and robot:
     ``time,phase,robot,x,y,vx,vy``.
     ``result.npz`` and ``run.json`` hold everything else, so that ``load_run`` gives back an
-    identical result object.
+    identical result object. ``figures`` maps file names to PNG bytes (``viz.plotting.
+    run_figures``), written beside the data.
 
     Examples
     --------
     >>> import tempfile
-    >>> from polyformation.simulation import run_scenario
-    >>> files = write_run(run_scenario("triangle-7"), tempfile.mkdtemp())
-    >>> "snapshots.png" in [f.name for f in files]
+    >>> from polyformation.sim.simulation import run_scenario
+    >>> files = write_run(run_scenario("triangle-7"), tempfile.mkdtemp(), {"a.png": b"x"})
+    >>> "a.png" in [f.name for f in files]
     True
     """
     out = Path(out_dir)
@@ -139,30 +127,27 @@ def write_run(result, out_dir, figures: bool = True) -> list[Path]:
                      for r, x, y, vx, vy in block)
     written.append(atomic_write_bytes(out / "trajectories.csv", ("\n".join(lines) + "\n").encode()))
 
-    if figures:
-        from . import plotting
-
-        for name, func in FIGURES.items():
-            if name == "estimates.png" and result.estimation is None:
-                continue
-            fig = getattr(plotting, func)(result)
-            written.append(atomic_write_bytes(out / name, figure_png(fig)))
+    written.extend(_write_figures(out, figures))
     return written
 
 
-def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
+def _write_figures(out: Path, figures: dict | None) -> list[Path]:
+    return [atomic_write_bytes(out / name, data) for name, data in (figures or {}).items()]
+
+
+def write_mission(result, out_dir, figures: dict | None = None) -> list[Path]:
     """Write a mission's ``summary.json`` (events, every estimate, recovery times),
     ``mission.npz`` (``time`` (T,), ``positions`` (T, B, ids, 2) with NaN for robots not in the
     ring, ``max_error`` (steps + 1, B), final ``q`` and ``v``, ``order``, ``vertices``,
-    ``r_star``) and ``mission.png``; each file atomically.
+    ``r_star``) and the figures given as PNG bytes; each file atomically.
 
     Examples
     --------
     >>> import tempfile
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> res = run_scenario("triangle-7", perturbations={"delay": 2})
     >>> sorted(f.name for f in write_mission(res, tempfile.mkdtemp()))
-    ['mission.npz', 'mission.png', 'summary.json']
+    ['mission.npz', 'summary.json']
     """
     out = Path(out_dir)
     written = [atomic_write_bytes(out / "summary.json",
@@ -177,12 +162,20 @@ def write_mission(result, out_dir, figures: bool = True) -> list[Path]:
                         topologies=np.asarray(json.dumps(result.topologies)),
                         initial_order=np.asarray(result.initial_order))
     written.append(atomic_write_bytes(out / "mission.npz", buf.getvalue()))
-    if figures:
-        written.append(atomic_write_bytes(out / "mission.png", figure_png(result.plot())))
+    written.extend(_write_figures(out, figures))
     return written
 
 
-def _phase_arrays(prefix: str, phase) -> dict:
+def phase_arrays(prefix: str, phase) -> dict:
+    """The fields of dataclass ``phase`` as arrays named ``prefix.field`` (``None`` left out).
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> P = dataclasses.make_dataclass("P", [("a", int), ("b", object)])
+    >>> phase_arrays("x", P(3, None))
+    {'x.a': array(3)}
+    """
     out = {}
     for f in dataclasses.fields(phase):
         value = getattr(phase, f.name)
@@ -193,7 +186,7 @@ def _phase_arrays(prefix: str, phase) -> dict:
 
 
 def _write_state(result, out: Path) -> list[Path]:
-    from . import __version__
+    from .._version import __version__
 
     sc = result.scenario
     data = sc.model_dump(mode="json", exclude={"base_dir"})
@@ -205,16 +198,25 @@ def _write_state(result, out: Path) -> list[Path]:
         data["initial"]["positions"] = str(Path(sc.base_dir) / sc.initial.positions)
     meta = {"format": 1, "version": __version__, "scenario": data,
             "checks": [dataclasses.asdict(c) for c in result.checks]}
-    arrays = _phase_arrays("form", result.formation)
+    arrays = phase_arrays("form", result.formation)
     if result.estimation is not None:
-        arrays.update(_phase_arrays("est", result.estimation))
+        arrays.update(phase_arrays("est", result.estimation))
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return [atomic_write_bytes(out / "result.npz", buf.getvalue()),
             atomic_write_bytes(out / "run.json", (json.dumps(meta, indent=2) + "\n").encode())]
 
 
-def _phase_from(cls, prefix: str, z) -> object:
+def phase_kwargs(cls, prefix: str, z) -> dict:
+    """The keyword arguments of dataclass ``cls`` stored under ``prefix.`` in ``z``.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> P = dataclasses.make_dataclass("P", [("a", "int"), ("b", "object")])
+    >>> phase_kwargs(P, "x", {"x.a": np.array(3), "x.b": np.arange(2)})
+    {'a': 3, 'b': array([0, 1])}
+    """
     kwargs = {}
     for f in dataclasses.fields(cls):
         key = f"{prefix}.{f.name}"
@@ -223,91 +225,82 @@ def _phase_from(cls, prefix: str, z) -> object:
         value = z[key]
         scalar = str(f.type) in ("int", "float", "str", "bool")
         kwargs[f.name] = value.item() if scalar else value
-    return cls(**kwargs)
+    return kwargs
 
 
-def load_mission(directory):
-    """Read a mission written by ``write_mission`` back (``load_run`` calls this for a mission
-    folder).
+def _read(d: Path, json_name: str, npz_name: str, what: str, hint: str = "") -> tuple[dict, dict]:
+    try:
+        meta = json.loads((d / json_name).read_text())
+        with np.load(d / npz_name, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(f"{d} is not a {what} folder (no {json_name} / {npz_name}{hint})") \
+            from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read the {what} in {d}: {e}") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"cannot read the {what} in {d}: {json_name} is not an object")
+    return meta, arrays
+
+
+def is_mission_folder(directory) -> bool:
+    """Whether ``directory`` holds a mission (``mission.npz``) rather than a run."""
+    d = Path(directory)
+    return (d / "mission.npz").exists() and not (d / "run.json").exists()
+
+
+def read_run_folder(directory) -> tuple[dict, dict]:
+    """``run.json`` and the arrays of ``result.npz`` of a folder written by ``write_run``.
+
+    Examples
+    --------
+    >>> read_run_folder("no-such-folder")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: no-such-folder is not a run folder (no run.json / result.npz; write one with `polyform run SCENARIO --out DIR`)
+    """
+    return _read(Path(directory), "run.json", "result.npz", "run",
+                 "; write one with `polyform run SCENARIO --out DIR`")
+
+
+def read_mission_folder(directory) -> tuple[dict, dict]:
+    """``summary.json`` and the arrays of ``mission.npz`` of a folder written by
+    ``write_mission``.
 
     Examples
     --------
     >>> import tempfile
-    >>> from polyformation.simulation import run_scenario
-    >>> res = run_scenario("triangle-7", perturbations={"noise_velocity": 1e-4})
+    >>> from polyformation.sim.simulation import run_scenario
     >>> d = tempfile.mkdtemp()
-    >>> _ = write_mission(res, d, figures=False)
-    >>> again = load_mission(d)
-    >>> bool((again.q == res.q).all()), again.summary() == res.summary()
-    (True, True)
+    >>> _ = write_mission(run_scenario("triangle-7", perturbations={"delay": 2}), d)
+    >>> meta, arrays = read_mission_folder(d)
+    >>> meta["mission"], arrays["q"].shape
+    (True, (1, 7, 2))
     """
-    from .errors import InputError
-    from .mission import MissionResult
-    from .perturb import Perturbations
-
-    d = Path(directory)
-    try:
-        meta = json.loads((d / "summary.json").read_text())
-        z = np.load(d / "mission.npz", allow_pickle=False)
-    except FileNotFoundError:
-        raise InputError(f"{d} is not a mission folder (no summary.json / mission.npz)") from None
-    except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the mission in {d}: {e}") from None
-    try:
-        with z:
-            p = dict(meta["perturbations"])
-            p["crashes"] = tuple(p.get("crashes", ()))
-            res = MissionResult(
-                dt=meta["dt"], steps=meta["steps"], formation_start=meta["formation_start"],
-                tolerance=meta["tolerance"], perturbations=Perturbations(**p),
-                events=meta["events"], estimates=meta["estimates"], max_error=z["max_error"],
-                converged=z["converged"], q=z["q"], v=z["v"], record_steps=z["steps"],
-                positions=z["positions"], order=z["order"].tolist(),
-                vertices=z["vertices"].tolist(), r_star=z["r_star"],
-                initial_order=z["initial_order"].tolist(),
-                initial_vertices=meta["initial_vertices"], name=meta["scenario"],
-                stable=meta["stable"], topologies=json.loads(str(z["topologies"])),
-                frame_topology=z["frame_topology"], frame_counting=z["frame_counting"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise InputError(f"cannot read the mission in {d}: {e}") from None
-    return res
+    return _read(Path(directory), "summary.json", "mission.npz", "mission")
 
 
-def load_run(directory):
-    """Read a run written by ``write_run`` / ``RunResult.save`` back into a ``RunResult``.
+def check_writable(out_dir) -> Path:
+    """Refuse, before any work, an output folder that cannot be made or written: one line
+    naming it (``InputError``). Creates the folder.
 
     Examples
     --------
-    >>> import tempfile
-    >>> from polyformation.simulation import run_scenario
-    >>> res = run_scenario("triangle-7")
-    >>> d = tempfile.mkdtemp()
-    >>> _ = write_run(res, d, figures=False)
-    >>> again = load_run(d)
-    >>> bool((again.positions == res.positions).all()), again.summary() == res.summary()
-    (True, True)
+    >>> check_writable("/proc/x")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: cannot write to /proc/x: No such file or directory
     """
-    from .analysis import ChainCheck
-    from .engine import EstimationPhase, FormationPhase
-    from .errors import InputError
-    from .scenario import scenario_from_dict
-    from .simulation import RunResult
-
-    d = Path(directory)
-    if (d / "mission.npz").exists() and not (d / "run.json").exists():
-        return load_mission(d)
+    out = Path(out_dir)
+    if str(out_dir) == "":
+        raise InputError("the output folder is empty")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"cannot write to {out}: it is a file, not a folder")
     try:
-        meta = json.loads((d / "run.json").read_text())
-        z = np.load(d / "result.npz", allow_pickle=False)
-    except FileNotFoundError:
-        raise InputError(f"{d} is not a run folder (no run.json / result.npz; write one with "
-                         "`polyform run SCENARIO --out DIR`)") from None
-    except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the run in {d}: {e}") from None
-    sc = scenario_from_dict(meta["scenario"], source=str(d / "run.json"))
-    with z:
-        form = _phase_from(FormationPhase, "form", z)
-        est = _phase_from(EstimationPhase, "est", z) if "est.strategy" in z else None
-    checks = [ChainCheck(**c) for c in meta.get("checks", [])]
-    return RunResult(scenario=sc, ring=sc.ring(), r_star=sc.desired_r_star(), estimation=est,
-                     formation=form, checks=checks)
+        out.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=out, prefix=".polyform-probe.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise InputError(f"cannot write to {out}: {e.strerror or e}") from None
+    return out

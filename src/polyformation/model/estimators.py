@@ -37,7 +37,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import defaults
+from .. import defaults
 from .stability import estimation_spectral_radius
 
 __all__ = [

@@ -2,7 +2,7 @@
 
 Examples
 --------
->>> from polyformation.simulation import run_scenario
+>>> from polyformation.sim.simulation import run_scenario
 >>> fig = plot_vertex_errors(run_scenario("triangle-7"))
 >>> fig.axes[0].get_yscale()
 'log'
@@ -10,9 +10,8 @@ Examples
 
 from __future__ import annotations
 
-import numpy as np
-
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -65,7 +64,7 @@ def plot_snapshots(result, times=None):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> len(plot_snapshots(run_scenario("triangle-7")).axes)
     5
     """
@@ -97,7 +96,7 @@ def plot_formation(result, step=-1):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> plot_formation(run_scenario("triangle-7")).axes[0].get_xlabel()
     'x [m]'
     """
@@ -116,7 +115,7 @@ def plot_vertex_errors(result):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> len(plot_vertex_errors(run_scenario("triangle-7")).axes[0].lines) >= 3
     True
     """
@@ -148,7 +147,7 @@ def plot_vertex_speeds(result):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> len(plot_vertex_speeds(run_scenario("triangle-7")).axes[0].lines)
     3
     """
@@ -172,7 +171,7 @@ def plot_estimates(result):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> plot_estimates(run_scenario("triangle-7")).axes[0].get_ylabel()
     'estimated chain size'
     """
@@ -204,7 +203,7 @@ def plot_overview(result):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> len(plot_overview(run_scenario("triangle-7", skip_estimation=True)).axes)
     4
     """
@@ -255,7 +254,7 @@ def plot_mission(result):
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> res = run_scenario("triangle-7", perturbations={"max_speed": 0.5})
     >>> [ax.get_title() for ax in plot_mission(res).axes][1]
     'largest vertex error'
@@ -302,3 +301,35 @@ def plot_mission(result):
         ax1.set_title("largest vertex error")
         ax1.legend(loc="best")
     return fig
+
+
+def figure_png(fig, dpi: int = 110) -> bytes:
+    """A figure as PNG bytes (the figure is closed)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+#: Figure files of a run folder and the plotting function behind each.
+RUN_FIGURES = {
+    "snapshots.png": plot_snapshots,
+    "formation.png": plot_formation,
+    "vertex_errors.png": plot_vertex_errors,
+    "vertex_speeds.png": plot_vertex_speeds,
+    "estimates.png": plot_estimates,
+}
+
+
+def run_figures(result) -> dict:
+    """The PNG files of a run folder, ``{name: bytes}`` (no estimates figure when the
+    estimation was skipped)."""
+    return {name: figure_png(func(result)) for name, func in RUN_FIGURES.items()
+            if not (name == "estimates.png" and result.estimation is None)}
+
+
+def mission_figures(result) -> dict:
+    """The PNG files of a mission folder."""
+    return {"mission.png": figure_png(plot_mission(result))}

@@ -5,7 +5,7 @@ speed selector, the time and phase, and hovering a robot shows its index and rol
 
 Examples
 --------
->>> from polyformation.simulation import run_scenario
+>>> from polyformation.sim.simulation import run_scenario
 >>> page = viewer_html(run_scenario("triangle-7"), max_frames=50)
 >>> page.startswith("<!DOCTYPE html>") and "http" not in page
 True
@@ -27,7 +27,7 @@ def viewer_data(result, max_frames: int = 600) -> dict:
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> d = viewer_data(run_scenario("triangle-7"), max_frames=10)
     >>> len(d["t"]), len(d["pos"][0]), d["roles"][:3]
     (10, 14, ['anchor', 'robot', 'vertex'])
@@ -176,7 +176,7 @@ def viewer_html(result, max_frames: int = 600) -> str:
 
     Examples
     --------
-    >>> from polyformation.simulation import run_scenario
+    >>> from polyformation.sim.simulation import run_scenario
     >>> "window.polyview" in viewer_html(run_scenario("triangle-7"), max_frames=20)
     True
     """

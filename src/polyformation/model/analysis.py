@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from . import defaults
-from .errors import UnstableError
+from .. import defaults
+from ..errors import UnstableError
 from .estimators import steady_ratio
 from .ring import Ring
 from .stability import (

@@ -39,16 +39,29 @@ from pathlib import Path
 from typing import Literal, Optional, Union
 
 import numpy as np
-from pydantic import (BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator,
-                      model_validator)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from . import defaults
-from .errors import InputError
-from .mission import check_events
-from .perturb import Crash, Event, Perturbations
-from .ring import Ring, check_r_star, polygon_corners, r_star_from_polygon
-from .shapes import (auto_vertices, check_polygon, load_polygon_file, parse_xy_lines, read_text,
-                     shape_polygon)
+from .. import defaults
+from ..errors import InputError
+from ..model.perturb import Crash, Event, Perturbations
+from ..model.ring import Ring, check_r_star, polygon_corners, r_star_from_polygon
+from ..model.shapes import (
+    auto_vertices,
+    check_polygon,
+    load_polygon_file,
+    parse_xy_lines,
+    read_text,
+    shape_polygon,
+)
+from ..model.topology import check_events
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -158,12 +171,17 @@ class PerturbationsConfig(_Strict):
     crashes: list[CrashConfig] = Field(default_factory=list,
                                        description="tables {robot, step} of crashed robots")
     seed: int = Field(0, ge=0, description="seed of the noise and the losses")
+    silence_timeout: int = Field(
+        defaults.SILENCE_TIMEOUT, ge=0, le=defaults.MAX_FORMATION_STEPS,
+        description="instants without a message after which a robot treats a neighbour as "
+                    "gone and the ring is repaired around it (0: never; > delay)")
 
     def model(self) -> Perturbations:
         """The engine's ``Perturbations``."""
         return Perturbations(self.noise_position, self.noise_velocity, self.max_speed,
                              self.delay, self.loss,
-                             tuple(Crash(c.robot, c.step) for c in self.crashes), self.seed)
+                             tuple(Crash(c.robot, c.step) for c in self.crashes), self.seed,
+                             self.silence_timeout)
 
 
 class Scenario(_Strict):
@@ -250,6 +268,7 @@ class Scenario(_Strict):
             raise InputError(f"{key} has {len(r_star)} entries but there are {ring.m} vertex "
                              "robots")
         self._r_star = check_r_star(r_star, ring.m)
+        self.perturbations.model()  # one line for an impossible combination
         events = []
         for i, e in enumerate(self.events, 1):
             try:

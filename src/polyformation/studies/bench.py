@@ -20,10 +20,10 @@ import tracemalloc
 
 import numpy as np
 
-from .agent import Swarm
-from .engine import run_estimation, run_formation
-from .estimators import StopRule
-from .ring import Ring
+from ..model.estimators import StopRule
+from ..model.ring import Ring
+from ..robot.agent import Swarm
+from ..sim.engine import run_estimation, run_formation
 
 __all__ = ["measure", "measure_all", "runs_made", "default_cases", "state_bytes"]
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .ring import Ring
 
 __all__ = ["shape_polygon", "load_polygon_file", "check_polygon", "auto_vertices", "read_text",

@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import defaults
-from .errors import InputError
+from .. import defaults
+from ..errors import InputError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -97,7 +97,7 @@ def parse_spec(data: dict, source: str = "sweep", base_dir=None) -> SweepSpec:
     ...             "grid": {"formation.sigma": [1, 2]}}).points()
     [{'formation.sigma': 1}, {'formation.sigma': 2}]
     """
-    from .scenario import scenario_data
+    from ..io.scenario import scenario_data
 
     unknown = set(data) - {"kind", "base", "grid", "skip_estimation"}
     if unknown:
@@ -161,7 +161,7 @@ def load_spec(path) -> SweepSpec:
 def _scenario_for(spec: SweepSpec, point: dict, source: str = "sweep"):
     import copy
 
-    from .scenario import scenario_from_dict
+    from ..io.scenario import scenario_from_dict
 
     data, src, base_dir = spec.base
     data = copy.deepcopy(data)
@@ -183,7 +183,7 @@ def _check_point(spec: SweepSpec, point: dict, source: str) -> None:
         _scenario_for(spec, point, source)
         return
     p = _estimate_params(point)
-    from .estimators import STRATEGY_SIGMA
+    from ..model.estimators import STRATEGY_SIGMA
 
     if not (isinstance(p["robots"], int) and p["robots"] >= 2):
         raise InputError(f"{source}: robots must be an integer >= 2, got {p['robots']!r}")
@@ -232,7 +232,7 @@ def run_point(spec: SweepSpec, point: dict) -> dict:
         row.update(_run_estimate(params))
         return row
     row.update(point)
-    from .simulation import run_scenario
+    from ..sim.simulation import run_scenario
 
     res = run_scenario(_scenario_for(spec, point), skip_estimation=spec.skip_estimation,
                        force=False, record_every=10**9)
@@ -295,10 +295,10 @@ def _run_estimate(p: dict) -> dict:
 
 def _run_estimate_batch(ps: list) -> list[dict]:
     """Runs that differ only by seed, as one batch (same per-run results as one by one)."""
-    from .engine import run_estimation
-    from .estimators import strategy_sigma
-    from .ring import Ring
-    from .stability import estimation_spectral_radius
+    from ..model.estimators import strategy_sigma
+    from ..model.ring import Ring
+    from ..model.stability import estimation_spectral_radius
+    from ..sim.engine import run_estimation
 
     p = ps[0]
     n = int(p["robots"])

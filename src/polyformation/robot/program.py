@@ -1,0 +1,613 @@
+"""The robot program: everything one robot does, written once, as a state machine.
+
+At every instant a robot (1) says what it sends (``outbox``), (2) takes what arrived
+(``receive``), (3) adopts the chain versions it heard (``adopt_versions``), (4) if it counts its
+chain, measures and decides (``estimate``, ``finish``), (5) computes its velocity command from
+what it senses and heard (``command``) and (6) moves its own clocks on (``advance``). Between
+instants it may learn that a neighbour changed (``forget``, ``reconfigure``) or notice that one
+fell silent (``silent``). Robots move only through ``model.laws``.
+
+Every function takes a ``State`` whose arrays have any leading shape: ``(1,)`` for one robot
+(``Robot``: the per-robot swarm, robot processes, hardware loops), ``(B, capacity)`` for a batch
+of rings (the mission engine, ``sim.mission``). Both run these same functions, so what a batch
+does is what each robot does.
+
+What a robot knows: its own state, the velocities and chain versions its two neighbours send,
+the relative positions it senses, and, for a vertex robot, ``r*`` of the chain that ends at it
+and whether it is the anchor. Chain versions (odd: being counted, even: counted) travel hop by
+hop; the docs (docs/robustness-model.md, docs/architecture.md) give the protocol.
+
+Examples
+--------
+One vertex robot counting a chain whose predecessor answers its virtual velocity with the
+steady ratio of a 3-robot chain; the stopping rule declares 3 and the round ends:
+
+>>> import numpy as np
+>>> from polyformation.model.estimators import steady_ratio
+>>> p = Params.make(delta_e=0.1, dt=1.0)
+>>> r = Robot(p, vertex=True, counting=True)
+>>> c = steady_ratio(3, 0.1, "latest")
+>>> for k in range(100):
+...     box = r.outbox()
+...     _ = r.step(k, Inbox.one((c * box.v_pred[0], 1)), q=np.zeros(2), q_pred=np.zeros(2),
+...                q_succ=np.zeros(2))
+>>> r.finals[0]["estimate"], r.finals[0]["instant"], bool(r.state.vu[0] % 2 == 0)
+(3, 49, True)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import defaults
+from ..model import laws
+from ..model.estimators import StopRule, estimate_count, stop_update, strategy_sigma
+
+__all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
+           "estimate", "finish", "command", "advance", "forget", "reconfigure", "restart",
+           "silent", "next_odd", "STALE_MESSAGES"]
+
+#: What a robot of a chain being counted does with a message that is not from the current
+#: instant (delayed, or the last one before some were lost): ``reuse`` it as it is, or
+#: ``alternate`` it: a value ``a`` instants old is taken times ``(-1)^a``, since the counting
+#: excitation alternates in sign at every instant.
+STALE_MESSAGES = ("reuse", "alternate")
+
+
+def next_odd(v):
+    """The next odd chain version (a new round of counting).
+
+    Examples
+    --------
+    >>> next_odd(np.array([2, 3])).tolist()
+    [3, 5]
+    """
+    return np.where(v % 2 == 0, v + 1, v + 2)
+
+
+@dataclass(frozen=True)
+class Params:
+    """What every robot of a run is configured with (the same for all).
+
+    A chain being counted runs on the formation's clock ``dt`` with the gain
+    ``alpha_e = delta_e / dt`` and the excitation ``e dt_e / dt``, so that its motion per step
+    is the estimation phase's (see ``make``).
+    """
+
+    dt: float
+    alpha_e: float
+    delta_e: float
+    sigma_e: int
+    strategy: str
+    alpha_f: float
+    sigma_f: int
+    excitation: tuple
+    rule: StopRule
+    smoothing: int = 1
+    est_cap: int = defaults.ESTIMATION_MAX_STEPS
+    alternate: bool = False
+    max_speed: float | None = None
+    silence: int = defaults.SILENCE_TIMEOUT
+    until_told: bool = False
+
+    @classmethod
+    def make(cls, *, delta_e: float, dt: float, dt_e: float | None = None,
+             strategy: str = defaults.ESTIMATION_STRATEGY, alpha_f: float = 0.0,
+             sigma_f: int = 1, excitation=defaults.EXCITATION, rule: StopRule | None = None,
+             smoothing: int = 1, est_cap: int = defaults.ESTIMATION_MAX_STEPS,
+             stale_messages: str = "reuse", lossy: bool = False, max_speed=None,
+             silence: int = defaults.SILENCE_TIMEOUT, until_told: bool = False) -> "Params":
+        """Parameters from the phases' settings.
+
+        ``dt_e`` is the estimation's own sampling interval (the excitation is scaled by
+        ``dt_e / dt``); ``lossy``: whether messages can be late or lost (the ``alternate``
+        policy acts only then). With ``max_speed`` the excitation is at most half that speed,
+        so that a settled counting response stays out of saturation. ``until_told``: a vertex
+        robot whose estimate is final keeps its count but goes on counting until the phase is
+        ended for all (the paper's phases; ``start_formation``).
+
+        Examples
+        --------
+        >>> Params.make(delta_e=0.1, dt=0.2, dt_e=1.0).excitation
+        (5.0, 0.0)
+        """
+        if stale_messages not in STALE_MESSAGES:
+            raise ValueError(f"stale_messages must be one of {STALE_MESSAGES}, got "
+                             f"{stale_messages!r}")
+        if smoothing < 1:
+            raise ValueError(f"smoothing must be >= 1, got {smoothing}")
+        exc = np.broadcast_to(np.asarray(excitation, dtype=float), (2,))
+        exc = exc * ((dt if dt_e is None else dt_e) / dt)
+        if max_speed is not None:
+            exc = exc * min(1.0, 0.5 * max_speed / max(float(np.linalg.norm(exc)), 1e-300))
+        if float(np.linalg.norm(exc)) <= 0:
+            raise ValueError("the excitation velocity must be non-zero")
+        return cls(dt=float(dt), alpha_e=delta_e / dt, delta_e=float(delta_e),
+                   sigma_e=strategy_sigma(strategy), strategy=strategy, alpha_f=float(alpha_f),
+                   sigma_f=int(sigma_f), excitation=(float(exc[0]), float(exc[1])),
+                   rule=rule or StopRule(), smoothing=int(smoothing), est_cap=int(est_cap),
+                   alternate=stale_messages == "alternate" and lossy, max_speed=max_speed,
+                   silence=int(silence), until_told=bool(until_told))
+
+    @property
+    def exc(self) -> np.ndarray:
+        return np.asarray(self.excitation)
+
+    @property
+    def exc_norm(self) -> float:
+        return math.hypot(*self.excitation)
+
+
+_VECTORS = ("V", "virt", "lockin", "heard", "up_r_star", "raw_p", "raw_s", "rp_v", "rs_v",
+            "rp_old", "rs_old")
+
+
+@dataclass
+class State:
+    """The memory of robots, one entry per robot along the leading axes.
+
+    Own: ``V`` velocity it reports, ``virt`` virtual velocity (while counting), ``vu`` / ``vd``
+    versions of the chain that ends / starts at it (equal for a non-vertex robot), ``count``
+    its chain count, ``is_vertex``, ``is_anchor``, ``up_r_star`` (the ``r*`` it tracks from its
+    predecessor vertex). Counting: ``nhat``, ``run`` (stopping rule), ``started``, ``last_x``,
+    ``lockin``, ``heard``, ``samples``, ``trigger``. Heard: ``raw_p``/``raw_s`` (last value
+    from the predecessor/successor), ``age_p``/``age_s`` (instants since it was sent),
+    ``rp_ver``/``rs_ver`` (their versions), ``rp_v``/``rs_v`` (what the laws hear now),
+    ``rp_old``/``rs_old`` (the previous instant's, for sigma = 2), ``fresh_p``.
+    """
+
+    V: np.ndarray
+    virt: np.ndarray
+    vu: np.ndarray
+    vd: np.ndarray
+    count: np.ndarray
+    is_vertex: np.ndarray
+    is_anchor: np.ndarray
+    up_r_star: np.ndarray
+    nhat: np.ndarray
+    run: np.ndarray
+    started: np.ndarray
+    last_x: np.ndarray
+    lockin: np.ndarray
+    heard: np.ndarray
+    samples: np.ndarray
+    trigger: np.ndarray
+    raw_p: np.ndarray
+    raw_s: np.ndarray
+    age_p: np.ndarray
+    age_s: np.ndarray
+    rp_ver: np.ndarray
+    rs_ver: np.ndarray
+    rp_v: np.ndarray
+    rs_v: np.ndarray
+    rp_old: np.ndarray
+    rs_old: np.ndarray
+    fresh_p: np.ndarray
+
+    @classmethod
+    def blank(cls, shape) -> "State":
+        """Robots at rest that know nothing yet (version 0, no role)."""
+        shape = tuple(shape)
+        z2 = lambda: np.zeros(shape + (2,))  # noqa: E731
+        zi = lambda: np.zeros(shape, dtype=np.int64)  # noqa: E731
+        zb = lambda: np.zeros(shape, dtype=bool)  # noqa: E731
+        return cls(V=z2(), virt=z2(), vu=zi(), vd=zi(), count=zi(), is_vertex=zb(),
+                   is_anchor=zb(), up_r_star=z2(), nhat=np.full(shape, -1, dtype=np.int64),
+                   run=zi(), started=zi(), last_x=np.full(shape, np.nan), lockin=z2(),
+                   heard=z2(), samples=zi(), trigger=np.full(shape, "start", dtype=object),
+                   raw_p=z2(), raw_s=z2(), age_p=zi(), age_s=zi(), rp_ver=zi(), rs_ver=zi(),
+                   rp_v=z2(), rs_v=z2(), rp_old=z2(), rs_old=z2(), fresh_p=zb())
+
+    def take(self, index) -> "State":
+        """A copy of the robots at ``index`` (any NumPy index of the leading axes)."""
+        return State(**{f.name: np.array(getattr(self, f.name)[index])
+                        for f in dataclasses.fields(self)})
+
+    def put(self, index, other: "State") -> None:
+        """Write ``other`` into the robots at ``index``."""
+        for f in dataclasses.fields(self):
+            getattr(self, f.name)[index] = getattr(other, f.name)
+
+
+@dataclass
+class Outbox:
+    """What robots send at one instant: a velocity and a chain version towards each side (a
+    vertex robot that counts its chain sends its virtual velocity to its predecessor)."""
+
+    v_succ: np.ndarray
+    v_pred: np.ndarray
+    ver_succ: np.ndarray
+    ver_pred: np.ndarray
+
+
+@dataclass
+class Inbox:
+    """What arrived at one instant, from each side: whether anything did (``ok_p``, ``ok_s``),
+    the velocity, the chain version and the age of the message (instants since it was sent).
+    ``None`` for an instant at which nothing can have arrived yet."""
+
+    ok_p: np.ndarray
+    ok_s: np.ndarray
+    v_p: np.ndarray
+    v_s: np.ndarray
+    ver_p: np.ndarray
+    ver_s: np.ndarray
+    age: np.ndarray | int = 0
+
+    @classmethod
+    def one(cls, box_from_pred=None, box_from_succ=None, age: int = 0) -> "Inbox":
+        """One robot's inbox: ``(velocity, version)`` from each side, or ``None`` where nothing
+        arrived.
+
+        Examples
+        --------
+        >>> Inbox.one((np.array([1.0, 0.0]), 3)).ok_p.tolist(), Inbox.one().ok_s.tolist()
+        ([True], [False])
+        """
+        def side(box):
+            if box is None:
+                return np.zeros(1, dtype=bool), np.zeros((1, 2)), np.zeros(1, dtype=np.int64)
+            v, ver = box
+            return (np.ones(1, dtype=bool), np.asarray(v, dtype=float).reshape(1, 2),
+                    np.full(1, int(ver), dtype=np.int64))
+
+        okp, vp, verp = side(box_from_pred)
+        oks, vs, vers = side(box_from_succ)
+        return cls(okp, oks, vp, vs, verp, vers, age)
+
+
+def counting(st: State) -> np.ndarray:
+    """Whether each robot's chain is being counted now (an odd version)."""
+    return st.vu % 2 == 1
+
+
+def estimating(st: State) -> np.ndarray:
+    """Vertex robots counting the chain that ends at them."""
+    return st.is_vertex & counting(st)
+
+
+def outbox(st: State) -> Outbox:
+    """What each robot sends at this instant.
+
+    Examples
+    --------
+    >>> st = State.blank((2,))
+    >>> st.is_vertex[:], st.vu[:], st.virt[:] = True, [1, 2], [[1.0, 0.0], [1.0, 0.0]]
+    >>> outbox(st).v_pred.tolist()  # only the counting vertex robot sends its virtual velocity
+    [[1.0, 0.0], [0.0, 0.0]]
+    """
+    est = estimating(st)
+    return Outbox(v_succ=st.V, v_pred=np.where(est[..., None], st.virt, st.V), ver_succ=st.vd,
+                  ver_pred=st.vu)
+
+
+def receive(st: State, inbox: Inbox | None, p: Params) -> None:
+    """Take this instant's messages: keep the last value from each side and its age; what the
+    laws hear now is that value (times ``(-1)^age`` under the ``alternate`` policy while the
+    chain is counted).
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> receive(st, Inbox.one((np.array([2.0, 0.0]), 3)), Params.make(delta_e=0.1, dt=1.0))
+    >>> st.rp_v.tolist(), st.rp_ver.tolist(), st.age_s.tolist()
+    ([[2.0, 0.0]], [3], [1])
+    """
+    st.rp_old, st.rs_old = st.rp_v, st.rs_v
+    st.age_p = st.age_p + 1
+    st.age_s = st.age_s + 1
+    st.fresh_p = np.zeros(st.age_p.shape, dtype=bool)
+    if inbox is not None:
+        ok_p, ok_s = inbox.ok_p, inbox.ok_s
+        st.raw_p = np.where(ok_p[..., None], inbox.v_p, st.raw_p)
+        st.raw_s = np.where(ok_s[..., None], inbox.v_s, st.raw_s)
+        st.age_p = np.where(ok_p, inbox.age, st.age_p)
+        st.age_s = np.where(ok_s, inbox.age, st.age_s)
+        st.rp_ver = np.where(ok_p, inbox.ver_p, st.rp_ver)
+        st.rs_ver = np.where(ok_s, inbox.ver_s, st.rs_ver)
+        st.fresh_p = np.array(ok_p)
+    st.rp_v, st.rs_v = st.raw_p, st.raw_s
+    if p.alternate:
+        alt = counting(st)
+        flip_p = (alt & (st.age_p % 2 == 1))[..., None]
+        flip_s = (alt & (st.age_s % 2 == 1))[..., None]
+        st.rp_v = np.where(flip_p, -st.raw_p, st.raw_p)
+        st.rs_v = np.where(flip_s, -st.raw_s, st.raw_s)
+
+
+def restart(st: State, mask, why: str, k: int, p: Params) -> None:
+    """The vertex robots where ``mask`` count the chain that ends at them again from instant
+    ``k``.
+
+    Examples
+    --------
+    >>> st = State.blank((2,))
+    >>> restart(st, np.array([False, True]), "join", 12, Params.make(delta_e=0.1, dt=1.0))
+    >>> st.started.tolist(), st.trigger.tolist(), st.virt[1].tolist()
+    ([0, 12], ['start', 'join'], [1.0, 0.0])
+    """
+    st.nhat[mask], st.run[mask], st.started[mask] = -1, 0, k
+    st.samples[mask], st.lockin[mask] = 0, 0.0
+    st.virt[mask] = p.exc
+    st.trigger[mask] = why
+    st.last_x[mask] = np.nan
+
+
+def adopt_versions(st: State, listening, k: int, p: Params) -> None:
+    """Adopt the larger chain version heard from a neighbour of the same chain; a vertex robot
+    that hears news of its upstream chain starts counting it again.
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.vu[:] = st.vd[:] = 2
+    >>> st.rs_ver[:] = 3
+    >>> adopt_versions(st, np.array([True]), 0, Params.make(delta_e=0.1, dt=1.0))
+    >>> st.vu.tolist(), st.vd.tolist()  # a non-vertex robot keeps one version
+    ([3], [3])
+    """
+    old_vu = st.vu
+    up = np.where(listening, np.maximum(st.vu, st.rp_ver), st.vu)
+    down = np.where(listening, np.maximum(st.vd, st.rs_ver), st.vd)
+    single = np.maximum(up, down)
+    st.vu = np.where(st.is_vertex, up, single)
+    st.vd = np.where(st.is_vertex, down, single)
+    restart(st, st.is_vertex & (st.vu > old_vu) & (st.vu % 2 == 1), "news", k, p)
+
+
+def estimate(st: State, k: int, listening, p: Params) -> tuple[np.ndarray, np.ndarray]:
+    """A counting vertex robot measures what its predecessor sent (demodulated by the sign its
+    own virtual velocity had then, averaged over ``smoothing`` samples) and applies the
+    stopping rule. Returns where an estimate is final (``done``) and where the round's step
+    cap ended it (``capped``); ``finish`` acts on them.
+
+    Examples
+    --------
+    >>> p = Params.make(delta_e=0.1, dt=1.0)
+    >>> st = State.blank((1,))
+    >>> st.is_vertex[:], st.vu[:] = True, 1
+    >>> st.raw_p[:], st.fresh_p[:] = [[0.0, 0.0]], True  # a vertex predecessor: ratio 0
+    >>> done, capped = estimate(st, 0, np.array([True]), p)
+    >>> round(float(st.last_x[0]), 9), bool(done[0])
+    (1.0, False)
+    """
+    est_now = estimating(st) & listening
+    done = np.zeros(est_now.shape, dtype=bool)
+    if not est_now.any():
+        return done, done.copy()
+    fresh = est_now & st.fresh_p
+    if fresh.any():
+        sign = np.where((k - st.age_p - st.started) % 2 == 0, 1.0, -1.0)
+        st.heard[fresh] = (st.raw_p * sign[..., None])[fresh]
+        st.samples[fresh] += 1
+        w = 1.0 / np.minimum(st.samples, p.smoothing)[..., None]
+        st.lockin = np.where(fresh[..., None], st.lockin + w * (st.heard - st.lockin), st.lockin)
+        ratio = np.linalg.norm(st.lockin[fresh], axis=-1) / p.exc_norm
+        x = estimate_count(ratio, p.delta_e, p.strategy)
+        st.last_x[fresh] = x
+        nh, rn, fin = stop_update(p.rule, x, st.nhat[fresh], st.run[fresh], p.delta_e, p.sigma_e)
+        if p.smoothing > 1 and fin.any():  # the average lags by about L steps
+            fin[fin] = rn[fin] >= (p.rule.windows(nh[fin], p.delta_e, p.sigma_e)
+                                   + 3 * p.smoothing)
+        st.nhat[fresh], st.run[fresh] = nh, rn
+        done[fresh] = fin
+    capped = est_now & ~done & (k - st.started >= p.est_cap)
+    return done, capped
+
+
+def finish(st: State, done, capped, p: Params | None = None) -> None:
+    """End the rounds where ``done`` (the rule's integer) or ``capped`` (the last estimate
+    rounded, at least 1): the count is taken, the version moves on to the next even number and
+    the excitation stops (with ``until_told``: only the first count is taken, and the round
+    goes on).
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.vu[:], st.nhat[:] = 1, 4
+    >>> finish(st, np.array([True]), np.array([False]))
+    >>> st.count.tolist(), st.vu.tolist()
+    ([4], [2])
+    """
+    if p is not None and p.until_told:
+        first = (done | capped) & (st.count == 0)
+        st.count = np.where(first & done, st.nhat, st.count)
+        return
+    x = st.last_x
+    guess = np.where(np.isfinite(x) & (x >= 0.5), np.rint(np.where(np.isfinite(x), x, 0.0)), 0)
+    guess = guess.astype(np.int64)
+    forced = np.where(guess >= 1, guess, np.maximum(1, st.count))
+    st.count = np.where(done, st.nhat, np.where(capped, forced, st.count))
+    ended = done | capped
+    st.vu = np.where(ended, st.vu + 1, st.vu)
+    st.virt = np.where(ended[..., None], 0.0, st.virt)
+
+
+def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
+    """The velocity command for the next interval, from the laws: the midpoint law (with the
+    estimation's gain while the chain is counted), the vertex law while both chains of a vertex
+    robot are counted, else hold still; then the speed limit. ``hold`` forces robots still
+    (those that do not run, for an executor).
+
+    Examples
+    --------
+    >>> p = Params.make(delta_e=0.1, dt=1.0, alpha_f=0.5)
+    >>> st = State.blank((1,))
+    >>> st.vu[:] = st.vd[:] = 2
+    >>> command(st, np.zeros((1, 2)), np.array([[-1.0, 0.0]]), np.array([[3.0, 0.0]]), p)
+    array([[0.5, 0. ]])
+    """
+    cnt = counting(st)
+    alpha_r = np.where(cnt, p.alpha_e, p.alpha_f)[..., None]
+    use_old = np.where(cnt, p.sigma_e == 2, p.sigma_f == 2)[..., None]
+    vp = np.where(use_old, st.rp_old, st.rp_v)
+    vs = np.where(use_old, st.rs_old, st.rs_v)
+    new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, alpha_r)
+    follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
+              & (st.count > 0))
+    if follow.any():
+        ls = st.up_r_star / np.maximum(st.count, 1)[..., None]
+        new = np.where(follow[..., None], laws.vertex_law(q, q_pred, vp, ls, p.alpha_f), new)
+    still = st.is_vertex & ~follow
+    if hold is not None:
+        still = still | hold
+    new = np.where(still[..., None], laws.hold_law(new), new)
+    return laws.saturate(new, p.max_speed)
+
+
+def advance(st: State, was_estimating, v_new) -> None:
+    """Take the new velocity and turn the virtual velocity of the robots that counted at this
+    instant (it alternates).
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.virt[:] = [[1.0, 0.0]]
+    >>> advance(st, np.array([True]), np.array([[0.2, 0.0]]))
+    >>> st.V.tolist(), st.virt.tolist()
+    ([[0.2, 0.0]], [[-1.0, -0.0]])
+    """
+    st.V = v_new
+    st.virt = np.where(was_estimating[..., None], laws.excitation_law(st.virt), st.virt)
+
+
+def forget(st: State, mask, side: str) -> None:
+    """The neighbour on ``side`` (``"pred"`` or ``"succ"``) of the robots where ``mask`` changed:
+    nothing has been heard from the new one yet.
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.raw_p[:], st.rp_ver[:] = [[1.0, 1.0]], 7
+    >>> forget(st, np.array([True]), "pred")
+    >>> st.raw_p.tolist(), st.rp_ver.tolist()
+    ([[0.0, 0.0]], [0])
+    """
+    m = np.asarray(mask, dtype=bool)
+    if side == "pred":
+        st.raw_p, st.rp_v, st.rp_old = (np.where(m[..., None], 0.0, a)
+                                        for a in (st.raw_p, st.rp_v, st.rp_old))
+        st.rp_ver = np.where(m, 0, st.rp_ver)
+        st.age_p = np.where(m, 0, st.age_p)
+    else:
+        st.raw_s, st.rs_v, st.rs_old = (np.where(m[..., None], 0.0, a)
+                                        for a in (st.raw_s, st.rs_v, st.rs_old))
+        st.rs_ver = np.where(m, 0, st.rs_ver)
+        st.age_s = np.where(m, 0, st.age_s)
+
+
+def reconfigure(st: State, pred_changed, succ_changed, now_vertex, k: int, why: str,
+                p: Params) -> np.ndarray:
+    """The robots where a neighbour or the role changed move their chain versions on: a
+    non-vertex robot to the next odd version of its one chain; a robot that became a vertex
+    robot starts counting both chains anew; a vertex robot counts the chain whose end changed
+    (a new predecessor) again. Returns where a count restarts.
+
+    Examples
+    --------
+    >>> st = State.blank((2,))
+    >>> st.vu[:] = st.vd[:] = 2
+    >>> st.is_vertex[:] = [False, True]
+    >>> t = np.array([True, True])
+    >>> reconfigure(st, t, ~t, t, 5, "leave", Params.make(delta_e=0.1, dt=1.0)).tolist()
+    [True, True]
+    >>> st.vu.tolist(), st.vd.tolist()
+    ([3, 3], [3, 2])
+    """
+    pc, sc, nv = (np.asarray(a, dtype=bool) for a in (pred_changed, succ_changed, now_vertex))
+    touched = pc | sc | (nv != st.is_vertex)
+    bumped = next_odd(np.maximum(st.vu, st.vd))
+    plain = touched & ~nv
+    new_vertex = touched & nv & ~st.is_vertex
+    old_vertex = touched & nv & st.is_vertex
+    st.vu = np.where(plain | new_vertex, bumped, np.where(old_vertex & pc, next_odd(st.vu), st.vu))
+    st.vd = np.where(plain | new_vertex, bumped, np.where(old_vertex & sc, next_odd(st.vd), st.vd))
+    st.virt = np.where(plain[..., None], 0.0, st.virt)
+    st.count = np.where(new_vertex, 0, st.count)
+    st.is_vertex = nv.copy()
+    recount = new_vertex | (old_vertex & pc)
+    restart(st, recount, why, k, p)
+    return recount
+
+
+def silent(st: State, p: Params) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each robot has missed its predecessor's / successor's messages of the last
+    ``silence`` instants (the last one it holds is that old): it then treats that neighbour as
+    gone (``silence = 0``: never).
+
+    Examples
+    --------
+    >>> st = State.blank((2,))
+    >>> st.age_p[:] = [19, 20]
+    >>> silent(st, Params.make(delta_e=0.1, dt=1.0, silence=20))[0].tolist()
+    [False, True]
+    """
+    if p.silence <= 0:
+        z = np.zeros(st.age_p.shape, dtype=bool)
+        return z, z.copy()
+    return st.age_p >= p.silence, st.age_s >= p.silence
+
+
+class Robot:
+    """One robot running the program: its own ``State`` (leading shape ``(1,)``) and nothing
+    of anyone else's. Give it what arrived and what it senses; it returns its velocity command.
+
+    Examples
+    --------
+    >>> r = Robot(Params.make(delta_e=0.1, dt=1.0), counting=True)
+    >>> v = r.step(0, None, q=np.zeros(2), q_pred=np.array([-1.0, 0]),
+    ...            q_succ=np.array([3.0, 0]))
+    >>> v.tolist()  # the midpoint law, estimation gain 0.1: 0.05 * (3 - 1)
+    [0.1, 0.0]
+    """
+
+    def __init__(self, params: Params, *, vertex: bool = False, anchor: bool = False,
+                 counting: bool = False, version: int | None = None, count: int = 0,
+                 r_star_upstream=(0.0, 0.0), state: State | None = None) -> None:
+        self.p = params
+        if state is None:
+            state = State.blank((1,))
+            first = version if version is not None else (1 if counting else 2)
+            state.vu[:] = state.vd[:] = first
+            state.is_vertex[:] = vertex or anchor
+            state.is_anchor[:] = anchor
+            state.count[:] = count
+            state.up_r_star[:] = r_star_upstream
+            if (vertex or anchor) and first % 2 == 1:
+                state.virt[:] = params.exc
+        self.state = state
+        self.finals: list[dict] = []
+
+    def outbox(self) -> Outbox:
+        """What this robot sends at this instant."""
+        return outbox(self.state)
+
+    def step(self, k: int, inbox: Inbox | None, *, q, q_pred, q_succ, listening: bool = True,
+             hold: bool = False) -> np.ndarray:
+        """One instant: receive, adopt versions, count, command, advance. Returns the velocity
+        for the next interval ``(2,)``; a round that ended is appended to ``finals``."""
+        st, p = self.state, self.p
+        est_here = estimating(st)
+        receive(st, inbox, p)
+        lst = np.array([listening])
+        adopt_versions(st, lst, k, p)
+        done, capped = estimate(st, k, lst, p)
+        if p.until_told:
+            done, capped = done & (st.count == 0), capped & (st.count == 0)
+        if done.any() or capped.any():
+            finish(st, done, capped, p)
+            x = float(st.last_x[0])
+            self.finals.append({"instant": k, "estimate": int(st.count[0]),
+                                "value": x if math.isfinite(x) else None,
+                                "started": int(st.started[0]), "forced": bool(capped[0]),
+                                "trigger": str(st.trigger[0])})
+        q = np.asarray(q, dtype=float).reshape(1, 2)
+        qp = np.asarray(q_pred, dtype=float).reshape(1, 2)
+        qs = np.asarray(q_succ, dtype=float).reshape(1, 2)
+        v = command(st, q, qp, qs, p, hold=np.array([hold]))
+        advance(st, est_here, v)
+        return v[0].copy()

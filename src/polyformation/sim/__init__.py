@@ -1,0 +1,2 @@
+"""Executors of many robots: the NumPy phase engine, the fused numba kernels, the mission engine
+(perturbations and events) and ``run_scenario``, which picks one and returns a result object."""

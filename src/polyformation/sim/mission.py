@@ -1,0 +1,790 @@
+"""A live mission: every robot runs its own local state machine on one clock, under
+perturbations, while robots leave and join and the polygon changes.
+
+The phase engine (``engine``) runs the paper's two phases one after the other on a fixed ring.
+A mission runs the same laws (``laws``) but lets each chain be in its own phase, so that a
+chain that changed re-estimates its size while the rest of the ring keeps its formation.
+
+How a robot knows what to do, by local means only
+-------------------------------------------------
+Every robot keeps a *chain version* (a vertex robot keeps two: one for the chain that ends at
+it, which it estimates, and one for the chain that starts at it). An odd version means "this
+chain is being counted", an even one "counted". Each message a robot sends carries its version,
+and a robot adopts the larger version it hears from a neighbour of the same chain. So:
+
+* a robot whose predecessor or successor changed (a leave, a join, a role change) moves its
+  version up to the next odd number; the news travels hop by hop to both ends of its chain;
+* the chain's last vertex robot, on an odd version, holds still and counts the chain again
+  (alternating virtual velocity, Theorem 2 or 4, the stopping rule); when its estimate is final
+  it moves the version up to the next even number, which travels back down the chain;
+* a vertex robot follows its predecessor (law (22)) only while both its chains are counted;
+  otherwise it holds still (every vertex robot holds still while estimating, as in the paper);
+* non-vertex robots run the midpoint law throughout, with the estimation's gain while their
+  chain is being counted and the formation's otherwise.
+
+A vertex robot that leaves hands its role over first (graceful leave): to its predecessor if
+that is not a vertex robot, else to its successor if that is not one; if both neighbours are
+vertex robots the leave is refused. The heir inherits ``r*`` (and the anchor role) and both of
+its chains are counted again. A crashed robot cannot hand anything over: it stays where it
+stopped, still sensed by its neighbours, and sends nothing more. A neighbour that has heard
+nothing from it for ``silence_timeout`` instants treats it as gone: the ring is repaired around
+it as after a leave (a crashed vertex robot's role goes to its heir by the same rule), and the
+changed chain counts itself again.
+
+Every robot runs ``robot.program``: this module is only the world around the robots (the
+network with its delays, losses and noise, the sensing, the events) and the bookkeeping. With
+``per_robot=True`` each robot's program is stepped on its own memory, one robot at a time;
+without, all robots of the batch at once; the two give the same result to the last bit.
+
+Speed limit
+-----------
+With ``max_speed`` set, a vertex robot sends an excitation of at most half that speed: the
+counting response in its chain then stays below the limit once the chain has settled, so the
+steady ratio, and the count, are those of the unsaturated law (the ratio does not depend on the
+excitation's size).
+
+Averaging out noise
+-------------------
+With ``smoothing = L > 1`` an estimating vertex robot does not take the ratio of one
+measurement: it demodulates what it hears from its predecessor (times the sign its own
+virtual velocity had when that value was sent) and averages it, over all samples so far and
+then exponentially with weight ``1/L``; the ratio is that average's norm over the excitation's.
+In the steady state the demodulated velocity is constant, so the average is exact there and
+the noise on it falls like ``1/sqrt(L)``. Since the average lags by about ``L`` steps, the
+stopping rule's window grows by ``3 L``. ``L = 1`` is the paper's estimator.
+
+One clock
+---------
+All robots sample at the formation's ``dt`` (or the estimation's when there is no formation).
+A chain that is being counted uses the gain ``alpha_e dt_e / dt`` and the excitation
+``e dt_e / dt``: its motion per step, and therefore its estimate and the step at which the
+rule stops, are exactly those of the estimation phase with ``alpha_e, dt_e``.
+
+Examples
+--------
+>>> from polyformation.model.ring import Ring
+>>> from polyformation.io.scenario import EstimationConfig, FormationConfig
+>>> ring = Ring(7, (0, 2, 5))
+>>> q0 = np.random.default_rng(0).uniform(-2, 2, (7, 2))
+>>> res = run_mission(ring, [[1, -2], [2, 2], [-3, 0]], q0,
+...                   estimation=EstimationConfig(alpha=0.1, dt=1.0),
+...                   formation=FormationConfig(alpha=0.3, dt=0.2, max_steps=1500))
+>>> sorted((e["chain"], e["estimate"]) for e in res.estimates)
+[([0, 2], 2), ([2, 5], 3), ([5, 0], 2)]
+>>> bool(res.final_error < 1e-3)
+True
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+
+from .. import defaults
+from ..errors import InputError
+from ..io.files import read_mission_folder, write_mission
+from ..model import laws
+from ..model.estimators import StopRule
+from ..model.perturb import Event, Perturbations
+from ..model.ring import Ring, polygon_corners
+from ..model.topology import Topology, sorted_events
+from ..robot import program as prog
+from ..robot.program import STALE_MESSAGES, Inbox, Outbox, Params, State
+
+__all__ = ["MissionResult", "run_mission", "STALE_MESSAGES"]
+
+
+@dataclass
+class MissionResult:
+    """Everything a mission produced (leading batch axis ``B`` on the arrays; ``B = 1`` for a
+    single run).
+
+    Attributes
+    ----------
+    dt : the clock's sampling interval [s].
+    steps : instants simulated after instant 0.
+    formation_start : int or None
+        Instant at which the last vertex robot of the first round finished its estimate (event
+        steps count from here); ``None`` if some never did.
+    events : list of dict
+        Every event as applied: its step, instant, time, what it was and what changed.
+    estimates : list of dict
+        Every estimate a vertex robot made: run, chain (from, to), true size at that time,
+        estimate, real value, started and stopped instants, trigger, ``forced`` when the step
+        cap ended it.
+    max_error : array ``(steps + 1, B)`` (or ``(1, B)`` without history)
+        ``max_j ||r_j - r*_j||`` for the vertex robots and ``r*`` of each instant.
+    converged : int array ``(B,)``
+        First instant from which ``max_error`` stays below ``tolerance`` to the end (``-1``).
+    q, v : final state ``(B, capacity, 2)`` (NaN for robots not in the ring).
+    record_steps, positions : recorded frames ``(F,)`` and ``(F, B, capacity, 2)`` (NaN for
+        robots not in the ring at that frame).
+    order, vertices : the final ring order and vertex robots (ids).
+    """
+
+    dt: float
+    steps: int
+    formation_start: int | None
+    tolerance: float
+    perturbations: Perturbations
+    events: list
+    estimates: list
+    max_error: np.ndarray
+    converged: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    record_steps: np.ndarray
+    positions: np.ndarray
+    order: list
+    vertices: list
+    r_star: np.ndarray
+    initial_order: list = field(default_factory=list)
+    initial_vertices: list = field(default_factory=list)
+    name: str | None = None
+    stable: bool = True
+    topologies: list = field(default_factory=list)
+    frame_topology: np.ndarray | None = None
+    frame_counting: np.ndarray | None = None
+
+    @property
+    def time(self) -> np.ndarray:
+        """Time [s] of every recorded frame."""
+        return self.record_steps * self.dt
+
+    @property
+    def phase(self) -> np.ndarray:
+        """Per frame: ``"estimation"`` before the first estimates are complete, then
+        ``"formation"``, or ``"re-counting"`` while some chain counts itself again."""
+        start = np.inf if self.formation_start is None else self.formation_start
+        out = np.where(self.record_steps < start, "estimation", "formation").astype(object)
+        out[(self.record_steps >= start) & self.frame_counting] = "re-counting"
+        return out.astype(str)
+
+    def frame_ring(self, k: int) -> dict:
+        """The ring at recorded frame ``k``: ``order``, ``vertices`` and ``r_star``."""
+        return self.topologies[int(self.frame_topology[k])]
+
+    def frame_target(self, k: int, run: int = 0) -> np.ndarray:
+        """The polygon the vertex robots aim at in frame ``k``, anchored at the anchor."""
+        ring = self.frame_ring(k)
+        return polygon_corners(ring["r_star"], self.positions[k, run, ring["vertices"][0]])
+
+    def target(self) -> np.ndarray:
+        """The final vertex robots' desired positions, anchored at the final anchor (run 0)."""
+        return polygon_corners(self.r_star, self.q[0, self.vertices[0]])
+
+    @property
+    def batch_size(self) -> int:
+        return self.q.shape[0]
+
+    @property
+    def final_error(self) -> float | np.ndarray:
+        """Final ``max_error`` (a float for a single run)."""
+        e = self.max_error[-1]
+        return float(e[0]) if e.size == 1 else e
+
+    def recovery(self) -> list[dict]:
+        """For each event: the first instant after it from which the error stays below the
+        tolerance up to the next event (or the end), and the time that took."""
+        out = []
+        if self.max_error.shape[0] != self.steps + 1:
+            return out
+        instants = [e["instant"] for e in self.events]
+        for ev in self.events:
+            until = min([i for i in instants if i > ev["instant"]] + [self.steps + 1])
+            seg = self.max_error[ev["instant"]:until, 0] < self.tolerance
+            bad = np.flatnonzero(~seg)
+            first = 0 if bad.size == 0 else int(bad[-1]) + 1
+            ok = first < seg.size
+            out.append({"event": ev["what"], "instant": ev["instant"],
+                        "recovered_instant": ev["instant"] + first if ok else None,
+                        "recovery_time": first * self.dt if ok else None})
+        return out
+
+    def summary(self) -> dict:
+        """The JSON object of ``polyform run --json`` for a mission (first run of a batch)."""
+        conv = int(self.converged[0])
+        return {
+            "scenario": self.name,
+            "mission": True,
+            "stable": self.stable,
+            "robots": len(self.order),
+            "vertices": [int(v) for v in self.vertices],
+            "initial_robots": len(self.initial_order),
+            "initial_vertices": [int(v) for v in self.initial_vertices],
+            "perturbations": self.perturbations.to_dict(),
+            "dt": self.dt,
+            "steps": self.steps,
+            "formation_start": self.formation_start,
+            "events": self.events,
+            "estimates": [e for e in self.estimates if e["run"] == 0],
+            "recovery": self.recovery(),
+            "converged_instant": None if conv < 0 else conv,
+            "final_vertex_error": float(self.max_error[-1, 0]),
+            "tolerance": self.tolerance,
+        }
+
+    def plot(self):
+        """Final formation and the vertex error over time, events marked.
+
+        Examples
+        --------
+        >>> from polyformation.sim.simulation import run_scenario
+        >>> len(run_scenario("triangle-7", perturbations={"noise_position": 1e-3}).plot().axes)
+        2
+        """
+        from ..viz.plotting import plot_mission
+
+        return plot_mission(self)
+
+    def save(self, directory, figures: bool = True):
+        """Write the mission to ``directory`` (``io.files.write_mission``) with its figure,
+        every file atomically."""
+        from ..viz.plotting import mission_figures
+
+        return write_mission(self, directory, mission_figures(self) if figures else None)
+
+    @classmethod
+    def load(cls, directory) -> "MissionResult":
+        """Read a mission folder written by ``save`` back.
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from polyformation.sim.simulation import run_scenario
+        >>> res = run_scenario("triangle-7", perturbations={"noise_velocity": 1e-4})
+        >>> d = tempfile.mkdtemp()
+        >>> _ = res.save(d, figures=False)
+        >>> again = MissionResult.load(d)
+        >>> bool((again.q == res.q).all()), again.summary() == res.summary()
+        (True, True)
+        """
+        meta, z = read_mission_folder(directory)
+        try:
+            p = dict(meta["perturbations"])
+            p["crashes"] = tuple(p.get("crashes", ()))
+            return cls(
+                dt=meta["dt"], steps=meta["steps"], formation_start=meta["formation_start"],
+                tolerance=meta["tolerance"], perturbations=Perturbations(**p),
+                events=meta["events"], estimates=meta["estimates"], max_error=z["max_error"],
+                converged=z["converged"], q=z["q"], v=z["v"], record_steps=z["steps"],
+                positions=z["positions"], order=z["order"].tolist(),
+                vertices=z["vertices"].tolist(), r_star=z["r_star"],
+                initial_order=z["initial_order"].tolist(),
+                initial_vertices=meta["initial_vertices"], name=meta["scenario"],
+                stable=meta["stable"], topologies=json.loads(str(z["topologies"])),
+                frame_topology=z["frame_topology"], frame_counting=z["frame_counting"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"cannot read the mission in {directory}: {e}") from None
+
+
+class _Network:
+    """The world's network between ring neighbours: a message sent at ``k`` arrives at
+    ``k + delay`` unless lost (each message independently), with noise on the velocity it
+    carries; a crashed robot's messages never arrive."""
+
+    def __init__(self, B, cap, p: Perturbations, rng):
+        self.d, self.D = p.delay, p.delay + 1
+        self.loss, self.noise, self.rng = p.loss, p.noise_velocity, rng
+        self.hs_v = np.zeros((self.D, B, cap, 2))   # towards the successor
+        self.hp_v = np.zeros((self.D, B, cap, 2))   # towards the predecessor
+        self.hs_ver = np.zeros((self.D, B, cap), dtype=np.int64)
+        self.hp_ver = np.zeros((self.D, B, cap), dtype=np.int64)
+        self.h_ok = np.zeros((self.D, cap), dtype=bool)
+
+    def send(self, k: int, box: Outbox, ok) -> None:
+        s = k % self.D
+        self.hs_v[s], self.hp_v[s] = box.v_succ, box.v_pred
+        self.hs_ver[s], self.hp_ver[s] = box.ver_succ, box.ver_pred
+        self.h_ok[s] = ok
+
+    def deliver(self, k: int, pred, succ, alive) -> Inbox | None:
+        """What each robot receives at instant ``k`` from its predecessor and successor."""
+        if k < self.d:
+            return None
+        s = (k - self.d) % self.D
+        B = self.hs_v.shape[1]
+        ok_p = np.broadcast_to(self.h_ok[s][pred] & alive, (B, alive.size))
+        ok_s = np.broadcast_to(self.h_ok[s][succ] & alive, (B, alive.size))
+        if self.loss:
+            ok_p = ok_p & (self.rng.random(ok_p.shape) >= self.loss)
+            ok_s = ok_s & (self.rng.random(ok_s.shape) >= self.loss)
+        vp, vs = self.hs_v[s][:, pred], self.hp_v[s][:, succ]
+        if self.noise:
+            vp = vp + self.rng.normal(0.0, self.noise, vp.shape)
+            vs = vs + self.rng.normal(0.0, self.noise, vs.shape)
+        return Inbox(ok_p, ok_s, vp, vs, self.hs_ver[s][:, pred], self.hp_ver[s][:, succ],
+                     self.d)
+
+
+class _Together:
+    """All robots of the batch stepped at once: one ``State`` of shape ``(B, capacity)``."""
+
+    def __init__(self, st: State, p: Params) -> None:
+        self.st, self.p = st, p
+        self.est_here = None
+
+    def get(self, name: str) -> np.ndarray:
+        return getattr(self.st, name)
+
+    def set(self, name: str, robots, value) -> None:
+        getattr(self.st, name)[:, robots] = value
+
+    def view(self) -> State:
+        return self.st
+
+    def outbox(self) -> Outbox:
+        self.est_here = prog.estimating(self.st)
+        return prog.outbox(self.st)
+
+    def sense(self, k, inbox, listening):
+        st, p = self.st, self.p
+        prog.receive(st, inbox, p)
+        prog.adopt_versions(st, listening, k, p)
+        done, capped = prog.estimate(st, k, listening, p)
+        if done.any() or capped.any():
+            prog.finish(st, done, capped)
+        return done, capped
+
+    def act(self, Q, qp, qs, hold):
+        v = prog.command(self.st, Q, qp, qs, self.p, hold=hold)
+        prog.advance(self.st, self.est_here, v)
+        return v
+
+    def apply(self, fn, *masks, **kw):
+        return fn(self.st, *masks, **kw)
+
+
+def _slice(x, i):
+    return x if np.ndim(x) == 0 else x[:, i]
+
+
+class _OneByOne(_Together):
+    """Each robot stepped on its own memory (a ``State`` of shape ``(B,)`` per robot), one
+    robot after the other: what a robot computes depends on its memory and its inbox alone."""
+
+    def __init__(self, st: State, p: Params) -> None:
+        self.p = p
+        self.robots = [st.take((slice(None), i)) for i in range(st.vu.shape[1])]
+        self.est_here = None
+
+    def get(self, name: str) -> np.ndarray:
+        return np.stack([getattr(r, name) for r in self.robots], axis=1)
+
+    def set(self, name: str, robots, value) -> None:
+        ids = range(len(self.robots))[robots] if isinstance(robots, slice) else robots
+        for i in np.atleast_1d(ids):
+            getattr(self.robots[int(i)], name)[:] = value
+
+    def view(self) -> State:
+        return State(**{f: self.get(f) for f in State.__dataclass_fields__})
+
+    def _each(self, fn, *arrays):
+        outs = [fn(r, *(_slice(a, i) for a in arrays)) for i, r in enumerate(self.robots)]
+        return outs
+
+    def outbox(self) -> Outbox:
+        self.est_here = self.get("is_vertex") & (self.get("vu") % 2 == 1)
+        boxes = [prog.outbox(r) for r in self.robots]
+        return Outbox(*(np.stack([getattr(b, f) for b in boxes], axis=1)
+                        for f in ("v_succ", "v_pred", "ver_succ", "ver_pred")))
+
+    def sense(self, k, inbox, listening):
+        p = self.p
+        outs = []
+        for i, r in enumerate(self.robots):
+            box = None if inbox is None else Inbox(
+                inbox.ok_p[:, i], inbox.ok_s[:, i], inbox.v_p[:, i], inbox.v_s[:, i],
+                inbox.ver_p[:, i], inbox.ver_s[:, i], inbox.age)
+            lst = listening[:, i]
+            prog.receive(r, box, p)
+            prog.adopt_versions(r, lst, k, p)
+            done, capped = prog.estimate(r, k, lst, p)
+            if done.any() or capped.any():
+                prog.finish(r, done, capped)
+            outs.append((done, capped))
+        return (np.stack([o[0] for o in outs], axis=1), np.stack([o[1] for o in outs], axis=1))
+
+    def act(self, Q, qp, qs, hold):
+        def one(r, q, a, b, h, e):
+            v = prog.command(r, q, a, b, self.p, hold=h)
+            prog.advance(r, e, v)
+            return v
+        return np.stack(self._each(one, Q, qp, qs, hold, self.est_here), axis=1)
+
+    def apply(self, fn, *masks, **kw):
+        outs = [fn(r, *(_slice(m, i) for m in masks), **kw) for i, r in enumerate(self.robots)]
+        if outs[0] is None:
+            return None
+        if isinstance(outs[0], tuple):
+            return tuple(np.stack(part, axis=1) for part in zip(*outs))
+        return np.stack(outs, axis=1)
+
+
+def _params(estimation, formation, p: Perturbations, excitation, rule) -> Params:
+    dt = float(formation.dt if formation is not None else estimation.dt)
+    return Params.make(
+        delta_e=estimation.alpha * estimation.dt, dt=dt, dt_e=estimation.dt,
+        strategy=estimation.strategy,
+        alpha_f=float(formation.alpha) if formation is not None else 0.0,
+        sigma_f=int(formation.sigma) if formation is not None else 1, excitation=excitation,
+        rule=rule, smoothing=int(getattr(estimation, "smoothing", 1)),
+        est_cap=int(estimation.max_steps),
+        stale_messages=getattr(estimation, "stale_messages", "reuse"),
+        lossy=p.loss > 0 or p.delay > 0, max_speed=p.max_speed, silence=p.silence_timeout)
+
+
+class _Mission:
+    """The world around the robots of one mission (or a batch of them): positions, the
+    network, sensing, the ring as it changes, events, detected silences, and the records."""
+
+    def __init__(self, ring, r_star, q0, estimation, formation, p, evs, counts, params,
+                 per_robot, record_every, history, stop_when_formed):
+        B = q0.shape[0]
+        self.B, self.p, self.pp, self.formation, self.history = B, p, params, formation, history
+        self.cap = cap = ring.n + sum(e.kind == "join" for e in evs)
+        self.topo = topo = Topology(ring, r_star, capacity=cap)
+        self.initial_order, self.initial_vertices = topo.order(), list(topo.vertices)
+        self.rng = np.random.default_rng(p.seed)
+        self.dt = params.dt
+        self.tol = float(formation.tolerance) if formation is not None else \
+            defaults.FORMATION_TOLERANCE
+        self.Q = np.zeros((B, cap, 2))
+        self.Q[:, :ring.n] = q0
+        self.crashed = np.zeros(cap, dtype=bool)
+        self.crash_at: dict = {}
+        for c in p.crashes:
+            self.crash_at.setdefault(c.step, []).append(c.robot)
+        st = State.blank((B, cap))
+        first = 1 if counts is None else 2
+        st.vu[:, :ring.n] = st.vd[:, :ring.n] = first
+        if counts is not None:
+            c = np.asarray(counts, dtype=np.int64)
+            for j, v in enumerate(topo.vertices):
+                st.count[:, v] = c[j - 1]
+        else:
+            st.virt[:, topo.vertices] = params.exc
+        self.robots = (_OneByOne if per_robot else _Together)(st, params)
+        self._sync_roles()
+        self.net = _Network(B, cap, p, self.rng)
+        self.estimates: list[dict] = []
+        self.events_log: list[dict] = []
+        self.E = 0 if counts is not None else None
+        est_cap = int(estimation.max_steps)
+        f_steps = formation.max_steps if formation is not None else 0
+        self.horizon = (est_cap if counts is None else 0) + f_steps
+        if formation is None:
+            self.horizon = est_cap + 1  # the cap ends a round at instant est_cap
+        self.pending = list(evs)
+        self.new_id = ring.n
+        self.abandoned: set = set()
+        self.stop_when_formed = stop_when_formed and formation is not None
+        if record_every is None:
+            record_every = max(1, (formation.max_steps if formation is not None else 1500)
+                               // 1500)
+        self.rec_every = record_every
+        self.rec_steps, self.rec_pos, self.errors = [], [], []
+        self.topologies, self.rec_topology, self.rec_counting = [], [], []
+        self.last_bad = np.full(B, -1, dtype=np.int64)
+        self.last_err = np.zeros(B)
+
+    # --- the ring and the robots' roles
+    def _sync_roles(self) -> None:
+        """Tell each robot its role and the ``r*`` it tracks, as the topology now has them
+        (the heir of a vertex role learns its predecessor's ``r*`` and role this way)."""
+        topo = self.topo
+        self.robots.set("is_vertex", slice(None), False)
+        self.robots.set("is_vertex", topo.vertices, True)
+        self.robots.set("is_anchor", slice(None), False)
+        self.robots.set("is_anchor", [topo.anchor], True)
+        up = topo.upstream_r_star()
+        for v in topo.vertices:
+            self.robots.set("up_r_star", [v], up[v])
+        self.is_v = topo.is_vertex()
+
+    def chain_of(self, v):
+        """Start vertex and true size of the chain that ends at vertex robot v."""
+        order = self.topo.order()
+        pos = {r: i for i, r in enumerate(order)}
+        j = self.topo.vertices.index(v)
+        u = self.topo.vertices[j - 1]
+        return u, (pos[v] - pos[u]) % len(order) or len(order)
+
+    def apply_event(self, ev, k: int) -> dict:
+        topo, B, cap = self.topo, self.B, self.cap
+        info = topo.apply(ev, self.new_id)
+        if ev.kind == "join":
+            x = self.new_id
+            self.new_id += 1
+            self.Q[:, x] = ev.position
+            self.robots.set("V", [x], 0.0)
+        if ev.kind == "leave":
+            self.Q[:, ev.leave] = np.nan
+            self.robots.set("V", [ev.leave], 0.0)
+        pc = np.zeros((B, cap), dtype=bool)
+        sc = np.zeros((B, cap), dtype=bool)
+        if info["neighbours"]:
+            a, s = info["neighbours"]  # a's successor changed, s's predecessor changed
+            sc[:, a], pc[:, s] = True, True
+        new = np.zeros((B, cap), dtype=bool)
+        if ev.kind == "join":  # the new robot has heard from no one yet
+            new[:, info["id"]] = True
+        self.robots.apply(prog.forget, sc | new, side="succ")
+        self.robots.apply(prog.forget, pc | new, side="pred")
+        now_v = np.broadcast_to(topo.is_vertex(), (B, cap))
+        self.robots.apply(prog.reconfigure, pc, sc, now_v, k=k, why=ev.kind, p=self.pp)
+        self._sync_roles()
+        entry = {"step": ev.step, "instant": k, "time": k * self.dt, "what": ev.describe(),
+                 **ev.to_dict(), "robots": len(topo.order()), "vertices": list(topo.vertices)}
+        if info.get("heir") is not None:
+            entry["heir"] = int(info["heir"])
+        if ev.kind == "join":
+            entry["id"] = int(info["id"])
+        vu = self.robots.get("vu")
+        entry["recount"] = sorted({int(v) for v in topo.vertices if vu[0, v] % 2 == 1})
+        self.events_log.append(entry)
+        return entry
+
+    def detect_silence(self, k: int) -> None:
+        """Neighbours that heard nothing from a robot for ``silence`` instants treat it as
+        gone: the ring is repaired around it (a leave, with the handover of a vertex role)."""
+        if self.pp.silence <= 0:
+            return
+        listening = self.topo.alive & ~self.crashed
+        sp, ss = self.robots.apply(prog.silent, p=self.pp)
+        sp, ss = sp & listening, ss & listening
+        if not (sp.any() or ss.any()):
+            return
+        gone = {}
+        for b, i in zip(*np.nonzero(sp)):
+            gone.setdefault(int(self.topo.pred[i]), set()).add(int(i))
+        for b, i in zip(*np.nonzero(ss)):
+            gone.setdefault(int(self.topo.succ[i]), set()).add(int(i))
+        for x, by in sorted(gone.items()):
+            if x in self.abandoned or not self.topo.alive[x]:
+                continue
+            ev = Event(k if self.E is None else k - self.E, "leave", leave=x)
+            try:
+                entry = self.apply_event(ev, k)
+            except InputError as e:
+                self.abandoned.add(x)
+                self.events_log.append({"step": ev.step, "instant": k, "time": k * self.dt,
+                                        "what": f"robot {x} fell silent; not repaired: {e}",
+                                        "silent": x, "detected_by": sorted(by),
+                                        "crashed": bool(self.crashed[x]), "repaired": False})
+                continue
+            entry.update({"what": f"robot {x} silent for {self.pp.silence} instants: "
+                                  "removed from the ring", "silent": x,
+                          "detected_by": sorted(by), "crashed": bool(self.crashed[x]),
+                          "repaired": True})
+
+    # --- one instant
+    def measure(self, k: int) -> None:
+        verts = np.asarray(self.topo.vertices)
+        nxt = np.roll(verts, -1)
+        err = np.linalg.norm(self.Q[:, verts] - self.Q[:, nxt] - self.topo.r_star,
+                             axis=-1).max(axis=-1)
+        err = np.where(np.isfinite(err), err, np.inf)
+        if self.history:
+            self.errors.append(err)
+        self.last_err = err
+        if self.E is not None:
+            self.last_bad = np.where(err < self.tol, self.last_bad, k)
+
+    def record(self, k: int) -> None:
+        """Keep the frame of instant k, with the ring as it is and whether any chain counts."""
+        topo = self.topo
+        if self.rec_steps and self.rec_steps[-1] == k:
+            return
+        now = {"order": topo.order(), "vertices": list(topo.vertices),
+               "r_star": topo.r_star.tolist()}
+        if not self.topologies or self.topologies[-1] != now:
+            self.topologies.append(now)
+        pos = self.Q.copy()
+        pos[:, ~topo.alive] = np.nan
+        self.rec_steps.append(k)
+        self.rec_pos.append(pos)
+        self.rec_topology.append(len(self.topologies) - 1)
+        self.rec_counting.append(bool((self.robots.get("vu")[0, topo.vertices] % 2 == 1).any()))
+
+    def formed(self, k: int) -> bool:
+        """Whether the mission may end at instant k: nothing left to happen (no event, no
+        crash, no undetected crashed robot in the ring), no chain counting, every run within
+        tolerance."""
+        if not self.stop_when_formed or self.E is None or self.pending:
+            return False
+        if any(s > k for s in self.crash_at) or not (self.last_err < self.tol).all():
+            return False
+        if self.pp.silence > 0 and (self.crashed & self.topo.alive).any():
+            return False
+        vu = self.robots.get("vu")  # any odd version: a count in progress, or its news
+        return not ((vu % 2 == 1) & self.topo.alive[None]).any()
+
+    def log_finals(self, k: int, done, capped) -> None:
+        view = {name: self.robots.get(name) for name in ("count", "last_x", "started", "trigger")}
+        for b, r in zip(*np.nonzero(done | capped)):
+            u, size = self.chain_of(int(r))
+            val = view["last_x"][b, r]
+            self.estimates.append({
+                "run": int(b), "chain": [int(u), int(r)], "robots": int(size),
+                "estimate": int(view["count"][b, r]),
+                "value": float(val) if np.isfinite(val) else None,
+                "started": int(view["started"][b, r]), "stopped": int(k),
+                "trigger": str(view["trigger"][b, r]), "forced": bool(capped[b, r])})
+
+    def step(self, k: int) -> bool:
+        """Instant k after the measurement: communicate, count, move. Returns False when the
+        run ends at this instant (an estimation-only mission whose counts are complete)."""
+        topo = self.topo
+        box = self.robots.outbox()
+        ok = topo.alive & ~self.crashed
+        self.net.send(k, box, ok)
+        inbox = self.net.deliver(k, topo.pred, topo.succ, topo.alive)
+        listening = np.broadcast_to(ok, (self.B, self.cap))
+        done, capped = self.robots.sense(k, inbox, listening)
+        if done.any() or capped.any():
+            self.log_finals(k, done, capped)
+            if self.E is None and not (self.is_v[None] & (self.robots.get("vu") % 2 == 1)).any():
+                self.E = k
+                f = self.formation
+                self.horizon = k + (f.max_steps if f is not None else 0)
+                if f is None:
+                    return False
+        qp, qs = self.Q[:, topo.pred], self.Q[:, topo.succ]
+        if self.p.noise_position:
+            qp = qp + self.rng.normal(0.0, self.p.noise_position, qp.shape)
+            qs = qs + self.rng.normal(0.0, self.p.noise_position, qs.shape)
+        hold = np.broadcast_to(~ok, (self.B, self.cap))
+        self.robots.act(self.Q, qp, qs, hold)
+        moving = ok[None, :, None]
+        self.Q = np.where(moving, laws.move(self.Q, box.v_succ, self.dt), self.Q)
+        return True
+
+    def run(self, progress=None) -> int:
+        k = 0
+        while True:
+            while self.E is not None and self.pending and self.E + self.pending[0].step == k:
+                self.apply_event(self.pending.pop(0), k)
+            for r in self.crash_at.get(k, []):
+                if self.topo.alive[r]:
+                    self.crashed[r] = True
+                    self.robots.set("V", [r], 0.0)
+            self.detect_silence(k)
+            self.measure(k)
+            if k % self.rec_every == 0 or k == self.horizon:
+                self.record(k)
+            if k >= self.horizon or self.formed(k):
+                break
+            if not self.step(k):
+                break
+            k += 1
+            if progress is not None and k % 256 == 0:
+                progress(256)
+        self.record(k)
+        return k
+
+    def result(self, k: int) -> MissionResult:
+        if self.E is None:
+            converged = np.full(self.B, -1, dtype=np.int64)
+        else:
+            converged = np.where(self.last_bad + 1 > k, -1, self.last_bad + 1)
+        qf = self.Q.copy()
+        qf[:, ~self.topo.alive] = np.nan
+        topo = self.topo
+        return MissionResult(
+            dt=self.dt, steps=int(k), formation_start=self.E, tolerance=self.tol,
+            perturbations=self.p, events=self.events_log, estimates=self.estimates,
+            max_error=np.stack(self.errors) if self.history else self.last_err[None],
+            converged=converged, q=qf, v=self.robots.get("V"),
+            record_steps=np.asarray(self.rec_steps), positions=np.stack(self.rec_pos),
+            order=topo.order(), vertices=list(topo.vertices), r_star=topo.r_star.copy(),
+            initial_order=self.initial_order, initial_vertices=self.initial_vertices,
+            topologies=self.topologies, frame_topology=np.asarray(self.rec_topology),
+            frame_counting=np.asarray(self.rec_counting))
+
+
+def run_mission(
+    ring: Ring,
+    r_star,
+    q0,
+    *,
+    estimation=None,
+    formation=None,
+    perturbations: Perturbations | None = None,
+    events=(),
+    counts=None,
+    excitation=defaults.EXCITATION,
+    rule: StopRule | None = None,
+    record_every: int | None = None,
+    history: bool = True,
+    stop_when_formed: bool = True,
+    per_robot: bool = False,
+    progress=None,
+) -> MissionResult:
+    """Run a mission: every chain estimated (unless ``counts`` are given), then the formation,
+    with perturbations and events, every robot on its own program (see the module's doc).
+
+    Parameters
+    ----------
+    ring, r_star : the initial ring and polygon.
+    q0 : array ``(n, 2)`` or ``(B, n, 2)``
+        Initial positions; a batch runs ``B`` missions with the same events and independent
+        noise and losses.
+    estimation : object with ``strategy, alpha, dt, max_steps``
+        (``io.scenario.EstimationConfig``); ``max_steps`` caps each estimation round.
+    formation : object with ``sigma, alpha, dt, max_steps, tolerance`` or None
+        ``None``: stop when the first round of estimates is complete.
+    counts : array of int, optional
+        Give the vertex robots these chain sizes and skip the first round.
+    history : bool
+        Keep ``max_error`` of every instant (``False``: only the last; ``converged`` is still
+        tracked exactly).
+    stop_when_formed : bool
+        End the mission at the first instant at which nothing is left to happen (no pending
+        event or crash, no chain counting) and every run is within tolerance; ``False``: run
+        the formation's ``max_steps``.
+    per_robot : bool
+        Step each robot's program on its own memory, one robot at a time (the same result;
+        slower).
+
+    Examples
+    --------
+    >>> from polyformation.io.scenario import EstimationConfig
+    >>> ring = Ring.single_chain(10)
+    >>> q0 = Ring.single_chain_positions(np.random.default_rng(0).uniform(-1, 1, (9, 2)))
+    >>> res = run_mission(ring, [[1, 0], [-1, 0]], q0, estimation=EstimationConfig())
+    >>> [(e["chain"], e["estimate"]) for e in res.estimates if e["chain"] == [0, 10]]
+    [([0, 10], 10)]
+    """
+    p = perturbations or Perturbations()
+    if estimation is None:
+        estimation = SimpleNamespace(strategy=defaults.ESTIMATION_STRATEGY,
+                                     alpha=defaults.ESTIMATION_ALPHA, dt=defaults.ESTIMATION_DT,
+                                     max_steps=defaults.ESTIMATION_MAX_STEPS)
+    q0 = _check_start(ring, q0)
+    evs = sorted_events(events)
+    if formation is None and evs:
+        raise ValueError("events need a formation phase")
+    for c in p.crashes:
+        if not 0 <= c.robot < ring.n:
+            raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
+    params = _params(estimation, formation, p, excitation, rule)
+    world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
+                     per_robot, record_every, history, stop_when_formed)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        k = world.run(progress)
+    return world.result(k)
+
+
+def _check_start(ring: Ring, q0) -> np.ndarray:
+    q0 = np.asarray(q0, dtype=float)
+    q0 = q0[None] if q0.ndim == 2 else q0
+    if q0.ndim != 3 or q0.shape[1:] != (ring.n, 2):
+        raise ValueError(f"initial positions must have shape (n, 2) or (B, n, 2) with n = "
+                         f"{ring.n}, got {q0.shape}")
+    if not np.all(np.isfinite(q0)):
+        raise ValueError("initial positions must be finite")
+    return q0

@@ -1,0 +1,2 @@
+"""Pictures and documents made from result objects: figures, animations, the HTML viewer and
+the Markdown/HTML report writer. Nothing here steps robots."""
