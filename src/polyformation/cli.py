@@ -19,6 +19,7 @@ import typer
 from . import defaults
 from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
+from .io.files import check_writable, check_writable_file
 from .model.analysis import PHASES, stability_report
 from .model.estimators import STRATEGY_SIGMA, strategy_sigma
 from .model.ring import Ring
@@ -167,25 +168,8 @@ def estimate(
     from .io.scenario import read_positions
     from .sim.engine import run_estimation
 
-    if robots < 2:
-        raise InputError(f"--robots must be >= 2, got {robots}")
-    _check_strategy(strategy)
-    _finite_positive(alpha, "--alpha")
-    _finite_positive(dt, "--dt")
-    _finite_positive(spread, "--spread")
-    if not 1 <= max_steps <= defaults.MAX_ESTIMATION_STEPS:
-        raise InputError(f"--max-steps must be in 1..{defaults.MAX_ESTIMATION_STEPS:,}, got "
-                         f"{max_steps}")
-    sigma = strategy_sigma(strategy)
-    delta = alpha * dt
-    rho = estimation_spectral_radius(robots - 1, delta, sigma)
-    if not rho < 1.0 and not force:
-        limit = max_stable_delta(path_modes(robots - 1), sigma)
-        raise UnstableError(
-            f"unstable: a chain of {robots} robots with strategy {strategy} (sigma={sigma}) has "
-            f"spectral radius {rho:.6f} at alpha*dt={delta:g}; it is stable only for "
-            f"alpha*dt < {limit:.6g} (--force runs it anyway)"
-        )
+    rho = _check_chain(robots, strategy, alpha, dt, spread, max_steps, force)
+    sigma, delta = strategy_sigma(strategy), alpha * dt
     # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
     ring = Ring.single_chain(robots)
     if init is not None:
@@ -226,8 +210,41 @@ def estimate(
     if json_out:
         _emit_json(result)
         return
-    print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy} (sigma={sigma}), "
-          f"alpha*dt = {delta:g}")
+    _print_estimate(result, est, sigma, delta, max_steps)
+
+
+def _check_chain(robots, strategy, alpha, dt, spread, max_steps, force) -> float:
+    """The estimate command's checks; returns the chain's exact spectral radius."""
+    if robots < 2:
+        raise InputError(f"--robots must be >= 2, got {robots}")
+    _check_strategy(strategy)
+    _finite_positive(alpha, "--alpha")
+    _finite_positive(dt, "--dt")
+    _finite_positive(spread, "--spread")
+    if not 1 <= max_steps <= defaults.MAX_ESTIMATION_STEPS:
+        raise InputError(f"--max-steps must be in 1..{defaults.MAX_ESTIMATION_STEPS:,}, got "
+                         f"{max_steps}")
+    sigma = strategy_sigma(strategy)
+    delta = alpha * dt
+    rho = estimation_spectral_radius(robots - 1, delta, sigma)
+    if not rho < 1.0 and not force:
+        limit = max_stable_delta(path_modes(robots - 1), sigma)
+        raise UnstableError(
+            f"unstable: a chain of {robots} robots with strategy {strategy} (sigma={sigma}) has "
+            f"spectral radius {rho:.6f} at alpha*dt={delta:g}; it is stable only for "
+            f"alpha*dt < {limit:.6g} (--force runs it anyway)"
+        )
+    return rho
+
+
+def _print_estimate(result, est, sigma, delta, max_steps) -> None:
+    """The human-readable report of one chain's estimation."""
+    robots, dt, rho = result["robots"], result["dt"], result["spectral_radius"]
+    stopped = -1 if result["stopped_step"] is None else result["stopped_step"]
+    settled = -1 if result["settled_step"] is None else result["settled_step"]
+    value, final_ratio = result["estimate_value"], float(est.ratio[-1, 0])
+    print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']} "
+          f"(sigma={sigma}), alpha*dt = {delta:g}")
     if result["estimate"] is None:
         print("estimate: none (the measured ratio never gave a finite estimate)")
     else:
@@ -378,7 +395,7 @@ def _print_mission(result, summary) -> None:
 
 
 def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                             perturbations=None, stale_messages=None):
+                             perturbations=None, stale_messages=None, max_steps=None):
     """A scenario dict from a file or built-in, with the command line's polygon and
     perturbation options."""
     from .io.scenario import scenario_data, scenario_from_dict
@@ -413,6 +430,8 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
         data["perturbations"] = {**(data.get("perturbations") or {}), **perturbations}
     if stale_messages is not None:
         data["estimation"] = {**(data.get("estimation") or {}), "stale_messages": stale_messages}
+    if max_steps is not None:
+        data["formation"] = {**(data.get("formation") or {}), "max_steps": max_steps}
     if vertices is not None:
         if vertices == "auto":
             data["vertices"] = "auto"
@@ -440,6 +459,9 @@ def run(
     out: Optional[Path] = typer.Option(None, help="write summary.json, trajectories and PNG "
                                        "figures here"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps "
+                                            "(a mission then runs them all instead of ending "
+                                            "once formed after its last event)"),
     noise_position: Optional[float] = NOISE_POSITION,
     noise_velocity: Optional[float] = NOISE_VELOCITY,
     max_speed: Optional[float] = MAX_SPEED,
@@ -459,9 +481,12 @@ def run(
                                     crash, perturbation_seed)
     _check_stale_messages(stale_messages)
     sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                                  changes, stale_messages)
+                                  changes, stale_messages, max_steps)
+    if out is not None:
+        check_writable(out)
     with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
-        result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog)
+        result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog,
+                              stop_when_formed=max_steps is None)
     summary = result.summary()
     written = []
     if out is not None:
@@ -474,6 +499,13 @@ def run(
         if written:
             print(f"wrote {len(written)} files to {out}")
         return
+    _print_run(result, summary, scenario)
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
+def _print_run(result, summary, scenario) -> None:
+    """The human-readable report of a plain run."""
     if not summary["stable"]:
         print("warning: unstable parameters (forced); see `polyform stability`", file=sys.stderr)
     est = result.estimation
@@ -499,8 +531,6 @@ def run(
               f"(t = {conv * f.dt:.4g} s into the formation, sigma = {f.sigma})")
     print(f"final vertex error {summary['final_vertex_error']:.3g} m, "
           f"final max speed {summary['final_max_speed']:.3g} m/s")
-    if written:
-        print(f"wrote {len(written)} files to {out}")
 
 
 @app.command()
@@ -515,6 +545,7 @@ def reproduce(
     claims.json."""
     from .studies.reproduce import build_report, work_units, write_reproduction
 
+    check_writable(out)
     with _progress(not (quiet or json_out), "reproducing Section V", total=work_units(quick),
                    unit="parts") as prog:
         rep = build_report(quick=quick, progress=prog)
@@ -547,6 +578,7 @@ def robustness(
 
     if not 1 <= runs <= 100_000:
         raise InputError(f"--runs must be in 1..100000, got {runs}")
+    check_writable(out)
     with _progress(not (quiet or json_out), "robustness study", total=work_units(quick),
                    unit="points") as prog:
         study = build_study(quick=quick, runs=runs, progress=prog)
@@ -589,6 +621,7 @@ def animate(
 
     if not 100 <= size <= 2000:
         raise InputError(f"--size must be in 100..2000, got {size}")
+    check_writable_file(out)
     result = _load_or_run(source, quiet)
     with _progress(not quiet, f"rendering {out.name}"):
         path = write_animation(result, out, fps=fps, duration=duration, size_px=size)
@@ -609,6 +642,8 @@ def view(
 
     if max_frames < 2:
         raise InputError(f"--max-frames must be >= 2, got {max_frames}")
+    if out is not None:
+        check_writable_file(out)
     result = _load_or_run(source, quiet)
     if not hasattr(result, "ring"):
         raise InputError(f"{source} is a mission (perturbations or events): the HTML viewer "
@@ -621,16 +656,16 @@ def view(
 
 def bench_table(rows) -> str:
     """Human-readable benchmark table with the ratios measured in the same run."""
-    lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<6} "
+    lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<13} "
              f"{'robot-steps/s':>14} {'vs numpy':>9} {'peak mem':>10} {'peak/state':>10}"]
     base = {(r["phase"], r["sigma"], r["robots"], r["batch"]): r["robot_steps_per_s"]
-            for r in rows if r["engine"] == "numpy"}
+            for r in rows if r["engine"] in ("numpy", "mission-numpy")}
     for r in rows:
         key = (r["phase"], r["sigma"], r["robots"], r["batch"])
         ratio = (f"{r['robot_steps_per_s'] / base[key]:>8.2f}x" if key in base
                  else f"{'-':>9}")  # no NumPy row to compare with
         lines.append(f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
-                     f"{r['engine']:<6} {r['robot_steps_per_s']:>14.3g} {ratio} "
+                     f"{r['engine']:<13} {r['robot_steps_per_s']:>14.3g} {ratio} "
                      f"{r['peak_mem_bytes'] / 1e6:>8.1f}MB "
                      f"{r['peak_mem_bytes'] / r['state_bytes']:>10.2f}")
     return "\n".join(lines)
@@ -640,27 +675,42 @@ def bench_table(rows) -> str:
 def bench(
     robots: Optional[list[int]] = typer.Option(None, "--robots", "-n", help="ring sizes "
                                                "(repeat the option); default 1e3, 1e5, 1e6"),
+    batch: Optional[int] = typer.Option(None, "--batch", "-b", help="rings of 120 robots in "
+                                        "the batch rows (default 1000; with --mission 200)"),
+    mission: bool = typer.Option(False, "--mission", help="time the mission engine (noise "
+                                 "and loss) on its NumPy and fused backends instead"),
     quick: bool = typer.Option(False, help="fewer steps and no 1e6 case"),
-    engine: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat)"),
+    engine: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat); "
+                                               "with --mission: mission-fused | "
+                                               "mission-numpy"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print a JSON list of rows"),
 ) -> None:
     """Robot-steps per second and peak memory of each engine, measured in one run."""
     from .sim import fused
-    from .studies.bench import default_cases, measure_all, runs_made
+    from .studies.bench import default_cases, measure_all, mission_cases, runs_made
 
-    engines = tuple(engine) if engine else ("fused", "numpy", "python")
+    if batch is not None and not 1 <= batch <= 100_000:
+        raise InputError(f"--batch must be in 1..100000, got {batch}")
+    known = ("mission-fused", "mission-numpy") if mission else ("fused", "numpy", "python")
+    engines = tuple(engine) if engine else known
     for e in engines:
-        if e not in ("fused", "numpy", "python"):
-            raise InputError(f"unknown engine '{e}' (choose from fused, numpy, python)")
-    if "fused" in engines and not fused.available():
+        if e not in known:
+            raise InputError(f"unknown engine '{e}' (choose from {', '.join(known)})")
+    fused_name = "mission-fused" if mission else "fused"
+    if fused_name in engines and not fused.available():
         if engine:
             raise InputError("the fused engine needs numba: pip install 'polyformation[fast]'")
-        engines = tuple(e for e in engines if e != "fused")
-    for n in robots or []:
-        if n < 12:
-            raise InputError(f"--robots must be >= 12, got {n}")
-    cases = default_cases(quick=quick, robots=robots, engines=engines)
+        engines = tuple(e for e in engines if e != fused_name)
+    if mission:
+        if robots:
+            raise InputError("--mission times rings of 120 robots; leave out --robots")
+        cases = mission_cases(quick=quick, batch=batch, engines=engines)
+    else:
+        for n in robots or []:
+            if n < 12:
+                raise InputError(f"--robots must be >= 12, got {n}")
+        cases = default_cases(quick=quick, robots=robots, engines=engines, batch=batch)
     with _progress(not (quiet or json_out), "benchmarking", total=runs_made(cases),
                    unit="runs") as prog:
         rows = measure_all(cases, repeats=3, progress=prog)

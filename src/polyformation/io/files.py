@@ -27,7 +27,8 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["atomic_target", "atomic_write_bytes", "check_writable", "write_run",
+__all__ = ["atomic_target", "atomic_write_bytes", "check_writable", "check_writable_file",
+           "write_run",
            "write_mission", "read_run_folder", "read_mission_folder", "phase_arrays",
            "phase_kwargs"]
 
@@ -183,6 +184,24 @@ def phase_arrays(prefix: str, phase) -> dict:
             continue
         out[f"{prefix}.{f.name}"] = np.asarray(value)
     return out
+
+
+def check_writable_file(path) -> Path:
+    """Refuse, before any work, an output file whose folder cannot be written or that names a
+    folder: one line (``InputError``). Creates the parent folder.
+
+    Examples
+    --------
+    >>> check_writable_file("/proc/x/movie.gif")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: cannot write to /proc/x: No such file or directory
+    """
+    path = Path(path)
+    if str(path) == "" or path.is_dir():
+        raise InputError(f"cannot write to {path}: it is a folder, not a file")
+    check_writable(path.parent if str(path.parent) else ".")
+    return path
 
 
 def _write_state(result, out: Path) -> list[Path]:

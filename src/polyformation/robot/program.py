@@ -139,7 +139,8 @@ class Params:
 
     @property
     def exc_norm(self) -> float:
-        return math.hypot(*self.excitation)
+        x, y = self.excitation
+        return math.sqrt(x * x + y * y)  # as np.linalg.norm computes it
 
 
 _VECTORS = ("V", "virt", "lockin", "heard", "up_r_star", "raw_p", "raw_s", "rp_v", "rs_v",

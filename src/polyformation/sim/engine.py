@@ -361,132 +361,159 @@ def run_estimation(
     sigma = strategy_sigma(strategy)
     rule = rule or StopRule()
     q = _check_q0(ring, q0, copy=False)
-    batch = q.shape[:-2]
-    shape = q.shape
-    delta = alpha * dt
+    batch, shape = q.shape[:-2], q.shape
     if not np.all(np.linalg.norm(np.asarray(excitation, dtype=float), axis=-1) > 0):
         raise ValueError("the excitation velocity must be non-zero")
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     stepper = (_FusedEstimation if kind == "fused" else _NumpyEstimation)(
         ring, q, excitation, alpha, dt, sigma)
     del q
-
-    m_shape = batch + (ring.m,)
-    nhat = np.full(m_shape, -1, dtype=np.int64)
-    run = np.zeros(m_shape, dtype=np.int64)
-    done = np.zeros(m_shape, dtype=bool)
-    stopped = np.full(m_shape, -1, dtype=np.int64)
-    estimate = np.zeros(m_shape, dtype=np.int64)
-    ratios: list[np.ndarray] = []
-    values: list[np.ndarray] = []
+    books = _Bookkeeping(batch + (ring.m,), rule, alpha * dt, sigma, strategy, history, truth,
+                         settle_until_stop, max_steps, continue_for, compiled=kind == "fused")
     rec = _Recorder(record_every, dt)
-    last_wrong = None
-    if truth is not None:
-        truth = np.asarray(truth)
-        last_wrong = np.full(m_shape, -1, dtype=np.int64)
-
-    phase_end = None
-    value_at_end = None
-    end_state = None
-    horizon = max_steps
-
-    def process(k: int, ratio: np.ndarray) -> bool:
-        """Bookkeeping of instant k; True when the phase ends at k."""
-        nonlocal nhat, run, phase_end, value_at_end, horizon
-        x = estimate_count(ratio, delta, strategy)
-        if history or not ratios:
-            ratios.append(ratio)
-            values.append(x)
-        else:
-            ratios[0], values[0] = ratio, x
-        if last_wrong is not None:
-            wrong = np.rint(np.nan_to_num(x, nan=-1.0)) != truth
-            if settle_until_stop:
-                wrong &= ~done
-            last_wrong[wrong] = k
-        if phase_end is not None:
-            return False
-        nhat, run, final = stop_update(rule, x, nhat, run, delta, sigma)
-        newly = final & ~done
-        stopped[newly] = k
-        estimate[newly] = nhat[newly]
-        done[...] |= newly
-        if done.all() or k >= max_steps:
-            phase_end = k
-            value_at_end = x
-            horizon = min(max_steps, k + int(math.ceil(continue_for * k)))
-            return True
-        return False
-
-    def end_state_now():
-        # the run stops here: hand over the state itself; else a copy, and go on
-        if horizon == phase_end and hasattr(stepper, "release"):
-            return None
-        return stepper.state()
-
-    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
-                   stepper.per_step)
-    k = 0
-    ended = process(0, stepper.measure())
-    if ended:
-        end_state = end_state_now()
-    every = record_every
-    while True:
-        if every is not None and k % every == 0:
-            q_, v_, _ = stepper.state()
-            rec.add(k, q_, v_)
-        if phase_end is not None and k >= horizon:
-            break
-        size = min(chunk, (horizon if phase_end is not None else max_steps) - k)
-        if every is not None:
-            size = min(size, every - k % every)
-        if phase_end is None:
-            # no vertex robot can finish before its run reaches its window: step no further
-            # than the earliest instant at which all of them could have, so that the phase's
-            # end always falls on a chunk's last instant and its state is at hand
-            size = max(1, min(size, _earliest_end(rule, nhat, run, done, delta, sigma)))
-        out = stepper.step(size)
-        for j in range(size):
-            if process(k + 1 + j, out[j]):
-                assert j == size - 1
-                end_state = end_state_now()
-        k += size
-        if progress is not None:
-            progress(size)
+    end_state, k = _estimation_loop(stepper, books, rec, ring, batch, record_every, rule,
+                                    progress)
     if end_state is None:
         end_state = stepper.release()
         final = end_state
     else:
         final = stepper.state()
-    rec.add(int(phase_end), end_state[0], end_state[1], force=True)
+    rec.add(int(books.phase_end), end_state[0], end_state[1], force=True)
     rec.add(k, final[0], final[1], force=True)
+    return books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
 
-    not_done = ~done
-    if not_done.any():
-        last = value_at_end[not_done]
-        estimate[not_done] = np.where(np.isfinite(last), np.rint(np.nan_to_num(last)), -1)
-    q_end, v_end, v_old_end = end_state
-    steps, pos, vel = rec.arrays(shape)
-    return EstimationPhase(
-        strategy=strategy,
-        alpha=float(alpha),
-        dt=float(dt),
-        sigma=sigma,
-        steps=int(phase_end),
-        horizon=int(k),
-        ratio=np.stack(ratios),
-        value=np.stack(values),
-        estimate=estimate,
-        stopped_step=stopped,
-        q=q_end,
-        v=v_end,
-        v_old=v_old_end,
-        record_steps=steps,
-        positions=pos,
-        velocities=vel,
-        complete=bool(done.all()),
-        settled=None if truth is None else np.where(last_wrong + 1 > k, -1, last_wrong + 1),
-    )
+
+def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
+    """Step in chunks until the phase has ended and its horizon is reached. Returns the state
+    at the phase's end (``None`` when it is the stepper's last) and the last instant."""
+    end_state = None
+
+    def end_state_now():
+        # the run stops here: hand over the state itself; else a copy, and go on
+        if books.horizon == books.phase_end and hasattr(stepper, "release"):
+            return None
+        return stepper.state()
+
+    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
+    k = 0
+    if books.process(0, stepper.measure()[None]):
+        end_state = end_state_now()
+    while True:
+        if every is not None and k % every == 0:
+            q_, v_, _ = stepper.state()
+            rec.add(k, q_, v_)
+        if books.phase_end is not None and k >= books.horizon:
+            break
+        size = min(chunk, (books.horizon if books.phase_end is not None
+                           else books.max_steps) - k)
+        if every is not None:
+            size = min(size, every - k % every)
+        if books.phase_end is None:
+            # no vertex robot can finish before its run reaches its window: step no further
+            # than the earliest instant at which all of them could have, so that the phase's
+            # end always falls on a chunk's last instant and its state is at hand
+            size = max(1, min(size, _earliest_end(rule, books.nhat, books.run, books.done,
+                                                  books.delta, books.sigma)))
+        if books.process(k + 1, stepper.step(size)):
+            end_state = end_state_now()
+        k += size
+        if progress is not None:
+            progress(size)
+    return end_state, k
+
+
+class _Bookkeeping:
+    """What the vertex robots do with their measurements during the estimation phase: the
+    estimate, the stopping rule (``estimators.stop_update``, or its compiled twin
+    ``fused_mission.stop_rule_steps`` over a whole chunk of instants), the history, and
+    the tracking of ``settled`` against the truth."""
+
+    def __init__(self, m_shape, rule, delta, sigma, strategy, history, truth,
+                 settle_until_stop, max_steps, continue_for, compiled=False):
+        self.rule, self.delta, self.sigma, self.strategy = rule, delta, sigma, strategy
+        self.history, self.settle_until_stop = history, settle_until_stop
+        self.max_steps, self.continue_for = max_steps, continue_for
+        self.nhat = np.full(m_shape, -1, dtype=np.int64)
+        self.run = np.zeros(m_shape, dtype=np.int64)
+        self.done = np.zeros(m_shape, dtype=bool)
+        self.stopped = np.full(m_shape, -1, dtype=np.int64)
+        self.estimate = np.zeros(m_shape, dtype=np.int64)
+        self.ratios: list[np.ndarray] = []
+        self.values: list[np.ndarray] = []
+        self.truth = None if truth is None else np.asarray(truth)
+        self.last_wrong = None if truth is None else np.full(m_shape, -1, dtype=np.int64)
+        self.phase_end = None
+        self.value_at_end = None
+        self.horizon = max_steps
+        from . import fused
+
+        self.compiled = compiled and fused.available()
+
+    def process(self, k0: int, ratios: np.ndarray) -> bool:
+        """The instants ``k0, k0 + 1, ...`` of ``ratios`` (one row each); True when the phase
+        ends at the last of them (a chunk never runs past the phase's end)."""
+        if self.compiled:
+            from .fused_mission import stop_rule_steps
+
+            values, end = stop_rule_steps(self, k0, ratios)
+        else:
+            values, end = self._numpy_steps(k0, ratios)
+        self._keep(ratios, values)
+        return end
+
+    def _numpy_steps(self, k0, ratios):
+        values, end = [], False
+        for j, ratio in enumerate(ratios):
+            k = k0 + j
+            x = estimate_count(ratio, self.delta, self.strategy)
+            values.append(x)
+            if self.last_wrong is not None:
+                wrong = np.rint(np.nan_to_num(x, nan=-1.0)) != self.truth
+                if self.settle_until_stop:
+                    wrong &= ~self.done
+                self.last_wrong[wrong] = k
+            if self.phase_end is not None:
+                continue
+            self.nhat, self.run, final = stop_update(self.rule, x, self.nhat, self.run,
+                                                     self.delta, self.sigma)
+            newly = final & ~self.done
+            self.stopped[newly] = k
+            self.estimate[newly] = self.nhat[newly]
+            self.done |= newly
+            if self.done.all() or k >= self.max_steps:
+                self.end_at(k, x)
+                end = True
+                assert j == len(ratios) - 1
+        return np.asarray(values), end
+
+    def end_at(self, k: int, x) -> None:
+        self.phase_end, self.value_at_end = k, x
+        self.horizon = min(self.max_steps, k + int(math.ceil(self.continue_for * k)))
+
+    def _keep(self, ratios, values) -> None:
+        if self.history:
+            self.ratios.extend(ratios)
+            self.values.extend(values)
+        else:
+            self.ratios[:] = [ratios[-1]]
+            self.values[:] = [values[-1]]
+
+    def phase(self, strategy, alpha, dt, sigma, k, end_state, recorded) -> "EstimationPhase":
+        done, estimate = self.done, self.estimate
+        not_done = ~done
+        if not_done.any():
+            last = self.value_at_end[not_done]
+            estimate[not_done] = np.where(np.isfinite(last), np.rint(np.nan_to_num(last)), -1)
+        q_end, v_end, v_old_end = end_state
+        steps, pos, vel = recorded
+        lw = self.last_wrong
+        return EstimationPhase(
+            strategy=strategy, alpha=float(alpha), dt=float(dt), sigma=sigma,
+            steps=int(self.phase_end), horizon=int(k), ratio=np.stack(self.ratios),
+            value=np.stack(self.values), estimate=estimate, stopped_step=self.stopped,
+            q=q_end, v=v_end, v_old=v_old_end, record_steps=steps, positions=pos,
+            velocities=vel, complete=bool(done.all()),
+            settled=None if lw is None else np.where(lw + 1 > k, -1, lw + 1))
 
 
 @dataclass
@@ -708,34 +735,11 @@ def run_formation(
         stepper = _NumpyFormation(ring, q, zero if v is None else v,
                                   zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma)
     del v, v_old  # the stepper holds its own copies
-    batch = q.shape[:-2]
-    rows = max_steps + 1 if history else 1
-    errors = np.empty((rows,) + batch + (ring.m,))
-    vspeeds = np.empty_like(errors)
-    maxspeed = np.empty((rows,) + batch)
-    last_bad = np.full(batch, -1, dtype=np.int64)
+    out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
     rec = _Recorder(record_every, dt)
-
-    def keep(k0, err, vs, ms, bad=None):
-        """Store a chunk's outputs (instants ``k0 ..``) and track the last instant with a
-        vertex error not below the tolerance; ``bad``: that instant's offset in the chunk
-        per run, -1 for none (the fused stepper tracks it itself)."""
-        if bad is None:
-            out = ~(err.max(axis=-1) < tolerance)
-            steps_ = np.arange(err.shape[0]).reshape((-1,) + (1,) * len(batch))
-            bad = np.where(out, steps_, -1).max(axis=0)
-        last_bad[...] = np.maximum(last_bad, np.where(bad >= 0, k0 + bad, -1))
-        if history:
-            errors[k0:k0 + err.shape[0]] = err
-            vspeeds[k0:k0 + err.shape[0]] = vs
-            maxspeed[k0:k0 + err.shape[0]] = ms
-        else:
-            errors[0], vspeeds[0], maxspeed[0] = err[-1], vs[-1], ms[-1]
-
     e0, s0, m0 = stepper.measure()
-    keep(0, e0[None], s0[None], np.asarray(m0)[None])
-    chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n,
-                   stepper.per_step)
+    out.keep(0, e0[None], s0[None], np.asarray(m0)[None])
+    chunk = _chunk(int(np.prod(out.batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
     k = 0
     every = record_every
     while True:
@@ -746,7 +750,7 @@ def run_formation(
         size = min(chunk, max_steps - k)
         if every is not None:
             size = min(size, every - k % every)
-        keep(k + 1, *stepper.step(size))
+        out.keep(k + 1, *stepper.step(size))
         k += size
         if progress is not None:
             progress(size)
@@ -754,19 +758,37 @@ def run_formation(
     rec.add(k, q, v, force=True)
     steps, pos, vel = rec.arrays(q.shape)
     return FormationPhase(
-        sigma=int(sigma),
-        alpha=float(alpha),
-        dt=float(dt),
-        tolerance=float(tolerance),
-        counts=np.asarray(counts),
-        steps=int(max_steps),
-        vertex_errors=errors,
-        vertex_speeds=vspeeds,
-        max_speed=maxspeed,
-        q=q,
-        v=v,
-        record_steps=steps,
-        positions=pos,
-        velocities=vel,
-        converged=np.where(last_bad + 1 > max_steps, -1, last_bad + 1),
-    )
+        sigma=int(sigma), alpha=float(alpha), dt=float(dt), tolerance=float(tolerance),
+        counts=np.asarray(counts), steps=int(max_steps), vertex_errors=out.errors,
+        vertex_speeds=out.vspeeds, max_speed=out.maxspeed, q=q, v=v, record_steps=steps,
+        positions=pos, velocities=vel,
+        converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1))
+
+
+class _FormationRecord:
+    """The formation phase's per-instant outputs (every instant, or the last one without
+    history) and the last instant off tolerance of each run."""
+
+    def __init__(self, batch, m, max_steps, history, tolerance):
+        self.batch, self.history, self.tolerance = batch, history, tolerance
+        rows = max_steps + 1 if history else 1
+        self.errors = np.empty((rows,) + batch + (m,))
+        self.vspeeds = np.empty_like(self.errors)
+        self.maxspeed = np.empty((rows,) + batch)
+        self.last_bad = np.full(batch, -1, dtype=np.int64)
+
+    def keep(self, k0, err, vs, ms, bad=None):
+        """Store a chunk's outputs (instants ``k0 ..``) and track the last instant with a
+        vertex error not below the tolerance; ``bad``: that instant's offset in the chunk
+        per run, -1 for none (the fused stepper tracks it itself)."""
+        if bad is None:
+            out = ~(err.max(axis=-1) < self.tolerance)
+            steps_ = np.arange(err.shape[0]).reshape((-1,) + (1,) * len(self.batch))
+            bad = np.where(out, steps_, -1).max(axis=0)
+        self.last_bad[...] = np.maximum(self.last_bad, np.where(bad >= 0, k0 + bad, -1))
+        if self.history:
+            self.errors[k0:k0 + err.shape[0]] = err
+            self.vspeeds[k0:k0 + err.shape[0]] = vs
+            self.maxspeed[k0:k0 + err.shape[0]] = ms
+        else:
+            self.errors[0], self.vspeeds[0], self.maxspeed[0] = err[-1], vs[-1], ms[-1]

@@ -204,15 +204,37 @@ class MissionResult:
                         "recovery_time": first * self.dt if ok else None})
         return out
 
+    def chains(self, run: int = 0) -> list[dict]:
+        """The final ring's chains as ``polyform run`` lists them: from, to, robots (now), the
+        last estimate made of that chain and the instant it stopped (``None`` if never
+        counted)."""
+        order = self.order
+        pos = {r: i for i, r in enumerate(order)}
+        out = []
+        m = len(self.vertices)
+        for j, u in enumerate(self.vertices):
+            v = self.vertices[(j + 1) % m]
+            size = (pos[v] - pos[u]) % len(order) or len(order)
+            last = [e for e in self.estimates if e["run"] == run and e["chain"] == [u, v]]
+            out.append({"from": int(u), "to": int(v), "robots": int(size),
+                        "estimate": last[-1]["estimate"] if last else None,
+                        "stopped_step": last[-1]["stopped"] if last else None})
+        return out
+
     def summary(self) -> dict:
         """The JSON object of ``polyform run --json`` for a mission (first run of a batch)."""
         conv = int(self.converged[0])
+        start = self.formation_start
         return {
             "scenario": self.name,
             "mission": True,
             "stable": self.stable,
             "robots": len(self.order),
             "vertices": [int(v) for v in self.vertices],
+            "chains": self.chains(),
+            "estimation_steps": start,
+            "formation_converged_step": (None if conv < 0 or start is None
+                                         else max(conv - start, 0)),
             "initial_robots": len(self.initial_order),
             "initial_vertices": [int(v) for v in self.initial_vertices],
             "perturbations": self.perturbations.to_dict(),
@@ -358,6 +380,19 @@ class _Together:
         return fn(self.st, *masks, **kw)
 
 
+class _Fused(_Together):
+    """All robots of the batch in the compiled kernel (``sim.fused_mission``), many instants per
+    call; events, silences and records are handled here between calls, on the same ``State``."""
+
+
+#: Instants per call of the compiled kernel at most (it returns earlier for events, records,
+#: silences, the end of the first round and the formation's end).
+FUSED_CHUNK = 4096
+#: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots.
+AUTO_FUSED_ROBOTS = 1000
+BACKENDS = ("auto", "numpy", "fused")
+
+
 def _slice(x, i):
     return x if np.ndim(x) == 0 else x[:, i]
 
@@ -442,7 +477,7 @@ class _Mission:
     network, sensing, the ring as it changes, events, detected silences, and the records."""
 
     def __init__(self, ring, r_star, q0, estimation, formation, p, evs, counts, params,
-                 per_robot, record_every, history, stop_when_formed):
+                 backend, record_every, history, stop_when_formed):
         B = q0.shape[0]
         self.B, self.p, self.pp, self.formation, self.history = B, p, params, formation, history
         self.cap = cap = ring.n + sum(e.kind == "join" for e in evs)
@@ -467,7 +502,8 @@ class _Mission:
                 st.count[:, v] = c[j - 1]
         else:
             st.virt[:, topo.vertices] = params.exc
-        self.robots = (_OneByOne if per_robot else _Together)(st, params)
+        self.robots = {"per_robot": _OneByOne, "numpy": _Together, "fused": _Fused}[backend](
+            st, params)
         self._sync_roles()
         self.net = _Network(B, cap, p, self.rng)
         self.estimates: list[dict] = []
@@ -481,10 +517,11 @@ class _Mission:
         self.pending = list(evs)
         self.new_id = ring.n
         self.abandoned: set = set()
+        self.fused_done = None
         self.stop_when_formed = stop_when_formed and formation is not None
-        if record_every is None:
-            record_every = max(1, (formation.max_steps if formation is not None else 1500)
-                               // 1500)
+        if record_every is None:  # about 1500 frames
+            record_every = max(1, (formation.max_steps if formation is not None
+                                   else est_cap) // 1500)
         self.rec_every = record_every
         self.rec_steps, self.rec_pos, self.errors = [], [], []
         self.topologies, self.rec_topology, self.rec_counting = [], [], []
@@ -515,6 +552,7 @@ class _Mission:
 
     def apply_event(self, ev, k: int) -> dict:
         topo, B, cap = self.topo, self.B, self.cap
+        self.fused_done = None  # every run counts again: the first round is not over
         info = topo.apply(ev, self.new_id)
         if ev.kind == "join":
             x = self.new_id
@@ -663,10 +701,58 @@ class _Mission:
         self.Q = np.where(moving, laws.move(self.Q, box.v_succ, self.dt), self.Q)
         return True
 
+    def windows(self, cap: int) -> np.ndarray:
+        """The stopping rule's window for every integer estimate up to ``4 cap + 64`` (the
+        compiled kernel's table)."""
+        if getattr(self, "_windows", None) is None:
+            pp = self.pp
+            top = 4 * cap + 64
+            self._windows = np.array([pp.rule.window(c, pp.delta_e, pp.sigma_e) if c >= 1
+                                      else np.iinfo(np.int64).max for c in range(top)],
+                                     dtype=np.int64)
+        return self._windows
+
+    def _chunk_end(self, k: int) -> int:
+        ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every, k + FUSED_CHUNK]
+        if self.E is not None and self.pending:
+            ends.append(self.E + self.pending[0].step)
+        ends += [s for s in self.crash_at if s > k]
+        return max(k + 1, min(ends))
+
+    def _fused_chunk(self, k: int, progress) -> tuple[int, bool]:
+        """Run the compiled kernel from instant k; returns the instant reached and whether the
+        mission ends there (an estimation-only mission whose counts are complete)."""
+        from .fused_mission import COUNTS_DONE, E_SET, run_chunk
+
+        may_stop = (self.stop_when_formed and self.E is not None and not self.pending
+                    and not any(s > k for s in self.crash_at)
+                    and not (self.pp.silence > 0 and (self.crashed & self.topo.alive).any()))
+        ignore = np.zeros(self.cap, dtype=bool)
+        for x in self.abandoned:
+            ignore[[self.topo.pred[x], self.topo.succ[x]]] = True
+        k2, code, finals = run_chunk(self, k, self._chunk_end(k), may_stop=may_stop,
+                                     ignore=ignore)
+        for kk, b, r, cnt, val, started, forced, trig in finals:
+            u, size = self.chain_of(r)
+            self.estimates.append({"run": b, "chain": [int(u), r], "robots": int(size),
+                                   "estimate": cnt, "value": val, "started": started,
+                                   "stopped": kk, "trigger": trig, "forced": forced})
+        if progress is not None and k2 > k:
+            progress(k2 - k)
+        f = self.formation
+        if code == COUNTS_DONE:
+            self.E = self.horizon = k2
+            return k2, True
+        if code == E_SET:
+            self.E = k2 - 1
+            self.horizon = self.E + (f.max_steps if f is not None else 0)
+        return k2, False
+
     def run(self, progress=None) -> int:
         k = 0
+        fused = isinstance(self.robots, _Fused)
         while True:
-            while self.E is not None and self.pending and self.E + self.pending[0].step == k:
+            while self.E is not None and self.pending and self.E + self.pending[0].step <= k:
                 self.apply_event(self.pending.pop(0), k)
             for r in self.crash_at.get(k, []):
                 if self.topo.alive[r]:
@@ -678,6 +764,11 @@ class _Mission:
                 self.record(k)
             if k >= self.horizon or self.formed(k):
                 break
+            if fused:
+                k, end = self._fused_chunk(k, progress)
+                if end:
+                    break
+                continue
             if not self.step(k):
                 break
             k += 1
@@ -722,6 +813,7 @@ def run_mission(
     history: bool = True,
     stop_when_formed: bool = True,
     per_robot: bool = False,
+    backend: str = "auto",
     progress=None,
 ) -> MissionResult:
     """Run a mission: every chain estimated (unless ``counts`` are given), then the formation,
@@ -749,6 +841,11 @@ def run_mission(
     per_robot : bool
         Step each robot's program on its own memory, one robot at a time (the same result;
         slower).
+    backend : ``"auto"``, ``"numpy"`` or ``"fused"``
+        ``fused``: the compiled kernel (``sim.fused_mission``, needs numba): the same program,
+        with its own random numbers (without noise and loss, the same result as ``numpy``).
+        ``auto``: ``fused`` for batches of at least ``AUTO_FUSED_ROBOTS`` robots when numba is
+        installed, else ``numpy``.
 
     Examples
     --------
@@ -772,11 +869,25 @@ def run_mission(
         if not 0 <= c.robot < ring.n:
             raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
     params = _params(estimation, formation, p, excitation, rule)
+    kind = "per_robot" if per_robot else _backend(backend, q0.shape[0] * ring.n)
     world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
-                     per_robot, record_every, history, stop_when_formed)
+                     kind, record_every, history, stop_when_formed)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         k = world.run(progress)
     return world.result(k)
+
+
+def _backend(backend: str, robots: int) -> str:
+    from . import fused
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "fused" and not fused.available():
+        raise InputError("the fused mission backend needs numba: pip install "
+                         "'polyformation[fast]'")
+    if backend == "auto":
+        return "fused" if fused.available() and robots >= AUTO_FUSED_ROBOTS else "numpy"
+    return backend
 
 
 def _check_start(ring: Ring, q0) -> np.ndarray:

@@ -238,6 +238,7 @@ def run_scenario(
     record_every: int | None = None,
     progress=None,
     perturbations: dict | None = None,
+    stop_when_formed: bool = True,
 ):
     """Run a scenario (built-in name, TOML path, dict or ``Scenario``).
 
@@ -257,6 +258,9 @@ def run_scenario(
         Called with a number of steps done, now and then.
     perturbations : dict, optional
         Keys of ``[perturbations]`` that replace the scenario's.
+    stop_when_formed : bool
+        A mission ends once it is within tolerance after its last event (``False``: it runs
+        the formation's ``max_steps``).
 
     Raises
     ------
@@ -287,7 +291,7 @@ def run_scenario(
     q0 = sc.initial_positions()
     if sc.is_mission:
         return _mission(sc, ring, r_star, q0, checks, skip_estimation, force, record_every,
-                        progress)
+                        progress, stop_when_formed)
     if record_every is None:
         record_every = max(1, f.max_steps // 1500)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -311,7 +315,7 @@ def run_scenario(
 
 
 def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, record_every,
-             progress):
+             progress, stop_when_formed=True):
     """A scenario with perturbations or events, on the mission engine."""
 
     e, f = sc.estimation, sc.formation
@@ -331,7 +335,8 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
         res = run_mission(ring, r_star, q0, estimation=e, formation=f,
                           perturbations=sc.perturbations.model(), events=events,
                           counts=ring.chain_sizes if skip_estimation else None,
-                          record_every=record_every, progress=progress)
+                          record_every=record_every, progress=progress,
+                          stop_when_formed=stop_when_formed)
     res.name = sc.name
     res.stable = stable[0]
     return res

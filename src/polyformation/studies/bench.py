@@ -25,7 +25,8 @@ from ..model.ring import Ring
 from ..robot.agent import Swarm
 from ..sim.engine import run_estimation, run_formation
 
-__all__ = ["measure", "measure_all", "runs_made", "default_cases", "state_bytes"]
+__all__ = ["measure", "measure_all", "runs_made", "default_cases", "mission_cases",
+           "state_bytes"]
 
 _NEVER = StopRule(min_window=2**62)  # the estimation phase then runs exactly max_steps
 
@@ -59,8 +60,46 @@ def _python_steps(phase, sigma, ring, q0, steps):
             swarm.step_formation(sigma, 0.5, 0.01)
 
 
+#: The perturbations of the mission rows: velocity noise of 0.1 % of the excitation, 10 %
+#: message loss (lost values taken with the excitation's alternating sign).
+MISSION_PERTURBATIONS = {"noise_velocity": 1e-3, "loss": 0.1, "seed": 0}
+
+
+def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int):
+    """A batch of hexagon-shaped missions under noise and loss: the estimation (every chain
+    counted, the rule never stopping, so exactly ``steps`` instants) or the formation (counts
+    given), on the mission engine's NumPy or fused backend."""
+    from ..io.scenario import EstimationConfig, FormationConfig
+    from ..model.perturb import Perturbations
+    from ..model.ring import r_star_from_polygon
+    from ..model.shapes import shape_polygon
+    from ..sim.mission import run_mission
+
+    ring = _ring(robots)
+    q0 = np.random.default_rng(0).uniform(-6, 6, (batch, robots, 2))
+    r_star = r_star_from_polygon(shape_polygon(f"regular:{ring.m}", 5.0))
+    strategy = "latest" if sigma == 1 else "two-instant"
+    est = EstimationConfig(strategy=strategy, alpha=0.5, dt=0.01, max_steps=steps,
+                           stale_messages="alternate")
+    form = FormationConfig(sigma=sigma, alpha=0.5 if sigma == 1 else 0.05, dt=0.05,
+                           max_steps=steps)
+    p = Perturbations(**MISSION_PERTURBATIONS)
+    backend = engine.split("-", 1)[1]
+    counting = phase == "estimation"
+
+    def once():
+        run_mission(ring, r_star, q0, estimation=est, formation=None if counting else form,
+                    counts=None if counting else ring.chain_sizes, perturbations=p,
+                    rule=_NEVER if counting else None, history=False, record_every=10**12,
+                    stop_when_formed=False, backend=backend)
+
+    return once
+
+
 def _runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int):
     """One run of a case, ready to time: a function of no arguments."""
+    if engine.startswith("mission-"):
+        return _mission_runner(engine, phase, sigma, robots, batch, steps)
     ring = _ring(robots)
     shape = (robots, 2) if batch == 1 else (batch, robots, 2)
     q0 = np.random.default_rng(0).uniform(-10, 10, shape)
@@ -149,10 +188,29 @@ def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps:
     return measure_all([(engine, phase, sigma, robots, batch, steps)], repeats)[0]
 
 
-def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python")):
+def mission_cases(quick: bool = False, batch: int | None = None,
+                  engines=("mission-fused", "mission-numpy")):
+    """The mission engine's rows: a batch of ``batch`` (default 200; 20 with ``quick``)
+    hexagon-120 missions under noise and loss, estimation and formation, sigma = 1, on each
+    backend, with the same number of steps on both so that the ratio is per step.
+
+    Examples
+    --------
+    >>> [c[:2] for c in mission_cases(quick=True, engines=("mission-numpy",))]
+    [('mission-numpy', 'estimation'), ('mission-numpy', 'formation')]
+    """
+    b = batch or (20 if quick else 200)
+    steps = max(3, int((2e5 if quick else 5e6) / (b * 120)))
+    return [(eng, phase, 1, 120, b, steps) for eng in engines
+            for phase in ("estimation", "formation")]
+
+
+def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python"),
+                  batch: int | None = None):
     """The benchmark grid: ``(engine, phase, sigma, robots, batch, steps)``: each run does
     a fixed amount of work (robot-steps) per engine, in at most 300,000 steps (3,000 with
-    ``quick``, which also does a tenth of the work).
+    ``quick``, which also does a tenth of the work). The batch rows run ``batch`` rings of
+    120 robots (default 1000; 100 with ``quick``).
 
     Examples
     --------
@@ -174,8 +232,9 @@ def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "
                         continue
                     cases.append((eng, phase, sigma, n, 1,
                                   max(3, min(cap, int(work[eng] / n)))))
-                if eng != "python" and robots is None:
+                if eng != "python" and (robots is None or batch is not None):
                     b, n = (100, 120) if quick else (1000, 120)
+                    b = batch or b
                     cases.append((eng, phase, sigma, n, b,
                                   max(3, min(cap, int(work[eng] / (b * n))))))
     return cases

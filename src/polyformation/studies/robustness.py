@@ -69,7 +69,7 @@ def estimation_point(strategy: str, perturbation: dict, *, runs: int, robots: in
                            stale_messages=stale)
     res = run_mission(ring, [[1.0, 0.0], [-1.0, 0.0]], Ring.single_chain_positions(moving),
                       estimation=cfg, perturbations=Perturbations(**perturbation, seed=seed),
-                      history=False)
+                      history=False, record_every=cap)
     mine = [e for e in res.estimates if e["chain"] == [0, robots]]
     stopped = [e for e in mine if not e["forced"]]
     correct = sum(e["estimate"] == robots for e in stopped)
@@ -97,7 +97,8 @@ def formation_point(perturbation: dict, *, runs: int, seed: int = 0) -> dict:
     q0 = np.random.default_rng(seed).uniform(-s, s, (runs, ring.n, 2))
     res = run_mission(ring, sc.desired_r_star(), q0, estimation=sc.estimation,
                       formation=sc.formation, counts=ring.chain_sizes,
-                      perturbations=Perturbations(**perturbation, seed=seed), history=False)
+                      perturbations=Perturbations(**perturbation, seed=seed), history=False,
+                      record_every=sc.formation.max_steps)
     err = np.asarray(res.max_error[-1], dtype=float)
     return {"phase": "formation", **perturbation, "runs": runs,
             "converged": int(np.sum(err < sc.formation.tolerance)),

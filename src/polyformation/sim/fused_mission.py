@@ -1,0 +1,812 @@
+"""The mission engine's compiled backend (numba, optional extra ``fast``): the robot program of
+``robot.program``, compiled robot by robot, with the network (delay, loss, noise) and the
+sensing in the same kernel, for a batch of rings, many instants per call.
+
+The kernel does between two events exactly what ``robot.program`` does at each instant, in the
+same order, with the laws of ``model.laws`` compiled as they are; the stopping rule's windows
+come from ``StopRule.window`` (a table made before the call), and the estimators' formulas are
+those of ``model.estimators`` written for one robot (``count_of``, tested equal). Events,
+detected silences, records and the logging of estimates stay in ``sim.mission``, which calls
+the kernel in chunks that end at the next thing that needs it.
+
+Randomness is not NumPy's: each random number is a hash of (seed, instant, run, robot, stream)
+(``uniform``), so a run does not depend on how the runs are spread over threads. A perturbed
+run on this backend is therefore a different draw of the same model than on the NumPy
+backend; without noise and loss the two give the same result (the tests compare them).
+
+Examples
+--------
+>>> round(float(uniform(1, 2, 3, 4, 5)), 6) == round(float(uniform(1, 2, 3, 4, 5)), 6)
+True
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..model import laws
+from ..model.estimators import latest_f, latest_roots
+from . import fused
+
+__all__ = ["available", "uniform", "normal", "count_of", "stop_rule_steps", "TRIGGERS",
+           "STRATEGY_CODES"]
+
+#: The reasons a count starts, as the kernel stores them.
+TRIGGERS = ("start", "news", "leave", "join", "r_star", "vertices")
+STRATEGY_CODES = {"latest": 0, "two-instant": 1, "two-instant-as-printed": 2}
+
+# what ended a call
+END, E_SET, COUNTS_DONE, SILENT, FORMED, FULL = range(6)
+
+available = fused.available
+
+numba = fused.numba
+_GOLDEN = 0x9E3779B97F4A7C15
+
+
+def _latest_constants(delta: float) -> tuple[float, float, float, float]:
+    r1, r2 = latest_roots(delta)
+    fb1 = (latest_f(1, delta) - r1) / (latest_f(1, delta) - r2)
+    fb2 = (latest_f(2, delta) - r1) / (latest_f(2, delta) - r2)
+    return r1, r2, fb1, math.log(fb2 / fb1)
+
+
+def _count_of(ratio, strategy, delta, r1, r2, fb1, logc):
+    """The real-valued count from a ratio, for one robot: ``estimators.estimate_count``."""
+    if strategy == 0:
+        f = 2.0 * ratio
+        q = ((f - r1) / (f - r2)) / fb1
+        if q > 0.0:
+            return math.log(q) / logc + 1.0 + 1.0
+        return math.nan
+    y = ratio * (1.0 + delta / 2.0) if strategy == 1 else ratio * (1.0 - delta / 2.0)
+    if 0.0 <= y < 1.0:
+        return y / (1.0 - y) + 1.0
+    return math.nan
+
+
+def count_of(ratio: float, delta: float, strategy: str) -> float:
+    """``estimators.estimate_count`` for one robot, as the kernel computes it.
+
+    Examples
+    --------
+    >>> from polyformation.model.estimators import estimate_count
+    >>> x = count_of(0.3, 0.005, "latest")
+    >>> abs(x - float(estimate_count(0.3, 0.005, "latest"))) < 1e-12
+    True
+    """
+    r1, r2, fb1, logc = _latest_constants(delta)
+    f = _count_scalar if fused.available() else _count_of
+    return float(f(float(ratio), STRATEGY_CODES[strategy], float(delta), r1, r2, fb1, logc))
+
+
+_M64 = (1 << 64) - 1
+
+
+def _fin_py(z: int) -> int:
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return z ^ (z >> 31)
+
+
+def _base_py(seed: int, k: int, b: int) -> int:
+    z = _fin_py((seed * _GOLDEN + 1) & _M64)
+    z = _fin_py((z + k * _GOLDEN) & _M64)
+    return _fin_py((z + b * _GOLDEN) & _M64)
+
+
+def _zig_tables(layers: int = 128):
+    """The ziggurat's tables (Marsaglia and Tsang, 2000) for the standard normal."""
+    dn = tn = 3.442619855899
+    vn = 9.91256303526217e-3
+    m1 = 2.0 ** 31
+    kn, wn, fn = np.zeros(layers, dtype=np.int64), np.zeros(layers), np.zeros(layers)
+    q = vn / math.exp(-0.5 * dn * dn)
+    kn[0], kn[1] = int((dn / q) * m1), 0
+    wn[0], wn[-1] = q / m1, dn / m1
+    fn[0], fn[-1] = 1.0, math.exp(-0.5 * dn * dn)
+    for i in range(layers - 2, 0, -1):
+        dn = math.sqrt(-2.0 * math.log(vn / dn + math.exp(-0.5 * dn * dn)))
+        kn[i + 1] = int((dn / tn) * m1)
+        tn = dn
+        fn[i] = math.exp(-0.5 * dn * dn)
+        wn[i] = dn / m1
+    return kn, wn, fn
+
+
+_KN, _WN, _FN = _zig_tables()
+_TAIL = 3.442619855899
+
+
+def uniform(seed: int, k: int, b: int, i: int, stream: int) -> float:
+    """The kernel's uniform number in [0, 1) for (seed, instant, run, robot, stream): the
+    splitmix64 finaliser of a counter, so that every robot's draw at every instant is its
+    own, whatever thread computes it.
+
+    Examples
+    --------
+    >>> 0.0 <= uniform(0, 0, 0, 0, 0) < 1.0
+    True
+    """
+    z = _fin_py((_base_py(seed, k, b) + (i * _STREAMS + stream + 1) * _GOLDEN) & _M64)
+    return (z >> 11) * 2.0 ** -53
+
+
+def normal(seed: int, k: int, b: int, i: int, stream: int) -> float:
+    """The kernel's standard normal number for (seed, instant, run, robot, stream).
+
+    Examples
+    --------
+    >>> x = [normal(0, k, 0, 0, 2) for k in range(2000)]
+    >>> abs(float(np.mean(x))) < 0.1 and abs(float(np.std(x)) - 1.0) < 0.1
+    True
+    """
+    if not fused.available():
+        raise RuntimeError("the kernel's normal numbers need numba")
+    base = np.uint64(_base(np.uint64(seed), np.uint64(k), np.uint64(b)))
+    return float(_normal(base, np.uint64(i * _STREAMS + stream)))
+
+
+#: Random numbers one robot may draw per instant (loss of each message, noise).
+_STREAMS = 16
+
+
+if fused.available():  # pragma: no branch
+    njit, prange, u64 = numba.njit, numba.prange, numba.uint64
+    _count_scalar = njit(cache=True)(_count_of)
+    _mid = njit(inline="always", cache=True)(laws.midpoint_law)
+    _ver = njit(inline="always", cache=True)(laws.vertex_law)
+    _move = njit(inline="always", cache=True)(laws.move)
+    _count_in = njit(inline="always", cache=True)(_count_of)
+
+    @njit(inline="always", cache=True)
+    def _fin(z):
+        z = (z ^ (z >> u64(30))) * u64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> u64(27))) * u64(0x94D049BB133111EB)
+        return z ^ (z >> u64(31))
+
+    @njit(inline="always", cache=True)
+    def _base(seed, k, b):
+        z = _fin(seed * u64(_GOLDEN) + u64(1))
+        z = _fin(z + k * u64(_GOLDEN))
+        return _fin(z + b * u64(_GOLDEN))
+
+    @njit(inline="always", cache=True)
+    def _draw(base, c):
+        return _fin(base + (c + u64(1)) * u64(_GOLDEN))
+
+    @njit(inline="always", cache=True)
+    def _uni(base, c):
+        return float(_draw(base, c) >> u64(11)) * (2.0 ** -53)
+
+    @njit(cache=True)
+    def _zig_slow(base, c, hz, iz):
+        """The ziggurat's rare branch: the wedges and the tail."""
+        kn, wn, fn = _KN, _WN, _FN
+        extra = (c + u64(1)) * u64(0x632BE59BD9B4E019)
+        t = u64(0)
+        while True:
+            x = hz * wn[iz]
+            if iz == 0:
+                while True:
+                    x = -math.log(1.0 - _uni(base ^ extra, t)) / _TAIL
+                    y = -math.log(1.0 - _uni(base ^ extra, t + u64(1)))
+                    t += u64(2)
+                    if y + y >= x * x:
+                        break
+                return _TAIL + x if hz > 0 else -_TAIL - x
+            if fn[iz] + _uni(base ^ extra, t) * (fn[iz - 1] - fn[iz]) < math.exp(-0.5 * x * x):
+                return x
+            h = _draw(base ^ extra, t + u64(1))
+            t += u64(2)
+            hz = np.int64(h >> u64(32)) - np.int64(2147483648)
+            iz = np.int64(h & u64(127))
+            if abs(hz) < kn[iz]:
+                return hz * wn[iz]
+
+    @njit(inline="always", cache=True)
+    def _normal(base, c):
+        """A standard normal number (ziggurat: one hash, a table look-up, a compare; the
+        tables are compiled in as constants)."""
+        kn, wn = _KN, _WN
+        h = _draw(base, c)
+        hz = np.int64(h >> u64(32)) - np.int64(2147483648)
+        iz = np.int64(h & u64(127))
+        v = hz * wn[iz]
+        if not abs(hz) < kn[iz]:
+            v = _zig_slow(base, c, hz, iz)
+        return v
+
+    @njit(inline="always", cache=True)
+    def _restart(st_i, st_f, st_v, b, i, k, why, exc_x, exc_y):
+        st_i[6, b, i] = -1      # nhat
+        st_i[7, b, i] = 0       # run
+        st_i[8, b, i] = k       # started
+        st_i[9, b, i] = 0       # samples
+        st_v[4, b, i, 0] = 0.0  # lockin
+        st_v[4, b, i, 1] = 0.0
+        st_v[1, b, i, 0] = exc_x  # virt
+        st_v[1, b, i, 1] = exc_y
+        st_i[10, b, i] = why    # trigger
+        st_f[0, b, i] = math.nan  # last_x
+
+    @njit(inline="always", cache=True)
+    def _window(windows, c):
+        if c < 0 or c >= windows.size:
+            return np.int64(9223372036854775807)
+        return windows[c]
+
+    @njit(cache=True)
+    def _send(b, s, st_i, st_v, st_b, net_v, net_i, est_here):
+        """Every robot of run b sends its velocity and versions (a counting vertex robot its
+        virtual velocity upstream) into slot s of the network."""
+        for i in range(st_i.shape[2]):
+            vu = st_i[0, b, i]
+            e = st_b[0, b, i] and vu % 2 == 1
+            est_here[b, i] = e
+            vx, vy = st_v[0, b, i, 0], st_v[0, b, i, 1]
+            net_v[0, s, b, i, 0], net_v[0, s, b, i, 1] = vx, vy
+            if e:
+                vx, vy = st_v[1, b, i, 0], st_v[1, b, i, 1]
+            net_v[1, s, b, i, 0], net_v[1, s, b, i, 1] = vx, vy
+            net_i[0, s, b, i] = st_i[1, b, i]
+            net_i[1, s, b, i] = vu
+
+    @njit(cache=True)
+    def _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i, fin_f, nfin):
+        """A counting vertex robot measures (demodulated, averaged), applies the stopping
+        rule and ends its round when the estimate is final or the round's cap is reached;
+        returns whether the round ended."""
+        smoothing, est_cap = ip[3], ip[4]
+        done = False
+        if fresh:
+            d_ = k - age_p - st_i[8, b, i]
+            sign = 1.0 if d_ % 2 == 0 else -1.0
+            samples = st_i[9, b, i] + 1
+            st_i[9, b, i] = samples
+            w = 1.0 / min(samples, smoothing)
+            hx, hy = st_v[5, b, i, 0] * sign, st_v[5, b, i, 1] * sign
+            st_v[3, b, i, 0], st_v[3, b, i, 1] = hx, hy
+            lx = st_v[4, b, i, 0] + w * (hx - st_v[4, b, i, 0])
+            ly = st_v[4, b, i, 1] + w * (hy - st_v[4, b, i, 1])
+            st_v[4, b, i, 0], st_v[4, b, i, 1] = lx, ly
+            ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
+            x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
+            st_f[0, b, i] = x
+            near = np.int64(-1)
+            inband = False
+            if math.isfinite(x):
+                near = np.int64(np.rint(x))
+                inband = near >= 1 and abs(x - near) <= fp[9]
+            if not inband:
+                near = np.int64(-1)
+            rn = 0
+            if inband:
+                rn = st_i[7, b, i] + 1 if near == st_i[6, b, i] else 1
+            st_i[7, b, i], st_i[6, b, i] = rn, near
+            if inband and rn >= max(ip[8], 4 * near):
+                win = _window(windows, near)
+                done = rn >= win
+                if smoothing > 1 and done:
+                    done = rn >= win + 3 * smoothing
+        capped = (not done) and (k - st_i[8, b, i] >= est_cap)
+        if not (done or capped):
+            return False
+        x = st_f[0, b, i]
+        if done:
+            st_i[2, b, i] = st_i[6, b, i]
+        else:
+            guess = np.int64(0)
+            if math.isfinite(x) and x >= 0.5:
+                guess = np.int64(np.rint(x))
+            st_i[2, b, i] = guess if guess >= 1 else max(1, st_i[2, b, i])
+        st_i[0, b, i] += 1
+        st_v[1, b, i, 0] = 0.0
+        st_v[1, b, i, 1] = 0.0
+        j = nfin[b]
+        if j < fin_i.shape[1]:
+            fin_i[b, j, 0], fin_i[b, j, 1], fin_i[b, j, 2] = k, i, st_i[2, b, i]
+            fin_i[b, j, 3], fin_i[b, j, 4] = st_i[8, b, i], 1 if capped else 0
+            fin_i[b, j, 5] = st_i[10, b, i]
+            fin_f[b, j] = x
+        nfin[b] = j + 1
+        return True
+
+    @njit(cache=True)
+    def _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive, crashed,
+               fp, ip, windows, est_here, fin_i, fin_f, nfin):
+        """Stage A of instant k for run b: send, receive, adopt versions, count, finish."""
+        delay = ip[7]
+        D = delay + 1
+        alternate, loss, noise_v = ip[5], fp[12], fp[11]
+        base = _base(u64(ip[9]), u64(k), u64(b))
+        _send(b, k % D, st_i, st_v, st_b, net_v, net_i, est_here)
+        any_final = False
+        s2 = (k - delay) % D
+        for i in range(pred.size):  # receive
+            st_v[9, b, i, 0], st_v[9, b, i, 1] = st_v[7, b, i, 0], st_v[7, b, i, 1]
+            st_v[10, b, i, 0], st_v[10, b, i, 1] = st_v[8, b, i, 0], st_v[8, b, i, 1]
+            age_p, age_s = st_i[11, b, i] + 1, st_i[12, b, i] + 1
+            fresh = False
+            pvx, pvy = st_v[5, b, i, 0], st_v[5, b, i, 1]
+            svx, svy = st_v[6, b, i, 0], st_v[6, b, i, 1]
+            ver_p, ver_s = st_i[13, b, i], st_i[14, b, i]
+            if k >= delay:
+                p_, q_ = pred[i], succ[i]
+                okp = h_ok[s2, b, p_] and alive[i]
+                oks = h_ok[s2, b, q_] and alive[i]
+                c0 = u64(i * _STREAMS)
+                if loss > 0.0:
+                    okp = okp and _uni(base, c0) >= loss
+                    oks = oks and _uni(base, c0 + u64(1)) >= loss
+                if okp:
+                    pvx, pvy = net_v[0, s2, b, p_, 0], net_v[0, s2, b, p_, 1]
+                    if noise_v > 0.0:
+                        pvx += noise_v * _normal(base, c0 + u64(2))
+                        pvy += noise_v * _normal(base, c0 + u64(3))
+                    age_p, ver_p, fresh = delay, net_i[0, s2, b, p_], True
+                if oks:
+                    svx, svy = net_v[1, s2, b, q_, 0], net_v[1, s2, b, q_, 1]
+                    if noise_v > 0.0:
+                        svx += noise_v * _normal(base, c0 + u64(4))
+                        svy += noise_v * _normal(base, c0 + u64(5))
+                    age_s, ver_s = delay, net_i[1, s2, b, q_]
+            st_v[5, b, i, 0], st_v[5, b, i, 1] = pvx, pvy
+            st_v[6, b, i, 0], st_v[6, b, i, 1] = svx, svy
+            st_i[11, b, i], st_i[12, b, i] = age_p, age_s
+            st_i[13, b, i], st_i[14, b, i] = ver_p, ver_s
+            st_b[2, b, i] = fresh
+            vu, vd = st_i[0, b, i], st_i[1, b, i]
+            if alternate == 1 and vu % 2 == 1:
+                if age_p % 2 == 1:
+                    pvx, pvy = -pvx, -pvy
+                if age_s % 2 == 1:
+                    svx, svy = -svx, -svy
+            st_v[7, b, i, 0], st_v[7, b, i, 1] = pvx, pvy
+            st_v[8, b, i, 0], st_v[8, b, i, 1] = svx, svy
+            # adopt versions
+            listening = alive[i] and not crashed[i]
+            old_vu = vu
+            if listening:
+                vu, vd = max(vu, ver_p), max(vd, ver_s)
+            vertex = st_b[0, b, i]
+            if not vertex:
+                vu = vd = max(vu, vd)
+            st_i[0, b, i], st_i[1, b, i] = vu, vd
+            if vertex and vu > old_vu and vu % 2 == 1:
+                _restart(st_i, st_f, st_v, b, i, k, 1, fp[3], fp[4])
+            if vertex and vu % 2 == 1 and listening:
+                if _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i,
+                          fin_f, nfin):
+                    any_final = True
+        return any_final
+
+    @njit(cache=True)
+    def _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp, ip):
+        """Stage B of instant k for run b: the velocity commands, then the move."""
+        n = pred.size
+        noise_q, ms, alpha_e, alpha_f, dt = fp[10], fp[6], fp[0], fp[1], fp[7]
+        old_e, old_f = ip[0] == 2, ip[1] == 2
+        base = _base(u64(ip[9]), u64(k), u64(b))
+        for i in range(n):
+            vu, vd = st_i[0, b, i], st_i[1, b, i]
+            cnt = vu % 2 == 1
+            alpha = alpha_e if cnt else alpha_f
+            old = old_e if cnt else old_f
+            p_, q_ = pred[i], succ[i]
+            qpx, qpy, qsx, qsy = Q[b, p_, 0], Q[b, p_, 1], Q[b, q_, 0], Q[b, q_, 1]
+            if noise_q > 0.0:
+                c0 = u64(i * _STREAMS)
+                qpx += noise_q * _normal(base, c0 + u64(6))
+                qpy += noise_q * _normal(base, c0 + u64(7))
+                qsx += noise_q * _normal(base, c0 + u64(8))
+                qsy += noise_q * _normal(base, c0 + u64(9))
+            j = 9 if old else 7
+            vpx, vpy = st_v[j, b, i, 0], st_v[j, b, i, 1]
+            vsx, vsy = st_v[j + 1, b, i, 0], st_v[j + 1, b, i, 1]
+            qx, qy = Q[b, i, 0], Q[b, i, 1]
+            nx = _mid(qx, qpx, qsx, vpx, vsx, alpha)
+            ny = _mid(qy, qpy, qsy, vpy, vsy, alpha)
+            vertex = st_b[0, b, i]
+            count = st_i[2, b, i]
+            follow = (vertex and not st_b[1, b, i] and vu % 2 == 0 and vd % 2 == 0
+                      and count > 0)
+            if follow:
+                c = max(count, 1)
+                nx = _ver(qx, qpx, vpx, st_v[2, b, i, 0] / c, alpha_f)
+                ny = _ver(qy, qpy, vpy, st_v[2, b, i, 1] / c, alpha_f)
+            if (vertex and not follow) or crashed[i] or not alive[i]:
+                nx, ny = 0.0, 0.0
+            if ms > 0.0:
+                speed = math.sqrt(nx * nx + ny * ny)
+                scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
+                nx, ny = nx * scale, ny * scale
+            vnew[b, i, 0], vnew[b, i, 1] = nx, ny
+        for i in range(n):
+            if alive[i] and not crashed[i]:
+                Q[b, i, 0] = _move(Q[b, i, 0], st_v[0, b, i, 0], dt)
+                Q[b, i, 1] = _move(Q[b, i, 1], st_v[0, b, i, 1], dt)
+            st_v[0, b, i, 0], st_v[0, b, i, 1] = vnew[b, i, 0], vnew[b, i, 1]
+            if est_here[b, i]:
+                st_v[1, b, i, 0] = -st_v[1, b, i, 0]
+                st_v[1, b, i, 1] = -st_v[1, b, i, 1]
+
+    @njit(cache=True)
+    def _error(Q, b, verts, r_star):
+        m = verts.size
+        worst = 0.0
+        for j in range(m):
+            v, w = verts[j], verts[(j + 1) % m]
+            dx = (Q[b, v, 0] - Q[b, w, 0]) - r_star[j, 0]
+            dy = (Q[b, v, 1] - Q[b, w, 1]) - r_star[j, 1]
+            e = math.sqrt(dx * dx + dy * dy)
+            if not (e <= worst):  # NaN propagates as NumPy's max does
+                worst = e
+        return worst if math.isfinite(worst) else math.inf
+
+    @njit(cache=True)
+    def _one(b, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
+             alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
+             last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
+        """Run b alone from instant k0 to k1 (and stage A of k1 with ``stop_a``), stopping
+        early where it needs the world (a silence, a full log); it marks the instant its
+        first round of counts ended, and at each instant whether it is formed."""
+        E_known, may_stop, silence, history = ip[10], ip[12], ip[6], ip[13]
+        tol = fp[8]
+        D = ip[7] + 1
+        n = pred.size
+        F = fin_i.shape[1]
+        k = k0
+        while True:
+            s = k % D
+            for i in range(n):
+                h_ok[s, b, i] = alive[i] and not crashed[i]
+            fin = _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive,
+                         crashed, fp, ip, windows, est_here, fin_i, fin_f, nfin)
+            if E_known == 0 and fin and marks[b, 0] < 0:
+                counting = False
+                for i in range(n):
+                    if st_b[0, b, i] and st_i[0, b, i] % 2 == 1:
+                        counting = True
+                if not counting:
+                    marks[b, 0] = k
+            if k == k1:  # stop_a: the first half of instant k1 only
+                return
+            _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp,
+                 ip)
+            k += 1
+            if k == k1 and stop_a == 0:
+                return
+            if nfin[b] + n > F:
+                marks[b, 2] = k
+                return
+            if silence > 0:
+                for i in range(n):
+                    if alive[i] and not crashed[i] and not ignore[i] and (
+                            st_i[11, b, i] >= silence or st_i[12, b, i] >= silence):
+                        marks[b, 1] = k
+                        return
+            err = _error(Q, b, verts, r_star)
+            if history == 1:
+                errs[k - k0 - 1, b] = err
+            last_err[b] = err
+            if E_known == 1:
+                if not (err < tol):
+                    last_bad[b] = k
+                if may_stop == 1 and err < tol:
+                    odd = False
+                    for i in range(n):
+                        if alive[i] and st_i[0, b, i] % 2 == 1:
+                            odd = True
+                    formed[k - k0 - 1, b] = not odd
+
+    @njit(parallel=True, cache=True)
+    def _pass(k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
+              alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
+              last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
+        for b in prange(Q.shape[0]):
+            _one(b, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
+                 succ, alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs,
+                 formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
+
+
+_I_STATE = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
+            "trigger", "age_p", "age_s", "rp_ver", "rs_ver")
+_V_STATE = ("V", "virt", "up_r_star", "heard", "lockin", "raw_p", "raw_s", "rp_v", "rs_v",
+            "rp_old", "rs_old")
+_B_STATE = ("is_vertex", "is_anchor", "fresh_p")
+
+
+def _pack(st):
+    """The state's arrays stacked by kind, as the kernel reads them."""
+    B, cap = st.vu.shape
+    st_i = np.zeros((len(_I_STATE), B, cap), dtype=np.int64)
+    codes = {name: c for c, name in enumerate(TRIGGERS)}
+    for j, name in enumerate(_I_STATE):
+        if name == "trigger":
+            trig = np.zeros((B, cap), dtype=np.int64)
+            for value in set(st.trigger.ravel().tolist()):
+                trig[st.trigger == value] = codes[value]
+            st_i[j] = trig
+        elif name is not None:
+            st_i[j] = getattr(st, name)
+    st_v = np.ascontiguousarray(np.stack([getattr(st, f) for f in _V_STATE]))
+    st_b = np.ascontiguousarray(np.stack([getattr(st, f) for f in _B_STATE]))
+    st_f = np.ascontiguousarray(st.last_x[None].astype(float))
+    return st_i, st_f, st_v, st_b
+
+
+def _unpack(st, st_i, st_f, st_v, st_b) -> None:
+    for j, name in enumerate(_I_STATE):
+        if name == "trigger":
+            st.trigger = np.asarray(TRIGGERS, dtype=object)[st_i[j]]
+        elif name is not None:
+            setattr(st, name, st_i[j].copy())
+    for j, name in enumerate(_V_STATE):
+        setattr(st, name, st_v[j].copy())
+    for j, name in enumerate(_B_STATE):
+        setattr(st, name, st_b[j].copy())
+    st.last_x = st_f[0].copy()
+
+
+def _stop(world, k0: int, k1: int, marks, formed) -> tuple[int, int, bool]:
+    """Where the batch must stop, from what each run met on its own: ``(instant, code,
+    stop_a)``. A silence or a full log stops every run at the top of that instant; the end of
+    the first round (the last run's) ends a mission without formation after the first half
+    of that instant, or sets the formation's start after it; a formed batch stops there."""
+    top = [int(x) for x in marks[:, 1:].ravel() if x >= 0]
+    t_top = min(top) if top else None
+    code_top = None
+    if t_top is not None:
+        code_top = SILENT if (marks[:, 1] == t_top).any() else FULL
+    done = np.where(world.fused_done >= 0, world.fused_done, marks[:, 0])
+    if world.E is None and (done >= 0).all():
+        E = int(done.max())
+        if t_top is None or t_top > E:
+            if world.formation is None:
+                return E, COUNTS_DONE, True
+            if t_top is None or t_top > E + 1:
+                return E + 1, E_SET, False
+    if t_top is not None:
+        return t_top, code_top, False
+    hits = np.flatnonzero(formed.all(axis=1)) if formed.size else np.zeros(0, dtype=int)
+    if hits.size:
+        return k0 + 1 + int(hits[0]), FORMED, False
+    return k1, END, False
+
+
+def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, int, list]:
+    """Run instants ``k0 .. k1 - 1`` of ``world`` (a ``sim.mission`` world on this backend) in
+    the kernel. Returns the instant reached, why the call ended (``END``, ``E_SET``,
+    ``COUNTS_DONE``, ``SILENT``, ``FORMED``, ``FULL``) and the rounds that ended, as
+    ``(instant, run, robot, count, value, started, forced, trigger)``, in the order the NumPy
+    backend logs them.
+
+    Each run is stepped on its own through the whole chunk (its state stays in the core's
+    cache); where the batch must stop earlier than some run went (a silence or the end of the
+    first round in another run, a formed batch), the chunk is run again from its start up to
+    that instant. The random numbers are functions of (instant, run, robot), so the second
+    pass repeats the first exactly."""
+    st, p, net, topo = world.robots.st, world.p, world.net, world.topo
+    B, cap = st.vu.shape
+    if getattr(world, "fused_done", None) is None:
+        world.fused_done = np.full(B, -1, dtype=np.int64)
+    packed = _pack(st)
+    fp, ip = _params(world, may_stop)
+    D = p.delay + 1
+    h_ok = np.ascontiguousarray(np.broadcast_to(net.h_ok[:, None, :], (D, B, cap)))
+    if getattr(net, "h_ok_runs", None) is not None:
+        h_ok = net.h_ok_runs.copy()
+    start = (np.ascontiguousarray(world.Q).copy(), packed,
+             np.ascontiguousarray(np.stack([net.hs_v, net.hp_v])),
+             np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver])), h_ok,
+             world.last_bad.copy(), world.last_err.astype(float).copy())
+    topo_arrays = (np.ascontiguousarray(topo.pred), np.ascontiguousarray(topo.succ),
+                   np.ascontiguousarray(topo.alive), np.ascontiguousarray(world.crashed),
+                   np.asarray(topo.vertices, dtype=np.int64),
+                   np.ascontiguousarray(topo.r_star, dtype=float))
+    windows = world.windows(cap)
+    ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
+
+    def one_pass(stop_at: int, stop_a: bool):
+        Q = start[0].copy()
+        st_i, st_f, st_v, st_b = (a.copy() for a in start[1])
+        net_v, net_i, h = start[2].copy(), start[3].copy(), start[4].copy()
+        last_bad, last_err = start[5].copy(), start[6].copy()
+        K = max(stop_at - k0, 1)
+        errs = np.zeros((K if world.history else 1, B))
+        formed = np.zeros((K if may_stop else 0, B), dtype=np.bool_)
+        F = 4 * cap + 16
+        fin_i, fin_f = np.zeros((B, F, 6), dtype=np.int64), np.zeros((B, F))
+        nfin = np.zeros(B, dtype=np.int64)
+        marks = np.full((B, 3), -1, dtype=np.int64)
+        _pass(k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i, h,
+              *topo_arrays[:4], *topo_arrays[4:], fp, ip, windows,
+              np.zeros((B, cap), dtype=np.bool_), np.zeros((B, cap, 2)), errs,
+              formed if may_stop else np.zeros((1, B), dtype=np.bool_), last_bad, last_err,
+              fin_i, fin_f, nfin, ignore, marks)
+        return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,
+                formed, fin_i, fin_f, nfin, marks)
+
+    out = one_pass(k1, False)
+    marks, formed = out[-1], out[8]
+    k, code, stop_a = _stop(world, k0, k1, marks, formed)
+    stopped = np.where(marks[:, 1] >= 0, marks[:, 1], np.where(marks[:, 2] >= 0, marks[:, 2],
+                                                                k1))
+    if stop_a or (code != END and not (stopped == k).all()):
+        out = one_pass(k, stop_a)
+    return _take(world, out, k0, k, code, stop_a)
+
+
+def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's float and integer parameters."""
+    pp, p = world.pp, world.p
+    r1, r2, fb1, logc = _latest_constants(pp.delta_e)
+    fp = np.array([pp.alpha_e, pp.alpha_f, pp.delta_e, pp.excitation[0], pp.excitation[1],
+                   pp.exc_norm, -1.0 if pp.max_speed is None else pp.max_speed, world.dt,
+                   world.tol, pp.rule.band, p.noise_position, p.noise_velocity, p.loss, r1, r2,
+                   fb1, logc])
+    ip = np.array([pp.sigma_e, pp.sigma_f, STRATEGY_CODES[pp.strategy], pp.smoothing,
+                   pp.est_cap, int(pp.alternate), pp.silence, p.delay, pp.rule.min_window,
+                   p.seed, int(world.E is not None), int(world.formation is not None),
+                   int(may_stop), int(world.history)], dtype=np.int64)
+    return fp, ip
+
+
+def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
+    """Make the accepted pass the world's state; returns what ``run_chunk`` returns."""
+    st, net = world.robots.st, world.net
+    B = st.vu.shape[0]
+    Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin, marks = out
+    fresh = (world.fused_done < 0) & (marks[:, 0] >= 0)
+    world.fused_done[fresh] = marks[fresh, 0]
+    world.Q = Q
+    _unpack(st, *packed)
+    net.hs_v, net.hp_v = net_v[0], net_v[1]
+    net.hs_ver, net.hp_ver = net_i[0], net_i[1]
+    net.h_ok_runs = h
+    world.last_bad[:] = last_bad
+    measured = k - k0 if stop_a else k - k0 - 1
+    if world.history and measured > 0:
+        world.errors.extend(errs[:measured])
+    if measured > 0:
+        world.last_err = last_err
+    finals = []
+    for b in range(B):
+        for j in range(int(nfin[b])):
+            kk, i, cnt, started, forced, trig = (int(x) for x in fin_i[b, j])
+            val = float(fin_f[b, j])
+            finals.append((kk, b, i, cnt, val if math.isfinite(val) else None, started,
+                           bool(forced), TRIGGERS[trig]))
+    finals.sort(key=lambda f: (f[0], f[1], f[2]))
+    return int(k), int(code), finals
+
+
+if fused.available():  # pragma: no branch
+
+    @njit(cache=True)
+    def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
+                    windows, nhat, run, done, stopped, estimate, truth, last_wrong,
+                    settle_until_stop, ended, max_steps, values):
+        """The stopping rule over a chunk of instants, for every estimating robot: returns
+        the row at which the phase ended (-1: none), or -2 - j where row j needed a window
+        beyond the table (nothing is kept then; the caller extends the table and calls
+        again)."""
+        K, M = ratios.shape
+        for j in range(K):
+            k = k0 + j
+            for e in range(M):
+                x = _count_in(ratios[j, e], strategy, delta, r1, r2, fb1, logc)
+                values[j, e] = x
+            if ended == 0:
+                for e in range(M):
+                    x = values[j, e]
+                    if math.isfinite(x):
+                        near = np.int64(np.rint(x))
+                        if near >= windows.size and abs(x - near) <= band and \
+                                run[e] + 1 >= max(min_window, 4 * near):
+                            return -2 - j
+            for e in range(M):
+                x = values[j, e]
+                if truth.size:
+                    wrong = not (math.isfinite(x) and np.rint(x) == truth[e])
+                    if settle_until_stop == 1 and done[e]:
+                        wrong = False
+                    if wrong:
+                        last_wrong[e] = k
+                if ended == 1:
+                    continue
+                near = np.int64(-1)
+                inband = False
+                if math.isfinite(x):
+                    near = np.int64(np.rint(x))
+                    inband = near >= 1 and abs(x - near) <= band
+                if not inband:
+                    near = np.int64(-1)
+                rn = 0
+                if inband:
+                    rn = run[e] + 1 if near == nhat[e] else 1
+                run[e], nhat[e] = rn, near
+                final = inband and rn >= max(min_window, 4 * near) and rn >= windows[near]
+                if final and not done[e]:
+                    stopped[e], estimate[e], done[e] = k, near, True
+            if ended == 0:
+                every = True
+                for e in range(M):
+                    every = every and done[e]
+                if every or k >= max_steps:
+                    return j
+        return -1
+
+
+def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
+    """``estimators.stop_update`` and ``estimate_count`` for a whole chunk of instants of the
+    estimation phase, compiled: the same integers, runs and stops as the NumPy bookkeeping
+    (the tests compare them). ``books`` is the engine's ``_Bookkeeping``; returns the
+    real-valued estimates of each instant and whether the phase ended at the last one.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> from polyformation.model.estimators import StopRule
+    >>> m = (1,)
+    >>> books = SimpleNamespace(rule=StopRule(), delta=0.1, sigma=1, strategy="latest",
+    ...     nhat=np.full(m, -1), run=np.zeros(m, int), done=np.zeros(m, bool),
+    ...     stopped=np.full(m, -1), estimate=np.zeros(m, int), truth=None, last_wrong=None,
+    ...     settle_until_stop=False, phase_end=None, max_steps=1000,
+    ...     end_at=lambda k, x: None)
+    >>> values, end = stop_rule_steps(books, 1, np.zeros((50, 1)))
+    >>> end, int(books.estimate[0]), int(books.stopped[0])
+    (True, 1, 50)
+    """
+    K = ratios.shape[0]
+    shape = ratios.shape[1:]
+    flat = np.ascontiguousarray(ratios.reshape(K, -1), dtype=float)
+    r1, r2, fb1, logc = _latest_constants(books.delta)
+    state = [np.ascontiguousarray(a.reshape(-1)).copy() for a in
+             (books.nhat, books.run, books.done, books.stopped, books.estimate)]
+    truth = (np.zeros(0, dtype=np.int64) if books.truth is None else
+             np.ascontiguousarray(np.broadcast_to(books.truth, shape).reshape(-1),
+                                  dtype=np.int64))
+    lw0 = (np.zeros(0, dtype=np.int64) if books.last_wrong is None
+           else books.last_wrong.reshape(-1).copy())
+    top = getattr(books, "_window_top", 64)
+    while True:
+        windows = _window_table(books, top)
+        nhat, run, done, stopped, estimate = (a.copy() for a in state)
+        lw = lw0.copy()
+        values = np.empty((K, flat.shape[1]))
+        j = _rule_steps(k0, flat, STRATEGY_CODES[books.strategy], float(books.delta), r1, r2,
+                        fb1, logc, float(books.rule.band), int(books.rule.min_window),
+                        windows, nhat, run, done, stopped, estimate, truth, lw,
+                        int(books.settle_until_stop), int(books.phase_end is not None),
+                        int(books.max_steps), values)
+        if j > -2:
+            break
+        need = int(np.nanmax(np.rint(values[-2 - j][np.isfinite(values[-2 - j])])))
+        top = max(2 * top, need + 1)
+    books._window_top = top
+    for name, a in zip(("nhat", "run", "done", "stopped", "estimate"),
+                       (nhat, run, done, stopped, estimate)):
+        getattr(books, name)[...] = a.reshape(shape)
+    if books.last_wrong is not None:
+        books.last_wrong[...] = lw.reshape(shape)
+    values = values.reshape((K,) + shape)
+    if j >= 0:
+        assert j == K - 1
+        books.end_at(k0 + j, values[j])
+        return values, True
+    return values, False
+
+
+def _window_table(books, top: int) -> np.ndarray:
+    """``StopRule.window`` for the integers ``0 .. top - 1`` (0: never)."""
+    key = (books.rule, books.delta, books.sigma, top)
+    cache = _window_table.__dict__.setdefault("cache", {})
+    if key not in cache:
+        cache[key] = np.array([books.rule.window(c, books.delta, books.sigma) if c >= 1
+                               else np.iinfo(np.int64).max for c in range(top)],
+                              dtype=np.int64)
+    return cache[key]
