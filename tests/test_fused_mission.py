@@ -162,8 +162,9 @@ def test_perturbed_runs_are_seeded_and_agree_with_numpy_in_distribution():
 def test_auto_picks_the_kernel_for_large_batches_only():
     from polyformation.sim import mission
 
-    assert mission._backend("auto", 10) == "numpy"
+    assert mission._backend("auto", 10, 1500) == "numpy"
     assert mission._backend("auto", mission.AUTO_FUSED_ROBOTS) == "fused"
+    assert mission._backend("auto", 120, 20_000) == "fused"
     with pytest.raises(ValueError):
         mission._backend("gpu", 10)
 

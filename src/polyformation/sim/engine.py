@@ -702,13 +702,10 @@ def run_formation(
     Parameters
     ----------
     record_every : int or None
-        Keep every k-th state in the trajectory; ``None`` keeps none (memory stays bounded by
-        the state).
+        Keep every k-th state (``None``: none; memory stays bounded by the state).
     history : bool
-        Keep the vertex errors and speeds of every instant (``False``: only the last one;
-        ``converged_step`` is still exact, tracked as the run goes).
-    engine : ``"auto"``, ``"numpy"`` or ``"fused"``
-        As for ``run_estimation``.
+        Keep the vertex errors and speeds of every instant (``False``: the last one only;
+        ``converged_step`` is still exact). ``engine``: as for ``run_estimation``.
 
     Examples
     --------
@@ -726,14 +723,9 @@ def run_formation(
     v_old = None if v_old0 is None else np.asarray(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
-    kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
-    if kind == "fused":  # without history only the last instant's largest speed is kept
-        stepper = _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
-                                  tolerance)
-    else:
-        zero = np.zeros_like(q)
-        stepper = _NumpyFormation(ring, q, zero if v is None else v,
-                                  zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma)
+    stepper = _formation_stepper(_engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64))),
+                                 ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
+                                 tolerance)
     del v, v_old  # the stepper holds its own copies
     out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
     rec = _Recorder(record_every, dt)
@@ -763,6 +755,16 @@ def run_formation(
         vertex_speeds=out.vspeeds, max_speed=out.maxspeed, q=q, v=v, record_steps=steps,
         positions=pos, velocities=vel,
         converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1))
+
+
+def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
+                       tolerance):
+    if kind == "fused":  # without history only the last instant's largest speed is kept
+        return _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
+                               tolerance)
+    zero = np.zeros_like(q)
+    return _NumpyFormation(ring, q, zero if v is None else v, zero if v_old is None else v_old,
+                           ls, r_star, alpha, dt, sigma)
 
 
 class _FormationRecord:

@@ -238,7 +238,7 @@ if fused.available():  # pragma: no branch
             return np.int64(9223372036854775807)
         return windows[c]
 
-    @njit(cache=True)
+    @njit(inline="always", cache=True)
     def _send(b, s, st_i, st_v, st_b, net_v, net_i, est_here):
         """Every robot of run b sends its velocity and versions (a counting vertex robot its
         virtual velocity upstream) into slot s of the network."""
@@ -254,7 +254,7 @@ if fused.available():  # pragma: no branch
             net_i[0, s, b, i] = st_i[1, b, i]
             net_i[1, s, b, i] = vu
 
-    @njit(cache=True)
+    @njit(inline="always", cache=True)
     def _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i, fin_f, nfin):
         """A counting vertex robot measures (demodulated, averaged), applies the stopping
         rule and ends its round when the estimate is final or the round's cap is reached;
@@ -314,7 +314,7 @@ if fused.available():  # pragma: no branch
         nfin[b] = j + 1
         return True
 
-    @njit(cache=True)
+    @njit(inline="always", cache=True)
     def _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive, crashed,
                fp, ip, windows, est_here, fin_i, fin_f, nfin):
         """Stage A of instant k for run b: send, receive, adopt versions, count, finish."""
@@ -383,7 +383,7 @@ if fused.available():  # pragma: no branch
                     any_final = True
         return any_final
 
-    @njit(cache=True)
+    @njit(inline="always", cache=True)
     def _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp, ip):
         """Stage B of instant k for run b: the velocity commands, then the move."""
         n = pred.size
@@ -433,7 +433,7 @@ if fused.available():  # pragma: no branch
                 st_v[1, b, i, 0] = -st_v[1, b, i, 0]
                 st_v[1, b, i, 1] = -st_v[1, b, i, 1]
 
-    @njit(cache=True)
+    @njit(inline="always", cache=True)
     def _error(Q, b, verts, r_star):
         m = verts.size
         worst = 0.0
@@ -461,8 +461,9 @@ if fused.available():  # pragma: no branch
         k = k0
         while True:
             s = k % D
-            for i in range(n):
-                h_ok[s, b, i] = alive[i] and not crashed[i]
+            if k - k0 < D:  # the same in every slot once the chunk has filled them
+                for i in range(n):
+                    h_ok[s, b, i] = alive[i] and not crashed[i]
             fin = _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive,
                          crashed, fp, ip, windows, est_here, fin_i, fin_f, nfin)
             if E_known == 0 and fin and marks[b, 0] < 0:

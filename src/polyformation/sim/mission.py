@@ -388,8 +388,10 @@ class _Fused(_Together):
 #: Instants per call of the compiled kernel at most (it returns earlier for events, records,
 #: silences, the end of the first round and the formation's end).
 FUSED_CHUNK = 4096
-#: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots.
+#: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots, or
+#: when robots times formation steps reach ``AUTO_FUSED_WORK``.
 AUTO_FUSED_ROBOTS = 1000
+AUTO_FUSED_WORK = 2_000_000
 BACKENDS = ("auto", "numpy", "fused")
 
 
@@ -844,8 +846,9 @@ def run_mission(
     backend : ``"auto"``, ``"numpy"`` or ``"fused"``
         ``fused``: the compiled kernel (``sim.fused_mission``, needs numba): the same program,
         with its own random numbers (without noise and loss, the same result as ``numpy``).
-        ``auto``: ``fused`` for batches of at least ``AUTO_FUSED_ROBOTS`` robots when numba is
-        installed, else ``numpy``.
+        ``auto``: ``fused`` when numba is installed and the batch has at least
+        ``AUTO_FUSED_ROBOTS`` robots or ``AUTO_FUSED_WORK`` robot-steps of formation, else
+        ``numpy``.
 
     Examples
     --------
@@ -869,7 +872,8 @@ def run_mission(
         if not 0 <= c.robot < ring.n:
             raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
     params = _params(estimation, formation, p, excitation, rule)
-    kind = "per_robot" if per_robot else _backend(backend, q0.shape[0] * ring.n)
+    kind = "per_robot" if per_robot else _backend(
+        backend, q0.shape[0] * ring.n, formation.max_steps if formation is not None else 0)
     world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
                      kind, record_every, history, stop_when_formed)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -877,7 +881,7 @@ def run_mission(
     return world.result(k)
 
 
-def _backend(backend: str, robots: int) -> str:
+def _backend(backend: str, robots: int, steps: int = 0) -> str:
     from . import fused
 
     if backend not in BACKENDS:
@@ -886,7 +890,8 @@ def _backend(backend: str, robots: int) -> str:
         raise InputError("the fused mission backend needs numba: pip install "
                          "'polyformation[fast]'")
     if backend == "auto":
-        return "fused" if fused.available() and robots >= AUTO_FUSED_ROBOTS else "numpy"
+        big = robots >= AUTO_FUSED_ROBOTS or robots * steps >= AUTO_FUSED_WORK
+        return "fused" if fused.available() and big else "numpy"
     return backend
 
 

@@ -292,6 +292,12 @@ def run_scenario(
     if sc.is_mission:
         return _mission(sc, ring, r_star, q0, checks, skip_estimation, force, record_every,
                         progress, stop_when_formed)
+    return _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress)
+
+
+def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress):
+    """The paper's two phases, one after the other, on the phase engine."""
+    e, f = sc.estimation, sc.formation
     if record_every is None:
         record_every = max(1, f.max_steps // 1500)
     with np.errstate(over="ignore", invalid="ignore"):

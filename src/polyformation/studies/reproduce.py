@@ -544,6 +544,18 @@ def _claims(f: dict) -> list:
         verdict = "agree" if ok else ("partly" if partly else "differ")
         out.append(Claim(cid, source, claim, measured, value, verdict, why))
 
+    _claims_estimation(f, e, add)
+    _claims_hexagon(f, e, add)
+    _claims_experiment(f, e, add)
+    add("thm5-proof", "Proof of Theorem 5", "(A + A_d)^k = A^k + k A^(k-1) A_d.",
+        f"||A A_d - A_d A|| = {e['commutator_norm']:.3g}; relative error of the identity at "
+        f"k = 10: {e['power_rel_error']:.3g}", e["power_rel_error"], False,
+        "A and A_d do not commute; the per-mode spectra replace the argument")
+    return out
+
+
+def _claims_estimation(f: dict, e: dict, add) -> None:
+    """The claims of the estimation part of Section V."""
     if "fig3" in f:
         d = f["fig3"]
         lat, two, pr = d["latest"], d["two-instant"], d["two-instant-as-printed"]
@@ -594,6 +606,10 @@ def _claims(f: dict) -> list:
             "complexity.", f"{c['two-instant'] * 1e3:.1f} ms vs {c['latest'] * 1e3:.1f} ms per "
             "1e6 evaluations (median of 5)", c, c["two-instant"] < c["latest"],
             "one division against logarithms")
+
+
+def _claims_hexagon(f: dict, e: dict, add) -> None:
+    """The claims of the hexagon part of Section V."""
     if "hexagon" in f:
         d = f["hexagon"]
         e150 = d["error_at"][150]
@@ -622,6 +638,10 @@ def _claims(f: dict) -> list:
             f" after {full['estimation_steps']} steps; formed (1e-3) at "
             f"{_fmt(full['formation_converged_time'], 4)} s", full["chains"], ok,
             "estimation on all chains at once, then the formation from where it left the robots")
+
+
+def _claims_experiment(f: dict, e: dict, add) -> None:
+    """The claims of the experiment part of Section V."""
     if "experiment" in f:
         d = f["experiment"]
         ok = all(v == d["runs"] for v in d["correct"].values())
@@ -657,11 +677,6 @@ def _claims(f: dict) -> list:
             f"{f2['bound_points']} grid points below it unstable",
             e["af2_at_thm1_bound_20"], False, "true for sigma = 1 (stable for all alpha dt < 1), "
             "false for sigma = 2", partly=True)
-    add("thm5-proof", "Proof of Theorem 5", "(A + A_d)^k = A^k + k A^(k-1) A_d.",
-        f"||A A_d - A_d A|| = {e['commutator_norm']:.3g}; relative error of the identity at "
-        f"k = 10: {e['power_rel_error']:.3g}", e["power_rel_error"], False,
-        "A and A_d do not commute; the per-mode spectra replace the argument")
-    return out
 
 
 def _document(rep: Reproduction) -> Document:

@@ -400,7 +400,11 @@ def _document(study) -> Document:
             [", ".join(f"{k} {r[k]:g}" for k in ("noise_position", "loss", "delay") if k in r),
              f"{r['converged']}/{r['runs']}", f"{r['median_error']:.3g}",
              f"{r['p95_error']:.3g}"] for r in form])
-    mission = study["join_leave"]
+    _join_leave_section(doc, study["join_leave"])
+    return doc
+
+
+def _join_leave_section(doc, mission) -> None:
     if mission is not None:
         doc.heading("A robot leaves, another joins")
         rec = mission.recovery()
@@ -415,7 +419,6 @@ def _document(study) -> Document:
              e["stopped"], e["trigger"]] for e in mission.estimates])
         doc.figure("join-leave.png", "Final formation and the largest vertex error over time; "
                    "dashed lines mark the events.")
-    return doc
 
 
 def write_robustness(study, out_dir) -> list:

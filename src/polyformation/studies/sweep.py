@@ -387,6 +387,34 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _on_dask(spec, groups, write, scheduler, workers) -> None:
+    """Run the task groups on a Dask cluster (an embedded local one, or ``scheduler``), writing
+    each group's rows as it finishes."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise InputError("sweeps run on Dask: pip install 'polyformation[sweep]' "
+                         "(or use --serial)") from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+    try:
+        futures = [client.submit(run_task, spec, g, pure=False) for g in groups]
+        for fut in as_completed(futures):
+            write(fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def run_sweep(spec: SweepSpec, out, scheduler: str | None = None, workers: int | None = None,
               serial: bool = False, progress=None) -> dict:
     """Run every point not already in ``out`` (CSV), appending one line per finished run.
@@ -446,28 +474,5 @@ def run_sweep(spec: SweepSpec, out, scheduler: str | None = None, workers: int |
             for g in groups:
                 write(run_task(spec, g))
             return info
-        try:
-            from dask.distributed import Client, LocalCluster, as_completed
-        except ImportError:
-            raise InputError("sweeps run on Dask: pip install 'polyformation[sweep]' "
-                             "(or use --serial)") from None
-        cluster = None
-        if scheduler is None:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-            client = Client(cluster)
-        else:
-            try:
-                client = Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as e:
-                raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
-        try:
-            futures = [client.submit(run_task, spec, g, pure=False) for g in groups]
-            for fut in as_completed(futures):
-                write(fut.result())
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        _on_dask(spec, groups, write, scheduler, workers)
     return info
