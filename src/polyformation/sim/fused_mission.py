@@ -155,33 +155,33 @@ _STREAMS = 16
 
 if fused.available():  # pragma: no branch
     njit, prange, u64 = numba.njit, numba.prange, numba.uint64
-    _count_scalar = njit(cache=True)(_count_of)
-    _mid = njit(inline="always", cache=True)(laws.midpoint_law)
-    _ver = njit(inline="always", cache=True)(laws.vertex_law)
-    _move = njit(inline="always", cache=True)(laws.move)
-    _count_in = njit(inline="always", cache=True)(_count_of)
+    _count_scalar = njit(cache=True, error_model="numpy")(_count_of)
+    _mid = njit(inline="always", cache=True, error_model="numpy")(laws.midpoint_law)
+    _ver = njit(inline="always", cache=True, error_model="numpy")(laws.vertex_law)
+    _move = njit(inline="always", cache=True, error_model="numpy")(laws.move)
+    _count_in = njit(inline="always", cache=True, error_model="numpy")(_count_of)
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _fin(z):
         z = (z ^ (z >> u64(30))) * u64(0xBF58476D1CE4E5B9)
         z = (z ^ (z >> u64(27))) * u64(0x94D049BB133111EB)
         return z ^ (z >> u64(31))
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _base(seed, k, b):
         z = _fin(seed * u64(_GOLDEN) + u64(1))
         z = _fin(z + k * u64(_GOLDEN))
         return _fin(z + b * u64(_GOLDEN))
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _draw(base, c):
         return _fin(base + (c + u64(1)) * u64(_GOLDEN))
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _uni(base, c):
         return float(_draw(base, c) >> u64(11)) * (2.0 ** -53)
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def _zig_slow(base, c, hz, iz):
         """The ziggurat's rare branch: the wedges and the tail."""
         kn, wn, fn = _KN, _WN, _FN
@@ -206,7 +206,7 @@ if fused.available():  # pragma: no branch
             if abs(hz) < kn[iz]:
                 return hz * wn[iz]
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _normal(base, c):
         """A standard normal number (ziggurat: one hash, a table look-up, a compare; the
         tables are compiled in as constants)."""
@@ -219,7 +219,7 @@ if fused.available():  # pragma: no branch
             v = _zig_slow(base, c, hz, iz)
         return v
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _restart(st_i, st_f, st_v, b, i, k, why, exc_x, exc_y):
         st_i[6, b, i] = -1      # nhat
         st_i[7, b, i] = 0       # run
@@ -232,19 +232,19 @@ if fused.available():  # pragma: no branch
         st_i[10, b, i] = why    # trigger
         st_f[0, b, i] = math.nan  # last_x
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _window(windows, c):
         if c < 0 or c >= windows.size:
             return np.int64(9223372036854775807)
         return windows[c]
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _send(b, s, st_i, st_v, st_b, net_v, net_i, est_here):
         """Every robot of run b sends its velocity and versions (a counting vertex robot its
         virtual velocity upstream) into slot s of the network."""
         for i in range(st_i.shape[2]):
             vu = st_i[0, b, i]
-            e = st_b[0, b, i] and vu % 2 == 1
+            e = st_b[0, b, i] and (vu & 1) == 1
             est_here[b, i] = e
             vx, vy = st_v[0, b, i, 0], st_v[0, b, i, 1]
             net_v[0, s, b, i, 0], net_v[0, s, b, i, 1] = vx, vy
@@ -254,7 +254,7 @@ if fused.available():  # pragma: no branch
             net_i[0, s, b, i] = st_i[1, b, i]
             net_i[1, s, b, i] = vu
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i, fin_f, nfin):
         """A counting vertex robot measures (demodulated, averaged), applies the stopping
         rule and ends its round when the estimate is final or the round's cap is reached;
@@ -263,7 +263,7 @@ if fused.available():  # pragma: no branch
         done = False
         if fresh:
             d_ = k - age_p - st_i[8, b, i]
-            sign = 1.0 if d_ % 2 == 0 else -1.0
+            sign = 1.0 if (d_ & 1) == 0 else -1.0
             samples = st_i[9, b, i] + 1
             st_i[9, b, i] = samples
             w = 1.0 / min(samples, smoothing)
@@ -314,7 +314,7 @@ if fused.available():  # pragma: no branch
         nfin[b] = j + 1
         return True
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive, crashed,
                fp, ip, windows, est_here, fin_i, fin_f, nfin):
         """Stage A of instant k for run b: send, receive, adopt versions, count, finish."""
@@ -325,9 +325,11 @@ if fused.available():  # pragma: no branch
         _send(b, k % D, st_i, st_v, st_b, net_v, net_i, est_here)
         any_final = False
         s2 = (k - delay) % D
+        keep_old = ip[0] == 2 or ip[1] == 2  # only sigma = 2 hears the previous instant
         for i in range(pred.size):  # receive
-            st_v[9, b, i, 0], st_v[9, b, i, 1] = st_v[7, b, i, 0], st_v[7, b, i, 1]
-            st_v[10, b, i, 0], st_v[10, b, i, 1] = st_v[8, b, i, 0], st_v[8, b, i, 1]
+            if keep_old:
+                st_v[9, b, i, 0], st_v[9, b, i, 1] = st_v[7, b, i, 0], st_v[7, b, i, 1]
+                st_v[10, b, i, 0], st_v[10, b, i, 1] = st_v[8, b, i, 0], st_v[8, b, i, 1]
             age_p, age_s = st_i[11, b, i] + 1, st_i[12, b, i] + 1
             fresh = False
             pvx, pvy = st_v[5, b, i, 0], st_v[5, b, i, 1]
@@ -359,10 +361,10 @@ if fused.available():  # pragma: no branch
             st_i[13, b, i], st_i[14, b, i] = ver_p, ver_s
             st_b[2, b, i] = fresh
             vu, vd = st_i[0, b, i], st_i[1, b, i]
-            if alternate == 1 and vu % 2 == 1:
-                if age_p % 2 == 1:
+            if alternate == 1 and (vu & 1) == 1:
+                if (age_p & 1) == 1:
                     pvx, pvy = -pvx, -pvy
-                if age_s % 2 == 1:
+                if (age_s & 1) == 1:
                     svx, svy = -svx, -svy
             st_v[7, b, i, 0], st_v[7, b, i, 1] = pvx, pvy
             st_v[8, b, i, 0], st_v[8, b, i, 1] = svx, svy
@@ -375,15 +377,15 @@ if fused.available():  # pragma: no branch
             if not vertex:
                 vu = vd = max(vu, vd)
             st_i[0, b, i], st_i[1, b, i] = vu, vd
-            if vertex and vu > old_vu and vu % 2 == 1:
+            if vertex and vu > old_vu and (vu & 1) == 1:
                 _restart(st_i, st_f, st_v, b, i, k, 1, fp[3], fp[4])
-            if vertex and vu % 2 == 1 and listening:
+            if vertex and (vu & 1) == 1 and listening:
                 if _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i,
                           fin_f, nfin):
                     any_final = True
         return any_final
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp, ip):
         """Stage B of instant k for run b: the velocity commands, then the move."""
         n = pred.size
@@ -392,7 +394,7 @@ if fused.available():  # pragma: no branch
         base = _base(u64(ip[9]), u64(k), u64(b))
         for i in range(n):
             vu, vd = st_i[0, b, i], st_i[1, b, i]
-            cnt = vu % 2 == 1
+            cnt = (vu & 1) == 1
             alpha = alpha_e if cnt else alpha_f
             old = old_e if cnt else old_f
             p_, q_ = pred[i], succ[i]
@@ -411,7 +413,7 @@ if fused.available():  # pragma: no branch
             ny = _mid(qy, qpy, qsy, vpy, vsy, alpha)
             vertex = st_b[0, b, i]
             count = st_i[2, b, i]
-            follow = (vertex and not st_b[1, b, i] and vu % 2 == 0 and vd % 2 == 0
+            follow = (vertex and not st_b[1, b, i] and (vu & 1) == 0 and (vd & 1) == 0
                       and count > 0)
             if follow:
                 c = max(count, 1)
@@ -433,7 +435,7 @@ if fused.available():  # pragma: no branch
                 st_v[1, b, i, 0] = -st_v[1, b, i, 0]
                 st_v[1, b, i, 1] = -st_v[1, b, i, 1]
 
-    @njit(inline="always", cache=True)
+    @njit(inline="always", cache=True, error_model="numpy")
     def _error(Q, b, verts, r_star):
         m = verts.size
         worst = 0.0
@@ -446,7 +448,7 @@ if fused.available():  # pragma: no branch
                 worst = e
         return worst if math.isfinite(worst) else math.inf
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def _one(b, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
              alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
              last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
@@ -469,7 +471,7 @@ if fused.available():  # pragma: no branch
             if E_known == 0 and fin and marks[b, 0] < 0:
                 counting = False
                 for i in range(n):
-                    if st_b[0, b, i] and st_i[0, b, i] % 2 == 1:
+                    if st_b[0, b, i] and (st_i[0, b, i] & 1) == 1:
                         counting = True
                 if not counting:
                     marks[b, 0] = k
@@ -499,11 +501,11 @@ if fused.available():  # pragma: no branch
                 if may_stop == 1 and err < tol:
                     odd = False
                     for i in range(n):
-                        if alive[i] and st_i[0, b, i] % 2 == 1:
+                        if alive[i] and (st_i[0, b, i] & 1) == 1:
                             odd = True
                     formed[k - k0 - 1, b] = not odd
 
-    @njit(parallel=True, cache=True)
+    @njit(parallel=True, cache=True, error_model="numpy")
     def _pass(k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
               alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
               last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
@@ -687,7 +689,7 @@ def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
 
 if fused.available():  # pragma: no branch
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
                     windows, nhat, run, done, stopped, estimate, truth, last_wrong,
                     settle_until_stop, ended, max_steps, values):

@@ -386,8 +386,10 @@ class _Fused(_Together):
 
 
 #: Instants per call of the compiled kernel at most (it returns earlier for events, records,
-#: silences, the end of the first round and the formation's end).
+#: silences, the end of the first round and the formation's end); shorter while the first
+#: round is on or the mission may end, since a stop inside a call runs the call again up to it.
 FUSED_CHUNK = 4096
+FUSED_CHUNK_SHORT = 512
 #: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots, or
 #: when robots times formation steps reach ``AUTO_FUSED_WORK``.
 AUTO_FUSED_ROBOTS = 1000
@@ -715,7 +717,9 @@ class _Mission:
         return self._windows
 
     def _chunk_end(self, k: int) -> int:
-        ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every, k + FUSED_CHUNK]
+        short = self.E is None or self.stop_when_formed
+        ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every,
+                k + (FUSED_CHUNK_SHORT if short else FUSED_CHUNK)]
         if self.E is not None and self.pending:
             ends.append(self.E + self.pending[0].step)
         ends += [s for s in self.crash_at if s > k]
