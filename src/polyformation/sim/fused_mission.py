@@ -689,30 +689,22 @@ def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
 
 if fused.available():  # pragma: no branch
 
-    @njit(cache=True, error_model="numpy")
+    @njit(parallel=True, cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
                     windows, nhat, run, done, stopped, estimate, truth, last_wrong,
-                    settle_until_stop, ended, max_steps, values):
-        """The stopping rule over a chunk of instants, for every estimating robot: returns
-        the row at which the phase ended (-1: none), or -2 - j where row j needed a window
-        beyond the table (nothing is kept then; the caller extends the table and calls
-        again)."""
-        K, M = ratios.shape
-        for j in range(K):
-            k = k0 + j
-            for e in range(M):
-                x = _count_in(ratios[j, e], strategy, delta, r1, r2, fb1, logc)
-                values[j, e] = x
-            if ended == 0:
-                for e in range(M):
-                    x = values[j, e]
-                    if math.isfinite(x):
-                        near = np.int64(np.rint(x))
-                        if near >= windows.size and abs(x - near) <= band and \
-                                run[e] + 1 >= max(min_window, 4 * near):
-                            return -2 - j
-            for e in range(M):
-                x = values[j, e]
+                    settle_until_stop, ended, max_steps, values, need):
+        """The stopping rule over a chunk of instants, every estimating robot on its own
+        (they are independent; the engine never steps past the phase's earliest possible
+        end, so the phase can end only at the chunk's last row). Returns the row at which the
+        phase ended (-1: none), or -2 when some robot needed a window beyond the table (its
+        ``need`` says which; nothing is kept then and the caller calls again)."""
+        M, K = ratios.shape  # one row per robot: its instants are contiguous
+        for e in prange(M):
+            for j in range(K):  # independent of each other: they overlap in the pipeline
+                values[e, j] = _count_in(ratios[e, j], strategy, delta, r1, r2, fb1, logc)
+            for j in range(K):
+                k = k0 + j
+                x = values[e, j]
                 if truth.size:
                     wrong = not (math.isfinite(x) and np.rint(x) == truth[e])
                     if settle_until_stop == 1 and done[e]:
@@ -732,15 +724,16 @@ if fused.available():  # pragma: no branch
                 if inband:
                     rn = run[e] + 1 if near == nhat[e] else 1
                 run[e], nhat[e] = rn, near
-                final = inband and rn >= max(min_window, 4 * near) and rn >= windows[near]
-                if final and not done[e]:
-                    stopped[e], estimate[e], done[e] = k, near, True
-            if ended == 0:
-                every = True
-                for e in range(M):
-                    every = every and done[e]
-                if every or k >= max_steps:
-                    return j
+                if inband and rn >= max(min_window, 4 * near):
+                    if near >= windows.size:
+                        need[e] = near
+                        break
+                    if rn >= windows[near] and not done[e]:
+                        stopped[e], estimate[e], done[e] = k, near, True
+        if need.max() >= 0:
+            return -2
+        if ended == 0 and (done.all() or k0 + K - 1 >= max_steps):
+            return K - 1
         return -1
 
 
@@ -766,7 +759,7 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
     """
     K = ratios.shape[0]
     shape = ratios.shape[1:]
-    flat = np.ascontiguousarray(ratios.reshape(K, -1), dtype=float)
+    flat = np.ascontiguousarray(ratios.reshape(K, -1).T, dtype=float)
     r1, r2, fb1, logc = _latest_constants(books.delta)
     state = [np.ascontiguousarray(a.reshape(-1)).copy() for a in
              (books.nhat, books.run, books.done, books.stopped, books.estimate)]
@@ -780,23 +773,23 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
         windows = _window_table(books, top)
         nhat, run, done, stopped, estimate = (a.copy() for a in state)
         lw = lw0.copy()
-        values = np.empty((K, flat.shape[1]))
+        values = np.empty((flat.shape[0], K))
+        need = np.full(flat.shape[0], -1, dtype=np.int64)
         j = _rule_steps(k0, flat, STRATEGY_CODES[books.strategy], float(books.delta), r1, r2,
                         fb1, logc, float(books.rule.band), int(books.rule.min_window),
                         windows, nhat, run, done, stopped, estimate, truth, lw,
                         int(books.settle_until_stop), int(books.phase_end is not None),
-                        int(books.max_steps), values)
+                        int(books.max_steps), values, need)
         if j > -2:
             break
-        need = int(np.nanmax(np.rint(values[-2 - j][np.isfinite(values[-2 - j])])))
-        top = max(2 * top, need + 1)
+        top = max(2 * top, int(need.max()) + 1)
     books._window_top = top
     for name, a in zip(("nhat", "run", "done", "stopped", "estimate"),
                        (nhat, run, done, stopped, estimate)):
         getattr(books, name)[...] = a.reshape(shape)
     if books.last_wrong is not None:
         books.last_wrong[...] = lw.reshape(shape)
-    values = values.reshape((K,) + shape)
+    values = values.T.reshape((K,) + shape)
     if j >= 0:
         assert j == K - 1
         books.end_at(k0 + j, values[j])

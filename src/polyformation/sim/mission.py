@@ -716,10 +716,33 @@ class _Mission:
                                      dtype=np.int64)
         return self._windows
 
+    def _earliest_first_round_end(self, k: int) -> int:
+        """No earlier than this instant can the first round of counts end (every counting
+        vertex robot needs its window of in-band steps, or its round's cap): a call of the
+        kernel that ends there never runs past the round's end (no rewinding)."""
+        st, pp = self.robots.st, self.pp
+        listening = (self.topo.alive & ~self.crashed)[None]
+        counting = st.is_vertex & (st.vu % 2 == 1) & listening
+        if not counting.any():
+            return k
+        nhat, run = st.nhat[counting], st.run[counting]
+        need = np.full(nhat.shape, pp.rule.min_window, dtype=np.int64)
+        inband = nhat >= 1
+        if inband.any():
+            win = pp.rule.windows(nhat[inband], pp.delta_e, pp.sigma_e)
+            if pp.smoothing > 1:
+                win = win + 3 * pp.smoothing
+            need[inband] = np.minimum(win, 2**40) - run[inband]
+        early = k + np.maximum(need - 1, 0)
+        early = np.minimum(early, st.started[counting] + pp.est_cap)
+        return int(early.max())
+
     def _chunk_end(self, k: int) -> int:
         short = self.E is None or self.stop_when_formed
         ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every,
                 k + (FUSED_CHUNK_SHORT if short else FUSED_CHUNK)]
+        if self.E is None:
+            ends.append(self._earliest_first_round_end(k))
         if self.E is not None and self.pending:
             ends.append(self.E + self.pending[0].step)
         ends += [s for s in self.crash_at if s > k]
