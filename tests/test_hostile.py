@@ -233,7 +233,7 @@ def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
     spec = tmp_path / "long.toml"
     spec.write_text(to_toml(long))
     proc = subprocess.Popen([sys.executable, "-m", "polyformation.cli", "run", str(spec),
-                             "--out", str(out), "--quiet"],
+                             "--out", str(out), "--quiet", "--max-steps", "1000000"],
                             stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(6.0)
