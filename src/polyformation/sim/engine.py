@@ -494,9 +494,9 @@ class _Bookkeeping:
         if self.history:
             self.ratios.extend(ratios)
             self.values.extend(values)
-        else:
-            self.ratios[:] = [ratios[-1]]
-            self.values[:] = [values[-1]]
+        else:  # copies, so that the chunk's arrays can go
+            self.ratios[:] = [ratios[-1].copy()]
+            self.values[:] = [values[-1].copy()]
 
     def phase(self, strategy, alpha, dt, sigma, k, end_state, recorded) -> "EstimationPhase":
         done, estimate = self.done, self.estimate

@@ -698,13 +698,20 @@ if fused.available():  # pragma: no branch
         end, so the phase can end only at the chunk's last row). Returns the row at which the
         phase ended (-1: none), or -2 when some robot needed a window beyond the table (its
         ``need`` says which; nothing is kept then and the caller calls again)."""
-        M, K = ratios.shape  # one row per robot: its instants are contiguous
+        K, M = ratios.shape
+        keep_all = values.shape[0] == K  # else only the last row is kept
         for e in prange(M):
+            xs = np.empty(K)
             for j in range(K):  # independent of each other: they overlap in the pipeline
-                values[e, j] = _count_in(ratios[e, j], strategy, delta, r1, r2, fb1, logc)
+                xs[j] = _count_in(ratios[j, e], strategy, delta, r1, r2, fb1, logc)
+            if keep_all:
+                for j in range(K):
+                    values[j, e] = xs[j]
+            else:
+                values[0, e] = xs[K - 1]
             for j in range(K):
                 k = k0 + j
-                x = values[e, j]
+                x = xs[j]
                 if truth.size:
                     wrong = not (math.isfinite(x) and np.rint(x) == truth[e])
                     if settle_until_stop == 1 and done[e]:
@@ -741,7 +748,8 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
     """``estimators.stop_update`` and ``estimate_count`` for a whole chunk of instants of the
     estimation phase, compiled: the same integers, runs and stops as the NumPy bookkeeping
     (the tests compare them). ``books`` is the engine's ``_Bookkeeping``; returns the
-    real-valued estimates of each instant and whether the phase ended at the last one.
+    real-valued estimates of each instant (of the last one only when ``books.history`` is
+    false) and whether the phase ended at the last one.
 
     Examples
     --------
@@ -749,6 +757,7 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
     >>> from polyformation.model.estimators import StopRule
     >>> m = (1,)
     >>> books = SimpleNamespace(rule=StopRule(), delta=0.1, sigma=1, strategy="latest",
+    ...     history=True,
     ...     nhat=np.full(m, -1), run=np.zeros(m, int), done=np.zeros(m, bool),
     ...     stopped=np.full(m, -1), estimate=np.zeros(m, int), truth=None, last_wrong=None,
     ...     settle_until_stop=False, phase_end=None, max_steps=1000,
@@ -759,7 +768,7 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
     """
     K = ratios.shape[0]
     shape = ratios.shape[1:]
-    flat = np.ascontiguousarray(ratios.reshape(K, -1).T, dtype=float)
+    flat = np.ascontiguousarray(ratios.reshape(K, -1), dtype=float)
     r1, r2, fb1, logc = _latest_constants(books.delta)
     state = [np.ascontiguousarray(a.reshape(-1)).copy() for a in
              (books.nhat, books.run, books.done, books.stopped, books.estimate)]
@@ -773,8 +782,8 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
         windows = _window_table(books, top)
         nhat, run, done, stopped, estimate = (a.copy() for a in state)
         lw = lw0.copy()
-        values = np.empty((flat.shape[0], K))
-        need = np.full(flat.shape[0], -1, dtype=np.int64)
+        values = np.empty((K if books.history else 1, flat.shape[1]))
+        need = np.full(flat.shape[1], -1, dtype=np.int64)
         j = _rule_steps(k0, flat, STRATEGY_CODES[books.strategy], float(books.delta), r1, r2,
                         fb1, logc, float(books.rule.band), int(books.rule.min_window),
                         windows, nhat, run, done, stopped, estimate, truth, lw,
@@ -789,10 +798,10 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
         getattr(books, name)[...] = a.reshape(shape)
     if books.last_wrong is not None:
         books.last_wrong[...] = lw.reshape(shape)
-    values = values.T.reshape((K,) + shape)
+    values = values.reshape((values.shape[0],) + shape)  # every row, or the last one only
     if j >= 0:
         assert j == K - 1
-        books.end_at(k0 + j, values[j])
+        books.end_at(k0 + j, values[-1])
         return values, True
     return values, False
 
