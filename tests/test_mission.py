@@ -1,6 +1,8 @@
 """The mission engine: equal to the phase engine where nothing goes wrong, local re-estimation
 after leaves, joins and role changes, and every perturbation doing what it says."""
 
+import math
+
 import numpy as np
 import pytest
 from conftest import chains_ring
@@ -79,12 +81,23 @@ def test_formation_equals_phase_engine(sigma):
     np.testing.assert_allclose(res.max_error[:, 0], ref.max_error, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(res.q[0], ref.q, rtol=1e-12, atol=1e-12)
     assert res.converged[0] == ref.converged_step()
-    # by default the mission ends at the first instant within tolerance, on the same path
+    # by default the mission ends once it has stayed within tolerance for a tenth of the run
+    # (at least 20 instants), on the same path; it converged where that stretch began
     short = run_mission(ring, SQUARE, q0, estimation=EST, formation=form,
                         counts=ring.chain_sizes)
-    first = int(np.flatnonzero(ref.max_error < form.tolerance)[0])
-    assert short.steps == first == short.converged[0]
-    np.testing.assert_array_equal(short.max_error[:, 0], res.max_error[:first + 1, 0])
+    ok = ref.max_error < form.tolerance
+    last_bad, stop = -1, None
+    for k in range(ok.size):
+        last_bad = last_bad if ok[k] else k
+        if k - last_bad >= max(20, math.ceil(0.1 * k)):
+            stop = k
+            break
+    if stop is None:  # never settled: it runs all its steps
+        assert short.steps == form.max_steps
+        return
+    assert short.steps == stop and short.converged[0] == last_bad + 1
+    assert ref.max_error[stop:].max() < form.tolerance  # it did stay within tolerance
+    np.testing.assert_array_equal(short.max_error[:, 0], res.max_error[:stop + 1, 0])
 
 
 def test_batch_equals_loop_of_single_runs():

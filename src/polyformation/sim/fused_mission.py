@@ -498,12 +498,12 @@ if fused.available():  # pragma: no branch
             if E_known == 1:
                 if not (err < tol):
                     last_bad[b] = k
-                if may_stop == 1 and err < tol:
+                if may_stop == 1 and err < tol:  # bit 0: within tolerance, bit 1: calm
                     odd = False
                     for i in range(n):
                         if alive[i] and (st_i[0, b, i] & 1) == 1:
                             odd = True
-                    formed[k - k0 - 1, b] = not odd
+                    formed[k - k0 - 1, b] = 1 if odd else 3
 
     @njit(parallel=True, cache=True, error_model="numpy")
     def _pass(k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
@@ -554,7 +554,7 @@ def _unpack(st, st_i, st_f, st_v, st_b) -> None:
     st.last_x = st_f[0].copy()
 
 
-def _stop(world, k0: int, k1: int, marks, formed) -> tuple[int, int, bool]:
+def _stop(world, k0: int, k1: int, marks, formed, start_bad) -> tuple[int, int, bool]:
     """Where the batch must stop, from what each run met on its own: ``(instant, code,
     stop_a)``. A silence or a full log stops every run at the top of that instant; the end of
     the first round (the last run's) ends a mission without formation after the first half
@@ -574,9 +574,10 @@ def _stop(world, k0: int, k1: int, marks, formed) -> tuple[int, int, bool]:
                 return E + 1, E_SET, False
     if t_top is not None:
         return t_top, code_top, False
-    hits = np.flatnonzero(formed.all(axis=1)) if formed.size else np.zeros(0, dtype=int)
-    if hits.size:
-        return k0 + 1 + int(hits[0]), FORMED, False
+    if formed.size:
+        hit = world.first_settled(k0 + 1, formed, start_bad)
+        if hit is not None:
+            return hit, FORMED, False
     return k1, END, False
 
 
@@ -620,7 +621,7 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
         last_bad, last_err = start[5].copy(), start[6].copy()
         K = max(stop_at - k0, 1)
         errs = np.zeros((K if world.history else 1, B))
-        formed = np.zeros((K if may_stop else 0, B), dtype=np.bool_)
+        formed = np.zeros((K if may_stop else 0, B), dtype=np.int8)
         F = 4 * cap + 16
         fin_i, fin_f = np.zeros((B, F, 6), dtype=np.int64), np.zeros((B, F))
         nfin = np.zeros(B, dtype=np.int64)
@@ -628,14 +629,14 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
         _pass(k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i, h,
               *topo_arrays[:4], *topo_arrays[4:], fp, ip, windows,
               np.zeros((B, cap), dtype=np.bool_), np.zeros((B, cap, 2)), errs,
-              formed if may_stop else np.zeros((1, B), dtype=np.bool_), last_bad, last_err,
+              formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad, last_err,
               fin_i, fin_f, nfin, ignore, marks)
         return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,
                 formed, fin_i, fin_f, nfin, marks)
 
     out = one_pass(k1, False)
     marks, formed = out[-1], out[8]
-    k, code, stop_a = _stop(world, k0, k1, marks, formed)
+    k, code, stop_a = _stop(world, k0, k1, marks, formed, start[5])
     stopped = np.where(marks[:, 1] >= 0, marks[:, 1], np.where(marks[:, 2] >= 0, marks[:, 2],
                                                                 k1))
     if stop_a or (code != END and not (stopped == k).all()):

@@ -78,6 +78,7 @@ True
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -394,6 +395,10 @@ FUSED_CHUNK_SHORT = 512
 #: when robots times formation steps reach ``AUTO_FUSED_WORK``.
 AUTO_FUSED_ROBOTS = 1000
 AUTO_FUSED_WORK = 2_000_000
+#: A mission ends once every run has stayed within tolerance for this share of the instants
+#: since its last event (or since the formation's start), and for at least ``SETTLE_MIN``.
+SETTLE_FRACTION = 0.1
+SETTLE_MIN = 20
 BACKENDS = ("auto", "numpy", "fused")
 
 
@@ -522,6 +527,7 @@ class _Mission:
         self.new_id = ring.n
         self.abandoned: set = set()
         self.fused_done = None
+        self.settle_from = 0
         self.stop_when_formed = stop_when_formed and formation is not None
         if record_every is None:  # about 1500 frames
             record_every = max(1, (formation.max_steps if formation is not None
@@ -556,6 +562,7 @@ class _Mission:
 
     def apply_event(self, ev, k: int) -> dict:
         topo, B, cap = self.topo, self.B, self.cap
+        self.settle_from = k
         self.fused_done = None  # every run counts again: the first round is not over
         info = topo.apply(ev, self.new_id)
         if ev.kind == "join":
@@ -662,8 +669,31 @@ class _Mission:
             return False
         if self.pp.silence > 0 and (self.crashed & self.topo.alive).any():
             return False
+        if k - int(self.last_bad.max()) < self.settle_window(k):
+            return False
         vu = self.robots.get("vu")  # any odd version: a count in progress, or its news
         return not ((vu % 2 == 1) & self.topo.alive[None]).any()
+
+    def settle_window(self, k: int) -> int:
+        """Instants every run must have stayed within tolerance before the mission may end at
+        k: ``SETTLE_FRACTION`` of the time since the last event (or the formation's start),
+        at least ``SETTLE_MIN``, so that an error that dips under the tolerance while it still
+        swings does not end the run."""
+        return max(SETTLE_MIN, math.ceil(SETTLE_FRACTION * (k - self.settle_from)))
+
+    def first_settled(self, k_first: int, flags, start_bad):
+        """The first instant ``k_first + r`` at which the batch may end, from the kernel's
+        per-instant flags (bit 0: within tolerance, bit 1: no count in progress) and each
+        run's last instant off tolerance before them; ``None`` if none."""
+        K = flags.shape[0]
+        ks = k_first + np.arange(K)
+        off = np.where((flags & 1) == 0, ks[:, None], -1)
+        last_bad = np.maximum(np.maximum.accumulate(off, axis=0), start_bad[None])
+        window = np.maximum(SETTLE_MIN, np.ceil(SETTLE_FRACTION * (ks - self.settle_from)))
+        settled = ks - last_bad.max(axis=1) >= window
+        calm = ((flags & 2) != 0).all(axis=1)
+        hits = np.flatnonzero(settled & calm)
+        return int(ks[hits[0]]) if hits.size else None
 
     def log_finals(self, k: int, done, capped) -> None:
         view = {name: self.robots.get(name) for name in ("count", "last_x", "started", "trigger")}
@@ -690,7 +720,7 @@ class _Mission:
         if done.any() or capped.any():
             self.log_finals(k, done, capped)
             if self.E is None and not (self.is_v[None] & (self.robots.get("vu") % 2 == 1)).any():
-                self.E = k
+                self.E = self.settle_from = k
                 f = self.formation
                 self.horizon = k + (f.max_steps if f is not None else 0)
                 if f is None:
@@ -773,7 +803,7 @@ class _Mission:
             self.E = self.horizon = k2
             return k2, True
         if code == E_SET:
-            self.E = k2 - 1
+            self.E = self.settle_from = k2 - 1
             self.horizon = self.E + (f.max_steps if f is not None else 0)
         return k2, False
 
