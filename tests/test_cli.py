@@ -292,3 +292,37 @@ def test_bench_progress_counts_every_run():
     ticks = []
     measure_all(cases, repeats=2, progress=ticks.append)
     assert sum(ticks) == runs_made(cases, repeats=2) == 8
+
+
+def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys):
+    rows = call_json(capsys, "bench", "--mission", "--quick", "--batch", "3")
+    assert {(r["engine"], r["phase"]) for r in rows} == {
+        (e, p) for e in ("mission-numpy", "mission-fused") for p in ("estimation", "formation")}
+    assert all(r["batch"] == 3 and r["robots"] == 120 and r["robot_steps_per_s"] > 0
+               for r in rows)
+    from polyformation.cli import bench_table
+
+    lines = bench_table(rows).splitlines()[1:]
+    assert all(line.split()[6].endswith("x") for line in lines)
+    assert_one_line_error(*call(capsys, "bench", "--mission", "--engine", "fused"),
+                          "unknown engine")
+    assert_one_line_error(*call(capsys, "bench", "--batch", "0"), "--batch must be in")
+
+
+@pytest.mark.parametrize("out, fragment", [("/proc/x", "cannot write to /proc/x"),
+                                           ("/dev/null", "it is a file, not a folder")])
+def test_unwritable_output_is_refused_before_any_work(out, fragment, capsys):
+    assert_one_line_error(*call(capsys, "run", "triangle-7", "--out", out), fragment)
+    assert_one_line_error(*call(capsys, "robustness", "--quick", "--out", out), fragment)
+
+
+def test_mission_json_lists_chains_and_max_steps_runs_them_all(capsys):
+    d = call_json(capsys, "run", "triangle-7", "--loss", "0.05", "--stale-messages",
+                  "alternate")
+    assert [(c["from"], c["to"], c["robots"], c["estimate"]) for c in d["chains"]] == [
+        (0, 2, 2, 2), (2, 5, 3, 3), (5, 0, 2, 2)]
+    assert all(isinstance(c["stopped_step"], int) for c in d["chains"])
+    assert d["steps"] < d["formation_start"] + 1500  # it ended once formed
+    full = call_json(capsys, "run", "triangle-7", "--loss", "0.05", "--stale-messages",
+                     "alternate", "--max-steps", "1500")
+    assert full["steps"] == full["formation_start"] + 1500
