@@ -17,7 +17,23 @@ from ..errors import InputError, PolyformError
 from .perturb import Event
 from .ring import Ring, check_r_star
 
-__all__ = ["Topology", "check_events", "sorted_events"]
+__all__ = ["Topology", "check_events", "sorted_events", "chains_of"]
+
+
+def chains_of(order, vertices) -> list[tuple[int, int, int]]:
+    """The chains of a ring given by its robots in ring ``order`` and its vertex robots (ring
+    order, anchor first): ``(from, to, size)`` of each, the size counting the robots from
+    ``from`` up to, not including, ``to``.
+
+    Examples
+    --------
+    >>> chains_of([0, 1, 2, 4, 5, 6], [0, 2, 5])
+    [(0, 2, 2), (2, 5, 2), (5, 0, 2)]
+    """
+    pos = {r: i for i, r in enumerate(order)}
+    n, m = len(order), len(vertices)
+    return [(int(u), int(vertices[(j + 1) % m]),
+             (pos[vertices[(j + 1) % m]] - pos[u]) % n or n) for j, u in enumerate(vertices)]
 
 
 class Topology:
@@ -76,10 +92,7 @@ class Topology:
 
     def chain_sizes(self) -> np.ndarray:
         """Size of each chain ``s_j .. s_{j+1}`` (exclusive), as ``Ring.chain_sizes``."""
-        pos = {r: i for i, r in enumerate(self.order())}
-        n = len(pos)
-        idx = [pos[v] for v in self.vertices]
-        return np.array([(idx[(j + 1) % self.m] - idx[j]) % n or n for j in range(self.m)])
+        return np.array([size for _, _, size in chains_of(self.order(), self.vertices)])
 
     def upstream_r_star(self) -> np.ndarray:
         """``(capacity, 2)``: the ``r*`` that each vertex robot tracks from its predecessor

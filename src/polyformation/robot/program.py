@@ -48,7 +48,7 @@ from ..model import laws
 from ..model.estimators import StopRule, estimate_count, stop_update, strategy_sigma
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
-           "estimate", "finish", "command", "advance", "forget", "reconfigure", "restart",
+           "estimate", "finish", "sense", "act", "command", "advance", "forget", "reconfigure", "restart",
            "silent", "next_odd", "STALE_MESSAGES"]
 
 #: What a robot of a chain being counted does with a message that is not from the current
@@ -400,23 +400,22 @@ def estimate(st: State, k: int, listening, p: Params) -> tuple[np.ndarray, np.nd
     return done, capped
 
 
-def finish(st: State, done, capped, p: Params | None = None) -> None:
+def finish(st: State, done, capped, p: Params) -> None:
     """End the rounds where ``done`` (the rule's integer) or ``capped`` (the last estimate
     rounded, at least 1): the count is taken, the version moves on to the next even number and
-    the excitation stops (with ``until_told``: only the first count is taken, and the round
-    goes on).
+    the excitation stops (with ``until_told``: the count is taken where the rule fired, and the
+    round goes on).
 
     Examples
     --------
     >>> st = State.blank((1,))
     >>> st.vu[:], st.nhat[:] = 1, 4
-    >>> finish(st, np.array([True]), np.array([False]))
+    >>> finish(st, np.array([True]), np.array([False]), Params.make(delta_e=0.1, dt=1.0))
     >>> st.count.tolist(), st.vu.tolist()
     ([4], [2])
     """
-    if p is not None and p.until_told:
-        first = (done | capped) & (st.count == 0)
-        st.count = np.where(first & done, st.nhat, st.count)
+    if p.until_told:
+        st.count = np.where(done, st.nhat, st.count)
         return
     x = st.last_x
     guess = np.where(np.isfinite(x) & (x >= 0.5), np.rint(np.where(np.isfinite(x), x, 0.0)), 0)
@@ -426,6 +425,45 @@ def finish(st: State, done, capped, p: Params | None = None) -> None:
     ended = done | capped
     st.vu = np.where(ended, st.vu + 1, st.vu)
     st.virt = np.where(ended[..., None], 0.0, st.virt)
+
+
+def sense(st: State, k: int, inbox: Inbox | None, listening, p: Params):
+    """The first half of an instant, after sending: take what arrived, adopt versions, count,
+    and end the rounds whose estimate is final or whose cap is reached (with ``until_told``
+    only a robot's first final count). Returns those rounds: ``done`` (by the rule) and
+    ``capped``.
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> done, capped = sense(st, 0, None, np.array([True]), Params.make(delta_e=0.1, dt=1.0))
+    >>> bool(done[0] or capped[0]), st.age_p.tolist()
+    (False, [1])
+    """
+    receive(st, inbox, p)
+    adopt_versions(st, listening, k, p)
+    done, capped = estimate(st, k, listening, p)
+    if p.until_told:
+        done, capped = done & (st.count == 0), capped & (st.count == 0)
+    if done.any() or capped.any():
+        finish(st, done, capped, p)
+    return done, capped
+
+
+def act(st: State, q, q_pred, q_succ, p: Params, was_estimating, hold=None) -> np.ndarray:
+    """The second half of an instant: the velocity command (``command``), then ``advance``.
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.vu[:] = st.vd[:] = 2
+    >>> act(st, np.zeros((1, 2)), np.array([[-1.0, 0.0]]), np.array([[3.0, 0.0]]),
+    ...     Params.make(delta_e=0.1, dt=1.0, alpha_f=0.5), np.array([False])).tolist()
+    [[0.5, 0.0]]
+    """
+    v = command(st, q, q_pred, q_succ, p, hold=hold)
+    advance(st, was_estimating, v)
+    return v
 
 
 def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
@@ -593,14 +631,8 @@ class Robot:
         for the next interval ``(2,)``; a round that ended is appended to ``finals``."""
         st, p = self.state, self.p
         est_here = estimating(st)
-        receive(st, inbox, p)
-        lst = np.array([listening])
-        adopt_versions(st, lst, k, p)
-        done, capped = estimate(st, k, lst, p)
-        if p.until_told:
-            done, capped = done & (st.count == 0), capped & (st.count == 0)
+        done, capped = sense(st, k, inbox, np.array([listening]), p)
         if done.any() or capped.any():
-            finish(st, done, capped, p)
             x = float(st.last_x[0])
             self.finals.append({"instant": k, "estimate": int(st.count[0]),
                                 "value": x if math.isfinite(x) else None,
@@ -609,6 +641,4 @@ class Robot:
         q = np.asarray(q, dtype=float).reshape(1, 2)
         qp = np.asarray(q_pred, dtype=float).reshape(1, 2)
         qs = np.asarray(q_succ, dtype=float).reshape(1, 2)
-        v = command(st, q, qp, qs, p, hold=np.array([hold]))
-        advance(st, est_here, v)
-        return v[0].copy()
+        return act(st, q, qp, qs, p, est_here, hold=np.array([hold]))[0].copy()

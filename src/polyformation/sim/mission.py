@@ -91,7 +91,7 @@ from ..model import laws
 from ..model.estimators import StopRule
 from ..model.perturb import Event, Perturbations
 from ..model.ring import Ring, polygon_corners
-from ..model.topology import Topology, sorted_events
+from ..model.topology import Topology, chains_of, sorted_events
 from ..robot import program as prog
 from ..robot.program import STALE_MESSAGES, Inbox, Outbox, Params, State
 
@@ -209,15 +209,10 @@ class MissionResult:
         """The final ring's chains as ``polyform run`` lists them: from, to, robots (now), the
         last estimate made of that chain and the instant it stopped (``None`` if never
         counted)."""
-        order = self.order
-        pos = {r: i for i, r in enumerate(order)}
         out = []
-        m = len(self.vertices)
-        for j, u in enumerate(self.vertices):
-            v = self.vertices[(j + 1) % m]
-            size = (pos[v] - pos[u]) % len(order) or len(order)
+        for u, v, size in chains_of(self.order, self.vertices):
             last = [e for e in self.estimates if e["run"] == run and e["chain"] == [u, v]]
-            out.append({"from": int(u), "to": int(v), "robots": int(size),
+            out.append({"from": u, "to": v, "robots": int(size),
                         "estimate": last[-1]["estimate"] if last else None,
                         "stopped_step": last[-1]["stopped"] if last else None})
         return out
@@ -356,26 +351,15 @@ class _Together:
     def set(self, name: str, robots, value) -> None:
         getattr(self.st, name)[:, robots] = value
 
-    def view(self) -> State:
-        return self.st
-
     def outbox(self) -> Outbox:
         self.est_here = prog.estimating(self.st)
         return prog.outbox(self.st)
 
     def sense(self, k, inbox, listening):
-        st, p = self.st, self.p
-        prog.receive(st, inbox, p)
-        prog.adopt_versions(st, listening, k, p)
-        done, capped = prog.estimate(st, k, listening, p)
-        if done.any() or capped.any():
-            prog.finish(st, done, capped)
-        return done, capped
+        return prog.sense(self.st, k, inbox, listening, self.p)
 
     def act(self, Q, qp, qs, hold):
-        v = prog.command(self.st, Q, qp, qs, self.p, hold=hold)
-        prog.advance(self.st, self.est_here, v)
-        return v
+        return prog.act(self.st, Q, qp, qs, self.p, self.est_here, hold=hold)
 
     def apply(self, fn, *masks, **kw):
         return fn(self.st, *masks, **kw)
@@ -423,41 +407,24 @@ class _OneByOne(_Together):
         for i in np.atleast_1d(ids):
             getattr(self.robots[int(i)], name)[:] = value
 
-    def view(self) -> State:
-        return State(**{f: self.get(f) for f in State.__dataclass_fields__})
-
-    def _each(self, fn, *arrays):
-        outs = [fn(r, *(_slice(a, i) for a in arrays)) for i, r in enumerate(self.robots)]
-        return outs
-
     def outbox(self) -> Outbox:
-        self.est_here = self.get("is_vertex") & (self.get("vu") % 2 == 1)
+        self.est_here = np.stack([prog.estimating(r) for r in self.robots], axis=1)
         boxes = [prog.outbox(r) for r in self.robots]
         return Outbox(*(np.stack([getattr(b, f) for b in boxes], axis=1)
                         for f in ("v_succ", "v_pred", "ver_succ", "ver_pred")))
 
     def sense(self, k, inbox, listening):
-        p = self.p
         outs = []
         for i, r in enumerate(self.robots):
             box = None if inbox is None else Inbox(
                 inbox.ok_p[:, i], inbox.ok_s[:, i], inbox.v_p[:, i], inbox.v_s[:, i],
                 inbox.ver_p[:, i], inbox.ver_s[:, i], inbox.age)
-            lst = listening[:, i]
-            prog.receive(r, box, p)
-            prog.adopt_versions(r, lst, k, p)
-            done, capped = prog.estimate(r, k, lst, p)
-            if done.any() or capped.any():
-                prog.finish(r, done, capped)
-            outs.append((done, capped))
+            outs.append(prog.sense(r, k, box, listening[:, i], self.p))
         return (np.stack([o[0] for o in outs], axis=1), np.stack([o[1] for o in outs], axis=1))
 
     def act(self, Q, qp, qs, hold):
-        def one(r, q, a, b, h, e):
-            v = prog.command(r, q, a, b, self.p, hold=h)
-            prog.advance(r, e, v)
-            return v
-        return np.stack(self._each(one, Q, qp, qs, hold, self.est_here), axis=1)
+        return np.stack([prog.act(r, Q[:, i], qp[:, i], qs[:, i], self.p, self.est_here[:, i],
+                                  hold=hold[:, i]) for i, r in enumerate(self.robots)], axis=1)
 
     def apply(self, fn, *masks, **kw):
         outs = [fn(r, *(_slice(m, i) for m in masks), **kw) for i, r in enumerate(self.robots)]
@@ -554,11 +521,8 @@ class _Mission:
 
     def chain_of(self, v):
         """Start vertex and true size of the chain that ends at vertex robot v."""
-        order = self.topo.order()
-        pos = {r: i for i, r in enumerate(order)}
-        j = self.topo.vertices.index(v)
-        u = self.topo.vertices[j - 1]
-        return u, (pos[v] - pos[u]) % len(order) or len(order)
+        return next((u, size) for u, w, size in chains_of(self.topo.order(), self.topo.vertices)
+                    if w == v)
 
     def apply_event(self, ev, k: int) -> dict:
         topo, B, cap = self.topo, self.B, self.cap
