@@ -239,6 +239,25 @@ class StopRule:
         return out
 
 
+    def remaining(self, nhat, run, delta: float, sigma: int, lag: int = 0) -> np.ndarray:
+        """In-band steps each estimating robot still needs before its estimate ``nhat`` may
+        be declared final, having stayed in band ``run`` steps (``min_window`` where it has no
+        estimate; ``lag`` more steps on every window, as smoothing asks); at most ``2**40``.
+
+        Examples
+        --------
+        >>> StopRule().remaining(np.array([1, -1]), np.array([10, 0]), 0.1, 1).tolist()
+        [40, 50]
+        """
+        nhat, run = np.asarray(nhat), np.asarray(run)
+        need = np.full(nhat.shape, self.min_window, dtype=np.int64)
+        inband = nhat >= 1
+        if inband.any():
+            win = np.minimum(self.windows(nhat[inband], delta, sigma), 2**40) + lag
+            need[inband] = np.minimum(win, 2**40) - run[inband]
+        return need
+
+
 @lru_cache(maxsize=4096)
 def _window(count: int, delta: float, sigma: int, factor: float, min_window: int) -> int:
     taus = []

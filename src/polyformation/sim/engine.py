@@ -298,11 +298,7 @@ def _earliest_end(rule, nhat, run, done, delta, sigma) -> int:
     todo = ~done
     if not todo.any():
         return 1
-    inband = todo & (nhat >= 1)
-    need = np.full(run.shape, rule.min_window, dtype=np.int64)
-    if inband.any():
-        need[inband] = rule.windows(nhat[inband], delta, sigma) - run[inband]
-    return int(min(need[todo].max(), 2**40))
+    return int(rule.remaining(nhat[todo], run[todo], delta, sigma).max())
 
 
 def run_estimation(

@@ -600,9 +600,9 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     packed = _pack(st)
     fp, ip = _params(world, may_stop)
     D = p.delay + 1
-    h_ok = np.ascontiguousarray(np.broadcast_to(net.h_ok[:, None, :], (D, B, cap)))
-    if getattr(net, "h_ok_runs", None) is not None:
-        h_ok = net.h_ok_runs.copy()
+    h_ok = getattr(net, "h_ok_runs", None)  # per run, once this backend has run
+    if h_ok is None:
+        h_ok = np.ascontiguousarray(np.broadcast_to(net.h_ok[:, None, :], (D, B, cap)))
     start = (np.ascontiguousarray(world.Q).copy(), packed,
              np.ascontiguousarray(np.stack([net.hs_v, net.hp_v])),
              np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver])), h_ok,

@@ -78,7 +78,6 @@ True
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -638,12 +637,13 @@ class _Mission:
         vu = self.robots.get("vu")  # any odd version: a count in progress, or its news
         return not ((vu % 2 == 1) & self.topo.alive[None]).any()
 
-    def settle_window(self, k: int) -> int:
+    def settle_window(self, k):
         """Instants every run must have stayed within tolerance before the mission may end at
-        k: ``SETTLE_FRACTION`` of the time since the last event (or the formation's start),
-        at least ``SETTLE_MIN``, so that an error that dips under the tolerance while it still
-        swings does not end the run."""
-        return max(SETTLE_MIN, math.ceil(SETTLE_FRACTION * (k - self.settle_from)))
+        instant(s) k: ``SETTLE_FRACTION`` of the time since the last event (or the formation's
+        start), at least ``SETTLE_MIN``, so that an error that dips under the tolerance while
+        it still swings does not end the run."""
+        since = np.asarray(k) - self.settle_from
+        return np.maximum(SETTLE_MIN, np.ceil(SETTLE_FRACTION * since))
 
     def first_settled(self, k_first: int, flags, start_bad):
         """The first instant ``k_first + r`` at which the batch may end, from the kernel's
@@ -653,8 +653,7 @@ class _Mission:
         ks = k_first + np.arange(K)
         off = np.where((flags & 1) == 0, ks[:, None], -1)
         last_bad = np.maximum(np.maximum.accumulate(off, axis=0), start_bad[None])
-        window = np.maximum(SETTLE_MIN, np.ceil(SETTLE_FRACTION * (ks - self.settle_from)))
-        settled = ks - last_bad.max(axis=1) >= window
+        settled = ks - last_bad.max(axis=1) >= self.settle_window(ks)
         calm = ((flags & 2) != 0).all(axis=1)
         hits = np.flatnonzero(settled & calm)
         return int(ks[hits[0]]) if hits.size else None
@@ -719,14 +718,8 @@ class _Mission:
         counting = st.is_vertex & (st.vu % 2 == 1) & listening
         if not counting.any():
             return k
-        nhat, run = st.nhat[counting], st.run[counting]
-        need = np.full(nhat.shape, pp.rule.min_window, dtype=np.int64)
-        inband = nhat >= 1
-        if inband.any():
-            win = pp.rule.windows(nhat[inband], pp.delta_e, pp.sigma_e)
-            if pp.smoothing > 1:
-                win = win + 3 * pp.smoothing
-            need[inband] = np.minimum(win, 2**40) - run[inband]
+        need = pp.rule.remaining(st.nhat[counting], st.run[counting], pp.delta_e, pp.sigma_e,
+                                 lag=3 * pp.smoothing if pp.smoothing > 1 else 0)
         early = k + np.maximum(need - 1, 0)
         early = np.minimum(early, st.started[counting] + pp.est_cap)
         return int(early.max())
