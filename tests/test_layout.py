@@ -112,3 +112,16 @@ def test_public_names_keep_working():
     assert pf.run is pf.run_scenario and pf.load is pf.load_run
     for sub in ("model", "robot", "sim", "io", "viz", "studies"):
         assert (ROOT / sub / "__init__.py").read_text().startswith('"""'), sub
+
+
+def test_the_all_extra_installs_every_optional_part():
+    import sys
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    project = pathlib.Path(__file__).parent.parent / "pyproject.toml"
+    extras = tomllib.loads(project.read_text())["project"]["optional-dependencies"]
+    parts = {d for name, deps in extras.items() if name not in ("all", "test") for d in deps}
+    assert parts and parts <= set(extras["all"])

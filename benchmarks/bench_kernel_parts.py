@@ -1,0 +1,95 @@
+"""Where the compiled mission kernel and the compiled stopping rule spend their time.
+
+    python benchmarks/bench_kernel_parts.py
+
+Prints, each the median of 3 after a warm-up:
+
+- the kernel's random numbers: ns per uniform and per normal number (one core);
+- the mission kernel on 200 hexagon-shaped rings of 120 robots under noise and loss
+  (``polyform bench --mission``'s formation case): robot-steps/s on one thread and on all;
+- an estimation batch of 1000 rings of 120 robots (fused engine, 2500 steps): the whole run
+  and the share of it spent in the compiled stopping rule (``stop_rule_steps``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+
+from polyformation.sim import fused_mission as fm
+from polyformation.studies import bench
+
+u64 = numba.uint64
+
+
+@numba.njit
+def _uniforms(N):
+    s, base = 0.0, fm._base(u64(1), u64(2), u64(3))
+    for c in range(N):
+        s += fm._uni(base, u64(c))
+    return s
+
+
+@numba.njit
+def _normals(N):
+    s, base = 0.0, fm._base(u64(1), u64(2), u64(3))
+    for c in range(N):
+        s += fm._normal(base, u64(c))
+    return s
+
+
+def median_time(fn, repeats=3):
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main() -> None:
+    N = 10_000_000
+    print(f"uniform: {median_time(lambda: _uniforms(N)) / N * 1e9:.2f} ns, "
+          f"normal: {median_time(lambda: _normals(N)) / N * 1e9:.2f} ns (one core)")
+    case = ("mission-fused", "formation", 1, 120, 200, 2000)
+    once = bench._runner(*case)
+    work = 120 * 200 * 2000
+    threads = numba.get_num_threads()
+    rates = {}
+    for n in (1, threads):
+        numba.set_num_threads(n)
+        rates[n] = work / median_time(once)
+    numba.set_num_threads(threads)
+    print(f"mission kernel, noise and loss: {rates[1]:.3g} robot-steps/s on 1 thread, "
+          f"{rates[threads]:.3g} on {threads} ({rates[threads] / rates[1]:.2f}x)")
+    spent = []
+    real = fm.stop_rule_steps
+
+    def timed_rule(*a, **k):
+        t0 = time.perf_counter()
+        out = real(*a, **k)
+        spent.append(time.perf_counter() - t0)
+        return out
+
+    est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
+    est()
+    fm.stop_rule_steps = timed_rule
+    try:
+        totals, rules = [], []
+        for _ in range(3):
+            spent.clear()
+            t0 = time.perf_counter()
+            est()
+            totals.append(time.perf_counter() - t0)
+            rules.append(sum(spent))
+    finally:
+        fm.stop_rule_steps = real
+    print(f"estimation batch 1000 x 120, 2500 steps: {np.median(totals):.2f} s, of which the "
+          f"stopping rule {np.median(rules):.2f} s")
+
+
+if __name__ == "__main__":
+    main()
