@@ -533,6 +533,147 @@ def _print_run(result, summary, scenario) -> None:
           f"final max speed {summary['final_max_speed']:.3g} m/s")
 
 
+def _load_any_scenario(spec: str):
+    """A scenario from a built-in name, a TOML file or a JSON file (what the launcher writes
+    for a scenario made in Python)."""
+    from .io.scenario import load_scenario, scenario_from_dict
+
+    if spec.endswith(".json") and Path(spec).is_file():
+        try:
+            data = json.loads(Path(spec).read_text())
+        except (OSError, ValueError) as e:
+            raise InputError(f"{spec}: not a scenario JSON file ({e})") from None
+        return scenario_from_dict(data, source=spec)
+    return load_scenario(spec)
+
+
+@app.command()
+def robot(
+    scenario: str = typer.Argument(..., help="TOML file or built-in name (every robot of a "
+                                   "swarm runs the same)"),
+    swarm: str = typer.Option(..., "--swarm", help="the swarm's name (its Zenoh keys)"),
+    robot_id: int = typer.Option(..., "--id", help="this robot's id in the ring"),
+    endpoint: Optional[str] = typer.Option(None, help="listen here, e.g. tcp/127.0.0.1:7447"),
+    connect: Optional[list[str]] = typer.Option(None, help="connect to this endpoint "
+                                                "(repeat)"),
+    key: Optional[Path] = typer.Option(None, help="shared key file: HMAC-SHA256 on every "
+                                       "message, drop what fails it"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration (TLS, "
+                                                "users, routers) instead of loopback peers"),
+    log_dir: Optional[Path] = typer.Option(None, help="write this robot's log here"),
+    rate: Optional[float] = typer.Option(None, help="run on the wall clock at this rate [Hz] "
+                                         "instead of lockstep"),
+    start_at: Optional[float] = typer.Option(None, help="with --rate: wall-clock time of "
+                                             "instant 0 (seconds since the epoch)"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
+    join_after: Optional[int] = typer.Option(None, help="join the ring behind this robot"),
+    join_step: int = typer.Option(0, help="with --join-after: join this many instants after "
+                                  "the phase switch"),
+    wait_timeout: float = typer.Option(10.0, help="give up after waiting this long for a "
+                                       "neighbour [s]"),
+    bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
+) -> None:
+    """One robot: the robot program in its own process, talking to its two ring neighbours over
+    Zenoh (normally started by `polyform swarm`)."""
+    from .robot.node import NodeConfig, RobotNode, die_with_parent
+    from .robot.wire import read_key
+
+    die_with_parent()
+    if rate is not None and not rate > 0:
+        raise InputError(f"--rate must be > 0, got {rate}")
+    if wait_timeout <= 0:
+        raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
+    if log_dir is not None:
+        check_writable(log_dir)
+    cfg = NodeConfig(swarm=swarm, robot=robot_id, scenario=_load_any_scenario(scenario),
+                     listen=endpoint, connect=list(connect or []),
+                     key=read_key(key) if key is not None else None,
+                     zenoh_config=str(zenoh_config) if zenoh_config else None,
+                     log_dir=str(log_dir) if log_dir else None, rate_hz=rate,
+                     start_at=start_at, formation_steps=max_steps, join_after=join_after,
+                     join_step=join_step, wait_timeout=wait_timeout, bare=bare)
+    status = RobotNode(cfg).run()
+    if status:
+        raise typer.Exit(status)
+
+
+@app.command()
+def swarm(
+    scenario: str = typer.Argument("triangle-7", help="TOML file or built-in name"),
+    lockstep: bool = typer.Option(False, "--lockstep", help="each instant waits for both "
+                                  "neighbours' messages (the default)"),
+    rate: Optional[float] = typer.Option(None, help="run on the wall clock at this rate [Hz]"),
+    kill: Optional[list[str]] = typer.Option(None, help="ROBOT@STEP: SIGKILL that robot's "
+                                             "process STEP instants after the phase switch"),
+    join: Optional[list[str]] = typer.Option(None, help="AFTER@STEP: start a new robot that "
+                                             "joins behind AFTER, STEP instants after the switch"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
+    key: Optional[Path] = typer.Option(None, help="shared key file for HMAC-SHA256"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration"),
+    timeout: float = typer.Option(600.0, help="end everything after this long [s]"),
+    wait_timeout: float = typer.Option(10.0, help="a robot gives up after waiting this long "
+                                       "for a neighbour [s]"),
+    out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Every robot its own process: launch the swarm over Zenoh on loopback, play the ground
+    station, kill and join robots when told, and gather the result."""
+    from .robot.wire import read_key
+    from .sim.swarm import SwarmError, parse_fault, run_swarm
+
+    if lockstep and rate is not None:
+        raise InputError("give --lockstep or --rate HZ, not both")
+    if rate is not None and not rate > 0:
+        raise InputError(f"--rate must be > 0, got {rate}")
+    if key is not None:
+        read_key(key)
+    if out is not None:
+        check_writable(out)
+    faults = ([parse_fault("kill", k) for k in kill or []]
+              + [parse_fault("join", j) for j in join or []])
+    try:
+        res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
+                        key_file=key, zenoh_config=zenoh_config, timeout=timeout,
+                        wait_timeout=wait_timeout, force=force)
+    except SwarmError as e:
+        sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
+        raise typer.Exit(1)
+    summary = res.summary()
+    written = res.save(out) if out is not None else []
+    if json_out:
+        _emit_json(summary)
+        return
+    if summary.get("mission"):
+        _print_mission(res.result, summary)
+    else:
+        _print_run(res.result, summary, scenario)
+    _print_swarm(summary)
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
+def _print_swarm(s: dict) -> None:
+    t = s["transport"]
+    drops = sum(s["messages_dropped"].values())
+    print(f"swarm: {s['processes']} processes over Zenoh ({t['mode']}, {t['endpoints']}, "
+          f"{t['time']}{', HMAC' if t['hmac'] else ''}): {s['rounds_per_s']:.0f} rounds/s, "
+          f"{s['messages_sent']} messages sent, {s['messages_received']} received, "
+          f"{drops} dropped" + (f" {s['messages_dropped']}" if drops else "")
+          + (f", latency {s['latency_mean_ms']:.2f} ms mean" if s["latency_mean_ms"] else ""))
+    for ev in s["events"]:
+        det = ev.get("detected_after_ms")
+        line = f"  {ev['what']} at instant {ev['instant']}"
+        if "detected_by" in ev:
+            line += f": detected by robots {ev['detected_by']}"
+            if det:
+                line += f" after {max(det):.1f} ms"
+        rec = ev.get("recovered_instant")
+        line += ("; formation back within tolerance at instant "
+                 f"{rec}" if rec is not None else "; formation not back within tolerance")
+        print(line)
+
+
 @app.command()
 def reproduce(
     out: Path = typer.Option(Path("reproduction"), help="folder for report.md, report.html, "

@@ -228,8 +228,9 @@ class Outbox:
 @dataclass
 class Inbox:
     """What arrived at one instant, from each side: whether anything did (``ok_p``, ``ok_s``),
-    the velocity, the chain version and the age of the message (instants since it was sent).
-    ``None`` for an instant at which nothing can have arrived yet."""
+    the velocity, the chain version and the age of the message (instants since it was sent;
+    ``age_s``, if given, is the successor's and ``age`` the predecessor's). ``None`` for an
+    instant at which nothing can have arrived yet."""
 
     ok_p: np.ndarray
     ok_s: np.ndarray
@@ -238,6 +239,7 @@ class Inbox:
     ver_p: np.ndarray
     ver_s: np.ndarray
     age: np.ndarray | int = 0
+    age_s: np.ndarray | int | None = None
 
     @classmethod
     def one(cls, box_from_pred=None, box_from_succ=None, age: int = 0) -> "Inbox":
@@ -307,7 +309,7 @@ def receive(st: State, inbox: Inbox | None, p: Params) -> None:
         st.raw_p = np.where(ok_p[..., None], inbox.v_p, st.raw_p)
         st.raw_s = np.where(ok_s[..., None], inbox.v_s, st.raw_s)
         st.age_p = np.where(ok_p, inbox.age, st.age_p)
-        st.age_s = np.where(ok_s, inbox.age, st.age_s)
+        st.age_s = np.where(ok_s, inbox.age if inbox.age_s is None else inbox.age_s, st.age_s)
         st.rp_ver = np.where(ok_p, inbox.ver_p, st.rp_ver)
         st.rs_ver = np.where(ok_s, inbox.ver_s, st.rs_ver)
         st.fresh_p = np.array(ok_p)

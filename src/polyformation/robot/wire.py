@@ -1,0 +1,181 @@
+"""What robot processes say to each other, typed and versioned (msgspec, MessagePack), and the
+checks a robot makes before it believes a message.
+
+Every payload is one MessagePack array: a tag naming the message type, then its fields. With a
+shared key (``--key FILE``) the payload is followed by its HMAC-SHA256 under that key (32
+bytes), and a robot drops what fails it. A robot drops, and counts by reason, whatever
+
+* does not decode (``decode``), or fails the HMAC (``hmac``);
+* has another schema version (``schema``), or names another swarm (``swarm``);
+* comes from a robot that is not its ring neighbour on that key (``sender``);
+* is for an instant far from its own (``step``: more than ``STEP_WINDOW`` away);
+* holds a number that is not finite (``nonfinite``);
+* repeats an instant it already has from that neighbour (``duplicate``).
+
+None of these moves a robot or changes its memory.
+
+Examples
+--------
+>>> m = State(swarm="s", sender=1, step=4, q=(0.0, 1.0))
+>>> key = b"0123456789abcdef"
+>>> decode(encode(m, key), key) == m
+True
+>>> decode(encode(m, None), key)
+'hmac'
+>>> decode(b"\\x93junk", None)
+'decode'
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import math
+from pathlib import Path
+from typing import Union
+
+import msgspec
+
+from ..errors import InputError
+
+__all__ = ["SCHEMA", "STEP_WINDOW", "DROP_REASONS", "State", "Join", "Report", "Control",
+           "encode", "decode", "check", "read_key"]
+
+#: The version of these messages; a robot drops messages of any other.
+SCHEMA = 1
+#: How far (in instants) a message's instant may be from the robot's own.
+STEP_WINDOW = 64
+#: Why a message is dropped.
+DROP_REASONS = ("decode", "hmac", "schema", "swarm", "sender", "step", "nonfinite",
+                "duplicate")
+_MAC = 32
+
+Vec = tuple[float, float]
+
+
+class State(msgspec.Struct, array_like=True, tag="s"):
+    """One robot's message of one instant: what it sends each side (``robot.program.Outbox``),
+    its position (what a neighbour senses), and its place in the ring: its own neighbours'
+    ids and roles, its role and the ``r*`` it holds (so that, if it crashes, its neighbours find
+    each other and the heir of its role knows what to take over)."""
+
+    swarm: str
+    sender: int
+    step: int
+    q: Vec
+    schema: int = SCHEMA
+    phase: int = 0
+    v_succ: Vec = (0.0, 0.0)
+    v_pred: Vec = (0.0, 0.0)
+    ver_succ: int = 0
+    ver_pred: int = 0
+    pred: int = -1
+    succ: int = -1
+    pred_vertex: bool = False
+    succ_vertex: bool = False
+    vertex: bool = False
+    anchor: bool = False
+    up_r_star: Vec = (0.0, 0.0)
+    sent: float = 0.0
+
+
+class Join(msgspec.Struct, array_like=True, tag="j"):
+    """A new robot asks to be taken as a neighbour from instant ``step`` on: ``side`` is the
+    side it will be on for the robot it asks (``succ``: behind it; ``pred``: before it)."""
+
+    swarm: str
+    sender: int
+    step: int
+    side: str
+    q: Vec
+    schema: int = SCHEMA
+
+
+class Report(msgspec.Struct, array_like=True, tag="r"):
+    """A robot tells the launcher something: ``kind`` is ``bound`` (the earliest instant its
+    first count can end), ``final`` (its first count ended: ``value`` is the count), ``fault``
+    (a neighbour vanished: ``value`` is its id, ``t`` when its token went) or ``done``."""
+
+    swarm: str
+    sender: int
+    step: int
+    kind: str
+    value: int = 0
+    t: float = 0.0
+    schema: int = SCHEMA
+
+
+class Control(msgspec.Struct, array_like=True, tag="c"):
+    """The launcher's announcement: ``horizon`` (the paper's phase switch is at no instant
+    before ``step``), ``switch`` (it is at ``step``) or ``stop`` (end at ``step``)."""
+
+    swarm: str
+    kind: str
+    step: int
+    schema: int = SCHEMA
+    sender: int = -1
+
+
+Message = Union[State, Join, Report, Control]
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(Message)
+
+
+def encode(msg, key: bytes | None) -> bytes:
+    """The payload of ``msg`` (with its HMAC under ``key``)."""
+    body = _encoder.encode(msg)
+    if key:
+        return body + hmac.new(key, body, hashlib.sha256).digest()
+    return body
+
+
+def decode(payload: bytes, key: bytes | None):
+    """The message in ``payload``, or the reason it is dropped (``decode`` or ``hmac``)."""
+    if key:
+        if len(payload) <= _MAC:
+            return "hmac"
+        body, mac = payload[:-_MAC], payload[-_MAC:]
+        if not hmac.compare_digest(mac, hmac.new(key, body, hashlib.sha256).digest()):
+            return "hmac"
+        payload = body
+    try:
+        return _decoder.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+        return "decode"
+
+
+def _finite(msg) -> bool:
+    for name in msg.__struct_fields__:
+        v = getattr(msg, name)
+        if isinstance(v, float) and not math.isfinite(v):
+            return False
+        if isinstance(v, tuple) and not all(math.isfinite(x) for x in v):
+            return False
+    return True
+
+
+def check(msg, swarm: str, senders, step: int | None = None) -> str | None:
+    """Why a decoded message is dropped (``None``: it is kept). ``senders``: the ids this
+    message may come from; ``step``: the receiver's instant (``None``: any)."""
+    if msg.schema != SCHEMA:
+        return "schema"
+    if msg.swarm != swarm:
+        return "swarm"
+    if senders is not None and msg.sender not in senders:
+        return "sender"
+    if not _finite(msg):
+        return "nonfinite"
+    if step is not None and abs(msg.step - step) > STEP_WINDOW:
+        return "step"
+    return None
+
+
+def read_key(path) -> bytes:
+    """The shared key in ``path`` (its bytes, surrounding white space stripped; at least 16)."""
+    try:
+        key = Path(path).read_bytes().strip()
+    except OSError as e:
+        raise InputError(f"--key {path}: {e.strerror or e}") from None
+    if len(key) < 16:
+        raise InputError(f"--key {path}: the key must be at least 16 bytes, got {len(key)}")
+    return key

@@ -1,0 +1,616 @@
+"""A swarm of robot processes: one OS process per robot (``polyform robot``), over Zenoh on
+loopback, launched, watched, faulted and gathered into the same result as ``polyform run``.
+
+The launcher is also the paper's ground station: it announces the instant of the phase switch
+(``robot.node``). It kills robots (``SIGKILL``) and starts joiners when told, and after the run
+reads every robot's log into a ``RunResult`` (no fault: the same object, files and summary as
+``polyform run``) or a ``MissionResult`` (kills and joins: frames from the switch on, events
+with the instants their neighbours detected them and the formation was back within tolerance).
+It never lets a robot outlive it: robots end with the run, on Ctrl-C, on a failure, and when
+the launcher itself dies (their parent-death signal, and its liveliness token).
+
+Examples
+--------
+>>> res = run_swarm("triangle-7")  # doctest: +SKIP
+>>> res.summary()["processes"]     # doctest: +SKIP
+7
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.scenario import Scenario, load_scenario
+from ..model.analysis import check_ring, require_stable
+from ..model.estimators import strategy_sigma
+from ..model.topology import check_events
+from ..robot import wire
+from ..robot.node import LOG_COLUMNS, read_log
+from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
+from .engine import EstimationPhase, FormationPhase, first_ok_for_good
+
+__all__ = ["Fault", "parse_fault", "run_swarm", "SwarmResult", "SwarmError"]
+
+C = {name: i for i, name in enumerate(LOG_COLUMNS)}
+#: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
+RATE_LEAD = 3
+
+
+class SwarmError(RuntimeError):
+    """The swarm did not finish (a robot gave up, the run timed out)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """``--kill ROBOT@STEP`` or ``--join AFTER@STEP`` (STEP: instants after the switch, as a
+    scenario event's step)."""
+
+    kind: str
+    robot: int
+    step: int
+
+
+def parse_fault(kind: str, text: str) -> Fault:
+    """``"3@200"`` -> ``Fault(kind, 3, 200)`` (one clear line if malformed).
+
+    Examples
+    --------
+    >>> parse_fault("kill", "3@200")
+    Fault(kind='kill', robot=3, step=200)
+    """
+    robot, at, step = text.partition("@")
+    try:
+        r, s = int(robot), int(step)
+    except ValueError:
+        raise InputError(f"--{kind} must be ROBOT@STEP with integers, got {text!r}") from None
+    if not at or r < 0 or s < 0:
+        raise InputError(f"--{kind} must be ROBOT@STEP with ROBOT, STEP >= 0, got {text!r}")
+    return Fault(kind, r, s)
+
+
+@dataclass
+class SwarmResult:
+    """What a swarm run produced: ``result`` (``RunResult`` or ``MissionResult``, built from the
+    robots' logs) and ``info`` (the runtime's own keys: transport, processes, pids, rounds per
+    second, messages, events)."""
+
+    result: object
+    info: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {**self.result.summary(), **self.info}
+
+    def save(self, directory, figures: bool = True):
+        written = self.result.save(directory, figures=figures)
+        path = Path(directory) / "swarm.json"
+        path.write_text(json.dumps(self.info, indent=2) + "\n")
+        return [*written, path]
+
+
+def _check(sc: Scenario, faults, force: bool):
+    if sc.is_mission:
+        raise InputError("swarm runs a scenario without [perturbations] or [[events]] (the "
+                         "network brings its own; faults come from --kill and --join)")
+    ring, r_star = sc.ring(), sc.desired_r_star()
+    e, f = sc.estimation, sc.formation
+    checks = check_ring(ring, estimation_sigma=strategy_sigma(e.strategy),
+                        estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
+                        formation_delta=f.alpha * f.dt)
+    if not force:
+        require_stable(ring, checks)
+    events = [{"step": x.step, "leave": x.robot} if x.kind == "kill" else
+              {"step": x.step, "join": {"after": x.robot, "position": [0.0, 0.0]}}
+              for x in faults]
+    check_events(ring, r_star, events)  # an impossible kill or join: one line, up front
+    return ring, r_star, checks
+
+
+class _Launcher:
+    """The processes, the ground station and the bookkeeping of one swarm run."""
+
+    def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
+                 timeout, wait_timeout, name, log_dir, progress):
+        self.sc, self.spec, self.rate = sc, spec, rate
+        self.faults = sorted(faults, key=lambda x: x.step)
+        self.formation_steps = formation_steps
+        self.key_file, self.zenoh_config = key_file, zenoh_config
+        self.key = wire.read_key(key_file) if key_file is not None else None
+        self.timeout, self.wait_timeout = timeout, wait_timeout
+        self.keys = Keys(name)
+        self.log_dir = Path(log_dir)
+        self.progress = progress
+        self.ring = sc.ring()
+        self.n = self.ring.n
+        self.box = Mailbox()
+        self.procs: dict[int, subprocess.Popen] = {}
+        self.killed: dict[int, dict] = {}
+        self.finals: dict[int, tuple[int, int]] = {}
+        self.reports: list[dict] = []
+        self.P, self.K = 0, None
+        self.session = None
+        self.start_at = None
+
+    # --- processes
+    def _command(self, rid: int, endpoint: str, connect, join: Fault | None) -> list[str]:
+        cmd = [sys.executable, "-m", "polyformation", "robot", "--swarm", self.keys.swarm,
+               "--id", str(rid), str(self.spec), "--endpoint", endpoint,
+               "--log-dir", str(self.log_dir), "--wait-timeout", str(self.wait_timeout)]
+        for c in connect:
+            cmd += ["--connect", c]
+        if self.rate:
+            cmd += ["--rate", str(self.rate), "--start-at", repr(self.start_at)]
+        if self.formation_steps is not None:
+            cmd += ["--max-steps", str(self.formation_steps)]
+        if self.key_file is not None:
+            cmd += ["--key", str(self.key_file)]
+        if self.zenoh_config is not None:
+            cmd += ["--zenoh-config", str(self.zenoh_config)]
+        if join is not None:
+            cmd += ["--join-after", str(join.robot), "--join-step", str(join.step)]
+        return cmd
+
+    def _spawn(self, rid, cmd) -> None:
+        env = {**os.environ, "POLYFORM_LAUNCHER_PID": str(os.getpid())}
+        err = open(self.log_dir / f"robot-{rid}.stderr", "wb")
+        self.procs[rid] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
+                                           stdout=subprocess.DEVNULL, stderr=err, env=env,
+                                           start_new_session=True)
+        err.close()
+
+    def start(self) -> None:
+        joins = [x for x in self.faults if x.kind == "join"]
+        ports = free_ports(self.n + len(joins) + 1)
+        eps = [f"tcp/{LOOPBACK}:{p}" for p in ports]
+        me = eps[-1]
+        self.session = open_session(me, [], self.zenoh_config)
+        zenoh = require_zenoh()
+        s = self.session
+        self.token = s.liveliness().declare_token(self.keys.alive("launcher"))
+        self.sub = s.declare_subscriber(self.keys.report,
+                                        lambda x: self.box.put(x.payload.to_bytes()))
+        self.ctl = s.declare_publisher(self.keys.control,
+                                       congestion_control=zenoh.CongestionControl.BLOCK,
+                                       reliability=zenoh.Reliability.RELIABLE)
+        self.announced: dict[str, bytes] = {}
+        self.qbl = s.declare_queryable(self.keys.control, self._answer)
+        self.zenoh = zenoh
+        if self.rate:  # every robot's instant 0 a moment after all have started
+            self.start_at = time.time() + 2.0 + 0.25 * (self.n + len(joins))
+        for i in range(self.n):
+            self._spawn(i, self._command(i, eps[i], [me] + eps[:i], None))
+        for j, x in enumerate(joins):
+            rid = self.n + j
+            self._spawn(rid, self._command(rid, eps[self.n + j], [me] + eps[:self.n + j], x))
+            self.join_ids = getattr(self, "join_ids", []) + [rid]
+
+    def _answer(self, query) -> None:
+        for payload in list(self.announced.values()):
+            query.reply(self.keys.control, payload)
+
+    def _announce(self, kind: str, step: int) -> None:
+        payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
+                              self.key)
+        self.announced[kind] = payload
+        self.ctl.put(payload)
+
+    # --- the ground station
+    def _reports(self, timeout: float) -> None:
+        m = self.ring.m
+        for payload in self.box.take(timeout):
+            msg = wire.decode(payload, self.key)
+            if isinstance(msg, str) or not isinstance(msg, wire.Report) or \
+                    wire.check(msg, self.keys.swarm, None) is not None:
+                continue
+            self.reports.append({"robot": msg.sender, "kind": msg.kind, "instant": msg.step,
+                                 "value": msg.value, "t": msg.t})
+            if msg.kind == "bound" and self.K is None and msg.value > self.P:
+                self.P = msg.value
+                self._announce("horizon", self.P)
+            elif msg.kind == "final" and self.K is None:
+                self.finals[msg.sender] = (msg.step, msg.value)
+                if len(self.finals) == m:
+                    K = max(s for s, _ in self.finals.values())
+                    if self.rate:
+                        K = max(K, int((time.time() - self.start_at) * self.rate) + RATE_LEAD)
+                    self.K = K
+                    self._announce("switch", K)
+
+    def _kills(self) -> None:
+        """Kill each robot whose kill is due (once its messages reach the instant)."""
+        if self.K is None:
+            return
+        for x in self.faults:
+            if x.kind != "kill" or x.robot in self.killed:
+                continue
+            seen = self._watching.setdefault(x.robot, [self._watch(x.robot), -1])
+            if seen[1] >= self.K + x.step:
+                os.kill(self.procs[x.robot].pid, signal.SIGKILL)
+                self.killed[x.robot] = {"t": time.time(), "seen_instant": seen[1]}
+
+    def _watch(self, rid: int):
+        def seen(sample, rid=rid):
+            msg = wire.decode(sample.payload.to_bytes(), self.key)
+            if isinstance(msg, wire.State):
+                self._watching[rid][1] = max(self._watching[rid][1], msg.step)
+        return self.session.declare_subscriber(self.keys.robot(rid), seen)
+
+    def wait(self) -> None:
+        """Run the ground station until every robot process has ended."""
+        self._watching: dict = {}
+        t_end = time.monotonic() + self.timeout
+        while True:
+            self._reports(0.02)
+            self._kills()
+            running = {i: p for i, p in self.procs.items() if p.poll() is None}
+            failed = {i: p.returncode for i, p in self.procs.items()
+                      if p.returncode not in (None, 0) and i not in self.killed}
+            if failed:
+                i, rc = sorted(failed.items())[0]
+                why = self._why(i) or f"exit status {rc}"
+                raise SwarmError(f"robot {i} failed: {why}")
+            if not running:
+                return
+            if time.monotonic() > t_end:
+                raise SwarmError(f"the swarm did not finish within {self.timeout:.0f} s")
+
+    def _why(self, rid: int) -> str | None:
+        path = self.log_dir / f"robot-{rid}.stderr"
+        if path.exists():
+            lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+            return lines[-1] if lines else None
+        return None
+
+    def stop(self) -> None:
+        """End every robot process still running (SIGTERM, then SIGKILL) and the session."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        t_end = time.monotonic() + 3.0
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:  # already closed
+                pass
+            self.session = None
+
+
+# --- what the robots left
+def _gather(log_dir: Path, ids) -> dict:
+    """Every robot's log rows, events and end summary."""
+    out = {}
+    for rid in ids:
+        log = log_dir / f"robot-{rid}.log"
+        rows = read_log(log) if log.exists() else np.zeros((0, len(LOG_COLUMNS)))
+        ev_path = log_dir / f"robot-{rid}.events.jsonl"
+        events = ([json.loads(ln) for ln in ev_path.read_text().splitlines() if ln.strip()]
+                  if ev_path.exists() else [])
+        end_path = log_dir / f"robot-{rid}.json"
+        end = json.loads(end_path.read_text()) if end_path.exists() else None
+        out[rid] = {"rows": rows, "events": events, "end": end}
+    return out
+
+
+def _frames(every: int, last: int) -> np.ndarray:
+    steps = np.arange(0, last + 1, every)
+    return steps if steps[-1] == last else np.append(steps, last)
+
+
+def _plain_result(sc, ring, r_star, checks, logs, K: int):
+    """The ``RunResult`` of a swarm without faults, as ``polyform run`` makes it."""
+    from .simulation import RunResult
+
+    n, m = ring.n, ring.m
+    rows = [logs[i]["rows"] for i in range(n)]
+    T = min(len(r) for r in rows)
+    Q = np.stack([r[:T, [C["qx"], C["qy"]]] for r in rows], axis=1)
+    V = np.stack([r[:T, [C["vx"], C["vy"]]] for r in rows], axis=1)
+    e, f = sc.estimation, sc.formation
+    F = T - 1 - K
+    every = max(1, f.max_steps // 1500)
+    est_of = [ring.estimator_of(i) for i in range(m)]
+    value = np.stack([rows[s][:K + 1, C["value"]] for s in est_of], axis=1)
+    ratio = np.stack([rows[s][:K + 1, C["ratio"]] for s in est_of], axis=1)
+    estimate = np.array([int(rows[s][K, C["count"]]) for s in est_of])
+    stopped, complete = np.full(m, -1), True
+    for c, s in enumerate(est_of):
+        first = [ev for ev in logs[s]["events"] if ev.get("what") == "count"]
+        if first and not first[0]["forced"]:
+            stopped[c] = first[0]["instant"]
+        else:
+            complete = False
+    fe = _frames(every, K)
+    est = EstimationPhase(
+        strategy=e.strategy, alpha=float(e.alpha), dt=float(e.dt),
+        sigma=strategy_sigma(e.strategy), steps=K, horizon=K, ratio=ratio, value=value,
+        estimate=estimate, stopped_step=stopped, q=Q[K].copy(), v=V[K].copy(),
+        v_old=V[K - 1].copy() if K > 0 else np.zeros_like(V[0]), record_steps=fe,
+        positions=Q[fe], velocities=V[fe], complete=complete)
+    s_idx = np.asarray(ring.vertices)
+    QF, VF = Q[K:], V[K:]
+    err = np.linalg.norm(QF[:, s_idx] - QF[:, np.roll(s_idx, -1)] - r_star, axis=-1)
+    speed = np.linalg.norm(VF, axis=-1)
+    ff = _frames(every, F)
+    form = FormationPhase(
+        sigma=int(f.sigma), alpha=float(f.alpha), dt=float(f.dt), tolerance=float(f.tolerance),
+        counts=estimate.copy(), steps=F, vertex_errors=err, vertex_speeds=speed[:, s_idx],
+        max_speed=speed.max(axis=1), q=QF[-1].copy(), v=VF[-1].copy(), record_steps=ff,
+        positions=QF[ff], velocities=VF[ff],
+        converged=first_ok_for_good(err.max(axis=1) < f.tolerance))
+    return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
+                     checks=checks)
+
+
+def _counters(logs) -> dict:
+    sent = received = 0
+    dropped: dict[str, int] = {}
+    lat, lat_n, lat_max = 0.0, 0, 0.0
+    starts, ends, instants = [], [], []
+    for rid, g in logs.items():
+        end = g["end"]
+        if end is None:
+            continue
+        sent += end["sent"]
+        received += end["received"]
+        for reason, c in end["dropped"].items():
+            dropped[reason] = dropped.get(reason, 0) + c
+        if end["latency_mean_s"] is not None:
+            lat += end["latency_mean_s"] * end["received"]
+            lat_n += end["received"]
+            lat_max = max(lat_max, end["latency_max_s"])
+        if end["loop_start"] is not None:
+            starts.append(end["loop_start"])
+            ends.append(end["loop_end"])
+            instants.append(len(g["rows"]))
+    wall = (max(ends) - min(starts)) if starts else None
+    return {"messages_sent": sent, "messages_received": received,
+            "messages_dropped": dict(sorted(dropped.items())),
+            "latency_mean_ms": 1e3 * lat / lat_n if lat_n else None,
+            "latency_max_ms": 1e3 * lat_max if lat_n else None,
+            "rounds_per_s": (max(instants) - 1) / wall if wall else None,
+            "run_wall_s": wall}
+
+
+def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
+              key_file=None, zenoh_config=None, timeout: float = 600.0,
+              wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
+              progress=None) -> SwarmResult:
+    """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
+
+    ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
+    formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
+
+    Raises
+    ------
+    InputError : the scenario or a fault cannot run (one line).
+    SwarmError : a robot gave up or the run timed out (every process is ended first).
+    """
+    sc = load_scenario(scenario)
+    if formation_steps is not None:
+        if formation_steps < 1:
+            raise InputError(f"--max-steps must be >= 1, got {formation_steps}")
+        data = sc.model_dump(exclude_none=True)
+        data["formation"] = {**data.get("formation", {}), "max_steps": int(formation_steps)}
+        from ..io.scenario import scenario_from_dict
+
+        sc = scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
+    faults = list(faults)
+    ring, r_star, checks = _check(sc, faults, force)
+    require_zenoh()
+    log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
+    spec = scenario if isinstance(scenario, str) else None
+    if spec is not None and Path(spec).exists():
+        spec = str(Path(spec).resolve())
+    if spec is None:
+        spec = str(log_dir / "scenario.json")
+        Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
+    name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
+    L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
+                  key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
+                  wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress)
+    t0 = time.time()
+    try:
+        L.start()
+        L.wait()
+    finally:
+        L.stop()
+    try:
+        ids = list(L.procs)
+        logs = _gather(log_dir, ids)
+        if L.K is None:
+            raise SwarmError("the robots ended before the phase switch")
+        if not faults:
+            result = _plain_result(sc, ring, r_star, checks, logs, L.K)
+        else:
+            result = _mission_result(sc, ring, r_star, logs, L)
+        info = {"transport": _transport(rate, zenoh_config, key_file), "processes": len(ids),
+                "pids": [L.procs[i].pid for i in ids], **_counters(logs),
+                "events": _events(L, logs, result), "switch_instant": L.K,
+                "wall_s": time.time() - t0}
+        out = SwarmResult(result, info)
+        out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
+        return out
+    finally:
+        shutil.rmtree(log_dir, ignore_errors=True)
+
+
+def _transport(rate, zenoh_config, key_file) -> dict:
+    return {"middleware": "zenoh", "mode": "peer" if zenoh_config is None else "config file",
+            "endpoints": f"tcp/{LOOPBACK}" if zenoh_config is None else "from the file",
+            "scouting": "off" if zenoh_config is None else "from the file",
+            "time": "lockstep" if not rate else f"rate {rate:g} Hz",
+            "hmac": key_file is not None, "serializer": "msgpack (msgspec)",
+            "schema": wire.SCHEMA}
+
+
+def _ring_order(anchor: int, succ: dict, vertex: dict):
+    """Ring order from the anchor by successor pointers, and its vertex robots (``None`` if the
+    pointers do not close a ring, as for an instant in the middle of a repair)."""
+    order, j = [anchor], succ.get(anchor)
+    while j is not None and j != anchor and len(order) <= len(succ):
+        order.append(j)
+        j = succ.get(j)
+    if j != anchor:
+        return None
+    return order, [r for r in order if vertex.get(r)]
+
+
+def _topology_at(rows_at: dict):
+    """Order and vertex robots from one instant's rows (robot id -> row)."""
+    anchors = [r for r, row in rows_at.items() if row[C["anchor"]] > 0]
+    if len(anchors) != 1:
+        return None
+    succ = {r: int(row[C["succ"]]) for r, row in rows_at.items()}
+    vertex = {r: bool(row[C["vertex"]]) for r, row in rows_at.items()}
+    return _ring_order(anchors[0], succ, vertex)
+
+
+def _mission_result(sc, ring, r_star, logs, L):
+    """A ``MissionResult`` of a swarm with faults: instant 0 is the switch."""
+    from ..model.perturb import Perturbations
+    from .mission import MissionResult
+
+    K, f = L.K, sc.formation
+    ids = sorted(logs)
+    cap = max(ids) + 1
+    end = max(int(g["rows"][-1, C["step"]]) for g in logs.values() if len(g["rows"]))
+    T = end - K + 1
+    Q = np.full((T, cap, 2), np.nan)
+    V = np.full((T, cap, 2), np.nan)
+    at: list[dict] = [dict() for _ in range(T)]
+    for rid, g in logs.items():
+        rows = g["rows"]
+        rows = rows[rows[:, C["step"]] >= K]
+        idx = rows[:, C["step"]].astype(int) - K
+        Q[idx, rid] = rows[:, [C["qx"], C["qy"]]]
+        V[idx, rid] = rows[:, [C["vx"], C["vy"]]]
+        for t, row in zip(idx, rows):
+            at[t][rid] = row
+    err = np.full(T, np.inf)
+    topo, order, verts = None, list(range(ring.n)), list(ring.vertices)
+    for t in range(T):
+        sig = tuple(sorted((r, int(row[C["succ"]]), int(row[C["vertex"]]), int(row[C["anchor"]]))
+                           for r, row in at[t].items()))
+        if sig != topo:
+            topo = sig
+            got = _topology_at(at[t])
+            if got is not None:
+                order, verts = got
+        if len(verts) == ring.m and all(v in at[t] for v in verts):
+            vq = Q[t, verts]
+            err[t] = np.linalg.norm(vq - np.roll(vq, -1, axis=0) - r_star, axis=-1).max()
+    every = max(1, f.max_steps // 1500)
+    frames = _frames(every, T - 1)
+    estimates = _estimates(logs, K)
+    events = _mission_events(L, logs, K, f.dt)
+    conv = first_ok_for_good(err < f.tolerance)
+    return MissionResult(
+        dt=float(f.dt), steps=T - 1, formation_start=0, tolerance=float(f.tolerance),
+        perturbations=Perturbations(), events=events, estimates=estimates,
+        max_error=err[:, None], converged=np.asarray(conv).reshape(1), q=Q[-1][None],
+        v=V[-1][None], record_steps=frames, positions=Q[frames][:, None], order=order,
+        vertices=verts, r_star=np.asarray(r_star), initial_order=list(range(ring.n)),
+        initial_vertices=list(ring.vertices), name=sc.name, stable=True)
+
+
+def _estimates(logs, K: int) -> list[dict]:
+    """Every count a vertex robot made, as the mission engine lists them (instants after the
+    switch count from it; the first round's keep the estimation phase's instants)."""
+    out = []
+    for rid, g in sorted(logs.items()):
+        rows = g["rows"]
+        for ev in g["events"]:
+            if ev.get("what") != "count":
+                continue
+            k = ev["instant"]
+            row = rows[rows[:, C["step"]] == k]
+            u = -1 if not len(row) else int(row[0, C["pred"]])
+            later = ev.get("phase", 0) == 1
+            out.append({"run": 0, "chain": [_chain_start(logs, rid, k), rid], "robots": None,
+                        "estimate": ev["estimate"], "value": ev["value"],
+                        "started": ev["started"] - K if later else ev["started"],
+                        "stopped": k - K if later else k, "trigger": ev["trigger"],
+                        "forced": ev["forced"], "phase": "formation" if later else "estimation",
+                        "predecessor": u})
+    return sorted(out, key=lambda e: (e["phase"] == "formation", e["stopped"]))
+
+
+def _chain_start(logs, rid: int, k: int) -> int:
+    """The vertex robot that starts the chain ending at ``rid`` at instant ``k`` (walking the
+    predecessors in the logs)."""
+    j, seen = rid, 0
+    while seen <= len(logs):
+        rows = logs.get(j, {}).get("rows")
+        if rows is None or not len(rows):
+            return -1
+        row = rows[rows[:, C["step"]] == k]
+        if not len(row):
+            row = rows[-1:]
+        j = int(row[0, C["pred"]])
+        rr = logs.get(j, {}).get("rows")
+        if rr is None or not len(rr):
+            return -1
+        r2 = rr[rr[:, C["step"]] == k]
+        if (r2[0] if len(r2) else rr[-1])[C["vertex"]] > 0:
+            return j
+        seen += 1
+    return -1
+
+
+def _mission_events(L, logs, K: int, dt: float) -> list[dict]:
+    """The kills and joins as mission events (instants after the switch)."""
+    out = []
+    joins = iter(getattr(L, "join_ids", []))
+    for x in L.faults:
+        if x.kind == "kill":
+            kill = L.killed.get(x.robot, {})
+            seen = [r for r in L.reports if r["kind"] == "fault" and r["value"] == x.robot]
+            k = min([r["instant"] for r in seen], default=kill.get("seen_instant", K + x.step))
+            out.append({"step": x.step, "instant": int(k - K), "time": (k - K) * dt,
+                        "what": f"robot {x.robot} killed (SIGKILL)", "leave": x.robot,
+                        "kill_instant": kill.get("seen_instant", K + x.step) - K,
+                        "detected_by": sorted(r["robot"] for r in seen),
+                        "detected_instants": sorted(r["instant"] - K for r in seen),
+                        "detected_after_ms": sorted(round(1e3 * (r["t"] - kill["t"]), 3)
+                                                    for r in seen if kill) or None})
+        else:
+            rid = next(joins)
+            mine = [e for e in logs.get(rid, {}).get("events", []) if e.get("what") == "joined"]
+            k = mine[0]["instant"] if mine else K + x.step
+            taken = [{"by": r, "instant": e["instant"] - K} for r, g in logs.items()
+                     for e in g["events"] if e.get("what") == "join" and e.get("robot") == rid]
+            out.append({"step": x.step, "instant": int(k - K), "time": (k - K) * dt,
+                        "what": f"robot {rid} joined behind robot {x.robot}",
+                        "join": {"after": x.robot}, "id": rid, "taken_by": taken})
+    return sorted(out, key=lambda e: e["instant"])
+
+
+def _events(L, logs, result) -> list[dict]:
+    """The swarm's ``events`` key: each kill and join with the instants its neighbours
+    detected it and the formation was back within tolerance."""
+    if not L.faults:
+        return []
+    rec = {r["instant"]: r for r in result.recovery()}
+    out = []
+    for ev in result.events:
+        r = rec.get(ev["instant"], {})
+        out.append({**ev, "recovered_instant": r.get("recovered_instant"),
+                    "recovery_time_s": r.get("recovery_time")})
+    return out
