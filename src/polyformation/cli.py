@@ -370,8 +370,12 @@ def _print_mission(result, summary) -> None:
           f"robots {summary['initial_vertices']}; perturbations: "
           f"{result.perturbations.describe()}")
     start = summary["formation_start"]
-    print("first estimates complete at step " + ("-" if start is None else
-                                                  f"{start} (t = {start * result.dt:.4g} s)"))
+    if "switch_instant" in summary:  # a swarm: the paper's phases, then a mission
+        print(f"estimation phase: {summary['switch_instant']} steps, then the switch; "
+              "formation instants count from the switch")
+    else:
+        print("first estimates complete at step " + ("-" if start is None else
+                                                      f"{start} (t = {start * result.dt:.4g} s)"))
     for ev in summary["events"]:
         extra = f", {ev['heir']} takes over its role" if "heir" in ev else ""
         extra += f", new robot id {ev['id']}" if "id" in ev else ""

@@ -57,7 +57,8 @@ from ..errors import InputError
 from ..model import laws
 from . import program as prog
 from . import wire
-from .program import Inbox, Params, Robot
+from .compiled import FastRobot, make_robot
+from .program import Inbox, Params
 from .transport import Keys, Mailbox, open_session, require_zenoh
 
 __all__ = ["NodeConfig", "RobotNode", "LOG_COLUMNS", "phase_params", "read_log", "die_with_parent"]
@@ -144,7 +145,6 @@ class RobotNode:
         self.box = Mailbox()
         self.counts = {"sent": 0, "received": 0, "dropped": {}}
         self.lat, self.lat_n, self.lat_max = 0.0, 0, 0.0
-        self.hist_lock = threading.Lock()
         self.history: deque = deque(maxlen=HISTORY)
         self.events: list[dict] = []
         self.P, self.K = 0, None
@@ -161,13 +161,13 @@ class RobotNode:
             if vertex:
                 j = list(ring.vertices).index(self.id)
                 up = sc.desired_r_star()[j - 1]
-            self.robot = Robot(self.p_est, vertex=vertex, anchor=self.id == ring.anchor,
+            self.robot = make_robot(self.p_est, vertex=vertex, anchor=self.id == ring.anchor,
                                counting=True, r_star_upstream=up)
             self.pred, self.succ = _Neighbour((self.id - 1) % n), _Neighbour((self.id + 1) % n)
             self.phase, self.k = 0, 0
         else:
             self.q = np.zeros(2)
-            self.robot = Robot(self.p_form, version=0)
+            self.robot = make_robot(self.p_form, version=0)
             self.pred, self.succ = _Neighbour(cfg.join_after), _Neighbour(-1)
             self.phase, self.k = 1, 0
         self.log_fd = None
@@ -175,6 +175,10 @@ class RobotNode:
         self._seen: set = set()
         self._joins: list = []
         self._seen_finals = 0
+        self._poke = b"poke:" + os.urandom(16)
+        self._closing = threading.Event()
+        self.late = 0
+        self._joining = cfg.join_after is not None
 
     # --- the session
     def _open(self) -> None:
@@ -188,9 +192,9 @@ class RobotNode:
                                        congestion_control=block, reliability=reliable)
         self.rep = s.declare_publisher(keys.report, congestion_control=block,
                                        reliability=reliable)
-        self.subs = [s.declare_subscriber(keys.control, lambda x: self.box.put(
+        self.subs = [s.declare_subscriber(keys.control, lambda x: self._event_in(
                          ("control", None, x.payload.to_bytes()))),
-                     s.declare_subscriber(keys.join(self.id), lambda x: self.box.put(
+                     s.declare_subscriber(keys.join(self.id), lambda x: self._event_in(
                          ("join", None, x.payload.to_bytes()))),
                      s.declare_queryable(keys.robot(self.id), self._answer),
                      s.liveliness().declare_subscriber(keys.alive("launcher"), self._launcher)]
@@ -198,27 +202,52 @@ class RobotNode:
             if nb.id >= 0:
                 self._watch(nb)
         self.token = s.liveliness().declare_token(keys.alive(self.id))
+        self._watchdog = threading.Thread(target=self._tick, daemon=True)
+        self._watchdog.start()
+
+    # --- waking the robot
+    # A neighbour's messages come through a Zenoh FIFO channel that the robot reads itself
+    # (a Python callback per message costs a thread hand-over each); anything else (tokens,
+    # the launcher, joins) comes through callbacks into the mailbox, and wakes a robot that
+    # waits on a channel by a "poke": a payload put on that neighbour's key for this session
+    # only, known to this process alone. A watchdog pokes every quarter second, so that no
+    # wait outlasts its bound.
+    def _event_in(self, item) -> None:
+        self.box.put(item)
+        self._poke_now()
+
+    def _poke_now(self) -> None:
+        for rid in (self.pred.id, self.succ.id):
+            if rid >= 0:
+                try:
+                    self.session.put(self.keys.robot(rid), self._poke,
+                                     allowed_destination=self.zenoh.Locality.SESSION_LOCAL)
+                except Exception:  # the session is closing
+                    return
+
+    def _tick(self) -> None:
+        while not self._closing.wait(0.25):
+            self._poke_now()
 
     def _answer(self, query) -> None:
-        with self.hist_lock:
-            payloads = list(self.history)
+        payloads = _copy(self.history)
         for payload in payloads:
             query.reply(self.keys.robot(self.id), payload)
 
     def _launcher(self, sample) -> None:
         if sample.kind == self.zenoh.SampleKind.DELETE:
-            self.box.put(("launcher", None, None))
+            self._event_in(("launcher", None, None))
 
     def _watch(self, nb: _Neighbour) -> None:
         """Subscribe to a neighbour's messages and its liveliness token."""
         rid = nb.id
-        nb.sub = self.session.declare_subscriber(
-            self.keys.robot(rid), lambda x: self.box.put(("msg", rid, x.payload.to_bytes())))
+        nb.sub = self.session.declare_subscriber(self.keys.robot(rid),
+                                                 self.zenoh.handlers.FifoChannel(4096))
         kind_delete = self.zenoh.SampleKind.DELETE
 
         def alive(sample, rid=rid):
             gone = sample.kind == kind_delete
-            self.box.put(("gone" if gone else "here", rid, time.time()))
+            self._event_in(("gone" if gone else "here", rid, time.time()))
 
         nb.token = self.session.liveliness().declare_subscriber(self.keys.alive(rid), alive,
                                                                  history=True)
@@ -249,13 +278,18 @@ class RobotNode:
     def _take_state(self, rid: int, payload: bytes, fetched: bool = False) -> None:
         """Check and keep a neighbour's message (``fetched``: asked for, so an instant already
         held or long past is no offence)."""
+        if payload == self._poke:
+            return
         msg = wire.decode(payload, self.cfg.key)
         if isinstance(msg, str):
             return self._drop(msg)
         if not isinstance(msg, wire.State):
             return self._drop("decode")
         nb = self.pred if rid == self.pred.id else self.succ if rid == self.succ.id else None
-        why = wire.check(msg, self.keys.swarm, {rid} if nb is not None else (), self.k)
+        if nb is None and msg.sender == rid:
+            return  # a former neighbour's, still on its way
+        why = wire.check(msg, self.keys.swarm, {rid} if nb is not None else (),
+                         None if self._joining else self.k)
         if fetched and (why == "step" or (why is None and msg.step in nb.msgs)):
             return
         if why is not None:
@@ -263,7 +297,9 @@ class RobotNode:
         if msg.phase == 0 and self.K is not None and msg.step > self.K:
             return self._drop("step")  # an estimation message after the switch is forged
         if not nb.keep(msg):
-            return self._drop("duplicate")
+            if msg != nb.msgs.get(msg.step):  # the same message twice is no offence
+                self._drop("duplicate")
+            return
         self.counts["received"] += 1
         if msg.sent > 0:
             lat = time.time() - msg.sent
@@ -288,12 +324,37 @@ class RobotNode:
         elif msg.kind == "stop":
             self.stop_at = int(msg.step)
 
-    def _pump(self, timeout: float) -> None:
-        """Handle what arrived (waiting up to ``timeout`` s if nothing has)."""
-        for kind, rid, data in self.box.take(timeout):
-            if kind == "msg":
-                self._take_state(rid, data)
-            elif kind == "control":
+    def _drain(self) -> bool:
+        """Take every neighbour message waiting in the channels; whether there was one."""
+        got = False
+        for nb in (self.pred, self.succ):
+            while nb.sub is not None:
+                sample = nb.sub.try_recv()
+                if sample is None:
+                    break
+                got = True
+                self._take_state(nb.id, sample.payload.to_bytes())
+        return got
+
+    def _pump(self, timeout: float, wait_on: _Neighbour | None = None) -> None:
+        """Handle what arrived; if nothing has, wait: on ``wait_on``'s channel (until a message
+        or a poke), else up to ``timeout`` s on the mailbox (in short naps, reading the
+        channels in between)."""
+        got = self._events(0) | self._drain()
+        if got or not timeout:
+            return
+        if wait_on is not None and wait_on.sub is not None:
+            sample = wait_on.sub.recv()
+            self._take_state(wait_on.id, sample.payload.to_bytes())
+        else:  # rate-driven robots nap briefly: their neighbours' messages wake nothing
+            self._events(min(timeout, 0.0005) if self.cfg.rate_hz else timeout)
+        self._events(0)
+        self._drain()
+
+    def _events(self, timeout: float) -> bool:
+        items = self.box.take(timeout)
+        for kind, rid, data in items:
+            if kind == "control":
                 self._take_control(data)
             elif kind == "join":
                 self._take_join(data)
@@ -303,26 +364,29 @@ class RobotNode:
                 self._seen.add(rid)
             elif kind == "launcher":
                 self.launcher_gone = True
+        return bool(items)
 
     # --- messages out
     def _message(self, k: int) -> wire.State:
-        st = self.robot.state
-        box = prog.outbox(st)
+        """This instant's message: ``program.outbox`` of this robot, its position and its
+        place in the ring."""
+        r = self.robot
+        vu, vd = r.num("vu"), r.num("vd")
+        vertex = bool(r.num("is_vertex"))
+        v = r.vec("V")
         pl, sl = self.pred.last, self.succ.last
         return wire.State(
-            swarm=self.keys.swarm, sender=self.id, step=k, q=(float(self.q[0]), float(self.q[1])),
-            phase=self.phase, v_succ=tuple(map(float, box.v_succ[0])),
-            v_pred=tuple(map(float, box.v_pred[0])), ver_succ=int(box.ver_succ[0]),
-            ver_pred=int(box.ver_pred[0]), pred=self.pred.id, succ=self.succ.id,
-            pred_vertex=bool(pl.vertex) if pl is not None else False,
-            succ_vertex=bool(sl.vertex) if sl is not None else False,
-            vertex=bool(st.is_vertex[0]), anchor=bool(st.is_anchor[0]),
-            up_r_star=tuple(map(float, st.up_r_star[0])), sent=time.time())
+            swarm=self.keys.swarm, sender=self.id, step=k, q=tuple(self.q.tolist()),
+            phase=self.phase, v_succ=v, v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
+            ver_succ=vd, ver_pred=vu, pred=self.pred.id, succ=self.succ.id,
+            pred_vertex=pl.vertex if pl is not None else False,
+            succ_vertex=sl.vertex if sl is not None else False,
+            vertex=vertex, anchor=bool(r.num("is_anchor")), up_r_star=r.vec("up_r_star"),
+            sent=time.time())
 
     def _publish(self, k: int) -> None:
         payload = wire.encode(self._message(k), self.cfg.key)
-        with self.hist_lock:
-            self.history.append(payload)
+        self.history.append(payload)
         self.pub.put(payload)
         self.counts["sent"] += 1
 
@@ -345,14 +409,15 @@ class RobotNode:
     def _log(self, k: int) -> None:
         if self.log_fd is None:
             return
-        st = self.robot.state
-        x = float(st.last_x[0])
+        r = self.robot
         measured = self.p_est if self.K is None or k <= self.K else self.p_form
-        ratio = float(np.linalg.norm(st.lockin[0])) / measured.exc_norm
-        v = st.V[0] if self._v_old is None else self._v_old
-        row = np.array([k, self.phase, self.q[0], self.q[1], v[0], v[1],
-                        st.is_vertex[0], st.is_anchor[0], x, ratio if st.is_vertex[0] else np.nan,
-                        st.count[0], st.vu[0], st.vd[0], self.pred.id, self.succ.id], dtype=float)
+        lx, ly = r.vec("lockin")
+        vertex = r.num("is_vertex")
+        ratio = math.sqrt(lx * lx + ly * ly) / measured.exc_norm if vertex else math.nan
+        v = r.vec("V") if self._v_old is None else self._v_old
+        row = np.array([k, self.phase, self.q[0], self.q[1], v[0], v[1], vertex,
+                        r.num("is_anchor"), r.num("last_x"), ratio, r.num("count"),
+                        r.num("vu"), r.num("vd"), self.pred.id, self.succ.id], dtype=float)
         os.write(self.log_fd, row.tobytes())
         self._v_old = None
 
@@ -378,16 +443,16 @@ class RobotNode:
         if last.vertex:
             heir = (last.pred if not last.pred_vertex else
                     last.succ if not last.succ_vertex else None)
-        st = self.robot.state
-        now_vertex = np.array([bool(st.is_vertex[0]) or heir == self.id])
         self._replace(side, beyond)
         pc, sc = np.array([side == "pred"]), np.array([side == "succ"])
-        prog.forget(st, pc, "pred")
-        prog.forget(st, sc, "succ")
-        prog.reconfigure(st, pc, sc, now_vertex, self.k, "leave", self.robot.p)
-        if heir == self.id:
-            st.up_r_star[:] = last.up_r_star
-            st.is_anchor[:] = last.anchor
+        with self.robot.edit() as st:
+            now_vertex = np.array([bool(st.is_vertex[0]) or heir == self.id])
+            prog.forget(st, pc, "pred")
+            prog.forget(st, sc, "succ")
+            prog.reconfigure(st, pc, sc, now_vertex, self.k, "leave", self.robot.p)
+            if heir == self.id:
+                st.up_r_star[:] = last.up_r_star
+                st.is_anchor[:] = last.anchor
         self._event(what="gone", robot=rid, instant=self.k, side=side, now=beyond,
                     heir=heir, t=t, repaired=True)
 
@@ -419,14 +484,14 @@ class RobotNode:
         """Joins due at instant ``k``: the new robot takes the side it asked for."""
         due = [j for j in self._joins if j.step <= k]
         self._joins = [j for j in self._joins if j.step > k]
-        st = self.robot.state
         for j in due:
             side = "succ" if j.side == "succ" else "pred"
             self._replace(side, j.sender)
             pc, sc = np.array([side == "pred"]), np.array([side == "succ"])
-            prog.forget(st, pc, "pred")
-            prog.forget(st, sc, "succ")
-            prog.reconfigure(st, pc, sc, st.is_vertex.copy(), k, "join", self.robot.p)
+            with self.robot.edit() as st:
+                prog.forget(st, pc, "pred")
+                prog.forget(st, sc, "succ")
+                prog.reconfigure(st, pc, sc, st.is_vertex.copy(), k, "join", self.robot.p)
             self._event(what="join", robot=j.sender, instant=k, side=side)
 
     # --- one instant
@@ -446,13 +511,29 @@ class RobotNode:
         box.age_s = 0 if ms is None else k - ms.step
         return box
 
+    def _box(self, k: int, mp, ms, new_p: bool, new_s: bool) -> np.ndarray:
+        """The inbox as ``compiled.FastRobot.step_raw`` reads it."""
+        box = np.zeros(11)
+        if new_p and mp is not None:
+            v, ver = self._heard(mp, "succ")
+            box[0:5] = 1.0, v[0], v[1], ver, k - mp.step
+        if new_s and ms is not None:
+            v, ver = self._heard(ms, "pred")
+            box[5:10] = 1.0, v[0], v[1], ver, k - ms.step
+        box[10] = 1.0
+        return box
+
     def _step(self, k: int, mp, ms, new_p: bool = True, new_s: bool = True) -> None:
         """Instant ``k`` with the neighbours' messages ``mp`` and ``ms`` (their positions are
         what this robot senses)."""
-        self._v_old = v_old = self.robot.state.V[0].copy()
+        r = self.robot
+        self._v_old = v_old = np.array(r.vec("V"))
         qp = self.q if mp is None else np.asarray(mp.q, dtype=float)
         qs = self.q if ms is None else np.asarray(ms.q, dtype=float)
-        self.robot.step(k, self._inbox(k, mp, ms, new_p, new_s), q=self.q, q_pred=qp, q_succ=qs)
+        if isinstance(r, FastRobot):
+            r.step_raw(k, self._box(k, mp, ms, new_p, new_s), self.q, qp, qs)
+        else:
+            r.step(k, self._inbox(k, mp, ms, new_p, new_s), q=self.q, q_pred=qp, q_succ=qs)
         self._finals()
         self._next_q = laws.move(self.q, v_old, self.robot.p.dt)
 
@@ -468,12 +549,15 @@ class RobotNode:
 
     def _bound(self, k: int) -> None:
         """Report the earliest instant this vertex robot's first count can end."""
-        st, p = self.robot.state, self.robot.p
-        if self.phase != 0 or self.reported_final or not st.is_vertex[0]:
+        r, p = self.robot, self.robot.p
+        if self.phase != 0 or self.reported_final or not r.num("is_vertex"):
             return
-        need = int(p.rule.remaining(st.nhat, st.run, p.delta_e, p.sigma_e)[0])
+        if self.reported_bound - k >= 24:
+            return
+        need = int(p.rule.remaining(np.array([r.num("nhat")]), np.array([r.num("run")]),
+                                    p.delta_e, p.sigma_e)[0])
         b = k + max(1, min(need, p.rule.min_window - 1))
-        b = min(b, int(st.started[0]) + p.est_cap)
+        b = min(b, r.num("started") + p.est_cap)
         if b > self.reported_bound and self.reported_bound - k < 24:
             self.reported_bound = b
             self._report("bound", k, b)
@@ -481,17 +565,18 @@ class RobotNode:
     def _switch(self, k: int) -> None:
         """The paper's phase switch at instant ``k``: counts taken, every chain counted, the
         formation's parameters."""
-        st = self.robot.state
-        if st.is_vertex[0] and st.count[0] < 1:
-            x = float(st.last_x[0])
-            st.count[:] = max(1, int(round(x)) if math.isfinite(x) else 1)
-        st.vu[:] = st.vd[:] = 2 * (st.vu // 2 + 1)
-        st.virt[:] = 0.0
-        if self.succ.last is not None and self.succ.last.vertex:
-            st.raw_s[:] = st.rs_v[:] = 0.0
+        with self.robot.edit() as st:
+            if st.is_vertex[0] and st.count[0] < 1:
+                x = float(st.last_x[0])
+                st.count[:] = max(1, int(round(x)) if math.isfinite(x) else 1)
+            st.vu[:] = st.vd[:] = 2 * (st.vu // 2 + 1)
+            st.virt[:] = 0.0
+            if self.succ.last is not None and self.succ.last.vertex:
+                st.raw_s[:] = st.rs_v[:] = 0.0
+            count = int(st.count[0])
         self.robot.p = self.p_form
         self.phase = 1
-        self._event(what="switch", instant=k, count=int(st.count[0]))
+        self._event(what="switch", instant=k, count=count)
 
 
     # --- waiting, with a bound
@@ -518,10 +603,14 @@ class RobotNode:
                 warned = True
                 print(f"robot {self.id}: waiting for {what()} ({waited:.1f} s so far)",
                       file=sys.stderr, flush=True)
-            self._pump(0.05)
+            wait_on = None
+            if k is not None:
+                wait_on = self.pred if k not in self.pred.msgs else self.succ
+            self._pump(0.05, wait_on)
 
     def _both(self, k: int) -> bool:
-        self._apply_joins(k)
+        if self._joins:
+            self._apply_joins(k)
         return k in self.pred.msgs and k in self.succ.msgs
 
     def _missing(self, k: int) -> str:
@@ -569,10 +658,18 @@ class RobotNode:
             self.pred.prune(k)
             self.succ.prune(k)
             k = self.k = k + 1
+            self._started(k)
             if k >= self._end():
                 return self._log(k)
             self._publish(k)
             self._pump(0)
+
+    def _started(self, k: int) -> None:
+        """Note when the first instant is done (rounds per second count from there: before it,
+        a robot waits for the last one to start)."""
+        if self._t_start is None:
+            self._t_start, self._k_start = time.time(), k
+            self._cpu_start = time.process_time()
 
     def _latest(self, nb: _Neighbour, k: int):
         steps = [s for s in nb.msgs if s <= k]
@@ -583,6 +680,7 @@ class RobotNode:
         latest messages (new ones are handed over with their age)."""
         h = 1.0 / self.cfg.rate_hz
         t0 = self.cfg.start_at if self.cfg.start_at is not None else time.time()
+        self._t_start, self._k_start = max(time.time(), t0 + self.k * h), self.k
         k = self.k
         used = {"p": -1, "s": -1}
         self._publish(k)
@@ -595,6 +693,7 @@ class RobotNode:
             mp, ms = self._latest(self.pred, k), self._latest(self.succ, k)
             new_p = mp is not None and mp.step > used["p"]
             new_s = ms is not None and ms.step > used["s"]
+            self.late += (mp is None or mp.step != k) + (ms is None or ms.step != k)
             used["p"] = mp.step if new_p else used["p"]
             used["s"] = ms.step if new_s else used["s"]
             if self.phase == 0 and self.K is not None and k == self.K:
@@ -624,6 +723,7 @@ class RobotNode:
             self.pred.prune(k)
             self.succ.prune(k)
             k = self.k = k + 1
+            self._started(k)
 
     # --- start and end
     def _startup(self) -> None:
@@ -666,6 +766,7 @@ class RobotNode:
             self.session.put(self.keys.join(rid), wire.encode(msg, self.cfg.key),
                              congestion_control=self.zenoh.CongestionControl.BLOCK)
         self.k = k0
+        self._joining = False
         self._event(what="joined", instant=k0, after=a.id, before=self.succ.id,
                     q=self.q.tolist())
 
@@ -686,12 +787,19 @@ class RobotNode:
                 "dropped": self.counts["dropped"],
                 "latency_mean_s": self.lat / self.lat_n if self.lat_n else None,
                 "latency_max_s": self.lat_max if self.lat_n else None,
-                "loop_start": self._t_start, "loop_end": time.time(), "pid": os.getpid()}
+                "late": self.late,
+                "cpu_per_instant_us": (1e6 * (self._cpu_end - self._cpu_start)
+                                       / max(1, self.k - self._k_start)
+                                       if getattr(self, "_cpu_end", None) else None),
+                "loop_start": self._t_start,
+                "loop_start_instant": self._k_start,
+                "loop_end": getattr(self, "_t_end", None) or time.time(),
+                "pid": os.getpid()}
 
     def run(self) -> int:
         """Run the robot to the end; its exit status (0, 3 when it gave up, 130 on SIGINT)."""
         status, why = 0, None
-        self._t_start = None
+        self._t_start, self._k_start = None, 0
         old = signal.signal(signal.SIGTERM, _terminate)
         try:
             if self.cfg.log_dir is not None:
@@ -701,13 +809,14 @@ class RobotNode:
             if self.cfg.join_after is not None:
                 self._join()
             self._startup()
-            self._t_start = time.time()
             if self.cfg.bare:
                 self._bare()
             elif self.cfg.rate_hz:
                 self._rate()
             else:
                 self._lockstep()
+            self._t_end = time.time()
+            self._cpu_end = time.process_time()
             self._report("done", self.k)
             self._linger()
         except _Abort as e:
@@ -720,12 +829,22 @@ class RobotNode:
             self._write_json("json", self._summary(status, why))
             if self.log_fd is not None:
                 os.close(self.log_fd)
+            self._closing.set()
             if getattr(self, "session", None) is not None:
                 try:
                     self.session.close()
                 except Exception:  # the session may already be broken
                     pass
         return status
+
+
+def _copy(items: deque) -> list:
+    """A copy of a deque another thread appends to."""
+    while True:
+        try:
+            return list(items)
+        except RuntimeError:  # it changed while being copied
+            continue
 
 
 def _terminate(signum, frame):

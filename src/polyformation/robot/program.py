@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -626,6 +627,22 @@ class Robot:
     def outbox(self) -> Outbox:
         """What this robot sends at this instant."""
         return outbox(self.state)
+
+    def vec(self, name: str) -> tuple[float, float]:
+        """A vector of the memory (``V``, ``virt``, ``lockin``, ...) as two floats."""
+        v = getattr(self.state, name)[0]
+        return float(v[0]), float(v[1])
+
+    def num(self, name: str):
+        """A number of the memory (``vu``, ``count``, ``is_vertex``, ``last_x``, ...)."""
+        v = getattr(self.state, name)[0]
+        return float(v) if name == "last_x" else int(v)
+
+    @contextmanager
+    def edit(self):
+        """The memory, to change between instants with this module's functions (``forget``,
+        ``reconfigure``); ``compiled.FastRobot`` has the same."""
+        yield self.state
 
     def step(self, k: int, inbox: Inbox | None, *, q, q_pred, q_succ, listening: bool = True,
              hold: bool = False) -> np.ndarray:

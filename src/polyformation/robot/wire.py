@@ -145,6 +145,11 @@ def decode(payload: bytes, key: bytes | None):
 
 
 def _finite(msg) -> bool:
+    if isinstance(msg, State):
+        return math.isfinite(msg.q[0] + msg.q[1] + msg.v_succ[0] + msg.v_succ[1] + msg.v_pred[0]
+                             + msg.v_pred[1] + msg.up_r_star[0] + msg.up_r_star[1] + msg.sent) \
+            or all(map(math.isfinite, (*msg.q, *msg.v_succ, *msg.v_pred, *msg.up_r_star,
+                                       msg.sent)))
     for name in msg.__struct_fields__:
         v = getattr(msg, name)
         if isinstance(v, float) and not math.isfinite(v):

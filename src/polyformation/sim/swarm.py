@@ -41,7 +41,7 @@ from ..robot.node import LOG_COLUMNS, read_log
 from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
 from .engine import EstimationPhase, FormationPhase, first_ok_for_good
 
-__all__ = ["Fault", "parse_fault", "run_swarm", "SwarmResult", "SwarmError"]
+__all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "SwarmResult", "SwarmError"]
 
 C = {name: i for i, name in enumerate(LOG_COLUMNS)}
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
@@ -121,7 +121,8 @@ class _Launcher:
     """The processes, the ground station and the bookkeeping of one swarm run."""
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
-                 timeout, wait_timeout, name, log_dir, progress):
+                 timeout, wait_timeout, name, log_dir, progress, bare=False):
+        self.bare = bare
         self.sc, self.spec, self.rate = sc, spec, rate
         self.faults = sorted(faults, key=lambda x: x.step)
         self.formation_steps = formation_steps
@@ -159,6 +160,8 @@ class _Launcher:
             cmd += ["--zenoh-config", str(self.zenoh_config)]
         if join is not None:
             cmd += ["--join-after", str(join.robot), "--join-step", str(join.step)]
+        if self.bare:
+            cmd += ["--bare"]
         return cmd
 
     def _spawn(self, rid, cmd) -> None:
@@ -362,12 +365,16 @@ def _counters(logs) -> dict:
     sent = received = 0
     dropped: dict[str, int] = {}
     lat, lat_n, lat_max = 0.0, 0, 0.0
-    starts, ends, instants = [], [], []
+    starts, ends, instants, cpu = [], [], [], []
+    late = 0
     for rid, g in logs.items():
         end = g["end"]
         if end is None:
             continue
         sent += end["sent"]
+        late += end.get("late", 0)
+        if end.get("cpu_per_instant_us") is not None:
+            cpu.append(end["cpu_per_instant_us"])
         received += end["received"]
         for reason, c in end["dropped"].items():
             dropped[reason] = dropped.get(reason, 0) + c
@@ -378,13 +385,17 @@ def _counters(logs) -> dict:
         if end["loop_start"] is not None:
             starts.append(end["loop_start"])
             ends.append(end["loop_end"])
-            instants.append(len(g["rows"]))
-    wall = (max(ends) - min(starts)) if starts else None
+            instants.append(end["instant"] - end.get("loop_start_instant", 0))
+    # from the instant every robot had done its first (before it they wait for the last to
+    # start) to the last one's end
+    wall = (max(ends) - max(starts)) if starts else None
     return {"messages_sent": sent, "messages_received": received,
             "messages_dropped": dict(sorted(dropped.items())),
             "latency_mean_ms": 1e3 * lat / lat_n if lat_n else None,
             "latency_max_ms": 1e3 * lat_max if lat_n else None,
-            "rounds_per_s": (max(instants) - 1) / wall if wall else None,
+            "rounds_per_s": min(instants) / wall if wall else None,
+            "stale_inputs": late,
+            "cpu_per_instant_us": (float(np.median(cpu)) if cpu else None),
             "run_wall_s": wall}
 
 
@@ -443,6 +454,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         info = {"transport": _transport(rate, zenoh_config, key_file), "processes": len(ids),
                 "pids": [L.procs[i].pid for i in ids], **_counters(logs),
                 "events": _events(L, logs, result), "switch_instant": L.K,
+                "estimation_steps": L.K,
                 "wall_s": time.time() - t0}
         out = SwarmResult(result, info)
         out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
@@ -535,43 +547,48 @@ def _estimates(logs, K: int) -> list[dict]:
     switch count from it; the first round's keep the estimation phase's instants)."""
     out = []
     for rid, g in sorted(logs.items()):
-        rows = g["rows"]
         for ev in g["events"]:
             if ev.get("what") != "count":
                 continue
             k = ev["instant"]
-            row = rows[rows[:, C["step"]] == k]
-            u = -1 if not len(row) else int(row[0, C["pred"]])
+            start, size = _chain_of(logs, rid, k)
             later = ev.get("phase", 0) == 1
-            out.append({"run": 0, "chain": [_chain_start(logs, rid, k), rid], "robots": None,
+            out.append({"run": 0, "chain": [start, rid], "robots": size,
                         "estimate": ev["estimate"], "value": ev["value"],
                         "started": ev["started"] - K if later else ev["started"],
                         "stopped": k - K if later else k, "trigger": ev["trigger"],
-                        "forced": ev["forced"], "phase": "formation" if later else "estimation",
-                        "predecessor": u})
+                        "forced": ev["forced"], "phase": "formation" if later else "estimation"})
     return sorted(out, key=lambda e: (e["phase"] == "formation", e["stopped"]))
 
 
-def _chain_start(logs, rid: int, k: int) -> int:
-    """The vertex robot that starts the chain ending at ``rid`` at instant ``k`` (walking the
-    predecessors in the logs)."""
-    j, seen = rid, 0
-    while seen <= len(logs):
-        rows = logs.get(j, {}).get("rows")
-        if rows is None or not len(rows):
-            return -1
-        row = rows[rows[:, C["step"]] == k]
-        if not len(row):
-            row = rows[-1:]
-        j = int(row[0, C["pred"]])
-        rr = logs.get(j, {}).get("rows")
-        if rr is None or not len(rr):
-            return -1
-        r2 = rr[rr[:, C["step"]] == k]
-        if (r2[0] if len(r2) else rr[-1])[C["vertex"]] > 0:
-            return j
-        seen += 1
-    return -1
+def _row(logs, rid: int, k: int):
+    """Robot ``rid``'s log row of instant ``k`` (its last one if it has none then)."""
+    rows = logs.get(rid, {}).get("rows")
+    if rows is None or not len(rows):
+        return None
+    t = int(k - rows[0, C["step"]])
+    if 0 <= t < len(rows) and rows[t, C["step"]] == k:
+        return rows[t]
+    return rows[-1]
+
+
+def _chain_of(logs, rid: int, k: int) -> tuple[int, int | None]:
+    """The vertex robot that starts the chain ending at ``rid`` at instant ``k``, and the
+    chain's size, walking the predecessors in the logs (``(-1, None)`` if they do not lead to
+    a vertex robot)."""
+    j, size = rid, 0
+    while size <= len(logs):
+        row = _row(logs, j, k)
+        if row is None:
+            return -1, None
+        j = int(row[C["pred"]])
+        size += 1
+        prow = _row(logs, j, k)
+        if prow is None:
+            return -1, None
+        if prow[C["vertex"]] > 0:
+            return j, size
+    return -1, None
 
 
 def _mission_events(L, logs, K: int, dt: float) -> list[dict]:
@@ -614,3 +631,33 @@ def _events(L, logs, result) -> list[dict]:
         out.append({**ev, "recovered_instant": r.get("recovered_instant"),
                     "recovery_time_s": r.get("recovery_time")})
     return out
+
+
+def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0) -> dict:
+    """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration and
+    messages as a swarm, each only forwarding a number (no robot program): the yardstick of
+    ``benchmarks/bench_swarm.py``. Returns the runtime's counters (``rounds_per_s``, ...)."""
+    from ..io.scenario import scenario_from_dict
+
+    require_zenoh()
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    data.update(name=f"bare-{robots}", robots=int(robots),
+                vertices=[0, robots // 3, 2 * robots // 3])
+    sc = scenario_from_dict(data, source="bare ring")
+    log_dir = Path(tempfile.mkdtemp(prefix="polyform-bare-"))
+    spec = str(log_dir / "scenario.json")
+    Path(spec).write_text(json.dumps(data))
+    L = _Launcher(sc, spec, rate=None, faults=[], formation_steps=steps, key_file=None,
+                  zenoh_config=zenoh_config, timeout=timeout, wait_timeout=10.0,
+                  name=f"bare{os.getpid()}x{int(time.time() * 1e3) % 10**8}", log_dir=log_dir,
+                  progress=None, bare=True)
+    try:
+        L.start()
+        L.wait()
+    finally:
+        L.stop()
+    try:
+        logs = _gather(log_dir, list(L.procs))
+        return {"processes": len(L.procs), **_counters(logs)}
+    finally:
+        shutil.rmtree(log_dir, ignore_errors=True)

@@ -1,0 +1,296 @@
+"""The robot program for one robot, compiled (numba): ``program.Robot.step`` at a few
+microseconds an instant instead of about a hundred, for robot processes and hardware loops.
+
+It is the same program, written for one robot's scalars: ``receive``, ``adopt_versions``,
+``estimate`` (the count from the ratio stays ``estimators.estimate_count``, NumPy's logarithm,
+and the stopping rule's window stays ``StopRule.window``), ``finish``,
+``command`` and ``advance``, every arithmetic operation in the order ``program`` and
+``model.laws`` do them, so that a ``FastRobot`` and a ``program.Robot`` given the same inputs
+hold the same memory to the last bit (``tests/test_compiled.py`` drives both in lockstep).
+Between instants (``forget``, ``reconfigure``, a phase switch) a ``FastRobot`` hands its memory
+to the NumPy program as a ``State`` (``edit``).
+
+Without numba, ``make_robot`` returns the NumPy ``program.Robot``.
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+
+import numpy as np
+
+from ..model.estimators import estimate_count
+from .program import Inbox, Params, Robot, State
+
+try:  # pragma: no cover - numba is an extra
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+__all__ = ["available", "FastRobot", "make_robot", "pack", "unpack"]
+
+#: Float memory: name -> slice in the float vector.
+_F = {"V": 0, "virt": 2, "up_r_star": 4, "lockin": 6, "heard": 8, "raw_p": 10, "raw_s": 12,
+      "rp_v": 14, "rs_v": 16, "rp_old": 18, "rs_old": 20}
+_LAST_X = 22
+_NF = 23
+#: Integer memory (booleans as 0/1).
+_I = ("vu", "vd", "count", "is_vertex", "is_anchor", "nhat", "run", "started", "samples",
+      "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p")
+_NI = len(_I)
+_INDEX = {name: j for j, name in enumerate(_I)}
+
+
+def available() -> bool:
+    return numba is not None
+
+
+def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
+    """One robot's ``State`` (leading shape ``(1,)``) as a float and an integer vector."""
+    f = np.empty(_NF)
+    for name, at in _F.items():
+        f[at:at + 2] = getattr(st, name)[0]
+    f[_LAST_X] = st.last_x[0]
+    i = np.array([int(getattr(st, name)[0]) for name in _I], dtype=np.int64)
+    return f, i
+
+
+def unpack(f: np.ndarray, i: np.ndarray, trigger: str) -> State:
+    """The ``State`` of the vectors ``pack`` made."""
+    st = State.blank((1,))
+    for name, at in _F.items():
+        setattr(st, name, f[at:at + 2].reshape(1, 2).copy())
+    st.last_x = np.array([f[_LAST_X]])
+    for j, name in enumerate(_I):
+        arr = getattr(st, name)
+        setattr(st, name, np.array([i[j]], dtype=arr.dtype))
+    st.trigger = np.array([trigger], dtype=object)
+    return st
+
+
+def _consts(p: Params) -> np.ndarray:
+    return np.array([p.alpha_e, p.alpha_f, p.exc[0], p.exc[1], p.exc_norm, p.delta_e,
+                     p.rule.band, np.inf if p.max_speed is None else p.max_speed,
+                     0.0, 0.0, 0.0, 0.0, 0.0, p.sigma_e, p.sigma_f,
+                     p.smoothing, p.est_cap, p.rule.min_window, float(p.alternate),
+                     float(p.until_told), float(p.max_speed is not None)])
+
+
+if numba is not None:  # pragma: no branch
+    _jit = numba.njit(cache=True, error_model="numpy")
+
+    @_jit
+    def _restart(f, i, k, c):
+        i[5], i[6], i[7], i[8] = -1, 0, k, 0
+        f[6], f[7] = 0.0, 0.0
+        f[2], f[3] = c[2], c[3]
+        f[22] = math.nan
+
+    @_jit
+    def _sense(f, i, k, box, c):
+        """``receive``, ``adopt_versions`` and ``estimate`` up to the stopping rule's window.
+        ``box``: ok_p, vpx, vpy, ver_p, age_p, ok_s, vsx, vsy, ver_s, age_s, listening.
+        Returns (news restart, est_now, due: the window must be looked up, near)."""
+        # receive
+        f[18], f[19], f[20], f[21] = f[14], f[15], f[16], f[17]
+        i[9] += 1
+        i[10] += 1
+        i[13] = 0
+        if box[0] != 0.0:
+            f[10], f[11] = box[1], box[2]
+            i[9], i[11], i[13] = int(box[4]), int(box[3]), 1
+        if box[5] != 0.0:
+            f[12], f[13] = box[6], box[7]
+            i[10], i[12] = int(box[9]), int(box[8])
+        f[14], f[15], f[16], f[17] = f[10], f[11], f[12], f[13]
+        if c[18] != 0.0 and i[0] % 2 == 1:
+            if i[9] % 2 == 1:
+                f[14], f[15] = -f[10], -f[11]
+            if i[10] % 2 == 1:
+                f[16], f[17] = -f[12], -f[13]
+        # adopt_versions
+        listening = box[10] != 0.0
+        old_vu = i[0]
+        up = max(i[0], i[11]) if listening else i[0]
+        down = max(i[1], i[12]) if listening else i[1]
+        single = max(up, down)
+        vertex = i[3] != 0
+        i[0] = up if vertex else single
+        i[1] = down if vertex else single
+        news = vertex and i[0] > old_vu and i[0] % 2 == 1
+        if news:
+            _restart(f, i, k, c)
+        # estimate: the measurement (its count, estimators.estimate_count, is NumPy's)
+        est_now = vertex and i[0] % 2 == 1 and listening
+        ratio = math.nan
+        measured = est_now and i[13] != 0
+        if measured:
+            sign = 1.0 if (k - i[9] - i[7]) % 2 == 0 else -1.0
+            f[8], f[9] = f[10] * sign, f[11] * sign
+            i[8] += 1
+            w = 1.0 / min(i[8], int(c[15]))
+            f[6] = f[6] + w * (f[8] - f[6])
+            f[7] = f[7] + w * (f[9] - f[7])
+            ratio = math.sqrt(f[6] * f[6] + f[7] * f[7]) / c[4]
+        return news, est_now, measured, ratio
+
+    @_jit
+    def _stop(f, i, x, c):
+        """``stop_update`` up to the window: returns (due: the window decides, near)."""
+        f[22] = x
+        finite = math.isfinite(x)
+        near = np.int64(np.rint(x)) if finite else -1
+        inband = finite and near >= 1 and abs(x - near) <= c[6]
+        if not inband:
+            near = -1
+        i[6] = (i[6] + 1 if near == i[5] else 1) if inband else 0
+        i[5] = near
+        return inband and i[6] >= max(int(c[17]), 4 * near), near
+
+    @_jit
+    def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v):
+        """``finish`` (with ``until_told``), ``command`` and ``advance``; the command into
+        ``v``. Returns (done, capped) as the program's ``sense`` returns them."""
+        capped = est_now and not done and (k - i[7] >= int(c[16]))
+        if c[19] != 0.0:
+            done = done and i[2] == 0
+            capped = capped and i[2] == 0
+        if done or capped:
+            if c[19] != 0.0:
+                if done:
+                    i[2] = i[5]
+            else:
+                x = f[22]
+                guess = np.int64(np.rint(x)) if (math.isfinite(x) and x >= 0.5) else 0
+                forced = guess if guess >= 1 else max(1, i[2])
+                i[2] = i[5] if done else forced
+                i[0] += 1
+                f[2], f[3] = 0.0, 0.0
+        # command
+        cnt = i[0] % 2 == 1
+        alpha = c[0] if cnt else c[1]
+        old = (int(c[13]) == 2) if cnt else (int(c[14]) == 2)
+        vpx, vpy = (f[18], f[19]) if old else (f[14], f[15])
+        vsx, vsy = (f[20], f[21]) if old else (f[16], f[17])
+        ha = 0.5 * alpha
+        nx = ((qs[0] + qp[0]) - 2.0 * q[0]) * ha + (vsx + vpx) * 0.5
+        ny = ((qs[1] + qp[1]) - 2.0 * q[1]) * ha + (vsy + vpy) * 0.5
+        vertex, anchor = i[3] != 0, i[4] != 0
+        follow = vertex and not anchor and i[0] % 2 == 0 and i[1] % 2 == 0 and i[2] > 0
+        if follow:
+            m = float(max(i[2], 1))
+            lx, ly = f[4] / m, f[5] / m
+            nx = c[1] * ((qp[0] - q[0]) - lx) + vpx
+            ny = c[1] * ((qp[1] - q[1]) - ly) + vpy
+        if (vertex and not follow) or hold:
+            nx, ny = 0.0, 0.0
+        if c[20] != 0.0:
+            speed = math.sqrt(nx * nx + ny * ny)
+            scale = min(1.0, c[7] / max(speed, 2.2250738585072014e-308))
+            nx, ny = nx * scale, ny * scale
+        # advance
+        f[0], f[1] = nx, ny
+        if est_here:
+            f[2], f[3] = -f[2], -f[3]
+        v[0], v[1] = nx, ny
+        return done, capped
+
+
+class FastRobot:
+    """``program.Robot`` with its instant compiled; the same constructor and ``step``, plus
+    ``step_raw`` (the inbox as numbers) and ``edit`` (the memory as a ``State``)."""
+
+    def __init__(self, params: Params, **kw) -> None:
+        if numba is None:  # pragma: no cover
+            raise RuntimeError("FastRobot needs numba (the fast extra)")
+        r = Robot(params, **kw)
+        self.finals = r.finals
+        self.state = r.state
+        self.p = params
+
+    @property
+    def p(self) -> Params:
+        return self._p
+
+    @p.setter
+    def p(self, params: Params) -> None:
+        self._p = params
+        self._c = _consts(params)
+
+    @property
+    def state(self) -> State:
+        """A copy of the memory as a ``State`` (assign one to replace it)."""
+        return unpack(self.f, self.i, self.trigger)
+
+    @state.setter
+    def state(self, st: State) -> None:
+        self.f, self.i = pack(st)
+        self.trigger = str(st.trigger[0])
+
+    @contextmanager
+    def edit(self):
+        """The memory as a ``State`` to change with the NumPy program; written back after."""
+        st = self.state
+        yield st
+        self.state = st
+
+    # fast reads for a robot process
+    def vec(self, name: str) -> tuple[float, float]:
+        at = _F[name]
+        return float(self.f[at]), float(self.f[at + 1])
+
+    def num(self, name: str):
+        if name == "last_x":
+            return float(self.f[_LAST_X])
+        return int(self.i[_INDEX[name]])
+
+    def step(self, k: int, inbox: Inbox | None, *, q, q_pred, q_succ, listening: bool = True,
+             hold: bool = False) -> np.ndarray:
+        """``program.Robot.step``."""
+        if inbox is None:
+            box = np.zeros(11)
+        else:
+            age_s = inbox.age if inbox.age_s is None else inbox.age_s
+            box = np.array([float(inbox.ok_p[0]), *inbox.v_p[0], inbox.ver_p[0],
+                            np.asarray(inbox.age).reshape(-1)[0], float(inbox.ok_s[0]),
+                            *inbox.v_s[0], inbox.ver_s[0], np.asarray(age_s).reshape(-1)[0], 0.0])
+        box[10] = float(listening)
+        return self.step_raw(k, box, np.asarray(q, float).reshape(2),
+                             np.asarray(q_pred, float).reshape(2),
+                             np.asarray(q_succ, float).reshape(2), hold)
+
+    def step_raw(self, k: int, box: np.ndarray, q, qp, qs, hold: bool = False) -> np.ndarray:
+        """One instant; ``box`` as ``_sense`` reads it."""
+        f, i, c = self.f, self.i, self._c
+        est_here = i[3] != 0 and i[0] % 2 == 1
+        news, est_now, measured, ratio = _sense(f, i, k, box, c)
+        if news:
+            self.trigger = "news"
+        done = False
+        p = self._p
+        due = False
+        if measured:
+            x = float(estimate_count(np.array([ratio]), p.delta_e, p.strategy)[0])
+            due, near = _stop(f, i, x, c)
+        if due:
+            win = p.rule.window(int(near), p.delta_e, p.sigma_e)
+            if p.smoothing > 1:
+                win = win + 3 * p.smoothing
+            done = bool(i[6] >= win)
+        v = np.empty(2)
+        done, capped = _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v)
+        if done or capped:
+            x = float(f[_LAST_X])
+            self.finals.append({"instant": k, "estimate": int(i[2]),
+                                "value": x if math.isfinite(x) else None,
+                                "started": int(i[7]), "forced": bool(capped),
+                                "trigger": self.trigger})
+        return v
+
+
+def make_robot(params: Params, **kw):
+    """A ``FastRobot`` where numba is installed, else a ``program.Robot``."""
+    if numba is not None:
+        return FastRobot(params, **kw)
+    return Robot(params, **kw)
