@@ -208,6 +208,9 @@ class FastRobot:
         self.finals = r.finals
         self.state = r.state
         self.p = params
+        _warm()
+
+    # fast reads for a robot process
 
     @property
     def p(self) -> Params:
@@ -234,8 +237,6 @@ class FastRobot:
         st = self.state
         yield st
         self.state = st
-
-    # fast reads for a robot process
     def vec(self, name: str) -> tuple[float, float]:
         at = _F[name]
         return float(self.f[at]), float(self.f[at + 1])
@@ -287,6 +288,23 @@ class FastRobot:
                                 "started": int(i[7]), "forced": bool(capped),
                                 "trigger": self.trigger})
         return v
+
+
+_WARM = []
+
+
+def _warm() -> None:
+    """Load (or compile) the instant's code now, on a scratch robot, so that a robot's first
+    instant is not its slowest (a clock-driven robot would fall behind its neighbours)."""
+    if _WARM:
+        return
+    _WARM.append(True)
+    f, i = pack(State.blank((1,)))
+    c = _consts(Params.make(delta_e=0.1, dt=1.0))
+    z = np.zeros(2)
+    _sense(f, i, 0, np.zeros(11), c)
+    _stop(f, i, 1.0, c)
+    _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2))
 
 
 def make_robot(params: Params, **kw):

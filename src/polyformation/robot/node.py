@@ -115,6 +115,7 @@ class _Neighbour:
         self.last: wire.State | None = None
         self.sub = None
         self.token = None
+        self.fifo = False
 
     def keep(self, msg: wire.State) -> bool:
         if msg.step in self.msgs:
@@ -149,6 +150,7 @@ class RobotNode:
         self.events: list[dict] = []
         self.P, self.K = 0, None
         self.stop_at = None
+        self.start_at = cfg.start_at
         self.launcher_gone = False
         self.reported_bound = -1
         self.reported_final = False
@@ -188,8 +190,11 @@ class RobotNode:
         s, keys = self.session, self.keys
         z = self.zenoh
         block, reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE
+        # a neighbour that stops reading must not stop this robot: what cannot be sent is
+        # dropped (and asked for again by the neighbour, from this robot's recent history)
         self.pub = s.declare_publisher(keys.robot(self.id), express=True,
-                                       congestion_control=block, reliability=reliable)
+                                       congestion_control=z.CongestionControl.DROP,
+                                       reliability=reliable)
         self.rep = s.declare_publisher(keys.report, congestion_control=block,
                                        reliability=reliable)
         self.subs = [s.declare_subscriber(keys.control, lambda x: self._event_in(
@@ -241,8 +246,14 @@ class RobotNode:
     def _watch(self, nb: _Neighbour) -> None:
         """Subscribe to a neighbour's messages and its liveliness token."""
         rid = nb.id
-        nb.sub = self.session.declare_subscriber(self.keys.robot(rid),
-                                                 self.zenoh.handlers.FifoChannel(4096))
+        if self.cfg.rate_hz:  # a clock-driven robot never waits on a channel: callbacks
+            nb.sub = self.session.declare_subscriber(
+                self.keys.robot(rid), lambda x: self.box.put(("msg", rid, x.payload.to_bytes())))
+            nb.fifo = False
+        else:
+            nb.sub = self.session.declare_subscriber(self.keys.robot(rid),
+                                                     self.zenoh.handlers.FifoChannel(4096))
+            nb.fifo = True
         kind_delete = self.zenoh.SampleKind.DELETE
 
         def alive(sample, rid=rid):
@@ -264,7 +275,7 @@ class RobotNode:
     def _fetch(self, nb: _Neighbour) -> None:
         """A new neighbour's recent messages (its queryable), for instants sent before we
         subscribed."""
-        replies = self.session.get(self.keys.robot(nb.id), timeout=2.0,
+        replies = self.session.get(self.keys.robot(nb.id), timeout=0.5,
                                    consolidation=self.zenoh.ConsolidationMode.NONE)
         for r in replies:
             if r.ok is not None:
@@ -323,12 +334,14 @@ class RobotNode:
             self.P = max(self.P, self.K)
         elif msg.kind == "stop":
             self.stop_at = int(msg.step)
+        elif msg.kind == "start" and self.start_at is None:
+            self.start_at = msg.step / 1000.0
 
     def _drain(self) -> bool:
         """Take every neighbour message waiting in the channels; whether there was one."""
         got = False
         for nb in (self.pred, self.succ):
-            while nb.sub is not None:
+            while nb.sub is not None and nb.fifo:
                 sample = nb.sub.try_recv()
                 if sample is None:
                     break
@@ -343,18 +356,20 @@ class RobotNode:
         got = self._events(0) | self._drain()
         if got or not timeout:
             return
-        if wait_on is not None and wait_on.sub is not None:
+        if wait_on is not None and wait_on.sub is not None and wait_on.fifo:
             sample = wait_on.sub.recv()
             self._take_state(wait_on.id, sample.payload.to_bytes())
-        else:  # rate-driven robots nap briefly: their neighbours' messages wake nothing
-            self._events(min(timeout, 0.0005) if self.cfg.rate_hz else timeout)
+        else:
+            self._events(timeout)
         self._events(0)
         self._drain()
 
     def _events(self, timeout: float) -> bool:
         items = self.box.take(timeout)
         for kind, rid, data in items:
-            if kind == "control":
+            if kind == "msg":
+                self._take_state(rid, data)
+            elif kind == "control":
                 self._take_control(data)
             elif kind == "join":
                 self._take_join(data)
@@ -580,7 +595,7 @@ class RobotNode:
 
 
     # --- waiting, with a bound
-    def _wait_for(self, cond, what, k: int | None = None) -> None:
+    def _wait_for(self, cond, what, k: int | None = None, timeout: float | None = None) -> None:
         """Handle messages until ``cond()``; after a second say what this robot waits for, after
         ``wait_timeout`` give up (``_Abort``). Waiting for instant ``k``, every half second it
         asks the neighbours that lack it for their recent messages (one lost on the way)."""
@@ -588,16 +603,19 @@ class RobotNode:
         warned = False
         asked = t0
         while not cond():
-            if k is not None and time.monotonic() - asked > 0.5:
+            if time.monotonic() - asked > 0.5:
                 asked = time.monotonic()
-                for nb in (self.pred, self.succ):
-                    if k not in nb.msgs:
-                        self._fetch(nb)
-                continue
+                if k is not None:
+                    for nb in (self.pred, self.succ):
+                        if k not in nb.msgs:
+                            self.counts["asked"] = self.counts.get("asked", 0) + 1
+                            self._fetch(nb)
+                else:  # perhaps an announcement was lost
+                    self._control_now()
             if self.launcher_gone:
                 raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
             waited = time.monotonic() - t0
-            if waited > self.cfg.wait_timeout:
+            if waited > (timeout or self.cfg.wait_timeout):
                 raise _Abort(f"robot {self.id}: waited {waited:.1f} s for {what()}; giving up")
             if waited > 1.0 and not warned:
                 warned = True
@@ -679,8 +697,11 @@ class RobotNode:
         """Instants on the wall clock: instant ``k`` at ``start_at + k / rate_hz``, with the
         latest messages (new ones are handed over with their age)."""
         h = 1.0 / self.cfg.rate_hz
-        t0 = self.cfg.start_at if self.cfg.start_at is not None else time.time()
+        self._wait_for(lambda: self.start_at is not None,
+                       lambda: "the launcher's time of instant 0", timeout=STARTUP_TIMEOUT)
+        t0 = self.start_at
         self._t_start, self._k_start = max(time.time(), t0 + self.k * h), self.k
+        self._cpu_start = time.process_time()
         k = self.k
         used = {"p": -1, "s": -1}
         self._publish(k)
@@ -784,13 +805,15 @@ class RobotNode:
     def _summary(self, status: int, why: str | None) -> dict:
         return {"robot": self.id, "status": status, "why": why, "instant": self.k,
                 "K": self.K, "sent": self.counts["sent"], "received": self.counts["received"],
-                "dropped": self.counts["dropped"],
+                "dropped": self.counts["dropped"], "asked": self.counts.get("asked", 0),
                 "latency_mean_s": self.lat / self.lat_n if self.lat_n else None,
                 "latency_max_s": self.lat_max if self.lat_n else None,
                 "late": self.late,
                 "cpu_per_instant_us": (1e6 * (self._cpu_end - self._cpu_start)
                                        / max(1, self.k - self._k_start)
-                                       if getattr(self, "_cpu_end", None) else None),
+                                       if getattr(self, "_cpu_end", None)
+                                       and getattr(self, "_cpu_start", None) is not None
+                                       else None),
                 "loop_start": self._t_start,
                 "loop_start_instant": self._k_start,
                 "loop_end": getattr(self, "_t_end", None) or time.time(),
@@ -825,17 +848,26 @@ class RobotNode:
         except KeyboardInterrupt:
             status, why = 130, "interrupted"
         finally:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the end is under way
+            self._close(status, why)
             signal.signal(signal.SIGTERM, old)
-            self._write_json("json", self._summary(status, why))
-            if self.log_fd is not None:
-                os.close(self.log_fd)
-            self._closing.set()
-            if getattr(self, "session", None) is not None:
-                try:
-                    self.session.close()
-                except Exception:  # the session may already be broken
-                    pass
         return status
+
+    def _close(self, status: int, why) -> None:
+        """Write the end summary and close everything, whatever fails on the way."""
+        self._closing.set()
+        try:
+            self._write_json("json", self._summary(status, why))
+        except Exception as e:  # noqa: BLE001 - the robot must still close
+            print(f"robot {self.id}: could not write its summary: {e}", file=sys.stderr)
+        if self.log_fd is not None:
+            os.close(self.log_fd)
+            self.log_fd = None
+        if getattr(self, "session", None) is not None:
+            try:
+                self.session.close()
+            except Exception:  # noqa: BLE001 - the session may already be broken
+                pass
 
 
 def _copy(items: deque) -> list:

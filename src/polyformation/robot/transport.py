@@ -70,6 +70,8 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
         conf.insert_json5("scouting/gossip/enabled", "false")
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps([_check_endpoint(listen)]))
+    elif config_file is None:  # a session that only connects listens nowhere
+        conf.insert_json5("listen/endpoints", "[]")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     return conf

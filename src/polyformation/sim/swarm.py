@@ -93,10 +93,18 @@ class SwarmResult:
         return {**self.result.summary(), **self.info}
 
     def save(self, directory, figures: bool = True):
+        """The result's files (as ``polyform run`` writes them), with ``summary.json`` holding
+        the swarm's keys too, and each robot's own record in ``robots.json``."""
+        from ..io.files import atomic_write_bytes
+
         written = self.result.save(directory, figures=figures)
-        path = Path(directory) / "swarm.json"
-        path.write_text(json.dumps(self.info, indent=2) + "\n")
-        return [*written, path]
+        d = Path(directory)
+        atomic_write_bytes(d / "summary.json",
+                           (json.dumps(self.summary(), indent=2) + "\n").encode())
+        robots = d / "robots.json"
+        atomic_write_bytes(robots, (json.dumps(getattr(self, "logs", {}), indent=1,
+                                               default=str) + "\n").encode())
+        return [*written, robots]
 
 
 def _check(sc: Scenario, faults, force: bool):
@@ -151,7 +159,7 @@ class _Launcher:
         for c in connect:
             cmd += ["--connect", c]
         if self.rate:
-            cmd += ["--rate", str(self.rate), "--start-at", repr(self.start_at)]
+            cmd += ["--rate", str(self.rate)]  # instant 0's time comes once all are up
         if self.formation_steps is not None:
             cmd += ["--max-steps", str(self.formation_steps)]
         if self.key_file is not None:
@@ -183,20 +191,20 @@ class _Launcher:
         self.token = s.liveliness().declare_token(self.keys.alive("launcher"))
         self.sub = s.declare_subscriber(self.keys.report,
                                         lambda x: self.box.put(x.payload.to_bytes()))
+        # a stuck robot must not stop the launcher: robots ask again for what they missed
         self.ctl = s.declare_publisher(self.keys.control,
-                                       congestion_control=zenoh.CongestionControl.BLOCK,
+                                       congestion_control=zenoh.CongestionControl.DROP,
                                        reliability=zenoh.Reliability.RELIABLE)
         self.announced: dict[str, bytes] = {}
         self.qbl = s.declare_queryable(self.keys.control, self._answer)
         self.zenoh = zenoh
-        if self.rate:  # every robot's instant 0 a moment after all have started
-            self.start_at = time.time() + 2.0 + 0.25 * (self.n + len(joins))
         for i in range(self.n):
             self._spawn(i, self._command(i, eps[i], [me] + eps[:i], None))
         for j, x in enumerate(joins):
             rid = self.n + j
             self._spawn(rid, self._command(rid, eps[self.n + j], [me] + eps[:self.n + j], x))
             self.join_ids = getattr(self, "join_ids", []) + [rid]
+        self.endpoints = eps
 
     def _answer(self, query) -> None:
         for payload in list(self.announced.values()):
@@ -249,11 +257,23 @@ class _Launcher:
                 self._watching[rid][1] = max(self._watching[rid][1], msg.step)
         return self.session.declare_subscriber(self.keys.robot(rid), seen)
 
+    def _start_clock(self) -> None:
+        """A rate-driven swarm: once every robot's token is up, announce the wall-clock time
+        of instant 0 (in milliseconds), a moment ahead."""
+        if not self.rate or self.start_at is not None:
+            return
+        up = [r for r in self.session.liveliness().get(self.keys.alive("*"), timeout=0.5)
+              if r.ok is not None]
+        if len(up) >= len(self.procs) + 1:  # and the launcher's own
+            self.start_at = time.time() + 0.5
+            self._announce("start", int(self.start_at * 1000))
+
     def wait(self) -> None:
         """Run the ground station until every robot process has ended."""
         self._watching: dict = {}
         t_end = time.monotonic() + self.timeout
         while True:
+            self._start_clock()
             self._reports(0.02)
             self._kills()
             running = {i: p for i, p in self.procs.items() if p.poll() is None}
@@ -366,13 +386,14 @@ def _counters(logs) -> dict:
     dropped: dict[str, int] = {}
     lat, lat_n, lat_max = 0.0, 0, 0.0
     starts, ends, instants, cpu = [], [], [], []
-    late = 0
+    late = asked = 0
     for rid, g in logs.items():
         end = g["end"]
         if end is None:
             continue
         sent += end["sent"]
         late += end.get("late", 0)
+        asked += end.get("asked", 0)
         if end.get("cpu_per_instant_us") is not None:
             cpu.append(end["cpu_per_instant_us"])
         received += end["received"]
@@ -394,7 +415,7 @@ def _counters(logs) -> dict:
             "latency_mean_ms": 1e3 * lat / lat_n if lat_n else None,
             "latency_max_ms": 1e3 * lat_max if lat_n else None,
             "rounds_per_s": min(instants) / wall if wall else None,
-            "stale_inputs": late,
+            "stale_inputs": late, "messages_asked_again": asked,
             "cpu_per_instant_us": (float(np.median(cpu)) if cpu else None),
             "run_wall_s": wall}
 
@@ -402,11 +423,14 @@ def _counters(logs) -> dict:
 def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
-              progress=None) -> SwarmResult:
+              progress=None, on_start=None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
+    ``on_start``: called once every process is started, with a dict of the swarm's name, its
+    Zenoh endpoints (the launcher's last) and the robots' pids (for tools and tests that join
+    the swarm from outside).
 
     Raises
     ------
@@ -439,6 +463,9 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     t0 = time.time()
     try:
         L.start()
+        if on_start is not None:
+            on_start({"swarm": L.keys.swarm, "endpoints": list(L.endpoints),
+                      "pids": {i: p.pid for i, p in L.procs.items()}})
         L.wait()
     finally:
         L.stop()

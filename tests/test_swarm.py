@@ -1,0 +1,343 @@
+"""Every robot its own process over Zenoh (loopback only): lockstep equals the simulation,
+kills and joins recover, hostile messages are dropped and counted, and no process outlives
+the swarm. Every run here is bounded in time and cleans up every process it started."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+pytest.importorskip("msgspec")
+
+from polyformation.cli import main  # noqa: E402
+from polyformation.io.scenario import load_scenario, scenario_from_dict  # noqa: E402
+from polyformation.robot import wire  # noqa: E402
+from polyformation.robot.transport import Keys, open_session  # noqa: E402
+from polyformation.sim.simulation import run_scenario  # noqa: E402
+from polyformation.sim.swarm import parse_fault, run_swarm  # noqa: E402
+
+TIMEOUT = 240  # seconds for any one swarm
+
+
+def ring_scenario(n, m=4, steps=600):
+    """n robots, m equal chains on a square-ish polygon (the 20-robot ring of 4 chains)."""
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    ang = np.arange(m) * 2 * np.pi / m
+    poly = np.c_[np.cos(ang), np.sin(ang)] * 3
+    data.update(name=f"ring-{n}", robots=n, vertices=[j * n // m for j in range(m)],
+                r_star=[list(poly[j] - poly[(j + 1) % m]) for j in range(m)])
+    data["formation"]["max_steps"] = steps
+    return scenario_from_dict(data, source=f"ring-{n}")
+
+
+def assert_equals_simulation(res, sc):
+    ref = run_scenario(sc)
+    a, b = res.summary(), ref.summary()
+    for key in ("chains", "estimation_steps", "formation_converged_step", "robots",
+                "estimation_complete", "formation_steps"):
+        assert a[key] == b[key], key
+    assert a["final_vertex_error"] == pytest.approx(b["final_vertex_error"], abs=1e-12)
+    np.testing.assert_allclose(res.result.estimation.positions, ref.estimation.positions,
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.result.formation.positions, ref.formation.positions,
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.result.formation.velocities, ref.formation.velocities,
+                               rtol=0, atol=1e-12)
+    # the real-valued estimates to rounding (a logarithm may differ in its last bit between
+    # NumPy over one robot and the engine over a ring)
+    np.testing.assert_allclose(res.result.estimation.value, ref.estimation.value, rtol=1e-14,
+                               atol=0)
+    return a
+
+
+def test_triangle_7_in_lockstep_equals_polyform_run():
+    res = run_swarm("triangle-7", timeout=TIMEOUT)
+    s = assert_equals_simulation(res, load_scenario("triangle-7"))
+    assert s["processes"] == 7 and len(s["pids"]) == 7
+    assert s["transport"]["time"] == "lockstep" and s["transport"]["endpoints"] == \
+        "tcp/127.0.0.1"
+    assert s["messages_dropped"] == {} and s["events"] == []
+    # every robot sent one message an instant, and heard both neighbours' (the lingering
+    # end may bring a few repeats, never fewer)
+    instants = s["estimation_steps"] + s["formation_steps"]
+    assert s["messages_sent"] == 7 * instants
+    assert s["messages_received"] >= 2 * 7 * instants
+    assert s["rounds_per_s"] > 0
+
+
+def test_swarm_refuses_bad_input_in_one_line(capsys, tmp_path):
+    def refused(*args, fragment):
+        rc = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        assert rc == 2 and out == "" and "Traceback" not in err, err
+        assert len(err.strip().splitlines()) == 1 and fragment in err, err
+
+    refused("swarm", "triangle-7", "--kill", "x", fragment="ROBOT@STEP")
+    refused("swarm", "triangle-7", "--kill", "3@-2", fragment="ROBOT@STEP")
+    refused("swarm", "triangle-7", "--kill", "99@5", fragment="robot 99 is not in the ring")
+    refused("swarm", "triangle-7", "--kill", "0@5", "--kill", "1@5", "--kill", "2@5",
+            "--kill", "3@5", "--kill", "4@6", fragment="at least 3 robots")
+    refused("swarm", "triangle-7", "--rate", "0", fragment="--rate")
+    refused("swarm", "triangle-7", "--rate", "10", "--lockstep", fragment="not both")
+    short = tmp_path / "k"
+    short.write_text("abc")
+    refused("swarm", "triangle-7", "--key", short, fragment="at least 16 bytes")
+    refused("swarm", "no-such-scenario", fragment="no-such-scenario")
+    toml = tmp_path / "noisy.toml"
+    toml.write_text('robots = 7\nvertices = [0, 2, 5]\nr_star = [[1, -2], [2, 2], [-3, 0]]\n'
+                    '[perturbations]\nnoise_position = 0.01\n')
+    refused("swarm", toml, fragment="without [perturbations]")
+    refused("robot", "triangle-7", "--swarm", "a/b", "--id", "0", fragment="swarm name")
+    refused("robot", "triangle-7", "--swarm", "s", "--id", "9", fragment="--id must be in")
+
+
+@pytest.mark.slow
+def test_a_20_robot_ring_of_4_chains_equals_the_simulation():
+    sc = ring_scenario(20, 4, steps=400)
+    assert_equals_simulation(run_swarm(sc, timeout=TIMEOUT), sc)
+
+
+def _recovered(s, tolerance=1e-3):
+    assert s["final_vertex_error"] < tolerance
+    assert s["formation_converged_step"] is not None
+    for c in s["chains"]:
+        assert c["estimate"] == c["robots"], s["chains"]
+    for ev in s["events"]:
+        assert ev["recovered_instant"] is not None, ev
+
+
+@pytest.mark.slow
+def test_a_killed_robot_is_detected_by_both_neighbours_and_the_formation_recovers():
+    res = run_swarm("triangle-7", faults=[parse_fault("kill", "3@150")], timeout=TIMEOUT)
+    s = res.summary()
+    _recovered(s)
+    (ev,) = s["events"]
+    assert ev["leave"] == 3 and ev["detected_by"] == [2, 4]
+    assert ev["instant"] >= 150 and ev["detected_after_ms"] is not None
+    assert s["robots"] == 6
+    assert [c["robots"] for c in s["chains"]] == [2, 2, 2]
+
+
+@pytest.mark.slow
+def test_a_killed_vertex_robot_hands_its_role_over():
+    res = run_swarm("triangle-7", faults=[parse_fault("kill", "2@150")], timeout=TIMEOUT)
+    s = res.summary()
+    _recovered(s)
+    assert s["vertices"] == [0, 1, 5]  # robot 1, its predecessor, took the role
+    assert [c["robots"] for c in s["chains"]] == [1, 3, 2]
+    assert s["events"][0]["detected_by"] == [1, 3]
+
+
+@pytest.mark.slow
+def test_a_new_robot_joins_and_its_chain_is_counted_again():
+    res = run_swarm("triangle-7", faults=[parse_fault("join", "3@100")], timeout=TIMEOUT)
+    s = res.summary()
+    _recovered(s)
+    assert s["robots"] == 8
+    assert [c["robots"] for c in s["chains"]] == [2, 4, 2]
+    (ev,) = s["events"]
+    assert ev["id"] == 7 and sorted(t["by"] for t in ev["taken_by"]) == [3, 4]
+
+
+# --- hostile messages
+def _hostile(swarm, n):
+    """What a stranger publishes: (key, payload, the reason each receiver drops it, receivers)."""
+    keys = Keys(swarm)
+    out = []
+    for j in range(n):
+        nb = [(j - 1) % n, (j + 1) % n]
+        good = dict(swarm=swarm, sender=j, step=3, q=(50.0, 50.0), v_succ=(9.0, 9.0),
+                    v_pred=(9.0, 9.0), ver_succ=99, ver_pred=99)
+        for payload, why in [
+                (b"\x00garbage", "decode"), (b"", "decode"),
+                (wire.encode(wire.Report(swarm=swarm, sender=j, step=3, kind="final"), None),
+                 "decode"),
+                (wire.encode(wire.State(**{**good, "schema": 7}), None), "schema"),
+                (wire.encode(wire.State(**{**good, "swarm": "elsewhere"}), None), "swarm"),
+                (wire.encode(wire.State(**{**good, "sender": (j + 3) % n}), None), "sender"),
+                (wire.encode(wire.State(**{**good, "step": 10**7}), None), "step"),
+                (wire.encode(wire.State(**{**good, "q": (math.nan, 1.0)}), None),
+                 "nonfinite")]:
+            out.append((keys.robot(j), payload, why, len(nb)))
+    for payload in (b"junk", wire.encode(wire.Control(swarm=swarm, kind="stop", step=1,
+                                                      schema=3), None)):
+        out.append((keys.control, payload, "decode" if payload == b"junk" else "schema", n))
+    return out
+
+
+def _publisher(info, n, messages, done):
+    """A stranger's session: it waits until every robot is up, then publishes."""
+    def run():
+        s = open_session(None, info["endpoints"])
+        try:
+            keys = Keys(info["swarm"])
+            t_end = time.monotonic() + 60
+            while time.monotonic() < t_end:
+                up = list(s.liveliness().get(keys.alive("*"), timeout=1.0))
+                if len([r for r in up if r.ok is not None]) >= n + 1:
+                    break
+                time.sleep(0.05)
+            time.sleep(0.3)
+            for key, payload, *_ in messages:
+                s.put(key, payload)
+            time.sleep(0.5)
+        finally:
+            s.close()
+            done.set()
+    threading.Thread(target=run, daemon=True).start()
+
+
+@pytest.mark.slow
+def test_garbage_and_forged_messages_move_nothing_and_are_all_counted():
+    n = 7
+    done = threading.Event()
+    holder = {}
+
+    def on_start(info):
+        holder["msgs"] = _hostile(info["swarm"], n)
+        _publisher(info, n, holder["msgs"], done)
+
+    res = run_swarm("triangle-7", on_start=on_start, timeout=TIMEOUT)
+    assert done.is_set()
+    assert_equals_simulation(res, load_scenario("triangle-7"))  # nothing moved
+    expected = {}
+    for _, _, why, receivers in holder["msgs"]:
+        expected[why] = expected.get(why, 0) + receivers
+    assert res.summary()["messages_dropped"] == expected
+
+
+@pytest.mark.slow
+def test_with_a_key_a_publisher_without_it_changes_no_robot(tmp_path):
+    key = tmp_path / "swarm.key"
+    key.write_bytes(os.urandom(32).hex().encode())
+    n, done, holder = 7, threading.Event(), {}
+
+    def on_start(info):
+        keys = Keys(info["swarm"])
+        # perfect forgeries of every robot's messages of the first instants, without the key
+        holder["msgs"] = [(keys.robot(j), wire.encode(wire.State(
+            swarm=info["swarm"], sender=j, step=k, q=(40.0, -40.0), v_succ=(5.0, 5.0),
+            v_pred=(5.0, 5.0), ver_succ=1, ver_pred=1, pred=(j - 1) % n, succ=(j + 1) % n),
+            None), "hmac", 2) for j in range(n) for k in range(20)]
+        holder["msgs"].append((keys.control, wire.encode(wire.Control(
+            swarm=info["swarm"], kind="switch", step=3), None), "hmac", n))
+        _publisher(info, n, holder["msgs"], done)
+
+    res = run_swarm("triangle-7", key_file=key, on_start=on_start, timeout=TIMEOUT)
+    assert done.is_set()
+    s = assert_equals_simulation(res, load_scenario("triangle-7"))
+    assert s["transport"]["hmac"] is True
+    assert s["messages_dropped"] == {"hmac": len(holder["msgs"]) * 2 - 2 + n}
+
+
+# --- no orphans
+def _children(pid):
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    if int(fh.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
+
+
+def _alive(pids):
+    alive = []
+    for p in pids:
+        try:
+            with open(f"/proc/{p}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    alive.append(p)
+        except OSError:
+            continue
+    return alive
+
+
+def _launch_long_swarm():
+    proc = subprocess.Popen([sys.executable, "-m", "polyformation", "swarm", "triangle-7",
+                             "--max-steps", "1000000"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 90
+    kids = []
+    while time.monotonic() < t_end and len(kids) < 7:
+        time.sleep(0.2)
+        kids = _children(proc.pid)
+    assert len(kids) == 7, "the robots did not start"
+    time.sleep(3.0)  # they are running now
+    return proc, kids
+
+
+def _gone(kids, within=15.0):
+    t_end = time.monotonic() + within
+    while time.monotonic() < t_end and _alive(kids):
+        time.sleep(0.1)
+    left = _alive(kids)
+    for p in left:  # never leave anything behind, even when the test fails
+        os.kill(p, signal.SIGKILL)
+    return left
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_every_robot_and_exits_130():
+    proc, kids = _launch_long_swarm()
+    try:
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(30)
+    finally:
+        proc.kill()
+    assert rc == 130
+    assert _gone(kids) == []
+
+
+@pytest.mark.slow
+def test_a_killed_launcher_leaves_no_robot_behind():
+    proc, kids = _launch_long_swarm()
+    proc.kill()
+    proc.wait(10)
+    assert _gone(kids) == []
+
+
+@pytest.mark.slow
+def test_a_stopped_neighbour_is_waited_for_with_a_bound_and_said_so():
+    holder = {}
+
+    def on_start(info):
+        def stop_later():
+            time.sleep(10.0)
+            os.kill(info["pids"][3], signal.SIGSTOP)
+            holder["stopped"] = True
+        threading.Thread(target=stop_later, daemon=True).start()
+        holder["pids"] = list(info["pids"].values())
+
+    from polyformation.sim.swarm import SwarmError
+
+    t0 = time.monotonic()
+    # the robots beside it wait first; whoever's bound runs out first says whom it waited for
+    with pytest.raises(SwarmError, match=r"waited \d+\.\d s for robot \d+'s instant \d+"):
+        run_swarm("triangle-7", formation_steps=10**6, wait_timeout=2.0, on_start=on_start,
+                  timeout=TIMEOUT)
+    assert holder.get("stopped") and time.monotonic() - t0 < 60
+    assert _gone(holder["pids"], within=5.0) == []
+
+
+@pytest.mark.slow
+def test_on_a_real_time_clock_the_counts_hold(tmp_path):
+    res = run_swarm("triangle-7", rate=100.0, formation_steps=200, timeout=TIMEOUT)
+    s = res.summary()
+    assert s["transport"]["time"] == "rate 100 Hz"
+    assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
+    assert s["stale_inputs"] >= 0
+    written = res.save(tmp_path / "out", figures=False)
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["processes"] == 7
+    assert written
