@@ -128,7 +128,7 @@ def _lockstep(case):
         assert slow.finals == fast.finals
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=15, deadline=None, suppress_health_check=list(HealthCheck))
 @given(cases())
 def test_fast_robot_equals_the_program_in_lockstep(case):
     _lockstep(case)

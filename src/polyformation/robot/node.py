@@ -39,6 +39,7 @@ did survives it, even a ``SIGKILL``.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -70,7 +71,7 @@ LOG_COLUMNS = ("step", "phase", "qx", "qy", "vx", "vy", "vertex", "anchor", "val
                "count", "vu", "vd", "pred", "succ")
 HISTORY = 2 * wire.STEP_WINDOW
 #: How long a robot waits at startup for its neighbours' tokens [s].
-STARTUP_TIMEOUT = 60.0
+STARTUP_TIMEOUT = 120.0
 
 
 def phase_params(sc) -> tuple[Params, Params]:
@@ -832,6 +833,10 @@ class RobotNode:
             if self.cfg.join_after is not None:
                 self._join()
             self._startup()
+            # everything loaded so far (NumPy, numba, Zenoh) lives to the end: keep the
+            # collector off it, or a full collection stalls a robot for tens of milliseconds
+            gc.collect()
+            gc.freeze()
             if self.cfg.bare:
                 self._bare()
             elif self.cfg.rate_hz:

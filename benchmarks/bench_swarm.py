@@ -1,0 +1,102 @@
+"""Robot processes over Zenoh on this machine: rounds per second, message latency, the time to
+detect a kill, and the recovery against the mission engine's.
+
+    python benchmarks/bench_swarm.py            # 7, 20 and 50 robot processes
+    python benchmarks/bench_swarm.py --quick    # 7 and 20
+    python benchmarks/bench_swarm.py --json     # one JSON object
+
+For each size, in the same run and over the same Zenoh configuration (loopback peers, no
+scouting, the same messages, channels and liveliness tokens):
+
+- a bare lockstep ring: each process only forwards a number, the mean of its neighbours'
+  (``polyform robot --bare``);
+- the robot program: the paper's two phases on a ring of 4 equal chains, lockstep;
+
+and the ratio of their rounds per second (median of ``--repeat`` runs each). Then a kill:
+triangle-7 with robot 3 killed 150 instants after the switch, how long its neighbours took to
+see its token go, and how many instants the formation took to be back within tolerance,
+beside the mission engine's same leave event.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+
+import numpy as np
+
+from polyformation.io.scenario import load_scenario, scenario_from_dict
+from polyformation.sim.simulation import run_scenario
+from polyformation.sim.swarm import parse_fault, run_bare_ring, run_swarm
+
+
+def ring(n: int, m: int = 4, steps: int = 2000):
+    """n robots in m equal chains on a square (the formation runs ``steps`` instants)."""
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    ang = np.arange(m) * 2 * np.pi / m
+    poly = np.c_[np.cos(ang), np.sin(ang)] * 3
+    data.update(name=f"ring-{n}", robots=n, vertices=[j * n // m for j in range(m)],
+                r_star=[list(poly[j] - poly[(j + 1) % m]) for j in range(m)])
+    data["formation"]["max_steps"] = steps
+    return scenario_from_dict(data, source=f"ring-{n}")
+
+
+def sizes_row(n: int, steps: int, repeat: int) -> dict:
+    bare, robot, lat, cpu_b, cpu_r = [], [], [], [], []
+    for _ in range(repeat):
+        b = run_bare_ring(n, steps)
+        r = run_swarm(ring(n, steps=steps), timeout=900).info
+        bare.append(b["rounds_per_s"])
+        robot.append(r["rounds_per_s"])
+        lat.append(r["latency_mean_ms"])
+        cpu_b.append(b["cpu_per_instant_us"])
+        cpu_r.append(r["cpu_per_instant_us"])
+    med = statistics.median
+    return {"processes": n, "bare_rounds_per_s": med(bare), "robot_rounds_per_s": med(robot),
+            "ratio": med(robot) / med(bare), "latency_mean_ms": med(lat),
+            "bare_cpu_us_per_instant": med(cpu_b), "robot_cpu_us_per_instant": med(cpu_r)}
+
+
+def kill_row() -> dict:
+    s = run_swarm("triangle-7", faults=[parse_fault("kill", "3@150")], timeout=900).summary()
+    (ev,) = s["events"]
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    data["events"] = [{"step": 150, "leave": 3}]
+    m = run_scenario(scenario_from_dict(data, source="triangle-7 + leave")).summary()
+    (rec,) = m["recovery"]
+    return {"detected_by": ev["detected_by"], "detected_after_ms": ev["detected_after_ms"],
+            "kill_instant": ev["kill_instant"], "detected_instants": ev["detected_instants"],
+            "swarm_recovered_after_instants": ev["recovered_instant"] - ev["instant"],
+            "mission_recovered_after_instants": rec["recovered_instant"] - rec["instant"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="7 and 20 processes only")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per size (median)")
+    ap.add_argument("--steps", type=int, default=3000, help="formation instants per run")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    a = ap.parse_args(argv)
+    sizes = (7, 20) if a.quick else (7, 20, 50)
+    rows = [sizes_row(n, a.steps, a.repeat) for n in sizes]
+    kill = kill_row()
+    if a.json:
+        print(json.dumps({"sizes": rows, "kill": kill}))
+        return 0
+    print(f"{'processes':>9} {'bare r/s':>9} {'robot r/s':>9} {'ratio':>6} {'latency ms':>10} "
+          f"{'cpu us/inst bare':>16} {'robot':>6}")
+    for r in rows:
+        print(f"{r['processes']:>9} {r['bare_rounds_per_s']:>9.0f} {r['robot_rounds_per_s']:>9.0f} "
+              f"{r['ratio']:>6.2f} {r['latency_mean_ms']:>10.2f} "
+              f"{r['bare_cpu_us_per_instant']:>16.0f} {r['robot_cpu_us_per_instant']:>6.0f}")
+    print(f"kill of robot 3 (triangle-7, 150 instants after the switch): detected by robots "
+          f"{kill['detected_by']} after {kill['detected_after_ms']} ms; formation back within "
+          f"tolerance after {kill['swarm_recovered_after_instants']} instants (mission engine: "
+          f"{kill['mission_recovered_after_instants']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
