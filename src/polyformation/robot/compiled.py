@@ -43,11 +43,25 @@ _INDEX = {name: j for j, name in enumerate(_I)}
 
 
 def available() -> bool:
+    """Whether numba is installed (the compiled program can run).
+
+    Examples
+    --------
+    >>> isinstance(available(), bool)
+    True
+    """
     return numba is not None
 
 
 def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
-    """One robot's ``State`` (leading shape ``(1,)``) as a float and an integer vector."""
+    """One robot's ``State`` (leading shape ``(1,)``) as a float and an integer vector.
+
+    Examples
+    --------
+    >>> f, i = pack(State.blank((1,)))
+    >>> f.shape, i.shape
+    ((23,), (14,))
+    """
     f = np.empty(_NF)
     for name, at in _F.items():
         f[at:at + 2] = getattr(st, name)[0]
@@ -57,7 +71,15 @@ def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
 
 
 def unpack(f: np.ndarray, i: np.ndarray, trigger: str) -> State:
-    """The ``State`` of the vectors ``pack`` made."""
+    """The ``State`` of the vectors ``pack`` made.
+
+    Examples
+    --------
+    >>> st = State.blank((1,))
+    >>> st.V[:] = [1.0, 2.0]
+    >>> unpack(*pack(st), "start").V.tolist()
+    [[1.0, 2.0]]
+    """
     st = State.blank((1,))
     for name, at in _F.items():
         setattr(st, name, f[at:at + 2].reshape(1, 2).copy())
@@ -308,7 +330,14 @@ def _warm() -> None:
 
 
 def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed, else a ``program.Robot``."""
+    """A ``FastRobot`` where numba is installed, else a ``program.Robot``.
+
+    Examples
+    --------
+    >>> r = make_robot(Params.make(delta_e=0.1, dt=1.0), counting=True)
+    >>> r.num("vu"), r.vec("V")
+    (1, (0.0, 0.0))
+    """
     if numba is not None:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

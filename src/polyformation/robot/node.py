@@ -76,7 +76,15 @@ STARTUP_TIMEOUT = 120.0
 
 def phase_params(sc) -> tuple[Params, Params]:
     """The program's parameters in the estimation phase and after the switch (the formation,
-    with the mission engine's re-counting on the formation's clock)."""
+    with the mission engine's re-counting on the formation's clock).
+
+    Examples
+    --------
+    >>> from polyformation.io.scenario import load_scenario
+    >>> est, form = phase_params(load_scenario("triangle-7"))
+    >>> est.dt, est.until_told, form.dt, form.alpha_f
+    (1.0, True, 0.2, 0.3)
+    """
     e, f = sc.estimation, sc.formation
     est = Params.make(delta_e=e.alpha * e.dt, dt=e.dt, strategy=e.strategy, silence=0,
                       until_told=True, est_cap=int(e.max_steps))
@@ -890,7 +898,12 @@ def _terminate(signum, frame):
 
 def die_with_parent() -> None:
     """Linux: this process gets SIGTERM when the process that started it dies (so a killed
-    launcher leaves no robots behind)."""
+    launcher leaves no robots behind).
+
+    Examples
+    --------
+    >>> die_with_parent()  # doctest: +SKIP
+    """
     try:
         import ctypes
 
@@ -905,7 +918,16 @@ def die_with_parent() -> None:
 
 def read_log(path) -> np.ndarray:
     """A robot's log as an array ``(instants, len(LOG_COLUMNS))`` (a row cut short by a kill
-    is left out)."""
+    is left out).
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> path = os.path.join(tempfile.mkdtemp(), "robot-0.log")
+    >>> _ = open(path, "wb").write(np.arange(2 * len(LOG_COLUMNS) + 3, dtype=float).tobytes())
+    >>> read_log(path).shape
+    (2, 15)
+    """
     raw = Path(path).read_bytes()
     width = 8 * len(LOG_COLUMNS)
     raw = raw[: len(raw) - len(raw) % width]

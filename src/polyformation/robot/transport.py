@@ -33,7 +33,13 @@ LOOPBACK = "127.0.0.1"
 
 
 def require_zenoh():
-    """The ``zenoh`` module, or one clear line on how to get it."""
+    """The ``zenoh`` module, or one clear line on how to get it.
+
+    Examples
+    --------
+    >>> require_zenoh().__name__
+    'zenoh'
+    """
     try:
         import zenoh  # noqa: F401
         import msgspec  # noqa: F401
@@ -55,7 +61,18 @@ def _check_endpoint(e: str) -> str:
 
 def session_config(listen: str | None, connect=(), config_file: str | Path | None = None):
     """A Zenoh configuration: peer mode, no scouting, the given endpoints (or the user's
-    configuration file, plus the endpoints)."""
+    configuration file, plus the endpoints).
+
+    Examples
+    --------
+    >>> conf = session_config("tcp/127.0.0.1:7447", ["tcp/127.0.0.1:7448"])
+    >>> "127.0.0.1:7447" in conf.get_json("listen/endpoints")
+    True
+    >>> session_config("http://x")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: endpoint 'http://x' is not of the form tcp/HOST:PORT
+    """
     zenoh = require_zenoh()
     connect = [_check_endpoint(c) for c in connect]
     if config_file is not None:
@@ -78,7 +95,13 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
 
 
 def open_session(listen: str | None, connect=(), config_file=None):
-    """An open Zenoh session (one clear line if the endpoint cannot be opened)."""
+    """An open Zenoh session (one clear line if the endpoint cannot be opened).
+
+    Examples
+    --------
+    >>> s = open_session(f"tcp/127.0.0.1:{free_ports(1)[0]}")
+    >>> s.close()
+    """
     zenoh = require_zenoh()
     conf = session_config(listen, connect, config_file)
     try:
@@ -88,7 +111,14 @@ def open_session(listen: str | None, connect=(), config_file=None):
 
 
 def free_ports(count: int) -> list[int]:
-    """``count`` TCP ports free on the loopback interface now."""
+    """``count`` TCP ports free on the loopback interface now.
+
+    Examples
+    --------
+    >>> a, b = free_ports(2)
+    >>> a != b and 0 < a < 65536
+    True
+    """
     socks, ports = [], []
     try:
         for _ in range(count):

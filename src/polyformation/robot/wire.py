@@ -122,7 +122,14 @@ _decoder = msgspec.msgpack.Decoder(Message)
 
 
 def encode(msg, key: bytes | None) -> bytes:
-    """The payload of ``msg`` (with its HMAC under ``key``)."""
+    """The payload of ``msg`` (with its HMAC under ``key``).
+
+    Examples
+    --------
+    >>> m = Control(swarm="s", kind="switch", step=65)
+    >>> len(encode(m, b"k" * 16)) - len(encode(m, None))
+    32
+    """
     body = _encoder.encode(msg)
     if key:
         return body + hmac.new(key, body, hashlib.sha256).digest()
@@ -130,7 +137,13 @@ def encode(msg, key: bytes | None) -> bytes:
 
 
 def decode(payload: bytes, key: bytes | None):
-    """The message in ``payload``, or the reason it is dropped (``decode`` or ``hmac``)."""
+    """The message in ``payload``, or the reason it is dropped (``decode`` or ``hmac``).
+
+    Examples
+    --------
+    >>> decode(encode(Report(swarm="s", sender=2, step=9, kind="done"), None), None).kind
+    'done'
+    """
     if key:
         if len(payload) <= _MAC:
             return "hmac"
@@ -161,7 +174,14 @@ def _finite(msg) -> bool:
 
 def check(msg, swarm: str, senders, step: int | None = None) -> str | None:
     """Why a decoded message is dropped (``None``: it is kept). ``senders``: the ids this
-    message may come from; ``step``: the receiver's instant (``None``: any)."""
+    message may come from; ``step``: the receiver's instant (``None``: any).
+
+    Examples
+    --------
+    >>> m = State(swarm="s", sender=3, step=100, q=(0.0, 0.0))
+    >>> check(m, "s", {3}, 99), check(m, "s", {4}, 99), check(m, "s", {3}, 0)
+    (None, 'sender', 'step')
+    """
     if msg.schema != SCHEMA:
         return "schema"
     if msg.swarm != swarm:
@@ -176,7 +196,16 @@ def check(msg, swarm: str, senders, step: int | None = None) -> str | None:
 
 
 def read_key(path) -> bytes:
-    """The shared key in ``path`` (its bytes, surrounding white space stripped; at least 16)."""
+    """The shared key in ``path`` (its bytes, surrounding white space stripped; at least 16).
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> path = os.path.join(tempfile.mkdtemp(), "key")
+    >>> _ = open(path, "w").write("0123456789abcdef  ")
+    >>> read_key(path)
+    b'0123456789abcdef'
+    """
     try:
         key = Path(path).read_bytes().strip()
     except OSError as e:

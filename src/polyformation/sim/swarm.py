@@ -436,6 +436,12 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ------
     InputError : the scenario or a fault cannot run (one line).
     SwarmError : a robot gave up or the run timed out (every process is ended first).
+
+    Examples
+    --------
+    >>> res = run_swarm("triangle-7")  # doctest: +SKIP
+    >>> [c["estimate"] for c in res.summary()["chains"]]  # doctest: +SKIP
+    [2, 3, 2]
     """
     sc = load_scenario(scenario)
     if formation_steps is not None:
@@ -663,7 +669,13 @@ def _events(L, logs, result) -> list[dict]:
 def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0) -> dict:
     """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration and
     messages as a swarm, each only forwarding a number (no robot program): the yardstick of
-    ``benchmarks/bench_swarm.py``. Returns the runtime's counters (``rounds_per_s``, ...)."""
+    ``benchmarks/bench_swarm.py``. Returns the runtime's counters (``rounds_per_s``, ...).
+
+    Examples
+    --------
+    >>> run_bare_ring(7, 1000)["processes"]  # doctest: +SKIP
+    7
+    """
     from ..io.scenario import scenario_from_dict
 
     require_zenoh()
