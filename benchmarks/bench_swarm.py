@@ -25,29 +25,16 @@ import json
 import statistics
 import sys
 
-import numpy as np
-
 from polyformation.io.scenario import load_scenario, scenario_from_dict
 from polyformation.sim.simulation import run_scenario
-from polyformation.sim.swarm import parse_fault, run_bare_ring, run_swarm
-
-
-def ring(n: int, m: int = 4, steps: int = 2000):
-    """n robots in m equal chains on a square (the formation runs ``steps`` instants)."""
-    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
-    ang = np.arange(m) * 2 * np.pi / m
-    poly = np.c_[np.cos(ang), np.sin(ang)] * 3
-    data.update(name=f"ring-{n}", robots=n, vertices=[j * n // m for j in range(m)],
-                r_star=[list(poly[j] - poly[(j + 1) % m]) for j in range(m)])
-    data["formation"]["max_steps"] = steps
-    return scenario_from_dict(data, source=f"ring-{n}")
+from polyformation.sim.swarm import equal_chains, parse_fault, run_bare_ring, run_swarm
 
 
 def sizes_row(n: int, steps: int, repeat: int) -> dict:
     bare, robot, lat, cpu_b, cpu_r = [], [], [], [], []
     for _ in range(repeat):
         b = run_bare_ring(n, steps)
-        r = run_swarm(ring(n, steps=steps), timeout=900).info
+        r = run_swarm(equal_chains(n, 4, steps), timeout=900).info
         bare.append(b["rounds_per_s"])
         robot.append(r["rounds_per_s"])
         lat.append(r["latency_mean_ms"])

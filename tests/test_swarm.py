@@ -18,24 +18,18 @@ pytest.importorskip("zenoh")
 pytest.importorskip("msgspec")
 
 from polyformation.cli import main  # noqa: E402
-from polyformation.io.scenario import load_scenario, scenario_from_dict  # noqa: E402
+from polyformation.io.scenario import load_scenario  # noqa: E402
 from polyformation.robot import wire  # noqa: E402
 from polyformation.robot.transport import Keys, open_session  # noqa: E402
 from polyformation.sim.simulation import run_scenario  # noqa: E402
-from polyformation.sim.swarm import parse_fault, run_swarm  # noqa: E402
+from polyformation.sim.swarm import equal_chains, parse_fault, run_swarm  # noqa: E402
 
 TIMEOUT = 240  # seconds for any one swarm
 
 
 def ring_scenario(n, m=4, steps=600):
-    """n robots, m equal chains on a square-ish polygon (the 20-robot ring of 4 chains)."""
-    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
-    ang = np.arange(m) * 2 * np.pi / m
-    poly = np.c_[np.cos(ang), np.sin(ang)] * 3
-    data.update(name=f"ring-{n}", robots=n, vertices=[j * n // m for j in range(m)],
-                r_star=[list(poly[j] - poly[(j + 1) % m]) for j in range(m)])
-    data["formation"]["max_steps"] = steps
-    return scenario_from_dict(data, source=f"ring-{n}")
+    """n robots, m equal chains (the 20-robot ring of 4 chains)."""
+    return equal_chains(n, m, steps)
 
 
 def assert_equals_simulation(res, sc):

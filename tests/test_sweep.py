@@ -1,6 +1,5 @@
 """polyform sweep: Dask equals serial, resume after a kill loses nothing, bad specs refused."""
 
-import csv
 import signal
 import subprocess
 import sys

@@ -392,7 +392,7 @@ def _print_mission(result, summary) -> None:
                 f"back within tolerance after {r['recovery_time']:.4g} s")
         print(f"  after {r['event']}: {back}")
     conv = summary["converged_instant"]
-    print(f"formation: " + ("not within tolerance at the end" if conv is None else
+    print("formation: " + ("not within tolerance at the end" if conv is None else
                             f"within tolerance {summary['tolerance']:g} from step {conv} "
                             f"(t = {conv * result.dt:.4g} s) to the end")
           + f"; final vertex error {summary['final_vertex_error']:.3g} m")

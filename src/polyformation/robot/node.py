@@ -53,7 +53,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import defaults
 from ..errors import InputError
 from ..model import laws
 from . import program as prog

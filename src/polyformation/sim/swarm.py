@@ -41,7 +41,8 @@ from ..robot.node import LOG_COLUMNS, read_log
 from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
 from .engine import EstimationPhase, FormationPhase, first_ok_for_good
 
-__all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "SwarmResult", "SwarmError"]
+__all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
+           "SwarmError"]
 
 C = {name: i for i, name in enumerate(LOG_COLUMNS)}
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
@@ -666,6 +667,27 @@ def _events(L, logs, result) -> list[dict]:
     return out
 
 
+def equal_chains(robots: int, chains: int = 4, formation_steps: int = 2000, radius=3.0):
+    """A scenario of ``robots`` robots in ``chains`` equal chains on a regular polygon
+    (triangle-7's gains and spread): the rings of the swarm's tests and benchmarks.
+
+    Examples
+    --------
+    >>> equal_chains(20).ring().chain_sizes.tolist()
+    [5, 5, 5, 5]
+    """
+    from ..io.scenario import scenario_from_dict
+
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    ang = np.arange(chains) * 2 * np.pi / chains
+    poly = np.c_[np.cos(ang), np.sin(ang)] * radius
+    data.update(name=f"ring-{robots}", robots=int(robots),
+                vertices=[j * robots // chains for j in range(chains)],
+                r_star=[list(poly[j] - poly[(j + 1) % chains]) for j in range(chains)])
+    data["formation"]["max_steps"] = int(formation_steps)
+    return scenario_from_dict(data, source=f"ring-{robots}")
+
+
 def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0) -> dict:
     """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration and
     messages as a swarm, each only forwarding a number (no robot program): the yardstick of
@@ -676,16 +698,11 @@ def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float 
     >>> run_bare_ring(7, 1000)["processes"]  # doctest: +SKIP
     7
     """
-    from ..io.scenario import scenario_from_dict
-
     require_zenoh()
-    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
-    data.update(name=f"bare-{robots}", robots=int(robots),
-                vertices=[0, robots // 3, 2 * robots // 3])
-    sc = scenario_from_dict(data, source="bare ring")
+    sc = equal_chains(robots, 3)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-bare-"))
     spec = str(log_dir / "scenario.json")
-    Path(spec).write_text(json.dumps(data))
+    Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
     L = _Launcher(sc, spec, rate=None, faults=[], formation_steps=steps, key_file=None,
                   zenoh_config=zenoh_config, timeout=timeout, wait_timeout=10.0,
                   name=f"bare{os.getpid()}x{int(time.time() * 1e3) % 10**8}", log_dir=log_dir,
