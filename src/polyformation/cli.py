@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -597,8 +598,11 @@ def robot(
                      start_at=start_at, formation_steps=max_steps, join_after=join_after,
                      join_step=join_step, wait_timeout=wait_timeout, bare=bare)
     status = RobotNode(cfg).run()
-    if status:
-        raise typer.Exit(status)
+    # Zenoh's callback threads must not keep a finished robot alive (they are not daemons):
+    # leave now, with the robot's status
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 @app.command()
