@@ -258,9 +258,9 @@ def _alive(pids):
     return alive
 
 
-def _launch_long_swarm():
+def _launch_long_swarm(*extra):
     proc = subprocess.Popen([sys.executable, "-m", "polyformation", "swarm", "triangle-7",
-                             "--max-steps", "1000000"], stdout=subprocess.PIPE,
+                             "--max-steps", "1000000", *extra], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     t_end = time.monotonic() + 90
     kids = []
@@ -298,6 +298,14 @@ def test_ctrl_c_ends_every_robot_and_exits_130():
 def test_a_killed_launcher_leaves_no_robot_behind():
     proc, kids = _launch_long_swarm()
     proc.kill()
+    proc.wait(10)
+    assert _gone(kids) == []
+
+
+@pytest.mark.slow
+def test_a_terminated_launcher_of_a_clock_driven_swarm_leaves_no_robot_behind():
+    proc, kids = _launch_long_swarm("--rate", "200")
+    proc.terminate()  # SIGTERM: Python's default, no clean-up of its own
     proc.wait(10)
     assert _gone(kids) == []
 
