@@ -4,6 +4,7 @@ detect a kill, and the recovery against the mission engine's.
     python benchmarks/bench_swarm.py            # 7, 20 and 50 robot processes
     python benchmarks/bench_swarm.py --quick    # 7 and 20
     python benchmarks/bench_swarm.py --json     # one JSON object
+    python benchmarks/bench_swarm.py --rates 50,200,500,1000   # the clock-driven table
 
 For each size, in the same run and over the same Zenoh configuration (loopback peers, no
 scouting, the same messages, channels and liveliness tokens):
@@ -59,13 +60,30 @@ def kill_row() -> dict:
             "mission_recovered_after_instants": rec["recovered_instant"] - rec["instant"]}
 
 
+def rate_row(hz: float, steps: int = 300) -> dict:
+    """triangle-7 on a wall clock at ``hz``: what the stale inputs do to the counts."""
+    s = run_swarm("triangle-7", rate=hz, formation_steps=steps, timeout=900).summary()
+    inputs = 2 * 7 * (s["estimation_steps"] + s["formation_steps"])
+    return {"rate_hz": hz, "stale_fraction": s["stale_inputs"] / inputs,
+            "chains": [(c["robots"], c["estimate"], c["stopped_step"]) for c in s["chains"]],
+            "switch_instant": s["switch_instant"], "final_vertex_error": s["final_vertex_error"],
+            "formation_converged_step": s["formation_converged_step"],
+            "messages_dropped": s["messages_dropped"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="7 and 20 processes only")
     ap.add_argument("--repeat", type=int, default=3, help="runs per size (median)")
     ap.add_argument("--steps", type=int, default=3000, help="formation instants per run")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--rates", default="", help="also triangle-7 at these clock rates [Hz], "
+                    "e.g. 50,200,500,1000")
     a = ap.parse_args(argv)
+    if a.rates:
+        for hz in a.rates.split(","):
+            print(json.dumps(rate_row(float(hz))), flush=True)
+        return 0
     sizes = (7, 20) if a.quick else (7, 20, 50)
     rows = [sizes_row(n, a.steps, a.repeat) for n in sizes]
     kill = kill_row()
