@@ -18,7 +18,7 @@ pytest.importorskip("zenoh")
 pytest.importorskip("msgspec")
 
 from polyformation.cli import main  # noqa: E402
-from polyformation.io.scenario import load_scenario  # noqa: E402
+from polyformation.io.scenario import load_scenario, scenario_from_dict  # noqa: E402
 from polyformation.robot import wire  # noqa: E402
 from polyformation.robot.transport import Keys, open_session  # noqa: E402
 from polyformation.sim.simulation import run_scenario  # noqa: E402
@@ -167,6 +167,13 @@ def _hostile(swarm, n):
     return out
 
 
+def _long_triangle(steps=6000):
+    """triangle-7 with a formation long enough for a stranger to join in while it runs."""
+    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
+    data["formation"]["max_steps"] = steps
+    return scenario_from_dict(data, source="triangle-7, long")
+
+
 def _publisher(info, n, messages, done):
     """A stranger's session: it waits until every robot is up, then publishes."""
     def run():
@@ -182,6 +189,7 @@ def _publisher(info, n, messages, done):
             time.sleep(0.3)
             for key, payload, *_ in messages:
                 s.put(key, payload)
+            done.t = time.monotonic()
             time.sleep(0.5)
         finally:
             s.close()
@@ -199,9 +207,11 @@ def test_garbage_and_forged_messages_move_nothing_and_are_all_counted():
         holder["msgs"] = _hostile(info["swarm"], n)
         _publisher(info, n, holder["msgs"], done)
 
-    res = run_swarm("triangle-7", on_start=on_start, timeout=TIMEOUT)
-    assert done.is_set()
-    assert_equals_simulation(res, load_scenario("triangle-7"))  # nothing moved
+    sc = _long_triangle()
+    res = run_swarm(sc, on_start=on_start, timeout=TIMEOUT)
+    t_end = time.monotonic()
+    assert done.is_set() and done.t < t_end - 1.0, "the stranger published too late"
+    assert_equals_simulation(res, sc)  # nothing moved
     expected = {}
     for _, _, why, receivers in holder["msgs"]:
         expected[why] = expected.get(why, 0) + receivers
@@ -225,9 +235,11 @@ def test_with_a_key_a_publisher_without_it_changes_no_robot(tmp_path):
             swarm=info["swarm"], kind="switch", step=3), None), "hmac", n))
         _publisher(info, n, holder["msgs"], done)
 
-    res = run_swarm("triangle-7", key_file=key, on_start=on_start, timeout=TIMEOUT)
-    assert done.is_set()
-    s = assert_equals_simulation(res, load_scenario("triangle-7"))
+    sc = _long_triangle()
+    res = run_swarm(sc, key_file=key, on_start=on_start, timeout=TIMEOUT)
+    t_end = time.monotonic()
+    assert done.is_set() and done.t < t_end - 1.0, "the stranger published too late"
+    s = assert_equals_simulation(res, sc)
     assert s["transport"]["hmac"] is True
     assert s["messages_dropped"] == {"hmac": len(holder["msgs"]) * 2 - 2 + n}
 
