@@ -24,7 +24,7 @@ import numpy as np
 from .. import defaults
 from ..model import laws
 from ..model.ring import Ring
-from .program import Inbox, Params, Robot
+from .program import Inbox, Params, Robot, counted
 
 __all__ = ["Swarm"]
 
@@ -78,7 +78,7 @@ class Swarm:
             st.up_r_star[:] = r_star[j - 1]
         for i, r in enumerate(self.robots):
             st = r.state
-            st.vu[:] = st.vd[:] = 2 * (st.vu // 2 + 1)  # every chain counted
+            st.vu[:] = st.vd[:] = counted(st.vu)  # every chain counted
             st.virt[:] = 0.0
             # a vertex robot's true velocity was zero while it estimated: what its
             # predecessor remembers of it becomes that, not the virtual velocity

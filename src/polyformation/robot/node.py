@@ -48,6 +48,7 @@ import sys
 import threading
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -466,18 +467,26 @@ class RobotNode:
         if last.vertex:
             heir = (last.pred if not last.pred_vertex else
                     last.succ if not last.succ_vertex else None)
-        self._replace(side, beyond)
-        pc, sc = np.array([side == "pred"]), np.array([side == "succ"])
-        with self.robot.edit() as st:
-            now_vertex = np.array([bool(st.is_vertex[0]) or heir == self.id])
-            prog.forget(st, pc, "pred")
-            prog.forget(st, sc, "succ")
-            prog.reconfigure(st, pc, sc, now_vertex, self.k, "leave", self.robot.p)
+        with self._rewire(side, beyond, self.k, "leave", heir == self.id) as st:
             if heir == self.id:
                 st.up_r_star[:] = last.up_r_star
                 st.is_anchor[:] = last.anchor
         self._event(what="gone", robot=rid, instant=self.k, side=side, now=beyond,
                     heir=heir, t=t, repaired=True)
+
+    @contextmanager
+    def _rewire(self, side: str, rid: int, k: int, why: str, becomes_vertex: bool = False):
+        """Robot ``rid`` is the neighbour on ``side`` from instant ``k`` on: watch it, forget
+        the old one, move the chain versions on (``program.forget``, ``reconfigure``, as the
+        mission engine does); the memory is yielded for what else changes with it."""
+        self._replace(side, rid)
+        pc, sc = np.array([side == "pred"]), np.array([side == "succ"])
+        with self.robot.edit() as st:
+            now_vertex = st.is_vertex | becomes_vertex
+            prog.forget(st, pc, "pred")
+            prog.forget(st, sc, "succ")
+            prog.reconfigure(st, pc, sc, now_vertex, k, why, self.robot.p)
+            yield st
 
     def _replace(self, side: str, rid: int) -> None:
         old = self.pred if side == "pred" else self.succ
@@ -509,12 +518,8 @@ class RobotNode:
         self._joins = [j for j in self._joins if j.step > k]
         for j in due:
             side = "succ" if j.side == "succ" else "pred"
-            self._replace(side, j.sender)
-            pc, sc = np.array([side == "pred"]), np.array([side == "succ"])
-            with self.robot.edit() as st:
-                prog.forget(st, pc, "pred")
-                prog.forget(st, sc, "succ")
-                prog.reconfigure(st, pc, sc, st.is_vertex.copy(), k, "join", self.robot.p)
+            with self._rewire(side, j.sender, k, "join"):
+                pass
             self._event(what="join", robot=j.sender, instant=k, side=side)
 
     # --- one instant
@@ -524,7 +529,7 @@ class RobotNode:
         switch (``start_formation``: every chain counted, no virtual velocity)."""
         v, ver = (msg.v_succ, msg.ver_succ) if towards_me == "succ" else (msg.v_pred, msg.ver_pred)
         if self.phase == 1 and msg.phase == 0:
-            v, ver = msg.v_succ, 2 * (ver // 2 + 1)
+            v, ver = msg.v_succ, int(prog.counted(ver))
         return np.asarray(v, dtype=float), ver
 
     def _inbox(self, k: int, mp, ms, new_p: bool = True, new_s: bool = True) -> Inbox:
@@ -592,7 +597,7 @@ class RobotNode:
             if st.is_vertex[0] and st.count[0] < 1:
                 x = float(st.last_x[0])
                 st.count[:] = max(1, int(round(x)) if math.isfinite(x) else 1)
-            st.vu[:] = st.vd[:] = 2 * (st.vu // 2 + 1)
+            st.vu[:] = st.vd[:] = prog.counted(st.vu)
             st.virt[:] = 0.0
             if self.succ.last is not None and self.succ.last.vertex:
                 st.raw_s[:] = st.rs_v[:] = 0.0

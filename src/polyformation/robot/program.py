@@ -50,7 +50,7 @@ from ..model.estimators import StopRule, estimate_count, stop_update, strategy_s
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
            "estimate", "finish", "sense", "act", "command", "advance", "forget", "reconfigure", "restart",
-           "silent", "next_odd", "STALE_MESSAGES"]
+           "silent", "next_odd", "counted", "STALE_MESSAGES"]
 
 #: What a robot of a chain being counted does with a message that is not from the current
 #: instant (delayed, or the last one before some were lost): ``reuse`` it as it is, or
@@ -68,6 +68,18 @@ def next_odd(v):
     [3, 5]
     """
     return np.where(v % 2 == 0, v + 1, v + 2)
+
+
+def counted(v):
+    """The chain version once the round that ``v`` belongs to is over: the next even number
+    above its round (the paper's phase switch ends every round at once).
+
+    Examples
+    --------
+    >>> counted(np.array([1, 2, 3])).tolist()
+    [2, 4, 4]
+    """
+    return 2 * (v // 2 + 1)
 
 
 @dataclass(frozen=True)

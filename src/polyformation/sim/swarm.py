@@ -151,6 +151,7 @@ class _Launcher:
         self.P, self.K = 0, None
         self.session = None
         self.start_at = None
+        self.join_ids: list[int] = []
 
     # --- processes
     def _command(self, rid: int, endpoint: str, connect, join: Fault | None) -> list[str]:
@@ -204,7 +205,7 @@ class _Launcher:
         for j, x in enumerate(joins):
             rid = self.n + j
             self._spawn(rid, self._command(rid, eps[self.n + j], [me] + eps[:self.n + j], x))
-            self.join_ids = getattr(self, "join_ids", []) + [rid]
+            self.join_ids.append(rid)
         self.endpoints = eps
 
     def _answer(self, query) -> None:
@@ -628,7 +629,7 @@ def _chain_of(logs, rid: int, k: int) -> tuple[int, int | None]:
 def _mission_events(L, logs, K: int, dt: float) -> list[dict]:
     """The kills and joins as mission events (instants after the switch)."""
     out = []
-    joins = iter(getattr(L, "join_ids", []))
+    joins = iter(L.join_ids)
     for x in L.faults:
         if x.kind == "kill":
             kill = L.killed.get(x.robot, {})
