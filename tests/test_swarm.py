@@ -85,6 +85,11 @@ def test_swarm_refuses_bad_input_in_one_line(capsys, tmp_path):
     short.write_text("abc")
     refused("swarm", "triangle-7", "--key", short, fragment="at least 16 bytes")
     refused("swarm", "no-such-scenario", fragment="no-such-scenario")
+    refused("swarm", "triangle-7", "--zenoh-config", tmp_path / "none.json5",
+            fragment="--zenoh-config")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 3")
+    refused("swarm", "triangle-7", "--zenoh-config", bad, fragment="expected")
     toml = tmp_path / "noisy.toml"
     toml.write_text('robots = 7\nvertices = [0, 2, 5]\nr_star = [[1, -2], [2, 2], [-3, 0]]\n'
                     '[perturbations]\nnoise_position = 0.01\n')

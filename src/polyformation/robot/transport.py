@@ -76,10 +76,14 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
     zenoh = require_zenoh()
     connect = [_check_endpoint(c) for c in connect]
     if config_file is not None:
+        if not Path(config_file).is_file():
+            raise InputError(f"--zenoh-config {config_file}: no such file")
         try:
             conf = zenoh.Config.from_file(str(config_file))
         except Exception as e:  # zenoh raises its own error type for a bad file
-            raise InputError(f"--zenoh-config {config_file}: {e}") from None
+            why = str(e).split(" at /")[0]  # without the Rust source location
+            why = " ".join(why.replace("\\n", " ").split())
+            raise InputError(f"--zenoh-config {config_file}: {why}") from None
     else:
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps("peer"))
