@@ -5,6 +5,7 @@ detect a kill, and the recovery against the mission engine's.
     python benchmarks/bench_swarm.py --quick    # 7 and 20
     python benchmarks/bench_swarm.py --json     # one JSON object
     python benchmarks/bench_swarm.py --rates 50,200,500,1000   # the clock-driven table
+    python benchmarks/bench_swarm.py --program  # one robot's instant, NumPy and compiled
 
 For each size, in the same run and over the same Zenoh configuration (loopback peers, no
 scouting, the same messages, channels and liveliness tokens):
@@ -25,6 +26,8 @@ import argparse
 import json
 import statistics
 import sys
+
+import numpy as np
 
 from polyformation.io.scenario import load_scenario, scenario_from_dict
 from polyformation.sim.simulation import run_scenario
@@ -71,6 +74,39 @@ def rate_row(hz: float, steps: int = 300) -> dict:
             "messages_dropped": s["messages_dropped"]}
 
 
+def program_row() -> dict:
+    """One robot's instant: the NumPy program against the compiled one (median of 5 runs of
+    2000 instants, µs), and a robot process's start (CPU s: imports and the compiled code)."""
+    import resource
+    import subprocess
+    import time
+
+    from polyformation.robot.compiled import FastRobot
+    from polyformation.robot.program import Inbox, Params, Robot
+
+    p = Params.make(delta_e=0.1, dt=1.0, alpha_f=0.3)
+    q, qp, qs = np.zeros(2), np.ones(2), -np.ones(2)
+    out = {}
+    for vertex in (False, True):
+        for cls in (Robot, FastRobot):
+            times = []
+            for _ in range(5):
+                r = cls(p, vertex=vertex, counting=True)
+                box = Inbox.one((np.array([0.1, 0.2]), 1), (np.array([0.1, 0.2]), 1))
+                t = time.perf_counter()
+                for k in range(2000):
+                    r.step(k, box, q=q, q_pred=qp, q_succ=qs)
+                times.append((time.perf_counter() - t) / 2000 * 1e6)
+            out[f"{cls.__name__}_{'vertex' if vertex else 'plain'}_us"] = statistics.median(times)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-c", "import polyformation.cli; from polyformation.robot "
+                    "import node, compiled; compiled._warm()"], check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out["process_start_cpu_s"] = (after.ru_utime + after.ru_stime
+                                  - before.ru_utime - before.ru_stime)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="7 and 20 processes only")
@@ -79,7 +115,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--rates", default="", help="also triangle-7 at these clock rates [Hz], "
                     "e.g. 50,200,500,1000")
+    ap.add_argument("--program", action="store_true", help="only one robot's instant, NumPy "
+                    "against compiled, and a process's start")
     a = ap.parse_args(argv)
+    if a.program:
+        print(json.dumps(program_row()))
+        return 0
     if a.rates:
         for hz in a.rates.split(","):
             print(json.dumps(rate_row(float(hz))), flush=True)
