@@ -645,8 +645,8 @@ class RobotNode:
         return k in self.pred.msgs and k in self.succ.msgs
 
     def _missing(self, k: int) -> str:
-        who = [str(nb.id) for nb in (self.pred, self.succ) if k not in nb.msgs]
-        return f"robot {' and '.join(who)}'s instant {k}"
+        who = [f"robot {nb.id}'s" for nb in (self.pred, self.succ) if k not in nb.msgs]
+        return f"{' and '.join(who)} instant {k}"
 
     def _end(self) -> int:
         ends = [] if self.K is None else [self.K + self.f_steps]
