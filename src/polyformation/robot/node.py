@@ -645,8 +645,9 @@ class RobotNode:
         return k in self.pred.msgs and k in self.succ.msgs
 
     def _missing(self, k: int) -> str:
-        who = [f"robot {nb.id}'s" for nb in (self.pred, self.succ) if k not in nb.msgs]
-        return f"{' and '.join(who)} instant {k}"
+        who = [nb.id for nb in (self.pred, self.succ) if k not in nb.msgs]
+        text = f"robot {who[0]}'s instant {k}" if who else f"instant {k}"
+        return text + "".join(f" and robot {r}'s" for r in who[1:])
 
     def _end(self) -> int:
         ends = [] if self.K is None else [self.K + self.f_steps]
