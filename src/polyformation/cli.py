@@ -661,6 +661,103 @@ def swarm(
         print(f"wrote {len(written)} files to {out}")
 
 
+def _parse_arena(text: Optional[str]):
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        vals = []
+    if len(vals) != 4:
+        raise InputError(f"--arena must be X0,X1,Y0,Y1 in metres, got '{text}'")
+    return vals
+
+
+@app.command()
+def fly(
+    scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
+    backend: str = typer.Option("kinematic", help="kinematic | crazyflow | cflib"),
+    height: Optional[float] = typer.Option(None, help="flight height [m]"),
+    max_speed: Optional[float] = typer.Option(None, "--max-speed",
+                                              help="largest commanded speed allowed [m/s]"),
+    arena: Optional[str] = typer.Option(None, help="X0,X1,Y0,Y1 [m]: no drone may leave it"),
+    safety_radius: Optional[float] = typer.Option(None, "--safety-radius",
+                                                  help="no two drones closer than this [m]"),
+    uris: Optional[str] = typer.Option(None, help="comma-separated Crazyflie URIs, one per "
+                                       "robot in ring order (cflib)"),
+    strategy: Optional[str] = typer.Option(None, help="estimation strategy"),
+    setpoint_hz: Optional[float] = typer.Option(None, "--setpoint-hz",
+                                                help="setpoints streamed per second"),
+    mocap_noise: float = typer.Option(0.0, "--mocap-noise", help="std of the noise on every "
+                                      "sensed position [m] (simulated bodies)"),
+    seed: int = typer.Option(0, help="seed of the motion-capture noise"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="cflib: print and write the whole "
+                                 "timed setpoint stream, no radio"),
+    out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
+                               "chain is unstable"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Fly a scenario: takeoff, estimation, formation, hover, landing, on simulated or real
+    Crazyflies. The flight is first predicted with the kinematic body and refused (exit 2)
+    when a drone would leave the arena, come closer than the safety radius or pass the speed
+    limit."""
+    from .robot.body import BodyError
+    from .sim.flight import fly as run_flight
+
+    if out is not None:
+        check_writable(out)
+    flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
+              "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
+              "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
+    sc = _load_any_scenario(scenario)
+    if strategy is not None:
+        from .io.scenario import scenario_from_dict
+
+        data = sc.model_dump(exclude_none=True)
+        data["estimation"] = {**data.get("estimation", {}), "strategy": _check_strategy(strategy)}
+        sc = scenario_from_dict(data, source=sc.name or scenario, base_dir=sc.base_dir)
+    try:
+        with _progress(not json_out and backend != "kinematic", f"fly {backend}") as prog:
+            res = run_flight(sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise,
+                             seed=seed, progress=prog, **flight)
+    except BodyError as e:
+        sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
+        raise typer.Exit(1)
+    summary = res.summary()
+    if dry_run and not json_out:
+        for r in res.body.stream():
+            line = f"{r['t']:9.3f} s  drone {r['drone']}  {r['uri']}  {r['kind']}"
+            if r["kind"] == "full_state":
+                x, y, z = r["pos"]
+                vx, vy, vz = r["vel"]
+                line += (f"  pos ({x:.3f}, {y:.3f}, {z:.3f})  "
+                         f"vel ({vx:.3f}, {vy:.3f}, {vz:.3f})")
+            print(line)
+    written = res.save(out) if out is not None else []
+    if json_out:
+        _emit_json(summary)
+        return
+    _print_run(res.run, res.run.summary(), scenario)
+    _print_flight(summary)
+    if written:
+        print(f"wrote the run and the flight log to {out}")
+
+
+def _print_flight(s: dict) -> None:
+    what = f"{s['backend']}" + (" (dry run: no radio)" if s["dry_run"] else "")
+    print(f"flight on {what}: {s['drones']} drones at {s['height_m']:g} m, "
+          f"{s['flight_time_s']:.1f} s in all (estimation {s['estimation_time_s']:.1f} s, "
+          f"formation {s['formation_time_s']:.1f} s), {s['setpoints']} setpoints at "
+          f"{s['setpoint_hz']:g} Hz")
+    print(f"flown: final vertex error {s['final_vertex_error'] * 100:.2f} cm, "
+          f"min separation {s['min_separation_m']:.2f} m, top speed "
+          f"{s['max_speed_m_s']:.2f} m/s (commanded {s['max_commanded_speed_m_s']:.2f}), "
+          f"tracking error up to {s['max_tracking_error_m'] * 100:.1f} cm horizontally and "
+          f"{s['max_height_error_m'] * 100:.1f} cm in height")
+
+
 def _print_swarm(s: dict) -> None:
     t = s["transport"]
     drops = sum(s["messages_dropped"].values())

@@ -51,3 +51,6 @@ MAX_DELAY = 1000
 #: (crash detection by silence; 0: never). It must exceed the delay; with message loss ``l`` a
 #: live neighbour is taken for gone with probability ``l^T`` per instant.
 SILENCE_TIMEOUT = 50
+
+#: Phases of a flight (``polyform fly``), in order; a flight log holds their index.
+FLIGHT_PHASES = ("ground", "takeoff", "hover", "estimation", "formation", "land")

@@ -132,6 +132,41 @@ def write_run(result, out_dir, figures: dict | None = None) -> list[Path]:
     return written
 
 
+def write_flight(result, out_dir, figures: dict | None = None) -> list[Path]:
+    """Beside a flight's run folder: ``flight.json`` (the ``polyform fly`` summary),
+    ``flight.npz`` (every setpoint: ``t`` (T,), ``phase`` (T,, index into ``body.PHASES``),
+    ``ref``, ``vel`` and ``flown`` (T, n, 3); ``pred_*`` the same for the kinematic
+    prediction), ``setpoints.csv`` (one row per setpoint and drone: ``t,phase,drone,x,y,z,vx,
+    vy,vz,flown_x,flown_y,flown_z``), for cflib ``packets.csv`` (every packet cflib was handed:
+    ``t,drone,uri,port,channel,kind,data``), and the figures given as PNG bytes."""
+    out = Path(out_dir)
+    written = [atomic_write_bytes(out / "flight.json",
+                                  (json.dumps(result.summary(), indent=2) + "\n").encode())]
+    log = result.log
+    arrays = dict(log)
+    for k, v in (result.predicted or {}).items():
+        arrays[f"pred_{k}"] = v
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    written.append(atomic_write_bytes(out / "flight.npz", buf.getvalue()))
+    lines = ["t,phase,drone,x,y,z,vx,vy,vz,flown_x,flown_y,flown_z"]
+    n = log["ref"].shape[1]
+    for j in range(log["t"].size):
+        r, v, f = log["ref"][j], log["vel"][j], log["flown"][j]
+        lines.extend(f"{log['t'][j]:.4f},{int(log['phase'][j])},{i},{r[i, 0]:.6f},"
+                     f"{r[i, 1]:.6f},{r[i, 2]:.6f},{v[i, 0]:.6f},{v[i, 1]:.6f},{v[i, 2]:.6f},"
+                     f"{f[i, 0]:.6f},{f[i, 1]:.6f},{f[i, 2]:.6f}" for i in range(n))
+    written.append(atomic_write_bytes(out / "setpoints.csv", ("\n".join(lines) + "\n").encode()))
+    stream = getattr(getattr(result, "body", None), "stream", None)
+    if stream is not None:
+        rows = ["t,drone,uri,port,channel,kind,data"]
+        rows.extend(f"{r['t']:.4f},{r['drone']},{r['uri']},{r['port']},{r['channel']},"
+                    f"{r['kind']},{r['data']}" for r in stream())
+        written.append(atomic_write_bytes(out / "packets.csv", ("\n".join(rows) + "\n").encode()))
+    written.extend(_write_figures(out, figures))
+    return written
+
+
 def _write_figures(out: Path, figures: dict | None) -> list[Path]:
     return [atomic_write_bytes(out / name, data) for name, data in (figures or {}).items()]
 

@@ -75,6 +75,7 @@ __all__ = [
     "InitialConfig",
     "PerturbationsConfig",
     "CrashConfig",
+    "FlightConfig",
     "BUILTIN",
     "load_scenario",
     "scenario_data",
@@ -109,6 +110,10 @@ class EstimationConfig(_Strict):
         "reuse", description="a lost message while counting: reuse the last value, or its "
                              "negation (the excitation alternates)")
 
+    excitation: tuple[float, float] = Field(
+        defaults.EXCITATION, description="virtual velocity [x, y] a counting vertex robot sends "
+                                         "(m/s; alternates in sign; its size scales how far "
+                                         "the robots move while counting)")
     smoothing: int = Field(1, ge=1, le=1_000_000,
                            description="average the demodulated measurement over about this "
                                        "many steps (1: the paper's single measurement)")
@@ -117,6 +122,13 @@ class EstimationConfig(_Strict):
     @classmethod
     def _pos(cls, v, info):
         return _positive_finite(v, info.field_name)
+
+    @field_validator("excitation")
+    @classmethod
+    def _exc(cls, v):
+        if not all(math.isfinite(x) for x in v) or math.hypot(*v) == 0:
+            raise ValueError(f"excitation must be a finite, non-zero [x, y], got {list(v)}")
+        return v
 
 
 class FormationConfig(_Strict):
@@ -140,12 +152,44 @@ class InitialConfig(_Strict):
 
     seed: int = Field(defaults.INITIAL_SEED, description="random seed")
     spread: float = Field(defaults.INITIAL_SPREAD, description="half-width of the square")
-    positions: Optional[str] = Field(None, description="CSV of n lines 'x,y' (relative path)")
+    positions: Union[str, list[tuple[float, float]], None] = Field(
+        None, description="n positions [[x, y], ...], or a CSV of n lines 'x,y' (relative path)")
 
     @field_validator("spread", mode="before")
     @classmethod
     def _pos(cls, v, info):
         return _positive_finite(v, info.field_name)
+
+
+class FlightConfig(_Strict):
+    """``[flight]``: how ``polyform fly`` flies the scenario (every key has a command-line
+    flag that replaces it)."""
+
+    height: float = Field(1.0, description="flight height in m")
+    max_speed: float = Field(1.0, description="largest commanded speed allowed, m/s")
+    arena: Optional[tuple[float, float, float, float]] = Field(
+        None, description="x0, x1, y0, y1 in m: no drone may leave it (none: unbounded)")
+    safety_radius: float = Field(0.25, description="no two drones closer than this, m")
+    uris: Optional[list[str]] = Field(None, description="one Crazyflie URI per robot (cflib)")
+    setpoint_hz: float = Field(50.0, description="setpoints streamed per second")
+    takeoff_s: float = Field(2.0, description="takeoff duration, s")
+    hover_s: float = Field(2.0, description="hover before estimation and after formation, s")
+    land_s: float = Field(2.0, description="landing duration, s")
+
+    @field_validator("height", "max_speed", "safety_radius", "setpoint_hz", "takeoff_s",
+                     "hover_s", "land_s", mode="before")
+    @classmethod
+    def _pos(cls, v, info):
+        return _positive_finite(v, info.field_name)
+
+    @field_validator("arena")
+    @classmethod
+    def _arena(cls, v):
+        if v is not None:
+            x0, x1, y0, y1 = v
+            if not all(math.isfinite(a) for a in v) or not (x0 < x1 and y0 < y1):
+                raise ValueError(f"arena must be finite x0 < x1, y0 < y1, got {list(v)}")
+        return v
 
 
 class CrashConfig(_Strict):
@@ -208,6 +252,7 @@ class Scenario(_Strict):
     formation: FormationConfig = Field(default_factory=FormationConfig)
     initial: InitialConfig = Field(default_factory=InitialConfig)
     perturbations: PerturbationsConfig = Field(default_factory=PerturbationsConfig)
+    flight: FlightConfig = Field(default_factory=FlightConfig)
     events: list[dict] = Field(
         default_factory=list,
         description="[[events]] tables, each with a formation `step` and one of `leave = ID`, "
@@ -269,6 +314,13 @@ class Scenario(_Strict):
                              "robots")
         self._r_star = check_r_star(r_star, ring.m)
         self.perturbations.model()  # one line for an impossible combination
+        pos = self.initial.positions
+        if isinstance(pos, list):
+            if len(pos) != self.robots:
+                raise InputError(f"initial.positions has {len(pos)} rows but there are "
+                                 f"{self.robots} robots")
+            if not np.all(np.isfinite(np.asarray(pos, dtype=float))):
+                raise InputError("initial.positions must be finite")
         events = []
         for i, e in enumerate(self.events, 1):
             try:
@@ -308,6 +360,8 @@ class Scenario(_Strict):
 
     def initial_positions(self) -> np.ndarray:
         """Initial positions ``(n, 2)``: the CSV file if given, else seeded uniform."""
+        if isinstance(self.initial.positions, list):
+            return np.array(self.initial.positions, dtype=float)
         if self.initial.positions is not None:
             return read_positions(self._path(self.initial.positions), self.robots)
         rng = np.random.default_rng(self.initial.seed)
@@ -360,6 +414,25 @@ BUILTIN: dict[str, dict] = {
         "formation": {"sigma": 1, "alpha": 0.3, "dt": 0.2, "tolerance": 1e-3,
                       "max_steps": 1500},
         "initial": {"seed": 0, "spread": 2.0},
+    },
+    # Section V-C flown on Crazyflies: triangle-7 with a start layout, arena and limits for a
+    # room. The paper's start layout is a photograph not in its source, so the drones start on
+    # a circle of radius 1.49 m in ring order (robot 0, the anchor, where the triangle centred
+    # on the origin needs it); the excitation is 0.5 m/s so that counting stays below 0.4 m/s.
+    "crazyflie-7": {
+        "name": "crazyflie-7",
+        "robots": 7,
+        "vertices": [0, 2, 5],
+        "r_star": [[1, -2], [2, 2], [-3, 0]],
+        "estimation": {"strategy": "latest", "alpha": 0.1, "dt": 1.0, "excitation": [0.5, 0]},
+        "formation": {"sigma": 1, "alpha": 0.3, "dt": 0.2, "tolerance": 0.01,
+                      "max_steps": 1500},
+        "initial": {"positions": [[1.333, -0.667], [1.353, 0.627], [0.353, 1.448],
+                                  [-0.912, 1.179], [-1.491, 0.022], [-0.947, -1.152],
+                                  [0.31, -1.458]]},
+        "flight": {"height": 1.0, "max_speed": 1.0, "arena": [-2.0, 2.0, -2.0, 2.0],
+                   "safety_radius": 0.25,
+                   "uris": [f"radio://0/80/2M/E7E7E7E70{i}" for i in range(7)]},
     },
 }
 

@@ -50,17 +50,53 @@ class Swarm:
                              anchor=i == ring.anchor, counting=True) for i in range(ring.n)]
         self.k = 0
 
-    def _step(self, dt: float) -> None:
+    def instant(self, q) -> np.ndarray:
+        """One instant of every robot's program at the sensed positions ``q`` ``(n, 2)``.
+
+        Returns the velocities the bodies fly over the coming interval (each robot's command
+        decided at the instant before, the paper's ``v(k)``); the robots decide ``v(k + 1)``
+        from what they sense and hear now. A loop that drives bodies calls this and moves the
+        bodies; ``step_estimation`` and ``step_formation`` move ideal ones (``laws.move``).
+        """
         n = self.ring.n
+        q = np.asarray(q, dtype=float)
         boxes = [r.outbox() for r in self.robots]
-        v_old = [r.state.V[0].copy() for r in self.robots]
+        v_fly = np.array([r.state.V[0] for r in self.robots])
         for i, r in enumerate(self.robots):
             p, s = boxes[(i - 1) % n], boxes[(i + 1) % n]
             inbox = Inbox.one((p.v_succ[0], p.ver_succ[0]), (s.v_pred[0], s.ver_pred[0]))
-            r.step(self.k, inbox, q=self.q[i], q_pred=self.q[(i - 1) % n],
-                   q_succ=self.q[(i + 1) % n])
-        self.q = np.array([laws.move(self.q[i], v_old[i], dt) for i in range(n)])
+            r.step(self.k, inbox, q=q[i], q_pred=q[(i - 1) % n], q_succ=q[(i + 1) % n])
         self.k += 1
+        return v_fly
+
+    def _step(self, dt: float) -> None:
+        v = self.instant(self.q)
+        self.q = np.array([laws.move(self.q[i], v[i], dt) for i in range(self.ring.n)])
+
+    def snapshot(self):
+        """Every robot's memory and the clock, to take an instant back (``restore``)."""
+        return self.k, [(r.state.take(slice(None)), list(r.finals)) for r in self.robots]
+
+    def restore(self, snap) -> None:
+        """Put back what ``snapshot`` took (positions belong to the bodies and stay)."""
+        self.k, memories = snap
+        for r, (st, finals) in zip(self.robots, memories):
+            r.state, r.finals = st.take(slice(None)), list(finals)
+
+    def counted(self) -> bool:
+        """Whether every vertex robot has declared its first count final (the paper's ground
+        station ends the estimation phase then)."""
+        return all(self.robots[s].finals for s in self.ring.vertices)
+
+    def finals(self) -> list[dict | None]:
+        """The first final count of each chain (chain ``i`` is counted by ``s_{i+1}``), or
+        ``None`` where its vertex robot has not declared one."""
+        ring = self.ring
+        out = []
+        for i in range(ring.m):
+            f = self.robots[ring.estimator_of(i)].finals
+            out.append(f[0] if f else None)
+        return out
 
     def step_estimation(self) -> None:
         """One step of the estimation phase."""
@@ -86,15 +122,24 @@ class Swarm:
                 st.raw_s[:] = st.rs_v[:] = 0.0
         self._formation = None
 
-    def step_formation(self, sigma: int, alpha: float, dt: float) -> None:
-        """One step of the formation phase."""
+    def _use_formation(self, sigma: int, alpha: float, dt: float) -> None:
         key = (sigma, alpha, dt)
         if getattr(self, "_formation", None) != key:
             self._formation = key
             fp = Params.make(delta_e=self.params.delta_e, dt=dt, strategy=self.strategy,
-                             alpha_f=alpha, sigma_f=sigma, silence=0)
+                             alpha_f=alpha, sigma_f=sigma, silence=0,
+                             excitation=self.params.exc)
             for r in self.robots:
                 r.p = fp
+
+    def formation_instant(self, q, sigma: int, alpha: float, dt: float) -> np.ndarray:
+        """``instant`` in the formation phase (after ``start_formation``)."""
+        self._use_formation(sigma, alpha, dt)
+        return self.instant(q)
+
+    def step_formation(self, sigma: int, alpha: float, dt: float) -> None:
+        """One step of the formation phase."""
+        self._use_formation(sigma, alpha, dt)
         self._step(dt)
 
     def positions(self) -> np.ndarray:

@@ -87,10 +87,11 @@ def phase_params(sc) -> tuple[Params, Params]:
     """
     e, f = sc.estimation, sc.formation
     est = Params.make(delta_e=e.alpha * e.dt, dt=e.dt, strategy=e.strategy, silence=0,
-                      until_told=True, est_cap=int(e.max_steps))
+                      until_told=True, est_cap=int(e.max_steps), excitation=e.excitation)
     form = Params.make(delta_e=e.alpha * e.dt, dt=f.dt, dt_e=e.dt, strategy=e.strategy,
                        alpha_f=float(f.alpha), sigma_f=int(f.sigma), smoothing=int(e.smoothing),
-                       est_cap=int(e.max_steps), stale_messages=e.stale_messages, silence=0)
+                       est_cap=int(e.max_steps), stale_messages=e.stale_messages, silence=0,
+                       excitation=e.excitation)
     return est, form
 
 

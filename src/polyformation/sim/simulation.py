@@ -21,7 +21,8 @@ from ..model.analysis import ChainCheck, check_ring, require_stable
 from ..model.estimators import strategy_sigma
 from ..model.ring import Ring, polygon_corners
 from ..model.topology import check_events
-from .engine import EstimationPhase, FormationPhase, run_estimation, run_formation
+from .engine import (EstimationPhase, FormationPhase, first_ok_for_good, run_estimation,
+                     run_formation)
 from .mission import MissionResult, run_mission
 
 __all__ = ["RunResult", "run_scenario", "target_polygon", "load_run"]
@@ -230,6 +231,48 @@ class RunResult:
         }
 
 
+def record_frames(every: int, last: int) -> np.ndarray:
+    """Every ``every``-th instant up to ``last``, and ``last`` itself."""
+    steps = np.arange(0, last + 1, every)
+    return steps if steps[-1] == last else np.append(steps, last)
+
+
+def result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate, stopped,
+                         K: int) -> RunResult:
+    """A ``RunResult`` from what robots did at every instant, for executors that step robots
+    one instant at a time (robot processes, bodies): positions ``Q`` and the velocities flown
+    ``V`` ``(T, n, 2)`` over both phases, the switch at instant ``K``; per chain the measured
+    ``value`` and ``ratio`` ``(K + 1, m)``, the count used and the instant it was declared
+    final (``-1``: never, the phase was cut)."""
+    e, f = sc.estimation, sc.formation
+    m = ring.m
+    T = len(Q)
+    F = T - 1 - K
+    every = max(1, f.max_steps // 1500)
+    stopped = np.asarray(stopped, dtype=int)
+    fe = record_frames(every, K)
+    est = EstimationPhase(
+        strategy=e.strategy, alpha=float(e.alpha), dt=float(e.dt),
+        sigma=strategy_sigma(e.strategy), steps=K, horizon=K, ratio=np.asarray(ratio),
+        value=np.asarray(value), estimate=np.asarray(estimate), stopped_step=stopped,
+        q=Q[K].copy(), v=V[K].copy(),
+        v_old=V[K - 1].copy() if K > 0 else np.zeros_like(V[0]), record_steps=fe,
+        positions=Q[fe], velocities=V[fe], complete=bool(np.all(stopped >= 0)) and m > 0)
+    s_idx = np.asarray(ring.vertices)
+    QF, VF = Q[K:], V[K:]
+    err = np.linalg.norm(QF[:, s_idx] - QF[:, np.roll(s_idx, -1)] - r_star, axis=-1)
+    speed = np.linalg.norm(VF, axis=-1)
+    ff = record_frames(every, F)
+    form = FormationPhase(
+        sigma=int(f.sigma), alpha=float(f.alpha), dt=float(f.dt), tolerance=float(f.tolerance),
+        counts=np.asarray(estimate).copy(), steps=F, vertex_errors=err,
+        vertex_speeds=speed[:, s_idx], max_speed=speed.max(axis=1), q=QF[-1].copy(),
+        v=VF[-1].copy(), record_steps=ff, positions=QF[ff], velocities=VF[ff],
+        converged=first_ok_for_good(err.max(axis=1) < f.tolerance))
+    return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
+                     checks=checks)
+
+
 def run_scenario(
     scenario,
     *,
@@ -307,6 +350,7 @@ def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progres
             q, v, v_old = q0, None, None
         else:
             est = run_estimation(ring, q0, strategy=e.strategy, alpha=e.alpha, dt=e.dt,
+                                 excitation=e.excitation,
                                  max_steps=e.max_steps, record_every=record_every,
                                  progress=progress)
             counts = est.estimate.copy()
@@ -340,6 +384,7 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
     with np.errstate(over="ignore", invalid="ignore"):
         res = run_mission(ring, r_star, q0, estimation=e, formation=f,
                           perturbations=sc.perturbations.model(), events=events,
+                          excitation=e.excitation,
                           counts=ring.chain_sizes if skip_estimation else None,
                           record_every=record_every, progress=progress,
                           stop_when_formed=stop_when_formed)

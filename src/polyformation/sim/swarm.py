@@ -39,7 +39,8 @@ from ..model.topology import check_events
 from ..robot import wire
 from ..robot.node import LOG_COLUMNS, read_log
 from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
-from .engine import EstimationPhase, FormationPhase, first_ok_for_good
+from .engine import first_ok_for_good
+from .simulation import record_frames
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
@@ -333,54 +334,26 @@ def _gather(log_dir: Path, ids) -> dict:
     return out
 
 
-def _frames(every: int, last: int) -> np.ndarray:
-    steps = np.arange(0, last + 1, every)
-    return steps if steps[-1] == last else np.append(steps, last)
-
-
 def _plain_result(sc, ring, r_star, checks, logs, K: int):
     """The ``RunResult`` of a swarm without faults, as ``polyform run`` makes it."""
-    from .simulation import RunResult
+    from .simulation import result_from_instants
 
     n, m = ring.n, ring.m
     rows = [logs[i]["rows"] for i in range(n)]
     T = min(len(r) for r in rows)
     Q = np.stack([r[:T, [C["qx"], C["qy"]]] for r in rows], axis=1)
     V = np.stack([r[:T, [C["vx"], C["vy"]]] for r in rows], axis=1)
-    e, f = sc.estimation, sc.formation
-    F = T - 1 - K
-    every = max(1, f.max_steps // 1500)
     est_of = [ring.estimator_of(i) for i in range(m)]
     value = np.stack([rows[s][:K + 1, C["value"]] for s in est_of], axis=1)
     ratio = np.stack([rows[s][:K + 1, C["ratio"]] for s in est_of], axis=1)
     estimate = np.array([int(rows[s][K, C["count"]]) for s in est_of])
-    stopped, complete = np.full(m, -1), True
+    stopped = np.full(m, -1)
     for c, s in enumerate(est_of):
         first = [ev for ev in logs[s]["events"] if ev.get("what") == "count"]
         if first and not first[0]["forced"]:
             stopped[c] = first[0]["instant"]
-        else:
-            complete = False
-    fe = _frames(every, K)
-    est = EstimationPhase(
-        strategy=e.strategy, alpha=float(e.alpha), dt=float(e.dt),
-        sigma=strategy_sigma(e.strategy), steps=K, horizon=K, ratio=ratio, value=value,
-        estimate=estimate, stopped_step=stopped, q=Q[K].copy(), v=V[K].copy(),
-        v_old=V[K - 1].copy() if K > 0 else np.zeros_like(V[0]), record_steps=fe,
-        positions=Q[fe], velocities=V[fe], complete=complete)
-    s_idx = np.asarray(ring.vertices)
-    QF, VF = Q[K:], V[K:]
-    err = np.linalg.norm(QF[:, s_idx] - QF[:, np.roll(s_idx, -1)] - r_star, axis=-1)
-    speed = np.linalg.norm(VF, axis=-1)
-    ff = _frames(every, F)
-    form = FormationPhase(
-        sigma=int(f.sigma), alpha=float(f.alpha), dt=float(f.dt), tolerance=float(f.tolerance),
-        counts=estimate.copy(), steps=F, vertex_errors=err, vertex_speeds=speed[:, s_idx],
-        max_speed=speed.max(axis=1), q=QF[-1].copy(), v=VF[-1].copy(), record_steps=ff,
-        positions=QF[ff], velocities=VF[ff],
-        converged=first_ok_for_good(err.max(axis=1) < f.tolerance))
-    return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
-                     checks=checks)
+    return result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate,
+                                stopped, K)
 
 
 def _counters(logs) -> dict:
@@ -564,7 +537,7 @@ def _mission_result(sc, ring, r_star, logs, L):
             vq = Q[t, verts]
             err[t] = np.linalg.norm(vq - np.roll(vq, -1, axis=0) - r_star, axis=-1).max()
     every = max(1, f.max_steps // 1500)
-    frames = _frames(every, T - 1)
+    frames = record_frames(every, T - 1)
     estimates = _estimates(logs, K)
     events = _mission_events(L, logs, K, f.dt)
     conv = first_ok_for_good(err < f.tolerance)

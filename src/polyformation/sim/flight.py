@@ -1,0 +1,377 @@
+"""Fly a scenario on bodies: takeoff, the paper's estimation and formation, hover, landing.
+
+The robots are ``agent.Swarm``'s ``program.Robot`` objects, one per drone, and the loop is the
+paper's ground station: at every instant each robot senses its neighbours' positions from the
+bodies, decides its velocity, and the bodies fly the velocities decided at the instant before
+(``Body.follow``). The estimation phase ends at the instant the last vertex robot declares its
+count final; that instant is then computed again as the formation's first, exactly as the phase
+engine does. The formation ends at the first instant at which every vertex pair is within the
+formation's tolerance as sensed (or at its ``max_steps``).
+
+Before any takeoff the same loop is run on ``KinematicBody`` (the prediction), and the flight is
+refused at the first instant a drone would leave the arena, two drones would come closer than
+the safety radius, or a commanded speed would pass the limit (``SafetyError``; ``force=True``
+flies anyway). With the kinematic body the flight is ``polyform run`` to rounding.
+
+Examples
+--------
+>>> res = fly("crazyflie-7")
+>>> [c["estimate"] for c in res.summary()["chains"]]
+[2, 3, 2]
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.scenario import Scenario, load_scenario, scenario_from_dict
+from ..model.analysis import check_ring, require_stable
+from ..model.estimators import strategy_sigma
+from ..model.safety import Limits, Violation, check_segment
+from ..robot.agent import Swarm
+from ..robot.body import PHASES, Body, BodyError, KinematicBody
+from .simulation import RunResult, result_from_instants
+
+__all__ = ["fly", "predict", "FlightResult", "SafetyError", "BACKENDS", "flight_settings"]
+
+#: Bodies ``polyform fly`` can fly.
+BACKENDS = ("kinematic", "crazyflow", "cflib")
+
+
+class SafetyError(InputError):
+    """The predicted flight breaks a limit (one line naming the drone and the instant)."""
+
+    def __init__(self, message: str, violation: Violation, where: dict) -> None:
+        super().__init__(message)
+        self.violation = violation
+        self.where = where
+
+
+class _Guard:
+    """Checks every segment against the limits; the prediction stops at the first breach."""
+
+    def __init__(self, lim: Limits) -> None:
+        self.lim = lim
+
+    def __call__(self, p0, p1, v, where: dict) -> None:
+        bad = check_segment(p0, p1, v, self.lim)
+        if bad is not None:
+            if where.get("instant") is not None:
+                when = f"at instant {where['instant']} of the {where['phase']}"
+            elif where["phase"] == "ground":
+                when = "on the ground before takeoff"
+            else:
+                when = f"in the {where['phase']}"
+            raise SafetyError(f"refused: {bad.describe(self.lim)} {when} "
+                              f"(t = {where['t']:.1f} s); --force flies anyway", bad, where)
+
+
+@dataclass
+class FlightResult:
+    """A flight: the run (the same object as ``polyform run``'s, from the bodies' true
+    positions), the log of every setpoint, the kinematic prediction's log, and what was
+    flown with what."""
+
+    run: RunResult
+    log: dict
+    predicted: dict | None
+    info: dict = field(default_factory=dict)
+
+    def _airborne(self) -> np.ndarray:
+        ph = self.log["phase"]
+        return (ph != PHASES.index("ground"))
+
+    def summary(self) -> dict:
+        """The JSON object of ``polyform fly --json``."""
+        run, log = self.run.summary(), self.log
+        est, form = self.run.estimation, self.run.formation
+        t, ref, flown = log["t"], log["ref"], log["flown"]
+        air = self._airborne()
+        track = np.linalg.norm(flown[air, :, :2] - ref[air, :, :2], axis=-1)
+        mid = np.isin(log["phase"], [PHASES.index(p) for p in ("hover", "estimation",
+                                                              "formation")])
+        dz = np.abs(flown[mid, :, 2] - ref[mid, :, 2])
+        dist = np.linalg.norm(flown[:, :, None, :] - flown[:, None, :, :], axis=-1)
+        n = dist.shape[1]
+        dist[:, np.arange(n), np.arange(n)] = np.inf
+        dtk = np.diff(t)
+        ok = dtk > 0
+        vel = np.diff(flown, axis=0)[ok] / dtk[ok, None, None]
+        cmd = np.linalg.norm(log["vel"][:, :, :2], axis=-1)
+        conv = run["formation_converged_step"]
+        return {
+            "scenario": run["scenario"],
+            "backend": self.info.get("backend"),
+            "dry_run": bool(self.info.get("dry_run", False)),
+            "drones": run["robots"],
+            "uris": self.info.get("uris"),
+            "chains": run["chains"],
+            "estimation_strategy": run["estimation_strategy"],
+            "estimation_steps": run["estimation_steps"],
+            "estimation_time_s": float(est.steps * est.dt),
+            "formation_steps": form.steps,
+            "formation_converged_step": conv,
+            "formation_time_s": float(form.steps * form.dt),
+            "final_vertex_error": run["final_vertex_error"],
+            "min_separation_m": float(dist.min()) if n > 1 else None,
+            "max_speed_m_s": float(np.linalg.norm(vel, axis=-1).max()) if vel.size else 0.0,
+            "max_commanded_speed_m_s": float(cmd.max()),
+            "max_tracking_error_m": float(track.max()) if track.size else 0.0,
+            "max_height_error_m": float(dz.max()) if dz.size else 0.0,
+            "flight_time_s": float(t[-1]),
+            "setpoints": int(len(t) - 1),
+            "setpoint_hz": self.info.get("setpoint_hz"),
+            "height_m": self.info.get("height"),
+            "mocap_noise_m": self.info.get("mocap_noise"),
+            "forced": bool(self.info.get("forced", False)),
+            "wall_s": self.info.get("wall_s"),
+        }
+
+    def save(self, directory, figures: bool = True) -> Path:
+        """The run's folder (``RunResult.save``) plus ``flight.json`` (the summary),
+        ``flight.npz`` (the setpoint log and the prediction's), ``setpoints.csv`` and, with
+        figures, ``flight.png`` and ``flight.gif``."""
+        from ..io.files import write_flight
+
+        out = self.run.save(directory, figures=figures)
+        extra = {}
+        if figures:
+            from ..viz.flight import flight_figure_png, write_flight_animation
+
+            extra["flight.png"] = flight_figure_png(self)
+        write_flight(self, directory, extra)
+        if figures:
+            write_flight_animation(self, Path(directory) / "flight.gif")
+        return out
+
+
+def flight_settings(sc: Scenario, **given) -> dict:
+    """The ``[flight]`` keys with the non-``None`` ones of ``given`` put in (validated like the
+    file, so a bad value is one line)."""
+    data = sc.model_dump(exclude_none=True)
+    data["flight"] = {**data.get("flight", {}),
+                      **{k: v for k, v in given.items() if v is not None}}
+    return scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
+
+
+def _sense(body: Body, noise: float, rng) -> np.ndarray:
+    q = body.position()[:, :2]
+    if noise > 0:
+        q = q + rng.normal(0.0, noise, q.shape)
+    return q
+
+
+def _estimate_record(swarm: Swarm):
+    ring = swarm.ring
+    value, ratio = [], []
+    for i in range(ring.m):
+        st = swarm.robots[ring.estimator_of(i)].state
+        value.append(float(st.last_x[0]))
+        ratio.append(float(np.linalg.norm(st.lockin[0])) / swarm.params.exc_norm)
+    return value, ratio
+
+
+def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int = 0,
+          progress=None):
+    """Takeoff, estimation, formation, hover and landing on ``body``. Returns the arrays
+    ``result_from_instants`` takes. On any error every drone lands before it is raised."""
+    ring, r_star, e, f, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.formation, sc.flight
+    rng = np.random.default_rng(seed)
+    n = ring.n
+    swarm = Swarm(ring, sc.initial_positions(), strategy=e.strategy, alpha=e.alpha, dt=e.dt,
+                  excitation=e.excitation)
+    zero = np.zeros((n, 3))
+    state = {"phase": "ground", "instant": None}
+
+    def go(v, duration, phase, instant=None):
+        state.update(phase=phase, instant=instant)
+        p0 = body.ref.copy()
+        if guard is not None:
+            guard(p0, p0 + v * duration, v, {"phase": phase, "instant": instant,
+                                             "t": body.t + duration})
+        body.follow(v, duration, phase)
+        _runtime_check(body, fl, state)
+
+    def up(vxy):
+        return np.column_stack([vxy, np.zeros(n)])
+
+    Q, V, value, ratio = [], [], [], []
+    body.start(sc.initial_positions())
+    if guard is not None:
+        guard(body.ref, body.ref, zero, {"phase": "ground", "instant": None, "t": 0.0})
+    try:
+        go(np.tile([0.0, 0.0, fl.height / fl.takeoff_s], (n, 1)), fl.takeoff_s, "takeoff")
+        go(zero, fl.hover_s, "hover")
+        K, finals = None, None
+        for k in range(int(e.max_steps) + 1):
+            q = _sense(body, noise, rng)
+            snap = swarm.snapshot()
+            v = swarm.instant(q)
+            val, rat = _estimate_record(swarm)
+            value.append(val), ratio.append(rat)
+            if swarm.counted() or k == int(e.max_steps):
+                finals = swarm.finals()
+                swarm.restore(snap)
+                K = k
+                break
+            Q.append(body.truth()[:, :2]), V.append(v)
+            go(up(v), e.dt, "estimation", k)
+            if progress is not None:
+                progress(1)
+        counts = np.array([fi["estimate"] if fi else 0 for fi in finals])
+        stopped = np.array([fi["instant"] if fi and not fi["forced"] else -1 for fi in finals])
+        use = np.where(counts >= 1, counts, ring.chain_sizes)
+        swarm.start_formation(r_star, use)
+        s_idx = np.asarray(ring.vertices)
+        for j in range(int(f.max_steps) + 1):
+            q = _sense(body, noise, rng)
+            err = np.linalg.norm(q[s_idx] - q[np.roll(s_idx, -1)] - r_star, axis=-1).max()
+            moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
+            if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
+                Q.append(body.truth()[:, :2])
+                V.append(np.array([r.state.V[0] for r in swarm.robots]))
+                break
+            v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt))
+            Q.append(body.truth()[:, :2]), V.append(v)
+            go(up(v), f.dt, "formation", K + j)
+            if progress is not None:
+                progress(1)
+        go(zero, fl.hover_s, "hover")
+        z = body.ref[:, 2]
+        go(np.column_stack([np.zeros((n, 2)), -z / fl.land_s]), fl.land_s, "land")
+    except BaseException:
+        _emergency_land(body, fl)
+        raise
+    finally:
+        body.stop()
+    return (np.array(Q), np.array(V), np.array(value), np.array(ratio), counts, stopped, K)
+
+
+def _runtime_check(body: Body, fl, state) -> None:
+    """A flown drone far outside the arena (by more than the safety radius) ends the flight."""
+    if fl.arena is None or isinstance(body, KinematicBody):
+        return
+    x0, x1, y0, y1 = fl.arena
+    m = fl.safety_radius
+    p = body.truth()
+    bad = np.flatnonzero((p[:, 0] < x0 - m) | (p[:, 0] > x1 + m) | (p[:, 1] < y0 - m)
+                         | (p[:, 1] > y1 + m))
+    if bad.size:
+        i = int(bad[0])
+        raise BodyError(f"drone {i} flew out of the arena (at {p[i, 0]:.2f}, {p[i, 1]:.2f}) "
+                        f"in the {state['phase']}; every drone landed")
+
+
+def _emergency_land(body: Body, fl) -> None:
+    """Land every drone straight down from where its setpoint is, then stop."""
+    try:
+        z = np.maximum(body.ref[:, 2], 0.0)
+        if np.any(z > 0):
+            v = np.column_stack([np.zeros((body.n, 2)), -z / fl.land_s])
+            body.follow(v, fl.land_s, "land")
+    except BaseException:  # the link may be gone; stopping is all that is left
+        pass
+
+
+def _checked(scenario, force: bool) -> tuple[Scenario, list]:
+    sc = load_scenario(scenario)
+    if sc.is_mission:
+        raise InputError("polyform fly flies the paper's two phases: a scenario with "
+                         "perturbations or events runs with polyform run")
+    e, f = sc.estimation, sc.formation
+    checks = check_ring(sc.ring(), estimation_sigma=strategy_sigma(e.strategy),
+                        estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
+                        formation_delta=f.alpha * f.dt)
+    if not force:
+        require_stable(sc.ring(), checks)
+    return sc, checks
+
+
+def _result(sc, checks, body, raw, predicted, info) -> FlightResult:
+    Q, V, value, ratio, counts, stopped, K = raw
+    run = result_from_instants(sc, sc.ring(), sc.desired_r_star(), checks, Q, V, value, ratio,
+                               counts, stopped, K)
+    return FlightResult(run=run, log=body.log.arrays(), predicted=predicted, info=info)
+
+
+def predict(scenario, *, force: bool = False) -> FlightResult:
+    """The flight on ``KinematicBody``, checked against the ``[flight]`` limits.
+
+    Raises ``SafetyError`` at the first breach unless ``force``."""
+    sc, checks = _checked(scenario, force)
+    fl = sc.flight
+    body = KinematicBody(sc.robots, fl.setpoint_hz)
+    guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
+                                             max_speed=fl.max_speed))
+    raw = _loop(sc, body, guard=guard)
+    return _result(sc, checks, body, raw, None, {"backend": "kinematic",
+                                                  "setpoint_hz": fl.setpoint_hz,
+                                                  "height": fl.height})
+
+
+def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: bool = False,
+        mocap_noise: float = 0.0, seed: int = 0, body: Body | None = None,
+        progress=None, **flight) -> FlightResult:
+    """Predict, check, then fly ``scenario`` on ``backend`` (``BACKENDS``).
+
+    ``flight``: ``[flight]`` keys to replace (``height``, ``max_speed``, ``arena``,
+    ``safety_radius``, ``uris``, ``setpoint_hz``, ...). ``mocap_noise``: std (m) of the noise
+    on every sensed position (simulated bodies). ``dry_run`` (cflib): the setpoint stream is
+    recorded through cflib's own objects, with the prediction as the drones' positions.
+    ``body``: a ready body to fly instead of the backend's.
+
+    Raises
+    ------
+    InputError : bad input, or ``SafetyError`` when the prediction breaks a limit.
+    BodyError : the body could not go on (every drone was landed first).
+    """
+    if backend not in BACKENDS:
+        raise InputError(f"unknown backend '{backend}' (backends: {', '.join(BACKENDS)})")
+    if not (np.isfinite(mocap_noise) and mocap_noise >= 0):
+        raise InputError(f"--mocap-noise must be a finite number >= 0, got {mocap_noise}")
+    if dry_run and backend != "cflib":
+        raise InputError("--dry-run goes with --backend cflib")
+    if mocap_noise > 0 and backend == "cflib":
+        raise InputError("--mocap-noise is for simulated bodies; a real flight senses real "
+                         "positions")
+    sc = flight_settings(load_scenario(scenario), **flight)
+    sc, checks = _checked(sc, force)
+    fl = sc.flight
+    if backend == "cflib":
+        from ..robot.cflib_body import check_uris
+
+        check_uris(fl.uris, sc.robots)
+    t0 = time.time()
+    pred = predict(sc, force=force)
+    if body is None:
+        body = _make_body(backend, sc, dry_run=dry_run, seed=seed)
+    info = {"backend": backend, "dry_run": dry_run,
+            "uris": fl.uris if backend == "cflib" else None, "setpoint_hz":
+            fl.setpoint_hz, "height": fl.height, "mocap_noise": mocap_noise, "forced": force}
+    try:
+        raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress)
+    finally:
+        body.close()
+    info["wall_s"] = time.time() - t0
+    info.update(getattr(body, "describe", lambda: {})())
+    res = _result(sc, checks, body, raw, pred.log, info)
+    res.body = body
+    return res
+
+
+def _make_body(backend: str, sc: Scenario, *, dry_run: bool, seed: int) -> Body:
+    fl = sc.flight
+    if backend == "kinematic":
+        return KinematicBody(sc.robots, fl.setpoint_hz)
+    if backend == "crazyflow":
+        from ..robot.crazyflow_body import CrazyflowBody
+
+        return CrazyflowBody(sc.robots, fl.setpoint_hz, seed=seed)
+    from ..robot.cflib_body import CflibBody
+
+    return CflibBody(fl.uris, fl.setpoint_hz, dry_run=dry_run)
