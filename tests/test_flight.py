@@ -54,6 +54,7 @@ def test_hexagon_is_refused_in_a_4m_room():
     assert "--force" in str(e.value)
 
 
+@pytest.mark.slow
 def test_hexagon_sweeps_far_out_even_from_inside_the_room(tmp_path):
     # start the 120 robots inside the room: the paper's law still leaves it, and the refusal
     # names a drone and an instant of a phase
@@ -144,17 +145,25 @@ def test_dry_run_stream_goes_through_cflib():
 
 
 class _Failing(KinematicBody):
+    error = BodyError("lost the link to radio://0/80/2M/E7E7E7E703")
+
     def _setpoint(self, t, pos, vel, phase):
         if phase == "formation" and not getattr(self, "failed", False):
             self.failed = True
-            raise BodyError("lost the link to radio://0/80/2M/E7E7E7E703")
+            raise self.error
         return pos
 
+    def stop(self):
+        self.stopped = True
 
-def test_an_error_in_flight_lands_every_drone():
+
+@pytest.mark.parametrize("error", [BodyError("lost the link"), KeyboardInterrupt()])
+def test_an_error_in_flight_lands_every_drone(error):
     body = _Failing(7, 50)
-    with pytest.raises(BodyError, match="lost the link"):
+    body.error = error
+    with pytest.raises(type(error)):
         fly("crazyflie-7", body=body)
+    assert body.stopped
     log = body.log.arrays()
     assert log["phase"][-1] == 5  # landing
     assert np.all(log["ref"][-1, :, 2] == pytest.approx(0.0, abs=1e-12))
@@ -224,3 +233,14 @@ def _builtin(name):
     from polyformation.io.scenario import scenario_data
 
     return scenario_data(name)[0]
+
+
+def test_counting_that_never_ends_is_cut_after_twice_the_prediction():
+    # 5 cm of motion-capture noise: one count is never declared final; the ground station
+    # switches at max(2 K, K + 100) with the latest rounded estimate, marked as not stopped
+    k_pred = predict("crazyflie-7").run.estimation.steps
+    res = fly("crazyflie-7", mocap_noise=0.05, seed=0)
+    s = res.summary()
+    assert s["estimation_steps"] == max(2 * k_pred, k_pred + 100)
+    assert any(c["stopped_step"] is None for c in s["chains"])
+    assert not res.run.estimation.complete

@@ -148,7 +148,8 @@ class FormationConfig(_Strict):
 
 
 class InitialConfig(_Strict):
-    """``[initial]``: initial positions (random by seed and spread, or from a CSV file)."""
+    """``[initial]``: initial positions (random by seed and spread, listed, or from a CSV
+    file)."""
 
     seed: int = Field(defaults.INITIAL_SEED, description="random seed")
     spread: float = Field(defaults.INITIAL_SPREAD, description="half-width of the square")
@@ -162,8 +163,9 @@ class InitialConfig(_Strict):
 
 
 class FlightConfig(_Strict):
-    """``[flight]``: how ``polyform fly`` flies the scenario (every key has a command-line
-    flag that replaces it)."""
+    """``[flight]``: how ``polyform fly`` flies the scenario (its flags ``--height``,
+    ``--max-speed``, ``--arena``, ``--safety-radius``, ``--uris`` and ``--setpoint-hz`` replace
+    the keys they name)."""
 
     height: float = Field(1.0, description="flight height in m")
     max_speed: float = Field(1.0, description="largest commanded speed allowed, m/s")

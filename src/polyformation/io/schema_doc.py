@@ -17,6 +17,7 @@ import typing
 from .scenario import (
     CrashConfig,
     EstimationConfig,
+    FlightConfig,
     FormationConfig,
     InitialConfig,
     PerturbationsConfig,
@@ -38,7 +39,7 @@ def _type_name(annotation) -> str:
     if origin is list:
         return "list of " + _type_name(args[0])
     if origin is tuple:
-        return "[x, y]"
+        return "[x, y]" if len(args) == 2 else "[" + ", ".join(["number"] * len(args)) + "]"
     return {int: "integer", float: "number", str: "string", bool: "boolean"}.get(
         annotation, getattr(annotation, "__name__", str(annotation)))
 
@@ -82,12 +83,13 @@ def scenario_reference() -> str:
         "",
         head,
         *_rows(Scenario, skip=("estimation", "formation", "initial", "perturbations",
-                               "events")),
+                               "flight", "events")),
         "",
     ]
     for title, model in (("[estimation]", EstimationConfig), ("[formation]", FormationConfig),
                          ("[initial]", InitialConfig), ("[perturbations]", PerturbationsConfig),
-                         ("[[perturbations.crashes]]", CrashConfig)):
+                         ("[[perturbations.crashes]]", CrashConfig),
+                         ("[flight]", FlightConfig)):
         parts += [f"## `{title}`", "", (model.__doc__ or "").strip(), "", head, *_rows(model), ""]
     parts += [
         "## `[[events]]`",

@@ -12,7 +12,7 @@ Examples
 >>> p1 = np.array([[0.5, 0.0, 1.0], [-0.5, 0.0, 1.0]])   # they swap places: they meet midway
 >>> check_segment(p0, p1, (p1 - p0), lim).kind
 'separation'
->>> round(segment_min_distance(p0, p1)[0, 1], 12)
+>>> float(segment_min_distance(p0, p1)[0, 1])
 0.0
 """
 
@@ -84,7 +84,17 @@ def segment_min_distance(p0, p1) -> np.ndarray:
 
 def check_segment(p0, p1, v, lim: Limits) -> Violation | None:
     """The first violation on the straight segment ``p0 -> p1`` ``(n, 3)`` flown with the
-    commanded velocities ``v`` ``(n, 3)``, or ``None``."""
+    commanded velocities ``v`` ``(n, 3)``, or ``None``.
+
+    Examples
+    --------
+    >>> lim = Limits(arena=(-1, 1, -1, 1), max_speed=1.0)
+    >>> p = np.zeros((1, 3))
+    >>> check_segment(p, p + [2.0, 0, 0], np.array([[0.5, 0, 0]]), lim).describe(lim)
+    'drone 0 would leave the arena x -1..1 m, y -1..1 m (at 2.00, 0.00)'
+    >>> check_segment(p, p, np.zeros((1, 3)), lim) is None
+    True
+    """
     p1 = np.asarray(p1, dtype=float)
     if lim.max_speed is not None:
         speed = np.linalg.norm(np.asarray(v, dtype=float), axis=-1)

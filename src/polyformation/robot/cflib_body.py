@@ -52,7 +52,16 @@ _FULL_STATE = struct.Struct("<BhhhhhhhhhIhhh")
 
 
 def check_uris(uris, drones: int) -> None:
-    """One well-formed, distinct Crazyflie URI per drone, or one line saying what is wrong."""
+    """One well-formed, distinct Crazyflie URI per drone, or one line saying what is wrong.
+
+    Examples
+    --------
+    >>> check_uris(["usb://0", "radio://0/80/2M/E7E7E7E7E7"], 2)  # fine: nothing happens
+    >>> check_uris(["usb://0", "usb://0"], 2)
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: URI 1 'usb://0' is also drone 0's
+    """
     if not uris:
         raise InputError("--backend cflib needs one URI per drone (--uris or [flight] uris)")
     uris = list(uris)
@@ -74,7 +83,13 @@ def check_uris(uris, drones: int) -> None:
 
 
 def require_cflib():
-    """Import cflib, or one line saying how to install it."""
+    """Import cflib, or one line saying how to install it.
+
+    Examples
+    --------
+    >>> require_cflib().__name__
+    'Crazyflie'
+    """
     try:
         import cflib.crtp  # noqa: F401
         from cflib.crazyflie import Crazyflie
@@ -140,6 +155,7 @@ class CflibBody(Body):
         self.cfs = []
         self.events: list[dict] = []
         self._lost: list[str] = []
+        self._told = False
         self._est = np.zeros((self.n, 3))
         self._lock = threading.Lock()
         self._swarm = None
@@ -229,8 +245,9 @@ class CflibBody(Body):
     # in the air
 
     def _setpoint(self, t, pos, vel, phase):
-        if self._lost:
-            raise BodyError(f"lost the link to {self._lost[0]}; every drone is landing")
+        if self._lost and not self._told:
+            self._told = True  # once: the landing that follows goes on for the others
+            raise BodyError(f"lost the link to {self._lost[0]}; every other drone landed")
         if not self.dry_run:  # pragma: no cover - paced to the wall clock
             delay = self._t_wall + t - time.monotonic()
             if delay > 0:
@@ -239,6 +256,8 @@ class CflibBody(Body):
             link.clock = t
         quat = (0.0, 0.0, 0.0, 1.0)
         for i, cf in enumerate(self.cfs):
+            if self.uris[i] in self._lost:
+                continue
             cf.commander.send_full_state_setpoint(pos[i], vel[i], (0.0, 0.0, 0.0), quat,
                                                   0.0, 0.0, 0.0)
         return pos if self.dry_run else self._estimate()

@@ -26,7 +26,14 @@ DRONE_MODEL = "cf2x_L250"
 
 
 def require_crazyflow():
-    """Import crazyflow, or one line saying how to install it."""
+    """Import crazyflow, or one line saying how to install it.
+
+    Examples
+    --------
+    >>> Sim, Control, Drone = require_crazyflow()  # doctest: +SKIP
+    >>> Control.state.value  # doctest: +SKIP
+    'state'
+    """
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         # MuJoCo's MJX prints (to stdout) that its optional warp backend is missing

@@ -5,8 +5,11 @@ paper's ground station: at every instant each robot senses its neighbours' posit
 bodies, decides its velocity, and the bodies fly the velocities decided at the instant before
 (``Body.follow``). The estimation phase ends at the instant the last vertex robot declares its
 count final; that instant is then computed again as the formation's first, exactly as the phase
-engine does. The formation ends at the first instant at which every vertex pair is within the
-formation's tolerance as sensed (or at its ``max_steps``).
+engine does. A flight whose counts are not all final after twice the prediction's instants
+(at least 100 more) switches with the latest rounded estimates, marked as not stopped. The
+formation ends at the first instant at which, as sensed, every vertex pair is within the
+formation's tolerance and no robot commands more than the tolerance per second (or at its
+``max_steps``); with the kinematic body that is the phase engine's converged step.
 
 Before any takeoff the same loop is run on ``KinematicBody`` (the prediction), and the flight is
 refused at the first instant a drone would leave the arena, two drones would come closer than
@@ -152,7 +155,14 @@ class FlightResult:
 
 def flight_settings(sc: Scenario, **given) -> dict:
     """The ``[flight]`` keys with the non-``None`` ones of ``given`` put in (validated like the
-    file, so a bad value is one line)."""
+    file, so a bad value is one line).
+
+    Examples
+    --------
+    >>> from polyformation.io.scenario import load_scenario
+    >>> flight_settings(load_scenario("crazyflie-7"), height=0.5, arena=None).flight.height
+    0.5
+    """
     data = sc.model_dump(exclude_none=True)
     data["flight"] = {**data.get("flight", {}),
                       **{k: v for k, v in given.items() if v is not None}}
@@ -177,9 +187,12 @@ def _estimate_record(swarm: Swarm):
 
 
 def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int = 0,
-          progress=None):
+          progress=None, est_cap: int | None = None):
     """Takeoff, estimation, formation, hover and landing on ``body``. Returns the arrays
-    ``result_from_instants`` takes. On any error every drone lands before it is raised."""
+    ``result_from_instants`` takes. On any error every drone lands before it is raised.
+
+    ``est_cap``: the ground station ends the estimation at this instant if some vertex robot
+    has not declared its count by then (its chain then uses its latest rounded estimate)."""
     ring, r_star, e, f, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.formation, sc.flight
     rng = np.random.default_rng(seed)
     n = ring.n
@@ -208,14 +221,15 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
         go(np.tile([0.0, 0.0, fl.height / fl.takeoff_s], (n, 1)), fl.takeoff_s, "takeoff")
         go(zero, fl.hover_s, "hover")
         K, finals = None, None
-        for k in range(int(e.max_steps) + 1):
+        cap = int(e.max_steps) if est_cap is None else min(int(est_cap), int(e.max_steps))
+        for k in range(cap + 1):
             q = _sense(body, noise, rng)
             snap = swarm.snapshot()
             v = swarm.instant(q)
             val, rat = _estimate_record(swarm)
             value.append(val), ratio.append(rat)
-            if swarm.counted() or k == int(e.max_steps):
-                finals = swarm.finals()
+            if swarm.counted() or k == cap:
+                finals = _finals_or_latest(swarm, k)
                 swarm.restore(snap)
                 K = k
                 break
@@ -250,6 +264,20 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
     finally:
         body.stop()
     return (np.array(Q), np.array(V), np.array(value), np.array(ratio), counts, stopped, K)
+
+
+def _finals_or_latest(swarm: Swarm, k: int) -> list[dict]:
+    """Each chain's first final count, or, where its vertex robot has declared none, its
+    latest rounded estimate (marked forced)."""
+    out = []
+    for i, fi in enumerate(swarm.finals()):
+        if fi is None:
+            x = float(swarm.robots[swarm.ring.estimator_of(i)].state.last_x[0])
+            if not np.isfinite(x) or round(x) < 1:
+                raise BodyError(f"chain {i} has no count after {k} instants of estimation")
+            fi = {"instant": k, "estimate": int(round(x)), "value": x, "forced": True}
+        out.append(fi)
+    return out
 
 
 def _runtime_check(body: Body, fl, state) -> None:
@@ -302,7 +330,13 @@ def _result(sc, checks, body, raw, predicted, info) -> FlightResult:
 def predict(scenario, *, force: bool = False) -> FlightResult:
     """The flight on ``KinematicBody``, checked against the ``[flight]`` limits.
 
-    Raises ``SafetyError`` at the first breach unless ``force``."""
+    Raises ``SafetyError`` at the first breach unless ``force``.
+
+    Examples
+    --------
+    >>> predict("crazyflie-7").summary()["max_tracking_error_m"]
+    0.0
+    """
     sc, checks = _checked(scenario, force)
     fl = sc.flight
     body = KinematicBody(sc.robots, fl.setpoint_hz)
@@ -329,6 +363,16 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     ------
     InputError : bad input, or ``SafetyError`` when the prediction breaks a limit.
     BodyError : the body could not go on (every drone was landed first).
+
+    Examples
+    --------
+    >>> res = fly("crazyflie-7", backend="cflib", dry_run=True)
+    >>> res.summary()["backend"], res.body.stream()[0]["kind"]
+    ('cflib', 'full_state')
+    >>> fly("crazyflie-7", max_speed=0.2)
+    Traceback (most recent call last):
+    ...
+    polyformation.sim.flight.SafetyError: refused: drone 0 would be commanded 0.50 m/s (limit 0.2 m/s) in the takeoff (t = 2.0 s); --force flies anyway
     """
     if backend not in BACKENDS:
         raise InputError(f"unknown backend '{backend}' (backends: {', '.join(BACKENDS)})")
@@ -353,8 +397,10 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     info = {"backend": backend, "dry_run": dry_run,
             "uris": fl.uris if backend == "cflib" else None, "setpoint_hz":
             fl.setpoint_hz, "height": fl.height, "mocap_noise": mocap_noise, "forced": force}
+    k_pred = int(pred.run.estimation.steps)
     try:
-        raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress)
+        raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress,
+                    est_cap=max(2 * k_pred, k_pred + 100))
     finally:
         body.close()
     info["wall_s"] = time.time() - t0

@@ -15,7 +15,14 @@ __all__ = ["plot_flight", "flight_figure_png", "write_flight_animation"]
 
 def plot_flight(result):
     """Three panels: paths in the plane (flown solid, predicted dashed; arena, start and end),
-    horizontal tracking error per drone over time, height over time."""
+    horizontal tracking error per drone over time, height over time.
+
+    Examples
+    --------
+    >>> from polyformation.sim.flight import fly
+    >>> len(plot_flight(fly("crazyflie-7")).axes)
+    3
+    """
     log, pred = result.log, result.predicted
     run = result.run
     fig = plt.figure(figsize=(12, 5.2))
@@ -61,12 +68,30 @@ def _phase_marks(ax, log) -> None:
 
 
 def flight_figure_png(result) -> bytes:
+    """``plot_flight`` as PNG bytes.
+
+    Examples
+    --------
+    >>> from polyformation.sim.flight import fly
+    >>> flight_figure_png(fly("crazyflie-7"))[:4]
+    b'\\x89PNG'
+    """
     return figure_png(plot_flight(result))
 
 
 def write_flight_animation(result, path, fps: int = 10, duration: float = 8.0) -> Path:
     """A GIF of the flight at its instants (the run's frames from the bodies' true
-    positions)."""
+    positions).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from polyformation.sim.flight import fly
+    >>> p = write_flight_animation(fly("crazyflie-7"), os.path.join(tempfile.mkdtemp(), "f.gif"),
+    ...                            fps=4, duration=1.0)
+    >>> p.read_bytes()[:6]
+    b'GIF89a'
+    """
     from .animate import write_animation
 
     return write_animation(result.run, Path(path), fps=fps, duration=duration, size_px=420)
