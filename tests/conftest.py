@@ -1,3 +1,10 @@
+import os
+
+# crazyflow needs SciPy's array API mode, which must be set before anything imports SciPy (as
+# pandas, dask and matplotlib's users in this session do); a `polyform fly` process imports
+# crazyflow before SciPy and needs nothing.
+os.environ.setdefault("SCIPY_ARRAY_API", "1")
+
 import numpy as np
 import pytest
 

@@ -244,3 +244,25 @@ def test_counting_that_never_ends_is_cut_after_twice_the_prediction():
     assert s["estimation_steps"] == max(2 * k_pred, k_pred + 100)
     assert any(c["stopped_step"] is None for c in s["chains"])
     assert not res.run.estimation.complete
+
+
+def test_a_real_flight_without_a_radio_ends_in_one_line(monkeypatch, capsys):
+    import cflib.drivers.crazyradio as radio
+
+    monkeypatch.setattr(radio, "get_serials", lambda: ())
+    assert main(["fly", "crazyflie-7", "--backend", "cflib"]) == 1
+    err = capsys.readouterr().err
+    assert err == ("polyform: flight ended: no Crazyradio dongle found: radio:// URIs need one "
+                   "plugged in (--dry-run flies without)\n")
+
+
+def test_crazyflow_after_scipy_without_its_flag_is_one_line(monkeypatch):
+    import sys
+    import types
+
+    from polyformation.robot.crazyflow_body import require_crazyflow
+
+    monkeypatch.setitem(sys.modules, "scipy", sys.modules.get("scipy", types.ModuleType("scipy")))
+    monkeypatch.delenv("SCIPY_ARRAY_API", raising=False)
+    with pytest.raises(InputError, match="set SCIPY_ARRAY_API=1"):
+        require_crazyflow()

@@ -178,16 +178,28 @@ class CflibBody(Body):
         self._t_wall = time.monotonic()
         return self._estimate()
 
-    def _connect(self, ground) -> None:  # pragma: no cover - needs radios and drones
+    def _connect(self, ground) -> None:
         import cflib.crtp
         from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 
+        self._keep_cflib_log()
         cflib.crtp.init_drivers()
-        swarm = Swarm(self.uris, factory=CachedCfFactory(rw_cache=self.cache))
-        try:
+        if any(u.startswith("radio://") for u in self.uris):
+            from cflib.drivers.crazyradio import get_serials
+
+            try:
+                found = len(get_serials())
+            except Exception:  # pragma: no cover - USB access refused
+                found = 0
+            if not found:
+                raise BodyError("no Crazyradio dongle found: radio:// URIs need one plugged in "
+                                "(--dry-run flies without)")
+        swarm = Swarm(self.uris, factory=CachedCfFactory(rw_cache=self.cache))  # pragma: no cover
+        try:  # pragma: no cover - needs radios and drones
             swarm.open_links()
-        except Exception as e:
-            raise BodyError(f"cannot link to every Crazyflie: {e}") from None
+        except Exception as e:  # pragma: no cover
+            last = self.events[-1]["message"] if self.events else str(e)
+            raise BodyError(f"cannot link to every Crazyflie: {last}") from None
         self._swarm = swarm
         for u, scf in swarm._cfs.items():
             scf.cf.connection_lost.add_callback(lambda uri, msg: self._lost.append(uri))
@@ -202,8 +214,24 @@ class CflibBody(Body):
                 raise BodyError(f"drone {i} ({u}) is at ({p[0]:.2f}, {p[1]:.2f}), {off:.2f} m "
                                 f"from its start ({ground[i, 0]:.2f}, {ground[i, 1]:.2f}); "
                                 "move it or change the scenario's initial positions")
-        self._stream_estimates(swarm)
-        self.cfs = [swarm._cfs[u].cf for u in self.uris]
+        self._stream_estimates(swarm)  # pragma: no cover
+        self.cfs = [swarm._cfs[u].cf for u in self.uris]  # pragma: no cover
+
+    def _keep_cflib_log(self) -> None:
+        """cflib logs link errors with their tracebacks; keep them in the flight's events
+        instead of on the terminal."""
+        import logging
+
+        body = self
+
+        class _Keep(logging.Handler):
+            def emit(self, record):
+                body.events.append({"what": "cflib", "level": record.levelname,
+                                    "message": record.getMessage().strip()})
+
+        log = logging.getLogger("cflib")
+        log.handlers = [_Keep()]
+        log.propagate = False
 
     def _check_battery(self, swarm) -> None:  # pragma: no cover - needs drones
         from cflib.crazyflie.log import LogConfig

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import sys
 import warnings
 
 import numpy as np
@@ -35,6 +36,10 @@ def require_crazyflow():
     'state'
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if "scipy" in sys.modules and os.environ.get("SCIPY_ARRAY_API") != "1":
+        raise InputError("--backend crazyflow needs SciPy's array API mode, and SciPy was "
+                         "imported without it: set SCIPY_ARRAY_API=1 before anything imports "
+                         "SciPy (or import crazyflow first)")
     try:
         # MuJoCo's MJX prints (to stdout) that its optional warp backend is missing
         with contextlib.redirect_stdout(io.StringIO()):
