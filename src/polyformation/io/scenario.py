@@ -140,6 +140,13 @@ class FormationConfig(_Strict):
     tolerance: float = Field(defaults.FORMATION_TOLERANCE, description="vertex error tolerance")
     max_steps: int = Field(defaults.FORMATION_MAX_STEPS, gt=0,
                            le=defaults.MAX_FORMATION_STEPS, description="steps simulated")
+    law: Literal["paper", "fast"] = Field(
+        "paper", description='"paper": the law (22); "fast": heavy-ball steps on predicted '
+                             'positions (beyond the paper; docs/beyond-the-paper.md)')
+    beta: Optional[float] = Field(
+        None, ge=0.0, lt=1.0, description="momentum of the fast law in [0, 1) (unset: with "
+                                          "alpha unset too, the fastest gains for the "
+                                          "longest chain)")
 
     @field_validator("alpha", "dt", "tolerance", mode="before")
     @classmethod
@@ -315,6 +322,7 @@ class Scenario(_Strict):
             raise InputError(f"{key} has {len(r_star)} entries but there are {ring.m} vertex "
                              "robots")
         self._r_star = check_r_star(r_star, ring.m)
+        self._fast_gains(ring)
         self.perturbations.model()  # one line for an impossible combination
         pos = self.initial.positions
         if isinstance(pos, list):
@@ -336,6 +344,22 @@ class Scenario(_Strict):
                                  f"(0..{self.robots - 1})")
         self._events = events
         return self
+
+    def _fast_gains(self, ring: Ring) -> None:
+        """The fast law with gains left unset gets the fastest ones for the longest chain
+        (``stability.fast_best_gains``): alpha = delta / dt and beta."""
+        f = self.formation
+        if f.law != "fast":
+            if f.beta is not None:
+                raise InputError("formation.beta goes with law = \"fast\"")
+            return
+        from ..model.stability import fast_best_gains
+
+        delta, beta, _ = fast_best_gains(int(ring.chain_sizes.max()))
+        if "alpha" not in f.model_fields_set and f.beta is None:
+            f.alpha = delta / f.dt
+        if f.beta is None:
+            f.beta = beta
 
     @property
     def is_mission(self) -> bool:

@@ -23,6 +23,8 @@ from .estimators import steady_ratio
 from .ring import Ring
 from .stability import (
     best_delta,
+    fast_max_stable_delta,
+    fast_spectral_radius,
     formation_modes,
     last_chain_modes,
     max_stable_delta,
@@ -168,6 +170,8 @@ class ChainCheck:
     delta: float
     spectral_radius: float
     max_stable_delta: float
+    law: str = "paper"
+    beta: float = 0.0
 
     @property
     def stable(self) -> bool:
@@ -181,6 +185,8 @@ def check_ring(
     estimation_delta: float | None,
     formation_sigma: int,
     formation_delta: float,
+    formation_law: str = "paper",
+    formation_beta: float = 0.0,
 ) -> list[ChainCheck]:
     """Exact stability of every chain in both phases.
 
@@ -207,6 +213,12 @@ def check_ring(
                                   max_stable_delta(c, estimation_sigma)))
     for i, size in enumerate(sizes):
         c = formation_modes(int(size)) if i < ring.m - 1 else last_chain_modes(int(size))
+        if formation_law == "fast":
+            b = float(formation_beta)
+            out.append(ChainCheck(i, int(size), "formation", 1, formation_delta,
+                                  fast_spectral_radius(c, formation_delta, b),
+                                  fast_max_stable_delta(c, b), law="fast", beta=b))
+            continue
         out.append(ChainCheck(i, int(size), "formation", formation_sigma, formation_delta,
                               spectral_radius(c, formation_delta, formation_sigma),
                               max_stable_delta(c, formation_sigma)))
@@ -229,9 +241,11 @@ def require_stable(ring: Ring, checks: list[ChainCheck]) -> None:
     """
     for chk in checks:
         if not chk.stable:
+            law = (f"fast law, beta={chk.beta:g}" if chk.law == "fast"
+                   else f"sigma={chk.sigma}")
             raise UnstableError(
                 f"unstable: {ring.describe_chain(chk.chain)} in the {chk.phase} phase "
-                f"(sigma={chk.sigma}) has spectral radius {chk.spectral_radius:.6f} at "
+                f"({law}) has spectral radius {chk.spectral_radius:.6f} at "
                 f"alpha*dt={chk.delta:g}; it is stable only for alpha*dt < "
                 f"{chk.max_stable_delta:.6g} (--force runs it anyway)"
             )

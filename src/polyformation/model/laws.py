@@ -70,6 +70,47 @@ def vertex_law(q, q_prev, v_prev, l_star, alpha):
     return alpha * (q_prev - q - l_star) + v_prev
 
 
+def fast_midpoint_law(q, q_prev, q_next, v, v_prev, v_next, dt, gain, beta):
+    """Non-vertex robot, the ``fast`` formation law (beyond the paper): heavy-ball steps
+    towards the midpoint of its neighbours, on positions predicted one interval ahead.
+
+    ``v(k+1) = beta v(k) + gain/2 (p_next + p_prev - 2 p)`` with ``p = q + dt v`` for the
+    robot itself (its own command ``v``) and each neighbour (the velocity it reported). The
+    prediction removes the one-interval lag of the discrete model (1), so the positions follow
+    ``q(k+2) = q(k+1) + beta (q(k+1) - q(k)) + gain dt/2 (...)(k+1)``: Polyak's heavy ball on
+    the chain. Same information as the paper's law, same equilibrium (even spacing, at rest).
+
+    Examples
+    --------
+    >>> fast_midpoint_law(np.zeros(2), np.array([-1.0, 0.0]), np.array([3.0, 0.0]),
+    ...                   np.zeros(2), np.zeros(2), np.zeros(2), dt=0.1, gain=2.0, beta=0.5)
+    array([2., 0.])
+    """
+    p = move(q, v, dt)
+    out = move(q_prev, v_prev, dt) + move(q_next, v_next, dt)
+    out = out - 2.0 * p
+    out *= 0.5 * gain
+    out += beta * v
+    return out
+
+
+def fast_vertex_law(q, q_prev, v, v_prev, l_star, dt, gain, beta):
+    """Vertex robot, the ``fast`` formation law: heavy-ball steps towards the offset ``l*`` from
+    its predecessor, on predicted positions: ``v(k+1) = beta v(k) + gain (p_prev - p - l*)``.
+
+    Examples
+    --------
+    >>> fast_vertex_law(np.zeros(2), np.array([1.0, 1.0]), np.zeros(2), np.zeros(2),
+    ...                 np.array([1.0, 0.0]), dt=0.1, gain=0.5, beta=0.9)
+    array([0. , 0.5])
+    """
+    out = move(q_prev, v_prev, dt) - move(q, v, dt)
+    out = out - l_star
+    out *= gain
+    out += beta * v
+    return out
+
+
 def hold_law(q):
     """A robot that holds still: the anchor ``s_0`` always, every vertex robot while estimating.
 

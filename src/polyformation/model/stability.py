@@ -50,6 +50,13 @@ __all__ = [
     "estimation_matrix",
     "formation_matrix",
     "ring_formation_matrix",
+    "fast_mode_radii",
+    "fast_spectral_radius",
+    "fast_max_stable_delta",
+    "fast_best_gains",
+    "fast_formation_matrix",
+    "ring_fast_matrix",
+    "transient_peak",
 ]
 
 
@@ -318,17 +325,9 @@ def formation_matrix(n_chain: int, alpha: float, dt: float, sigma: int) -> np.nd
     return _assemble(a21, a22, alpha, dt, sigma)
 
 
-def ring_formation_matrix(n: int, vertices, alpha: float, dt: float, sigma: int) -> np.ndarray:
-    """Linear part of the formation dynamics of the whole ring (one coordinate), anchor excluded.
-
-    Rows follow the law (22) robot by robot; the anchor ``s_0`` is a constant input and is left
-    out, so the matrix acts on the ``n - 1`` moving robots.
-
-    Examples
-    --------
-    >>> ring_formation_matrix(7, [0, 2, 5], 0.3, 0.2, 1).shape
-    (12, 12)
-    """
+def _ring_a21_a22(n: int, vertices) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity coefficients of the formation law (22), robot by robot, over the
+    ``n - 1`` moving robots (the anchor ``s_0`` left out)."""
     vertices = [int(s) for s in vertices]
     s0 = vertices[0]
     moving = [i for i in range(n) if i != s0]
@@ -351,4 +350,151 @@ def ring_formation_matrix(n: int, vertices, alpha: float, dt: float, sigma: int)
                 if nb in pos:
                     a21[r, pos[nb]] += 0.5
                     a22[r, pos[nb]] += 0.5
+    return a21, a22
+
+
+def ring_formation_matrix(n: int, vertices, alpha: float, dt: float, sigma: int) -> np.ndarray:
+    """Linear part of the formation dynamics of the whole ring (one coordinate), anchor excluded.
+
+    Rows follow the law (22) robot by robot; the anchor ``s_0`` is a constant input and is left
+    out, so the matrix acts on the ``n - 1`` moving robots.
+
+    Examples
+    --------
+    >>> ring_formation_matrix(7, [0, 2, 5], 0.3, 0.2, 1).shape
+    (12, 12)
+    """
+    a21, a22 = _ring_a21_a22(n, vertices)
     return _assemble(a21, a22, alpha, dt, sigma)
+
+
+# ---------------------------------------------------------------------------------------------
+# The ``fast`` formation law (beyond the paper, ``laws.fast_midpoint_law``): heavy-ball steps on
+# positions predicted one interval ahead. Its linear part is the paper's position coupling
+# ``A`` (the rows of (22) without the velocity terms) with gain ``g``: in the state
+# ``(q(k), v(k))``, ``q(k+1) = q(k) + dt v(k)`` and ``v(k+1) = beta v(k) + g A (q(k) + dt v(k))``.
+# ``A``'s eigenvalues are ``c_j - 1`` with the chains' modes ``c_j`` (formation_modes,
+# last_chain_modes), so with ``delta = g dt`` and ``mu = 1 - c`` each mode contributes the roots
+# of ``z^2 - (1 + beta - delta mu) z + beta``. By Jury's criterion that is Schur-stable iff
+# ``|beta| < 1`` and ``0 < delta mu < 2 (1 + beta)``, so the largest stable ``delta`` is
+# ``2 (1 + beta) / mu_max``. Polyak's choice ``delta = 4 / (sqrt(mu_max) + sqrt(mu_min))^2``,
+# ``beta = ((sqrt(mu_max) - sqrt(mu_min)) / (sqrt(mu_max) + sqrt(mu_min)))^2`` gives every mode
+# the radius ``sqrt(beta)``, the smallest a common (delta, beta) can give.
+
+
+def fast_mode_radii(c, delta: float, beta: float) -> np.ndarray:
+    """Largest root magnitude of ``z^2 - (1 + beta - delta (1 - c)) z + beta`` for each mode.
+
+    Examples
+    --------
+    >>> fast_mode_radii(np.array([0.0]), 1.0, 0.25).round(12)
+    array([0.5])
+    """
+    c = np.asarray(c, dtype=float)
+    if c.size == 0:
+        return np.zeros(0)
+    b = -(1.0 + beta - delta * (1.0 - c))
+    disc = np.sqrt((b * b - 4.0 * beta).astype(complex))
+    return np.maximum(np.abs((-b + disc) / 2.0), np.abs((-b - disc) / 2.0))
+
+
+def fast_spectral_radius(c, delta: float, beta: float) -> float:
+    """Spectral radius of a chain under the fast law (0 for a chain with no modes).
+
+    Examples
+    --------
+    >>> round(fast_spectral_radius(formation_modes(20), *fast_best_gains(20)[:2]), 6)
+    0.924391
+    """
+    r = fast_mode_radii(c, delta, beta)
+    return float(r.max()) if r.size else 0.0
+
+
+def fast_max_stable_delta(c, beta: float) -> float:
+    """Largest stable ``delta = gain * dt`` of the fast law for these modes (exact, Jury):
+    ``2 (1 + beta) / (1 - min c)``; 0 when ``beta`` is outside ``[0, 1)``.
+
+    Examples
+    --------
+    >>> round(fast_max_stable_delta(formation_modes(20), 0.5), 6)
+    1.502316
+    """
+    c = np.asarray(c, dtype=float)
+    if not 0.0 <= beta < 1.0:
+        return 0.0
+    if c.size == 0:
+        return math.inf
+    return float(2.0 * (1.0 + beta) / (1.0 - c.min()))
+
+
+def fast_best_gains(n_chain: int) -> tuple[float, float, float]:
+    """Polyak's ``(delta, beta)`` for the formation chain of ``n_chain`` robots, and the
+    spectral radius they give, ``sqrt(beta)`` (a ring uses its longest chain's: every shorter
+    chain's modes lie inside that range).
+
+    Examples
+    --------
+    >>> [round(x, 4) for x in fast_best_gains(20)]
+    [1.8545, 0.8545, 0.9244]
+    """
+    c = formation_modes(n_chain)
+    mu_min, mu_max = 1.0 - c.max(), 1.0 - c.min()
+    a, b = math.sqrt(mu_max), math.sqrt(mu_min)
+    delta = 4.0 / (a + b) ** 2
+    beta = ((a - b) / (a + b)) ** 2
+    return delta, beta, math.sqrt(beta)
+
+
+def _fast_assemble(a21: np.ndarray, gain: float, beta: float, dt: float) -> np.ndarray:
+    eye = np.eye(a21.shape[0])
+    return np.block([[eye, dt * eye], [gain * a21, beta * eye + gain * dt * a21]])
+
+
+def fast_formation_matrix(n_chain: int, gain: float, dt: float, beta: float) -> np.ndarray:
+    """The fast law's chain matrix in ``(q, v)`` (2N x 2N): ``N - 1`` non-vertex robots then
+    the vertex robot, which follows its predecessor.
+
+    Examples
+    --------
+    >>> M = fast_formation_matrix(20, 1.8545 / 0.05, 0.05, 0.8545)
+    >>> round(float(np.abs(np.linalg.eigvals(M)).max()), 4)
+    0.9244
+    """
+    a21, _ = _a21_a22(n_chain)
+    a21[-1, :] = 0.0
+    a21[-1, -1] = -1.0
+    if n_chain > 1:
+        a21[-1, -2] = 1.0
+    return _fast_assemble(a21, gain, beta, dt)
+
+
+def ring_fast_matrix(n: int, vertices, gain: float, dt: float, beta: float) -> np.ndarray:
+    """The fast law's matrix for the whole ring in ``(q, v)``, anchor excluded.
+
+    Examples
+    --------
+    >>> ring_fast_matrix(7, [0, 2, 5], 1.0, 0.2, 0.5).shape
+    (12, 12)
+    """
+    a21, _ = _ring_a21_a22(n, vertices)
+    return _fast_assemble(a21, gain, beta, dt)
+
+
+def transient_peak(M: np.ndarray, steps: int) -> tuple[float, int]:
+    """``max_k ||M^k||_2`` over ``k = 0..steps`` and the ``k`` where it is reached: how far
+    the linear dynamics can amplify a start before they decay (a bound on the transient
+    growth of every trajectory: ``|x(k)| <= peak |x(0)|``).
+
+    Examples
+    --------
+    >>> transient_peak(np.array([[0.5, 1.0], [0.0, 0.5]]), 20)[0] > 1.0
+    True
+    """
+    P = np.eye(M.shape[0])
+    best, at = 1.0, 0
+    for k in range(1, int(steps) + 1):
+        P = P @ M
+        v = float(np.linalg.norm(P, 2))
+        if v > best:
+            best, at = v, k
+    return best, at

@@ -122,24 +122,27 @@ class Swarm:
                 st.raw_s[:] = st.rs_v[:] = 0.0
         self._formation = None
 
-    def _use_formation(self, sigma: int, alpha: float, dt: float) -> None:
-        key = (sigma, alpha, dt)
+    def _use_formation(self, sigma: int, alpha: float, dt: float, law: str = "paper",
+                       beta: float = 0.0) -> None:
+        key = (sigma, alpha, dt, law, beta)
         if getattr(self, "_formation", None) != key:
             self._formation = key
             fp = Params.make(delta_e=self.params.delta_e, dt=dt, strategy=self.strategy,
                              alpha_f=alpha, sigma_f=sigma, silence=0,
-                             excitation=self.params.exc)
+                             excitation=self.params.exc, law_f=law, beta_f=beta)
             for r in self.robots:
                 r.p = fp
 
-    def formation_instant(self, q, sigma: int, alpha: float, dt: float) -> np.ndarray:
+    def formation_instant(self, q, sigma: int, alpha: float, dt: float, law: str = "paper",
+                          beta: float = 0.0) -> np.ndarray:
         """``instant`` in the formation phase (after ``start_formation``)."""
-        self._use_formation(sigma, alpha, dt)
+        self._use_formation(sigma, alpha, dt, law, beta)
         return self.instant(q)
 
-    def step_formation(self, sigma: int, alpha: float, dt: float) -> None:
-        """One step of the formation phase."""
-        self._use_formation(sigma, alpha, dt)
+    def step_formation(self, sigma: int, alpha: float, dt: float, law: str = "paper",
+                       beta: float = 0.0) -> None:
+        """One step of the formation phase (``law``: ``paper`` or ``fast``)."""
+        self._use_formation(sigma, alpha, dt, law, beta)
         self._step(dt)
 
     def positions(self) -> np.ndarray:

@@ -240,6 +240,9 @@ class FastRobot:
 
     @p.setter
     def p(self, params: Params) -> None:
+        if params.law_f != "paper":
+            raise ValueError(f"FastRobot compiles the paper's formation law only, not "
+                             f"{params.law_f!r}; use program.Robot")
         self._p = params
         self._c = _consts(params)
 
@@ -330,7 +333,8 @@ def _warm() -> None:
 
 
 def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed, else a ``program.Robot``.
+    """A ``FastRobot`` where numba is installed and the formation law is the paper's, else a
+    ``program.Robot``.
 
     Examples
     --------
@@ -338,6 +342,6 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None:
+    if numba is not None and params.law_f == "paper":
         return FastRobot(params, **kw)
     return Robot(params, **kw)

@@ -59,7 +59,7 @@ from ..model import laws
 from . import program as prog
 from . import wire
 from .compiled import FastRobot, make_robot
-from .program import Inbox, Params
+from .program import Inbox, Params, Robot
 from .transport import Keys, Mailbox, open_session, require_zenoh
 
 __all__ = ["NodeConfig", "RobotNode", "LOG_COLUMNS", "phase_params", "read_log", "die_with_parent"]
@@ -91,7 +91,7 @@ def phase_params(sc) -> tuple[Params, Params]:
     form = Params.make(delta_e=e.alpha * e.dt, dt=f.dt, dt_e=e.dt, strategy=e.strategy,
                        alpha_f=float(f.alpha), sigma_f=int(f.sigma), smoothing=int(e.smoothing),
                        est_cap=int(e.max_steps), stale_messages=e.stale_messages, silence=0,
-                       excitation=e.excitation)
+                       excitation=e.excitation, law_f=f.law, beta_f=float(f.beta or 0.0))
     return est, form
 
 
@@ -173,13 +173,13 @@ class RobotNode:
             if vertex:
                 j = list(ring.vertices).index(self.id)
                 up = sc.desired_r_star()[j - 1]
-            self.robot = make_robot(self.p_est, vertex=vertex, anchor=self.id == ring.anchor,
+            self.robot = self._make(self.p_est, vertex=vertex, anchor=self.id == ring.anchor,
                                counting=True, r_star_upstream=up)
             self.pred, self.succ = _Neighbour((self.id - 1) % n), _Neighbour((self.id + 1) % n)
             self.phase, self.k = 0, 0
         else:
             self.q = np.zeros(2)
-            self.robot = make_robot(self.p_form, version=0)
+            self.robot = self._make(self.p_form, version=0)
             self.pred, self.succ = _Neighbour(cfg.join_after), _Neighbour(-1)
             self.phase, self.k = 1, 0
         self.log_fd = None
@@ -430,6 +430,13 @@ class RobotNode:
         path = Path(self.cfg.log_dir) / f"robot-{self.id}.{suffix}"
         with open(path, "a" if append else "w") as fh:
             fh.write(json.dumps(obj) + "\n")
+
+    def _make(self, params, **kw):
+        """The compiled program where the formation law is the paper's (``FastRobot``
+        compiles that one only), else the NumPy one."""
+        if self.p_form.law_f == "paper":
+            return make_robot(params, **kw)
+        return Robot(params, **kw)
 
     def _log(self, k: int) -> None:
         if self.log_fd is None:

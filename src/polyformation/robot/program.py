@@ -50,13 +50,17 @@ from ..model.estimators import StopRule, estimate_count, stop_update, strategy_s
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
            "estimate", "finish", "sense", "act", "command", "advance", "forget", "reconfigure", "restart",
-           "silent", "next_odd", "counted", "STALE_MESSAGES"]
+           "silent", "next_odd", "counted", "STALE_MESSAGES", "FORMATION_LAWS"]
 
 #: What a robot of a chain being counted does with a message that is not from the current
 #: instant (delayed, or the last one before some were lost): ``reuse`` it as it is, or
 #: ``alternate`` it: a value ``a`` instants old is taken times ``(-1)^a``, since the counting
 #: excitation alternates in sign at every instant.
 STALE_MESSAGES = ("reuse", "alternate")
+
+#: Formation laws: the paper's (22), and ``fast`` (beyond the paper: heavy-ball steps on
+#: predicted positions, ``laws.fast_midpoint_law``).
+FORMATION_LAWS = ("paper", "fast")
 
 
 def next_odd(v):
@@ -106,6 +110,8 @@ class Params:
     max_speed: float | None = None
     silence: int = defaults.SILENCE_TIMEOUT
     until_told: bool = False
+    law_f: str = "paper"
+    beta_f: float = 0.0
 
     @classmethod
     def make(cls, *, delta_e: float, dt: float, dt_e: float | None = None,
@@ -113,7 +119,8 @@ class Params:
              sigma_f: int = 1, excitation=defaults.EXCITATION, rule: StopRule | None = None,
              smoothing: int = 1, est_cap: int = defaults.ESTIMATION_MAX_STEPS,
              stale_messages: str = "reuse", lossy: bool = False, max_speed=None,
-             silence: int = defaults.SILENCE_TIMEOUT, until_told: bool = False) -> "Params":
+             silence: int = defaults.SILENCE_TIMEOUT, until_told: bool = False,
+             law_f: str = "paper", beta_f: float = 0.0) -> "Params":
         """Parameters from the phases' settings.
 
         ``dt_e`` is the estimation's own sampling interval (the excitation is scaled by
@@ -121,7 +128,9 @@ class Params:
         policy acts only then). With ``max_speed`` the excitation is at most half that speed,
         so that a settled counting response stays out of saturation. ``until_told``: a vertex
         robot whose estimate is final keeps its count but goes on counting until the phase is
-        ended for all (the paper's phases; ``start_formation``).
+        ended for all (the paper's phases; ``start_formation``). ``law_f``: the formation
+        law, ``"paper"`` (22) or ``"fast"`` (``laws.fast_midpoint_law``, gain ``alpha_f`` and
+        momentum ``beta_f``).
 
         Examples
         --------
@@ -139,12 +148,15 @@ class Params:
             exc = exc * min(1.0, 0.5 * max_speed / max(float(np.linalg.norm(exc)), 1e-300))
         if float(np.linalg.norm(exc)) <= 0:
             raise ValueError("the excitation velocity must be non-zero")
+        if law_f not in FORMATION_LAWS:
+            raise ValueError(f"law_f must be one of {FORMATION_LAWS}, got {law_f!r}")
         return cls(dt=float(dt), alpha_e=delta_e / dt, delta_e=float(delta_e),
                    sigma_e=strategy_sigma(strategy), strategy=strategy, alpha_f=float(alpha_f),
                    sigma_f=int(sigma_f), excitation=(float(exc[0]), float(exc[1])),
                    rule=rule or StopRule(), smoothing=int(smoothing), est_cap=int(est_cap),
                    alternate=stale_messages == "alternate" and lossy, max_speed=max_speed,
-                   silence=int(silence), until_told=bool(until_told))
+                   silence=int(silence), until_told=bool(until_told), law_f=str(law_f),
+                   beta_f=float(beta_f))
 
     @property
     def exc(self) -> np.ndarray:
@@ -484,7 +496,9 @@ def act(st: State, q, q_pred, q_succ, p: Params, was_estimating, hold=None) -> n
 def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     """The velocity command for the next interval, from the laws: the midpoint law (with the
     estimation's gain while the chain is counted), the vertex law while both chains of a vertex
-    robot are counted, else hold still; then the speed limit. ``hold`` forces robots still
+    robot are counted, else hold still; then the speed limit. With ``p.law_f == "fast"`` the
+    counted robots run the fast law instead (its momentum acts on the robot's own command,
+    after the speed limit). ``hold`` forces robots still
     (those that do not run, for an executor).
 
     Examples
@@ -501,11 +515,21 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     vp = np.where(use_old, st.rp_old, st.rp_v)
     vs = np.where(use_old, st.rs_old, st.rs_v)
     new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, alpha_r)
+    fast = p.law_f == "fast"
+    if fast and not cnt.all():
+        quick = laws.fast_midpoint_law(q, q_pred, q_succ, st.V, st.rp_v, st.rs_v, p.dt,
+                                       p.alpha_f, p.beta_f)
+        new = np.where(cnt[..., None], new, quick)
     follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
               & (st.count > 0))
     if follow.any():
         ls = st.up_r_star / np.maximum(st.count, 1)[..., None]
-        new = np.where(follow[..., None], laws.vertex_law(q, q_pred, vp, ls, p.alpha_f), new)
+        if fast:
+            tracked = laws.fast_vertex_law(q, q_pred, st.V, st.rp_v, ls, p.dt, p.alpha_f,
+                                           p.beta_f)
+        else:
+            tracked = laws.vertex_law(q, q_pred, vp, ls, p.alpha_f)
+        new = np.where(follow[..., None], tracked, new)
     still = st.is_vertex & ~follow
     if hold is not None:
         still = still | hold

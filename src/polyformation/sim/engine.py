@@ -518,7 +518,8 @@ class FormationPhase:
 
     Attributes
     ----------
-    sigma, alpha, dt, tolerance : the phase's parameters.
+    sigma, alpha, dt, tolerance : the phase's parameters (``law``: ``paper`` or ``fast``,
+        with its momentum ``beta``).
     counts : int array ``(m,)``
         Chain sizes the vertex robots used (estimated or true).
     steps : int
@@ -550,6 +551,8 @@ class FormationPhase:
     positions: np.ndarray
     velocities: np.ndarray
     converged: np.ndarray | None = None
+    law: str = "paper"
+    beta: float = 0.0
 
     @property
     def max_error(self) -> np.ndarray:
@@ -606,6 +609,33 @@ class _NumpyFormation:
 
     def state(self):
         return self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy()
+
+
+class _FastFormation(_NumpyFormation):
+    """The ``fast`` law (beyond the paper; ``laws.fast_midpoint_law``) in NumPy."""
+
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, beta):
+        super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, 1)
+        self.beta = beta
+
+    def step(self, steps: int):
+        outs = []
+        a, dt, b = self.alpha, self.dt, self.beta
+        mv, pm = self.movers, self.pm
+        for _ in range(steps):
+            Q, V = self.Q, self.V
+            qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
+            new = laws.fast_midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vc, V[..., :-2, :],
+                                         V[..., 2:, :], dt, a, b)
+            new[..., mv, :] = laws.fast_vertex_law(qc[..., mv, :], qc[..., pm, :],
+                                                   vc[..., mv, :], vc[..., pm, :], self.ls,
+                                                   dt, a, b)
+            new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
+            Q[..., 1:-1, :] = laws.move(qc, vc, dt)
+            _wrap(Q)
+            self.VO, self.V = V, _padded(new)
+            outs.append(self.measure())
+        return tuple(np.stack(x) for x in zip(*outs))
 
 
 class _FusedFormation:
@@ -689,11 +719,15 @@ def run_formation(
     history: bool = True,
     engine: str = "auto",
     progress: Progress | None = None,
+    law: str = "paper",
+    beta: float = 0.0,
 ) -> FormationPhase:
     """Run the formation law (22) for ``max_steps`` steps.
 
     Non-vertex robots run ``laws.midpoint_law``, vertex robots ``s_1..s_{m-1}`` run
     ``laws.vertex_law`` with ``l* = r*_{j-1} / counts[j-1]``, the anchor holds still.
+    ``law="fast"`` runs ``laws.fast_midpoint_law`` and ``laws.fast_vertex_law`` instead, with
+    the gain ``alpha`` and the momentum ``beta`` (NumPy only).
 
     Parameters
     ----------
@@ -712,36 +746,22 @@ def run_formation(
     >>> bool(f.max_error[-1] < 1e-9)
     True
     """
-    if sigma not in (1, 2):
-        raise ValueError(f"sigma must be 1 or 2, got {sigma!r}")
+    if sigma not in (1, 2) or law not in ("paper", "fast"):
+        raise ValueError(f"sigma must be 1 or 2 and law 'paper' or 'fast', got {sigma!r}, "
+                         f"{law!r}")
     q = _check_q0(ring, q0, copy=False)
     v = None if v0 is None else np.asarray(v0, dtype=float)
     v_old = None if v_old0 is None else np.asarray(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
-    stepper = _formation_stepper(_engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64))),
-                                 ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
-                                 tolerance)
+    kind = "fast" if law == "fast" else _engine(engine, int(np.prod(q.shape[:-1],
+                                                                    dtype=np.int64)))
+    stepper = _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma,
+                                 history, tolerance, beta)
     del v, v_old  # the stepper holds its own copies
     out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
     rec = _Recorder(record_every, dt)
-    e0, s0, m0 = stepper.measure()
-    out.keep(0, e0[None], s0[None], np.asarray(m0)[None])
-    chunk = _chunk(int(np.prod(out.batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
-    k = 0
-    every = record_every
-    while True:
-        if every is not None and k % every == 0:
-            rec.add(k, *stepper.state())
-        if k >= max_steps:
-            break
-        size = min(chunk, max_steps - k)
-        if every is not None:
-            size = min(size, every - k % every)
-        out.keep(k + 1, *stepper.step(size))
-        k += size
-        if progress is not None:
-            progress(size)
+    k = _formation_loop(stepper, out, rec, ring, max_steps, record_every, progress)
     q, v = stepper.release() if hasattr(stepper, "release") else stepper.state()
     rec.add(k, q, v, force=True)
     steps, pos, vel = rec.arrays(q.shape)
@@ -750,11 +770,36 @@ def run_formation(
         counts=np.asarray(counts), steps=int(max_steps), vertex_errors=out.errors,
         vertex_speeds=out.vspeeds, max_speed=out.maxspeed, q=q, v=v, record_steps=steps,
         positions=pos, velocities=vel,
-        converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1))
+        converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1), law=law,
+        beta=float(beta))
+
+
+def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:
+    """Step in chunks to ``max_steps``, keeping the outputs and every ``every``-th state."""
+    e0, s0, m0 = stepper.measure()
+    out.keep(0, e0[None], s0[None], np.asarray(m0)[None])
+    chunk = _chunk(int(np.prod(out.batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
+    k = 0
+    while True:
+        if every is not None and k % every == 0:
+            rec.add(k, *stepper.state())
+        if k >= max_steps:
+            return k
+        size = min(chunk, max_steps - k)
+        if every is not None:
+            size = min(size, every - k % every)
+        out.keep(k + 1, *stepper.step(size))
+        k += size
+        if progress is not None:
+            progress(size)
 
 
 def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
-                       tolerance):
+                       tolerance, beta=0.0):
+    if kind == "fast":
+        zero = np.zeros_like(q)
+        return _FastFormation(ring, q, zero if v is None else v, zero, ls, r_star, alpha, dt,
+                              float(beta))
     if kind == "fused":  # without history only the last instant's largest speed is kept
         return _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
                                tolerance)

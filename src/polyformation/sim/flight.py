@@ -250,7 +250,8 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
                 Q.append(body.truth()[:, :2])
                 V.append(np.array([r.state.V[0] for r in swarm.robots]))
                 break
-            v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt))
+            v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt), f.law,
+                                        float(f.beta or 0.0))
             Q.append(body.truth()[:, :2]), V.append(v)
             go(up(v), f.dt, "formation", K + j)
             if progress is not None:
@@ -314,7 +315,8 @@ def _checked(scenario, force: bool) -> tuple[Scenario, list]:
     e, f = sc.estimation, sc.formation
     checks = check_ring(sc.ring(), estimation_sigma=strategy_sigma(e.strategy),
                         estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                        formation_delta=f.alpha * f.dt)
+                        formation_delta=f.alpha * f.dt, formation_law=f.law,
+                        formation_beta=f.beta or 0.0)
     if not force:
         require_stable(sc.ring(), checks)
     return sc, checks

@@ -444,7 +444,9 @@ def _params(estimation, formation, p: Perturbations, excitation, rule) -> Params
         rule=rule, smoothing=int(getattr(estimation, "smoothing", 1)),
         est_cap=int(estimation.max_steps),
         stale_messages=getattr(estimation, "stale_messages", "reuse"),
-        lossy=p.loss > 0 or p.delay > 0, max_speed=p.max_speed, silence=p.silence_timeout)
+        lossy=p.loss > 0 or p.delay > 0, max_speed=p.max_speed, silence=p.silence_timeout,
+        law_f=getattr(formation, "law", "paper"),
+        beta_f=float(getattr(formation, "beta", None) or 0.0))
 
 
 class _Mission:
@@ -887,7 +889,7 @@ def run_mission(
             raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
     params = _params(estimation, formation, p, excitation, rule)
     kind = "per_robot" if per_robot else _backend(
-        backend, q0.shape[0] * ring.n, formation.max_steps if formation is not None else 0)
+        backend, q0.shape[0] * ring.n, getattr(formation, "max_steps", 0), law=params.law_f)
     world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
                      kind, record_every, history, stop_when_formed)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -895,11 +897,16 @@ def run_mission(
     return world.result(k)
 
 
-def _backend(backend: str, robots: int, steps: int = 0) -> str:
+def _backend(backend: str, robots: int, steps: int = 0, law: str = "paper") -> str:
     from . import fused
 
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if law != "paper":  # the compiled kernel holds the paper's law only
+        if backend == "fused":
+            raise InputError(f"the fused mission backend runs the paper's formation law only, "
+                             f"not '{law}'")
+        return "numpy"
     if backend == "fused" and not fused.available():
         raise InputError("the fused mission backend needs numba: pip install "
                          "'polyformation[fast]'")

@@ -268,7 +268,8 @@ def result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate,
         counts=np.asarray(estimate).copy(), steps=F, vertex_errors=err,
         vertex_speeds=speed[:, s_idx], max_speed=speed.max(axis=1), q=QF[-1].copy(),
         v=VF[-1].copy(), record_steps=ff, positions=QF[ff], velocities=VF[ff],
-        converged=first_ok_for_good(err.max(axis=1) < f.tolerance))
+        converged=first_ok_for_good(err.max(axis=1) < f.tolerance), law=f.law,
+        beta=float(f.beta or 0.0))
     return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
                      checks=checks)
 
@@ -328,6 +329,8 @@ def run_scenario(
         estimation_delta=None if skip_estimation else e.alpha * e.dt,
         formation_sigma=f.sigma,
         formation_delta=f.alpha * f.dt,
+        formation_law=f.law,
+        formation_beta=f.beta or 0.0,
     )
     if not force:
         require_stable(ring, checks)
@@ -359,7 +362,8 @@ def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progres
             q, v, v_old = est.q, est.v, est.v_old
         form = run_formation(ring, r_star, counts, q, v, v_old, sigma=f.sigma, alpha=f.alpha,
                              dt=f.dt, max_steps=f.max_steps, tolerance=f.tolerance,
-                             record_every=record_every, progress=progress)
+                             record_every=record_every, progress=progress, law=f.law,
+                             beta=f.beta or 0.0)
     return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
                      checks=checks)
 
@@ -374,7 +378,8 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
     def check(r):
         later = check_ring(r, estimation_sigma=strategy_sigma(e.strategy),
                            estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                           formation_delta=f.alpha * f.dt)
+                           formation_delta=f.alpha * f.dt, formation_law=f.law,
+                           formation_beta=f.beta or 0.0)
         stable[0] &= all(c.stable for c in later)
         if not force:
             require_stable(r, later)

@@ -117,7 +117,8 @@ def _check(sc: Scenario, faults, force: bool):
     e, f = sc.estimation, sc.formation
     checks = check_ring(ring, estimation_sigma=strategy_sigma(e.strategy),
                         estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                        formation_delta=f.alpha * f.dt)
+                        formation_delta=f.alpha * f.dt, formation_law=f.law,
+                        formation_beta=f.beta or 0.0)
     if not force:
         require_stable(ring, checks)
     events = [{"step": x.step, "leave": x.robot} if x.kind == "kill" else
