@@ -400,9 +400,11 @@ def _print_mission(result, summary) -> None:
 
 
 def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                             perturbations=None, stale_messages=None, max_steps=None):
+                             perturbations=None, stale_messages=None, max_steps=None,
+                             law=None):
     """A scenario dict from a file or built-in, with the command line's polygon and
-    perturbation options."""
+    perturbation options. ``--law fast`` drops the scenario's formation gains so that the fast
+    law gets its own (``stability.fast_best_gains``) unless the file chose the fast law."""
     from .io.scenario import scenario_data, scenario_from_dict
 
     if scenario is None and shape is None and polygon is None:
@@ -437,6 +439,13 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
         data["estimation"] = {**(data.get("estimation") or {}), "stale_messages": stale_messages}
     if max_steps is not None:
         data["formation"] = {**(data.get("formation") or {}), "max_steps": max_steps}
+    if law is not None:
+        form = dict(data.get("formation") or {})
+        if form.get("law", "paper") != law:
+            form.pop("alpha", None)
+            form.pop("beta", None)
+        form["law"] = law
+        data["formation"] = form
     if vertices is not None:
         if vertices == "auto":
             data["vertices"] = "auto"
@@ -475,6 +484,8 @@ def run(
     crash: Optional[list[str]] = CRASH,
     perturbation_seed: Optional[int] = PERTURBATION_SEED,
     stale_messages: Optional[str] = STALE_MESSAGES,
+    law: Optional[str] = typer.Option(None, help="formation law: paper (22) or fast (beyond "
+                                      "the paper, with its own gains)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -485,8 +496,10 @@ def run(
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
     _check_stale_messages(stale_messages)
+    if law is not None and law not in ("paper", "fast"):
+        raise InputError(f"--law must be paper or fast, got '{law}'")
     sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                                  changes, stale_messages, max_steps)
+                                  changes, stale_messages, max_steps, law)
     if out is not None:
         check_writable(out)
     with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
@@ -532,8 +545,10 @@ def _print_run(result, summary, scenario) -> None:
         print(f"formation: not within tolerance {f.tolerance:g} after {f.steps} steps "
               f"({f.steps * f.dt:.4g} s)")
     else:
+        law = (f"fast law, alpha*dt = {f.alpha * f.dt:.4g}, beta = {f.beta:.4g}"
+               if f.law == "fast" else f"sigma = {f.sigma}")
         print(f"formation: within tolerance {f.tolerance:g} from step {conv} "
-              f"(t = {conv * f.dt:.4g} s into the formation, sigma = {f.sigma})")
+              f"(t = {conv * f.dt:.4g} s into the formation, {law})")
     print(f"final vertex error {summary['final_vertex_error']:.3g} m, "
           f"final max speed {summary['final_max_speed']:.3g} m/s")
 

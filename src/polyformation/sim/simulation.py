@@ -221,6 +221,7 @@ class RunResult:
             "estimation_strategy": None if est is None else est.strategy,
             "estimation_steps": 0 if est is None else int(est.steps),
             "estimation_complete": True if est is None else bool(est.complete),
+            "formation_law": str(form.law),
             "formation_sigma": form.sigma,
             "formation_steps": form.steps,
             "formation_converged_step": None if conv < 0 else conv,
