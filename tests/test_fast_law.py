@@ -14,7 +14,6 @@ from polyformation.model.stability import (
     fast_best_gains,
     fast_formation_matrix,
     fast_max_stable_delta,
-    fast_mode_radii,
     fast_spectral_radius,
     formation_modes,
     last_chain_modes,
@@ -175,3 +174,38 @@ def test_cli_law(capsys):
     assert s["formation_law"] == "fast" and s["formation_converged_step"] < 500
     assert main(["run", "triangle-7", "--law", "slow"]) == 2
     assert "--law must be paper or fast" in capsys.readouterr().err
+
+
+def _fast_triangle():
+    import copy
+
+    d = copy.deepcopy(BUILTIN["triangle-7"])
+    d["formation"] = {"law": "fast", "dt": 0.2, "max_steps": 300}
+    return d
+
+
+def test_a_flight_runs_the_fast_law_as_the_engine_does():
+    from polyformation.sim.flight import fly
+
+    d = _fast_triangle()
+    d["flight"] = {"safety_radius": 0.01, "max_speed": 100.0}
+    res = fly(d)
+    ref = run_scenario(d, record_every=1)
+    form = res.run.formation
+    # the flight ends once within tolerance and slower than the tolerance per second
+    assert ref.formation.converged_step() <= form.steps <= ref.formation.converged_step() + 5
+    np.testing.assert_allclose(form.positions, ref.formation.positions[:form.steps + 1],
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_robot_processes_run_the_fast_law_as_the_engine_does():
+    from polyformation.sim.swarm import run_swarm
+
+    d = _fast_triangle()
+    res = run_swarm(d)
+    ref = run_scenario(d, record_every=1)
+    got = res.result.formation
+    np.testing.assert_allclose(got.positions, ref.formation.positions[got.record_steps],
+                               rtol=0, atol=1e-12)
+    assert res.summary()["formation_converged_step"] == ref.summary()["formation_converged_step"]

@@ -173,7 +173,7 @@ def test_an_error_in_flight_lands_every_drone(error):
 def test_cli_fly(tmp_path, capsys):
     out = tmp_path / "flight"
     assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--out", str(out),
-                 "--json"]) == 0
+                 "--json", "--setpoint-hz", "5"]) == 0
     import json
 
     s = json.loads(capsys.readouterr().out)
@@ -185,9 +185,10 @@ def test_cli_fly(tmp_path, capsys):
     names = {p.name for p in out.iterdir()}
     assert {"flight.json", "flight.npz", "setpoints.csv", "packets.csv", "flight.png",
             "flight.gif", "summary.json", "trajectories.npz", "estimates.png"} <= names
-    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run"]) == 0
+    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--setpoint-hz",
+                 "5"]) == 0
     text = capsys.readouterr().out
-    assert "full_state  pos (1.333, -0.667, 0.010)" in text and text.count("stop") >= 7
+    assert "full_state  pos (1.333, -0.667, 0.100)" in text and text.count("stop") >= 7
 
 
 @pytest.mark.parametrize("args,msg", [

@@ -9,7 +9,8 @@ engine does. A flight whose counts are not all final after twice the prediction'
 (at least 100 more) switches with the latest rounded estimates, marked as not stopped. The
 formation ends at the first instant at which, as sensed, every vertex pair is within the
 formation's tolerance and no robot commands more than the tolerance per second (or at its
-``max_steps``); with the kinematic body that is the phase engine's converged step.
+``max_steps``); with the kinematic body that is the phase engine's converged step or a few
+instants after it.
 
 Before any takeoff the same loop is run on ``KinematicBody`` (the prediction), and the flight is
 refused at the first instant a drone would leave the arena, two drones would come closer than
