@@ -856,6 +856,43 @@ def robustness(
     print(f"wrote {len(written)} files to {out} ({study['elapsed_s']:.0f} s)")
 
 
+@app.command()
+def compare(
+    scenario: str = typer.Argument("hexagon-120", help="TOML file or built-in name"),
+    max_speed: float = typer.Option(1.0, "--max-speed", help="speed limit for every law [m/s]"),
+    skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
+    out: Optional[Path] = typer.Option(None, help="write compare.json, compare.md and "
+                                       "compare.png here"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Formation laws side by side: displacement-based consensus (the textbook baseline), the
+    paper's law and the fast law, under one speed limit."""
+    from .studies.compare import compare as run_compare
+    from .studies.compare import public, write_compare
+
+    if out is not None:
+        check_writable(out)
+    res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
+                      skip_estimation=skip_estimation)
+    written = write_compare(res, out) if out is not None else []
+    if json_out:
+        _emit_json(public(res))
+        return
+    b = res["bound_time_s"]
+    print(f"{res['scenario']}: {res['robots']} robots, speed limit {max_speed:g} m/s, "
+          f"travel-time bound {b:.1f} s")
+    print(f"{'law':>10} {'local':>6} {'steps':>7} {'time s':>8} {'x bound':>8} "
+          f"{'excursion m':>12} {'final error':>12}")
+    for r in res["rows"]:
+        t = r["converged_time_s"]
+        print(f"{r['law']:>10} {'yes' if r['local'] else 'no':>6} "
+              f"{'-' if t is None else r['converged_step']:>7} "
+              f"{'-' if t is None else f'{t:.1f}':>8} {'-' if t is None else f'{t / b:.2f}':>8} "
+              f"{r['peak_excursion_m']:>12.2f} {r['final_vertex_error']:>12.2e}")
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
 def _load_or_run(source: str, quiet: bool):
     """A run folder written by ``run --out``, or a scenario to run now."""
     from .sim.simulation import load_run, run_scenario

@@ -111,6 +111,25 @@ def fast_vertex_law(q, q_prev, v, v_prev, l_star, dt, gain, beta):
     return out
 
 
+def displacement_consensus_law(q, q_prev, q_next, d, d_prev, d_next, gain):
+    """Baseline, not the paper's: displacement-based consensus formation, the textbook scheme
+    of the formation-control surveys (e.g. Oh, Park and Ahn, *A survey of multi-agent formation
+    control*, Automatica 2015). Every robot knows its own place ``d`` in the polygon (and its
+    neighbours'), and ``v = gain ((q_prev - q) - (d_prev - d) + (q_next - q) - (d_next - d))``.
+
+    Examples
+    --------
+    >>> displacement_consensus_law(np.zeros(2), np.array([-1.0, 0.0]), np.array([2.0, 0.0]),
+    ...                            np.zeros(2), np.array([-1.0, 0.0]), np.array([1.0, 0.0]), 0.5)
+    array([0.5, 0. ])
+    """
+    out = q_prev - q
+    out = out - (d_prev - d)
+    out += (q_next - q) - (d_next - d)
+    out *= gain
+    return out
+
+
 def hold_law(q):
     """A robot that holds still: the anchor ``s_0`` always, every vertex robot while estimating.
 
