@@ -167,11 +167,12 @@ def test_transient_peak_bounds_the_trajectory():
 
 
 def test_cli_law(capsys):
-    assert main(["run", "hexagon-120", "--law", "fast", "--skip-estimation", "--json"]) == 0
+    assert main(["run", "triangle-7", "--law", "fast", "--json"]) == 0
     import json
 
     s = json.loads(capsys.readouterr().out)
-    assert s["formation_law"] == "fast" and s["formation_converged_step"] < 500
+    paper = run_scenario("triangle-7").summary()["formation_converged_step"]
+    assert s["formation_law"] == "fast" and s["formation_converged_step"] < paper / 3
     assert main(["run", "triangle-7", "--law", "slow"]) == 2
     assert "--law must be paper or fast" in capsys.readouterr().err
 

@@ -236,6 +236,7 @@ def _builtin(name):
     return scenario_data(name)[0]
 
 
+@pytest.mark.slow
 def test_counting_that_never_ends_is_cut_after_twice_the_prediction():
     # 5 cm of motion-capture noise: one count is never declared final; the ground station
     # switches at max(2 K, K + 100) with the latest rounded estimate, marked as not stopped
