@@ -34,12 +34,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
-from ..model.analysis import check_ring, require_stable
-from ..model.estimators import strategy_sigma
+from ..model.analysis import require_stable
 from ..model.safety import Limits, Violation, check_segment
 from ..robot.agent import Swarm
 from ..robot.body import PHASES, Body, BodyError, KinematicBody
-from .simulation import RunResult, result_from_instants
+from .simulation import RunResult, result_from_instants, scenario_checks
 
 __all__ = ["fly", "predict", "FlightResult", "SafetyError", "BACKENDS", "flight_settings"]
 
@@ -313,11 +312,7 @@ def _checked(scenario, force: bool) -> tuple[Scenario, list]:
     if sc.is_mission:
         raise InputError("polyform fly flies the paper's two phases: a scenario with "
                          "perturbations or events runs with polyform run")
-    e, f = sc.estimation, sc.formation
-    checks = check_ring(sc.ring(), estimation_sigma=strategy_sigma(e.strategy),
-                        estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                        formation_delta=f.alpha * f.dt, formation_law=f.law,
-                        formation_beta=f.beta or 0.0)
+    checks = scenario_checks(sc)
     if not force:
         require_stable(sc.ring(), checks)
     return sc, checks
@@ -340,7 +335,10 @@ def predict(scenario, *, force: bool = False) -> FlightResult:
     >>> predict("crazyflie-7").summary()["max_tracking_error_m"]
     0.0
     """
-    sc, checks = _checked(scenario, force)
+    return _predict(*_checked(scenario, force), force)
+
+
+def _predict(sc: Scenario, checks: list, force: bool) -> FlightResult:
     fl = sc.flight
     body = KinematicBody(sc.robots, fl.setpoint_hz)
     guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
@@ -394,7 +392,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
 
         check_uris(fl.uris, sc.robots)
     t0 = time.time()
-    pred = predict(sc, force=force)
+    pred = _predict(sc, checks, force)
     if body is None:
         body = _make_body(backend, sc, dry_run=dry_run, seed=seed)
     info = {"backend": backend, "dry_run": dry_run,

@@ -275,6 +275,28 @@ def result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate,
                      checks=checks)
 
 
+def scenario_checks(sc: Scenario, *, ring: Ring | None = None,
+                    skip_estimation: bool = False) -> list[ChainCheck]:
+    """Exact stability of every chain of ``ring`` (default: the scenario's) under the
+    scenario's estimation (unless skipped) and formation law.
+
+    Examples
+    --------
+    >>> all(c.stable for c in scenario_checks(load_scenario("triangle-7")))
+    True
+    """
+    e, f = sc.estimation, sc.formation
+    return check_ring(
+        sc.ring() if ring is None else ring,
+        estimation_sigma=None if skip_estimation else strategy_sigma(e.strategy),
+        estimation_delta=None if skip_estimation else e.alpha * e.dt,
+        formation_sigma=f.sigma,
+        formation_delta=f.alpha * f.dt,
+        formation_law=f.law,
+        formation_beta=f.beta or 0.0,
+    )
+
+
 def run_scenario(
     scenario,
     *,
@@ -323,16 +345,7 @@ def run_scenario(
         sc = sc.with_perturbations(perturbations)
     ring = sc.ring()
     r_star = sc.desired_r_star()
-    e, f = sc.estimation, sc.formation
-    checks = check_ring(
-        ring,
-        estimation_sigma=None if skip_estimation else strategy_sigma(e.strategy),
-        estimation_delta=None if skip_estimation else e.alpha * e.dt,
-        formation_sigma=f.sigma,
-        formation_delta=f.alpha * f.dt,
-        formation_law=f.law,
-        formation_beta=f.beta or 0.0,
-    )
+    checks = scenario_checks(sc, skip_estimation=skip_estimation)
     if not force:
         require_stable(ring, checks)
     q0 = sc.initial_positions()
@@ -377,10 +390,7 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
     stable = [all(c.stable for c in checks)]
 
     def check(r):
-        later = check_ring(r, estimation_sigma=strategy_sigma(e.strategy),
-                           estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                           formation_delta=f.alpha * f.dt, formation_law=f.law,
-                           formation_beta=f.beta or 0.0)
+        later = scenario_checks(sc, ring=r)
         stable[0] &= all(c.stable for c in later)
         if not force:
             require_stable(r, later)

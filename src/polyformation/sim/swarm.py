@@ -33,14 +33,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
-from ..model.analysis import check_ring, require_stable
-from ..model.estimators import strategy_sigma
+from ..model.analysis import require_stable
 from ..model.topology import check_events
 from ..robot import wire
 from ..robot.node import LOG_COLUMNS, read_log
 from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
 from .engine import first_ok_for_good
-from .simulation import record_frames
+from .simulation import record_frames, scenario_checks
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
@@ -114,11 +113,7 @@ def _check(sc: Scenario, faults, force: bool):
         raise InputError("swarm runs a scenario without [perturbations] or [[events]] (the "
                          "network brings its own; faults come from --kill and --join)")
     ring, r_star = sc.ring(), sc.desired_r_star()
-    e, f = sc.estimation, sc.formation
-    checks = check_ring(ring, estimation_sigma=strategy_sigma(e.strategy),
-                        estimation_delta=e.alpha * e.dt, formation_sigma=f.sigma,
-                        formation_delta=f.alpha * f.dt, formation_law=f.law,
-                        formation_beta=f.beta or 0.0)
+    checks = scenario_checks(sc)
     if not force:
         require_stable(ring, checks)
     events = [{"step": x.step, "leave": x.robot} if x.kind == "kill" else
