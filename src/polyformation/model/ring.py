@@ -25,7 +25,7 @@ from .. import defaults
 from ..errors import InputError
 
 __all__ = ["Ring", "r_star_from_polygon", "polygon_corners", "check_r_star", "vertex_offsets",
-           "l_star"]
+           "l_star", "vertex_errors"]
 
 
 @dataclass(frozen=True)
@@ -232,6 +232,23 @@ def check_r_star(r_star, m: int) -> np.ndarray:
     if math.isnan(total):  # pragma: no cover - guarded by isfinite above
         raise InputError("r_star is not finite")
     return r
+
+
+def vertex_errors(ring: Ring, q, r_star) -> np.ndarray:
+    """``||q_{s_i} - q_{s_{i+1}} - r*_i||`` of every vertex pair, for positions ``q`` of any
+    leading shape ``(..., n, 2)``: ``(..., m)``.
+
+    Examples
+    --------
+    >>> q = np.array([[0.0, 0.0], [0.5, 0.5], [-1.0, 2.0], [-2, 1], [-2.5, 0.5], [-3.0, 0.0],
+    ...               [-1.5, 0.0]])
+    >>> vertex_errors(Ring(7, (0, 2, 5)), q, [[1, -2], [2, 2], [-3, 0]]).tolist()
+    [0.0, 0.0, 0.0]
+    """
+    s = np.asarray(ring.vertices)
+    q = np.asarray(q, dtype=float)
+    return np.linalg.norm(q[..., s, :] - q[..., np.roll(s, -1), :] - np.asarray(r_star),
+                          axis=-1)
 
 
 def vertex_offsets(ring: Ring, r_star, counts) -> np.ndarray:

@@ -35,6 +35,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model.analysis import require_stable
+from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment
 from ..robot.agent import Swarm
 from ..robot.body import PHASES, Body, BodyError, KinematicBody
@@ -241,10 +242,9 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
         stopped = np.array([fi["instant"] if fi and not fi["forced"] else -1 for fi in finals])
         use = np.where(counts >= 1, counts, ring.chain_sizes)
         swarm.start_formation(r_star, use)
-        s_idx = np.asarray(ring.vertices)
         for j in range(int(f.max_steps) + 1):
             q = _sense(body, noise, rng)
-            err = np.linalg.norm(q[s_idx] - q[np.roll(s_idx, -1)] - r_star, axis=-1).max()
+            err = vertex_errors(ring, q, r_star).max()
             moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
             if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
                 Q.append(body.truth()[:, :2])

@@ -19,7 +19,7 @@ from ..io.files import is_mission_folder, phase_kwargs, read_run_folder, write_r
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model.analysis import ChainCheck, check_ring, require_stable
 from ..model.estimators import strategy_sigma
-from ..model.ring import Ring, polygon_corners
+from ..model.ring import Ring, polygon_corners, vertex_errors
 from ..model.topology import check_events
 from .engine import (EstimationPhase, FormationPhase, first_ok_for_good, run_estimation,
                      run_formation)
@@ -261,7 +261,7 @@ def result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate,
         positions=Q[fe], velocities=V[fe], complete=bool(np.all(stopped >= 0)) and m > 0)
     s_idx = np.asarray(ring.vertices)
     QF, VF = Q[K:], V[K:]
-    err = np.linalg.norm(QF[:, s_idx] - QF[:, np.roll(s_idx, -1)] - r_star, axis=-1)
+    err = vertex_errors(ring, QF, r_star)
     speed = np.linalg.norm(VF, axis=-1)
     ff = record_frames(every, F)
     form = FormationPhase(

@@ -30,6 +30,7 @@ from ..errors import InputError
 from ..io.files import atomic_write_bytes
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model import laws
+from ..model.ring import vertex_errors
 from ..sim.engine import first_ok_for_good
 from ..sim.simulation import run_scenario, target_polygon
 
@@ -79,7 +80,6 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
     q = sc.initial_positions().copy()
     d = final_places(sc)
     prev, nxt = np.roll(np.arange(ring.n), 1), np.roll(np.arange(ring.n), -1)
-    s_idx = np.asarray(ring.vertices)
     r_star = sc.desired_r_star()
     gain = CONSENSUS_DELTA / f.dt
     v = np.zeros_like(q)
@@ -87,7 +87,7 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
     c0 = q.mean(axis=0)
     peak, top = float(np.linalg.norm(q - c0, axis=1).max()), 0.0
     for k in range(f.max_steps + 1):
-        err[k] = np.linalg.norm(q[s_idx] - q[np.roll(s_idx, -1)] - r_star, axis=-1).max()
+        err[k] = vertex_errors(ring, q, r_star).max()
         if k == f.max_steps:
             break
         new = laws.saturate(laws.displacement_consensus_law(q, q[prev], q[nxt], d, d[prev],
