@@ -20,21 +20,8 @@ import time
 import numpy as np
 
 from polyformation.io.scenario import BUILTIN, load_scenario
-from polyformation.sim.simulation import run_scenario, target_polygon
-
-
-def final_places(sc) -> np.ndarray:
-    """Where every robot ends: the anchor where it starts, the robots evenly spaced on each
-    edge."""
-    ring, r = sc.ring(), sc.desired_r_star()
-    q0 = sc.initial_positions()
-    corners = target_polygon(ring, r, q0[ring.anchor])
-    out = np.zeros_like(q0)
-    counts = ring.chain_sizes
-    for j in range(ring.m):
-        for k, robot in enumerate(ring.chain_robots(j)):
-            out[robot] = corners[j] - k * r[j] / counts[j]
-    return out
+from polyformation.sim.simulation import run_scenario
+from polyformation.studies.compare import final_places
 
 
 def measure(data: dict, law: str, vmax: float, max_steps: int) -> dict:

@@ -405,7 +405,7 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
     """A scenario dict from a file or built-in, with the command line's polygon and
     perturbation options. ``--law fast`` drops the scenario's formation gains so that the fast
     law gets its own (``stability.fast_best_gains``) unless the file chose the fast law."""
-    from .io.scenario import scenario_data, scenario_from_dict
+    from .io.scenario import scenario_data, scenario_from_dict, with_formation_law
 
     if scenario is None and shape is None and polygon is None:
         raise InputError("give a SCENARIO (TOML file or built-in name) or --shape / --polygon")
@@ -440,12 +440,7 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
     if max_steps is not None:
         data["formation"] = {**(data.get("formation") or {}), "max_steps": max_steps}
     if law is not None:
-        form = dict(data.get("formation") or {})
-        if form.get("law", "paper") != law:
-            form.pop("alpha", None)
-            form.pop("beta", None)
-        form["law"] = law
-        data["formation"] = form
+        data = with_formation_law(data, law)
     if vertices is not None:
         if vertices == "auto":
             data["vertices"] = "auto"

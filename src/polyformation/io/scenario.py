@@ -80,6 +80,7 @@ __all__ = [
     "load_scenario",
     "scenario_data",
     "scenario_from_dict",
+    "with_formation_law",
     "read_positions",
 ]
 
@@ -485,6 +486,24 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         return f"{source}: {msg}"
     at = f"[{idx[0]}]" if idx else ""
     return f"{source}: {loc}{at}: {msg}"
+
+
+def with_formation_law(data: dict, law: str) -> dict:
+    """A scenario table with ``[formation] law`` set; switching laws drops ``alpha`` and
+    ``beta``, since one law's gains do not carry over (the paper's law gets its default, the
+    fast law its fastest gains).
+
+    Examples
+    --------
+    >>> with_formation_law({"formation": {"alpha": 0.3, "dt": 0.2}}, "fast")["formation"]
+    {'dt': 0.2, 'law': 'fast'}
+    """
+    form = dict(data.get("formation") or {})
+    if form.get("law", "paper") != law:
+        form.pop("alpha", None)
+        form.pop("beta", None)
+    form["law"] = law
+    return {**data, "formation": form}
 
 
 def scenario_from_dict(data: dict, source: str = "scenario", base_dir=None) -> Scenario:

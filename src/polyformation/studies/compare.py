@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import defaults
 from ..errors import InputError
 from ..io.files import atomic_write_bytes
-from ..io.scenario import Scenario, load_scenario, scenario_from_dict
+from ..io.scenario import Scenario, load_scenario, scenario_from_dict, with_formation_law
 from ..model import laws
 from ..model.ring import vertex_errors
 from ..sim.engine import first_ok_for_good
@@ -105,15 +104,7 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
 def _program(sc: Scenario, law: str, vmax: float | None, skip_estimation: bool) -> dict:
     """The paper's law or the fast law, through the robot program (the mission engine with
     the speed limit), every step recorded."""
-    data = sc.model_dump(exclude_none=True)
-    form = dict(data.get("formation", {}))
-    if form.get("law", "paper") != law:  # the other law's gains do not carry over
-        form.pop("beta", None)
-        form.pop("alpha", None)
-        if law == "paper":
-            form["alpha"] = defaults.FORMATION_ALPHA
-    form["law"] = law
-    data["formation"] = form
+    data = with_formation_law(sc.model_dump(exclude_none=True), law)
     if vmax is not None:
         data["perturbations"] = {**data.get("perturbations", {}), "max_speed": vmax}
     one = scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
