@@ -36,7 +36,7 @@ from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model.analysis import require_stable
 from ..model.ring import vertex_errors
-from ..model.safety import Limits, Violation, check_segment
+from ..model.safety import Limits, Violation, check_segment, segment_min_distance
 from ..robot.agent import Swarm
 from ..robot.body import PHASES, Body, BodyError, KinematicBody
 from .simulation import RunResult, result_from_instants, scenario_checks
@@ -100,9 +100,9 @@ class FlightResult:
         mid = np.isin(log["phase"], [PHASES.index(p) for p in ("hover", "estimation",
                                                               "formation")])
         dz = np.abs(flown[mid, :, 2] - ref[mid, :, 2])
-        dist = np.linalg.norm(flown[:, :, None, :] - flown[:, None, :, :], axis=-1)
-        n = dist.shape[1]
-        dist[:, np.arange(n), np.arange(n)] = np.inf
+        n = flown.shape[1]
+        # one setpoint at a time: all of them at once would hold T n^2 distances
+        closest = min(float(segment_min_distance(p, p).min()) for p in flown) if n > 1 else None
         dtk = np.diff(t)
         ok = dtk > 0
         vel = np.diff(flown, axis=0)[ok] / dtk[ok, None, None]
@@ -122,7 +122,7 @@ class FlightResult:
             "formation_converged_step": conv,
             "formation_time_s": float(form.steps * form.dt),
             "final_vertex_error": run["final_vertex_error"],
-            "min_separation_m": float(dist.min()) if n > 1 else None,
+            "min_separation_m": closest,
             "max_speed_m_s": float(np.linalg.norm(vel, axis=-1).max()) if vel.size else 0.0,
             "max_commanded_speed_m_s": float(cmd.max()),
             "max_tracking_error_m": float(track.max()) if track.size else 0.0,
