@@ -6,7 +6,7 @@ import pytest
 from polyformation.cli import main
 from polyformation.errors import InputError
 from polyformation.model.safety import Limits, check_segment, segment_min_distance
-from polyformation.robot.body import BodyError, KinematicBody
+from polyformation.robot.body import Body, BodyError, KinematicBody
 from polyformation.robot.cflib_body import check_uris, decode_setpoint
 from polyformation.sim.flight import SafetyError, fly, predict
 from polyformation.sim.simulation import run_scenario
@@ -268,3 +268,31 @@ def test_crazyflow_after_scipy_without_its_flag_is_one_line(monkeypatch):
     monkeypatch.delenv("SCIPY_ARRAY_API", raising=False)
     with pytest.raises(InputError, match="set SCIPY_ARRAY_API=1"):
         require_crazyflow()
+
+
+class _Drifting(Body):
+    """A body whose drones drift away from their setpoints once the formation starts."""
+
+    def _setpoint(self, t, pos, vel, phase):
+        self.drift = getattr(self, "drift", 0.0) + (0.05 if phase == "formation" else 0.0)
+        return pos + np.array([self.drift, 0.0, 0.0])
+
+
+def test_a_drone_out_of_the_arena_in_flight_lands_every_drone():
+    body = _Drifting(7, 50)
+    with pytest.raises(BodyError, match=r"drone \d flew out of the arena .* in the formation"):
+        fly("crazyflie-7", body=body)
+    log = body.log.arrays()
+    assert log["phase"][-1] == 5 and np.all(np.abs(log["ref"][-1, :, 2]) < 1e-12)
+
+
+@pytest.mark.parametrize("change,msg", [
+    ({"estimation": {"excitation": [0, 0]}}, "excitation must be a finite, non-zero"),
+    ({"initial": {"positions": [[0, 0]] * 6}}, "initial.positions has 6 rows but there are 7"),
+    ({"flight": {"arena": [0, 1, 1, 0]}}, "arena must be finite x0 < x1"),
+])
+def test_bad_flight_keys_are_one_line(change, msg):
+    from polyformation.io.scenario import BUILTIN, load_scenario
+
+    with pytest.raises(InputError, match=msg):
+        load_scenario({**BUILTIN["crazyflie-7"], **change})
