@@ -238,7 +238,7 @@ def test_unstable_run_refused_then_forced(tmp_path, capsys):
     (["estimate", "--robots", "5", "--alpha", "nan"], "--alpha must be"),
     (["estimate", "--robots", "5", "--dt", "0"], "--dt must be"),
     (["estimate", "--robots", "5", "--dt", "-inf"], "--dt must be"),
-    (["estimate", "--robots", "5", "--strategy", "fast"], "unknown strategy"),
+    (["estimate", "--robots", "5", "--strategy", "quick"], "unknown strategy"),
     (["estimate", "--robots", "5", "--max-steps", "0"], "--max-steps"),
     (["stability", "--robots", "5", "--alpha", "1", "--dt", "1", "--phase", "x"],
      "unknown phase"),

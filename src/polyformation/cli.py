@@ -22,7 +22,7 @@ from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
 from .io.files import check_writable, check_writable_file
 from .model.analysis import PHASES, stability_report
-from .model.estimators import STRATEGY_SIGMA, strategy_sigma
+from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGY_SIGMA, strategy_sigma
 from .model.ring import Ring
 from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
 
@@ -144,7 +144,8 @@ def estimate(
     robots: int = typer.Option(..., "--robots", "-n", help="the paper's n: robots 0..N-1 "
                                "(robot 0 fixed, N-1 move); the virtual robot N estimates N"),
     strategy: str = typer.Option(defaults.ESTIMATION_STRATEGY, help="latest | two-instant | "
-                                 "two-instant-as-printed"),
+                                 "two-instant-as-printed | fast (an echo of motion) | token "
+                                 "(a hop-count token: a digital message)"),
     alpha: float = typer.Option(defaults.ESTIMATION_ALPHA, help="gain alpha"),
     dt: float = typer.Option(defaults.ESTIMATION_DT, help="sampling interval [s]"),
     seed: int = typer.Option(defaults.INITIAL_SEED, help="seed of the random initial positions"),
@@ -202,9 +203,9 @@ def estimate(
         "stopped_step": stopped if stopped >= 0 else None,
         "settled_step": settled if settled >= 0 else None,
         "steps_simulated": est.horizon,
-        "ratio": final_ratio if math.isfinite(final_ratio) else None,
+        "ratio": final_ratio if math.isfinite(final_ratio) and rho is not None else None,
         "spectral_radius": rho,
-        "stable": bool(rho < 1.0),
+        "stable": rho is None or bool(rho < 1.0),
         "alpha": alpha,
         "dt": dt,
     }
@@ -227,6 +228,8 @@ def _check_chain(robots, strategy, alpha, dt, spread, max_steps, force) -> float
                          f"{max_steps}")
     sigma = strategy_sigma(strategy)
     delta = alpha * dt
+    if strategy in EVENT_STRATEGIES:  # no dynamics to be unstable: robots step and step back
+        return None
     rho = estimation_spectral_radius(robots - 1, delta, sigma)
     if not rho < 1.0 and not force:
         limit = max_stable_delta(path_modes(robots - 1), sigma)
@@ -244,8 +247,12 @@ def _print_estimate(result, est, sigma, delta, max_steps) -> None:
     stopped = -1 if result["stopped_step"] is None else result["stopped_step"]
     settled = -1 if result["settled_step"] is None else result["settled_step"]
     value, final_ratio = result["estimate_value"], float(est.ratio[-1, 0])
-    print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']} "
-          f"(sigma={sigma}), alpha*dt = {delta:g}")
+    if rho is None:
+        print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']}: "
+              f"{EVENT_LABELS[result['strategy']]}")
+    else:
+        print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']} "
+              f"(sigma={sigma}), alpha*dt = {delta:g}")
     if result["estimate"] is None:
         print("estimate: none (the measured ratio never gave a finite estimate)")
     else:
@@ -257,6 +264,11 @@ def _print_estimate(result, est, sigma, delta, max_steps) -> None:
               f"to the end of the {est.horizon}-step run")
     else:
         print(f"rounded estimate does not settle on {robots} within {est.horizon} steps")
+    if rho is None:
+        moved = float(np.abs(est.q - est.positions[0]).max()) if len(est.positions) else 0.0
+        print(f"every robot is back where it started (largest offset {moved:.3g} m)"
+              if result["strategy"] == "fast" else "no robot moved")
+        return
     print(f"final ratio |v_n'|/|v_n| = {final_ratio:.9g}; spectral radius {rho:.9f} "
           f"({'stable' if rho < 1 else 'UNSTABLE'})")
 
@@ -291,7 +303,7 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
         "settled_step": None,
         "steps_simulated": res.steps,
         "spectral_radius": rho,
-        "stable": bool(rho < 1.0),
+        "stable": rho is None or bool(rho < 1.0),
         "alpha": alpha,
         "dt": dt,
         "perturbations": pert.to_dict(),
@@ -401,7 +413,7 @@ def _print_mission(result, summary) -> None:
 
 def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
                              perturbations=None, stale_messages=None, max_steps=None,
-                             law=None):
+                             law=None, strategy=None):
     """A scenario dict from a file or built-in, with the command line's polygon and
     perturbation options. ``--law fast`` drops the scenario's formation gains so that the fast
     law gets its own (``stability.fast_best_gains``) unless the file chose the fast law."""
@@ -437,6 +449,9 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
         data["perturbations"] = {**(data.get("perturbations") or {}), **perturbations}
     if stale_messages is not None:
         data["estimation"] = {**(data.get("estimation") or {}), "stale_messages": stale_messages}
+    if strategy is not None:
+        data["estimation"] = {**(data.get("estimation") or {}), "strategy":
+                              _check_strategy(strategy)}
     if max_steps is not None:
         data["formation"] = {**(data.get("formation") or {}), "max_steps": max_steps}
     if law is not None:
@@ -481,6 +496,9 @@ def run(
     stale_messages: Optional[str] = STALE_MESSAGES,
     law: Optional[str] = typer.Option(None, help="formation law: paper (22) or fast (beyond "
                                       "the paper, with its own gains)"),
+    strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
+                                           "scenario's): latest, two-instant, "
+                                           "two-instant-as-printed, fast, token"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -494,7 +512,7 @@ def run(
     if law is not None and law not in ("paper", "fast"):
         raise InputError(f"--law must be paper or fast, got '{law}'")
     sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                                  changes, stale_messages, max_steps, law)
+                                  changes, stale_messages, max_steps, law, strategy)
     if out is not None:
         check_writable(out)
     with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:

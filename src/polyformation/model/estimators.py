@@ -11,6 +11,17 @@ virtual velocity) and turns it into a real-valued estimate of its chain's size `
 
 Here ``beta = alpha dt / 2 = delta / 2``.
 
+Beyond the paper, two strategies count by events instead of a steady ratio, so they have no
+formula from a ratio and no stopping window: the vertex robot declares the exact integer at
+the event itself.
+
+* ``fast`` (an echo of motion, the paper's sensing only): the vertex robot calls its
+  predecessor; every robot of the chain steps one pulse out after its successor did, and
+  back after its predecessor came back (``laws.relay_law``). The vertex robot times its
+  predecessor's step out and back: ``echo_count``. About ``4 n`` steps.
+* ``token`` (a hop-count token, one integer per message: a digital message the paper does
+  not use): ``laws.token_law``. About ``n`` steps.
+
 The stopping rule (``StopRule``) decides from the robot's own estimates alone when to stop
 updating: the estimate must stay within ``band`` of one integer ``N`` for ``W(N)`` consecutive
 steps, where ``W(N) = max(min_window, 4 N, ceil(window_factor * tau))`` and ``tau = 1/(1 - rho)`` is
@@ -52,10 +63,25 @@ __all__ = [
     "steady_ratio",
     "StopRule",
     "stop_update",
+    "EVENT_STRATEGIES",
+    "EVENT_LABELS",
+    "ECHO_STEPS_PER_ROBOT",
+    "echo_count",
 ]
 
-#: Which estimation dynamics (sigma) each strategy runs.
-STRATEGY_SIGMA = {"latest": 1, "two-instant": 2, "two-instant-as-printed": 2}
+#: Which estimation dynamics (sigma) each strategy runs (the event strategies move no robot
+#: by the midpoint law while counting; 1 keeps every stability check of the phase trivial).
+STRATEGY_SIGMA = {"latest": 1, "two-instant": 2, "two-instant-as-printed": 2, "fast": 1,
+                  "token": 1}
+#: Strategies that count by events (exact at the event), beyond the paper.
+EVENT_STRATEGIES = ("fast", "token")
+#: What each event strategy is, in a few words (for reports).
+EVENT_LABELS = {"fast": "an echo of motion (beyond the paper; the paper's sensing only)",
+                "token": "a hop-count token (beyond the paper; one integer per message, a "
+                         "digital message the paper does not use)"}
+#: Instants the echo of a ``fast`` round takes per robot of the chain beyond the first: two
+#: for the step out to be flown and sensed, two for the step back.
+ECHO_STEPS_PER_ROBOT = 4
 
 
 def strategy_sigma(strategy: str) -> int:
@@ -161,6 +187,21 @@ _NPRIME = {
 }
 
 
+def echo_count(out_to_back):
+    """The chain size from the echo of a ``fast`` round: the instants between the vertex
+    robot sensing its predecessor step out and sensing it back, ``4 (n - 1)``. ``-1`` where
+    that time is not a whole echo (the round is then counted again).
+
+    Examples
+    --------
+    >>> echo_count(np.array([4, 76, 5])).tolist()
+    [2, 20, -1]
+    """
+    t = np.asarray(out_to_back)
+    ok = (t > 0) & (t % ECHO_STEPS_PER_ROBOT == 0)
+    return np.where(ok, t // ECHO_STEPS_PER_ROBOT + 1, -1)
+
+
 def estimate_count(ratio, delta: float, strategy: str):
     """Real-valued estimate of the chain size ``n = n' + 1`` from the measured ratio.
 
@@ -170,6 +211,8 @@ def estimate_count(ratio, delta: float, strategy: str):
     1.0
     """
     strategy_sigma(strategy)
+    if strategy in EVENT_STRATEGIES:
+        raise ValueError(f"strategy {strategy!r} counts by events, not from a ratio")
     return _NPRIME[strategy](ratio, delta) + 1.0
 
 
@@ -183,6 +226,8 @@ def steady_ratio(count: float, delta: float, strategy: str) -> float:
     0.498753
     """
     nprime = float(count) - 1.0
+    if strategy in EVENT_STRATEGIES:
+        raise ValueError(f"strategy {strategy!r} counts by events, it has no steady ratio")
     if strategy_sigma(strategy) == 2:
         return nprime / ((nprime + 1.0) * (1.0 + delta / 2.0))
     r1, r2 = latest_roots(delta)

@@ -182,3 +182,77 @@ def saturate(v, max_speed):
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
     scale = np.minimum(1.0, max_speed / np.maximum(speed, np.finfo(float).tiny))
     return v * scale
+
+
+# --- beyond the paper: counting by an echo of motion (``fast``) and by a hop-count token
+#: Stages of a robot in an echo round (strategy ``fast``): not started (no baseline taken yet),
+#: idle (baseline taken), out (it stepped one pulse towards ``+e``), waiting for its
+#: predecessor's return, back (it stepped back: the round is over for it).
+RELAY_NEW, RELAY_IDLE, RELAY_OUT, RELAY_WAIT, RELAY_BACK = 0, 1, 2, 3, 4
+#: Instants after its step out at which a robot looks whether its predecessor followed: the
+#: predecessor sees the step one instant after it is flown, and its own step is seen one
+#: instant after that.
+RELAY_CHECK = 4
+
+
+def displaced(rel, base, own, e, pulse):
+    """Whether a neighbour has stepped out: its displacement since the round's start along
+    ``e``, from the sensed relative position ``rel`` (now) and ``base`` (at the start) and the
+    robot's own displacement ``own`` (in pulses), is more than half a ``pulse`` (metres).
+
+    Examples
+    --------
+    >>> displaced(np.array([1.01, 0.0]), np.array([1.0, 0.0]), 0.0, np.array([1.0, 0.0]), 0.01)
+    array(True)
+    >>> displaced(np.array([1.0, 0.0]), np.array([1.0, 0.0]), 1.0, np.array([1.0, 0.0]), 0.01)
+    array(True)
+    """
+    along = ((rel - base) * e).sum(axis=-1) / (pulse * float(np.hypot(*e)))
+    return np.asarray(along + own > 0.5)
+
+
+def relay_law(stage, clock, pred_out, succ_out, called):
+    """A non-vertex robot in an echo round (strategy ``fast``, beyond the paper). Returns the
+    pulse it flies next (``+1``: one step of the excitation velocity, ``-1``: one step back,
+    ``0``: still), its new stage and clock.
+
+    An idle robot steps out when its successor has stepped out (sensed) or when its successor
+    is a vertex robot that calls (its velocity message points against the excitation). It
+    then waits ``RELAY_CHECK`` instants: if its predecessor has not followed, it is the
+    first robot of the chain and steps back at once (the echo turns); else it steps back
+    when its predecessor is back. Every robot ends where it started.
+
+    Examples
+    --------
+    >>> s, c = np.array([RELAY_IDLE]), np.array([0])
+    >>> f = np.array([False]); t = ~f
+    >>> relay_law(s, c, f, t, f)
+    (array([1]), array([2]), array([0]))
+    >>> relay_law(np.array([RELAY_OUT]), np.array([3]), f, f, f)  # nobody followed: turn
+    (array([-1]), array([4]), array([4]))
+    """
+    stage, clock = np.asarray(stage), np.asarray(clock)
+    go = (stage == RELAY_IDLE) & (succ_out | called)
+    clock = np.where(stage == RELAY_OUT, clock + 1, np.where(go, 0, clock))
+    check = (stage == RELAY_OUT) & (clock >= RELAY_CHECK)
+    turn = check & ~pred_out
+    back = turn | ((stage == RELAY_WAIT) & ~pred_out)
+    pulse = np.where(go, 1, np.where(back, -1, 0))
+    stage = np.where(go, RELAY_OUT, np.where(back, RELAY_BACK,
+                                             np.where(check, RELAY_WAIT, stage)))
+    return pulse, stage, clock
+
+
+def token_law(is_vertex, token_pred):
+    """The hop-count token a robot passes to its successor (strategy ``token``: a digital
+    message, beyond the paper's information): a vertex robot sends 1 (it is the first robot of
+    the chain that starts at it), a robot that heard ``h > 0`` from its predecessor sends
+    ``h + 1``, one that heard nothing yet sends 0. The vertex robot at the chain's end reads
+    its predecessor's token: the chain's size.
+
+    Examples
+    --------
+    >>> token_law(np.array([True, False, False]), np.array([5, 1, 0])).tolist()
+    [1, 2, 0]
+    """
+    return np.where(is_vertex, 1, np.where(np.asarray(token_pred) > 0, token_pred + 1, 0))

@@ -64,7 +64,8 @@ class Swarm:
         v_fly = np.array([r.state.V[0] for r in self.robots])
         for i, r in enumerate(self.robots):
             p, s = boxes[(i - 1) % n], boxes[(i + 1) % n]
-            inbox = Inbox.one((p.v_succ[0], p.ver_succ[0]), (s.v_pred[0], s.ver_pred[0]))
+            inbox = Inbox.one((p.v_succ[0], p.ver_succ[0], p.tok_succ[0]),
+                              (s.v_pred[0], s.ver_pred[0]))
             r.step(self.k, inbox, q=q[i], q_pred=q[(i - 1) % n], q_succ=q[(i + 1) % n])
         self.k += 1
         return v_fly
@@ -120,6 +121,8 @@ class Swarm:
             # predecessor remembers of it becomes that, not the virtual velocity
             if ring.is_vertex[(i + 1) % ring.n]:
                 st.raw_s[:] = st.rs_v[:] = 0.0
+            if r.p.echo and ring.is_vertex[(i - 1) % ring.n]:  # its call to me, likewise
+                st.raw_p[:] = st.rp_v[:] = 0.0
         self._formation = None
 
     def _use_formation(self, sigma: int, alpha: float, dt: float, law: str = "paper",

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from ..model.estimators import estimate_count
+from ..model.estimators import EVENT_STRATEGIES, estimate_count
 from .program import Inbox, Params, Robot, State
 
 try:  # pragma: no cover - numba is an extra
@@ -342,6 +342,6 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None and params.law_f == "paper":
+    if numba is not None and params.law_f == "paper" and params.strategy not in EVENT_STRATEGIES:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

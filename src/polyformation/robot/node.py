@@ -400,9 +400,15 @@ class RobotNode:
         vertex = bool(r.num("is_vertex"))
         v = r.vec("V")
         pl, sl = self.pred.last, self.succ.last
+        p = r.p
+        v_succ = v
+        if p.echo and vertex and vd % 2 == 1:  # an echo round's call to the successor
+            v_succ = (-p.excitation[0], -p.excitation[1])
         return wire.State(
             swarm=self.keys.swarm, sender=self.id, step=k, q=tuple(self.q.tolist()),
-            phase=self.phase, v_succ=v, v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
+            phase=self.phase, v_succ=v_succ,
+            v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
+            tok=r.num("tok") if p.token else 0,
             ver_succ=vd, ver_pred=vu, pred=self.pred.id, succ=self.succ.id,
             pred_vertex=pl.vertex if pl is not None else False,
             succ_vertex=sl.vertex if sl is not None else False,
@@ -532,13 +538,16 @@ class RobotNode:
 
     # --- one instant
     def _heard(self, msg: wire.State, towards_me: str):
-        """The velocity and version a neighbour's message sends me (``towards_me``: the field
-        for its successor or predecessor), as sent once switched if it was sent before the
-        switch (``start_formation``: every chain counted, no virtual velocity)."""
+        """The velocity, version and token a neighbour's message sends me (``towards_me``: the
+        field for its successor or predecessor), as sent once switched if it was sent before
+        the switch (``start_formation``: every chain counted, no virtual velocity)."""
         v, ver = (msg.v_succ, msg.ver_succ) if towards_me == "succ" else (msg.v_pred, msg.ver_pred)
+        tok = msg.tok if towards_me == "succ" else 0
         if self.phase == 1 and msg.phase == 0:
             v, ver = msg.v_succ, int(prog.counted(ver))
-        return np.asarray(v, dtype=float), ver
+            if self.robot.p.echo and msg.vertex:  # its call ended with the phase
+                v = (0.0, 0.0)
+        return np.asarray(v, dtype=float), ver, tok
 
     def _inbox(self, k: int, mp, ms, new_p: bool = True, new_s: bool = True) -> Inbox:
         box = Inbox.one(self._heard(mp, "succ") if new_p and mp is not None else None,
@@ -551,10 +560,10 @@ class RobotNode:
         """The inbox as ``compiled.FastRobot.step_raw`` reads it."""
         box = np.zeros(11)
         if new_p and mp is not None:
-            v, ver = self._heard(mp, "succ")
+            v, ver, _ = self._heard(mp, "succ")
             box[0:5] = 1.0, v[0], v[1], ver, k - mp.step
         if new_s and ms is not None:
-            v, ver = self._heard(ms, "pred")
+            v, ver, _ = self._heard(ms, "pred")
             box[5:10] = 1.0, v[0], v[1], ver, k - ms.step
         box[10] = 1.0
         return box
@@ -590,8 +599,9 @@ class RobotNode:
             return
         if self.reported_bound - k >= 24:
             return
-        need = int(p.rule.remaining(np.array([r.num("nhat")]), np.array([r.num("run")]),
-                                    p.delta_e, p.sigma_e)[0])
+        need = 1 if p.echo or p.token else int(  # an event may end a count at any instant
+            p.rule.remaining(np.array([r.num("nhat")]), np.array([r.num("run")]), p.delta_e,
+                             p.sigma_e)[0])
         b = k + max(1, min(need, p.rule.min_window - 1))
         b = min(b, r.num("started") + p.est_cap)
         if b > self.reported_bound and self.reported_bound - k < 24:

@@ -46,7 +46,8 @@ import numpy as np
 
 from .. import defaults
 from ..model import laws
-from ..model.estimators import StopRule, estimate_count, stop_update, strategy_sigma
+from ..model.estimators import (EVENT_STRATEGIES, StopRule, echo_count, estimate_count,
+                                stop_update, strategy_sigma)
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
            "estimate", "finish", "sense", "act", "command", "advance", "forget", "reconfigure", "restart",
@@ -148,6 +149,8 @@ class Params:
             exc = exc * min(1.0, 0.5 * max_speed / max(float(np.linalg.norm(exc)), 1e-300))
         if float(np.linalg.norm(exc)) <= 0:
             raise ValueError("the excitation velocity must be non-zero")
+        if strategy in EVENT_STRATEGIES:  # nothing alternates: a stale value is as it was
+            stale_messages = "reuse"
         if law_f not in FORMATION_LAWS:
             raise ValueError(f"law_f must be one of {FORMATION_LAWS}, got {law_f!r}")
         return cls(dt=float(dt), alpha_e=delta_e / dt, delta_e=float(delta_e),
@@ -161,6 +164,27 @@ class Params:
     @property
     def exc(self) -> np.ndarray:
         return np.asarray(self.excitation)
+
+    @property
+    def echo(self) -> bool:
+        """Counting by an echo of motion (strategy ``fast``)."""
+        return self.strategy == "fast"
+
+    @property
+    def token(self) -> bool:
+        """Counting by a hop-count token (strategy ``token``)."""
+        return self.strategy == "token"
+
+    @property
+    def virtual(self) -> np.ndarray:
+        """The virtual velocity a vertex robot starts a count with: the excitation, or in an
+        echo round its call (against the excitation)."""
+        return -self.exc if self.echo else self.exc
+
+    @property
+    def pulse(self) -> float:
+        """How far [m] a robot steps in an echo round: one interval at the excitation."""
+        return self.exc_norm * self.dt
 
     @property
     def exc_norm(self) -> float:
@@ -183,7 +207,12 @@ class State:
     ``lockin``, ``heard``, ``samples``, ``trigger``. Heard: ``raw_p``/``raw_s`` (last value
     from the predecessor/successor), ``age_p``/``age_s`` (instants since it was sent),
     ``rp_ver``/``rs_ver`` (their versions), ``rp_v``/``rs_v`` (what the laws hear now),
-    ``rp_old``/``rs_old`` (the previous instant's, for sigma = 2), ``fresh_p``.
+    ``rp_old``/``rs_old`` (the previous instant's, for sigma = 2), ``fresh_p``. Counting by
+    events (beyond the paper): ``tok`` the token it sends, ``tok_p`` the last one heard from
+    its predecessor (strategy ``token``); ``stage``, ``clock``, ``wave_ver`` (the round they
+    belong to), ``base_p``/``base_s`` (relative positions at the round's start), ``disp``
+    (its own displacement in pulses), ``t_first`` (a vertex robot's clock when its predecessor
+    stepped out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``fast``).
     """
 
     V: np.ndarray
@@ -213,6 +242,16 @@ class State:
     rp_old: np.ndarray
     rs_old: np.ndarray
     fresh_p: np.ndarray
+    tok: np.ndarray
+    tok_p: np.ndarray
+    stage: np.ndarray
+    clock: np.ndarray
+    wave_ver: np.ndarray
+    base_p: np.ndarray
+    base_s: np.ndarray
+    disp: np.ndarray
+    t_first: np.ndarray
+    echo: np.ndarray
 
     @classmethod
     def blank(cls, shape) -> "State":
@@ -226,7 +265,10 @@ class State:
                    run=zi(), started=zi(), last_x=np.full(shape, np.nan), lockin=z2(),
                    heard=z2(), samples=zi(), trigger=np.full(shape, "start", dtype=object),
                    raw_p=z2(), raw_s=z2(), age_p=zi(), age_s=zi(), rp_ver=zi(), rs_ver=zi(),
-                   rp_v=z2(), rs_v=z2(), rp_old=z2(), rs_old=z2(), fresh_p=zb())
+                   rp_v=z2(), rs_v=z2(), rp_old=z2(), rs_old=z2(), fresh_p=zb(), tok=zi(),
+                   tok_p=zi(), stage=zi(), clock=zi(), wave_ver=zi(), base_p=z2(), base_s=z2(),
+                   disp=np.zeros(shape), t_first=np.full(shape, -1, dtype=np.int64),
+                   echo=zi())
 
     def take(self, index) -> "State":
         """A copy of the robots at ``index`` (any NumPy index of the leading axes)."""
@@ -242,12 +284,18 @@ class State:
 @dataclass
 class Outbox:
     """What robots send at one instant: a velocity and a chain version towards each side (a
-    vertex robot that counts its chain sends its virtual velocity to its predecessor)."""
+    vertex robot that counts its chain sends its virtual velocity to its predecessor; in an
+    echo round, also to its successor), and the hop-count token towards the successor
+    (strategy ``token``; 0 otherwise). ``v`` is the velocity the robot flies now."""
 
     v_succ: np.ndarray
     v_pred: np.ndarray
     ver_succ: np.ndarray
     ver_pred: np.ndarray
+    tok_succ: np.ndarray | None = None
+    v: np.ndarray | None = None
+
+    FIELDS = ("v_succ", "v_pred", "ver_succ", "ver_pred", "tok_succ", "v")
 
 
 @dataclass
@@ -265,11 +313,12 @@ class Inbox:
     ver_s: np.ndarray
     age: np.ndarray | int = 0
     age_s: np.ndarray | int | None = None
+    tok_p: np.ndarray | int = 0
 
     @classmethod
     def one(cls, box_from_pred=None, box_from_succ=None, age: int = 0) -> "Inbox":
-        """One robot's inbox: ``(velocity, version)`` from each side, or ``None`` where nothing
-        arrived.
+        """One robot's inbox: ``(velocity, version)`` (or ``(velocity, version, token)`` from
+        the predecessor) from each side, or ``None`` where nothing arrived.
 
         Examples
         --------
@@ -279,13 +328,14 @@ class Inbox:
         def side(box):
             if box is None:
                 return np.zeros(1, dtype=bool), np.zeros((1, 2)), np.zeros(1, dtype=np.int64)
-            v, ver = box
+            v, ver = box[:2]
             return (np.ones(1, dtype=bool), np.asarray(v, dtype=float).reshape(1, 2),
                     np.full(1, int(ver), dtype=np.int64))
 
         okp, vp, verp = side(box_from_pred)
         oks, vs, vers = side(box_from_succ)
-        return cls(okp, oks, vp, vs, verp, vers, age)
+        tok = int(box_from_pred[2]) if box_from_pred is not None and len(box_from_pred) > 2 else 0
+        return cls(okp, oks, vp, vs, verp, vers, age, tok_p=np.full(1, tok, dtype=np.int64))
 
 
 def counting(st: State) -> np.ndarray:
@@ -298,8 +348,9 @@ def estimating(st: State) -> np.ndarray:
     return st.is_vertex & counting(st)
 
 
-def outbox(st: State) -> Outbox:
-    """What each robot sends at this instant.
+def outbox(st: State, p: Params | None = None) -> Outbox:
+    """What each robot sends at this instant (``p``: the strategy, for an echo round's call to
+    the successor).
 
     Examples
     --------
@@ -309,8 +360,14 @@ def outbox(st: State) -> Outbox:
     [[1.0, 0.0], [0.0, 0.0]]
     """
     est = estimating(st)
-    return Outbox(v_succ=st.V, v_pred=np.where(est[..., None], st.virt, st.V), ver_succ=st.vd,
-                  ver_pred=st.vu)
+    v_succ = st.V
+    if p is not None and p.echo:
+        # a vertex robot whose downstream chain counts calls its successor too: that is how
+        # the vertex robot at the end of a one-robot chain knows its predecessor is one
+        calls = st.is_vertex & (st.vd % 2 == 1)
+        v_succ = np.where(calls[..., None], -p.exc, st.V)
+    return Outbox(v_succ=v_succ, v_pred=np.where(est[..., None], st.virt, st.V), ver_succ=st.vd,
+                  ver_pred=st.vu, tok_succ=st.tok, v=st.V)
 
 
 def receive(st: State, inbox: Inbox | None, p: Params) -> None:
@@ -337,6 +394,7 @@ def receive(st: State, inbox: Inbox | None, p: Params) -> None:
         st.age_s = np.where(ok_s, inbox.age if inbox.age_s is None else inbox.age_s, st.age_s)
         st.rp_ver = np.where(ok_p, inbox.ver_p, st.rp_ver)
         st.rs_ver = np.where(ok_s, inbox.ver_s, st.rs_ver)
+        st.tok_p = np.where(ok_p, inbox.tok_p, st.tok_p)
         st.fresh_p = np.array(ok_p)
     st.rp_v, st.rs_v = st.raw_p, st.raw_s
     if p.alternate:
@@ -360,7 +418,8 @@ def restart(st: State, mask, why: str, k: int, p: Params) -> None:
     """
     st.nhat[mask], st.run[mask], st.started[mask] = -1, 0, k
     st.samples[mask], st.lockin[mask] = 0, 0.0
-    st.virt[mask] = p.exc
+    st.virt[mask] = p.virtual
+    st.stage[mask], st.t_first[mask], st.echo[mask], st.wave_ver[mask] = 0, -1, 0, 0
     st.trigger[mask] = why
     st.last_x[mask] = np.nan
 
@@ -407,6 +466,9 @@ def estimate(st: State, k: int, listening, p: Params) -> tuple[np.ndarray, np.nd
     done = np.zeros(est_now.shape, dtype=bool)
     if not est_now.any():
         return done, done.copy()
+    if p.echo or p.token:
+        done = _event_count(st, k, est_now, p)
+        return done, est_now & ~done & (k - st.started >= p.est_cap)
     fresh = est_now & st.fresh_p
     if fresh.any():
         sign = np.where((k - st.age_p - st.started) % 2 == 0, 1.0, -1.0)
@@ -425,6 +487,34 @@ def estimate(st: State, k: int, listening, p: Params) -> tuple[np.ndarray, np.nd
         done[fresh] = fin
     capped = est_now & ~done & (k - st.started >= p.est_cap)
     return done, capped
+
+
+def _along(v, p: Params):
+    """A velocity heard, in excitations along the excitation's direction."""
+    e = p.exc
+    return (v * e).sum(axis=-1) / float(e @ e)
+
+
+def _event_count(st: State, k: int, est_now, p: Params) -> np.ndarray:
+    """The count of the event strategies (beyond the paper), exact at the event: the token
+    the predecessor passed in this round (``token``), or the echo read in the last instant's
+    sensing, or a call heard from a vertex predecessor before any robot stepped (a chain of
+    one, ``fast``). A broken echo counts the chain again. Returns where a count is final."""
+    this_round = st.rp_ver == st.vu
+    if p.token:
+        got = est_now & this_round & (st.tok_p > 0)
+        x = st.tok_p
+    else:
+        alone = est_now & this_round & (st.t_first < 0) & (_along(st.rp_v, p) <= -0.5)
+        st.echo = np.where(alone & (st.echo == 0), 1, st.echo)
+        broken = est_now & (st.echo < 0)
+        if broken.any():
+            restart(st, broken, "echo", k, p)
+        got = est_now & (st.echo > 0)
+        x = st.echo
+    st.last_x = np.where(got, x, st.last_x)
+    st.nhat = np.where(got, x, st.nhat)
+    return got
 
 
 def finish(st: State, done, capped, p: Params) -> None:
@@ -469,6 +559,10 @@ def sense(st: State, k: int, inbox: Inbox | None, listening, p: Params):
     """
     receive(st, inbox, p)
     adopt_versions(st, listening, k, p)
+    if p.token:
+        heard = np.where(counting(st) & (st.rp_ver == st.vu), st.tok_p, 0)
+        st.tok = np.where(st.is_vertex, np.where(st.vd % 2 == 1, 1, 0),
+                          np.where(counting(st), laws.token_law(False, heard), 0))
     done, capped = estimate(st, k, listening, p)
     if p.until_told:
         done, capped = done & (st.count == 0), capped & (st.count == 0)
@@ -489,7 +583,7 @@ def act(st: State, q, q_pred, q_succ, p: Params, was_estimating, hold=None) -> n
     [[0.5, 0.0]]
     """
     v = command(st, q, q_pred, q_succ, p, hold=hold)
-    advance(st, was_estimating, v)
+    advance(st, was_estimating, v, p)
     return v
 
 
@@ -512,12 +606,19 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     cnt = counting(st)
     alpha_r = np.where(cnt, p.alpha_e, p.alpha_f)[..., None]
     use_old = np.where(cnt, p.sigma_e == 2, p.sigma_f == 2)[..., None]
-    vp = np.where(use_old, st.rp_old, st.rp_v)
+    rp_v, rp_old = st.rp_v, st.rp_old
+    if p.echo:  # from a round still on at the sender: a call or a relay's step, not a law's
+        late = (~cnt & (st.rp_ver % 2 == 1))[..., None]
+        rp_v, rp_old = np.where(late, 0.0, rp_v), np.where(late, 0.0, rp_old)
+    vp = np.where(use_old, rp_old, rp_v)
     vs = np.where(use_old, st.rs_old, st.rs_v)
     new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, alpha_r)
+    if p.echo or p.token:  # counting by events: robots hold still but for an echo's steps
+        steps = _echo(st, q, q_pred, q_succ, cnt, p) if p.echo else np.zeros_like(new)
+        new = np.where((cnt & ~st.is_vertex)[..., None], steps, new)
     fast = p.law_f == "fast"
     if fast and not cnt.all():
-        quick = laws.fast_midpoint_law(q, q_pred, q_succ, st.V, st.rp_v, st.rs_v, p.dt,
+        quick = laws.fast_midpoint_law(q, q_pred, q_succ, st.V, rp_v, st.rs_v, p.dt,
                                        p.alpha_f, p.beta_f)
         new = np.where(cnt[..., None], new, quick)
     follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
@@ -525,7 +626,7 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     if follow.any():
         ls = st.up_r_star / np.maximum(st.count, 1)[..., None]
         if fast:
-            tracked = laws.fast_vertex_law(q, q_pred, st.V, st.rp_v, ls, p.dt, p.alpha_f,
+            tracked = laws.fast_vertex_law(q, q_pred, st.V, rp_v, ls, p.dt, p.alpha_f,
                                            p.beta_f)
         else:
             tracked = laws.vertex_law(q, q_pred, vp, ls, p.alpha_f)
@@ -537,9 +638,43 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     return laws.saturate(new, p.max_speed)
 
 
-def advance(st: State, was_estimating, v_new) -> None:
+def _echo(st: State, q, q_pred, q_succ, cnt, p: Params) -> np.ndarray:
+    """One instant of an echo round (strategy ``fast``) for the robots of chains being counted:
+    a robot new to the round takes its baseline (relative positions, own displacement 0);
+    non-vertex robots run ``laws.relay_law``; a counting vertex robot times its predecessor's
+    step out and back (``estimators.echo_count``; read at the next instant). Returns the
+    relays' velocities."""
+    rel_p, rel_s = q_pred - q, q_succ - q
+    new = cnt & (st.wave_ver != st.vu)
+    if new.any():
+        n2 = new[..., None]
+        st.base_p, st.base_s = np.where(n2, rel_p, st.base_p), np.where(n2, rel_s, st.base_s)
+        st.disp = np.where(new, 0.0, st.disp)
+        st.stage = np.where(new, laws.RELAY_IDLE, st.stage)
+        st.clock = np.where(new, 0, st.clock)
+        st.t_first = np.where(new, -1, st.t_first)
+        st.echo = np.where(new & st.is_vertex, 0, st.echo)
+        st.wave_ver = np.where(new, st.vu, st.wave_ver)
+    e, u = p.exc, p.pulse
+    pred_out = laws.displaced(rel_p, st.base_p, st.disp, e, u)
+    succ_out = laws.displaced(rel_s, st.base_s, st.disp, e, u)
+    relay = cnt & ~st.is_vertex
+    called = (st.rs_ver == st.vu) & (_along(st.rs_v, p) <= -0.5)
+    pulse, stage, clock = laws.relay_law(st.stage, st.clock, pred_out, succ_out, called)
+    st.stage = np.where(relay, stage, st.stage)
+    timer = cnt & st.is_vertex & (st.echo == 0)
+    st.clock = np.where(relay, clock, np.where(timer, st.clock + 1, st.clock))
+    first = timer & (st.t_first < 0) & pred_out
+    st.t_first = np.where(first, st.clock, st.t_first)
+    back = timer & (st.t_first >= 0) & ~pred_out
+    st.echo = np.where(back, echo_count(st.clock - st.t_first), st.echo)
+    return np.where(relay, pulse, 0)[..., None] * e
+
+
+def advance(st: State, was_estimating, v_new, p: Params | None = None) -> None:
     """Take the new velocity and turn the virtual velocity of the robots that counted at this
-    instant (it alternates).
+    instant (it alternates; an echo round's call and a token round keep theirs). In an echo
+    round a robot adds the interval it now flies to its own displacement.
 
     Examples
     --------
@@ -549,6 +684,11 @@ def advance(st: State, was_estimating, v_new) -> None:
     >>> st.V.tolist(), st.virt.tolist()
     ([[0.2, 0.0]], [[-1.0, -0.0]])
     """
+    if p is not None and (p.echo or p.token):
+        if p.echo:
+            st.disp = st.disp + _along(st.V, p)
+        st.V = v_new
+        return
     st.V = v_new
     st.virt = np.where(was_estimating[..., None], laws.excitation_law(st.virt), st.virt)
 
@@ -656,13 +796,13 @@ class Robot:
             state.count[:] = count
             state.up_r_star[:] = r_star_upstream
             if (vertex or anchor) and first % 2 == 1:
-                state.virt[:] = params.exc
+                state.virt[:] = params.virtual
         self.state = state
         self.finals: list[dict] = []
 
     def outbox(self) -> Outbox:
         """What this robot sends at this instant."""
-        return outbox(self.state)
+        return outbox(self.state, self.p)
 
     def vec(self, name: str) -> tuple[float, float]:
         """A vector of the memory (``V``, ``virt``, ``lockin``, ...) as two floats."""

@@ -77,6 +77,7 @@ class State(msgspec.Struct, array_like=True, tag="s"):
     anchor: bool = False
     up_r_star: Vec = (0.0, 0.0)
     sent: float = 0.0
+    tok: int = 0
 
 
 class Join(msgspec.Struct, array_like=True, tag="j"):

@@ -29,8 +29,10 @@ from typing import Callable
 import numpy as np
 
 from .. import defaults
+from ..errors import InputError
 from ..model import laws
-from ..model.estimators import StopRule, estimate_count, stop_update, strategy_sigma
+from ..model.estimators import (EVENT_STRATEGIES, StopRule, estimate_count, stop_update,
+                                strategy_sigma)
 from ..model.ring import Ring, l_star, vertex_offsets
 
 __all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
@@ -355,6 +357,9 @@ def run_estimation(
     20
     """
     sigma = strategy_sigma(strategy)
+    if strategy in EVENT_STRATEGIES:
+        return _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_for,
+                          record_every, history, truth, engine, progress)
     rule = rule or StopRule()
     q = _check_q0(ring, q0, copy=False)
     batch, shape = q.shape[:-2], q.shape
@@ -377,6 +382,21 @@ def run_estimation(
     rec.add(int(books.phase_end), end_state[0], end_state[1], force=True)
     rec.add(k, final[0], final[1], force=True)
     return books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
+
+
+def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_for,
+               record_every, history, truth, engine, progress) -> EstimationPhase:
+    """``run_estimation`` for the strategies that count by events (``sim.event_count``)."""
+    from .event_count import count_by_events
+
+    if engine == "fused":
+        raise InputError(f"the fused engine counts with the paper's estimators only, not "
+                         f"'{strategy}'")
+    out = count_by_events(ring, _check_q0(ring, q0), _Recorder(record_every, dt),
+                          strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
+                          excitation=excitation, continue_for=continue_for, history=history,
+                          truth=truth, progress=progress)
+    return EstimationPhase(**out)
 
 
 def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):

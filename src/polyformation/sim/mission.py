@@ -87,7 +87,7 @@ from .. import defaults
 from ..errors import InputError
 from ..io.files import read_mission_folder, write_mission
 from ..model import laws
-from ..model.estimators import StopRule
+from ..model.estimators import EVENT_STRATEGIES, StopRule
 from ..model.perturb import Event, Perturbations
 from ..model.ring import Ring, polygon_corners
 from ..model.topology import Topology, chains_of, sorted_events
@@ -310,12 +310,14 @@ class _Network:
         self.hp_v = np.zeros((self.D, B, cap, 2))   # towards the predecessor
         self.hs_ver = np.zeros((self.D, B, cap), dtype=np.int64)
         self.hp_ver = np.zeros((self.D, B, cap), dtype=np.int64)
+        self.hs_tok = np.zeros((self.D, B, cap), dtype=np.int64)
         self.h_ok = np.zeros((self.D, cap), dtype=bool)
 
     def send(self, k: int, box: Outbox, ok) -> None:
         s = k % self.D
         self.hs_v[s], self.hp_v[s] = box.v_succ, box.v_pred
         self.hs_ver[s], self.hp_ver[s] = box.ver_succ, box.ver_pred
+        self.hs_tok[s] = box.tok_succ
         self.h_ok[s] = ok
 
     def deliver(self, k: int, pred, succ, alive) -> Inbox | None:
@@ -334,7 +336,7 @@ class _Network:
             vp = vp + self.rng.normal(0.0, self.noise, vp.shape)
             vs = vs + self.rng.normal(0.0, self.noise, vs.shape)
         return Inbox(ok_p, ok_s, vp, vs, self.hs_ver[s][:, pred], self.hp_ver[s][:, succ],
-                     self.d)
+                     self.d, tok_p=self.hs_tok[s][:, pred])
 
 
 class _Together:
@@ -352,7 +354,7 @@ class _Together:
 
     def outbox(self) -> Outbox:
         self.est_here = prog.estimating(self.st)
-        return prog.outbox(self.st)
+        return prog.outbox(self.st, self.p)
 
     def sense(self, k, inbox, listening):
         return prog.sense(self.st, k, inbox, listening, self.p)
@@ -408,16 +410,16 @@ class _OneByOne(_Together):
 
     def outbox(self) -> Outbox:
         self.est_here = np.stack([prog.estimating(r) for r in self.robots], axis=1)
-        boxes = [prog.outbox(r) for r in self.robots]
+        boxes = [prog.outbox(r, self.p) for r in self.robots]
         return Outbox(*(np.stack([getattr(b, f) for b in boxes], axis=1)
-                        for f in ("v_succ", "v_pred", "ver_succ", "ver_pred")))
+                        for f in Outbox.FIELDS))
 
     def sense(self, k, inbox, listening):
         outs = []
         for i, r in enumerate(self.robots):
             box = None if inbox is None else Inbox(
                 inbox.ok_p[:, i], inbox.ok_s[:, i], inbox.v_p[:, i], inbox.v_s[:, i],
-                inbox.ver_p[:, i], inbox.ver_s[:, i], inbox.age)
+                inbox.ver_p[:, i], inbox.ver_s[:, i], inbox.age, tok_p=inbox.tok_p[:, i])
             outs.append(prog.sense(r, k, box, listening[:, i], self.p))
         return (np.stack([o[0] for o in outs], axis=1), np.stack([o[1] for o in outs], axis=1))
 
@@ -478,7 +480,7 @@ class _Mission:
             for j, v in enumerate(topo.vertices):
                 st.count[:, v] = c[j - 1]
         else:
-            st.virt[:, topo.vertices] = params.exc
+            st.virt[:, topo.vertices] = params.virtual
         self.robots = {"per_robot": _OneByOne, "numpy": _Together, "fused": _Fused}[backend](
             st, params)
         self._sync_roles()
@@ -697,7 +699,7 @@ class _Mission:
         hold = np.broadcast_to(~ok, (self.B, self.cap))
         self.robots.act(self.Q, qp, qs, hold)
         moving = ok[None, :, None]
-        self.Q = np.where(moving, laws.move(self.Q, box.v_succ, self.dt), self.Q)
+        self.Q = np.where(moving, laws.move(self.Q, box.v, self.dt), self.Q)
         return True
 
     def windows(self, cap: int) -> np.ndarray:
@@ -889,7 +891,7 @@ def run_mission(
             raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
     params = _params(estimation, formation, p, excitation, rule)
     kind = "per_robot" if per_robot else _backend(
-        backend, q0.shape[0] * ring.n, getattr(formation, "max_steps", 0), law=params.law_f)
+        backend, q0.shape[0] * ring.n, getattr(formation, "max_steps", 0), params)
     world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
                      kind, record_every, history, stop_when_formed)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -897,11 +899,18 @@ def run_mission(
     return world.result(k)
 
 
-def _backend(backend: str, robots: int, steps: int = 0, law: str = "paper") -> str:
+def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = None) -> str:
     from . import fused
 
+    law = "paper" if params is None else params.law_f
+    strategy = defaults.ESTIMATION_STRATEGY if params is None else params.strategy
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if strategy in EVENT_STRATEGIES:  # the compiled kernel counts by the paper's estimators
+        if backend == "fused":
+            raise InputError(f"the fused mission backend counts with the paper's estimators "
+                             f"only, not '{strategy}'")
+        return "numpy"
     if law != "paper":  # the compiled kernel holds the paper's law only
         if backend == "fused":
             raise InputError(f"the fused mission backend runs the paper's formation law only, "
