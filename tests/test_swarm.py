@@ -360,3 +360,19 @@ def test_on_a_real_time_clock_the_counts_hold(tmp_path):
     written = res.save(tmp_path / "out", figures=False)
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["processes"] == 7
     assert written
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy", ["fast", "token"])
+def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tmp_path):
+    """One process per robot over Zenoh counts by an echo of motion (``fast``) or passes the
+    hop-count token in its messages (``token``), and gives ``polyform run``'s numbers."""
+    path = tmp_path / f"triangle-7-{strategy}.toml"
+    path.write_text(f'name = "t"\nrobots = 7\nvertices = [0, 2, 5]\n'
+                    f'r_star = [[1, -2], [2, 2], [-3, 0]]\n'
+                    f'[estimation]\nstrategy = "{strategy}"\nalpha = 0.1\ndt = 1.0\n'
+                    f'[formation]\nalpha = 0.3\ndt = 0.2\nmax_steps = 1500\n')
+    res = run_swarm(str(path), timeout=TIMEOUT)
+    s = assert_equals_simulation(res, load_scenario(str(path)))
+    assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
+    assert s["estimation_steps"] == (11 if strategy == "fast" else 3)

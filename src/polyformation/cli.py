@@ -209,6 +209,8 @@ def estimate(
         "alpha": alpha,
         "dt": dt,
     }
+    if rho is None:  # counted by events: where the robots are once counted
+        result["final_offset_m"] = float(np.abs(est.q - q0).max())
     if json_out:
         _emit_json(result)
         return
@@ -265,9 +267,9 @@ def _print_estimate(result, est, sigma, delta, max_steps) -> None:
     else:
         print(f"rounded estimate does not settle on {robots} within {est.horizon} steps")
     if rho is None:
-        moved = float(np.abs(est.q - est.positions[0]).max()) if len(est.positions) else 0.0
+        moved = result["final_offset_m"]
         print(f"every robot is back where it started (largest offset {moved:.3g} m)"
-              if result["strategy"] == "fast" else "no robot moved")
+              if moved < 1e-9 else f"the robots end up to {moved:.3g} m from their starts")
         return
     print(f"final ratio |v_n'|/|v_n| = {final_ratio:.9g}; spectral radius {rho:.9f} "
           f"({'stable' if rho < 1 else 'UNSTABLE'})")

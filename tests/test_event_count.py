@@ -1,0 +1,162 @@
+"""The counting strategies beyond the paper: ``fast`` (an echo of motion) and ``token`` (a
+hop-count token). Each is checked against a direct computation: the echo's law step by step,
+the count of every chain size, the vectorized program against the per-robot swarm, the
+mission engine against the engine, and the counts under noise, loss and delay."""
+
+import numpy as np
+import pytest
+
+from polyformation.errors import InputError
+from polyformation.model import laws
+from polyformation.model.estimators import echo_count, estimate_count
+from polyformation.model.ring import Ring
+from polyformation.robot.agent import Swarm
+from polyformation.sim.engine import run_estimation
+from polyformation.studies.counting import perturbed, settling
+
+
+def _chain_by_hand(n: int, steps: int):
+    """The echo on one chain of ``n`` robots written out directly from the rules of the
+    docs (no program, no law function): robot 0 and the caller ``n`` still; robot j steps out
+    two instants after robot j+1 did, robot 1 turns four instants after its own step out, and
+    robot j steps back two instants after robot j-1 did. Returns each robot's displacement (in
+    pulses) per instant."""
+    out_at = {n - 1: 0}  # robot n-1 decides at instant 0 (it hears the call at once)
+    for j in range(n - 2, 0, -1):
+        out_at[j] = out_at[j + 1] + 2
+    back_at = {1: out_at[1] + 4}
+    for j in range(2, n):
+        back_at[j] = back_at[j - 1] + 2
+    disp = np.zeros((steps, n + 1))
+    for j in range(1, n):
+        disp[out_at[j] + 2:, j] += 1  # flown over [decision + 1, decision + 2]
+        disp[back_at[j] + 2:, j] -= 1
+    return disp
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 20])
+def test_the_echo_moves_as_written_by_hand(n):
+    ring = Ring.single_chain(n)
+    q0 = np.zeros((n + 1, 2))
+    q0[:, 1] = np.arange(n + 1)  # along y: the pulse (along x) never brings two robots closer
+    swarm = Swarm(ring, q0, strategy="fast", alpha=0.5, dt=0.01)
+    steps = 4 * n + 4
+    disp = []
+    for _ in range(steps):
+        disp.append((swarm.positions() - q0)[:, 0] / 0.01)
+        swarm.step_estimation()
+    np.testing.assert_allclose(np.array(disp), _chain_by_hand(n, steps), atol=1e-9)
+
+
+def test_relay_law_cases():
+    t, f = np.array([True]), np.array([False])
+    idle, out, wait = (np.array([s]) for s in (laws.RELAY_IDLE, laws.RELAY_OUT, laws.RELAY_WAIT))
+    assert [a.tolist() for a in laws.relay_law(idle, [0], f, f, f)] == [[0], [1], [0]]
+    assert [a.tolist() for a in laws.relay_law(idle, [0], f, f, t)] == [[1], [2], [0]]
+    # the predecessor followed: wait for it
+    assert [a.tolist() for a in laws.relay_law(out, [3], t, f, f)] == [[0], [3], [4]]
+    assert [a.tolist() for a in laws.relay_law(out, [2], f, f, f)] == [[0], [2], [3]]
+    assert [a.tolist() for a in laws.relay_law(wait, [9], t, f, f)] == [[0], [3], [9]]
+    assert [a.tolist() for a in laws.relay_law(wait, [9], f, f, f)] == [[-1], [4], [9]]
+    assert echo_count(np.array([0, 4, 8, 196, 7])).tolist() == [-1, 2, 3, 50, -1]
+    with pytest.raises(ValueError, match="events"):
+        estimate_count(0.5, 0.005, "fast")
+
+
+@pytest.mark.parametrize("strategy, steps", [("fast", lambda n: 4 * n - 1),
+                                             ("token", lambda n: n)])
+def test_every_chain_size_up_to_50_is_exact_within_10n_steps(strategy, steps):
+    rows = settling(strategy, range(2, 51), runs=3)
+    for r in rows:
+        n = r["robots"]
+        assert (r["correct"], r["wrong"], r["no_stop"]) == (3, 0, 0), r
+        assert r["max_settled_step"] == r["max_stopped_step"] == steps(n), r
+        assert r["max_settled_step"] <= 10 * n
+
+
+def test_fast_leaves_every_robot_where_it_started():
+    ring = Ring(30, (0, 1, 5, 17))  # chains of 1, 4, 12 and 13
+    q0 = np.random.default_rng(3).uniform(-5, 5, (4, 30, 2))
+    est = run_estimation(ring, q0, strategy="fast", dt=0.01, record_every=1)
+    assert est.estimate.tolist() == [[1, 4, 12, 13]] * 4
+    np.testing.assert_allclose(est.q, q0, atol=1e-12)
+    np.testing.assert_allclose(est.v, 0.0, atol=1e-12)
+    # the largest step is one pulse along the excitation, and nothing moves across it
+    assert np.abs(est.positions - q0[None]).max() == pytest.approx(0.01)
+    np.testing.assert_allclose(est.positions[..., 1], np.broadcast_to(q0[..., 1],
+                                                                      est.positions[..., 1].shape))
+
+
+@pytest.mark.parametrize("strategy", ["fast", "token"])
+def test_the_vectorized_program_equals_the_per_robot_swarm(strategy):
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        n = int(rng.integers(8, 30))
+        verts = tuple(sorted(set([0] + rng.choice(np.arange(1, n), 3, replace=False).tolist())))
+        ring = Ring(n, verts)
+        q0 = rng.uniform(-3, 3, (n, 2))
+        est = run_estimation(ring, q0, strategy=strategy, alpha=0.1, dt=1.0, record_every=1)
+        swarm = Swarm(ring, q0, strategy=strategy, alpha=0.1, dt=1.0)
+        np.testing.assert_allclose(est.positions[est.steps], est.q, atol=0)
+        for k in range(est.steps + 1):  # the last count is declared at instant est.steps
+            np.testing.assert_allclose(swarm.positions(), est.positions[k], atol=1e-12)
+            swarm.step_estimation()
+        finals = swarm.finals()
+        assert [f["estimate"] for f in finals] == est.estimate.tolist() == list(ring.chain_sizes)
+        assert [f["instant"] for f in finals] == est.stopped_step.tolist()
+
+
+@pytest.mark.parametrize("strategy", ["fast", "token"])
+def test_the_mission_engine_counts_as_the_engine(strategy):
+    from polyformation.io.scenario import EstimationConfig
+    from polyformation.sim.mission import run_mission
+
+    ring = Ring(24, (0, 3, 11, 12))
+    q0 = np.random.default_rng(2).uniform(-2, 2, (24, 2))
+    est = run_estimation(ring, q0, strategy=strategy, dt=0.01)
+    res = run_mission(ring, [[1, 0], [0, 1], [-1, 0], [0, -1]], q0,
+                      estimation=EstimationConfig(strategy=strategy))
+    by_chain = {tuple(e["chain"]): (e["estimate"], e["stopped"]) for e in res.estimates}
+    ends = np.roll(ring.vertices, -1)
+    assert [by_chain[(int(u), int(w))] for u, w in zip(ring.vertices, ends)] == list(
+        zip(est.estimate.tolist(), est.stopped_step.tolist()))
+
+
+@pytest.mark.parametrize("strategy", ["fast", "token"])
+def test_counts_stay_exact_under_noise_loss_and_delay(strategy):
+    """5 % velocity noise, 30 % loss and 3 steps of delay, alone and together (the study's
+    grid); a few runs here, 1,000 per point in benchmarks/bench_counting.py."""
+    for row in perturbed(strategy, 12, runs=8):
+        assert (row["correct"], row["wrong"], row["no_stop"]) == (8, 0, 0), row
+
+
+def test_the_compiled_paths_refuse_the_event_strategies():
+    from polyformation.io.scenario import EstimationConfig
+    from polyformation.robot.compiled import make_robot
+    from polyformation.robot.program import Params, Robot
+    from polyformation.sim.mission import run_mission
+
+    ring = Ring.single_chain(5)
+    q0 = np.zeros((6, 2))
+    with pytest.raises(InputError, match="fused engine counts with the paper's estimators"):
+        run_estimation(ring, q0, strategy="token", engine="fused")
+    with pytest.raises(InputError, match="fused mission backend counts"):
+        run_mission(ring, [[1, 0], [-1, 0]], q0, estimation=EstimationConfig(strategy="fast"),
+                    backend="fused")
+    assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy="fast"))) is Robot
+
+
+def test_position_noise_far_below_the_pulse_keeps_the_echo_exact():
+    row = perturbed("fast", 10, runs=20, grid=[{"noise_position": 5e-4}])[0]
+    assert (row["correct"], row["wrong"]) == (20, 0), row
+
+
+def test_estimate_command_reports_the_event_strategies(capsys):
+    from polyformation.cli import main
+
+    assert main(["estimate", "--robots", "30", "--strategy", "fast"]) == 0
+    out = capsys.readouterr().out
+    assert "an echo of motion" in out and "estimate: 30" in out and "step 119" in out
+    assert "every robot is back where it started (largest offset 0 m)" in out
+    assert main(["estimate", "--robots", "30", "--strategy", "token", "--loss", "0.3"]) == 0
+    assert "estimate: 30" in capsys.readouterr().out
