@@ -17,16 +17,17 @@ from polyformation.studies.counting import perturbed, settling
 
 def _chain_by_hand(n: int, steps: int):
     """The echo on one chain of ``n`` robots written out directly from the rules of the
-    docs (no program, no law function): robot 0 and the caller ``n`` still; robot j steps out
-    two instants after robot j+1 did, robot 1 turns four instants after its own step out, and
-    robot j steps back two instants after robot j-1 did. Returns each robot's displacement (in
+    docs (no program, no law function): robot 0 and the caller ``n`` still; the caller's call
+    is first heard at instant 7; robot j steps out three instants after robot j+1 did (its step
+    is flown, then read twice), robot 1 turns six instants after its own step out, and robot j
+    steps back three instants after robot j-1 did. Returns each robot's displacement (in
     pulses) per instant."""
-    out_at = {n - 1: 0}  # robot n-1 decides at instant 0 (it hears the call at once)
+    out_at = {n - 1: 7}  # robot n-1 decides when it hears the call
     for j in range(n - 2, 0, -1):
-        out_at[j] = out_at[j + 1] + 2
-    back_at = {1: out_at[1] + 4}
+        out_at[j] = out_at[j + 1] + 3
+    back_at = {1: out_at[1] + 6}
     for j in range(2, n):
-        back_at[j] = back_at[j - 1] + 2
+        back_at[j] = back_at[j - 1] + 3
     disp = np.zeros((steps, n + 1))
     for j in range(1, n):
         disp[out_at[j] + 2:, j] += 1  # flown over [decision + 1, decision + 2]
@@ -40,7 +41,7 @@ def test_the_echo_moves_as_written_by_hand(n):
     q0 = np.zeros((n + 1, 2))
     q0[:, 1] = np.arange(n + 1)  # along y: the pulse (along x) never brings two robots closer
     swarm = Swarm(ring, q0, strategy="fast", alpha=0.5, dt=0.01)
-    steps = 4 * n + 4
+    steps = 6 * n + 12
     disp = []
     for _ in range(steps):
         disp.append((swarm.positions() - q0)[:, 0] / 0.01)
@@ -54,16 +55,20 @@ def test_relay_law_cases():
     assert [a.tolist() for a in laws.relay_law(idle, [0], f, f, f)] == [[0], [1], [0]]
     assert [a.tolist() for a in laws.relay_law(idle, [0], f, f, t)] == [[1], [2], [0]]
     # the predecessor followed: wait for it
-    assert [a.tolist() for a in laws.relay_law(out, [3], t, f, f)] == [[0], [3], [4]]
-    assert [a.tolist() for a in laws.relay_law(out, [2], f, f, f)] == [[0], [2], [3]]
+    assert [a.tolist() for a in laws.relay_law(out, [5], t, f, f)] == [[0], [3], [6]]
+    assert [a.tolist() for a in laws.relay_law(out, [4], f, f, f)] == [[0], [2], [5]]
+    assert [a.tolist() for a in laws.relay_law(out, [5], f, f, f)] == [[-1], [4], [6]]
     assert [a.tolist() for a in laws.relay_law(wait, [9], t, f, f)] == [[0], [3], [9]]
     assert [a.tolist() for a in laws.relay_law(wait, [9], f, f, f)] == [[-1], [4], [9]]
-    assert echo_count(np.array([0, 4, 8, 196, 7])).tolist() == [-1, 2, 3, 50, -1]
+    assert echo_count(np.array([0, 6, 12, 294, 7])).tolist() == [-1, 2, 3, 50, -1]
+    t_ = np.array([True, True, False, False])
+    assert laws.level(t_, np.array([True, False, True, False]),
+                      np.array([False, False, True, True])).tolist() == [True, False, True, False]
     with pytest.raises(ValueError, match="events"):
         estimate_count(0.5, 0.005, "fast")
 
 
-@pytest.mark.parametrize("strategy, steps", [("fast", lambda n: 4 * n - 1),
+@pytest.mark.parametrize("strategy, steps", [("fast", lambda n: 6 * n + 5),
                                              ("token", lambda n: n)])
 def test_every_chain_size_up_to_50_is_exact_within_10n_steps(strategy, steps):
     rows = settling(strategy, range(2, 51), runs=3)
@@ -146,9 +151,9 @@ def test_the_compiled_paths_refuse_the_event_strategies():
     assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy="fast"))) is Robot
 
 
-def test_position_noise_far_below_the_pulse_keeps_the_echo_exact():
-    row = perturbed("fast", 10, runs=20, grid=[{"noise_position": 5e-4}])[0]
-    assert (row["correct"], row["wrong"]) == (20, 0), row
+def test_position_noise_of_a_tenth_of_the_pulse_keeps_the_echo_exact():
+    row = perturbed("fast", 10, runs=20, grid=[{"noise_position": 1e-3}])[0]
+    assert (row["correct"], row["wrong"], row["no_stop"]) == (20, 0, 0), row
 
 
 def test_estimate_command_reports_the_event_strategies(capsys):
@@ -156,7 +161,7 @@ def test_estimate_command_reports_the_event_strategies(capsys):
 
     assert main(["estimate", "--robots", "30", "--strategy", "fast"]) == 0
     out = capsys.readouterr().out
-    assert "an echo of motion" in out and "estimate: 30" in out and "step 119" in out
+    assert "an echo of motion" in out and "estimate: 30" in out and "step 185" in out
     assert "every robot is back where it started (largest offset 0 m)" in out
     assert main(["estimate", "--robots", "30", "--strategy", "token", "--loss", "0.3"]) == 0
     assert "estimate: 30" in capsys.readouterr().out

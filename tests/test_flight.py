@@ -12,9 +12,12 @@ from polyformation.sim.flight import SafetyError, fly, predict
 from polyformation.sim.simulation import run_scenario
 
 
-def test_kinematic_flight_is_the_phase_engine():
-    res = fly("crazyflie-7")
-    ref = run_scenario("crazyflie-7", record_every=1)
+@pytest.mark.parametrize("strategy", ["latest", "fast", "token"])
+def test_kinematic_flight_is_the_phase_engine(strategy):
+    sc = {**_builtin("crazyflie-7"), "estimation": {**_builtin("crazyflie-7")["estimation"],
+                                                    "strategy": strategy}}
+    res = fly(sc)
+    ref = run_scenario(sc, record_every=1)
     est, form = res.run.estimation, res.run.formation
     assert est.steps == ref.estimation.steps
     np.testing.assert_array_equal(est.estimate, ref.estimation.estimate)
@@ -208,7 +211,7 @@ def test_cli_fly_bad_input(args, msg, capsys):
 
 
 @pytest.mark.crazyflie
-@pytest.mark.parametrize("strategy", ["latest", "two-instant"])
+@pytest.mark.parametrize("strategy", ["latest", "two-instant", "fast", "token"])
 def test_crazyflow_flies_the_paper_experiment(strategy):
     pytest.importorskip("crazyflow")
     res = fly({**_builtin("crazyflie-7"), "estimation": {**_builtin("crazyflie-7")["estimation"],

@@ -172,11 +172,8 @@ def command_lines(draw):
     return args
 
 
-@settings(max_examples=FUZZ or 150, deadline=None, derandomize=not FUZZ,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(args=command_lines())
-def test_every_command_fails_cleanly(args, capsys):
-    """Exit 0, or 2 with exactly one line on stderr; a run that is still going after a few
+def _fails_cleanly(args, capsys, alarm: float) -> None:
+    """Exit 0, or 2 with exactly one line on stderr; a run that is still going after ``alarm``
     seconds is interrupted (as by Ctrl-C) and must stop with 130 and one line."""
     capsys.readouterr()
     with tempfile.TemporaryDirectory() as d:
@@ -187,7 +184,7 @@ def test_every_command_fails_cleanly(args, capsys):
             raise KeyboardInterrupt
 
         old = signal.signal(signal.SIGALRM, stop)
-        signal.setitimer(signal.ITIMER_REAL, 3.0)
+        signal.setitimer(signal.ITIMER_REAL, alarm)
         try:
             rc = main(args)
         finally:
@@ -201,6 +198,23 @@ def test_every_command_fails_cleanly(args, capsys):
         lines = err.strip().splitlines()
         assert len(lines) == 1, (args, err)
         assert lines[0].startswith("polyform: "), lines[0]
+
+
+@settings(max_examples=FUZZ or 40, deadline=None, derandomize=not FUZZ,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(args=command_lines())
+def test_every_command_fails_cleanly(args, capsys):
+    """The fuzzer's quick pass: 40 command lines, interrupted after 1 s."""
+    _fails_cleanly(args, capsys, 1.0)
+
+
+@pytest.mark.slow
+@settings(max_examples=FUZZ or 150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(args=command_lines())
+def test_every_command_fails_cleanly_at_length(args, capsys):
+    """The full pass: 150 command lines, interrupted after 3 s."""
+    _fails_cleanly(args, capsys, 3.0)
 
 
 # ---------------------------------------------------------------- atomic writes

@@ -315,8 +315,9 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
     if json_out:
         _emit_json(result)
         return
-    print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy}, alpha*dt = "
-          f"{alpha * dt:g}; perturbations: {pert.describe()}"
+    print(f"chain of {robots} robots ({robots - 1} move), strategy {strategy}"
+          + ("" if rho is None else f", alpha*dt = {alpha * dt:g}")
+          + f"; perturbations: {pert.describe()}"
           + (f"; stale messages: {lost}" if pert.loss or pert.delay else ""))
     if stopped is None:
         print(f"estimate: the stopping rule never fired within {max_steps} steps"
@@ -552,7 +553,8 @@ def _print_run(result, summary, scenario) -> None:
         print(f"{i:>5} {c['from']:>5} {c['to']:>5} {c['robots']:>6} {e:>8} {s:>8}{flag}")
     if est is not None:
         print(f"estimation: {summary['estimation_steps']} steps "
-              f"({result.estimation_time:.4g} s, {est.strategy}, alpha*dt = {est.delta:g})"
+              f"({result.estimation_time:.4g} s, {est.strategy}"
+              + (")" if est.strategy in EVENT_STRATEGIES else f", alpha*dt = {est.delta:g})")
               + ("" if est.complete else "; some vertex robots never stopped"))
     f = result.formation
     conv = summary["formation_converged_step"]

@@ -13,7 +13,7 @@ ESTIMATION_DT = 0.01
 ESTIMATION_MAX_STEPS = 500_000
 #: Strategy names. ``latest`` is Theorem 2 (sigma = 1); ``two-instant`` the corrected Theorem 4
 #: (sigma = 2); ``two-instant-as-printed`` the formula as printed in the paper (biased). Beyond
-#: the paper: ``fast`` counts by an echo of motion (the paper's sensing, about 4 n steps) and
+#: the paper: ``fast`` counts by an echo of motion (the paper's sensing, about 6 n steps) and
 #: ``token`` by a hop-count token (one integer per message, about n steps).
 STRATEGIES = ("latest", "two-instant", "two-instant-as-printed", "fast", "token")
 ESTIMATION_STRATEGY = "latest"

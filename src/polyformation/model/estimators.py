@@ -18,7 +18,7 @@ the event itself.
 * ``fast`` (an echo of motion, the paper's sensing only): the vertex robot calls its
   predecessor; every robot of the chain steps one pulse out after its successor did, and
   back after its predecessor came back (``laws.relay_law``). The vertex robot times its
-  predecessor's step out and back: ``echo_count``. About ``4 n`` steps.
+  predecessor's step out and back: ``echo_count``. About ``6 n`` steps.
 * ``token`` (a hop-count token, one integer per message: a digital message the paper does
   not use): ``laws.token_law``. About ``n`` steps.
 
@@ -79,9 +79,9 @@ EVENT_STRATEGIES = ("fast", "token")
 EVENT_LABELS = {"fast": "an echo of motion (beyond the paper; the paper's sensing only)",
                 "token": "a hop-count token (beyond the paper; one integer per message, a "
                          "digital message the paper does not use)"}
-#: Instants the echo of a ``fast`` round takes per robot of the chain beyond the first: two
-#: for the step out to be flown and sensed, two for the step back.
-ECHO_STEPS_PER_ROBOT = 4
+#: Instants the echo of a ``fast`` round takes per robot of the chain beyond the first: three
+#: for the step out to be flown and confirmed by two readings, three for the step back.
+ECHO_STEPS_PER_ROBOT = 6
 
 
 def strategy_sigma(strategy: str) -> int:
@@ -189,12 +189,12 @@ _NPRIME = {
 
 def echo_count(out_to_back):
     """The chain size from the echo of a ``fast`` round: the instants between the vertex
-    robot sensing its predecessor step out and sensing it back, ``4 (n - 1)``. ``-1`` where
+    robot sensing its predecessor step out and sensing it back, ``6 (n - 1)``. ``-1`` where
     that time is not a whole echo (the round is then counted again).
 
     Examples
     --------
-    >>> echo_count(np.array([4, 76, 5])).tolist()
+    >>> echo_count(np.array([6, 114, 5])).tolist()
     [2, 20, -1]
     """
     t = np.asarray(out_to_back)

@@ -189,10 +189,27 @@ def saturate(v, max_speed):
 #: idle (baseline taken), out (it stepped one pulse towards ``+e``), waiting for its
 #: predecessor's return, back (it stepped back: the round is over for it).
 RELAY_NEW, RELAY_IDLE, RELAY_OUT, RELAY_WAIT, RELAY_BACK = 0, 1, 2, 3, 4
-#: Instants after its step out at which a robot looks whether its predecessor followed: the
-#: predecessor sees the step one instant after it is flown, and its own step is seen one
-#: instant after that.
-RELAY_CHECK = 4
+#: Instants after its step out at which a robot looks whether its predecessor followed: a
+#: step is flown over the interval after the decision, confirmed by two readings (``level``),
+#: and the follower's step likewise: three instants a hop, twice.
+RELAY_CHECK = 6
+#: Instants a counting vertex robot waits before it calls (strategy ``fast``): the robots of
+#: its chain average their baselines over them.
+ECHO_CALL_AFTER = 8
+
+
+def level(raw, last_raw, was):
+    """A neighbour's step confirmed by two readings in a row: out when this reading and the
+    last both say out, back when both say not, else as it was (one noisy reading changes
+    nothing).
+
+    Examples
+    --------
+    >>> t, f = np.array([True]), np.array([False])
+    >>> level(t, f, f).tolist(), level(t, t, f).tolist(), level(f, t, t).tolist()
+    ([False], [True], [True])
+    """
+    return np.where(raw & last_raw, True, np.where(~raw & ~last_raw, False, was))
 
 
 def displaced(rel, base, own, e, pulse):
@@ -228,8 +245,8 @@ def relay_law(stage, clock, pred_out, succ_out, called):
     >>> f = np.array([False]); t = ~f
     >>> relay_law(s, c, f, t, f)
     (array([1]), array([2]), array([0]))
-    >>> relay_law(np.array([RELAY_OUT]), np.array([3]), f, f, f)  # nobody followed: turn
-    (array([-1]), array([4]), array([4]))
+    >>> relay_law(np.array([RELAY_OUT]), np.array([5]), f, f, f)  # nobody followed: turn
+    (array([-1]), array([4]), array([6]))
     """
     stage, clock = np.asarray(stage), np.asarray(clock)
     go = (stage == RELAY_IDLE) & (succ_out | called)

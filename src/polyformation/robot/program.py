@@ -177,9 +177,10 @@ class Params:
 
     @property
     def virtual(self) -> np.ndarray:
-        """The virtual velocity a vertex robot starts a count with: the excitation, or in an
-        echo round its call (against the excitation)."""
-        return -self.exc if self.echo else self.exc
+        """The virtual velocity a vertex robot starts a count with: the excitation (in an
+        echo round none: it calls, against the excitation, ``laws.ECHO_CALL_AFTER`` instants
+        later)."""
+        return 0.0 * self.exc if self.echo else self.exc
 
     @property
     def pulse(self) -> float:
@@ -210,9 +211,11 @@ class State:
     ``rp_old``/``rs_old`` (the previous instant's, for sigma = 2), ``fresh_p``. Counting by
     events (beyond the paper): ``tok`` the token it sends, ``tok_p`` the last one heard from
     its predecessor (strategy ``token``); ``stage``, ``clock``, ``wave_ver`` (the round they
-    belong to), ``base_p``/``base_s`` (relative positions at the round's start), ``disp``
-    (its own displacement in pulses), ``t_first`` (a vertex robot's clock when its predecessor
-    stepped out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``fast``).
+    belong to), ``base_p``/``base_s`` (relative positions at the round's start, averaged
+    over ``n_base`` readings while all is still), ``hit_p``/``hit_s`` (the last reading said
+    the neighbour is out) and ``out_p``/``out_s`` (confirmed by two), ``disp`` (its own
+    displacement in pulses), ``t_first`` (a vertex robot's clock when its predecessor stepped
+    out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``fast``).
     """
 
     V: np.ndarray
@@ -252,6 +255,11 @@ class State:
     disp: np.ndarray
     t_first: np.ndarray
     echo: np.ndarray
+    n_base: np.ndarray
+    hit_p: np.ndarray
+    hit_s: np.ndarray
+    out_p: np.ndarray
+    out_s: np.ndarray
 
     @classmethod
     def blank(cls, shape) -> "State":
@@ -268,7 +276,7 @@ class State:
                    rp_v=z2(), rs_v=z2(), rp_old=z2(), rs_old=z2(), fresh_p=zb(), tok=zi(),
                    tok_p=zi(), stage=zi(), clock=zi(), wave_ver=zi(), base_p=z2(), base_s=z2(),
                    disp=np.zeros(shape), t_first=np.full(shape, -1, dtype=np.int64),
-                   echo=zi())
+                   echo=zi(), n_base=zi(), hit_p=zb(), hit_s=zb(), out_p=zb(), out_s=zb())
 
     def take(self, index) -> "State":
         """A copy of the robots at ``index`` (any NumPy index of the leading axes)."""
@@ -499,7 +507,8 @@ def _event_count(st: State, k: int, est_now, p: Params) -> np.ndarray:
     """The count of the event strategies (beyond the paper), exact at the event: the token
     the predecessor passed in this round (``token``), or the echo read in the last instant's
     sensing, or a call heard from a vertex predecessor before any robot stepped (a chain of
-    one, ``fast``). A broken echo counts the chain again. Returns where a count is final."""
+    one, ``fast``). A broken echo counts the chain again, in a new round (the next odd chain
+    version, which the chain's robots adopt hop by hop). Returns where a count is final."""
     this_round = st.rp_ver == st.vu
     if p.token:
         got = est_now & this_round & (st.tok_p > 0)
@@ -508,7 +517,8 @@ def _event_count(st: State, k: int, est_now, p: Params) -> np.ndarray:
         alone = est_now & this_round & (st.t_first < 0) & (_along(st.rp_v, p) <= -0.5)
         st.echo = np.where(alone & (st.echo == 0), 1, st.echo)
         broken = est_now & (st.echo < 0)
-        if broken.any():
+        if broken.any():  # a new round (the next odd version): every robot starts afresh
+            st.vu = np.where(broken, st.vu + 2, st.vu)
             restart(st, broken, "echo", k, p)
         got = est_now & (st.echo > 0)
         x = st.echo
@@ -638,32 +648,54 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     return laws.saturate(new, p.max_speed)
 
 
-def _echo(st: State, q, q_pred, q_succ, cnt, p: Params) -> np.ndarray:
-    """One instant of an echo round (strategy ``fast``) for the robots of chains being counted:
-    a robot new to the round takes its baseline (relative positions, own displacement 0);
-    non-vertex robots run ``laws.relay_law``; a counting vertex robot times its predecessor's
-    step out and back (``estimators.echo_count``; read at the next instant). Returns the
-    relays' velocities."""
-    rel_p, rel_s = q_pred - q, q_succ - q
+def _echo_sense(st: State, rel_p, rel_s, cnt, p: Params):
+    """What a robot of an echo round senses: whether each neighbour has stepped out
+    (``laws.displaced`` against the baseline, confirmed by ``laws.level``). A robot new to the
+    round starts its baselines; while it and that neighbour are still, it averages them."""
     new = cnt & (st.wave_ver != st.vu)
     if new.any():
         n2 = new[..., None]
         st.base_p, st.base_s = np.where(n2, rel_p, st.base_p), np.where(n2, rel_s, st.base_s)
+        st.n_base = np.where(new, 1, st.n_base)
         st.disp = np.where(new, 0.0, st.disp)
         st.stage = np.where(new, laws.RELAY_IDLE, st.stage)
         st.clock = np.where(new, 0, st.clock)
         st.t_first = np.where(new, -1, st.t_first)
         st.echo = np.where(new & st.is_vertex, 0, st.echo)
+        for name in ("hit_p", "hit_s", "out_p", "out_s"):
+            setattr(st, name, np.where(new, False, getattr(st, name)))
         st.wave_ver = np.where(new, st.vu, st.wave_ver)
     e, u = p.exc, p.pulse
-    pred_out = laws.displaced(rel_p, st.base_p, st.disp, e, u)
-    succ_out = laws.displaced(rel_s, st.base_s, st.disp, e, u)
+    raw_p = laws.displaced(rel_p, st.base_p, st.disp, e, u)
+    raw_s = laws.displaced(rel_s, st.base_s, st.disp, e, u)
+    st.out_p, st.hit_p = laws.level(raw_p, st.hit_p, st.out_p), raw_p
+    st.out_s, st.hit_s = laws.level(raw_s, st.hit_s, st.out_s), raw_s
+    quiet = cnt & ~new & np.where(st.is_vertex, st.t_first < 0, st.stage == laws.RELAY_IDLE)
+    w = 1.0 / (st.n_base + 1.0)
+    for side, rel, raw, out in (("p", rel_p, raw_p, st.out_p), ("s", rel_s, raw_s, st.out_s)):
+        avg = (quiet & ~raw & ~out)[..., None]
+        base = getattr(st, "base_" + side)
+        setattr(st, "base_" + side, np.where(avg, base + w[..., None] * (rel - base), base))
+    st.n_base = np.where(quiet, st.n_base + 1, st.n_base)
+    return st.out_p, st.out_s
+
+
+def _echo(st: State, q, q_pred, q_succ, cnt, p: Params) -> np.ndarray:
+    """One instant of an echo round (strategy ``fast``) for the robots of chains being counted
+    (``_echo_sense``, then): non-vertex robots run ``laws.relay_law``; a counting vertex robot
+    calls from ``laws.ECHO_CALL_AFTER`` instants on, and times its predecessor's step out and
+    back (``estimators.echo_count``; read at the next instant). Returns the relays'
+    velocities."""
+    e = p.exc
+    pred_out, succ_out = _echo_sense(st, q_pred - q, q_succ - q, cnt, p)
     relay = cnt & ~st.is_vertex
     called = (st.rs_ver == st.vu) & (_along(st.rs_v, p) <= -0.5)
     pulse, stage, clock = laws.relay_law(st.stage, st.clock, pred_out, succ_out, called)
     st.stage = np.where(relay, stage, st.stage)
     timer = cnt & st.is_vertex & (st.echo == 0)
     st.clock = np.where(relay, clock, np.where(timer, st.clock + 1, st.clock))
+    calls = cnt & st.is_vertex & (st.clock >= laws.ECHO_CALL_AFTER - 1)
+    st.virt = np.where(calls[..., None], -e, st.virt)
     first = timer & (st.t_first < 0) & pred_out
     st.t_first = np.where(first, st.clock, st.t_first)
     back = timer & (st.t_first >= 0) & ~pred_out

@@ -19,7 +19,7 @@ Examples
 >>> q0 = np.random.default_rng(1).uniform(-1, 1, (12, 2))
 >>> est = run_estimation(ring, q0, strategy="fast", dt=0.01)
 >>> est.estimate.tolist(), est.stopped_step.tolist()
-([5, 2, 5], [19, 7, 19])
+([5, 2, 5], [35, 17, 35])
 """
 
 from __future__ import annotations

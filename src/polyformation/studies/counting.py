@@ -6,7 +6,7 @@ one chain per size, ideal (``settling``) and under velocity noise, message loss 
 Examples
 --------
 >>> [(r["robots"], r["correct"], r["max_settled_step"]) for r in settling("fast", [2, 9], runs=3)]
-[(2, 3, 7), (9, 3, 35)]
+[(2, 3, 17), (9, 3, 59)]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ PERTURBATION_GRID = (
     {"loss": 0.1}, {"loss": 0.3},
     {"delay": 1}, {"delay": 2}, {"delay": 3},
     {"noise_velocity": 0.05, "loss": 0.3, "delay": 3},
-    {"noise_velocity": 0.05, "loss": 0.3, "delay": 3, "noise_position": 2e-4},
+    {"noise_velocity": 0.05, "loss": 0.3, "delay": 3, "noise_position": 1e-3},
 )
 
 
