@@ -9,6 +9,7 @@ import pytest
 from polyformation.errors import InputError
 from polyformation.model import laws
 from polyformation.model.estimators import echo_count, estimate_count
+from polyformation.model.perturb import Perturbations
 from polyformation.model.ring import Ring
 from polyformation.robot.agent import Swarm
 from polyformation.sim.engine import run_estimation
@@ -165,3 +166,27 @@ def test_estimate_command_reports_the_event_strategies(capsys):
     assert "every robot is back where it started (largest offset 0 m)" in out
     assert main(["estimate", "--robots", "30", "--strategy", "token", "--loss", "0.3"]) == 0
     assert "estimate: 30" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("strategy", ["fast", "token"])
+def test_a_mission_recounts_after_a_leave_and_a_join(strategy):
+    """After the formation has settled a robot leaves and another joins: the two chains that
+    changed count themselves again, right, while the robots of the formation move."""
+    from polyformation.io.scenario import load_scenario
+    from polyformation.sim.mission import run_mission
+
+    sc = load_scenario({"name": "t", "robots": 7, "vertices": [0, 2, 5],
+                        "r_star": [[1, -2], [2, 2], [-3, 0]],
+                        "estimation": {"strategy": strategy, "alpha": 0.1, "dt": 1.0},
+                        "formation": {"alpha": 0.3, "dt": 0.2, "max_steps": 2000}})
+    events = [{"step": 600, "leave": 3},
+              {"step": 1200, "join": {"after": 5, "position": [0.5, 0.5]}}]
+    for pert in (Perturbations(), Perturbations(delay=2, loss=0.2, noise_velocity=0.01)):
+        res = run_mission(sc.ring(), sc.desired_r_star(), sc.initial_positions(),
+                          estimation=sc.estimation, formation=sc.formation, events=events,
+                          perturbations=pert)
+        got = [(e["chain"], e["robots"], e["estimate"], e["trigger"]) for e in res.estimates]
+        assert all(size == est for _, size, est, _ in got), got
+        assert [(c, t) for c, _, _, t in got if t == "news"] == [([2, 5], "news"),
+                                                                   ([5, 0], "news")], got
+        assert res.summary()["final_vertex_error"] < 0.1
