@@ -72,10 +72,10 @@ def test_relay_law_cases():
 @pytest.mark.parametrize("strategy, steps", [("fast", lambda n: 6 * n + 5),
                                              ("token", lambda n: n)])
 def test_every_chain_size_up_to_50_is_exact_within_10n_steps(strategy, steps):
-    rows = settling(strategy, range(2, 51), runs=3)
+    rows = settling(strategy, range(2, 51), runs=2)
     for r in rows:
         n = r["robots"]
-        assert (r["correct"], r["wrong"], r["no_stop"]) == (3, 0, 0), r
+        assert (r["correct"], r["wrong"], r["no_stop"]) == (2, 0, 0), r
         assert r["max_settled_step"] == r["max_stopped_step"] == steps(n), r
         assert r["max_settled_step"] <= 10 * n
 

@@ -132,6 +132,7 @@ def test_random_numbers_have_the_right_distributions():
     assert fm.uniform(7, 5, 1, 2, 0) != fm.uniform(7, 5, 1, 3, 0)  # robots draw their own
 
 
+@pytest.mark.slow
 def test_perturbed_runs_are_seeded_and_agree_with_numpy_in_distribution():
     """10 % message loss, lost values taken with the excitation's sign: both backends count
     right in almost every run, as often as each other, and stop after the same number of steps

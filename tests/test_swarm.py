@@ -375,4 +375,4 @@ def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tm
     res = run_swarm(str(path), timeout=TIMEOUT)
     s = assert_equals_simulation(res, load_scenario(str(path)))
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
-    assert s["estimation_steps"] == (11 if strategy == "fast" else 3)
+    assert s["estimation_steps"] == (23 if strategy == "fast" else 3)  # 6 n + 5, n

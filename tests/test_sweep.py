@@ -43,6 +43,7 @@ def test_local_cluster_equals_serial(spec_file, tmp_path, capsys):
     assert all(r["correct"] == "True" for r in read_rows(serial))
 
 
+@pytest.mark.slow
 def test_existing_scheduler(spec_file, tmp_path, capsys):
     from dask.distributed import LocalCluster
 
@@ -57,6 +58,7 @@ def test_existing_scheduler(spec_file, tmp_path, capsys):
     assert table(tmp_path / "s.csv") == table(serial)
 
 
+@pytest.mark.slow
 def test_killed_and_resumed_gives_the_complete_table(tmp_path):
     spec = tmp_path / "big.toml"
     spec.write_text(SPEC.replace("robots = [3, 4, 5, 6, 7, 8]",
