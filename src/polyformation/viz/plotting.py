@@ -16,6 +16,8 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from ..model.estimators import EVENT_STRATEGIES  # noqa: E402
+
 __all__ = [
     "plot_snapshots",
     "plot_vertex_errors",
@@ -190,9 +192,12 @@ def plot_estimates(result):
                 ax.plot(k * est.dt, est.value[k, i], "o", color=line.get_color(), ms=5)
         top = float(np.max(ring.chain_sizes))
         ax.set_ylim(0, 2.0 * top + 1)
+        ax.set_xlim(0, 1.03 * max(float(t[-1]), est.dt))
         ax.set_xlabel("time [s]")
         ax.set_ylabel("estimated chain size")
-        ax.set_title(f"Estimation ({est.strategy}); dots: stopping rule fires")
+        fires = ("count declared (no estimate before)" if est.strategy in EVENT_STRATEGIES
+                 else "stopping rule fires")
+        ax.set_title(f"Estimation ({est.strategy}); dots: {fires}")
         ax.legend(loc="upper right", ncol=2, fontsize=8)
         ax.grid(True, alpha=0.3)
     return fig
