@@ -190,3 +190,18 @@ def test_a_mission_recounts_after_a_leave_and_a_join(strategy):
         assert [(c, t) for c, _, _, t in got if t == "news"] == [([2, 5], "news"),
                                                                    ([5, 0], "news")], got
         assert res.summary()["final_vertex_error"] < 0.1
+
+
+def test_a_sweep_runs_the_event_strategies(tmp_path, capsys):
+    import csv
+
+    from polyformation.cli import main
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('kind = "estimate"\n[grid]\nrobots = [6]\nstrategy = ["fast", "token"]\n'
+                    'alpha = [0.5]\ndt = [0.01]\nseed = { start = 0, count = 2 }\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "s.csv"), "--serial"]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "s.csv")))
+    assert sorted((r["strategy"], r["estimate"], r["stopped_step"]) for r in rows) == [
+        ("fast", "6", "41"), ("fast", "6", "41"), ("token", "6", "6"), ("token", "6", "6")]
+    assert all(r["spectral_radius"] == "" and r["stable"] == "True" for r in rows)

@@ -295,7 +295,7 @@ def _run_estimate(p: dict) -> dict:
 
 def _run_estimate_batch(ps: list) -> list[dict]:
     """Runs that differ only by seed, as one batch (same per-run results as one by one)."""
-    from ..model.estimators import strategy_sigma
+    from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
     from ..model.ring import Ring
     from ..model.stability import estimation_spectral_radius
     from ..sim.engine import run_estimation
@@ -306,8 +306,9 @@ def _run_estimate_batch(ps: list) -> list[dict]:
     q0 = Ring.single_chain_positions(np.stack([
         np.random.default_rng(int(pb["seed"])).uniform(-pb["spread"], pb["spread"], (n - 1, 2))
         for pb in ps]))
-    rho = estimation_spectral_radius(n - 1, p["alpha"] * p["dt"], strategy_sigma(p["strategy"]))
-    if not rho < 1.0:
+    rho = (None if p["strategy"] in EVENT_STRATEGIES else  # nothing to be unstable
+           estimation_spectral_radius(n - 1, p["alpha"] * p["dt"], strategy_sigma(p["strategy"])))
+    if rho is not None and not rho < 1.0:
         return [{"estimate": None, "stopped_step": None, "settled_step": None,
                  "correct": False, "stopped_time": None, "settled_time": None,
                  "spectral_radius": rho, "stable": False} for _ in ps]
