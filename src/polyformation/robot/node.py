@@ -402,8 +402,8 @@ class RobotNode:
         pl, sl = self.pred.last, self.succ.last
         p = r.p
         v_succ = v
-        if p.echo and vertex and vd % 2 == 1:  # an echo round's call to the successor
-            v_succ = (-p.excitation[0], -p.excitation[1])
+        if p.echo:  # the program's own outbox: a counting vertex robot calls its successor
+            v_succ = tuple(float(x) for x in r.outbox().v_succ[0])
         return wire.State(
             swarm=self.keys.swarm, sender=self.id, step=k, q=tuple(self.q.tolist()),
             phase=self.phase, v_succ=v_succ,

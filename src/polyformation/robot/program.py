@@ -569,10 +569,10 @@ def sense(st: State, k: int, inbox: Inbox | None, listening, p: Params):
     """
     receive(st, inbox, p)
     adopt_versions(st, listening, k, p)
-    if p.token:
+    if p.token:  # a vertex robot passes its token while the chain that starts at it counts
         heard = np.where(counting(st) & (st.rp_ver == st.vu), st.tok_p, 0)
-        st.tok = np.where(st.is_vertex, np.where(st.vd % 2 == 1, 1, 0),
-                          np.where(counting(st), laws.token_law(False, heard), 0))
+        passing = np.where(st.is_vertex, st.vd % 2 == 1, counting(st))
+        st.tok = np.where(passing, laws.token_law(st.is_vertex, heard), 0)
     done, capped = estimate(st, k, listening, p)
     if p.until_told:
         done, capped = done & (st.count == 0), capped & (st.count == 0)

@@ -906,15 +906,13 @@ def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = 
     strategy = defaults.ESTIMATION_STRATEGY if params is None else params.strategy
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if strategy in EVENT_STRATEGIES:  # the compiled kernel counts by the paper's estimators
+    # the compiled kernel holds the paper's estimators and formation law only
+    why = (f"counts with the paper's estimators only, not '{strategy}'"
+           if strategy in EVENT_STRATEGIES else
+           f"runs the paper's formation law only, not '{law}'" if law != "paper" else None)
+    if why is not None:
         if backend == "fused":
-            raise InputError(f"the fused mission backend counts with the paper's estimators "
-                             f"only, not '{strategy}'")
-        return "numpy"
-    if law != "paper":  # the compiled kernel holds the paper's law only
-        if backend == "fused":
-            raise InputError(f"the fused mission backend runs the paper's formation law only, "
-                             f"not '{law}'")
+            raise InputError(f"the fused mission backend {why}")
         return "numpy"
     if backend == "fused" and not fused.available():
         raise InputError("the fused mission backend needs numba: pip install "
