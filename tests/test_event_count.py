@@ -205,3 +205,38 @@ def test_a_sweep_runs_the_event_strategies(tmp_path, capsys):
     assert sorted((r["strategy"], r["estimate"], r["stopped_step"]) for r in rows) == [
         ("fast", "6", "41"), ("fast", "6", "41"), ("token", "6", "6"), ("token", "6", "6")]
     assert all(r["spectral_radius"] == "" and r["stable"] == "True" for r in rows)
+
+
+def test_a_broken_echo_starts_a_new_round_instead_of_declaring():
+    from polyformation.robot import program as prog
+
+    p = prog.Params.make(delta_e=0.005, dt=0.01, strategy="fast")
+    st = prog.State.blank((1,))
+    st.is_vertex[:], st.vu[:], st.vd[:] = True, 3, 2
+    st.rp_ver[:], st.echo[:], st.t_first[:] = 3, -1, 5  # an echo time that is no whole echo
+    done, capped = prog.estimate(st, 40, np.array([True]), p)
+    assert not done[0] and not capped[0]
+    assert st.vu.tolist() == [5] and st.trigger.tolist() == ["echo"]
+    assert st.echo.tolist() == [0] and st.t_first.tolist() == [-1] and st.started.tolist() == [40]
+    assert np.isnan(st.last_x[0])
+
+
+def test_run_takes_the_strategy_and_the_figure_says_what_it_shows(capsys):
+    import json
+
+    from polyformation.cli import main
+    from polyformation.sim.simulation import run_scenario
+    from polyformation.viz.plotting import plot_estimates
+
+    assert main(["run", "triangle-7", "--strategy", "fast", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["estimation_strategy"] == "fast" and s["estimation_steps"] == 23
+    assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
+    assert main(["run", "triangle-7", "--strategy", "quick"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown strategy 'quick'" in err and err.count("\n") == 1
+    res = run_scenario({"name": "t", "robots": 7, "vertices": [0, 2, 5],
+                        "r_star": [[1, -2], [2, 2], [-3, 0]],
+                        "estimation": {"strategy": "token", "alpha": 0.1, "dt": 1.0}})
+    ax = plot_estimates(res).axes[0]
+    assert "count declared" in ax.get_title() and ax.get_xlim()[0] == 0
