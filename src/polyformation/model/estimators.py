@@ -283,7 +283,6 @@ class StopRule:
                 out[counts == c] = self.window(int(c), delta, sigma)
         return out
 
-
     def remaining(self, nhat, run, delta: float, sigma: int, lag: int = 0) -> np.ndarray:
         """In-band steps each estimating robot still needs before its estimate ``nhat`` may
         be declared final, having stayed in band ``run`` steps (``min_window`` where it has no
@@ -301,6 +300,41 @@ class StopRule:
             win = np.minimum(self.windows(nhat[inband], delta, sigma), 2**40) + lag
             need[inband] = np.minimum(win, 2**40) - run[inband]
         return need
+
+
+    def shortest_window(self, delta: float, sigma: int) -> int:
+        """The shortest window of any count: no estimate can be declared final after fewer
+        in-band steps (every window is at least ``max(min_window, 4 c)``, so the search ends;
+        so does it at the first count with no stable chain near it).
+
+        Examples
+        --------
+        >>> StopRule().shortest_window(0.1, 1)
+        50
+        """
+        best, c = sys.maxsize, 1
+        while best > max(self.min_window, 4 * c):
+            w = self.window(c, delta, sigma)
+            if w == sys.maxsize:  # no chain of c - 1 robots or more is stable
+                break
+            best = min(best, w)
+            c += 1
+        return best
+
+    def earliest(self, nhat, run, delta: float, sigma: int, lag: int = 0) -> np.ndarray:
+        """The fewest steps before each estimating robot may stop, on any count: its
+        ``remaining`` steps if its estimate stays where it is, and at most the shortest window
+        of any count (plus ``lag``), since its estimate may move to another count at the next
+        step. A caller that steps no further than the largest of these over the robots still
+        counting never steps past the instant the last of them stops.
+
+        Examples
+        --------
+        >>> StopRule().earliest(np.array([30, -1]), np.array([0, 0]), 0.1, 1).tolist()
+        [50, 50]
+        """
+        need = self.remaining(nhat, run, delta, sigma, lag)
+        return np.minimum(need, self.shortest_window(delta, sigma) + lag)
 
 
 @lru_cache(maxsize=4096)

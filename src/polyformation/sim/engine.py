@@ -180,6 +180,10 @@ def _chunk(batch_size: int, m: int, n: int, per_step: int) -> int:
     return int(max(1, min(CHUNK, room // max(1, per_step * m * batch_size))))
 
 
+#: Most steps per kernel call when the stopping rule runs in the kernel.
+RULED_CHUNK = 1024
+
+
 #: ``auto`` takes the fused engine from this many robots (ring size times batch) on; below
 #: it, loading the compiled kernels costs more than they save.
 AUTO_FUSED_ROBOTS = 4096
@@ -288,6 +292,19 @@ class _FusedEstimation:
         r = self.fused.estimation_steps(self.st, self.consts, steps)
         return r.reshape((steps,) + self.batch + (self.m,))
 
+    def ruled(self, books) -> bool:
+        """Whether ``step_ruled`` can run this phase: small rings, no history, the compiled
+        rule."""
+        return (books.compiled and not books.history
+                and not self.fused.records_needed(self.n))
+
+    def step_ruled(self, k: int, steps: int, books) -> bool:
+        """``steps`` steps from instant ``k`` with the stopping rule in the kernel
+        (``fused_mission.ruled_estimation_steps``); True when the phase ended at the last."""
+        from .fused_mission import ruled_estimation_steps
+
+        return ruled_estimation_steps(self.st, self.consts, k, steps, books)
+
     def state(self):
         shape = self.batch + (self.n, 2)
         f = self.fused.from_soa
@@ -300,7 +317,7 @@ def _earliest_end(rule, nhat, run, done, delta, sigma) -> int:
     todo = ~done
     if not todo.any():
         return 1
-    return int(rule.remaining(nhat[todo], run[todo], delta, sigma).max())
+    return int(rule.earliest(nhat[todo], run[todo], delta, sigma).max())
 
 
 def run_estimation(
@@ -411,6 +428,13 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
         return stepper.state()
 
     chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
+    # small rings without history: the stopping rule runs in the stepping kernel, nothing per
+    # step leaves it, and a call may take RULED_CHUNK steps
+    ruled = hasattr(stepper, "ruled") and stepper.ruled(books)
+    if ruled:
+        from .fused_mission import RULED_TABLE_MAX
+
+        chunk, ruled_end = RULED_CHUNK, 4 * RULED_TABLE_MAX
     k = 0
     if books.process(0, stepper.measure()[None]):
         end_state = end_state_now()
@@ -430,7 +454,11 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
             # end always falls on a chunk's last instant and its state is at hand
             size = max(1, min(size, _earliest_end(rule, books.nhat, books.run, books.done,
                                                   books.delta, books.sigma)))
-        if books.process(k + 1, stepper.step(size)):
+        if ruled and k + size <= ruled_end:
+            ended = stepper.step_ruled(k, size, books)
+        else:
+            ended = books.process(k + 1, stepper.step(size))
+        if ended:
             end_state = end_state_now()
         k += size
         if progress is not None:

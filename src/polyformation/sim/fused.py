@@ -187,75 +187,126 @@ if _HAVE_NUMBA:  # pragma: no branch
           speed to the virtual robot's (``virt``) per step (``ratio``).
         """
         B, n = q.shape[0], q.shape[2]
-        E = loc.shape[0]
-        last = n - 1
-        nxt = 1 % n
         every = err.shape[0] == steps
         for g in prange((B + G - 1) // G):
             b0 = g * G
             W = min(G, B - b0)
-            N = W * n
-            buf = np.empty((2, 5, N))
-            for d in range(2):
-                for r in range(W):
-                    for i in range(n):
-                        buf[d, 0, r * n + i] = q[b0 + r, d, i]
-                        buf[d, 1, r * n + i] = v[b0 + r, d, i]
-                        buf[d, 2, r * n + i] = vo[b0 + r, d, i]
+            buf = np.empty((2, 5, W * n))
+            _load(buf, q, v, vo, b0, W, n)
             iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
             for k in range(steps):
-                for d in range(2):
-                    lq, lv, lqn, lvn = buf[d, iq], buf[d, iv], buf[d, iqn], buf[d, ivn]
-                    s = lv if sigma == 1 else buf[d, iw]
-                    _line(lq, lv, s, lqn, lvn, 1, N - 1, alpha, dt)
-                    for r in range(W):
-                        o = r * n
-                        lvn[o] = mid(lq[o], lq[o + last], lq[o + nxt], s[o + last],
-                                     s[o + nxt], alpha)
-                        lqn[o] = move(lq[o], lv[o], dt)
-                        if n > 1:
-                            z = o + last
-                            lvn[z] = mid(lq[z], lq[z - 1], lq[o], s[z - 1], s[o], alpha)
-                            lqn[z] = move(lq[z], lv[z], dt)
-                    for x in range(E):  # each special robot in every ring of the buffer
-                        _fix(lq, s, lvn, 0, 0, n, n, x, x + 1, loc, ent, kind, idx, par, exc,
-                             k, b0, d, alpha, sigma, W)
+                _sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent, kind, idx,
+                       par, exc, k, b0)
                 iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
                 qx, qy, vx, vy = buf[0, iq], buf[1, iq], buf[0, iv], buf[1, iv]
                 for r in range(W):
-                    o = r * n
                     b = b0 + r
                     if mode == 1:
-                        if _errors(qx, qy, vx, vy, o, probe, r_star, tolerance, err, vsp,
+                        if _errors(qx, qy, vx, vy, r, W, probe, r_star, tolerance, err, vsp,
                                    k if every else 0, b, every or k == steps - 1):
                             last_bad[b] = k
                         if need_ms[k]:
                             best = 0.0
-                            for i in range(o, o + n):
+                            for i in range(r, W * n, W):
                                 s2 = vx[i] * vx[i] + vy[i] * vy[i]
                                 if s2 > best:
                                     best = s2
                             ms[k if every else 0, b, 0] = best
                     else:
-                        _ratio_row(vx, vy, o, probe, virt, ratio, k, b)
-            for d in range(2):
-                for r in range(W):
-                    for i in range(n):
-                        q[b0 + r, d, i] = buf[d, iq, r * n + i]
-                        v[b0 + r, d, i] = buf[d, iv, r * n + i]
-                        vo[b0 + r, d, i] = buf[d, iw, r * n + i]
+                        _ratio_row(vx, vy, r, W, probe, virt, ratio, k, b)
+            _store(buf, q, v, vo, b0, W, n, iq, iv, iw)
 
     @njit(inline="always", cache=True)
-    def _errors(qx, qy, vx, vy, base, at, r_star, tolerance, err, vsp, row, b, store):
+    def _load(buf, q, v, vo, b0, W, n):
+        """Runs ``b0 .. b0 + W - 1`` into a thread's buffer, interleaved: robot ``i`` of the
+        ``r``-th run at ``i * W + r``, both coordinates."""
+        for d in range(2):
+            for r in range(W):
+                for i in range(n):
+                    buf[d, 0, i * W + r] = q[b0 + r, d, i]
+                    buf[d, 1, i * W + r] = v[b0 + r, d, i]
+                    buf[d, 2, i * W + r] = vo[b0 + r, d, i]
+
+    @njit(inline="always", cache=True)
+    def _store(buf, q, v, vo, b0, W, n, iq, iv, iw):
+        """``_load`` backwards: the buffer's current positions and velocities to the state."""
+        for d in range(2):
+            for r in range(W):
+                for i in range(n):
+                    q[b0 + r, d, i] = buf[d, iq, i * W + r]
+                    v[b0 + r, d, i] = buf[d, iv, i * W + r]
+                    vo[b0 + r, d, i] = buf[d, iw, i * W + r]
+
+    @njit(inline="always", cache=True)
+    def _line_w(q, v, s, qo, vo, lo, hi, w, alpha, dt):
+        """``_line`` for the interleaved buffer of ``_load``: a robot's neighbours are ``w``
+        places away."""
+        ww = uint64(w)
+        for i in range(uint64(lo), uint64(hi)):
+            vo[i] = mid(q[i], q[i - ww], q[i + ww], s[i - ww], s[i + ww], alpha)
+            qo[i] = move(q[i], v[i], dt)
+
+    @njit(inline="always", cache=True)
+    def _sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent, kind, idx, par,
+               exc, k, b0):
+        """One step of ``W`` rings of ``n`` robots interleaved in ``buf`` (``_load``; both
+        coordinates; slots ``iq``, ``iv``, ``iw`` the positions, velocities and previous
+        velocities, the new ones to ``iqn``, ``ivn``): one sweep of the midpoint law over all
+        of them, then the rows of robots ``0`` and ``n - 1`` (the wrap-around) and of the
+        special robots (``_fix_rows``). Each row is the same robot of ``W`` runs, so every
+        fix-up is a loop over adjacent numbers too."""
+        N = W * n
+        L = (n - 1) * W
+        nx = (1 % n) * W
+        for d in range(2):
+            lq, lv, lqn, lvn = buf[d, iq], buf[d, iv], buf[d, iqn], buf[d, ivn]
+            s = lv if sigma == 1 else buf[d, iw]
+            _line_w(lq, lv, s, lqn, lvn, W, N - W, W, alpha, dt)
+            for r in range(W):
+                lvn[r] = mid(lq[r], lq[L + r], lq[nx + r], s[L + r], s[nx + r], alpha)
+                lqn[r] = move(lq[r], lv[r], dt)
+            if n > 1:
+                for z in range(L, L + W):
+                    lvn[z] = mid(lq[z], lq[z - W], lq[z - L], s[z - W], s[z - L], alpha)
+                    lqn[z] = move(lq[z], lv[z], dt)
+            _fix_rows(lq, s, lvn, W, n, loc, ent, kind, idx, par, exc, k, b0, d, alpha, sigma)
+
+    @njit(inline="always", cache=True)
+    def _fix_rows(q, s, vo, W, n, loc, ent, kind, idx, par, exc, k, b0, d, alpha, sigma):
+        """``_fix`` for the interleaved buffer: special robot ``x`` (robot ``loc[x]`` of every
+        run) is the row ``loc[x] * W .. loc[x] * W + W - 1``."""
+        for x in range(loc.shape[0]):
+            r0 = loc[x]
+            e = ent[x]
+            o = r0 * W
+            op = (r0 - 1 if r0 > 0 else n - 1) * W
+            on = (r0 + 1 if r0 + 1 < n else 0) * W
+            kd = kind[e]
+            j = idx[e]
+            if kd == KIND_VERTEX:
+                for w in range(W):
+                    vo[o + w] = ver(q[o + w], q[op + w], s[op + w], par[d, j], alpha)
+            elif kd == KIND_HOLD:
+                for w in range(W):
+                    vo[o + w] = 0.0
+            else:
+                for w in range(W):
+                    vo[o + w] = mid(q[o + w], q[op + w], q[on + w], s[op + w],
+                                    _heard(exc, sigma, k, b0 + w, d, j), alpha)
+
+    @njit(inline="always", cache=True)
+    def _errors(qx, qy, vx, vy, base, stride, at, r_star, tolerance, err, vsp, row, b,
+                store):
         """Run ``b``'s vertex errors ``|q_j - q_{j+1} - r*_j|`` at one step, the vertex robots
-        at ``base + at[j]`` of ``qx``, ``qy``; with ``store``, they and the vertex speeds go
+        at ``base + at[j] * stride`` of ``qx``, ``qy``; with ``store``, they and the vertex
+        speeds go
         to ``err[row, b]``, ``vsp[row, b]``. True when an error is not below ``tolerance``
         (NaN is not below it either)."""
         P = at.shape[0]
         bad = False
         for j in range(P):
-            a_ = base + at[j]
-            c_ = base + at[j + 1 if j + 1 < P else 0]
+            a_ = base + at[j] * stride
+            c_ = base + at[j + 1 if j + 1 < P else 0] * stride
             ex = qx[a_] - qx[c_] - r_star[j, 0]
             ey = qy[a_] - qy[c_] - r_star[j, 1]
             e = np.sqrt(ex * ex + ey * ey)
@@ -267,11 +318,12 @@ if _HAVE_NUMBA:  # pragma: no branch
         return bad
 
     @njit(inline="always", cache=True)
-    def _ratio_row(vx, vy, base, at, virt, ratio, k, b):
+    def _ratio_row(vx, vy, base, stride, at, virt, ratio, k, b):
         """What each estimating vertex robot of run ``b`` measures at step ``k``:
-        ``|v_pred| / |v_virtual|``, the predecessors at ``base + at[j]`` of ``vx``, ``vy``."""
+        ``|v_pred| / |v_virtual|``, the predecessors at ``base + at[j] * stride`` of ``vx``,
+        ``vy``."""
         for j in range(at.shape[0]):
-            a_ = base + at[j]
+            a_ = base + at[j] * stride
             den = np.sqrt(virt[b, 0, j] ** 2 + virt[b, 1, j] ** 2)
             ratio[k, b, j] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2) / den
 
@@ -438,7 +490,7 @@ if _HAVE_NUMBA:  # pragma: no branch
         for b in prange(B):
             last_bad[b] = -1
             for k in range(K):
-                if _errors(rec[b, 0, k], rec[b, 1, k], rec[b, 2, k], rec[b, 3, k], 0, at,
+                if _errors(rec[b, 0, k], rec[b, 1, k], rec[b, 2, k], rec[b, 3, k], 0, 1, at,
                            r_star, tolerance, err, vsp, k if every else 0, b,
                            every or k == K - 1):
                     last_bad[b] = k
@@ -450,7 +502,7 @@ if _HAVE_NUMBA:  # pragma: no branch
         at = np.arange(m)
         for b in prange(B):
             for k in range(K):
-                _ratio_row(rec[b, 2, k], rec[b, 3, k], 0, at, virt, out, k, b)
+                _ratio_row(rec[b, 2, k], rec[b, 3, k], 0, 1, at, virt, out, k, b)
 
 
 def _need():
@@ -569,6 +621,26 @@ def estimation_steps(state: dict, consts: dict, steps: int, block=None,
     >>> estimation_steps(st, c, 2)[:, 0, 0].tolist()
     [0.5, 0.5]
     """
+    special, kind, idx, exc = estimation_specials(state, consts)
+    virt0, pred = state["virt"], _i64(consts["pred_idx"])
+    ratio = np.empty((steps, state["q"].shape[0], pred.size))
+    out = {"r_star": np.zeros((1, 2)), "virt": virt0, "tolerance": 0.0,
+           "err": np.empty((1, 1, 1)), "vs": np.empty((1, 1, 1)), "ms": np.zeros((1, 1, 1)),
+           "bad": np.empty(1, np.int64), "ratio": ratio}
+    rec = _advance(state, special, kind, idx, np.zeros((2, 1)), exc, pred, steps,
+                   float(consts["alpha"]),
+                   float(consts["dt"]), int(consts["sigma"]), np.zeros(steps, dtype=np.bool_),
+                   block, group, 2, out)
+    if rec is not None:
+        _ratios(rec, virt0, ratio)
+    alternate(state, steps)
+    return ratio
+
+
+def estimation_specials(state: dict, consts: dict):
+    """The estimation phase's special robots for the kernels: their indices, kinds (the
+    estimators' predecessors hear the excitation, the vertex robots hold still), their
+    chains, and the excitation at the call's first instant and the one before it."""
     vidx, pred = _i64(consts["vidx"]), _i64(consts["pred_idx"])
     n = state["q"].shape[2]
     vertex = np.zeros(n, dtype=bool)
@@ -577,23 +649,16 @@ def estimation_steps(state: dict, consts: dict, steps: int, block=None,
     special = np.concatenate([pred[excited], vidx])
     kind = np.concatenate([np.full(excited.size, KIND_EXCITED), np.full(vidx.size, KIND_HOLD)])
     idx = np.concatenate([excited, np.zeros(vidx.size, np.int64)])
-    virt0, old0 = state["virt"], state["old_virt"]
-    B = state["q"].shape[0]
-    ratio = np.empty((steps, B, vidx.size))
-    out = {"r_star": np.zeros((1, 2)), "virt": virt0, "tolerance": 0.0,
-           "err": np.empty((1, 1, 1)), "vs": np.empty((1, 1, 1)), "ms": np.zeros((1, 1, 1)),
-           "bad": np.empty(1, np.int64), "ratio": ratio}
-    rec = _advance(state, _i64(special), _i64(kind), _i64(idx), np.zeros((2, 1)),
-                   np.ascontiguousarray(np.stack([virt0, old0])), pred, steps,
-                   float(consts["alpha"]),
-                   float(consts["dt"]), int(consts["sigma"]), np.zeros(steps, dtype=np.bool_),
-                   block, group, 2, out)
-    if rec is not None:
-        _ratios(rec, virt0, ratio)
-    # the virtual velocity alternates: after an even number of steps it is back (exactly)
+    exc = np.ascontiguousarray(np.stack([state["virt"], state["old_virt"]]))
+    return _i64(special), _i64(kind), _i64(idx), exc
+
+
+def alternate(state: dict, steps: int) -> None:
+    """The virtual velocities after ``steps`` more steps: they alternate, so after an even
+    number of steps they are back (exactly: negation is exact)."""
+    virt0 = state["virt"]
     last, before = (virt0, -virt0) if steps % 2 == 0 else (-virt0, virt0)
     state["virt"], state["old_virt"] = np.ascontiguousarray(last), np.ascontiguousarray(before)
-    return ratio
 
 
 def formation_steps(state: dict, consts: dict, steps: int, every_step: bool = True,

@@ -30,7 +30,8 @@ from ..model import laws
 from ..model.estimators import latest_f, latest_roots
 from . import fused
 
-__all__ = ["available", "uniform", "normal", "count_of", "stop_rule_steps", "TRIGGERS",
+__all__ = ["available", "uniform", "normal", "count_of", "stop_rule_steps",
+           "ruled_estimation_steps", "region_table", "region_of", "TRIGGERS",
            "STRATEGY_CODES"]
 
 #: The reasons a count starts, as the kernel stores them.
@@ -690,6 +691,48 @@ def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
 
 if fused.available():  # pragma: no branch
 
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _in_band(x, band):
+        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
+        ``estimators.stop_update`` decides it)."""
+        if math.isfinite(x):
+            near = np.int64(np.rint(x))
+            if near >= 1 and abs(x - near) <= band:
+                return near
+        return np.int64(-1)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _rule_instant(k, x, e, band, min_window, windows, nhat, run, done, stopped, estimate,
+                      truth, last_wrong, settle_until_stop, ended, need):
+        """``estimators.stop_update`` at instant ``k`` for estimating robot ``e``, whose
+        real-valued estimate is ``x``, and the tracking of its last wrong instant against
+        ``truth`` (if any). True (and ``need[e]`` set, nothing else kept) when its window is
+        beyond the table ``windows``."""
+        wrong = truth.size > 0 and not (math.isfinite(x) and np.rint(x) == truth[e])
+        return _rule_apply(k, e, _in_band(x, band), wrong, min_window, windows, nhat, run,
+                           done, stopped, estimate, last_wrong, settle_until_stop, ended, need)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _rule_apply(k, e, near, wrong, min_window, windows, nhat, run, done, stopped,
+                    estimate, last_wrong, settle_until_stop, ended, need):
+        """The rule's step once the estimate is classified: ``near`` the integer it is in band
+        of (``-1``: none), ``wrong`` whether it rounds to another count than the truth."""
+        if wrong and last_wrong.size and not (settle_until_stop == 1 and done[e]):
+            last_wrong[e] = k
+        if ended == 1:
+            return False
+        rn = 0
+        if near >= 1:
+            rn = run[e] + 1 if near == nhat[e] else 1
+        run[e], nhat[e] = rn, near
+        if near >= 1 and rn >= max(min_window, 4 * near):
+            if near >= windows.size:
+                need[e] = near
+                return True
+            if rn >= windows[near] and not done[e]:
+                stopped[e], estimate[e], done[e] = k, near, True
+        return False
+
     @njit(parallel=True, cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
                     windows, nhat, run, done, stopped, estimate, truth, last_wrong,
@@ -711,38 +754,323 @@ if fused.available():  # pragma: no branch
             else:
                 values[0, e] = xs[K - 1]
             for j in range(K):
-                k = k0 + j
-                x = xs[j]
-                if truth.size:
-                    wrong = not (math.isfinite(x) and np.rint(x) == truth[e])
-                    if settle_until_stop == 1 and done[e]:
-                        wrong = False
-                    if wrong:
-                        last_wrong[e] = k
-                if ended == 1:
-                    continue
-                near = np.int64(-1)
-                inband = False
-                if math.isfinite(x):
-                    near = np.int64(np.rint(x))
-                    inband = near >= 1 and abs(x - near) <= band
-                if not inband:
-                    near = np.int64(-1)
-                rn = 0
-                if inband:
-                    rn = run[e] + 1 if near == nhat[e] else 1
-                run[e], nhat[e] = rn, near
-                if inband and rn >= max(min_window, 4 * near):
-                    if near >= windows.size:
-                        need[e] = near
-                        break
-                    if rn >= windows[near] and not done[e]:
-                        stopped[e], estimate[e], done[e] = k, near, True
+                if _rule_instant(k0 + j, xs[j], e, band, min_window, windows, nhat, run,
+                                 done, stopped, estimate, truth, last_wrong,
+                                 settle_until_stop, ended, need):
+                    break
         if need.max() >= 0:
             return -2
         if ended == 0 and (done.all() or k0 + K - 1 >= max_steps):
             return K - 1
         return -1
+
+
+    @njit(parallel=True, cache=True, error_model="numpy")
+    def _whole_rule(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, exc, probe, G,
+                    den, k0, strategy, delta, r1, r2, fb1, logc, band, min_window, windows,
+                    regions, r_low, nhat, run, done, stopped, estimate, truth, last_wrong,
+                    settle_until_stop, ended, last_ratio, last_x, need):
+        """The estimation phase of small rings with the stopping rule in the kernel:
+        ``fused._whole``'s stepping (``G`` rings back to back per thread), and after each
+        step, for each chain of each ring, the ratio its estimator measures (speed of the
+        predecessor at ``probe[j]`` over the virtual robot's, ``den``), its estimate
+        (``_count_in``) and the rule (``_rule_apply``), as ``_rule_steps`` does from the
+        ratios. Nothing per step leaves the kernel: the last step's ratios and estimates go
+        to ``last_ratio``, ``last_x`` (runs times chains, flat).
+
+        The estimate is a monotone function of the ratio, so each robot keeps the interval of
+        ratios over which the rule's view of its estimate (the integer it rounds to, and
+        whether it is in band) cannot change (``_region``, from ``regions``), one for each
+        instant modulo 4; while the ratio stays inside, the estimate itself is not needed."""
+        B, n = q.shape[0], q.shape[2]
+        m = probe.shape[0]
+        par = np.zeros((2, 1))
+        for g in prange((B + G - 1) // G):
+            b0 = g * G
+            W = min(G, B - b0)
+            buf = np.empty((2, 5, W * n))
+            fused._load(buf, q, v, vo, b0, W, n)
+            # one interval per robot and instant modulo 4: while a chain settles its ratio
+            # alternates with the excitation (sigma = 1), or cycles over 4 instants (sigma = 2)
+            M = W * m
+            lo, hi = np.full(4 * M, np.inf), np.full(4 * M, -np.inf)
+            near_r, round_r = np.full(4 * M, -1, np.int64), np.full(4 * M, -1, np.int64)
+            iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
+            for k in range(steps):
+                fused._sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent,
+                             kind, idx, par, exc, k, b0)
+                iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
+                vx, vy = buf[0, iv], buf[1, iv]
+                for j in range(m):
+                    for r in range(W):  # the row of robot probe[j]: adjacent numbers
+                        a_ = probe[j] * W + r
+                        e = (b0 + r) * m + j
+                        h = (k % 4) * M + j * W + r
+                        s2 = vx[a_] ** 2 + vy[a_] ** 2
+                        if lo[h] <= s2 < hi[h]:
+                            near = near_r[h]
+                            wrong = round_r[h] != truth[e] if truth.size else False
+                        else:
+                            ratio = np.sqrt(s2) / den[e]
+                            x = _count_in(ratio, strategy, delta, r1, r2, fb1, logc)
+                            near = _in_band(x, band)
+                            wrong = truth.size > 0 and not (math.isfinite(x)
+                                                            and np.rint(x) == truth[e])
+                            _region(x, band, regions, r_low, den[e], h, lo, hi, near_r,
+                                    round_r)
+                        _rule_apply(k0 + k, e, near, wrong, min_window, windows, nhat, run,
+                                    done, stopped, estimate, last_wrong, settle_until_stop,
+                                    ended, need)
+            vx, vy = buf[0, iv], buf[1, iv]
+            for r in range(W):  # the last step's ratios and estimates
+                for j in range(m):
+                    a_ = probe[j] * W + r
+                    e = (b0 + r) * m + j
+                    last_ratio[e] = np.sqrt(vx[a_] ** 2 + vy[a_] ** 2) / den[e]
+                    last_x[e] = _count_in(last_ratio[e], strategy, delta, r1, r2, fb1, logc)
+            fused._store(buf, q, v, vo, b0, W, n, iq, iv, iw)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _region(x, band, regions, r_low, den, h, lo, hi, near_r, round_r):
+        """Robot ``h``'s interval ``[lo, hi)`` of squared speeds of the predecessor around its
+        estimate ``x`` over which the integer it rounds to and whether it is in band stay as
+        they are (empty where unknown): from the ratios of ``regions`` (``region_table``)
+        for the counts it holds, from ``r_low`` on where the estimate is undefined or below
+        0.5. The bounds are the ratio's times ``den`` (the virtual robot's speed), squared,
+        and moved inwards by 8 units in the last place: then every squared speed inside gives
+        a ratio (``sqrt(s2) / den``, rounded) inside the ratios' interval."""
+        a, z, near, rnd = np.inf, -np.inf, np.int64(-1), np.int64(-1)
+        if not (math.isfinite(x) and x >= 0.5):
+            a, z, rnd = r_low, np.inf, np.int64(0)
+        else:
+            c = np.int64(np.rint(x))
+            if c < regions.shape[0]:
+                if x < c - band:
+                    a, z, rnd = regions[c, 0], regions[c, 1], c
+                elif x <= c + band:
+                    a, z, near, rnd = regions[c, 2], regions[c, 3], c, c
+                else:
+                    a, z, rnd = regions[c, 4], regions[c, 5], c
+        eps = 8.0 * 2.220446049250313e-16
+        lo[h] = (a * den) ** 2 * (1.0 + eps)
+        hi[h] = (z * den) ** 2 * (1.0 - eps)
+        near_r[h], round_r[h] = near, rnd
+
+    @njit(cache=True, error_model="numpy")
+    def _first_at_least(t, a, z, strategy, delta, r1, r2, fb1, logc):
+        """The smallest ratio in ``[a, z)`` whose estimate is at least ``t`` (bisection over
+        the estimate as the kernel computes it, which grows with the ratio there); ``z`` if
+        none."""
+        if _count_in(a, strategy, delta, r1, r2, fb1, logc) >= t:
+            return a
+        for _ in range(2100):
+            mid = 0.5 * (a + z)
+            if mid <= a or mid >= z:
+                break
+            if _count_in(mid, strategy, delta, r1, r2, fb1, logc) >= t:
+                z = mid
+            else:
+                a = mid
+        return z
+
+    @njit(cache=True, error_model="numpy")
+    def _branch_end(strategy, delta, r1, r2, fb1, logc):
+        """The ratio where the estimate, growing from 1 at ratio 0, stops being defined (it
+        tends to infinity there)."""
+        a, z = 0.0, 1e300
+        for _ in range(2100):
+            mid = 0.5 * (a + z)
+            if mid <= a or mid >= z:
+                break
+            x = _count_in(mid, strategy, delta, r1, r2, fb1, logc)
+            if math.isfinite(x) and x >= 0.5:
+                a = mid
+            else:
+                z = mid
+        return z
+
+    @njit(cache=True, error_model="numpy")
+    def _region_bounds(top, band, eta, r_low, strategy, delta, r1, r2, fb1, logc):
+        out = np.full((top, 6), np.inf)
+        for c in range(1, top):
+            ts = (c - 0.5 + eta, c - band - eta, c - band + eta, c + band - eta,
+                  c + band + eta, c + 0.5 - eta)
+            for i in range(6):
+                out[c, i] = _first_at_least(ts[i], 0.0, r_low, strategy, delta, r1, r2, fb1,
+                                            logc)
+        return out
+
+
+    @njit(cache=True, error_model="numpy")
+    def _region_one(x, band, regions, r_low, den):
+        lo, hi = np.empty(1), np.empty(1)
+        near, rnd = np.empty(1, np.int64), np.empty(1, np.int64)
+        _region(x, band, regions, r_low, den, 0, lo, hi, near, rnd)
+        return lo[0], hi[0], near[0], rnd[0]
+
+
+def region_of(x: float, den: float, strategy: str, delta: float, band: float,
+              top: int = 64) -> tuple[float, float, int, int]:
+    """The in-kernel rule's interval ``[lo, hi)`` of squared predecessor speeds around an
+    estimate ``x`` (virtual robot's speed ``den``), with the integer the estimate is in band
+    of there (``-1``: none) and the one it rounds to (``0``: undefined or below 0.5). Every
+    squared speed inside gives an estimate with the same two integers; ``lo = inf`` where
+    there is no such interval.
+
+    Examples
+    --------
+    >>> lo, hi, near, rnd = region_of(20.1, 1.0, "two-instant", 0.005, 0.25)
+    >>> near, rnd, lo < hi
+    (20, 20, True)
+    """
+    regions, r_low = region_table(strategy, delta, band, top)
+    lo, hi, near, rnd = _region_one(float(x), float(band), regions, float(r_low), float(den))
+    return float(lo), float(hi), int(near), int(rnd)
+
+
+#: How far inside its band edges (in counts) a region of ``region_table`` stays: far more
+#: than the rounding of the estimate's formula (about 1e-13 for counts in the hundreds).
+REGION_MARGIN = 1e-7
+
+
+def region_table(strategy: str, delta: float, band: float, top: int):
+    """For the in-kernel rule: ``(regions, r_low)``. ``regions[c]`` holds, for each count
+    ``c`` from 1 to ``top - 1``, the ratios where the estimate reaches ``c - 0.5``,
+    ``c - band``, ``c - band``, ``c + band``, ``c + band`` and ``c + 0.5``, each moved
+    ``REGION_MARGIN`` inwards; so the ratios in ``[regions[c, 0], regions[c, 1])`` round to
+    ``c`` below its band, ``[regions[c, 2], regions[c, 3])`` are in its band, and
+    ``[regions[c, 4], regions[c, 5])`` round to ``c`` above it. From ``r_low`` on, every
+    estimate is undefined or below 0.5.
+
+    Examples
+    --------
+    >>> regions, r_low = region_table("two-instant", 0.005, 0.25, 64)
+    >>> lo, hi = regions[20, 2], regions[20, 3]
+    >>> [round(count_of(r, 0.005, "two-instant"), 3) for r in (lo, hi)]
+    [19.75, 20.25]
+    >>> count_of(r_low, 0.005, "two-instant")
+    nan
+    """
+    code = STRATEGY_CODES[strategy]
+    key = (code, float(delta), float(band), int(top))
+    cache = region_table.__dict__.setdefault("cache", {})
+    if key not in cache:
+        consts = _latest_constants(delta)
+        r_end = _branch_end(code, float(delta), *consts)
+        # beyond the branch the estimate is undefined, then (latest) grows again towards its
+        # limit at infinite ratio, which must stay below 0.5 for the region to hold
+        beyond = count_of(1e300, delta, strategy)
+        low = (_count_scalar(0.0, code, float(delta), *consts) >= 0.5
+               and not (beyond >= 0.5 - REGION_MARGIN))
+        cache[key] = (_region_bounds(int(top), float(band), REGION_MARGIN, r_end, code,
+                                     float(delta), *consts), r_end if low else np.inf)
+    return cache[key]
+
+
+#: The largest window table the in-kernel rule takes (``ruled_estimation_steps``): a count
+#: ``c`` can reach its window only after ``4 c`` instants in band, so the table covers every
+#: run up to ``4 * RULED_TABLE_MAX`` instants.
+RULED_TABLE_MAX = 2048
+
+
+def ruled_table_size(k_end: int) -> int:
+    """The window table that the in-kernel rule needs up to instant ``k_end``: every count
+    that could have been in band for ``4 c`` instants by then, and at least 64.
+
+    Examples
+    --------
+    >>> ruled_table_size(100), ruled_table_size(2500)
+    (64, 627)
+    """
+    return max(64, k_end // 4 + 2)
+
+
+def ruled_estimation_steps(state: dict, consts: dict, k0: int, steps: int, books,
+                           group=None) -> bool:
+    """``fused.estimation_steps`` and ``stop_rule_steps`` in one compiled call, for small
+    rings (``fused.records_needed`` false) whose history is not kept, up to instant
+    ``4 * RULED_TABLE_MAX``: the state advances ``steps`` steps from instant ``k0`` and the
+    stopping rule with it, and ``books`` (the engine's ``_Bookkeeping``) ends as
+    ``stop_rule_steps`` leaves it on the ratios of instants ``k0 + 1 .. k0 + steps``, with
+    the last one's ratios and estimates kept. Returns whether the phase ended at that one
+    (the engine never steps past the phase's earliest possible end).
+
+    Examples
+    --------
+    The ring of ``fused.estimation_steps``'s example, two steps: the first chain's estimator
+    measures half the excitation and sits near 2 for both steps; the second's predecessor is
+    a vertex robot, still, and its estimate is 1.
+
+    >>> from types import SimpleNamespace
+    >>> from polyformation.model.estimators import StopRule
+    >>> z = np.zeros((1, 2, 4))
+    >>> st = {"q": z.copy(), "v": z.copy(), "vo": z.copy(),
+    ...       "virt": np.array([[[1.0, 1.0], [0.0, 0.0]]]), "old_virt": np.zeros((1, 2, 2))}
+    >>> c = {"vidx": np.array([3, 0]), "pred_idx": np.array([2, 3]),
+    ...      "pred_pred": np.array([1, 2]), "alpha": 0.5, "dt": 0.01, "sigma": 1}
+    >>> m = (1, 2)
+    >>> books = SimpleNamespace(rule=StopRule(), delta=0.005, sigma=1, strategy="latest",
+    ...     history=False, nhat=np.full(m, -1), run=np.zeros(m, int), done=np.zeros(m, bool),
+    ...     stopped=np.full(m, -1), estimate=np.zeros(m, int), truth=None, last_wrong=None,
+    ...     settle_until_stop=False, phase_end=None, max_steps=1000, ratios=[], values=[],
+    ...     end_at=lambda k, x: None)
+    >>> ruled_estimation_steps(st, c, 0, 2, books)
+    False
+    >>> books.ratios[0].tolist(), books.nhat.tolist(), books.run.tolist()
+    ([[0.5, 0.0]], [[2, 1]], [[2, 2]])
+    """
+    B, n = state["q"].shape[0], state["q"].shape[2]
+    special, kind, idx, exc = fused.estimation_specials(state, consts)
+    pred = fused._i64(consts["pred_idx"])
+    m = pred.size
+    shape = books.nhat.shape
+    virt = state["virt"]
+    den = np.ascontiguousarray(np.sqrt(virt[:, 0, :] ** 2 + virt[:, 1, :] ** 2).reshape(-1))
+    r1, r2, fb1, logc = _latest_constants(books.delta)
+    flat = [np.ascontiguousarray(a.reshape(-1)) for a in
+            (books.nhat, books.run, books.done, books.stopped, books.estimate)]
+    truth, lw = _truth_arrays(books, shape)
+    top = ruled_table_size(k0 + steps)
+    windows = _window_table(books, top)
+    regions, r_low = region_table(books.strategy, books.delta, books.rule.band,
+                                  1 << (top - 1).bit_length())
+    if truth.size and truth.min() < 1:  # the region below 0.5 counts as wrong for truths >= 1
+        r_low = np.inf
+    last_ratio, last_x = np.empty(B * m), np.empty(B * m)
+    need = np.full(B * m, -1, dtype=np.int64)
+    _whole_rule(state["q"], state["v"], state["vo"], int(consts["sigma"]),
+                float(consts["alpha"]), float(consts["dt"]), steps, special,
+                np.arange(special.size, dtype=np.int64), kind, idx, exc, pred,
+                fused.batch_group(n, B) if group is None else group, den, k0 + 1,
+                STRATEGY_CODES[books.strategy], float(books.delta), r1, r2, fb1, logc,
+                float(books.rule.band), int(books.rule.min_window), windows, regions,
+                float(r_low), *flat, truth, lw,
+                int(books.settle_until_stop), int(books.phase_end is not None), last_ratio,
+                last_x, need)
+    assert need.max() < 0, "the window table is sized so that no count can outgrow it"
+    fused.alternate(state, steps)
+    for name, a in zip(("nhat", "run", "done", "stopped", "estimate"), flat):
+        getattr(books, name)[...] = a.reshape(shape)
+    if books.last_wrong is not None:
+        books.last_wrong[...] = lw.reshape(shape)
+    ratio, x = last_ratio.reshape(shape), last_x.reshape(shape)
+    books.ratios[:], books.values[:] = [ratio], [x]
+    k = k0 + steps
+    if books.phase_end is None and (books.done.all() or k >= books.max_steps):
+        books.end_at(k, x)
+        return True
+    return False
+
+
+def _truth_arrays(books, shape):
+    """The truth per estimating robot (empty if none) and a copy of the last wrong instants,
+    flat, for the compiled rule."""
+    truth = (np.zeros(0, dtype=np.int64) if books.truth is None else
+             np.ascontiguousarray(np.broadcast_to(books.truth, shape).reshape(-1),
+                                  dtype=np.int64))
+    lw = (np.zeros(0, dtype=np.int64) if books.last_wrong is None
+          else books.last_wrong.reshape(-1).copy())
+    return truth, lw
 
 
 def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
@@ -773,11 +1101,7 @@ def stop_rule_steps(books, k0: int, ratios) -> tuple[np.ndarray, bool]:
     r1, r2, fb1, logc = _latest_constants(books.delta)
     state = [np.ascontiguousarray(a.reshape(-1)).copy() for a in
              (books.nhat, books.run, books.done, books.stopped, books.estimate)]
-    truth = (np.zeros(0, dtype=np.int64) if books.truth is None else
-             np.ascontiguousarray(np.broadcast_to(books.truth, shape).reshape(-1),
-                                  dtype=np.int64))
-    lw0 = (np.zeros(0, dtype=np.int64) if books.last_wrong is None
-           else books.last_wrong.reshape(-1).copy())
+    truth, lw0 = _truth_arrays(books, shape)
     top = getattr(books, "_window_top", 64)
     while True:
         windows = _window_table(books, top)

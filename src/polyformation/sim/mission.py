@@ -722,8 +722,8 @@ class _Mission:
         counting = st.is_vertex & (st.vu % 2 == 1) & listening
         if not counting.any():
             return k
-        need = pp.rule.remaining(st.nhat[counting], st.run[counting], pp.delta_e, pp.sigma_e,
-                                 lag=3 * pp.smoothing if pp.smoothing > 1 else 0)
+        need = pp.rule.earliest(st.nhat[counting], st.run[counting], pp.delta_e, pp.sigma_e,
+                                lag=3 * pp.smoothing if pp.smoothing > 1 else 0)
         early = k + np.maximum(need - 1, 0)
         early = np.minimum(early, st.started[counting] + pp.est_cap)
         return int(early.max())

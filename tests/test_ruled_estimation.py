@@ -1,0 +1,129 @@
+"""The stopping rule run inside the stepping kernel (small rings, no history) equals the
+NumPy engine's bookkeeping: the same counts, stops, settled steps and final state; and its
+intervals of ratios classify every ratio inside them as the estimate itself does."""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import chains_ring
+
+from polyformation.model.estimators import StopRule
+from polyformation.sim import fused, fused_mission
+from polyformation.sim.engine import run_estimation
+from polyformation.sim.fused_mission import count_of, region_of, region_table
+
+assert fused.available(), "numba is part of the test extra"
+
+STRATEGIES = ["latest", "two-instant", "two-instant-as-printed"]
+
+
+@pytest.fixture
+def ruled_calls(monkeypatch):
+    """Counts the calls of the in-kernel rule, so a test knows the path it took."""
+    calls = []
+    real = fused_mission.ruled_estimation_steps
+
+    def counted(*a, **k):
+        calls.append(a[3])
+        return real(*a, **k)
+
+    monkeypatch.setattr(fused_mission, "ruled_estimation_steps", counted)
+    return calls
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("settle_until_stop", [False, True])
+def test_rule_in_kernel_equals_numpy(strategy, settle_until_stop, ruled_calls):
+    ring = chains_ring([5, 1, 9, 2, 14])
+    q0 = np.random.default_rng(11).uniform(-6, 6, (7, ring.n, 2))
+    kw = dict(strategy=strategy, alpha=0.5, dt=0.01, continue_for=0.3, record_every=None,
+              history=False, max_steps=6000, truth=ring.chain_sizes,
+              settle_until_stop=settle_until_stop)
+    a = run_estimation(ring, q0, engine="numpy", **kw)
+    b = run_estimation(ring, q0, engine="fused", **kw)
+    assert ruled_calls, "the fused engine took the in-kernel rule"
+    assert a.steps == b.steps and a.horizon == b.horizon
+    np.testing.assert_array_equal(a.estimate, b.estimate)
+    np.testing.assert_array_equal(a.stopped_step, b.stopped_step)
+    assert a.settled is not None
+    np.testing.assert_array_equal(a.settled, b.settled)
+    for name in ("ratio", "value", "q", "v", "v_old"):
+        x, y = np.nan_to_num(getattr(a, name)), np.nan_to_num(getattr(b, name))
+        assert x.shape == y.shape, name
+        assert np.abs(x - y).max() <= 1e-12 * max(np.abs(x).max(), 1e-300), name
+
+
+def test_rule_in_kernel_never_steps_past_the_phase_end(ruled_calls):
+    """A short window ends the phase early; the kernel's calls stop exactly there, and the
+    state at the end is the one the NumPy engine has."""
+    ring = chains_ring([3, 4, 6])
+    q0 = np.random.default_rng(2).uniform(-2, 2, (5, ring.n, 2))
+    kw = dict(strategy="two-instant", alpha=0.5, dt=0.05, record_every=None, history=False,
+              max_steps=20000, rule=StopRule(min_window=10, window_factor=1.0))
+    a = run_estimation(ring, q0, engine="numpy", **kw)
+    b = run_estimation(ring, q0, engine="fused", **kw)
+    assert ruled_calls and sum(ruled_calls) == b.steps == a.steps
+    np.testing.assert_array_equal(a.stopped_step, b.stopped_step)
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
+
+
+def test_max_steps_ends_the_phase_as_numpy_does(ruled_calls):
+    ring = chains_ring([8, 8])
+    q0 = np.random.default_rng(5).uniform(-2, 2, (3, ring.n, 2))
+    kw = dict(strategy="latest", alpha=0.5, dt=0.01, record_every=None, history=False,
+              max_steps=150)
+    a = run_estimation(ring, q0, engine="numpy", **kw)
+    b = run_estimation(ring, q0, engine="fused", **kw)
+    assert ruled_calls and a.steps == b.steps == 150
+    np.testing.assert_array_equal(a.stopped_step, b.stopped_step)
+    np.testing.assert_array_equal(a.estimate, b.estimate)
+
+
+def _classes(ratio, delta, strategy, band):
+    x = count_of(ratio, delta, strategy)
+    if not math.isfinite(x):
+        return -1, 0
+    c = int(np.rint(x))
+    near = c if c >= 1 and abs(x - c) <= band else -1
+    return near, (c if x >= 0.5 else 0)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("delta", [0.005, 0.05, 0.25])
+def test_every_squared_speed_of_an_interval_classifies_alike(strategy, delta):
+    """At the interval's edges (a few units in the last place inside) and at random points
+    inside, the estimate computed from the squared speed rounds to the interval's integer and
+    is in band exactly where the interval says."""
+    band = 0.25
+    rng = np.random.default_rng(int(delta * 1000) + len(strategy))
+    regions, r_low = region_table(strategy, delta, band, 64)
+    ratios = list(rng.uniform(0, 2 * min(r_low, 2.0), 300))
+    ratios += [r for r in regions[1:40].ravel() if math.isfinite(r)]
+    checked = 0
+    for r in ratios:
+        den = float(rng.uniform(0.2, 3.0))
+        x = count_of(float(np.sqrt((r * den) ** 2) / den), delta, strategy)
+        lo, hi, near, rnd = region_of(x, den, strategy, delta, band)
+        if not lo < hi:
+            continue
+        inside = [lo, np.nextafter(lo, np.inf), np.nextafter(hi, 0), hi * (1 - 1e-15)]
+        if math.isfinite(hi):
+            inside += list(rng.uniform(lo, hi, 5))
+        for s2 in inside:
+            if not lo <= s2 < hi:
+                continue
+            ratio = float(np.sqrt(s2) / den)
+            assert _classes(ratio, delta, strategy, band) == (near, rnd), (r, s2)
+            checked += 1
+    assert checked > 500
+
+
+def test_intervals_reach_the_band_edges():
+    """Each count's in-band interval spans its band to within the margin: the estimates at
+    its two ends are c - band and c + band, up to 1e-6."""
+    regions, _ = region_table("two-instant", 0.005, 0.25, 64)
+    for c in (2, 7, 20, 50):
+        lo, hi = regions[c, 2], regions[c, 3]
+        assert abs(count_of(lo, 0.005, "two-instant") - (c - 0.25)) < 1e-6
+        assert abs(count_of(np.nextafter(hi, 0), 0.005, "two-instant") - (c + 0.25)) < 1e-6
