@@ -80,21 +80,24 @@ def test_max_steps_ends_the_phase_as_numpy_does(ruled_calls):
     np.testing.assert_array_equal(a.estimate, b.estimate)
 
 
-def _classes(ratio, delta, strategy, band):
+def _seen(ratio, delta, strategy, band, truth):
+    """What the rule sees of the estimate at ``ratio``: the integer it is in band of (-1:
+    none) and whether it is wrong against ``truth`` (-1: none)."""
     x = count_of(ratio, delta, strategy)
+    wrong = truth >= 0 and not (math.isfinite(x) and np.rint(x) == truth)
     if not math.isfinite(x):
-        return -1, 0
+        return -1, wrong
     c = int(np.rint(x))
-    near = c if c >= 1 and abs(x - c) <= band else -1
-    return near, (c if x >= 0.5 else 0)
+    return (c if c >= 1 and abs(x - c) <= band else -1), wrong
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 @pytest.mark.parametrize("delta", [0.005, 0.05, 0.25])
-def test_every_squared_speed_of_an_interval_classifies_alike(strategy, delta):
+def test_every_squared_speed_of_an_interval_looks_alike_to_the_rule(strategy, delta):
     """At the interval's edges (a few units in the last place inside) and at random points
-    inside, the estimate computed from the squared speed rounds to the interval's integer and
-    is in band exactly where the interval says."""
+    inside, the estimate computed from the squared speed is in band of the interval's
+    integer (or of none) and is wrong exactly where the interval says, with and without a
+    truth (one next to the estimate, so that the gaps split)."""
     band = 0.25
     rng = np.random.default_rng(int(delta * 1000) + len(strategy))
     regions, r_low = region_table(strategy, delta, band, 64)
@@ -104,26 +107,31 @@ def test_every_squared_speed_of_an_interval_classifies_alike(strategy, delta):
     for r in ratios:
         den = float(rng.uniform(0.2, 3.0))
         x = count_of(float(np.sqrt((r * den) ** 2) / den), delta, strategy)
-        lo, hi, near, rnd = region_of(x, den, strategy, delta, band)
-        if not lo < hi:
-            continue
-        inside = [lo, np.nextafter(lo, np.inf), np.nextafter(hi, 0), hi * (1 - 1e-15)]
-        if math.isfinite(hi):
-            inside += list(rng.uniform(lo, hi, 5))
-        for s2 in inside:
-            if not lo <= s2 < hi:
+        c = int(np.rint(x)) if math.isfinite(x) else 5
+        for truth in (-1, max(c, 1), max(c + 1, 1), max(c - 1, 1), 40):  # chains: >= 1
+            lo, hi, near, wrong = region_of(x, den, strategy, delta, band, truth)
+            if not lo < hi:
                 continue
-            ratio = float(np.sqrt(s2) / den)
-            assert _classes(ratio, delta, strategy, band) == (near, rnd), (r, s2)
-            checked += 1
-    assert checked > 500
+            inside = [lo, np.nextafter(lo, np.inf), np.nextafter(hi, 0), hi * (1 - 1e-15)]
+            if math.isfinite(hi):
+                inside += list(rng.uniform(lo, hi, 3))
+            for s2 in inside:
+                if not lo <= s2 < hi:
+                    continue
+                ratio = float(np.sqrt(s2) / den)
+                assert _seen(ratio, delta, strategy, band, truth) == (near, wrong), (r, s2)
+                checked += 1
+    assert checked > 2000
 
 
 def test_intervals_reach_the_band_edges():
-    """Each count's in-band interval spans its band to within the margin: the estimates at
-    its two ends are c - band and c + band, up to 1e-6."""
+    """Each count's in-band interval spans its band to within the margin, and the gap above
+    it reaches the next band: the estimates at the ends are c - band, c + band and
+    c + 1 - band, up to 1e-6."""
     regions, _ = region_table("two-instant", 0.005, 0.25, 64)
     for c in (2, 7, 20, 50):
-        lo, hi = regions[c, 2], regions[c, 3]
+        lo, hi = regions[c, 0], regions[c, 1]
         assert abs(count_of(lo, 0.005, "two-instant") - (c - 0.25)) < 1e-6
         assert abs(count_of(np.nextafter(hi, 0), 0.005, "two-instant") - (c + 0.25)) < 1e-6
+        top = np.nextafter(regions[c, 5], 0)
+        assert abs(count_of(top, 0.005, "two-instant") - (c + 0.75)) < 1e-6

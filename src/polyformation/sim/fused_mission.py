@@ -779,9 +779,10 @@ if fused.available():  # pragma: no branch
         to ``last_ratio``, ``last_x`` (runs times chains, flat).
 
         The estimate is a monotone function of the ratio, so each robot keeps the interval of
-        ratios over which the rule's view of its estimate (the integer it rounds to, and
-        whether it is in band) cannot change (``_region``, from ``regions``), one for each
-        instant modulo 4; while the ratio stays inside, the estimate itself is not needed."""
+        ratios over which the rule's view of its estimate (the integer it is in band of, if
+        any, and whether it rounds to a wrong count) cannot change (``_region``, from
+        ``regions``), one for each instant modulo 4; while the ratio stays inside, the
+        estimate itself is not needed."""
         B, n = q.shape[0], q.shape[2]
         m = probe.shape[0]
         par = np.zeros((2, 1))
@@ -794,7 +795,7 @@ if fused.available():  # pragma: no branch
             # alternates with the excitation (sigma = 1), or cycles over 4 instants (sigma = 2)
             M = W * m
             lo, hi = np.full(4 * M, np.inf), np.full(4 * M, -np.inf)
-            near_r, round_r = np.full(4 * M, -1, np.int64), np.full(4 * M, -1, np.int64)
+            near_r, wrong_r = np.full(4 * M, -1, np.int64), np.zeros(4 * M, np.bool_)
             iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
             for k in range(steps):
                 fused._sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent,
@@ -809,15 +810,15 @@ if fused.available():  # pragma: no branch
                         s2 = vx[a_] ** 2 + vy[a_] ** 2
                         if lo[h] <= s2 < hi[h]:
                             near = near_r[h]
-                            wrong = round_r[h] != truth[e] if truth.size else False
+                            wrong = wrong_r[h]
                         else:
                             ratio = np.sqrt(s2) / den[e]
                             x = _count_in(ratio, strategy, delta, r1, r2, fb1, logc)
                             near = _in_band(x, band)
                             wrong = truth.size > 0 and not (math.isfinite(x)
                                                             and np.rint(x) == truth[e])
-                            _region(x, band, regions, r_low, den[e], h, lo, hi, near_r,
-                                    round_r)
+                            _region(x, truth[e] if truth.size else -1, band, regions, r_low,
+                                    den[e], h, lo, hi, near_r, wrong_r)
                         _rule_apply(k0 + k, e, near, wrong, min_window, windows, nhat, run,
                                     done, stopped, estimate, last_wrong, settle_until_stop,
                                     ended, need)
@@ -831,30 +832,38 @@ if fused.available():  # pragma: no branch
             fused._store(buf, q, v, vo, b0, W, n, iq, iv, iw)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _region(x, band, regions, r_low, den, h, lo, hi, near_r, round_r):
+    def _region(x, t, band, regions, r_low, den, h, lo, hi, near_r, wrong_r):
         """Robot ``h``'s interval ``[lo, hi)`` of squared speeds of the predecessor around its
-        estimate ``x`` over which the integer it rounds to and whether it is in band stay as
-        they are (empty where unknown): from the ratios of ``regions`` (``region_table``)
-        for the counts it holds, from ``r_low`` on where the estimate is undefined or below
-        0.5. The bounds are the ratio's times ``den`` (the virtual robot's speed), squared,
-        and moved inwards by 8 units in the last place: then every squared speed inside gives
-        a ratio (``sqrt(s2) / den``, rounded) inside the ratios' interval."""
-        a, z, near, rnd = np.inf, -np.inf, np.int64(-1), np.int64(-1)
+        estimate ``x`` over which what the rule sees stays as it is (empty where unknown):
+        the integer the estimate is in band of (or none), and, against the truth ``t``
+        (``-1``: none), whether it rounds to another count. From the ratios of ``regions``
+        (``region_table``): a count's band, or the gap between two bands (split at the
+        half-integer only where it rounds to the truth on one side); from ``r_low`` on where
+        the estimate is undefined or below 0.5. The bounds are the ratio's times ``den`` (the
+        virtual robot's speed), squared, and moved inwards by 8 units in the last place: then
+        every squared speed inside gives a ratio (``sqrt(s2) / den``, rounded) inside the
+        ratios' interval."""
+        a, z, near, wrong = np.inf, -np.inf, np.int64(-1), t >= 0
         if not (math.isfinite(x) and x >= 0.5):
-            a, z, rnd = r_low, np.inf, np.int64(0)
+            a, z = r_low, np.inf
         else:
             c = np.int64(np.rint(x))
-            if c < regions.shape[0]:
-                if x < c - band:
-                    a, z, rnd = regions[c, 0], regions[c, 1], c
-                elif x <= c + band:
-                    a, z, near, rnd = regions[c, 2], regions[c, 3], c, c
+            g = c if x > c else c - 1  # the gap above count g
+            if abs(x - c) <= band:
+                if 1 <= c < regions.shape[0]:
+                    a, z, near, wrong = regions[c, 0], regions[c, 1], c, t >= 0 and c != t
+            elif 1 <= g < regions.shape[0]:
+                if t == g or t == g + 1:
+                    if x < g + 0.5:
+                        a, z, wrong = regions[g, 2], regions[g, 3], t != g
+                    else:
+                        a, z, wrong = regions[g, 4], regions[g, 5], t != g + 1
                 else:
-                    a, z, rnd = regions[c, 4], regions[c, 5], c
+                    a, z = regions[g, 2], regions[g, 5]
         eps = 8.0 * 2.220446049250313e-16
         lo[h] = (a * den) ** 2 * (1.0 + eps)
         hi[h] = (z * den) ** 2 * (1.0 - eps)
-        near_r[h], round_r[h] = near, rnd
+        near_r[h], wrong_r[h] = near, wrong
 
     @njit(cache=True, error_model="numpy")
     def _first_at_least(t, a, z, strategy, delta, r1, r2, fb1, logc):
@@ -893,8 +902,8 @@ if fused.available():  # pragma: no branch
     def _region_bounds(top, band, eta, r_low, strategy, delta, r1, r2, fb1, logc):
         out = np.full((top, 6), np.inf)
         for c in range(1, top):
-            ts = (c - 0.5 + eta, c - band - eta, c - band + eta, c + band - eta,
-                  c + band + eta, c + 0.5 - eta)
+            ts = (c - band + eta, c + band - eta, c + band + eta, c + 0.5 - eta,
+                  c + 0.5 + eta, c + 1 - band - eta)
             for i in range(6):
                 out[c, i] = _first_at_least(ts[i], 0.0, r_low, strategy, delta, r1, r2, fb1,
                                             logc)
@@ -902,30 +911,31 @@ if fused.available():  # pragma: no branch
 
 
     @njit(cache=True, error_model="numpy")
-    def _region_one(x, band, regions, r_low, den):
+    def _region_one(x, t, band, regions, r_low, den):
         lo, hi = np.empty(1), np.empty(1)
-        near, rnd = np.empty(1, np.int64), np.empty(1, np.int64)
-        _region(x, band, regions, r_low, den, 0, lo, hi, near, rnd)
-        return lo[0], hi[0], near[0], rnd[0]
+        near, wrong = np.empty(1, np.int64), np.empty(1, np.bool_)
+        _region(x, t, band, regions, r_low, den, 0, lo, hi, near, wrong)
+        return lo[0], hi[0], near[0], wrong[0]
 
 
 def region_of(x: float, den: float, strategy: str, delta: float, band: float,
-              top: int = 64) -> tuple[float, float, int, int]:
+              truth: int = -1, top: int = 64) -> tuple[float, float, int, bool]:
     """The in-kernel rule's interval ``[lo, hi)`` of squared predecessor speeds around an
     estimate ``x`` (virtual robot's speed ``den``), with the integer the estimate is in band
-    of there (``-1``: none) and the one it rounds to (``0``: undefined or below 0.5). Every
-    squared speed inside gives an estimate with the same two integers; ``lo = inf`` where
-    there is no such interval.
+    of there (``-1``: none) and whether it rounds to another count than ``truth`` (``-1``:
+    none given, then ``False``). Every squared speed inside gives an estimate that the rule
+    sees alike; ``lo = inf`` where there is no such interval.
 
     Examples
     --------
-    >>> lo, hi, near, rnd = region_of(20.1, 1.0, "two-instant", 0.005, 0.25)
-    >>> near, rnd, lo < hi
-    (20, 20, True)
+    >>> lo, hi, near, wrong = region_of(20.1, 1.0, "two-instant", 0.005, 0.25, truth=20)
+    >>> near, wrong, lo < hi
+    (20, False, True)
     """
     regions, r_low = region_table(strategy, delta, band, top)
-    lo, hi, near, rnd = _region_one(float(x), float(band), regions, float(r_low), float(den))
-    return float(lo), float(hi), int(near), int(rnd)
+    lo, hi, near, wrong = _region_one(float(x), int(truth), float(band), regions,
+                                      float(r_low), float(den))
+    return float(lo), float(hi), int(near), bool(wrong)
 
 
 #: How far inside its band edges (in counts) a region of ``region_table`` stays: far more
@@ -935,17 +945,18 @@ REGION_MARGIN = 1e-7
 
 def region_table(strategy: str, delta: float, band: float, top: int):
     """For the in-kernel rule: ``(regions, r_low)``. ``regions[c]`` holds, for each count
-    ``c`` from 1 to ``top - 1``, the ratios where the estimate reaches ``c - 0.5``,
-    ``c - band``, ``c - band``, ``c + band``, ``c + band`` and ``c + 0.5``, each moved
-    ``REGION_MARGIN`` inwards; so the ratios in ``[regions[c, 0], regions[c, 1])`` round to
-    ``c`` below its band, ``[regions[c, 2], regions[c, 3])`` are in its band, and
-    ``[regions[c, 4], regions[c, 5])`` round to ``c`` above it. From ``r_low`` on, every
-    estimate is undefined or below 0.5.
+    ``c`` from 1 to ``top - 1``, the ratios where the estimate reaches ``c - band``,
+    ``c + band``, ``c + band``, ``c + 0.5``, ``c + 0.5`` and ``c + 1 - band``, each moved
+    ``REGION_MARGIN`` inwards (up from a lower end, down from an upper end); so the ratios
+    in ``[regions[c, 0], regions[c, 1])`` are in ``c``'s band, those in ``[regions[c, 2],
+    regions[c, 5])`` in the gap above it, the first half of which (``[regions[c, 2],
+    regions[c, 3])``) rounds to ``c`` and the second (``[regions[c, 4], regions[c, 5])``)
+    to ``c + 1``. From ``r_low`` on, every estimate is undefined or below 0.5.
 
     Examples
     --------
     >>> regions, r_low = region_table("two-instant", 0.005, 0.25, 64)
-    >>> lo, hi = regions[20, 2], regions[20, 3]
+    >>> lo, hi = regions[20, 0], regions[20, 1]
     >>> [round(count_of(r, 0.005, "two-instant"), 3) for r in (lo, hi)]
     [19.75, 20.25]
     >>> count_of(r_low, 0.005, "two-instant")
