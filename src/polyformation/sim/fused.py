@@ -11,9 +11,10 @@ coordinate at a time) many steps at a time, inside the CPU's fastest cache (temp
 blocking):
 
 - **Small rings** (``n <= PERIODIC_MAX``, e.g. a batch of 1000 rings of 120 robots) are
-  stepped whole for all the steps of a call, several rings back to back in one buffer per
-  thread (``batch_group``), both coordinates; the vertex errors, speeds and measured ratios
-  are made there, from the buffer.
+  stepped whole for all the steps of a call, several rings interleaved in one buffer per
+  thread (``batch_group``; robot ``i`` of each ring side by side), both coordinates; the
+  vertex errors, speeds and measured ratios are made there, from the buffer. A special robot
+  or a ring's wrap-around is then one row of adjacent numbers, like the sweep itself.
 - **Long rings** are cut into chunks of about ``CHUNK_ROBOTS`` robots. A chunk is copied into
   a small local buffer together with ``BLOCK_STEPS`` robots on either side (its halo), stepped
   ``BLOCK_STEPS`` times (the valid stretch shrinks by one robot on each side per step), and
@@ -26,7 +27,9 @@ In a long ring the robots a phase watches (the vertex robots, or the estimators'
 are recorded at every step, so vertex errors, speeds and measured ratios are exact per step.
 
 The kernels only move robots. The stopping rule and the phase switch stay in ``engine``, which
-calls the kernels in chunks of steps.
+calls the kernels in chunks of steps; for small rings whose history is not kept, the
+estimation's stopping rule runs in ``fused_mission.ruled_estimation_steps``, a kernel that
+steps as ``_whole`` does (``_load``, ``_sweep``, ``_store``) with the rule after each step.
 
 Examples
 --------
@@ -102,7 +105,7 @@ def layout(n: int, joint: bool = False, block=None) -> tuple[int, int]:
 
 
 def batch_group(n: int, B: int) -> int:
-    """How many small rings of a batch one thread steps back to back: as many as keep both
+    """How many small rings of a batch one thread steps together: as many as keep both
     coordinates' five buffers within 40 KiB (the L1 data cache is 48 KiB); at most ``B``.
 
     Examples
@@ -144,12 +147,12 @@ if _HAVE_NUMBA:  # pragma: no branch
 
     @njit(inline="always", cache=True)
     def _fix(q, s, vo, base, lo, hi, period, x0, x1, loc, ent, kind, idx, par, exc, k, b, d,
-             alpha, sigma, rings=1):
+             alpha, sigma):
         """Special robots ``ent[x0 .. x1 - 1]`` at indices ``loc[..]`` of a stretch of
-        ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1``, in each
-        of ``rings`` such stretches back to back (runs ``b, b + 1, ...``): the vertex law
-        (offset ``par[d, idx]``), holding still, or the midpoint law with the successor's
-        velocity replaced by the excitation it hears at step ``k`` (``_heard``)."""
+        ``period`` robots starting at buffer index ``base``, those in ``lo .. hi - 1`` (run
+        ``b``): the vertex law (offset ``par[d, idx]``), holding still, or the midpoint law
+        with the successor's velocity replaced by the excitation it hears at step ``k``
+        (``_heard``)."""
         for x in range(x0, x1):
             r0 = loc[x]
             if r0 < lo or r0 >= hi:
@@ -159,24 +162,21 @@ if _HAVE_NUMBA:  # pragma: no branch
             rn = r0 + 1 if r0 + 1 < period else 0
             kd = kind[e]
             j = idx[e]
-            for w in range(rings):
-                o = base + w * period
-                i, ip = o + r0, o + rp
-                if kd == KIND_VERTEX:
-                    vo[i] = ver(q[i], q[ip], s[ip], par[d, j], alpha)
-                elif kd == KIND_HOLD:
-                    vo[i] = 0.0
-                else:
-                    vo[i] = mid(q[i], q[ip], q[o + rn], s[ip],
-                                _heard(exc, sigma, k, b + w, d, j), alpha)
+            i, ip = base + r0, base + rp
+            if kd == KIND_VERTEX:
+                vo[i] = ver(q[i], q[ip], s[ip], par[d, j], alpha)
+            elif kd == KIND_HOLD:
+                vo[i] = 0.0
+            else:
+                vo[i] = mid(q[i], q[ip], q[base + rn], s[ip], _heard(exc, sigma, k, b, d, j),
+                            alpha)
 
     @njit(parallel=True, cache=True)
     def _whole(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, par, exc, probe, G,
                mode, r_star, virt, tolerance, err, vsp, ms, need_ms, last_bad, ratio):
-        """Small rings: ``G`` rings of a batch back to back in one buffer per thread, both
-        coordinates, stepped whole for ``steps`` steps: one sweep over all of them, then
-        each ring's two ends (its wrap-around) and special robots. The outputs are made
-        here, from the buffer, after each step:
+        """Small rings: ``G`` rings of a batch interleaved in one buffer per thread
+        (``_load``), both coordinates, stepped whole for ``steps`` steps (``_sweep``). The
+        outputs are made here, from the buffer, after each step:
 
         - ``mode`` 1 (formation), probes the vertex robots: the vertex errors against
           ``r_star`` and the vertex speeds (``err``, ``vsp``: every step's if they have a row
