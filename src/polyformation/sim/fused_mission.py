@@ -811,6 +811,8 @@ if fused.available():  # pragma: no branch
                         if lo[h] <= s2 < hi[h]:
                             near = near_r[h]
                             wrong = wrong_r[h]
+                            if near < 0 and nhat[e] < 0 and not wrong:
+                                continue  # out of band, still: nothing for the rule to do
                         else:
                             ratio = np.sqrt(s2) / den[e]
                             x = _count_in(ratio, strategy, delta, r1, r2, fb1, logc)
