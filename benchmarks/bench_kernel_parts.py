@@ -8,7 +8,9 @@ Prints, each the median of 3 after a warm-up:
 - the mission kernel on 200 hexagon-shaped rings of 120 robots under noise and loss
   (``polyform bench --mission``'s formation case): robot-steps/s on one thread and on all;
 - an estimation batch of 1000 rings of 120 robots (fused engine, 2500 steps): the whole run
-  and the share of it spent in the compiled stopping rule (``stop_rule_steps``).
+  with the stopping rule in the stepping kernel (the engine's way for a batch without
+  history), and with the rule outside it (``stop_rule_steps`` on the measured ratios, the
+  way of a run with history), with the share of the rule in the latter.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import time
 import numba
 import numpy as np
 
+from polyformation.sim import engine
 from polyformation.sim import fused_mission as fm
 from polyformation.studies import bench
 
@@ -65,8 +68,10 @@ def main() -> None:
     numba.set_num_threads(threads)
     print(f"mission kernel, noise and loss: {rates[1]:.3g} robot-steps/s on 1 thread, "
           f"{rates[threads]:.3g} on {threads} ({rates[threads] / rates[1]:.2f}x)")
+    est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
     spent = []
     real = fm.stop_rule_steps
+    outside = engine._FusedEstimation.ruled
 
     def timed_rule(*a, **k):
         t0 = time.perf_counter()
@@ -74,22 +79,31 @@ def main() -> None:
         spent.append(time.perf_counter() - t0)
         return out
 
-    est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
-    est()
-    fm.stop_rule_steps = timed_rule
-    try:
-        totals, rules = [], []
-        for _ in range(3):
-            spent.clear()
-            t0 = time.perf_counter()
+    def rule_outside():
+        engine._FusedEstimation.ruled = lambda self, books: False
+        fm.stop_rule_steps = timed_rule
+        try:
             est()
-            totals.append(time.perf_counter() - t0)
-            rules.append(sum(spent))
-    finally:
-        fm.stop_rule_steps = real
-    print(f"estimation batch 1000 x 120, 2500 steps: {np.median(totals):.2f} s, of which the "
-          f"stopping rule {np.median(rules):.2f} s")
+        finally:
+            engine._FusedEstimation.ruled = outside
+            fm.stop_rule_steps = real
 
+    est()
+    rule_outside()
+    inside_t, outside_t, rules = [], [], []
+    for _ in range(5):  # in turns, so that a drifting machine shifts both alike
+        t0 = time.perf_counter()
+        est()
+        inside_t.append(time.perf_counter() - t0)
+        spent.clear()
+        t0 = time.perf_counter()
+        rule_outside()
+        outside_t.append(time.perf_counter() - t0)
+        rules.append(sum(spent))
+    print(f"estimation batch 1000 x 120, 2500 steps: {np.median(inside_t):.2f} s with the "
+          f"stopping rule in the stepping kernel; {np.median(outside_t):.2f} s with it "
+          f"outside (stop_rule_steps on the ratios), of which the rule "
+          f"{np.median(rules):.2f} s")
 
 if __name__ == "__main__":
     main()
