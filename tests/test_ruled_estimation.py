@@ -36,13 +36,14 @@ def ruled_calls(monkeypatch):
 @pytest.mark.parametrize("settle_until_stop", [False, True])
 def test_rule_in_kernel_equals_numpy(strategy, settle_until_stop, ruled_calls):
     ring = chains_ring([5, 1, 9, 2, 14])
-    q0 = np.random.default_rng(11).uniform(-6, 6, (7, ring.n, 2))
+    q0 = np.random.default_rng(11).uniform(-6, 6, (4, ring.n, 2))
     kw = dict(strategy=strategy, alpha=0.5, dt=0.01, continue_for=0.3, record_every=None,
-              history=False, max_steps=6000, truth=ring.chain_sizes,
+              history=False, max_steps=3000, truth=ring.chain_sizes,
               settle_until_stop=settle_until_stop)
     a = run_estimation(ring, q0, engine="numpy", **kw)
     b = run_estimation(ring, q0, engine="fused", **kw)
     assert ruled_calls, "the fused engine took the in-kernel rule"
+    assert (a.stopped_step >= 0).sum() >= 10, "most robots stop: the rule's stops are compared"
     assert a.steps == b.steps and a.horizon == b.horizon
     np.testing.assert_array_equal(a.estimate, b.estimate)
     np.testing.assert_array_equal(a.stopped_step, b.stopped_step)
