@@ -781,8 +781,8 @@ if fused.available():  # pragma: no branch
         The estimate is a monotone function of the ratio, so each robot keeps the interval of
         ratios over which the rule's view of its estimate (the integer it is in band of, if
         any, and whether it rounds to a wrong count) cannot change (``_region``, from
-        ``regions``), one for each instant modulo 4; while the ratio stays inside, the
-        estimate itself is not needed."""
+        ``regions``), one for each instant modulo 2 (sigma = 1) or 4 (sigma = 2); while the
+        ratio stays inside, the estimate itself is not needed."""
         B, n = q.shape[0], q.shape[2]
         m = probe.shape[0]
         par = np.zeros((2, 1))
@@ -791,11 +791,12 @@ if fused.available():  # pragma: no branch
             W = min(G, B - b0)
             buf = np.empty((2, 5, W * n))
             fused._load(buf, q, v, vo, b0, W, n)
-            # one interval per robot and instant modulo 4: while a chain settles its ratio
+            # one interval per robot and instant modulo P: while a chain settles its ratio
             # alternates with the excitation (sigma = 1), or cycles over 4 instants (sigma = 2)
             M = W * m
-            lo, hi = np.full(4 * M, np.inf), np.full(4 * M, -np.inf)
-            near_r, wrong_r = np.full(4 * M, -1, np.int64), np.zeros(4 * M, np.bool_)
+            P = 2 if sigma == 1 else 4
+            lo, hi = np.full(P * M, np.inf), np.full(P * M, -np.inf)
+            near_r, wrong_r = np.full(P * M, -1, np.int64), np.zeros(P * M, np.bool_)
             iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
             for k in range(steps):
                 fused._sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent,
@@ -806,7 +807,7 @@ if fused.available():  # pragma: no branch
                     for r in range(W):  # the row of robot probe[j]: adjacent numbers
                         a_ = probe[j] * W + r
                         e = (b0 + r) * m + j
-                        h = (k % 4) * M + j * W + r
+                        h = (k % P) * M + j * W + r
                         s2 = vx[a_] ** 2 + vy[a_] ** 2
                         if lo[h] <= s2 < hi[h]:
                             near = near_r[h]
