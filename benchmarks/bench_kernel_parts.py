@@ -71,7 +71,7 @@ def main() -> None:
     est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
     spent = []
     real = fm.stop_rule_steps
-    outside = engine._FusedEstimation.ruled
+    outside = engine._FusedEstimation.ruled_until
 
     def timed_rule(*a, **k):
         t0 = time.perf_counter()
@@ -80,12 +80,12 @@ def main() -> None:
         return out
 
     def rule_outside():
-        engine._FusedEstimation.ruled = lambda self, books: False
+        engine._FusedEstimation.ruled_until = lambda self, books: 0
         fm.stop_rule_steps = timed_rule
         try:
             est()
         finally:
-            engine._FusedEstimation.ruled = outside
+            engine._FusedEstimation.ruled_until = outside
             fm.stop_rule_steps = real
 
     est()

@@ -136,3 +136,31 @@ def test_intervals_reach_the_band_edges():
         assert abs(count_of(np.nextafter(hi, 0), 0.005, "two-instant") - (c + 0.25)) < 1e-6
         top = np.nextafter(regions[c, 5], 0)
         assert abs(count_of(top, 0.005, "two-instant") - (c + 0.75)) < 1e-6
+
+
+def test_past_the_rule_tables_reach_the_engine_steps_as_before(monkeypatch, ruled_calls):
+    """Beyond ``4 * RULED_TABLE_MAX`` instants the rule leaves the kernel: the kernel's calls
+    end exactly there, the calls after it are no longer than the memory bound allows, and
+    the run equals the NumPy engine's."""
+    from polyformation.sim import engine
+
+    monkeypatch.setattr(fused_mission, "RULED_TABLE_MAX", 64)  # the rule leaves at 256
+    sizes = []
+    real = engine._FusedEstimation.step
+
+    def step(self, size):
+        sizes.append(size)
+        return real(self, size)
+
+    monkeypatch.setattr(engine._FusedEstimation, "step", step)
+    ring = chains_ring([4, 6])
+    q0 = np.random.default_rng(3).uniform(-2, 2, (3, ring.n, 2))
+    kw = dict(strategy="latest", alpha=0.5, dt=0.01, record_every=None, history=False,
+              max_steps=700, rule=StopRule(min_window=2**40))
+    a = run_estimation(ring, q0, engine="numpy", **kw)
+    b = run_estimation(ring, q0, engine="fused", **kw)
+    assert sum(ruled_calls) == 256 and sum(sizes) == 700 - 256
+    assert max(sizes) <= engine._chunk(3, ring.m, ring.n, 2)
+    assert a.steps == b.steps == 700
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.stopped_step, b.stopped_step)

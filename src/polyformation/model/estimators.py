@@ -301,7 +301,6 @@ class StopRule:
             need[inband] = np.minimum(win, 2**40) - run[inband]
         return need
 
-
     def shortest_window(self, delta: float, sigma: int) -> int:
         """The shortest window of any count: no estimate can be declared final after fewer
         in-band steps (every window is at least ``max(min_window, 4 c)``, so the search ends;

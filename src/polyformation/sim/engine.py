@@ -221,6 +221,10 @@ class _NumpyEstimation:
         self.virt = np.broadcast_to(np.asarray(excitation, dtype=float),
                                     self.batch + (ring.m, 2)).copy()
 
+    def ruled_until(self, books) -> int:
+        """The stopping rule never runs in a NumPy step (see ``_FusedEstimation``)."""
+        return 0
+
     def measure(self) -> np.ndarray:
         # a vertex robot's own velocity is zero: towards its successor it is a still neighbour
         return laws.velocity_ratio(self.V[..., self.pred_idx + 1, :], self.virt)
@@ -292,11 +296,14 @@ class _FusedEstimation:
         r = self.fused.estimation_steps(self.st, self.consts, steps)
         return r.reshape((steps,) + self.batch + (self.m,))
 
-    def ruled(self, books) -> bool:
-        """Whether ``step_ruled`` can run this phase: small rings, no history, the compiled
-        rule."""
-        return (books.compiled and not books.history
-                and not self.fused.records_needed(self.n))
+    def ruled_until(self, books) -> int:
+        """Up to which instant ``step_ruled`` can run this phase (0: not at all): small rings,
+        no history, the compiled rule, and as far as its window table reaches."""
+        if books.compiled and not books.history and not self.fused.records_needed(self.n):
+            from .fused_mission import RULED_TABLE_MAX
+
+            return 4 * RULED_TABLE_MAX
+        return 0
 
     def step_ruled(self, k: int, steps: int, books) -> bool:
         """``steps`` steps from instant ``k`` with the stopping rule in the kernel
@@ -428,13 +435,9 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
         return stepper.state()
 
     chunk = _chunk(int(np.prod(batch, dtype=np.int64)), ring.m, ring.n, stepper.per_step)
-    # small rings without history: the stopping rule runs in the stepping kernel, nothing per
-    # step leaves it, and a call may take RULED_CHUNK steps
-    ruled = hasattr(stepper, "ruled") and stepper.ruled(books)
-    if ruled:
-        from .fused_mission import RULED_TABLE_MAX
-
-        chunk, ruled_end = RULED_CHUNK, 4 * RULED_TABLE_MAX
+    # small rings without history: up to this instant the stopping rule runs in the stepping
+    # kernel, nothing per step leaves it, and a call may take RULED_CHUNK steps
+    ruled_end = stepper.ruled_until(books)
     k = 0
     if books.process(0, stepper.measure()[None]):
         end_state = end_state_now()
@@ -444,8 +447,11 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
             rec.add(k, q_, v_)
         if books.phase_end is not None and k >= books.horizon:
             break
-        size = min(chunk, (books.horizon if books.phase_end is not None
-                           else books.max_steps) - k)
+        ruled = k < ruled_end
+        size = min(RULED_CHUNK if ruled else chunk,
+                   (books.horizon if books.phase_end is not None else books.max_steps) - k)
+        if ruled:
+            size = min(size, ruled_end - k)
         if every is not None:
             size = min(size, every - k % every)
         if books.phase_end is None:
@@ -454,7 +460,7 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
             # end always falls on a chunk's last instant and its state is at hand
             size = max(1, min(size, _earliest_end(rule, books.nhat, books.run, books.done,
                                                   books.delta, books.sigma)))
-        if ruled and k + size <= ruled_end:
+        if ruled:
             ended = stepper.step_ruled(k, size, books)
         else:
             ended = books.process(k + 1, stepper.step(size))

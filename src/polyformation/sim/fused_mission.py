@@ -708,9 +708,15 @@ if fused.available():  # pragma: no branch
         real-valued estimate is ``x``, and the tracking of its last wrong instant against
         ``truth`` (if any). True (and ``need[e]`` set, nothing else kept) when its window is
         beyond the table ``windows``."""
-        wrong = truth.size > 0 and not (math.isfinite(x) and np.rint(x) == truth[e])
-        return _rule_apply(k, e, _in_band(x, band), wrong, min_window, windows, nhat, run,
-                           done, stopped, estimate, last_wrong, settle_until_stop, ended, need)
+        return _rule_apply(k, e, _in_band(x, band), _wrong(x, truth, e), min_window, windows,
+                           nhat, run, done, stopped, estimate, last_wrong, settle_until_stop,
+                           ended, need)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _wrong(x, truth, e):
+        """Whether estimate ``x`` of robot ``e`` rounds to another count than the truth
+        (never, where no truth is given)."""
+        return truth.size > 0 and not (math.isfinite(x) and np.rint(x) == truth[e])
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _rule_apply(k, e, near, wrong, min_window, windows, nhat, run, done, stopped,
@@ -817,9 +823,7 @@ if fused.available():  # pragma: no branch
                         else:
                             ratio = np.sqrt(s2) / den[e]
                             x = _count_in(ratio, strategy, delta, r1, r2, fb1, logc)
-                            near = _in_band(x, band)
-                            wrong = truth.size > 0 and not (math.isfinite(x)
-                                                            and np.rint(x) == truth[e])
+                            near, wrong = _in_band(x, band), _wrong(x, truth, e)
                             _region(x, truth[e] if truth.size else -1, band, regions, r_low,
                                     den[e], h, lo, hi, near_r, wrong_r)
                         _rule_apply(k0 + k, e, near, wrong, min_window, windows, nhat, run,
