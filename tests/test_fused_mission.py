@@ -209,3 +209,46 @@ def test_the_compiled_stopping_rule_is_the_numpy_one(seed, strategy, settle, jit
     np.testing.assert_allclose(np.stack(a.values), np.stack(b.values), rtol=1e-12, atol=0,
                                equal_nan=True)
     assert a.phase_end == b.phase_end
+
+
+def test_the_kernels_rows_of_random_numbers_are_its_numbers():
+    """The kernel draws a whole row of lanes at once (``_uniform_rows``, ``_normal_rows``,
+    the ziggurat's rare branch after the row): each number equals the one drawn alone."""
+    n, seed, k = 300, 11, 5
+    bases = np.array([fm._base(np.uint64(seed), np.uint64(k), np.uint64(b))
+                      for b in range(fm._W)], dtype=np.uint64)
+    rows, slow = np.zeros((4, n, fm._W)), np.zeros((n, fm._W), dtype=np.bool_)
+    for j in range(4):
+        fm._normal_rows(bases, n, 2 + j, rows, j, slow)
+    uni = np.zeros((2, n, fm._W))
+    fm._uniform_rows(bases, n, 1, uni, 1)
+    want = np.array([[[fm.normal(seed, k, b, i, 2 + j) for b in range(fm._W)]
+                      for i in range(n)] for j in range(4)])
+    np.testing.assert_array_equal(rows, want)
+    np.testing.assert_array_equal(
+        uni[1], [[fm.uniform(seed, k, b, i, 1) for b in range(fm._W)] for i in range(n)])
+    kn = fm._KN
+    h = np.array([[int(fm._draw(bases[b], np.uint64(i * fm._STREAMS + 2)))
+                   for b in range(fm._W)] for i in range(n)], dtype=np.uint64)
+    hz = (h >> np.uint64(32)).astype(np.int64) - 2**31
+    rare = ~(np.abs(hz) < kn[(h & np.uint64(127)).astype(np.int64)])
+    assert rare.sum() >= 20  # the rare branch was taken, and agreed
+
+
+@pytest.mark.parametrize("B", [1, 5, fm._W, 13])
+def test_a_run_does_not_depend_on_its_batch(B):
+    """The kernel steps runs side by side in lanes of ``_W`` (the last group padded with
+    copies of the last run): under noise, loss, delay and a crash, with the counts given
+    and no stop when formed (nothing couples the runs), run b of a batch of 13 is the same
+    as run b of a smaller batch, to the last bit."""
+    q0 = np.random.default_rng(3).uniform(-3, 3, (13, 24, 2))
+    ring = Ring.from_chain_sizes([6, 6, 6, 6], min_vertices=3)
+    p = Perturbations(noise_velocity=1e-3, noise_position=1e-3, loss=0.2, delay=1,
+                      crashes=({"robot": 5, "step": 40},), seed=9)
+    kw = dict(ring=ring, r_star=SQUARE, estimation=EST, perturbations=p, record_every=10,
+              formation=FormationConfig(alpha=0.3, dt=0.2, max_steps=300),
+              counts=ring.chain_sizes, stop_when_formed=False, backend="fused")
+    full = run_mission(q0=q0, **kw)
+    part = run_mission(q0=q0[:B], **kw)
+    np.testing.assert_array_equal(part.positions, full.positions[:, :B])
+    np.testing.assert_array_equal(part.max_error, full.max_error[:, :B])

@@ -3,8 +3,11 @@
 sensing in the same kernel, for a batch of rings, many instants per call.
 
 The kernel does between two events exactly what ``robot.program`` does at each instant, in the
-same order, with the laws of ``model.laws`` compiled as they are; the stopping rule's windows
-come from ``StopRule.window`` (a table made before the call), and the estimators' formulas are
+same order for each robot, with the laws of ``model.laws`` compiled as they are. Within a
+stage no robot reads what another writes in it (every message is sent before any is read,
+and every position read before any robot moves), so each stage runs the part every robot has first and the vertex robots' own
+part (counting, the vertex law) after. The stopping rule's windows come from
+``StopRule.window`` (a table made before the call), and the estimators' formulas are
 those of ``model.estimators`` written for one robot (``count_of``, tested equal). Events,
 detected silences, records and the logging of estimates stay in ``sim.mission``, which calls
 the kernel in chunks that end at the next thing that needs it.
@@ -152,6 +155,8 @@ def normal(seed: int, k: int, b: int, i: int, stream: int) -> float:
 
 #: Random numbers one robot may draw per instant (loss of each message, noise).
 _STREAMS = 16
+#: Runs stepped side by side by the mission kernel (robot i of each, adjacent in memory).
+_W = 8
 
 
 if fused.available():  # pragma: no branch
@@ -221,17 +226,17 @@ if fused.available():  # pragma: no branch
         return v
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _restart(st_i, st_f, st_v, b, i, k, why, exc_x, exc_y):
-        st_i[6, b, i] = -1      # nhat
-        st_i[7, b, i] = 0       # run
-        st_i[8, b, i] = k       # started
-        st_i[9, b, i] = 0       # samples
-        st_v[4, b, i, 0] = 0.0  # lockin
-        st_v[4, b, i, 1] = 0.0
-        st_v[1, b, i, 0] = exc_x  # virt
-        st_v[1, b, i, 1] = exc_y
-        st_i[10, b, i] = why    # trigger
-        st_f[0, b, i] = math.nan  # last_x
+    def _restart(LI, LF, LV, i, w, k, why, exc_x, exc_y):
+        LI[6, i, w] = -1      # nhat
+        LI[7, i, w] = 0       # run
+        LI[8, i, w] = k       # started
+        LI[9, i, w] = 0       # samples
+        LV[4, 0, i, w] = 0.0  # lockin
+        LV[4, 1, i, w] = 0.0
+        LV[1, 0, i, w] = exc_x  # virt
+        LV[1, 1, i, w] = exc_y
+        LI[10, i, w] = why    # trigger
+        LF[i, w] = math.nan   # last_x
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _window(windows, c):
@@ -240,42 +245,58 @@ if fused.available():  # pragma: no branch
         return windows[c]
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _send(b, s, st_i, st_v, st_b, net_v, net_i, est_here):
-        """Every robot of run b sends its velocity and versions (a counting vertex robot its
-        virtual velocity upstream) into slot s of the network."""
-        for i in range(st_i.shape[2]):
-            vu = st_i[0, b, i]
-            e = st_b[0, b, i] and (vu & 1) == 1
-            est_here[b, i] = e
-            vx, vy = st_v[0, b, i, 0], st_v[0, b, i, 1]
-            net_v[0, s, b, i, 0], net_v[0, s, b, i, 1] = vx, vy
-            if e:
-                vx, vy = st_v[1, b, i, 0], st_v[1, b, i, 1]
-            net_v[1, s, b, i, 0], net_v[1, s, b, i, 1] = vx, vy
-            net_i[0, s, b, i] = st_i[1, b, i]
-            net_i[1, s, b, i] = vu
+    def _uniform_rows(bases, n, c_off, out, j):
+        """``out[j, i, w]``: the uniform number of stream ``c_off`` of robot ``i`` of lane
+        ``w`` (every robot's draw, whether or not it is used: the numbers are functions of
+        the counter, so drawing more changes none)."""
+        for i in range(n):
+            c = u64(i * _STREAMS + c_off)
+            for w in range(_W):
+                out[j, i, w] = _uni(bases[w], c)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i, fin_f, nfin):
+    def _normal_rows(bases, n, c_off, out, j, slow):
+        """``out[j, i, w]``: ``_normal`` of stream ``c_off`` of robot ``i`` of lane ``w``:
+        the ziggurat's common case for the whole row first (no branch), then its rare
+        branch where it is needed."""
+        kn, wn = _KN, _WN
+        for i in range(n):
+            c = u64(i * _STREAMS + c_off)
+            for w in range(_W):
+                h = _draw(bases[w], c)
+                hz = np.int64(h >> u64(32)) - np.int64(2147483648)
+                iz = np.int64(h & u64(127))
+                out[j, i, w] = hz * wn[iz]
+                slow[i, w] = not abs(hz) < kn[iz]
+        for i in range(n):
+            for w in range(_W):
+                if slow[i, w]:
+                    c = u64(i * _STREAMS + c_off)
+                    h = _draw(bases[w], c)
+                    hz = np.int64(h >> u64(32)) - np.int64(2147483648)
+                    out[j, i, w] = _zig_slow(bases[w], c, hz, np.int64(h & u64(127)))
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _count(b, i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i, fin_f, nfin, log):
         """A counting vertex robot measures (demodulated, averaged), applies the stopping
-        rule and ends its round when the estimate is final or the round's cap is reached;
-        returns whether the round ended."""
+        rule and ends its round when the estimate is final or the round's cap is reached
+        (``log``: the round's end goes to run b's log); returns whether the round ended."""
         smoothing, est_cap = ip[3], ip[4]
         done = False
-        if fresh:
-            d_ = k - age_p - st_i[8, b, i]
+        if LB[2, i, w]:  # fresh
+            d_ = k - LI[11, i, w] - LI[8, i, w]
             sign = 1.0 if (d_ & 1) == 0 else -1.0
-            samples = st_i[9, b, i] + 1
-            st_i[9, b, i] = samples
-            w = 1.0 / min(samples, smoothing)
-            hx, hy = st_v[5, b, i, 0] * sign, st_v[5, b, i, 1] * sign
-            st_v[3, b, i, 0], st_v[3, b, i, 1] = hx, hy
-            lx = st_v[4, b, i, 0] + w * (hx - st_v[4, b, i, 0])
-            ly = st_v[4, b, i, 1] + w * (hy - st_v[4, b, i, 1])
-            st_v[4, b, i, 0], st_v[4, b, i, 1] = lx, ly
+            samples = LI[9, i, w] + 1
+            LI[9, i, w] = samples
+            wt = 1.0 / min(samples, smoothing)
+            hx, hy = LV[5, 0, i, w] * sign, LV[5, 1, i, w] * sign
+            LV[3, 0, i, w], LV[3, 1, i, w] = hx, hy
+            lx = LV[4, 0, i, w] + wt * (hx - LV[4, 0, i, w])
+            ly = LV[4, 1, i, w] + wt * (hy - LV[4, 1, i, w])
+            LV[4, 0, i, w], LV[4, 1, i, w] = lx, ly
             ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
             x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
-            st_f[0, b, i] = x
+            LF[i, w] = x
             near = np.int64(-1)
             inband = False
             if math.isfinite(x):
@@ -285,235 +306,385 @@ if fused.available():  # pragma: no branch
                 near = np.int64(-1)
             rn = 0
             if inband:
-                rn = st_i[7, b, i] + 1 if near == st_i[6, b, i] else 1
-            st_i[7, b, i], st_i[6, b, i] = rn, near
+                rn = LI[7, i, w] + 1 if near == LI[6, i, w] else 1
+            LI[7, i, w], LI[6, i, w] = rn, near
             if inband and rn >= max(ip[8], 4 * near):
                 win = _window(windows, near)
                 done = rn >= win
                 if smoothing > 1 and done:
                     done = rn >= win + 3 * smoothing
-        capped = (not done) and (k - st_i[8, b, i] >= est_cap)
+        capped = (not done) and (k - LI[8, i, w] >= est_cap)
         if not (done or capped):
             return False
-        x = st_f[0, b, i]
+        x = LF[i, w]
         if done:
-            st_i[2, b, i] = st_i[6, b, i]
+            LI[2, i, w] = LI[6, i, w]
         else:
             guess = np.int64(0)
             if math.isfinite(x) and x >= 0.5:
                 guess = np.int64(np.rint(x))
-            st_i[2, b, i] = guess if guess >= 1 else max(1, st_i[2, b, i])
-        st_i[0, b, i] += 1
-        st_v[1, b, i, 0] = 0.0
-        st_v[1, b, i, 1] = 0.0
-        j = nfin[b]
-        if j < fin_i.shape[1]:
-            fin_i[b, j, 0], fin_i[b, j, 1], fin_i[b, j, 2] = k, i, st_i[2, b, i]
-            fin_i[b, j, 3], fin_i[b, j, 4] = st_i[8, b, i], 1 if capped else 0
-            fin_i[b, j, 5] = st_i[10, b, i]
-            fin_f[b, j] = x
-        nfin[b] = j + 1
+            LI[2, i, w] = guess if guess >= 1 else max(1, LI[2, i, w])
+        LI[0, i, w] += 1
+        LV[1, 0, i, w] = 0.0
+        LV[1, 1, i, w] = 0.0
+        if log:
+            j = nfin[b]
+            if j < fin_i.shape[1]:
+                fin_i[b, j, 0], fin_i[b, j, 1], fin_i[b, j, 2] = k, i, LI[2, i, w]
+                fin_i[b, j, 3], fin_i[b, j, 4] = LI[8, i, w], 1 if capped else 0
+                fin_i[b, j, 5] = LI[10, i, w]
+                fin_f[b, j] = x
+            nfin[b] = j + 1
         return True
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive, crashed,
-               fp, ip, windows, est_here, fin_i, fin_f, nfin):
-        """Stage A of instant k for run b: send, receive, adopt versions, count, finish."""
+    def _send(s, n, LI, LV, LB, NV, NI, EH):
+        """Every robot sends its velocity and versions (a counting vertex robot its virtual
+        velocity upstream) into slot s of the network."""
+        for i in range(n):
+            for w in range(_W):
+                vu = LI[0, i, w]
+                e = LB[0, i, w] and (vu & 1) == 1
+                EH[i, w] = e
+                vx, vy = LV[0, 0, i, w], LV[0, 1, i, w]
+                NV[0, s, 0, i, w], NV[0, s, 1, i, w] = vx, vy
+                NV[1, s, 0, i, w] = LV[1, 0, i, w] if e else vx
+                NV[1, s, 1, i, w] = LV[1, 1, i, w] if e else vy
+                NI[0, s, i, w] = LI[1, i, w]
+                NI[1, s, i, w] = vu
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
+               pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
+               any_final):
+        """Stage A of instant k for the lanes of group g: send, receive, adopt versions,
+        then the vertex robots: news restarts a count, a counting one measures and
+        finishes."""
+        n = pred.size
         delay = ip[7]
         D = delay + 1
         alternate, loss, noise_v = ip[5], fp[12], fp[11]
-        base = _base(u64(ip[9]), u64(k), u64(b))
-        _send(b, k % D, st_i, st_v, st_b, net_v, net_i, est_here)
-        any_final = False
+        _send(k % D, n, LI, LV, LB, NV, NI, EH)
         s2 = (k - delay) % D
         keep_old = ip[0] == 2 or ip[1] == 2  # only sigma = 2 hears the previous instant
-        for i in range(pred.size):  # receive
-            if keep_old:
-                st_v[9, b, i, 0], st_v[9, b, i, 1] = st_v[7, b, i, 0], st_v[7, b, i, 1]
-                st_v[10, b, i, 0], st_v[10, b, i, 1] = st_v[8, b, i, 0], st_v[8, b, i, 1]
-            age_p, age_s = st_i[11, b, i] + 1, st_i[12, b, i] + 1
-            fresh = False
-            pvx, pvy = st_v[5, b, i, 0], st_v[5, b, i, 1]
-            svx, svy = st_v[6, b, i, 0], st_v[6, b, i, 1]
-            ver_p, ver_s = st_i[13, b, i], st_i[14, b, i]
-            if k >= delay:
-                p_, q_ = pred[i], succ[i]
-                okp = h_ok[s2, b, p_] and alive[i]
-                oks = h_ok[s2, b, q_] and alive[i]
-                c0 = u64(i * _STREAMS)
-                if loss > 0.0:
-                    okp = okp and _uni(base, c0) >= loss
-                    oks = oks and _uni(base, c0 + u64(1)) >= loss
-                if okp:
-                    pvx, pvy = net_v[0, s2, b, p_, 0], net_v[0, s2, b, p_, 1]
-                    if noise_v > 0.0:
-                        pvx += noise_v * _normal(base, c0 + u64(2))
-                        pvy += noise_v * _normal(base, c0 + u64(3))
-                    age_p, ver_p, fresh = delay, net_i[0, s2, b, p_], True
-                if oks:
-                    svx, svy = net_v[1, s2, b, q_, 0], net_v[1, s2, b, q_, 1]
-                    if noise_v > 0.0:
-                        svx += noise_v * _normal(base, c0 + u64(4))
-                        svy += noise_v * _normal(base, c0 + u64(5))
-                    age_s, ver_s = delay, net_i[1, s2, b, q_]
-            st_v[5, b, i, 0], st_v[5, b, i, 1] = pvx, pvy
-            st_v[6, b, i, 0], st_v[6, b, i, 1] = svx, svy
-            st_i[11, b, i], st_i[12, b, i] = age_p, age_s
-            st_i[13, b, i], st_i[14, b, i] = ver_p, ver_s
-            st_b[2, b, i] = fresh
-            vu, vd = st_i[0, b, i], st_i[1, b, i]
-            if alternate == 1 and (vu & 1) == 1:
-                if (age_p & 1) == 1:
-                    pvx, pvy = -pvx, -pvy
-                if (age_s & 1) == 1:
-                    svx, svy = -svx, -svy
-            st_v[7, b, i, 0], st_v[7, b, i, 1] = pvx, pvy
-            st_v[8, b, i, 0], st_v[8, b, i, 1] = svx, svy
-            # adopt versions
+        hear = k >= delay
+        if hear and loss > 0.0:
+            _uniform_rows(bases, n, 0, RU, 0)
+            _uniform_rows(bases, n, 1, RU, 1)
+        if hear and noise_v > 0.0:
+            for j in range(4):
+                _normal_rows(bases, n, 2 + j, RN, j, slow)
+        for i in range(n):  # receive
+            p_, q_ = pred[i], succ[i]
+            live = alive[i]
             listening = alive[i] and not crashed[i]
-            old_vu = vu
-            if listening:
-                vu, vd = max(vu, ver_p), max(vd, ver_s)
-            vertex = st_b[0, b, i]
-            if not vertex:
-                vu = vd = max(vu, vd)
-            st_i[0, b, i], st_i[1, b, i] = vu, vd
-            if vertex and vu > old_vu and (vu & 1) == 1:
-                _restart(st_i, st_f, st_v, b, i, k, 1, fp[3], fp[4])
-            if vertex and (vu & 1) == 1 and listening:
-                if _count(b, i, k, fresh, age_p, st_i, st_f, st_v, fp, ip, windows, fin_i,
-                          fin_f, nfin):
-                    any_final = True
-        return any_final
+            for w in range(_W):
+                if keep_old:
+                    LV[9, 0, i, w], LV[9, 1, i, w] = LV[7, 0, i, w], LV[7, 1, i, w]
+                    LV[10, 0, i, w], LV[10, 1, i, w] = LV[8, 0, i, w], LV[8, 1, i, w]
+                age_p, age_s = LI[11, i, w] + 1, LI[12, i, w] + 1
+                fresh = False
+                pvx, pvy = LV[5, 0, i, w], LV[5, 1, i, w]
+                svx, svy = LV[6, 0, i, w], LV[6, 1, i, w]
+                ver_p, ver_s = LI[13, i, w], LI[14, i, w]
+                if hear:
+                    okp = H[s2, p_, w] and live
+                    oks = H[s2, q_, w] and live
+                    if loss > 0.0:
+                        okp = okp and RU[0, i, w] >= loss
+                        oks = oks and RU[1, i, w] >= loss
+                    npx, npy = NV[0, s2, 0, p_, w], NV[0, s2, 1, p_, w]
+                    nsx, nsy = NV[1, s2, 0, q_, w], NV[1, s2, 1, q_, w]
+                    if noise_v > 0.0:
+                        npx += noise_v * RN[0, i, w]
+                        npy += noise_v * RN[1, i, w]
+                        nsx += noise_v * RN[2, i, w]
+                        nsy += noise_v * RN[3, i, w]
+                    nvp, nvs = NI[0, s2, p_, w], NI[1, s2, q_, w]
+                    if okp:
+                        pvx, pvy, age_p, ver_p, fresh = npx, npy, delay, nvp, True
+                    if oks:
+                        svx, svy, age_s, ver_s = nsx, nsy, delay, nvs
+                LV[5, 0, i, w], LV[5, 1, i, w] = pvx, pvy
+                LV[6, 0, i, w], LV[6, 1, i, w] = svx, svy
+                LI[11, i, w], LI[12, i, w] = age_p, age_s
+                LI[13, i, w], LI[14, i, w] = ver_p, ver_s
+                LB[2, i, w] = fresh
+                vu, vd = LI[0, i, w], LI[1, i, w]
+                if alternate == 1 and (vu & 1) == 1:
+                    if (age_p & 1) == 1:
+                        pvx, pvy = -pvx, -pvy
+                    if (age_s & 1) == 1:
+                        svx, svy = -svx, -svy
+                LV[7, 0, i, w], LV[7, 1, i, w] = pvx, pvy
+                LV[8, 0, i, w], LV[8, 1, i, w] = svx, svy
+                old_vu = vu  # adopt versions
+                if listening:
+                    vu, vd = max(vu, ver_p), max(vd, ver_s)
+                vertex = LB[0, i, w]
+                if not vertex:
+                    vu = vd = max(vu, vd)
+                LI[0, i, w], LI[1, i, w] = vu, vd
+                RS[i, w] = vertex and vu > old_vu and (vu & 1) == 1
+        _sense_vertices(g, k, runs, nl, LI, LF, LV, LB, RS, alive, crashed, vlist, fp, ip,
+                        windows, fin_i, fin_f, nfin, any_final)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp, ip):
-        """Stage B of instant k for run b: the velocity commands, then the move."""
+    def _sense_vertices(g, k, runs, nl, LI, LF, LV, LB, RS, alive, crashed, vlist, fp, ip,
+                        windows, fin_i, fin_f, nfin, any_final):
+        """Stage A's part of the vertex robots: news (``RS``) restarts a count, a counting
+        one measures and may finish (``any_final``: a round ended in that lane)."""
+        for w in range(_W):
+            any_final[w] = False
+        for j in range(vlist.size):
+            i = vlist[j]
+            listening = alive[i] and not crashed[i]
+            for w in range(_W):
+                if RS[i, w]:
+                    _restart(LI, LF, LV, i, w, k, 1, fp[3], fp[4])
+                if LB[0, i, w] and (LI[0, i, w] & 1) == 1 and listening:
+                    if _count(runs[g, w], i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i,
+                              fin_f, nfin, w < nl[g]):
+                        any_final[w] = True
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _clamp(nx, ny, ms):
+        if ms > 0.0:
+            speed = math.sqrt(nx * nx + ny * ny)
+            scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
+            nx, ny = nx * scale, ny * scale
+        return nx, ny
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed, vlist,
+             fp, ip):
+        """Stage B of an instant for the lanes of a group: the velocity commands (every
+        robot by the midpoint law, then the vertex robots by theirs), then the move."""
         n = pred.size
         noise_q, ms, alpha_e, alpha_f, dt = fp[10], fp[6], fp[0], fp[1], fp[7]
         old_e, old_f = ip[0] == 2, ip[1] == 2
-        base = _base(u64(ip[9]), u64(k), u64(b))
+        if noise_q > 0.0:
+            for j in range(4):
+                _normal_rows(bases, n, 6 + j, RQ, j, slow)
         for i in range(n):
-            vu, vd = st_i[0, b, i], st_i[1, b, i]
-            cnt = (vu & 1) == 1
-            alpha = alpha_e if cnt else alpha_f
-            old = old_e if cnt else old_f
             p_, q_ = pred[i], succ[i]
-            qpx, qpy, qsx, qsy = Q[b, p_, 0], Q[b, p_, 1], Q[b, q_, 0], Q[b, q_, 1]
-            if noise_q > 0.0:
-                c0 = u64(i * _STREAMS)
-                qpx += noise_q * _normal(base, c0 + u64(6))
-                qpy += noise_q * _normal(base, c0 + u64(7))
-                qsx += noise_q * _normal(base, c0 + u64(8))
-                qsy += noise_q * _normal(base, c0 + u64(9))
-            j = 9 if old else 7
-            vpx, vpy = st_v[j, b, i, 0], st_v[j, b, i, 1]
-            vsx, vsy = st_v[j + 1, b, i, 0], st_v[j + 1, b, i, 1]
-            qx, qy = Q[b, i, 0], Q[b, i, 1]
-            nx = _mid(qx, qpx, qsx, vpx, vsx, alpha)
-            ny = _mid(qy, qpy, qsy, vpy, vsy, alpha)
-            vertex = st_b[0, b, i]
-            count = st_i[2, b, i]
-            follow = (vertex and not st_b[1, b, i] and (vu & 1) == 0 and (vd & 1) == 0
-                      and count > 0)
-            if follow:
-                c = max(count, 1)
-                nx = _ver(qx, qpx, vpx, st_v[2, b, i, 0] / c, alpha_f)
-                ny = _ver(qy, qpy, vpy, st_v[2, b, i, 1] / c, alpha_f)
-            if (vertex and not follow) or crashed[i] or not alive[i]:
-                nx, ny = 0.0, 0.0
-            if ms > 0.0:
-                speed = math.sqrt(nx * nx + ny * ny)
-                scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
-                nx, ny = nx * scale, ny * scale
-            vnew[b, i, 0], vnew[b, i, 1] = nx, ny
-        for i in range(n):
-            if alive[i] and not crashed[i]:
-                Q[b, i, 0] = _move(Q[b, i, 0], st_v[0, b, i, 0], dt)
-                Q[b, i, 1] = _move(Q[b, i, 1], st_v[0, b, i, 1], dt)
-            st_v[0, b, i, 0], st_v[0, b, i, 1] = vnew[b, i, 0], vnew[b, i, 1]
-            if est_here[b, i]:
-                st_v[1, b, i, 0] = -st_v[1, b, i, 0]
-                st_v[1, b, i, 1] = -st_v[1, b, i, 1]
+            still = crashed[i] or not alive[i]
+            for w in range(_W):
+                cnt = (LI[0, i, w] & 1) == 1
+                alpha = alpha_e if cnt else alpha_f
+                old = old_e if cnt else old_f
+                qpx, qpy, qsx, qsy = LQ[0, p_, w], LQ[1, p_, w], LQ[0, q_, w], LQ[1, q_, w]
+                if noise_q > 0.0:
+                    qpx += noise_q * RQ[0, i, w]
+                    qpy += noise_q * RQ[1, i, w]
+                    qsx += noise_q * RQ[2, i, w]
+                    qsy += noise_q * RQ[3, i, w]
+                jv = 9 if old else 7
+                nx = _mid(LQ[0, i, w], qpx, qsx, LV[jv, 0, i, w], LV[jv + 1, 0, i, w], alpha)
+                ny = _mid(LQ[1, i, w], qpy, qsy, LV[jv, 1, i, w], LV[jv + 1, 1, i, w], alpha)
+                if LB[0, i, w] or still:
+                    nx, ny = 0.0, 0.0
+                vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+        for j in range(vlist.size):  # a vertex robot follows its predecessor, or holds
+            i = vlist[j]
+            p_ = pred[i]
+            still = crashed[i] or not alive[i]
+            for w in range(_W):
+                vu, vd, count = LI[0, i, w], LI[1, i, w], LI[2, i, w]
+                follow = (LB[0, i, w] and not LB[1, i, w] and (vu & 1) == 0
+                          and (vd & 1) == 0 and count > 0)
+                if follow and not still:
+                    qpx, qpy = LQ[0, p_, w], LQ[1, p_, w]
+                    if noise_q > 0.0:
+                        qpx += noise_q * RQ[0, i, w]
+                        qpy += noise_q * RQ[1, i, w]
+                    jv = 9 if old_f else 7
+                    c = max(count, 1)
+                    nx = _ver(LQ[0, i, w], qpx, LV[jv, 0, i, w], LV[2, 0, i, w] / c, alpha_f)
+                    ny = _ver(LQ[1, i, w], qpy, LV[jv, 1, i, w], LV[2, 1, i, w] / c, alpha_f)
+                    vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+        for i in range(n):  # the move
+            moves = alive[i] and not crashed[i]
+            for w in range(_W):
+                if moves:
+                    LQ[0, i, w] = _move(LQ[0, i, w], LV[0, 0, i, w], dt)
+                    LQ[1, i, w] = _move(LQ[1, i, w], LV[0, 1, i, w], dt)
+                LV[0, 0, i, w], LV[0, 1, i, w] = vnew[0, i, w], vnew[1, i, w]
+        for j in range(vlist.size):
+            i = vlist[j]
+            for w in range(_W):
+                if EH[i, w]:
+                    LV[1, 0, i, w] = -LV[1, 0, i, w]
+                    LV[1, 1, i, w] = -LV[1, 1, i, w]
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _error(Q, b, verts, r_star):
+    def _error(LQ, w, verts, r_star):
         m = verts.size
         worst = 0.0
         for j in range(m):
-            v, w = verts[j], verts[(j + 1) % m]
-            dx = (Q[b, v, 0] - Q[b, w, 0]) - r_star[j, 0]
-            dy = (Q[b, v, 1] - Q[b, w, 1]) - r_star[j, 1]
+            v, u = verts[j], verts[(j + 1) % m]
+            dx = (LQ[0, v, w] - LQ[0, u, w]) - r_star[j, 0]
+            dy = (LQ[1, v, w] - LQ[1, u, w]) - r_star[j, 1]
             e = math.sqrt(dx * dx + dy * dy)
             if not (e <= worst):  # NaN propagates as NumPy's max does
                 worst = e
         return worst if math.isfinite(worst) else math.inf
 
-    @njit(cache=True, error_model="numpy")
-    def _one(b, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
-             alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
-             last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
-        """Run b alone from instant k0 to k1 (and stage A of k1 with ``stop_a``), stopping
-        early where it needs the world (a silence, a full log); it marks the instant its
-        first round of counts ended, and at each instant whether it is formed."""
-        E_known, may_stop, silence, history = ip[10], ip[12], ip[6], ip[13]
-        tol = fp[8]
-        D = ip[7] + 1
-        n = pred.size
-        F = fin_i.shape[1]
-        k = k0
-        while True:
-            s = k % D
-            if k - k0 < D:  # the same in every slot once the chunk has filled them
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _lanes(g, runs, nl, into, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
+               LV, LB, NV, NI, H):
+        """Copy the runs of group g into its lanes (``into``), or its real lanes back."""
+        n, D = Q.shape[1], H.shape[0]
+        for w in range(nl[g] if not into else _W):
+            b = runs[g, w]
+            if into:
                 for i in range(n):
-                    h_ok[s, b, i] = alive[i] and not crashed[i]
-            fin = _sense(b, k, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ, alive,
-                         crashed, fp, ip, windows, est_here, fin_i, fin_f, nfin)
-            if E_known == 0 and fin and marks[b, 0] < 0:
-                counting = False
+                    LQ[0, i, w], LQ[1, i, w] = Q[b, i, 0], Q[b, i, 1]
+                    LF[i, w] = st_f[0, b, i]
+                    for f in range(LI.shape[0]):
+                        LI[f, i, w] = st_i[f, b, i]
+                    for f in range(LV.shape[0]):
+                        LV[f, 0, i, w], LV[f, 1, i, w] = st_v[f, b, i, 0], st_v[f, b, i, 1]
+                    for f in range(LB.shape[0]):
+                        LB[f, i, w] = st_b[f, b, i]
+                    for s in range(D):
+                        H[s, i, w] = h_ok[s, b, i]
+                        for a in range(2):
+                            NI[a, s, i, w] = net_i[a, s, b, i]
+                            NV[a, s, 0, i, w] = net_v[a, s, b, i, 0]
+                            NV[a, s, 1, i, w] = net_v[a, s, b, i, 1]
+            else:
                 for i in range(n):
-                    if st_b[0, b, i] and (st_i[0, b, i] & 1) == 1:
-                        counting = True
-                if not counting:
-                    marks[b, 0] = k
-            if k == k1:  # stop_a: the first half of instant k1 only
-                return
-            _act(b, k, Q, st_i, st_v, st_b, vnew, est_here, pred, succ, alive, crashed, fp,
-                 ip)
-            k += 1
-            if k == k1 and stop_a == 0:
-                return
+                    Q[b, i, 0], Q[b, i, 1] = LQ[0, i, w], LQ[1, i, w]
+                    st_f[0, b, i] = LF[i, w]
+                    for f in range(LI.shape[0]):
+                        st_i[f, b, i] = LI[f, i, w]
+                    for f in range(LV.shape[0]):
+                        st_v[f, b, i, 0], st_v[f, b, i, 1] = LV[f, 0, i, w], LV[f, 1, i, w]
+                    for f in range(LB.shape[0]):
+                        st_b[f, b, i] = LB[f, i, w]
+                    for s in range(D):
+                        h_ok[s, b, i] = H[s, i, w]
+                        for a in range(2):
+                            net_i[a, s, b, i] = NI[a, s, i, w]
+                            net_v[a, s, b, i, 0] = NV[a, s, 0, i, w]
+                            net_v[a, s, b, i, 1] = NV[a, s, 1, i, w]
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _needs_world(g, k, runs, nl, LI, nfin, F, alive, crashed, ignore, silence, marks):
+        """Whether a run of group g stops at instant k for the world: its log of rounds is
+        full, or a robot has not heard a neighbour for ``silence`` instants (its mark set)."""
+        n = alive.size
+        stop = False
+        for w in range(nl[g]):
+            b = runs[g, w]
             if nfin[b] + n > F:
                 marks[b, 2] = k
-                return
-            if silence > 0:
+                stop = True
+            elif silence > 0:
                 for i in range(n):
                     if alive[i] and not crashed[i] and not ignore[i] and (
-                            st_i[11, b, i] >= silence or st_i[12, b, i] >= silence):
+                            LI[11, i, w] >= silence or LI[12, i, w] >= silence):
                         marks[b, 1] = k
-                        return
-            err = _error(Q, b, verts, r_star)
+                        stop = True
+                        break
+        return stop
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _formed(g, k, k0, runs, nl, LQ, LI, alive, verts, r_star, tol, ip, errs, formed,
+                last_bad, last_err):
+        """Each run's vertex error at instant k, its last instant off tolerance and whether it
+        is formed there (bit 0: within tolerance, bit 1: no count on)."""
+        E_known, may_stop, history = ip[10], ip[12], ip[13]
+        for w in range(nl[g]):
+            b = runs[g, w]
+            err = _error(LQ, w, verts, r_star)
             if history == 1:
                 errs[k - k0 - 1, b] = err
             last_err[b] = err
             if E_known == 1:
                 if not (err < tol):
                     last_bad[b] = k
-                if may_stop == 1 and err < tol:  # bit 0: within tolerance, bit 1: calm
+                if may_stop == 1 and err < tol:
                     odd = False
-                    for i in range(n):
-                        if alive[i] and (st_i[0, b, i] & 1) == 1:
+                    for i in range(alive.size):
+                        if alive[i] and (LI[0, i, w] & 1) == 1:
                             odd = True
                     formed[k - k0 - 1, b] = 1 if odd else 3
 
+    @njit(cache=True, error_model="numpy")
+    def _group(g, runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok,
+               pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs,
+               formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
+        """The runs of group g (``_W`` lanes, robot i of every lane side by side) from instant
+        k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep. The group stops early
+        where one of its runs needs the world (a silence, a full log), as the batch would
+        there; it marks the instant each run's first round of counts ended, and at each
+        instant whether each run is formed."""
+        E_known = ip[10]
+        D = ip[7] + 1
+        n = pred.size
+        F = fin_i.shape[1]
+        LQ, LF, vnew = np.empty((2, n, _W)), np.empty((n, _W)), np.empty((2, n, _W))
+        LI = np.empty((st_i.shape[0], n, _W), dtype=np.int64)
+        LV = np.empty((st_v.shape[0], 2, n, _W))
+        LB = np.empty((st_b.shape[0], n, _W), dtype=np.bool_)
+        NV = np.empty((2, D, 2, n, _W))
+        NI = np.empty((2, D, n, _W), dtype=np.int64)
+        H = np.empty((D, n, _W), dtype=np.bool_)
+        EH, RS = np.zeros((n, _W), dtype=np.bool_), np.zeros((n, _W), dtype=np.bool_)
+        slow = np.zeros((n, _W), dtype=np.bool_)
+        RU, RN, RQ = np.zeros((2, n, _W)), np.zeros((4, n, _W)), np.zeros((4, n, _W))
+        bases = np.zeros(_W, dtype=np.uint64)
+        any_final = np.zeros(_W, dtype=np.bool_)
+        _lanes(g, runs, nl, True, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
+               LV, LB, NV, NI, H)
+        k = k0
+        while True:
+            s = k % D
+            if k - k0 < D:  # the same in every slot once the chunk has filled them
+                for i in range(n):
+                    for w in range(_W):
+                        H[s, i, w] = alive[i] and not crashed[i]
+            for w in range(_W):
+                bases[w] = _base(u64(ip[9]), u64(k), u64(runs[g, w]))
+            _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
+                   pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
+                   any_final)
+            if E_known == 0:
+                for w in range(nl[g]):
+                    b = runs[g, w]
+                    if any_final[w] and marks[b, 0] < 0:
+                        counting = False
+                        for j in range(vlist.size):
+                            i = vlist[j]
+                            if LB[0, i, w] and (LI[0, i, w] & 1) == 1:
+                                counting = True
+                        if not counting:
+                            marks[b, 0] = k
+            if k == k1:  # stop_a: the first half of instant k1 only
+                break
+            _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed,
+                 vlist, fp, ip)
+            k += 1
+            if k == k1 and stop_a == 0:
+                break
+            if _needs_world(g, k, runs, nl, LI, nfin, F, alive, crashed, ignore, ip[6],
+                            marks):
+                break
+            _formed(g, k, k0, runs, nl, LQ, LI, alive, verts, r_star, fp[8], ip, errs,
+                    formed, last_bad, last_err)
+        _lanes(g, runs, nl, False, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
+               LV, LB, NV, NI, H)
+
     @njit(parallel=True, cache=True, error_model="numpy")
-    def _pass(k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred, succ,
-              alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs, formed,
+    def _pass(runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
+              succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs, formed,
               last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
-        for b in prange(Q.shape[0]):
-            _one(b, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
-                 succ, alive, crashed, verts, r_star, fp, ip, windows, est_here, vnew, errs,
-                 formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
+        for g in prange(runs.shape[0]):
+            _group(g, runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i,
+                   h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows,
+                   errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
 
 
 _I_STATE = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
@@ -589,11 +760,14 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     ``(instant, run, robot, count, value, started, forced, trigger)``, in the order the NumPy
     backend logs them.
 
-    Each run is stepped on its own through the whole chunk (its state stays in the core's
-    cache); where the batch must stop earlier than some run went (a silence or the end of the
-    first round in another run, a formed batch), the chunk is run again from its start up to
-    that instant. The random numbers are functions of (instant, run, robot), so the second
-    pass repeats the first exactly."""
+    The runs are stepped in groups of ``_W`` side by side (robot i of each run adjacent in
+    memory; the last group padded with copies of the last run, whose results are dropped),
+    each group through the whole chunk, and a group stops early where one of its runs meets
+    a silence or a full log; where the batch must stop earlier than some run went (a silence
+    or the end of the first round in another run, a formed batch), the chunk is run again
+    from its start up to that instant. The random numbers are functions of (instant, run,
+    robot), so the second pass repeats the first exactly, and a run does not depend on the
+    group it is stepped in."""
     st, p, net, topo = world.robots.st, world.p, world.net, world.topo
     B, cap = st.vu.shape
     if getattr(world, "fused_done", None) is None:
@@ -615,6 +789,11 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     windows = world.windows(cap)
     ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
 
+    groups = -(-B // _W)
+    runs = np.minimum(np.arange(groups * _W).reshape(groups, _W), B - 1)
+    nl = np.minimum(B - _W * np.arange(groups), _W).astype(np.int64)
+    vlist = np.flatnonzero(st.is_vertex.any(axis=0)).astype(np.int64)
+
     def one_pass(stop_at: int, stop_a: bool):
         Q = start[0].copy()
         st_i, st_f, st_v, st_b = (a.copy() for a in start[1])
@@ -627,9 +806,8 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
         fin_i, fin_f = np.zeros((B, F, 6), dtype=np.int64), np.zeros((B, F))
         nfin = np.zeros(B, dtype=np.int64)
         marks = np.full((B, 3), -1, dtype=np.int64)
-        _pass(k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i, h,
-              *topo_arrays[:4], *topo_arrays[4:], fp, ip, windows,
-              np.zeros((B, cap), dtype=np.bool_), np.zeros((B, cap, 2)), errs,
+        _pass(runs, nl, k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i,
+              h, *topo_arrays[:5], vlist, topo_arrays[5], fp, ip, windows, errs,
               formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad, last_err,
               fin_i, fin_f, nfin, ignore, marks)
         return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,

@@ -523,9 +523,15 @@ class _Mission:
         self.is_v = topo.is_vertex()
 
     def chain_of(self, v):
-        """Start vertex and true size of the chain that ends at vertex robot v."""
-        return next((u, size) for u, w, size in chains_of(self.topo.order(), self.topo.vertices)
-                    if w == v)
+        """Start vertex and true size of the chain that ends at vertex robot v (the chains
+        are worked out once per shape of the ring, not once per logged estimate)."""
+        topo = self.topo
+        key = (tuple(topo.vertices), topo.succ.tobytes(), topo.alive.tobytes())
+        if getattr(self, "_chains_key", None) != key:
+            self._chains = {w: (u, size) for u, w, size in chains_of(topo.order(),
+                                                                     topo.vertices)}
+            self._chains_key = key
+        return self._chains[v]
 
     def apply_event(self, ev, k: int) -> dict:
         topo, B, cap = self.topo, self.B, self.cap
