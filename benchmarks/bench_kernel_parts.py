@@ -4,6 +4,9 @@
 
 Prints, each the median of 3 after a warm-up:
 
+- how much faster a loop that is the same on every thread (a multiply-add over rows that
+  each stay in one core's cache) runs on all threads than on one: the most a kernel's threads
+  can give on this machine;
 - the kernel's random numbers: ns per uniform and per normal number (one core);
 - the mission kernel on 200 hexagon-shaped rings of 120 robots under noise and loss
   (``polyform bench --mission``'s formation case): robot-steps/s on one thread and on all;
@@ -43,6 +46,18 @@ def _normals(N):
     return s
 
 
+@numba.njit(parallel=True)
+def _streams(A, reps):
+    """A multiply-add over rows that each stay in one core's cache: what the machine's
+    cores can add up to when each has its own work."""
+    for g in numba.prange(A.shape[0]):
+        a = A[g]
+        for _ in range(reps):
+            for i in range(a.size):
+                a[i] = a[i] * 0.999 + 0.001
+    return A
+
+
 def median_time(fn, repeats=3):
     fn()
     times = []
@@ -57,10 +72,18 @@ def main() -> None:
     N = 10_000_000
     print(f"uniform: {median_time(lambda: _uniforms(N)) / N * 1e9:.2f} ns, "
           f"normal: {median_time(lambda: _normals(N)) / N * 1e9:.2f} ns (one core)")
+    threads = numba.get_num_threads()
+    rows = np.ones((26, 40_000))  # 320 KB a row, as much as a group of the mission kernel
+    scale = {}
+    for n in (1, threads):
+        numba.set_num_threads(n)
+        scale[n] = median_time(lambda: _streams(rows, 200), repeats=5)
+    numba.set_num_threads(threads)
+    print(f"the machine: a vectorized loop over rows in cache runs {scale[1] / scale[threads]:.2f}x"
+          f" as fast on {threads} threads as on 1")
     case = ("mission-fused", "formation", 1, 120, 200, 2000)
     once = bench._runner(*case)
     work = 120 * 200 * 2000
-    threads = numba.get_num_threads()
     rates = {}
     for n in (1, threads):
         numba.set_num_threads(n)
