@@ -244,17 +244,17 @@ if fused.available():  # pragma: no branch
             return np.int64(9223372036854775807)
         return windows[c]
 
-    @njit(inline="always", cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy")
     def _uniform_rows(bases, n, c_off, out, j):
         """``out[j, i, w]``: the uniform number of stream ``c_off`` of robot ``i`` of lane
         ``w`` (every robot's draw, whether or not it is used: the numbers are functions of
         the counter, so drawing more changes none)."""
         for i in range(n):
             c = u64(i * _STREAMS + c_off)
-            for w in range(_W):
+            for w in range(out.shape[2]):
                 out[j, i, w] = _uni(bases[w], c)
 
-    @njit(inline="always", cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy")
     def _normal_rows(bases, n, c_off, out, j, slow):
         """``out[j, i, w]``: ``_normal`` of stream ``c_off`` of robot ``i`` of lane ``w``:
         the ziggurat's common case for the whole row first (no branch), then its rare
@@ -262,21 +262,21 @@ if fused.available():  # pragma: no branch
         kn, wn = _KN, _WN
         for i in range(n):
             c = u64(i * _STREAMS + c_off)
-            for w in range(_W):
+            for w in range(out.shape[2]):
                 h = _draw(bases[w], c)
                 hz = np.int64(h >> u64(32)) - np.int64(2147483648)
                 iz = np.int64(h & u64(127))
                 out[j, i, w] = hz * wn[iz]
                 slow[i, w] = not abs(hz) < kn[iz]
         for i in range(n):
-            for w in range(_W):
+            for w in range(out.shape[2]):
                 if slow[i, w]:
                     c = u64(i * _STREAMS + c_off)
                     h = _draw(bases[w], c)
                     hz = np.int64(h >> u64(32)) - np.int64(2147483648)
                     out[j, i, w] = _zig_slow(bases[w], c, hz, np.int64(h & u64(127)))
 
-    @njit(inline="always", cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy")
     def _count(b, i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i, fin_f, nfin, log):
         """A counting vertex robot measures (demodulated, averaged), applies the stopping
         rule and ends its round when the estimate is final or the round's cap is reached
@@ -342,7 +342,7 @@ if fused.available():  # pragma: no branch
         """Every robot sends its velocity and versions (a counting vertex robot its virtual
         velocity upstream) into slot s of the network."""
         for i in range(n):
-            for w in range(_W):
+            for w in range(EH.shape[1]):
                 vu = LI[0, i, w]
                 e = LB[0, i, w] and (vu & 1) == 1
                 EH[i, w] = e
@@ -378,7 +378,7 @@ if fused.available():  # pragma: no branch
             p_, q_ = pred[i], succ[i]
             live = alive[i]
             listening = alive[i] and not crashed[i]
-            for w in range(_W):
+            for w in range(RS.shape[1]):
                 if keep_old:
                     LV[9, 0, i, w], LV[9, 1, i, w] = LV[7, 0, i, w], LV[7, 1, i, w]
                     LV[10, 0, i, w], LV[10, 1, i, w] = LV[8, 0, i, w], LV[8, 1, i, w]
@@ -434,12 +434,12 @@ if fused.available():  # pragma: no branch
                         windows, fin_i, fin_f, nfin, any_final):
         """Stage A's part of the vertex robots: news (``RS``) restarts a count, a counting
         one measures and may finish (``any_final``: a round ended in that lane)."""
-        for w in range(_W):
+        for w in range(any_final.size):
             any_final[w] = False
         for j in range(vlist.size):
             i = vlist[j]
             listening = alive[i] and not crashed[i]
-            for w in range(_W):
+            for w in range(any_final.size):
                 if RS[i, w]:
                     _restart(LI, LF, LV, i, w, k, 1, fp[3], fp[4])
                 if LB[0, i, w] and (LI[0, i, w] & 1) == 1 and listening:
@@ -469,7 +469,7 @@ if fused.available():  # pragma: no branch
         for i in range(n):
             p_, q_ = pred[i], succ[i]
             still = crashed[i] or not alive[i]
-            for w in range(_W):
+            for w in range(vnew.shape[2]):
                 cnt = (LI[0, i, w] & 1) == 1
                 alpha = alpha_e if cnt else alpha_f
                 old = old_e if cnt else old_f
@@ -489,7 +489,7 @@ if fused.available():  # pragma: no branch
             i = vlist[j]
             p_ = pred[i]
             still = crashed[i] or not alive[i]
-            for w in range(_W):
+            for w in range(EH.shape[1]):
                 vu, vd, count = LI[0, i, w], LI[1, i, w], LI[2, i, w]
                 follow = (LB[0, i, w] and not LB[1, i, w] and (vu & 1) == 0
                           and (vd & 1) == 0 and count > 0)
@@ -505,14 +505,14 @@ if fused.available():  # pragma: no branch
                     vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
         for i in range(n):  # the move
             moves = alive[i] and not crashed[i]
-            for w in range(_W):
+            for w in range(vnew.shape[2]):
                 if moves:
                     LQ[0, i, w] = _move(LQ[0, i, w], LV[0, 0, i, w], dt)
                     LQ[1, i, w] = _move(LQ[1, i, w], LV[0, 1, i, w], dt)
                 LV[0, 0, i, w], LV[0, 1, i, w] = vnew[0, i, w], vnew[1, i, w]
         for j in range(vlist.size):
             i = vlist[j]
-            for w in range(_W):
+            for w in range(EH.shape[1]):
                 if EH[i, w]:
                     LV[1, 0, i, w] = -LV[1, 0, i, w]
                     LV[1, 1, i, w] = -LV[1, 1, i, w]
@@ -644,9 +644,9 @@ if fused.available():  # pragma: no branch
             s = k % D
             if k - k0 < D:  # the same in every slot once the chunk has filled them
                 for i in range(n):
-                    for w in range(_W):
+                    for w in range(bases.size):
                         H[s, i, w] = alive[i] and not crashed[i]
-            for w in range(_W):
+            for w in range(bases.size):
                 bases[w] = _base(u64(ip[9]), u64(k), u64(runs[g, w]))
             _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
                    pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
