@@ -714,16 +714,18 @@ def _pack(st):
 
 
 def _unpack(st, st_i, st_f, st_v, st_b) -> None:
+    """The kernel's output arrays as the state's fields (views: the pass that made them is
+    the accepted one, and nothing else holds them)."""
     for j, name in enumerate(_I_STATE):
         if name == "trigger":
             st.trigger = np.asarray(TRIGGERS, dtype=object)[st_i[j]]
         elif name is not None:
-            setattr(st, name, st_i[j].copy())
+            setattr(st, name, st_i[j])
     for j, name in enumerate(_V_STATE):
-        setattr(st, name, st_v[j].copy())
+        setattr(st, name, st_v[j])
     for j, name in enumerate(_B_STATE):
-        setattr(st, name, st_b[j].copy())
-    st.last_x = st_f[0].copy()
+        setattr(st, name, st_b[j])
+    st.last_x = st_f[0]
 
 
 def _stop(world, k0: int, k1: int, marks, formed, start_bad) -> tuple[int, int, bool]:
@@ -772,16 +774,11 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     B, cap = st.vu.shape
     if getattr(world, "fused_done", None) is None:
         world.fused_done = np.full(B, -1, dtype=np.int64)
-    packed = _pack(st)
     fp, ip = _params(world, may_stop)
     D = p.delay + 1
     h_ok = getattr(net, "h_ok_runs", None)  # per run, once this backend has run
     if h_ok is None:
-        h_ok = np.ascontiguousarray(np.broadcast_to(net.h_ok[:, None, :], (D, B, cap)))
-    start = (np.ascontiguousarray(world.Q).copy(), packed,
-             np.ascontiguousarray(np.stack([net.hs_v, net.hp_v])),
-             np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver])), h_ok,
-             world.last_bad.copy(), world.last_err.astype(float).copy())
+        h_ok = np.broadcast_to(net.h_ok[:, None, :], (D, B, cap))
     topo_arrays = (np.ascontiguousarray(topo.pred), np.ascontiguousarray(topo.succ),
                    np.ascontiguousarray(topo.alive), np.ascontiguousarray(world.crashed),
                    np.asarray(topo.vertices, dtype=np.int64),
@@ -795,15 +792,18 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     vlist = np.flatnonzero(st.is_vertex.any(axis=0)).astype(np.int64)
 
     def one_pass(stop_at: int, stop_a: bool):
-        Q = start[0].copy()
-        st_i, st_f, st_v, st_b = (a.copy() for a in start[1])
-        net_v, net_i, h = start[2].copy(), start[3].copy(), start[4].copy()
-        last_bad, last_err = start[5].copy(), start[6].copy()
+        # the kernel's own copies of the world, which stays as it was until _take
+        Q = np.array(world.Q, dtype=float, order="C")
+        st_i, st_f, st_v, st_b = _pack(st)
+        net_v = np.ascontiguousarray(np.stack([net.hs_v, net.hp_v]))
+        net_i = np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver]))
+        h = np.array(h_ok, order="C")
+        last_bad, last_err = world.last_bad.copy(), world.last_err.astype(float)
         K = max(stop_at - k0, 1)
         errs = np.zeros((K if world.history else 1, B))
         formed = np.zeros((K if may_stop else 0, B), dtype=np.int8)
         F = 4 * cap + 16
-        fin_i, fin_f = np.zeros((B, F, 6), dtype=np.int64), np.zeros((B, F))
+        fin_i, fin_f = np.empty((B, F, 6), dtype=np.int64), np.empty((B, F))  # nfin read
         nfin = np.zeros(B, dtype=np.int64)
         marks = np.full((B, 3), -1, dtype=np.int64)
         _pass(runs, nl, k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i,
@@ -815,7 +815,7 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
 
     out = one_pass(k1, False)
     marks, formed = out[-1], out[8]
-    k, code, stop_a = _stop(world, k0, k1, marks, formed, start[5])
+    k, code, stop_a = _stop(world, k0, k1, marks, formed, world.last_bad)
     stopped = np.where(marks[:, 1] >= 0, marks[:, 1], np.where(marks[:, 2] >= 0, marks[:, 2],
                                                                 k1))
     if stop_a or (code != END and not (stopped == k).all()):
