@@ -5,8 +5,8 @@ sensing in the same kernel, for a batch of rings, many instants per call.
 The kernel does between two events exactly what ``robot.program`` does at each instant, in the
 same order for each robot, with the laws of ``model.laws`` compiled as they are. Within a
 stage no robot reads what another writes in it (every message is sent before any is read,
-and every position read before any robot moves), so each stage runs the part every robot has first and the vertex robots' own
-part (counting, the vertex law) after. The stopping rule's windows come from
+and every position read before any robot moves), so each stage runs the part every robot
+has first and the vertex robots' own part (counting, the vertex law) after. The stopping rule's windows come from
 ``StopRule.window`` (a table made before the call), and the estimators' formulas are
 those of ``model.estimators`` written for one robot (``count_of``, tested equal). Events,
 detected silences, records and the logging of estimates stay in ``sim.mission``, which calls
@@ -187,6 +187,11 @@ if fused.available():  # pragma: no branch
     def _uni(base, c):
         return float(_draw(base, c) >> u64(11)) * (2.0 ** -53)
 
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _zig_bits(h):
+        """The ziggurat's draw from one hash: a signed 32-bit integer and a layer (0..127)."""
+        return np.int64(h >> u64(32)) - np.int64(2147483648), np.int64(h & u64(127))
+
     @njit(cache=True, error_model="numpy")
     def _zig_slow(base, c, hz, iz):
         """The ziggurat's rare branch: the wedges and the tail."""
@@ -205,10 +210,8 @@ if fused.available():  # pragma: no branch
                 return _TAIL + x if hz > 0 else -_TAIL - x
             if fn[iz] + _uni(base ^ extra, t) * (fn[iz - 1] - fn[iz]) < math.exp(-0.5 * x * x):
                 return x
-            h = _draw(base ^ extra, t + u64(1))
+            hz, iz = _zig_bits(_draw(base ^ extra, t + u64(1)))
             t += u64(2)
-            hz = np.int64(h >> u64(32)) - np.int64(2147483648)
-            iz = np.int64(h & u64(127))
             if abs(hz) < kn[iz]:
                 return hz * wn[iz]
 
@@ -217,9 +220,7 @@ if fused.available():  # pragma: no branch
         """A standard normal number (ziggurat: one hash, a table look-up, a compare; the
         tables are compiled in as constants)."""
         kn, wn = _KN, _WN
-        h = _draw(base, c)
-        hz = np.int64(h >> u64(32)) - np.int64(2147483648)
-        iz = np.int64(h & u64(127))
+        hz, iz = _zig_bits(_draw(base, c))
         v = hz * wn[iz]
         if not abs(hz) < kn[iz]:
             v = _zig_slow(base, c, hz, iz)
@@ -263,18 +264,15 @@ if fused.available():  # pragma: no branch
         for i in range(n):
             c = u64(i * _STREAMS + c_off)
             for w in range(out.shape[2]):
-                h = _draw(bases[w], c)
-                hz = np.int64(h >> u64(32)) - np.int64(2147483648)
-                iz = np.int64(h & u64(127))
+                hz, iz = _zig_bits(_draw(bases[w], c))
                 out[j, i, w] = hz * wn[iz]
                 slow[i, w] = not abs(hz) < kn[iz]
         for i in range(n):
             for w in range(out.shape[2]):
                 if slow[i, w]:
                     c = u64(i * _STREAMS + c_off)
-                    h = _draw(bases[w], c)
-                    hz = np.int64(h >> u64(32)) - np.int64(2147483648)
-                    out[j, i, w] = _zig_slow(bases[w], c, hz, np.int64(h & u64(127)))
+                    hz, iz = _zig_bits(_draw(bases[w], c))
+                    out[j, i, w] = _zig_slow(bases[w], c, hz, iz)
 
     @njit(cache=True, error_model="numpy")
     def _count(b, i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i, fin_f, nfin, log):

@@ -507,6 +507,7 @@ class _Mission:
         self.topologies, self.rec_topology, self.rec_counting = [], [], []
         self.last_bad = np.full(B, -1, dtype=np.int64)
         self.last_err = np.zeros(B)
+        self._chains_key, self._chains = None, {}  # chain_of's chains and the ring they are of
 
     # --- the ring and the robots' roles
     def _sync_roles(self) -> None:
@@ -527,7 +528,7 @@ class _Mission:
         are worked out once per shape of the ring, not once per logged estimate)."""
         topo = self.topo
         key = (tuple(topo.vertices), topo.succ.tobytes(), topo.alive.tobytes())
-        if getattr(self, "_chains_key", None) != key:
+        if self._chains_key != key:
             self._chains = {w: (u, size) for u, w, size in chains_of(topo.order(),
                                                                      topo.vertices)}
             self._chains_key = key
