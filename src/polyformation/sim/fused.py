@@ -238,13 +238,17 @@ if _HAVE_NUMBA:  # pragma: no branch
                     vo[b0 + r, d, i] = buf[d, iw, i * W + r]
 
     @njit(inline="always", cache=True)
-    def _line_w(q, v, s, qo, vo, lo, hi, w, alpha, dt):
-        """``_line`` for the interleaved buffer of ``_load``: a robot's neighbours are ``w``
-        places away."""
+    def _line_w(buf, d, iq, iv, i_s, iqn, ivn, lo, hi, w, alpha, dt):
+        """``_line`` for coordinate ``d`` of the interleaved buffer of ``_load`` (slots
+        ``iq``, ``iv`` the positions and velocities, ``i_s`` the neighbours' velocities, the
+        new ones to ``iqn``, ``ivn``): a robot's neighbours are ``w`` places away. The buffer
+        is indexed whole, not through views of its rows: each view costs two atomic reference
+        counts, which for a batch's rings are a good part of a step."""
         ww = uint64(w)
         for i in range(uint64(lo), uint64(hi)):
-            vo[i] = mid(q[i], q[i - ww], q[i + ww], s[i - ww], s[i + ww], alpha)
-            qo[i] = move(q[i], v[i], dt)
+            buf[d, ivn, i] = mid(buf[d, iq, i], buf[d, iq, i - ww], buf[d, iq, i + ww],
+                                 buf[d, i_s, i - ww], buf[d, i_s, i + ww], alpha)
+            buf[d, iqn, i] = move(buf[d, iq, i], buf[d, iv, i], dt)
 
     @njit(inline="always", cache=True)
     def _sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent, kind, idx, par,
@@ -258,23 +262,26 @@ if _HAVE_NUMBA:  # pragma: no branch
         N = W * n
         L = (n - 1) * W
         nx = (1 % n) * W
+        i_s = iv if sigma == 1 else iw
         for d in range(2):
-            lq, lv, lqn, lvn = buf[d, iq], buf[d, iv], buf[d, iqn], buf[d, ivn]
-            s = lv if sigma == 1 else buf[d, iw]
-            _line_w(lq, lv, s, lqn, lvn, W, N - W, W, alpha, dt)
+            _line_w(buf, d, iq, iv, i_s, iqn, ivn, W, N - W, W, alpha, dt)
             for r in range(W):
-                lvn[r] = mid(lq[r], lq[L + r], lq[nx + r], s[L + r], s[nx + r], alpha)
-                lqn[r] = move(lq[r], lv[r], dt)
+                buf[d, ivn, r] = mid(buf[d, iq, r], buf[d, iq, L + r], buf[d, iq, nx + r],
+                                     buf[d, i_s, L + r], buf[d, i_s, nx + r], alpha)
+                buf[d, iqn, r] = move(buf[d, iq, r], buf[d, iv, r], dt)
             if n > 1:
                 for z in range(L, L + W):
-                    lvn[z] = mid(lq[z], lq[z - W], lq[z - L], s[z - W], s[z - L], alpha)
-                    lqn[z] = move(lq[z], lv[z], dt)
-            _fix_rows(lq, s, lvn, W, n, loc, ent, kind, idx, par, exc, k, b0, d, alpha, sigma)
+                    buf[d, ivn, z] = mid(buf[d, iq, z], buf[d, iq, z - W], buf[d, iq, z - L],
+                                         buf[d, i_s, z - W], buf[d, i_s, z - L], alpha)
+                    buf[d, iqn, z] = move(buf[d, iq, z], buf[d, iv, z], dt)
+            _fix_rows(buf, d, iq, i_s, ivn, W, n, loc, ent, kind, idx, par, exc, k, b0, alpha,
+                      sigma)
 
     @njit(inline="always", cache=True)
-    def _fix_rows(q, s, vo, W, n, loc, ent, kind, idx, par, exc, k, b0, d, alpha, sigma):
-        """``_fix`` for the interleaved buffer: special robot ``x`` (robot ``loc[x]`` of every
-        run) is the row ``loc[x] * W .. loc[x] * W + W - 1``."""
+    def _fix_rows(buf, d, iq, i_s, ivn, W, n, loc, ent, kind, idx, par, exc, k, b0, alpha,
+                  sigma):
+        """``_fix`` for coordinate ``d`` of the interleaved buffer: special robot ``x``
+        (robot ``loc[x]`` of every run) is the row ``loc[x] * W .. loc[x] * W + W - 1``."""
         for x in range(loc.shape[0]):
             r0 = loc[x]
             e = ent[x]
@@ -285,14 +292,16 @@ if _HAVE_NUMBA:  # pragma: no branch
             j = idx[e]
             if kd == KIND_VERTEX:
                 for w in range(W):
-                    vo[o + w] = ver(q[o + w], q[op + w], s[op + w], par[d, j], alpha)
+                    buf[d, ivn, o + w] = ver(buf[d, iq, o + w], buf[d, iq, op + w],
+                                             buf[d, i_s, op + w], par[d, j], alpha)
             elif kd == KIND_HOLD:
                 for w in range(W):
-                    vo[o + w] = 0.0
+                    buf[d, ivn, o + w] = 0.0
             else:
                 for w in range(W):
-                    vo[o + w] = mid(q[o + w], q[op + w], q[on + w], s[op + w],
-                                    _heard(exc, sigma, k, b0 + w, d, j), alpha)
+                    buf[d, ivn, o + w] = mid(buf[d, iq, o + w], buf[d, iq, op + w],
+                                             buf[d, iq, on + w], buf[d, i_s, op + w],
+                                             _heard(exc, sigma, k, b0 + w, d, j), alpha)
 
     @njit(inline="always", cache=True)
     def _errors(qx, qy, vx, vy, base, stride, at, r_star, tolerance, err, vsp, row, b,

@@ -157,6 +157,8 @@ def normal(seed: int, k: int, b: int, i: int, stream: int) -> float:
 _STREAMS = 16
 #: Runs stepped side by side by the mission kernel (robot i of each, adjacent in memory).
 _W = 8
+#: Instants whose probe speeds the in-kernel rule takes at once, chain by chain.
+_T = 16
 
 
 if fused.available():  # pragma: no branch
@@ -878,42 +880,40 @@ if fused.available():  # pragma: no branch
         return np.int64(-1)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _rule_instant(k, x, e, band, min_window, windows, nhat, run, done, stopped, estimate,
-                      truth, last_wrong, settle_until_stop, ended, need):
-        """``estimators.stop_update`` at instant ``k`` for estimating robot ``e``, whose
-        real-valued estimate is ``x``, and the tracking of its last wrong instant against
-        ``truth`` (if any). True (and ``need[e]`` set, nothing else kept) when its window is
-        beyond the table ``windows``."""
-        return _rule_apply(k, e, _in_band(x, band), _wrong(x, truth, e), min_window, windows,
-                           nhat, run, done, stopped, estimate, last_wrong, settle_until_stop,
-                           ended, need)
+    def _wrong(x, has_truth, t):
+        """Whether estimate ``x`` rounds to another count than the truth ``t`` (never, where
+        no truth is given)."""
+        return has_truth and not (math.isfinite(x) and np.rint(x) == t)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _wrong(x, truth, e):
-        """Whether estimate ``x`` of robot ``e`` rounds to another count than the truth
-        (never, where no truth is given)."""
-        return truth.size > 0 and not (math.isfinite(x) and np.rint(x) == truth[e])
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _rule_apply(k, e, near, wrong, min_window, windows, nhat, run, done, stopped,
-                    estimate, last_wrong, settle_until_stop, ended, need):
-        """The rule's step once the estimate is classified: ``near`` the integer it is in band
-        of (``-1``: none), ``wrong`` whether it rounds to another count than the truth."""
-        if wrong and last_wrong.size and not (settle_until_stop == 1 and done[e]):
-            last_wrong[e] = k
+    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
+                   settle_until_stop, ended):
+        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
+        only (the callers load and store its arrays: helpers that take arrays cost two
+        atomic reference counts per array and call, more than the rule itself). Its estimate
+        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
+        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
+        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
+        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
+        the table (``-1``: none; then the caller keeps nothing and calls again)."""
+        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
+            lw = k
         if ended == 1:
-            return False
-        rn = 0
+            return nh, rn, dn, lw, False, np.int64(-1)
+        r = np.int64(0)
         if near >= 1:
-            rn = run[e] + 1 if near == nhat[e] else 1
-        run[e], nhat[e] = rn, near
-        if near >= 1 and rn >= max(min_window, 4 * near):
-            if near >= windows.size:
-                need[e] = near
-                return True
-            if rn >= windows[near] and not done[e]:
-                stopped[e], estimate[e], done[e] = k, near, True
-        return False
+            r = rn + 1 if near == nh else np.int64(1)
+        if near >= 1 and r >= max(min_window, 4 * near):
+            if near >= nw:
+                return near, r, dn, lw, False, near
+            if r >= win and not dn:
+                return near, r, True, lw, True, np.int64(-1)
+        return near, r, dn, lw, False, np.int64(-1)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _window_of(windows, near):
+        """``windows[near]`` where ``near`` indexes the table (the rule reads it only then)."""
+        return windows[min(max(near, 0), windows.size - 1)]
 
     @njit(parallel=True, cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
@@ -926,6 +926,7 @@ if fused.available():  # pragma: no branch
         ``need`` says which; nothing is kept then and the caller calls again)."""
         K, M = ratios.shape
         keep_all = values.shape[0] == K  # else only the last row is kept
+        keep_wrong, has_truth, nw = last_wrong.size > 0, truth.size > 0, windows.size
         for e in prange(M):
             xs = np.empty(K)
             for j in range(K):  # independent of each other: they overlap in the pipeline
@@ -935,17 +936,69 @@ if fused.available():  # pragma: no branch
                     values[j, e] = xs[j]
             else:
                 values[0, e] = xs[K - 1]
+            t = truth[e] if has_truth else -1
+            nh, rn, dn = nhat[e], run[e], done[e]
+            lw = last_wrong[e] if keep_wrong else -1
             for j in range(K):
-                if _rule_instant(k0 + j, xs[j], e, band, min_window, windows, nhat, run,
-                                 done, stopped, estimate, truth, last_wrong,
-                                 settle_until_stop, ended, need):
+                near = _in_band(xs[j], band)
+                nh, rn, dn, lw, stop, nd = _rule_next(
+                    k0 + j, near, _wrong(xs[j], has_truth, t), nh, rn, dn, lw,
+                    _window_of(windows, near), nw, min_window, keep_wrong, settle_until_stop,
+                    ended)
+                if stop:
+                    stopped[e], estimate[e] = k0 + j, near
+                if nd >= 0:
+                    need[e] = nd
                     break
+            nhat[e], run[e], done[e] = nh, rn, dn
+            if keep_wrong:
+                last_wrong[e] = lw
         if need.max() >= 0:
             return -2
         if ended == 0 and (done.all() or k0 + K - 1 >= max_steps):
             return K - 1
         return -1
 
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _chains(S, nt, kf, b0, W, m, P, M, k0, consts, tables, intervals, books):
+        """The rule for the chains of a group over the ``nt`` instants from ``kf`` (of the
+        call) whose squared probe speeds ``S`` holds, chain by chain: each chain is on its
+        own, so its instants run back to back (its branches then follow the chain, which
+        the processor predicts far better than a step's chains one after another)."""
+        strategy, delta, r1, r2, fb1, logc, band, min_window, settle_until_stop, ended = consts
+        windows, regions, r_low, den, truth = tables
+        lo, hi, near_r, wrong_r = intervals
+        nhat, run, done, stopped, estimate, last_wrong, need = books
+        keep_wrong, has_truth, nw = last_wrong.size > 0, truth.size > 0, windows.size
+        for j in range(m):
+            for r in range(W):
+                e = (b0 + r) * m + j
+                col = j * W + r
+                nh, rn, dn = nhat[e], run[e], done[e]
+                t = truth[e] if has_truth else -1
+                lw = last_wrong[e] if keep_wrong else -1
+                ph = kf % P
+                for tt in range(nt):
+                    h = ph * M + col
+                    ph = ph + 1 if ph + 1 < P else 0
+                    s2 = S[col, tt]
+                    if lo[h] <= s2 < hi[h]:
+                        near, wrong = near_r[h], wrong_r[h]
+                    else:
+                        x = _count_in(np.sqrt(s2) / den[e], strategy, delta, r1, r2, fb1, logc)
+                        near, wrong = _in_band(x, band), _wrong(x, has_truth, t)
+                        lo[h], hi[h], near_r[h], wrong_r[h] = _region(x, t, band, regions,
+                                                                      r_low, den[e])
+                    nh, rn, dn, lw, stop, nd = _rule_next(
+                        k0 + kf + tt, near, wrong, nh, rn, dn, lw, _window_of(windows, near),
+                        nw, min_window, keep_wrong, settle_until_stop, ended)
+                    if stop:
+                        stopped[e], estimate[e] = k0 + kf + tt, near
+                    if nd >= 0:
+                        need[e] = nd
+                nhat[e], run[e], done[e] = nh, rn, dn
+                if keep_wrong:
+                    last_wrong[e] = lw
 
     @njit(parallel=True, cache=True, error_model="numpy")
     def _whole_rule(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, exc, probe, G,
@@ -956,9 +1009,10 @@ if fused.available():  # pragma: no branch
         ``fused._whole``'s stepping (``G`` rings back to back per thread), and after each
         step, for each chain of each ring, the ratio its estimator measures (speed of the
         predecessor at ``probe[j]`` over the virtual robot's, ``den``), its estimate
-        (``_count_in``) and the rule (``_rule_apply``), as ``_rule_steps`` does from the
-        ratios. Nothing per step leaves the kernel: the last step's ratios and estimates go
-        to ``last_ratio``, ``last_x`` (runs times chains, flat).
+        (``_count_in``) and the rule (``_rule_next``), as ``_rule_steps`` does from the
+        ratios. The squared speeds of ``_T`` steps are kept and the rule then runs over them
+        chain by chain (``_chains``). Nothing per step leaves the kernel: the last step's
+        ratios and estimates go to ``last_ratio``, ``last_x`` (runs times chains, flat).
 
         The estimate is a monotone function of the ratio, so each robot keeps the interval of
         ratios over which the rule's view of its estimate (the integer it is in band of, if
@@ -979,32 +1033,24 @@ if fused.available():  # pragma: no branch
             P = 2 if sigma == 1 else 4
             lo, hi = np.full(P * M, np.inf), np.full(P * M, -np.inf)
             near_r, wrong_r = np.full(P * M, -1, np.int64), np.zeros(P * M, np.bool_)
+            S = np.empty((M, _T))
             iq, iv, iw, iqn, ivn = 0, 1, 2, 3, 4
             for k in range(steps):
                 fused._sweep(buf, iq, iv, iw, iqn, ivn, W, n, sigma, alpha, dt, loc, ent,
                              kind, idx, par, exc, k, b0)
                 iq, iv, iw, iqn, ivn = iqn, ivn, iv, iq, iw
                 vx, vy = buf[0, iv], buf[1, iv]
+                t = k % _T
                 for j in range(m):
                     for r in range(W):  # the row of robot probe[j]: adjacent numbers
                         a_ = probe[j] * W + r
-                        e = (b0 + r) * m + j
-                        h = (k % P) * M + j * W + r
-                        s2 = vx[a_] ** 2 + vy[a_] ** 2
-                        if lo[h] <= s2 < hi[h]:
-                            near = near_r[h]
-                            wrong = wrong_r[h]
-                            if near < 0 and nhat[e] < 0 and not wrong:
-                                continue  # out of band, still: nothing for the rule to do
-                        else:
-                            ratio = np.sqrt(s2) / den[e]
-                            x = _count_in(ratio, strategy, delta, r1, r2, fb1, logc)
-                            near, wrong = _in_band(x, band), _wrong(x, truth, e)
-                            _region(x, truth[e] if truth.size else -1, band, regions, r_low,
-                                    den[e], h, lo, hi, near_r, wrong_r)
-                        _rule_apply(k0 + k, e, near, wrong, min_window, windows, nhat, run,
-                                    done, stopped, estimate, last_wrong, settle_until_stop,
-                                    ended, need)
+                        S[j * W + r, t] = vx[a_] ** 2 + vy[a_] ** 2
+                if t == _T - 1 or k == steps - 1:
+                    _chains(S, t + 1, k - t, b0, W, m, P, M, k0,
+                            (strategy, delta, r1, r2, fb1, logc, band, min_window,
+                             settle_until_stop, ended),
+                            (windows, regions, r_low, den, truth), (lo, hi, near_r, wrong_r),
+                            (nhat, run, done, stopped, estimate, last_wrong, need))
             vx, vy = buf[0, iv], buf[1, iv]
             for r in range(W):  # the last step's ratios and estimates
                 for j in range(m):
@@ -1015,17 +1061,17 @@ if fused.available():  # pragma: no branch
             fused._store(buf, q, v, vo, b0, W, n, iq, iv, iw)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _region(x, t, band, regions, r_low, den, h, lo, hi, near_r, wrong_r):
-        """Robot ``h``'s interval ``[lo, hi)`` of squared speeds of the predecessor around its
-        estimate ``x`` over which what the rule sees stays as it is (empty where unknown):
-        the integer the estimate is in band of (or none), and, against the truth ``t``
-        (``-1``: none), whether it rounds to another count. From the ratios of ``regions``
-        (``region_table``): a count's band, or the gap between two bands (split at the
-        half-integer only where it rounds to the truth on one side); from ``r_low`` on where
-        the estimate is undefined or below 0.5. The bounds are the ratio's times ``den`` (the
-        virtual robot's speed), squared, and moved inwards by 8 units in the last place: then
-        every squared speed inside gives a ratio (``sqrt(s2) / den``, rounded) inside the
-        ratios' interval."""
+    def _region(x, t, band, regions, r_low, den):
+        """The interval ``[lo, hi)`` of squared speeds of the predecessor around an estimate
+        ``x`` over which what the rule sees stays as it is (empty where unknown), with what
+        it sees there: ``(lo, hi, near, wrong)``, the integer the estimate is in band of (or
+        -1), and, against the truth ``t`` (``-1``: none), whether it rounds to another count.
+        From the ratios of ``regions`` (``region_table``): a count's band, or the gap between
+        two bands (split at the half-integer only where it rounds to the truth on one side);
+        from ``r_low`` on where the estimate is undefined or below 0.5. The bounds are the
+        ratio's times ``den`` (the virtual robot's speed), squared, and moved inwards by 8
+        units in the last place: then every squared speed inside gives a ratio (``sqrt(s2) /
+        den``, rounded) inside the ratios' interval."""
         a, z, near, wrong = np.inf, -np.inf, np.int64(-1), t >= 0
         if not (math.isfinite(x) and x >= 0.5):
             a, z = r_low, np.inf
@@ -1044,9 +1090,7 @@ if fused.available():  # pragma: no branch
                 else:
                     a, z = regions[g, 2], regions[g, 5]
         eps = 8.0 * 2.220446049250313e-16
-        lo[h] = (a * den) ** 2 * (1.0 + eps)
-        hi[h] = (z * den) ** 2 * (1.0 - eps)
-        near_r[h], wrong_r[h] = near, wrong
+        return (a * den) ** 2 * (1.0 + eps), (z * den) ** 2 * (1.0 - eps), near, wrong
 
     @njit(cache=True, error_model="numpy")
     def _first_at_least(t, a, z, strategy, delta, r1, r2, fb1, logc):
@@ -1095,10 +1139,7 @@ if fused.available():  # pragma: no branch
 
     @njit(cache=True, error_model="numpy")
     def _region_one(x, t, band, regions, r_low, den):
-        lo, hi = np.empty(1), np.empty(1)
-        near, wrong = np.empty(1, np.int64), np.empty(1, np.bool_)
-        _region(x, t, band, regions, r_low, den, 0, lo, hi, near, wrong)
-        return lo[0], hi[0], near[0], wrong[0]
+        return _region(x, t, band, regions, r_low, den)
 
 
 def region_of(x: float, den: float, strategy: str, delta: float, band: float,
