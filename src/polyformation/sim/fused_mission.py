@@ -6,11 +6,12 @@ The kernel does between two events exactly what ``robot.program`` does at each i
 same order for each robot, with the laws of ``model.laws`` compiled as they are. Within a
 stage no robot reads what another writes in it (every message is sent before any is read,
 and every position read before any robot moves), so each stage runs the part every robot
-has first and the vertex robots' own part (counting, the vertex law) after. The stopping rule's windows come from
-``StopRule.window`` (a table made before the call), and the estimators' formulas are
-those of ``model.estimators`` written for one robot (``count_of``, tested equal). Events,
-detected silences, records and the logging of estimates stay in ``sim.mission``, which calls
-the kernel in chunks that end at the next thing that needs it.
+has first and the vertex robots' own part (counting, the vertex law) after. The stopping
+rule's windows come from ``StopRule.window`` (a table made before the call), and the
+estimators' formulas are those of ``model.estimators`` written for one robot (``count_of``,
+tested equal). Events, detected silences, records and the logging of estimates stay in
+``sim.mission``, which calls the kernel in chunks that end at the next thing that needs
+it.
 
 Randomness is not NumPy's: each random number is a hash of (seed, instant, run, robot, stream)
 (``uniform``), so a run does not depend on how the runs are spread over threads. A perturbed
@@ -242,6 +243,16 @@ if fused.available():  # pragma: no branch
         LF[i, w] = math.nan   # last_x
 
     @njit(inline="always", cache=True, error_model="numpy")
+    def _in_band(x, band):
+        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
+        ``estimators.stop_update`` decides it)."""
+        if math.isfinite(x):
+            near = np.int64(np.rint(x))
+            if near >= 1 and abs(x - near) <= band:
+                return near
+        return np.int64(-1)
+
+    @njit(inline="always", cache=True, error_model="numpy")
     def _window(windows, c):
         if c < 0 or c >= windows.size:
             return np.int64(9223372036854775807)
@@ -297,13 +308,8 @@ if fused.available():  # pragma: no branch
             ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
             x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
             LF[i, w] = x
-            near = np.int64(-1)
-            inband = False
-            if math.isfinite(x):
-                near = np.int64(np.rint(x))
-                inband = near >= 1 and abs(x - near) <= fp[9]
-            if not inband:
-                near = np.int64(-1)
+            near = _in_band(x, fp[9])
+            inband = near >= 1
             rn = 0
             if inband:
                 rn = LI[7, i, w] + 1 if near == LI[6, i, w] else 1
@@ -870,16 +876,6 @@ def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
 if fused.available():  # pragma: no branch
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _in_band(x, band):
-        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
-        ``estimators.stop_update`` decides it)."""
-        if math.isfinite(x):
-            near = np.int64(np.rint(x))
-            if near >= 1 and abs(x - near) <= band:
-                return near
-        return np.int64(-1)
-
-    @njit(inline="always", cache=True, error_model="numpy")
     def _wrong(x, has_truth, t):
         """Whether estimate ``x`` rounds to another count than the truth ``t`` (never, where
         no truth is given)."""
@@ -910,11 +906,6 @@ if fused.available():  # pragma: no branch
                 return near, r, True, lw, True, np.int64(-1)
         return near, r, dn, lw, False, np.int64(-1)
 
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _window_of(windows, near):
-        """``windows[near]`` where ``near`` indexes the table (the rule reads it only then)."""
-        return windows[min(max(near, 0), windows.size - 1)]
-
     @njit(parallel=True, cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
                     windows, nhat, run, done, stopped, estimate, truth, last_wrong,
@@ -943,7 +934,7 @@ if fused.available():  # pragma: no branch
                 near = _in_band(xs[j], band)
                 nh, rn, dn, lw, stop, nd = _rule_next(
                     k0 + j, near, _wrong(xs[j], has_truth, t), nh, rn, dn, lw,
-                    _window_of(windows, near), nw, min_window, keep_wrong, settle_until_stop,
+                    _window(windows, near), nw, min_window, keep_wrong, settle_until_stop,
                     ended)
                 if stop:
                     stopped[e], estimate[e] = k0 + j, near
@@ -990,7 +981,7 @@ if fused.available():  # pragma: no branch
                         lo[h], hi[h], near_r[h], wrong_r[h] = _region(x, t, band, regions,
                                                                       r_low, den[e])
                     nh, rn, dn, lw, stop, nd = _rule_next(
-                        k0 + kf + tt, near, wrong, nh, rn, dn, lw, _window_of(windows, near),
+                        k0 + kf + tt, near, wrong, nh, rn, dn, lw, _window(windows, near),
                         nw, min_window, keep_wrong, settle_until_stop, ended)
                     if stop:
                         stopped[e], estimate[e] = k0 + kf + tt, near
