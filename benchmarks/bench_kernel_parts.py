@@ -10,6 +10,10 @@ Prints, each the median of 3 after a warm-up:
 - the kernel's random numbers: ns per uniform and per normal number (one core);
 - the mission kernel on 200 hexagon-shaped rings of 120 robots under noise and loss
   (``polyform bench --mission``'s formation case): robot-steps/s on one thread and on all;
+- the floor that the random numbers set on that case: the rows of random numbers the kernel
+  draws for it (two uniform and four normal numbers a robot-step, drawn by the kernel's own
+  ``_uniform_rows`` and ``_normal_rows`` in its groups of lanes, on all threads) and nothing
+  else, against the mission engine's NumPy backend on the same case and 30 times that rate;
 - an estimation batch of 1000 rings of 120 robots (fused engine, 2500 steps): the whole run
   with the stopping rule in the stepping kernel (the engine's way for a batch without
   history), and with the rule outside it (``stop_rule_steps`` on the measured ratios, the
@@ -47,6 +51,27 @@ def _normals(N):
 
 
 @numba.njit(parallel=True)
+def _random_rows(groups, n, steps):
+    """Only the random numbers of the mission kernel's formation under noise and loss: per
+    instant and group of ``fm._W`` lanes, the two rows of uniform numbers (loss) and the four
+    rows of normal numbers (velocity noise) it draws, by its own functions."""
+    total = 0.0
+    for g in numba.prange(groups):
+        RU, RN = np.zeros((2, n, fm._W)), np.zeros((4, n, fm._W))
+        slow = np.zeros((n, fm._W), dtype=np.bool_)
+        bases = np.zeros(fm._W, dtype=np.uint64)
+        for k in range(steps):
+            for w in range(fm._W):
+                bases[w] = fm._base(u64(0), u64(k), u64(g * fm._W + w))
+            fm._uniform_rows(bases, n, 0, RU, 0)
+            fm._uniform_rows(bases, n, 1, RU, 1)
+            for j in range(4):
+                fm._normal_rows(bases, n, 2 + j, RN, j, slow)
+        total += RU[1, n - 1, 0] + RN[3, n - 1, 0]
+    return total
+
+
+@numba.njit(parallel=True)
 def _streams(A, reps):
     """A multiply-add over rows that each stay in one core's cache: what the machine's
     cores can add up to when each has its own work."""
@@ -66,6 +91,20 @@ def median_time(fn, repeats=3):
         fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def _random_floor(threads: int) -> None:
+    """The random numbers alone against 30x the NumPy backend, on the bench's case."""
+    steps = 208  # polyform bench --mission's steps
+    work = 120 * 200 * steps
+    numpy_rate = work / median_time(bench._runner("mission-numpy", "formation", 1, 120, 200,
+                                                  steps))
+    kernel_rate = work / median_time(bench._runner("mission-fused", "formation", 1, 120, 200,
+                                                   steps))
+    draw = work / median_time(lambda: _random_rows(200 // fm._W, 120, steps), repeats=5)
+    print(f"random numbers alone (2 uniform, 4 normal a robot-step, {threads} threads): "
+          f"{draw:.3g} robot-steps/s; the NumPy backend {numpy_rate:.3g}, 30x that "
+          f"{30 * numpy_rate:.3g}; the kernel {kernel_rate:.3g} ({kernel_rate / numpy_rate:.1f}x)")
 
 
 def main() -> None:
@@ -91,6 +130,7 @@ def main() -> None:
     numba.set_num_threads(threads)
     print(f"mission kernel, noise and loss: {rates[1]:.3g} robot-steps/s on 1 thread, "
           f"{rates[threads]:.3g} on {threads} ({rates[threads] / rates[1]:.2f}x)")
+    _random_floor(threads)
     est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
     spent = []
     real = fm.stop_rule_steps
