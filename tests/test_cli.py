@@ -262,9 +262,20 @@ def test_console_script_end_to_end(tmp_path):
     assert p.returncode == 0 and json.loads(p.stdout)["estimate"] == 6
 
 
-def test_bench_rows_and_table(capsys):
+def _fewer_steps(monkeypatch, name, steps=20):
+    """The bench's grid ``name`` with at most ``steps`` steps a case: the command's rows and
+    table are what these tests check, not the rates."""
+    from polyformation.studies import bench
+
+    grid = getattr(bench, name)
+    monkeypatch.setattr(bench, name, lambda *a, **k: [
+        (*c[:5], min(c[5], steps)) for c in grid(*a, **k)])
+
+
+def test_bench_rows_and_table(capsys, monkeypatch):
     """`bench --json`: one row per engine, phase and sigma, with the documented fields and a
     positive rate; the table compares with NumPy only where NumPy ran."""
+    _fewer_steps(monkeypatch, "default_cases")
     rows = call_json(capsys, "bench", "--quick", "-n", "200", "--engine", "numpy",
                      "--engine", "fused")
     assert {(r["engine"], r["phase"], r["sigma"]) for r in rows} == {
@@ -293,7 +304,8 @@ def test_bench_progress_counts_every_run():
     assert sum(ticks) == runs_made(cases, repeats=2) == 8
 
 
-def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys):
+def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
+    _fewer_steps(monkeypatch, "mission_cases")
     rows = call_json(capsys, "bench", "--mission", "--quick", "--batch", "3")
     assert {(r["engine"], r["phase"]) for r in rows} == {
         (e, p) for e in ("mission-numpy", "mission-fused") for p in ("estimation", "formation")}
