@@ -258,6 +258,31 @@ if fused.available():  # pragma: no branch
             return np.int64(9223372036854775807)
         return windows[c]
 
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
+                   settle_until_stop, ended):
+        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
+        only (the callers load and store its arrays: helpers that take arrays cost two
+        atomic reference counts per array and call, more than the rule itself). Its estimate
+        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
+        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
+        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
+        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
+        the table (``-1``: none; then the caller keeps nothing and calls again)."""
+        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
+            lw = k
+        if ended == 1:
+            return nh, rn, dn, lw, False, np.int64(-1)
+        r = np.int64(0)
+        if near >= 1:
+            r = rn + 1 if near == nh else np.int64(1)
+        if near >= 1 and r >= max(min_window, 4 * near):
+            if near >= nw:
+                return near, r, dn, lw, False, near
+            if r >= win and not dn:
+                return near, r, True, lw, True, np.int64(-1)
+        return near, r, dn, lw, False, np.int64(-1)
+
     @njit(cache=True, error_model="numpy")
     def _uniform_rows(bases, n, c_off, out, j):
         """``out[j, i, w]``: the uniform number of stream ``c_off`` of robot ``i`` of lane
@@ -309,16 +334,13 @@ if fused.available():  # pragma: no branch
             x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
             LF[i, w] = x
             near = _in_band(x, fp[9])
-            inband = near >= 1
-            rn = 0
-            if inband:
-                rn = LI[7, i, w] + 1 if near == LI[6, i, w] else 1
-            LI[7, i, w], LI[6, i, w] = rn, near
-            if inband and rn >= max(ip[8], 4 * near):
-                win = _window(windows, near)
-                done = rn >= win
-                if smoothing > 1 and done:
-                    done = rn >= win + 3 * smoothing
+            win = _window(windows, near)
+            if smoothing > 1 and 1 <= near < windows.size:  # the average lags by about L steps
+                win += 3 * smoothing
+            nh, rn, _, _, done, _ = _rule_next(k, near, False, LI[6, i, w], LI[7, i, w], False,
+                                               np.int64(-1), win, windows.size, ip[8], False,
+                                               0, 0)
+            LI[7, i, w], LI[6, i, w] = rn, nh
         capped = (not done) and (k - LI[8, i, w] >= est_cap)
         if not (done or capped):
             return False
@@ -880,31 +902,6 @@ if fused.available():  # pragma: no branch
         """Whether estimate ``x`` rounds to another count than the truth ``t`` (never, where
         no truth is given)."""
         return has_truth and not (math.isfinite(x) and np.rint(x) == t)
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
-                   settle_until_stop, ended):
-        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
-        only (the callers load and store its arrays: helpers that take arrays cost two
-        atomic reference counts per array and call, more than the rule itself). Its estimate
-        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
-        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
-        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
-        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
-        the table (``-1``: none; then the caller keeps nothing and calls again)."""
-        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
-            lw = k
-        if ended == 1:
-            return nh, rn, dn, lw, False, np.int64(-1)
-        r = np.int64(0)
-        if near >= 1:
-            r = rn + 1 if near == nh else np.int64(1)
-        if near >= 1 and r >= max(min_window, 4 * near):
-            if near >= nw:
-                return near, r, dn, lw, False, near
-            if r >= win and not dn:
-                return near, r, True, lw, True, np.int64(-1)
-        return near, r, dn, lw, False, np.int64(-1)
 
     @njit(parallel=True, cache=True, error_model="numpy")
     def _rule_steps(k0, ratios, strategy, delta, r1, r2, fb1, logc, band, min_window,
