@@ -397,8 +397,8 @@ if fused.available():  # pragma: no branch
         keep_old = ip[0] == 2 or ip[1] == 2  # only sigma = 2 hears the previous instant
         hear = k >= delay
         if hear and loss > 0.0:
-            _uniform_rows(bases, n, 0, RU, 0)
-            _uniform_rows(bases, n, 1, RU, 1)
+            for j in range(2):  # a variable, so that one compile serves both rows
+                _uniform_rows(bases, n, j, RU, j)
         if hear and noise_v > 0.0:
             for j in range(4):
                 _normal_rows(bases, n, 2 + j, RN, j, slow)
@@ -709,8 +709,9 @@ if fused.available():  # pragma: no branch
     def _pass(runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
               succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs, formed,
               last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
-        for g in prange(runs.shape[0]):
-            _group(g, runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i,
+        for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
+            # _group would be compiled for both (the parfor's typing sees the signed one)
+            _group(np.int64(g), runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i,
                    h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows,
                    errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
 
