@@ -260,6 +260,86 @@ def test_ctrl_c_during_run_exits_130_and_keeps_the_previous_results(tmp_path):
     assert after == before  # nothing half-written, no temporary files left
 
 
+def test_ctrl_c_inside_numbas_compiler_is_raised_once_the_compile_is_done():
+    """An interrupt inside numba's compiler breaks it (a traceback, or the interrupt lost):
+    the command's handler holds it until the compiler's outermost lock is let go."""
+    import numba
+    from numba.core.compiler_lock import global_compiler_lock
+
+    from polyformation import interrupts
+
+    seen = []
+    with interrupts.held_while_compiling(signal.SIGINT):
+        assert signal.getsignal(signal.SIGINT) is interrupts.raise_interrupt
+        with pytest.raises(KeyboardInterrupt):
+            with global_compiler_lock:
+                with global_compiler_lock:  # a compile inside a compile, as numba's are
+                    signal.raise_signal(signal.SIGINT)
+                    signal.raise_signal(signal.SIGINT)  # pressed twice: one interrupt
+                    seen.append("held inside")
+                seen.append("held past the inner compile")
+            seen.append("not raised at the end")
+        assert seen == ["held inside", "held past the inner compile"]
+        assert not interrupts._HELD
+        with pytest.raises(KeyboardInterrupt):  # outside the compiler: at once
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert numba.njit(lambda x: x + 1)(1) == 2  # later compiles are left alone
+
+
+def test_ctrl_c_during_a_real_compile_comes_after_the_compile():
+    """A real compile, interrupted in its lowering pass: the function is compiled to the end
+    (not left half-done in numba's caches), and then the interrupt is raised."""
+    import numba
+    from numba.core import event
+
+    from polyformation import interrupts
+
+    class _CtrlC(event.Listener):  # Ctrl-C pressed while numba lowers the function
+        def on_start(self, ev):
+            if ev.data["name"].startswith("native_lowering"):
+                signal.raise_signal(signal.SIGINT)
+
+        def on_end(self, ev):
+            pass
+
+    f = numba.njit(lambda x: 3 * x + 1)
+    with interrupts.held_while_compiling(signal.SIGINT):
+        with event.install_listener("numba:run_pass", _CtrlC()):
+            with pytest.raises(KeyboardInterrupt):
+                f(2)
+    assert len(f.signatures) == 1 and f(2) == 7
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_numba_compiles_exits_130_in_one_line(tmp_path):
+    """A long mission runs on the compiled backend, which with an empty numba cache compiles
+    for tens of seconds on this kind of machine, so Ctrl-C 5 s after the start lands inside
+    the compiler. Before the handler held it, that ended in a traceback (exit 1)."""
+    long = dict(BUILTIN["hexagon-120"])
+    long["formation"] = {**long["formation"], "max_steps": 1_000_000}
+    long["perturbations"] = {"noise_position": 1e-6}
+    spec = tmp_path / "long.toml"
+    spec.write_text(to_toml(long))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    proc = subprocess.Popen([sys.executable, "-m", "polyformation.cli", "run", str(spec),
+                             "--out", str(tmp_path / "run"), "--quiet", "--max-steps",
+                             "1000000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        time.sleep(5.0)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, (stdout, stderr)
+    assert stderr.strip().splitlines() == ["polyform: interrupted"], (stdout, stderr)
+    assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())
+
+
 @pytest.mark.parametrize("args, fragment", [
     (["estimate", "-n", "20000000"], "robots must be <= 10,000,000"),
     (["estimate", "-n", "5", "--max-steps", "1000000000"], "--max-steps must be in"),

@@ -8,8 +8,8 @@ import polyformation as pf
 
 ROOT = pathlib.Path(pf.__file__).parent
 #: Each layer may import from itself and the layers before it, never from a later one.
-LAYERS = [("errors", "defaults", "_version"), ("model",), ("io",), ("viz",), ("robot",),
-          ("sim",), ("studies",), ("cli", "__init__", "__main__")]
+LAYERS = [("errors", "defaults", "_version", "interrupts"), ("model",), ("io",), ("viz",),
+          ("robot",), ("sim",), ("studies",), ("cli", "__init__", "__main__")]
 LONGEST_FUNCTION = 80
 
 

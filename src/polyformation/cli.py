@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,6 +21,7 @@ import typer
 from . import defaults
 from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
+from .interrupts import held_while_compiling
 from .io.files import check_writable, check_writable_file
 from .model.analysis import PHASES, stability_report
 from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGY_SIGMA, strategy_sigma
@@ -1112,6 +1114,11 @@ def _interrupted(exc: BaseException) -> bool:
 
 def main(argv=None) -> int:
     """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
+    with held_while_compiling(signal.SIGINT):  # Ctrl-C while numba compiles: after it
+        return _main(argv)
+
+
+def _main(argv) -> int:
     command = typer.main.get_command(app)
     try:
         rv = command.main(args=argv, prog_name="polyform", standalone_mode=False)

@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..interrupts import raise_interrupt
 from ..model import laws
 from . import program as prog
 from . import wire
@@ -855,7 +856,8 @@ class RobotNode:
         """Run the robot to the end; its exit status (0, 3 when it gave up, 130 on SIGINT)."""
         status, why = 0, None
         self._t_start, self._k_start = None, 0
-        old = signal.signal(signal.SIGTERM, _terminate)
+        # SIGTERM ends the robot as Ctrl-C does (after a numba compile under way)
+        old = signal.signal(signal.SIGTERM, raise_interrupt)
         try:
             if self.cfg.log_dir is not None:
                 path = Path(self.cfg.log_dir) / f"robot-{self.id}.log"
@@ -913,10 +915,6 @@ def _copy(items: deque) -> list:
             return list(items)
         except RuntimeError:  # it changed while being copied
             continue
-
-
-def _terminate(signum, frame):
-    raise KeyboardInterrupt
 
 
 def die_with_parent() -> None:
