@@ -1288,10 +1288,10 @@ def ruled_estimation_steps(state: dict, consts: dict, k0: int, steps: int, books
 
 def _truth_arrays(books, shape):
     """The truth per estimating robot (empty if none) and a copy of the last wrong instants,
-    flat, for the compiled rule."""
+    flat, for the compiled rule (copies, never read-only views: numba compiles anew for a
+    read-only array)."""
     truth = (np.zeros(0, dtype=np.int64) if books.truth is None else
-             np.ascontiguousarray(np.broadcast_to(books.truth, shape).reshape(-1),
-                                  dtype=np.int64))
+             np.array(np.broadcast_to(books.truth, shape).reshape(-1), dtype=np.int64))
     lw = (np.zeros(0, dtype=np.int64) if books.last_wrong is None
           else books.last_wrong.reshape(-1).copy())
     return truth, lw
