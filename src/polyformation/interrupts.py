@@ -55,7 +55,16 @@ def _let_go() -> None:
 
 def raise_interrupt(signum, frame) -> None:
     """A signal handler: KeyboardInterrupt now, or once numba's compiler is done where the
-    main thread is inside it."""
+    main thread is inside it.
+
+    Examples
+    --------
+    >>> try:
+    ...     raise_interrupt(signal.SIGINT, None)  # outside the compiler: at once
+    ... except KeyboardInterrupt:
+    ...     print("interrupted")
+    interrupted
+    """
     lock = _compiler_lock()
     if lock is not None and lock.is_locked():
         _raise_when_compiled(lock)
@@ -67,7 +76,16 @@ def raise_interrupt(signum, frame) -> None:
 def held_while_compiling(signum: int = signal.SIGINT):
     """``raise_interrupt`` as the handler of ``signum`` for the block (in the main thread,
     and for SIGINT only where Python's default handler is in place), the previous handler
-    back afterwards."""
+    back afterwards.
+
+    Examples
+    --------
+    >>> with held_while_compiling(signal.SIGINT):
+    ...     signal.getsignal(signal.SIGINT) is raise_interrupt
+    True
+    >>> signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    True
+    """
     old = signal.getsignal(signum)
     mine = threading.current_thread() is threading.main_thread() and (
         signum != signal.SIGINT or old is signal.default_int_handler)
