@@ -104,7 +104,8 @@ def _random_floor(threads: int) -> None:
     draw = work / median_time(lambda: _random_rows(200 // fm._W, 120, steps), repeats=5)
     print(f"random numbers alone (2 uniform, 4 normal a robot-step, {threads} threads): "
           f"{draw:.3g} robot-steps/s; the NumPy backend {numpy_rate:.3g}, 30x that "
-          f"{30 * numpy_rate:.3g}; the kernel {kernel_rate:.3g} ({kernel_rate / numpy_rate:.1f}x)")
+          f"{30 * numpy_rate:.3g}; the kernel {kernel_rate:.3g} "
+          f"({kernel_rate / numpy_rate:.1f}x)")
 
 
 def main() -> None:

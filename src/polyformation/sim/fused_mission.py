@@ -711,9 +711,9 @@ if fused.available():  # pragma: no branch
               last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
         for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
             # _group would be compiled for both (the parfor's typing sees the signed one)
-            _group(np.int64(g), runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i,
-                   h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows,
-                   errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
+            _group(np.int64(g), runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v,
+                   net_i, h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip,
+                   windows, errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
 
 
 _I_STATE = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
@@ -1126,11 +1126,6 @@ if fused.available():  # pragma: no branch
         return out
 
 
-    @njit(cache=True, error_model="numpy")
-    def _region_one(x, t, band, regions, r_low, den):
-        return _region(x, t, band, regions, r_low, den)
-
-
 def region_of(x: float, den: float, strategy: str, delta: float, band: float,
               truth: int = -1, top: int = 64) -> tuple[float, float, int, bool]:
     """The in-kernel rule's interval ``[lo, hi)`` of squared predecessor speeds around an
@@ -1146,8 +1141,8 @@ def region_of(x: float, den: float, strategy: str, delta: float, band: float,
     (20, False, True)
     """
     regions, r_low = region_table(strategy, delta, band, top)
-    lo, hi, near, wrong = _region_one(float(x), int(truth), float(band), regions,
-                                      float(r_low), float(den))
+    lo, hi, near, wrong = _region(float(x), int(truth), float(band), regions, float(r_low),
+                                  float(den))
     return float(lo), float(hi), int(near), bool(wrong)
 
 
