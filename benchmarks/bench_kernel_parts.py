@@ -10,6 +10,10 @@ Prints, each the median of 3 after a warm-up:
 - the kernel's random numbers: ns per uniform and per normal number (one core);
 - the mission kernel on 200 hexagon-shaped rings of 120 robots under noise and loss
   (``polyform bench --mission``'s formation case): robot-steps/s on one thread and on all;
+- a normal number's parts (one thread, rows of 120 robots by 8 lanes as the kernel draws
+  them): the hash alone, the ziggurat's common case, the whole draw with its rare branch;
+  and a row of uniform numbers drawn the kernel's way (scalar) against a flat loop that
+  LLVM vectorizes;
 - the floor that the random numbers set on that case: the rows of random numbers the kernel
   draws for it (two uniform and four normal numbers a robot-step, drawn by the kernel's own
   ``_uniform_rows`` and ``_normal_rows`` in its groups of lanes, on all threads) and nothing
@@ -69,6 +73,76 @@ def _random_rows(groups, n, steps):
                 fm._normal_rows(bases, n, 2 + j, RN, j, slow)
         total += RU[1, n - 1, 0] + RN[3, n - 1, 0]
     return total
+
+
+@numba.njit
+def _hash_rows(bases, n, c_off, out, j, slow):
+    """The hash of each number of a row of normal numbers, and nothing else."""
+    for i in range(n):
+        c = u64(i * fm._STREAMS + c_off)
+        for w in range(out.shape[2]):
+            out[j, i, w] = float(fm._draw(bases[w], c) >> u64(11))
+
+
+@numba.njit
+def _common_rows(bases, n, c_off, out, j, slow):
+    """``fm._normal_rows`` without its rare branch (not the normal numbers, only their
+    common case's cost)."""
+    for i in range(n):
+        c = u64(i * fm._STREAMS + c_off)
+        for w in range(out.shape[2]):
+            hz, iz = fm._zig_bits(fm._draw(bases[w], c))
+            out[j, i, w] = hz * fm._WN[iz]
+            slow[i, w] = not abs(hz) < fm._KN[iz]
+
+
+@numba.njit
+def _flat_uniforms(bases, n, c_off, out, j, slow):
+    """``fm._uniform_rows`` as one flat loop over precomputed bases and counters, which LLVM
+    vectorizes (AVX-512 ``vpmullq`` for the hash's multiplies)."""
+    o = out[j].reshape(-1)
+    L = out.shape[2]
+    bb, cc = np.empty(n * L, np.uint64), np.empty(n * L, np.uint64)
+    for i in range(n):
+        for w in range(L):
+            bb[i * L + w], cc[i * L + w] = bases[w], u64(i * fm._STREAMS + c_off)
+    for e in range(n * L):
+        o[e] = fm._uni(bb[e], cc[e])
+
+
+@numba.njit
+def _rows_of(kind, bases, n, out, slow, reps):
+    for r in range(reps):
+        c = 2 + (r & 3) + 16 * r
+        if kind == 0:
+            _hash_rows(bases, n, c, out, 0, slow)
+        elif kind == 1:
+            _common_rows(bases, n, c, out, 0, slow)
+        elif kind == 2:
+            fm._normal_rows(bases, n, c, out, 0, slow)
+        elif kind == 3:
+            fm._uniform_rows(bases, n, c, out, 0)
+        else:
+            _flat_uniforms(bases, n, c, out, 0, slow)
+
+
+def _number_parts() -> None:
+    """ns per number of the parts of the kernel's rows of random numbers, on one thread,
+    timed in turns (7 rounds, medians)."""
+    n, reps = 120, 20_000
+    bases = np.array([fm._base(u64(7), u64(3), u64(b)) for b in range(fm._W)], dtype=np.uint64)
+    out, slow = np.zeros((1, n, fm._W)), np.zeros((n, fm._W), dtype=np.bool_)
+    names = ("hash", "common case", "whole normal", "uniform (kernel)", "uniform (flat)")
+    times = {k: [] for k in range(len(names))}
+    for k in times:
+        _rows_of(k, bases, n, out, slow, 2)
+    for _ in range(7):
+        for k in times:
+            t0 = time.process_time()
+            _rows_of(k, bases, n, out, slow, reps)
+            times[k].append((time.process_time() - t0) / (reps * n * fm._W) * 1e9)
+    print("random numbers, ns a number on one thread: " + ", ".join(
+        f"{name} {np.median(times[k]):.2f}" for k, name in enumerate(names)))
 
 
 @numba.njit(parallel=True)
@@ -131,6 +205,9 @@ def main() -> None:
     numba.set_num_threads(threads)
     print(f"mission kernel, noise and loss: {rates[1]:.3g} robot-steps/s on 1 thread, "
           f"{rates[threads]:.3g} on {threads} ({rates[threads] / rates[1]:.2f}x)")
+    numba.set_num_threads(1)
+    _number_parts()
+    numba.set_num_threads(threads)
     _random_floor(threads)
     est = bench._runner("fused", "estimation", 1, 120, 1000, 2500)
     spent = []
