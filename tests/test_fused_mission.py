@@ -252,3 +252,37 @@ def test_a_run_does_not_depend_on_its_batch(B):
     part = run_mission(q0=q0[:B], **kw)
     np.testing.assert_array_equal(part.positions, full.positions[:, :B])
     np.testing.assert_array_equal(part.max_error, full.max_error[:, :B])
+
+
+def test_the_compiled_rule_gets_writable_truth():
+    """A read-only view (``np.broadcast_to``) would make numba compile ``_rule_steps`` a
+    second time, for read-only arrays."""
+    from types import SimpleNamespace
+
+    for given_truth in (np.array([[3, 4], [3, 4]]), np.array([[3, 4]]), np.array([3, 4])):
+        truth, lw = fm._truth_arrays(SimpleNamespace(truth=given_truth, last_wrong=None),
+                                     (2, 2))
+        assert truth.flags.writeable and truth.tolist() == [3, 4, 3, 4] and lw.size == 0
+
+
+@pytest.mark.slow
+def test_a_fused_mission_compiles_each_function_once(tmp_path):
+    """On an empty numba cache (a fresh process), a perturbed fused mission compiles the
+    mission kernel's functions once each: ``_group`` was compiled for ``prange``'s unsigned
+    index and for the signed one, ``_uniform_rows`` for each literal row."""
+    import os
+    import subprocess
+    import sys
+
+    child = (
+        "from polyformation.studies import bench\n"
+        "from polyformation.sim import fused_mission as fm\n"
+        "bench._runner('mission-fused', 'formation', 1, 120, 4, 20)()\n"
+        "bench._runner('mission-fused', 'estimation', 1, 120, 4, 20)()\n"
+        "print(len(fm._group.signatures), len(fm._uniform_rows.signatures),"
+        " len(fm._normal_rows.signatures))\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "1", "1"], out.stdout
