@@ -95,3 +95,40 @@ def test_viewer_data_roles_and_info():
     assert d["roles"][1] == "anchor" and d["roles"][21] == "vertex"
     assert d["info"][21].startswith("vertex robot s_1; estimates chain 0 (20 robots)")
     assert d["info"][0].startswith("robot in chain 5")
+
+
+def _no_object_arrays(npz_path):
+    with np.load(npz_path, allow_pickle=False) as z:
+        for k in z.files:
+            assert z[k].dtype != object, k
+
+
+def test_a_mission_folder_opens_in_view_and_animate_with_its_crashed_robot_marked(tmp_path,
+                                                                                 capsys):
+    d = tmp_path / "m"
+    assert main(["run", "triangle-7", "--crash", "3@100", "--out", str(d), "--quiet"]) == 0
+    _no_object_arrays(d / "mission.npz")
+    page = tmp_path / "m.html"
+    assert main(["view", str(d), "--out", str(page), "--max-frames", "60"]) == 0
+    data = json.loads(re.search(r'<script id="data" type="application/json">(.*?)</script>',
+                                page.read_text(), re.S).group(1))
+    assert len(data["rings"]) >= 2  # the ring before the crash and after the repair
+    assert data["rings"][data["ring_of"][0]]["roles"][3] == "robot"
+    assert data["rings"][data["ring_of"][-1]]["roles"][3] == "out"
+    assert data["gone"][-1] == [3] and data["gone"][0] == []
+    # robot 3 is drawn where it was last seen, not dropped
+    assert data["pos"][-1][6] is not None
+    assert main(["animate", str(d), "--out", str(tmp_path / "m.gif"), "--fps", "4",
+                 "--duration", "1", "--size", "200", "--quiet"]) == 0
+
+
+def test_animation_frames_have_axes_in_metres():
+    from polyformation.sim.simulation import run_scenario
+    from polyformation.viz.animate import render_frames
+
+    (frame,) = list(render_frames(run_scenario("triangle-7"), 1, size_px=300))
+    # the left margin holds the y axis' tick labels and label: dark pixels in many columns
+    # left of the plot box (a bare frame has one dark column there, the box's edge)
+    # (below the title line)
+    dark_columns = (frame[40:270, :28] < 100).all(axis=-1).any(axis=0)
+    assert dark_columns.sum() >= 5

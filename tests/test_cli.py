@@ -320,11 +320,26 @@ def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
     assert_one_line_error(*call(capsys, "bench", "--batch", "0"), "--batch must be in")
 
 
-@pytest.mark.parametrize("out, fragment", [("/proc/x", "cannot write to /proc/x"),
+@pytest.mark.parametrize("out, fragment", [("/proc/x", "cannot make the folder /proc/x"),
                                            ("/dev/null", "it is a file, not a folder")])
 def test_unwritable_output_is_refused_before_any_work(out, fragment, capsys):
     assert_one_line_error(*call(capsys, "run", "triangle-7", "--out", out), fragment)
     assert_one_line_error(*call(capsys, "robustness", "--quick", "--out", out), fragment)
+
+
+def test_output_files_in_unwritable_places_are_refused_in_one_line(capsys, tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text('kind = "run"\nbase = "triangle-7"\n[grid]\n"initial.seed" = [0, 1]\n')
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for out, fragment in (("/proc/x.csv", "cannot write to /proc: the folder exists but "
+                                          "takes no new files"),
+                          (f"{afile}/x.csv", "it is a file, not a folder"),
+                          ("/proc/nope/x.csv", "cannot make the folder /proc/nope")):
+        assert_one_line_error(*call(capsys, "sweep", str(spec), "--out", out, "--serial"),
+                              fragment)
+    assert_one_line_error(*call(capsys, "animate", "triangle-7", "--out", "/proc/x.gif"),
+                          "cannot write to /proc: the folder exists but takes no new files")
 
 
 def test_mission_json_lists_chains_and_max_steps_runs_them_all(capsys):
@@ -337,3 +352,26 @@ def test_mission_json_lists_chains_and_max_steps_runs_them_all(capsys):
     full = call_json(capsys, "run", "triangle-7", "--loss", "0.05", "--stale-messages",
                      "alternate", "--max-steps", "1500")
     assert full["steps"] == full["formation_start"] + 1500
+
+
+def test_version_option(capsys):
+    rc, out, err = call(capsys, "--version")
+    assert rc == 0 and out.strip().startswith("polyform ") and out.split()[1][0].isdigit()
+
+
+def test_an_interrupted_run_leaves_no_empty_output_folder(capsys, tmp_path, monkeypatch):
+    import polyformation.sim.simulation as simulation
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(simulation, "run_scenario", interrupted)
+    out = tmp_path / "runs" / "tri"
+    rc, _, err = call(capsys, "run", "triangle-7", "--out", out)
+    assert rc == 130 and err.strip() == "polyform: interrupted"
+    assert not (tmp_path / "runs").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "old.txt").write_text("mine")
+    rc, _, _ = call(capsys, "run", "triangle-7", "--out", kept)
+    assert rc == 130 and (kept / "old.txt").read_text() == "mine"

@@ -397,12 +397,11 @@ def test_smoothing_counts_through_noise_that_stops_the_single_measurement():
     assert out[300] == [(10, False)] * 4
 
 
-def test_view_refuses_a_mission_with_one_line(tmp_path, capsys):
+def test_view_plays_a_mission(tmp_path, capsys):
     from polyformation.cli import main
 
     assert main(["run", "triangle-7", "--noise-position", "1e-4", "--out", str(tmp_path),
                  "--quiet"]) == 0
     capsys.readouterr()
-    assert main(["view", str(tmp_path)]) == 2
-    out, err = capsys.readouterr()
-    assert err.count("\n") == 1 and "use `polyform animate` for a mission" in err
+    assert main(["view", str(tmp_path)]) == 0
+    assert "window.polyview" in (tmp_path / "view.html").read_text()

@@ -376,3 +376,21 @@ def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tm
     s = assert_equals_simulation(res, load_scenario(str(path)))
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
     assert s["estimation_steps"] == (23 if strategy == "fast" else 3)  # 6 n + 5, n
+
+
+@pytest.mark.slow
+def test_a_swarm_with_kills_and_joins_writes_a_folder_that_view_and_animate_open(tmp_path,
+                                                                                capsys):
+    out = tmp_path / "swarm"
+    assert main(["swarm", "triangle-7", "--kill", "3@150", "--join", "5@300", "--out",
+                 str(out)]) == 0
+    with np.load(out / "mission.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    assert main(["animate", str(out), "--out", str(tmp_path / "x.gif"), "--duration", "1",
+                 "--size", "200", "--quiet"]) == 0
+    assert main(["view", str(out), "--out", str(tmp_path / "x.html")]) == 0
+    from polyformation.sim.simulation import load_run
+
+    res = load_run(out)
+    orders = [t["order"] for t in res.topologies]
+    assert 3 in orders[0] and 3 not in orders[-1] and 7 in orders[-1]

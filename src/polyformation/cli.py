@@ -22,11 +22,17 @@ from . import defaults
 from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
 from .interrupts import held_while_compiling
-from .io.files import check_writable, check_writable_file
+from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_empty_made
 from .model.analysis import PHASES, stability_report
 from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGY_SIGMA, strategy_sigma
 from .model.ring import Ring
 from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
+
+def _print_version(value: bool) -> None:
+    if value:
+        print(f"polyform {__version__}")
+        raise typer.Exit(0)
+
 
 app = typer.Typer(
     name="polyform",
@@ -139,6 +145,14 @@ def _check_stale_messages(value):
         raise InputError(f"--stale-messages must be one of {', '.join(STALE_MESSAGES)}, got "
                          f"'{value}'")
     return value
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", "-V", callback=_print_version,
+                                 is_eager=True, help="print the version and exit"),
+) -> None:
+    """Self-organized polygon formation of robot swarms by distributed estimation."""
 
 
 @app.command()
@@ -962,9 +976,6 @@ def view(
     if out is not None:
         check_writable_file(out)
     result = _load_or_run(source, quiet)
-    if not hasattr(result, "ring"):
-        raise InputError(f"{source} is a mission (perturbations or events): the HTML viewer "
-                         "plays runs of a fixed ring; use `polyform animate` for a mission")
     if out is None:
         out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
     path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())
@@ -1056,6 +1067,7 @@ def sweep(
         raise InputError(f"--workers must be >= 1, got {workers}")
     if not str(out) or out.is_dir() or out.suffix.lower() not in (".csv", ".parquet"):
         raise InputError(f"--out must be a file ending in .csv or .parquet, got '{out}'")
+    check_writable_file(out)
     parquet = out.suffix.lower() == ".parquet"
     if parquet:
         try:
@@ -1114,8 +1126,16 @@ def _interrupted(exc: BaseException) -> bool:
 
 def main(argv=None) -> int:
     """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
-    with held_while_compiling(signal.SIGINT):  # Ctrl-C while numba compiles: after it
-        return _main(argv)
+    MADE_FOLDERS.clear()
+    rc = 1
+    try:
+        with held_while_compiling(signal.SIGINT):  # Ctrl-C while numba compiles: after it
+            rc = _main(argv)
+        return rc
+    finally:
+        if rc != 0:  # a failed or interrupted command leaves no empty output folder behind
+            remove_empty_made()
+        MADE_FOLDERS.clear()
 
 
 def _main(argv) -> int:

@@ -30,7 +30,7 @@ from ..errors import InputError
 __all__ = ["atomic_target", "atomic_write_bytes", "check_writable", "check_writable_file",
            "write_run",
            "write_mission", "read_run_folder", "read_mission_folder", "phase_arrays",
-           "phase_kwargs"]
+           "phase_kwargs", "pack_topologies", "unpack_topologies"]
 
 
 @contextlib.contextmanager
@@ -193,13 +193,66 @@ def write_mission(result, out_dir, figures: dict | None = None) -> list[Path]:
                         positions=result.positions, max_error=result.max_error, q=result.q,
                         v=result.v, order=np.asarray(result.order),
                         vertices=np.asarray(result.vertices), r_star=result.r_star,
-                        converged=result.converged, frame_topology=result.frame_topology,
-                        frame_counting=result.frame_counting,
-                        topologies=np.asarray(json.dumps(result.topologies)),
-                        initial_order=np.asarray(result.initial_order))
+                        converged=result.converged,
+                        frame_topology=np.asarray(result.frame_topology, dtype=np.int64),
+                        frame_counting=np.asarray(result.frame_counting, dtype=bool),
+                        initial_order=np.asarray(result.initial_order, dtype=np.int64),
+                        **pack_topologies(result.topologies))
     written.append(atomic_write_bytes(out / "mission.npz", buf.getvalue()))
     written.extend(_write_figures(out, figures))
     return written
+
+
+def pack_topologies(topologies: list) -> dict:
+    """The rings a mission went through (dicts of ``order``, ``vertices``, ``r_star``) as plain
+    arrays, flat values plus offsets, so that ``numpy.load`` reads them without pickle:
+    ``topology_order`` and ``topology_order_at`` (ring ``j``'s order is
+    ``topology_order[at[j]:at[j + 1]]``), ``topology_vertices``, ``topology_r_star`` (one row
+    per vertex robot) and ``topology_vertices_at``.
+
+    Examples
+    --------
+    >>> rings = [{"order": [0, 1, 2], "vertices": [0, 2], "r_star": [[1, 0], [-1, 0]]},
+    ...          {"order": [0, 2], "vertices": [0], "r_star": [[0, 0]]}]
+    >>> z = pack_topologies(rings)
+    >>> z["topology_order"].tolist(), z["topology_order_at"].tolist()
+    ([0, 1, 2, 0, 2], [0, 3, 5])
+    >>> unpack_topologies(z) == rings
+    True
+    """
+    def flat(key, shape):
+        parts = [np.asarray(t[key], dtype=float if key == "r_star" else np.int64).reshape(shape)
+                 for t in topologies]
+        empty = np.zeros((0,) + shape[1:], dtype=float if key == "r_star" else np.int64)
+        return np.concatenate(parts) if parts else empty
+
+    def offsets(key):
+        return np.concatenate([[0], np.cumsum([len(t[key]) for t in topologies])]).astype(
+            np.int64)
+
+    return {"topology_order": flat("order", (-1,)), "topology_order_at": offsets("order"),
+            "topology_vertices": flat("vertices", (-1,)),
+            "topology_r_star": flat("r_star", (-1, 2)),
+            "topology_vertices_at": offsets("vertices")}
+
+
+def unpack_topologies(z) -> list:
+    """The list of rings stored by ``pack_topologies`` (older files: a JSON string under
+    ``topologies``).
+
+    Examples
+    --------
+    >>> ring = {"order": [0, 1], "vertices": [0], "r_star": [[0.0, 0.0]]}
+    >>> unpack_topologies(pack_topologies([ring])) == [ring]
+    True
+    """
+    if "topology_order" not in z:
+        return json.loads(str(z["topologies"]))
+    oa, va = z["topology_order_at"], z["topology_vertices_at"]
+    order, verts, r_star = z["topology_order"], z["topology_vertices"], z["topology_r_star"]
+    return [{"order": order[oa[j]:oa[j + 1]].tolist(),
+             "vertices": verts[va[j]:va[j + 1]].tolist(),
+             "r_star": r_star[va[j]:va[j + 1]].tolist()} for j in range(len(oa) - 1)]
 
 
 def phase_arrays(prefix: str, phase) -> dict:
@@ -230,7 +283,7 @@ def check_writable_file(path) -> Path:
     >>> check_writable_file("/proc/x/movie.gif")
     Traceback (most recent call last):
     ...
-    polyformation.errors.InputError: cannot write to /proc/x: No such file or directory
+    polyformation.errors.InputError: cannot make the folder /proc/x: No such file or directory
     """
     path = Path(path)
     if str(path) == "" or path.is_dir():
@@ -334,6 +387,33 @@ def read_mission_folder(directory) -> tuple[dict, dict]:
     return _read(Path(directory), "summary.json", "mission.npz", "mission")
 
 
+#: Folders that ``check_writable`` made in this process, outermost first in each path: a command
+#: that fails or is interrupted removes those it left empty (``remove_empty_made``).
+MADE_FOLDERS: list[Path] = []
+
+
+def remove_empty_made() -> None:
+    """Remove the folders ``check_writable`` made that are still empty (nested empty folders
+    too), as a command that failed or was interrupted leaves them.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp()) / "a" / "b"
+    >>> _ = check_writable(d)
+    >>> remove_empty_made()
+    >>> d.parent.exists()
+    False
+    """
+    while MADE_FOLDERS:
+        top = MADE_FOLDERS.pop()
+        for d in sorted((p for p in top.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        with contextlib.suppress(OSError):
+            top.rmdir()
+
+
 def check_writable(out_dir) -> Path:
     """Refuse, before any work, an output folder that cannot be made or written: one line
     naming it (``InputError``). Creates the folder.
@@ -343,18 +423,31 @@ def check_writable(out_dir) -> Path:
     >>> check_writable("/proc/x")
     Traceback (most recent call last):
     ...
-    polyformation.errors.InputError: cannot write to /proc/x: No such file or directory
+    polyformation.errors.InputError: cannot make the folder /proc/x: No such file or directory
+    >>> check_writable("/proc")
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: cannot write to /proc: the folder exists but takes no new files (No such file or directory)
     """
     out = Path(out_dir)
     if str(out_dir) == "":
         raise InputError("the output folder is empty")
     if out.exists() and not out.is_dir():
         raise InputError(f"cannot write to {out}: it is a file, not a folder")
+    top = out
+    while not top.parent.exists() and top.parent != top:
+        top = top.parent
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        if not out.exists():
+            out.mkdir(parents=True, exist_ok=True)
+            MADE_FOLDERS.append(top.absolute())
+    except OSError as e:
+        raise InputError(f"cannot make the folder {out}: {e.strerror or e}") from None
+    try:
         fd, tmp = tempfile.mkstemp(dir=out, prefix=".polyform-probe.")
         os.close(fd)
         os.unlink(tmp)
     except OSError as e:
-        raise InputError(f"cannot write to {out}: {e.strerror or e}") from None
+        raise InputError(f"cannot write to {out}: the folder exists but takes no new files "
+                         f"({e.strerror or e})") from None
     return out

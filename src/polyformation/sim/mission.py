@@ -77,7 +77,6 @@ True
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -85,7 +84,7 @@ import numpy as np
 
 from .. import defaults
 from ..errors import InputError
-from ..io.files import read_mission_folder, write_mission
+from ..io.files import read_mission_folder, unpack_topologies, write_mission
 from ..model import laws
 from ..model.estimators import EVENT_STRATEGIES, StopRule
 from ..model.perturb import Event, Perturbations
@@ -292,7 +291,7 @@ class MissionResult:
                 vertices=z["vertices"].tolist(), r_star=z["r_star"],
                 initial_order=z["initial_order"].tolist(),
                 initial_vertices=meta["initial_vertices"], name=meta["scenario"],
-                stable=meta["stable"], topologies=json.loads(str(z["topologies"])),
+                stable=meta["stable"], topologies=unpack_topologies(z),
                 frame_topology=z["frame_topology"], frame_counting=z["frame_counting"])
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"cannot read the mission in {directory}: {e}") from None

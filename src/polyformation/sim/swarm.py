@@ -521,6 +521,8 @@ def _mission_result(sc, ring, r_star, logs, L):
             at[t][rid] = row
     err = np.full(T, np.inf)
     topo, order, verts = None, list(range(ring.n)), list(ring.vertices)
+    r_star_list = np.asarray(r_star, dtype=float).tolist()
+    topologies, topology_at, counting = [], np.zeros(T, dtype=np.int64), np.zeros(T, dtype=bool)
     for t in range(T):
         sig = tuple(sorted((r, int(row[C["succ"]]), int(row[C["vertex"]]), int(row[C["anchor"]]))
                            for r, row in at[t].items()))
@@ -529,6 +531,12 @@ def _mission_result(sc, ring, r_star, logs, L):
             got = _topology_at(at[t])
             if got is not None:
                 order, verts = got
+        now = {"order": [int(r) for r in order], "vertices": [int(v) for v in verts],
+               "r_star": r_star_list}
+        if not topologies or topologies[-1] != now:
+            topologies.append(now)
+        topology_at[t] = len(topologies) - 1
+        counting[t] = any(int(at[t][v][C["vu"]]) % 2 == 1 for v in verts if v in at[t])
         if len(verts) == ring.m and all(v in at[t] for v in verts):
             vq = Q[t, verts]
             err[t] = np.linalg.norm(vq - np.roll(vq, -1, axis=0) - r_star, axis=-1).max()
@@ -543,7 +551,9 @@ def _mission_result(sc, ring, r_star, logs, L):
         max_error=err[:, None], converged=np.asarray(conv).reshape(1), q=Q[-1][None],
         v=V[-1][None], record_steps=frames, positions=Q[frames][:, None], order=order,
         vertices=verts, r_star=np.asarray(r_star), initial_order=list(range(ring.n)),
-        initial_vertices=list(ring.vertices), name=sc.name, stable=True)
+        initial_vertices=list(ring.vertices), name=sc.name, stable=True,
+        topologies=topologies, frame_topology=topology_at[frames],
+        frame_counting=counting[frames])
 
 
 def _estimates(logs, K: int) -> list[dict]:

@@ -2,7 +2,8 @@
 
 Frames are sampled evenly in time from the recorded trajectory. Each frame shows the ring edges,
 the robots, the vertex robots (red), the anchor (black star), the target polygon as a dashed
-ghost, and the time and phase. The view follows the swarm: the formation can sweep far from
+ghost, robots that left the ring as grey crosses where they were last seen, axes in metres,
+and the time and phase. The view follows the swarm: the formation can sweep far from
 its target before it settles.
 
 Examples
@@ -22,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["frame_indices", "render_frames", "write_animation", "view_boxes"]
+__all__ = ["frame_indices", "last_seen", "render_frames", "result_name", "write_animation", "view_boxes"]
 
 
 def frame_indices(times: np.ndarray, count: int) -> np.ndarray:
@@ -71,25 +72,62 @@ def view_boxes(positions: np.ndarray, target: np.ndarray, smooth: float = 0.25) 
     return out
 
 
-def _frame(result, k: int):
+def last_seen(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(F, n, 2)`` with every robot that left (NaN after it was seen) held where it
+    was last seen, and the mask ``(F, n)`` of those held robots.
+
+    Examples
+    --------
+    >>> q = np.array([[[0.0, 0]], [[1.0, 1]], [[np.nan, np.nan]]])
+    >>> held, gone = last_seen(q)
+    >>> held[2].tolist(), gone[:, 0].tolist()
+    ([[1.0, 1.0]], [False, False, True])
+    """
+    q = np.array(positions, dtype=float)
+    absent = np.isnan(q).any(axis=-1)
+    gone = np.zeros_like(absent)
+    for k in range(1, q.shape[0]):
+        fill = absent[k] & ~np.isnan(q[k - 1]).any(axis=-1)
+        q[k, fill] = q[k - 1, fill]
+        gone[k] = fill
+    return q, gone
+
+
+def result_name(result) -> str:
+    """The scenario's name of a run or a mission (``"scenario"`` when it has none).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> result_name(SimpleNamespace(name="hexagon-120")), result_name(SimpleNamespace())
+    ('hexagon-120', 'scenario')
+    """
+    return str(getattr(getattr(result, "scenario", None), "name", None)
+               or getattr(result, "name", None) or "scenario")
+
+
+def _frame(result, k: int, held=None):
     """Frame ``k`` of a run or of a mission (run 0): positions in ring order, which of them
-    are vertex robots, the anchor's place among them, and the target polygon."""
+    are vertex robots, the anchor's place among them, the target polygon, and where the
+    robots that left the ring were last seen (``held``: ``last_seen`` of the mission)."""
     if hasattr(result, "frame_ring"):
         ring = result.frame_ring(k)
         order = ring["order"]
         q = result.positions[k, 0][order]
         vmask = np.isin(order, ring["vertices"])
-        return q, vmask, order.index(ring["vertices"][0]), result.frame_target(k)
+        q_held, gone = held
+        return (q, vmask, order.index(ring["vertices"][0]), result.frame_target(k),
+                q_held[k][gone[k]])
     ring = result.ring
-    return result.positions[k], ring.is_vertex, ring.anchor, result.target()
+    return result.positions[k], ring.is_vertex, ring.anchor, result.target(), np.zeros((0, 2))
 
 
 def _padded_frames(frames):
     """The frames' points padded with NaN to one length (the ring may change size)."""
-    size = max(len(f[0]) + len(f[3]) for f in frames)
-    for q, vmask, a, goal in frames:
-        pad = size - len(q) - len(goal)
-        yield (np.vstack([q, np.full((pad, 2), np.nan)]), vmask, a, goal)
+    size = max(len(f[0]) + len(f[3]) + len(f[4]) for f in frames)
+    for q, vmask, a, goal, gone in frames:
+        pad = size - len(q) - len(goal) - len(gone)
+        yield (np.vstack([q, gone, np.full((pad, 2), np.nan)]), vmask, a, goal)
 
 
 def render_frames(result, count: int, size_px: int = 520):
@@ -109,27 +147,30 @@ def render_frames(result, count: int, size_px: int = 520):
 
     times, phases = result.time, result.phase
     idx = frame_indices(times, count)
-    frames = [_frame(result, k) for k in idx]
+    held = last_seen(result.positions[:, 0]) if hasattr(result, "frame_ring") else None
+    frames = [_frame(result, k, held) for k in idx]
     target = frames[-1][3]
     boxes = view_boxes(np.stack([np.vstack([f[0], f[3]]) for f in _padded_frames(frames)]),
                        target)
     dpi = 100
     fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
-    ax = fig.add_axes([0.02, 0.02, 0.96, 0.90])
+    ax = fig.add_axes([0.11, 0.08, 0.85, 0.83])
     ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
+    ax.tick_params(labelsize=7, length=2, pad=1)
+    ax.set_xlabel("x [m]", fontsize=8, labelpad=1)
+    ax.set_ylabel("y [m]", fontsize=8, labelpad=1)
     (ghost,) = ax.plot([], [], "--", color="tab:green", lw=1.2, alpha=0.7)
     (edges,) = ax.plot([], [], "-", color="0.6", lw=0.8)
     dots = ax.scatter([], [], s=9, color="tab:blue")
     verts = ax.scatter([], [], s=36, color="tab:red", zorder=3)
     anchor = ax.scatter([], [], s=90, marker="*", color="black", zorder=4)
+    left = ax.scatter([], [], s=40, marker="x", color="0.5", zorder=3, linewidths=1.5)
     title = fig.text(0.5, 0.955, "", ha="center", va="center", fontsize=11)
-    name = getattr(getattr(result, "scenario", None), "name", None) or \
-        getattr(result, "name", None) or "scenario"
+    name = result_name(result)
     try:
         for j, k in enumerate(idx):
-            q, vmask, anchor_at, goal = frames[j]
+            q, vmask, anchor_at, goal, gone = frames[j]
+            left.set_offsets(gone)
             closed = np.vstack([q, q[:1]])
             edges.set_data(closed[:, 0], closed[:, 1])
             tclosed = np.vstack([goal, goal[:1]])

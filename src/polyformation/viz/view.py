@@ -17,13 +17,75 @@ import json
 
 import numpy as np
 
-from .animate import frame_indices, view_boxes
+from .animate import frame_indices, last_seen, result_name, view_boxes
 
-__all__ = ["viewer_data", "viewer_html"]
+__all__ = ["ring_roles", "viewer_data", "viewer_html"]
+
+
+def ring_roles(order, vertices, capacity: int) -> tuple[list, list]:
+    """Each robot's role (``anchor``, ``vertex``, ``robot``, or ``out`` when not in the ring)
+    and the text its tooltip shows, for a ring given by its order and vertex robots (ids).
+
+    Examples
+    --------
+    >>> roles, info = ring_roles([0, 1, 2, 4], [1, 4], 5)
+    >>> roles
+    ['robot', 'anchor', 'robot', 'out', 'vertex']
+    >>> info[0]
+    'robot in chain 1 (s_1 = 4 to s_0 = 1)'
+    """
+    order, vertices = [int(r) for r in order], [int(v) for v in vertices]
+    m, n = len(vertices), len(order)
+    place = {r: p for p, r in enumerate(order)}
+    starts = [place[v] for v in vertices]
+    sizes = [(starts[(c + 1) % m] - starts[c]) % n or n for c in range(m)]
+    roles, info = ["out"] * capacity, [""] * capacity
+    for p, r in enumerate(order):
+        chain = max((c for c in range(m) if (p - starts[c]) % n < sizes[c]), default=0)
+        if r in vertices:
+            j = vertices.index(r)
+            roles[r] = "anchor" if j == 0 else "vertex"
+            before = (j - 1) % m
+            info[r] = (f"vertex robot s_{j}" + (" (anchor, never moves)" if j == 0 else "")
+                       + f"; estimates chain {before} ({sizes[before]} robots)")
+        else:
+            roles[r] = "robot"
+            info[r] = (f"robot in chain {chain} (s_{chain} = {vertices[chain]} to "
+                       f"s_{(chain + 1) % m} = {vertices[(chain + 1) % m]})")
+    return roles, info
+
+
+def _frames_of(result, idx):
+    """Per sampled frame: positions of every id (NaN if never in the ring yet), the ring's
+    order and vertex robots, the target polygon, and which robots are gone."""
+    if hasattr(result, "frame_ring"):  # a mission: the ring may change
+        held, gone = last_seen(result.positions[:, 0])
+        rings = [result.frame_ring(k) for k in idx]
+        return (held[idx], [(r["order"], r["vertices"]) for r in rings],
+                [result.frame_target(k) for k in idx], gone[idx])
+    ring = result.ring
+    pos = result.positions[idx]
+    target = result.target()
+    return (pos, [(list(range(ring.n)), list(ring.vertices))] * len(idx), [target] * len(idx),
+            np.zeros(pos.shape[:2], dtype=bool))
+
+
+def _dedup(items):
+    """Distinct items in order of first appearance, and each item's index among them."""
+    keys, out, at = {}, [], []
+    for it in items:
+        key = json.dumps(it)
+        if key not in keys:
+            keys[key] = len(out)
+            out.append(it)
+        at.append(keys[key])
+    return out, at
 
 
 def viewer_data(result, max_frames: int = 600) -> dict:
-    """The JSON-ready data the page plays: sampled frames, roles, target, view boxes.
+    """The JSON-ready data the page plays: sampled frames, rings and roles, target, view boxes.
+    A mission's rings change as robots leave and join: each frame names its ring and target,
+    and a robot that left stays where it was last seen, marked as gone.
 
     Examples
     --------
@@ -32,40 +94,36 @@ def viewer_data(result, max_frames: int = 600) -> dict:
     >>> len(d["t"]), len(d["pos"][0]), d["roles"][:3]
     (10, 14, ['anchor', 'robot', 'vertex'])
     """
-    ring = result.ring
     idx = frame_indices(result.time, max_frames)
-    pos = result.positions[idx]
-    target = result.target()
-    boxes = view_boxes(pos, target)
-    roles = np.where(ring.is_vertex, "vertex", "robot").astype(object)
-    roles[ring.anchor] = "anchor"
-    vertex_of = {s: j for j, s in enumerate(ring.vertices)}
-    info = []
-    for i in range(ring.n):
-        if i in vertex_of:
-            j = vertex_of[i]
-            chain = (j - 1) % ring.m
-            text = (f"vertex robot s_{j}" + (" (anchor, never moves)" if j == 0 else "")
-                    + f"; estimates chain {chain} ({int(ring.chain_sizes[chain])} robots)")
-        else:
-            chain = max(c for c in range(ring.m)
-                        if (i - ring.vertices[c]) % ring.n < ring.chain_sizes[c])
-            text = f"robot in chain {chain} (s_{chain} = {ring.vertices[chain]} to " \
-                   f"s_{(chain + 1) % ring.m} = {ring.vertices[(chain + 1) % ring.m]})"
-        info.append(text)
+    pos, rings, targets, gone = _frames_of(result, idx)
+    cap = pos.shape[1]
+    boxes = view_boxes(pos, targets[-1])
+    ring_list, ring_of = _dedup([[list(map(int, o)), list(map(int, v))] for o, v in rings])
+    target_list, target_of = _dedup([np.round(t, 6).tolist() for t in targets])
+    ring_data = []
+    for order, verts in ring_list:
+        roles, info = ring_roles(order, verts, cap)
+        ring_data.append({"order": order, "roles": roles, "info": info})
+    flat = np.round(pos, 4).reshape(len(idx), -1)
     summary = result.summary()
     return {
-        "name": result.scenario.name or "scenario",
-        "n": ring.n,
-        "roles": roles.tolist(),
-        "info": info,
+        "name": result_name(result),
+        "n": cap,
+        "roles": ring_data[ring_of[-1]]["roles"],
+        "info": ring_data[ring_of[-1]]["info"],
+        "rings": ring_data,
+        "ring_of": ring_of,
+        "targets": target_list,
+        "target_of": target_of,
+        "gone": [np.flatnonzero(g).tolist() for g in gone],
         "t": np.round(result.time[idx], 4).tolist(),
         "phase": [str(p) for p in result.phase[idx]],
-        "pos": np.round(pos, 4).reshape(len(idx), -1).tolist(),
+        "pos": [[None if not np.isfinite(x) else float(x) for x in row] for row in flat],
         "box": np.round(boxes, 4).tolist(),
-        "target": np.round(target, 6).tolist(),
-        "summary": {k: summary[k] for k in ("robots", "estimation_steps",
-                                             "formation_converged_time", "final_vertex_error")},
+        "target": target_list[target_of[-1]],
+        "summary": {k: summary.get(k) for k in ("robots", "estimation_steps",
+                                                 "formation_converged_time",
+                                                 "final_vertex_error")},
     }
 
 
@@ -94,7 +152,7 @@ canvas { border: 1px solid #ccc; background: #fff; }
 <canvas id="cv" width="760" height="620"></canvas>
 <div class="legend"><span style="color:#1f77b4">&#9679; robot</span>
 <span style="color:#d62728">&#9679; vertex robot</span><span>&#9679; anchor s_0 (black)</span>
-<span style="color:#2ca02c">- - target polygon</span><span>hover a robot for its index and role</span></div>
+<span style="color:#2ca02c">- - target polygon</span><span style="color:#7f7f7f">&#10005; left the ring</span><span>hover a robot for its index and role</span></div>
 <div id="tip"></div>
 <script id="data" type="application/json">__DATA__</script>
 <script>
@@ -113,27 +171,36 @@ function toScreen(i, x, y) {
   return [cv.width / 2 + (x - b[0]) * s, cv.height / 2 - (y - b[1]) * s];
 }
 function robot(i, k) { const p = D.pos[i]; return [p[2 * k], p[2 * k + 1]]; }
+function ringAt(i) { return D.rings[D.ring_of[i]]; }
 function draw() {
-  const i = frame;
+  const i = frame, R = ringAt(i), T = D.targets[D.target_of[i]];
   ctx.clearRect(0, 0, cv.width, cv.height);
   ctx.setLineDash([6, 4]); ctx.strokeStyle = "#2ca02c"; ctx.lineWidth = 1.5; ctx.beginPath();
-  D.target.forEach((p, j) => { const s = toScreen(i, p[0], p[1]);
+  T.forEach((p, j) => { const s = toScreen(i, p[0], p[1]);
     if (j === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]); });
   ctx.closePath(); ctx.stroke(); ctx.setLineDash([]);
   ctx.strokeStyle = "#999"; ctx.lineWidth = 1; ctx.beginPath();
-  for (let k = 0; k <= D.n; k++) { const q = robot(i, k % D.n), s = toScreen(i, q[0], q[1]);
-    if (k === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]); }
+  const L = R.order.length;
+  for (let p = 0; p <= L; p++) { const q = robot(i, R.order[p % L]), s = toScreen(i, q[0], q[1]);
+    if (p === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]); }
   ctx.stroke();
-  for (let k = 0; k < D.n; k++) {
-    const q = robot(i, k), s = toScreen(i, q[0], q[1]), role = D.roles[k];
+  for (const k of R.order) {
+    const q = robot(i, k), s = toScreen(i, q[0], q[1]), role = R.roles[k];
     ctx.beginPath();
     if (role === "robot") { ctx.fillStyle = "#1f77b4"; ctx.arc(s[0], s[1], 3, 0, 2 * Math.PI); }
     else { ctx.fillStyle = role === "anchor" ? "#000" : "#d62728"; ctx.arc(s[0], s[1], 6, 0, 2 * Math.PI); }
     ctx.fill();
   }
+  ctx.strokeStyle = "#7f7f7f"; ctx.lineWidth = 2;
+  for (const k of D.gone[i]) {  // a robot that left: a grey cross where it was last seen
+    const q = robot(i, k), s = toScreen(i, q[0], q[1]);
+    ctx.beginPath(); ctx.moveTo(s[0] - 5, s[1] - 5); ctx.lineTo(s[0] + 5, s[1] + 5);
+    ctx.moveTo(s[0] + 5, s[1] - 5); ctx.lineTo(s[0] - 5, s[1] + 5); ctx.stroke();
+  }
   const b = D.box[i];
-  status.textContent = "t = " + D.t[i].toFixed(1) + " s  |  " + D.phase[i] + " phase  |  frame " +
-    (i + 1) + "/" + N + "  |  view " + (2 * b[2]).toPrecision(3) + " m wide";
+  status.textContent = "t = " + D.t[i].toFixed(1) + " s  |  " + D.phase[i] + " phase  |  " +
+    L + " robots in the ring  |  frame " + (i + 1) + "/" + N + "  |  view " +
+    (2 * b[2]).toPrecision(3) + " m wide";
   scrub.value = String(i);
 }
 function tick(ts) {
@@ -156,10 +223,13 @@ scrub.addEventListener("input", () => { frame = parseInt(scrub.value, 10); draw(
 cv.addEventListener("mousemove", (ev) => {
   const r = cv.getBoundingClientRect(), mx = ev.clientX - r.left, my = ev.clientY - r.top;
   let best = -1, bd = 100;
-  for (let k = 0; k < D.n; k++) { const q = robot(frame, k), s = toScreen(frame, q[0], q[1]);
+  const R = ringAt(frame);
+  for (const k of R.order.concat(D.gone[frame])) {
+    const q = robot(frame, k), s = toScreen(frame, q[0], q[1]);
     const d = (s[0] - mx) ** 2 + (s[1] - my) ** 2; if (d < bd) { bd = d; best = k; } }
   if (best < 0) { tip.style.display = "none"; return; }
-  tip.textContent = "robot " + best + ": " + D.info[best];
+  tip.textContent = "robot " + best + ": " + (R.roles[best] === "out" ?
+    "left the ring (shown where it was last seen)" : R.info[best]);
   tip.style.left = (ev.pageX + 12) + "px"; tip.style.top = (ev.pageY + 12) + "px";
   tip.style.display = "block";
 });
@@ -180,7 +250,7 @@ def viewer_html(result, max_frames: int = 600) -> str:
     >>> "window.polyview" in viewer_html(run_scenario("triangle-7"), max_frames=20)
     True
     """
-    data = json.dumps(viewer_data(result, max_frames), separators=(",", ":"))
-    data = data.replace("</", "<\\/")
-    name = (result.scenario.name or "scenario").replace("<", "&lt;")
+    d = viewer_data(result, max_frames)
+    data = json.dumps(d, separators=(",", ":")).replace("</", "<\\/")
+    name = d["name"].replace("&", "&amp;").replace("<", "&lt;")
     return _PAGE.replace("__NAME__", name).replace("__DATA__", data)
