@@ -375,3 +375,39 @@ def test_an_interrupted_run_leaves_no_empty_output_folder(capsys, tmp_path, monk
     (kept / "old.txt").write_text("mine")
     rc, _, _ = call(capsys, "run", "triangle-7", "--out", kept)
     assert rc == 130 and (kept / "old.txt").read_text() == "mine"
+
+
+def test_robustness_prints_tables_not_python_reprs(capsys, monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    import polyformation.studies.robustness as rob
+
+    mission = SimpleNamespace(name="hexagon-120", recovery=lambda: [
+        {"event": "robot 7 leaves", "recovery_time": 12.5},
+        {"event": "a robot joins", "recovery_time": None}])
+    study = {"tolerates": {"estimation_loss": {"latest, reuse": None, "latest, alternate": 0.1},
+                           "formation_delay": 3},
+             "join_leave": mission, "elapsed_s": 1.0}
+    monkeypatch.setattr(rob, "build_study", lambda **k: study)
+    monkeypatch.setattr(rob, "write_robustness", lambda s, out: [])
+    rc, out, err = call(capsys, "robustness", "--out", tmp_path, "--quiet")
+    assert rc == 0 and "{" not in out and "'" not in out
+    lines = out.splitlines()
+    assert lines[0].split() == ["what", "estimator,", "stale", "messages", "tolerates", "up",
+                                "to"]
+    assert any(line.startswith("estimation, loss probability") and line.endswith("none")
+               and "latest, reuse" in line for line in lines)
+    assert any("delay [steps]" in line and line.endswith("3") for line in lines)
+    assert any(line.startswith("robot 7 leaves") and line.endswith("12.5") for line in lines)
+    assert any(line.startswith("a robot joins") and line.endswith("never") for line in lines)
+
+
+def test_bench_table_gives_a_slow_engine_a_ratio_that_reads():
+    from polyformation.cli import bench_table
+
+    row = dict(phase="formation", sigma=1, robots=1000, batch=1, peak_mem_bytes=1e6,
+               state_bytes=1e5)
+    rows = [dict(row, engine="numpy", robot_steps_per_s=2.3e7),
+            dict(row, engine="python", robot_steps_per_s=1e4)]
+    python_line = bench_table(rows).splitlines()[2]
+    assert python_line.split()[6] == "1/2,300" and "0.00x" not in python_line

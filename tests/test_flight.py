@@ -191,7 +191,14 @@ def test_cli_fly(tmp_path, capsys):
     assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--setpoint-hz",
                  "5"]) == 0
     text = capsys.readouterr().out
+    # the summary, not the stream: a few lines, the packet count last
+    assert len(text.splitlines()) < 20 and "full_state" not in text
+    assert "packets recorded (--out DIR writes them to packets.csv" in text.splitlines()[-1]
+    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--setpoint-hz",
+                 "5", "--packets"]) == 0
+    text = capsys.readouterr().out
     assert "full_state  pos (1.333, -0.667, 0.100)" in text and text.count("stop") >= 7
+    assert "flight on cflib (dry run: no radio)" in text
 
 
 @pytest.mark.parametrize("args,msg", [
@@ -200,6 +207,7 @@ def test_cli_fly(tmp_path, capsys):
     (["crazyflie-7", "--arena", "2,1,0,1"], "arena must be finite x0 < x1"),
     (["crazyflie-7", "--backend", "cflib", "--uris", "radio://0/80/2M"], "7 drones but 1 URI"),
     (["crazyflie-7", "--dry-run"], "--dry-run goes with --backend cflib"),
+    (["crazyflie-7", "--packets"], "--packets goes with --dry-run"),
     (["crazyflie-7", "--mocap-noise", "-1"], "--mocap-noise must be"),
     (["crazyflie-7", "--height", "0"], "height must be a finite number > 0"),
     (["crazyflie-7", "--backend", "drone"], "unknown backend 'drone'"),

@@ -740,8 +740,10 @@ def fly(
     mocap_noise: float = typer.Option(0.0, "--mocap-noise", help="std of the noise on every "
                                       "sensed position [m] (simulated bodies)"),
     seed: int = typer.Option(0, help="seed of the motion-capture noise"),
-    dry_run: bool = typer.Option(False, "--dry-run", help="cflib: print and write the whole "
-                                 "timed setpoint stream, no radio"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="cflib: record every packet cflib "
+                                 "would send, no radio (--out writes them to packets.csv)"),
+    packets: bool = typer.Option(False, "--packets", help="with --dry-run: also print every "
+                                 "packet on stdout, one line each, before the summary"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
     force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
                                "chain is unstable"),
@@ -754,6 +756,8 @@ def fly(
     from .robot.body import BodyError
     from .sim.flight import fly as run_flight
 
+    if packets and not dry_run:
+        raise InputError("--packets goes with --dry-run (it prints the recorded packets)")
     if out is not None:
         check_writable(out)
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
@@ -774,7 +778,7 @@ def fly(
         sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
         raise typer.Exit(1)
     summary = res.summary()
-    if dry_run and not json_out:
+    if packets and not json_out:
         for r in res.body.stream():
             line = f"{r['t']:9.3f} s  drone {r['drone']}  {r['uri']}  {r['kind']}"
             if r["kind"] == "full_state":
@@ -789,6 +793,11 @@ def fly(
         return
     _print_run(res.run, res.run.summary(), scenario)
     _print_flight(summary)
+    if dry_run:
+        count = sum(1 for _ in res.body.stream())
+        where = (f"written to {out / 'packets.csv'}" if written else
+                 "--out DIR writes them to packets.csv, --packets prints them")
+        print(f"dry run: {count} packets recorded ({where})")
     if written:
         print(f"wrote the run and the flight log to {out}")
 
@@ -868,7 +877,9 @@ def robustness(
     json_out: bool = typer.Option(False, "--json", help="print the tolerated limits as JSON"),
 ) -> None:
     """Measure what holds under noise, loss, delay, leaving and joining: Monte Carlo report."""
-    from .studies.robustness import build_study, work_units, write_robustness
+    from .studies.robustness import (TOLERANCE_HEADERS, build_study, tolerance_rows,
+                                     work_units, write_robustness)
+    from .viz.report import text_table
 
     if not 1 <= runs <= 100_000:
         raise InputError(f"--runs must be in 1..100000, got {runs}")
@@ -881,11 +892,14 @@ def robustness(
         _emit_json({"tolerates": study["tolerates"], "runs": runs,
                     "recovery": study["join_leave"].recovery()})
         return
-    for key, value in study["tolerates"].items():
-        print(f"{key.replace('_', ' ')} tolerated up to: {value}")
-    for r in study["join_leave"].recovery():
-        print(f"{study['join_leave'].name}: {r['event']}: recovered after "
-              + ("never" if r["recovery_time"] is None else f"{r['recovery_time']:.1f} s"))
+    if study["tolerates"]:
+        print(text_table(TOLERANCE_HEADERS, tolerance_rows(study["tolerates"])))
+    recovery = study["join_leave"].recovery()
+    if recovery:
+        print()
+        print(text_table([f"{study['join_leave'].name}: event", "recovered after [s]"],
+                         [[r["event"], "never" if r["recovery_time"] is None
+                           else round(r["recovery_time"], 1)] for r in recovery]))
     print(f"wrote {len(written)} files to {out} ({study['elapsed_s']:.0f} s)")
 
 
@@ -982,6 +996,21 @@ def view(
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
 
 
+def speed_ratio(ratio: float) -> str:
+    """A speed ratio that reads at any size: ``12.5x``, ``0.25x``, or ``1/2300`` for one far
+    below 1 (three significant digits at most).
+
+    Examples
+    --------
+    >>> speed_ratio(12.49), speed_ratio(0.25), speed_ratio(1 / 2312.7), speed_ratio(0.0)
+    ('12.49x', '0.25x', '1/2,310', '0x')
+    """
+    if ratio >= 0.1 or ratio <= 0:
+        return f"{ratio:.2f}x" if ratio > 0 else "0x"
+    inverse = float(f"{1 / ratio:.3g}")
+    return f"1/{inverse:,.0f}" if inverse >= 100 else f"1/{inverse:g}"
+
+
 def bench_table(rows) -> str:
     """Human-readable benchmark table with the ratios measured in the same run."""
     lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<13} "
@@ -990,7 +1019,7 @@ def bench_table(rows) -> str:
             for r in rows if r["engine"] in ("numpy", "mission-numpy")}
     for r in rows:
         key = (r["phase"], r["sigma"], r["robots"], r["batch"])
-        ratio = (f"{r['robot_steps_per_s'] / base[key]:>8.2f}x" if key in base
+        ratio = (f"{speed_ratio(r['robot_steps_per_s'] / base[key]):>9}" if key in base
                  else f"{'-':>9}")  # no NumPy row to compare with
         lines.append(f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
                      f"{r['engine']:<13} {r['robot_steps_per_s']:>14.3g} {ratio} "

@@ -25,7 +25,8 @@ from ..viz.plotting import figure_png
 from ..viz.report import Document
 
 __all__ = ["estimation_point", "formation_point", "join_leave", "build_study",
-           "write_robustness", "STRATEGIES", "PARTS", "work_units"]
+           "write_robustness", "STRATEGIES", "PARTS", "work_units", "tolerance_rows",
+           "TOLERANCE_HEADERS"]
 
 STRATEGIES = ("latest", "two-instant")
 #: Chain size of the estimation study and its step cap (about three times the ideal stop).
@@ -335,6 +336,32 @@ def _steps(r) -> str:
     return "-" if r["median_steps"] is None else f"{r['median_steps']:.0f}"
 
 
+TOLERANCE_HEADERS = ["what", "estimator, stale messages", "tolerates up to"]
+
+
+def tolerance_rows(tol: dict) -> list[list]:
+    """The rows of the table of largest tolerated loss and delay (``study["tolerates"]``):
+    what, estimator and stale-message variant (``-`` for the formation), and the value
+    (``"none"`` when even the grid's smallest value fails).
+
+    Examples
+    --------
+    >>> tolerance_rows({"estimation_delay": {"latest, reuse": None}, "formation_loss": 0.3})
+    [['estimation, delay [steps]', 'latest, reuse', 'none'], ['formation (7 robots, sigma = 1), loss probability', '-', 0.3]]
+    """
+    rows = []
+    for key, label in (("estimation_loss", "estimation, loss probability"),
+                       ("estimation_delay", "estimation, delay [steps]")):
+        for variant, value in tol.get(key, {}).items():
+            rows.append([label, variant, "none" if value is None else value])
+    for key, label in (("formation_loss", "loss probability"),
+                       ("formation_delay", "delay [steps]")):
+        if key in tol:
+            rows.append([f"formation (7 robots, sigma = 1), {label}", "-",
+                         "none" if tol[key] is None else tol[key]])
+    return rows
+
+
 def _document(study) -> Document:
     rows, tol = study["rows"], study["tolerates"]
     est = [r for r in rows if r["phase"] == "estimation"]
@@ -352,17 +379,7 @@ def _document(study) -> Document:
                  "that value and at every smaller one of the grid: the exact count "
                  "(estimation), within the tolerance (formation). The grid's largest value is "
                  "a lower bound; 'none' means even the smallest value of the grid fails.")
-        trows = []
-        for key, label in (("estimation_loss", "estimation, loss probability"),
-                           ("estimation_delay", "estimation, delay [steps]")):
-            for variant, value in tol.get(key, {}).items():
-                trows.append([label, variant, "none" if value is None else value])
-        for key, label in (("formation_loss", "loss probability"),
-                           ("formation_delay", "delay [steps]")):
-            if key in tol:
-                trows.append([f"formation (7 robots, sigma = 1), {label}", "-",
-                              "none" if tol[key] is None else tol[key]])
-        doc.table(["what", "estimator, stale messages", "tolerates up to"], trows)
+        doc.table(TOLERANCE_HEADERS, tolerance_rows(tol))
     if est:
         doc.heading("Estimation under noise")
         doc.para(f"A chain of {ROBOTS} robots at the paper's alpha = 0.5, dt = 0.01, "

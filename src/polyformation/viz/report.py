@@ -17,7 +17,7 @@ import base64
 import html as _html
 import re
 
-__all__ = ["Document"]
+__all__ = ["Document", "text_table"]
 
 _CSS = """
 body { font-family: -apple-system, Segoe UI, Helvetica, Arial, sans-serif; max-width: 1100px;
@@ -42,6 +42,28 @@ def _inline_html(text: str) -> str:
 
 def _cell_md(value) -> str:
     return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def text_table(headers, rows) -> str:
+    """A plain-text table for a terminal: columns padded to their widest cell, numbers right
+    aligned, ``None`` shown as ``-``.
+
+    Examples
+    --------
+    >>> print(text_table(["what", "up to"], [["loss", 0.1], ["delay", None]]))
+    what   up to
+    loss     0.1
+    delay      -
+    """
+    cells = [[str(h) for h in headers]]
+    cells += [["-" if v is None else (f"{v:g}" if isinstance(v, float) else str(v)) for v in r]
+              for r in rows]
+    numeric = [all(isinstance(r[j], (int, float)) or r[j] is None for r in rows)
+               for j in range(len(headers))]
+    widths = [max(len(c[j]) for c in cells) for j in range(len(headers))]
+    lines = ["  ".join(c[j].rjust(widths[j]) if numeric[j] else c[j].ljust(widths[j])
+                       for j in range(len(headers))).rstrip() for c in cells]
+    return "\n".join(lines)
 
 
 class Document:
