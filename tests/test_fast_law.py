@@ -177,6 +177,30 @@ def test_cli_law(capsys):
     assert "--law must be paper or fast" in capsys.readouterr().err
 
 
+def test_json_text_and_figures_name_the_law_that_ran_and_its_gains(capsys):
+    import json
+
+    from polyformation.viz.plotting import plot_snapshots
+
+    res = run_scenario(_fast_triangle())
+    s = res.summary()
+    g = s["formation_gains"]
+    assert s["formation_law"] == "fast" and s["formation_sigma"] is None
+    assert g["law"] == "fast" and g["beta"] == res.formation.beta and "sigma" not in g
+    assert g["alpha_dt"] == pytest.approx(res.formation.alpha * res.formation.dt)
+    title = plot_snapshots(res)._suptitle.get_text()
+    assert "fast law" in title and "beta" in title and "sigma" not in title
+    paper = run_scenario("triangle-7").summary()
+    assert paper["formation_gains"] == {"law": "paper", "alpha": 0.3, "dt": 0.2,
+                                        "alpha_dt": 0.06, "sigma": 1}
+    assert main(["run", "triangle-7", "--law", "fast"]) == 0
+    assert "fast law, alpha*dt = " in capsys.readouterr().out
+    # a mission names its law too
+    assert main(["run", "triangle-7", "--law", "fast", "--crash", "3@100", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["formation_law"] == "fast" and "beta" in m["formation_gains"]
+
+
 def _fast_triangle():
     import copy
 

@@ -578,10 +578,8 @@ def _print_run(result, summary, scenario) -> None:
         print(f"formation: not within tolerance {f.tolerance:g} after {f.steps} steps "
               f"({f.steps * f.dt:.4g} s)")
     else:
-        law = (f"fast law, alpha*dt = {f.alpha * f.dt:.4g}, beta = {f.beta:.4g}"
-               if f.law == "fast" else f"sigma = {f.sigma}")
         print(f"formation: within tolerance {f.tolerance:g} from step {conv} "
-              f"(t = {conv * f.dt:.4g} s into the formation, {law})")
+              f"(t = {conv * f.dt:.4g} s into the formation, {f.law_text()})")
     print(f"final vertex error {summary['final_vertex_error']:.3g} m, "
           f"final max speed {summary['final_max_speed']:.3g} m/s")
 

@@ -36,7 +36,7 @@ from ..model.estimators import (EVENT_STRATEGIES, StopRule, estimate_count, stop
 from ..model.ring import Ring, l_star, vertex_offsets
 
 __all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
-           "vertex_offsets", "first_ok_for_good"]
+           "vertex_offsets", "first_ok_for_good", "law_gains", "law_text"]
 
 Progress = Callable[[int], None]
 
@@ -566,6 +566,39 @@ class _Bookkeeping:
             settled=None if lw is None else np.where(lw + 1 > k, -1, lw + 1))
 
 
+def law_gains(law: str, alpha: float, dt: float, sigma: int = 1, beta: float = 0.0) -> dict:
+    """A formation law and its gains as summaries report them: ``law``, ``alpha``, ``dt``,
+    ``alpha_dt`` and ``sigma`` (the paper's law, 22) or ``beta`` (the fast law's momentum).
+
+    Examples
+    --------
+    >>> law_gains("fast", 0.9, 1.0, beta=0.85)
+    {'law': 'fast', 'alpha': 0.9, 'dt': 1.0, 'alpha_dt': 0.9, 'beta': 0.85}
+    """
+    out = {"law": str(law), "alpha": float(alpha), "dt": float(dt),
+           "alpha_dt": round(float(alpha) * float(dt), 12)}
+    if law == "fast":
+        out["beta"] = float(beta)
+    else:
+        out["sigma"] = int(sigma)
+    return out
+
+
+def law_text(gains: dict) -> str:
+    """``law_gains`` in words, for figures and printed reports.
+
+    Examples
+    --------
+    >>> law_text(law_gains("paper", 0.3, 0.2))
+    "paper's law, sigma = 1, alpha*dt = 0.06"
+    >>> law_text(law_gains("fast", 0.9, 1.0, beta=0.85))
+    'fast law, alpha*dt = 0.9, beta = 0.85'
+    """
+    if gains["law"] == "fast":
+        return f"fast law, alpha*dt = {gains['alpha_dt']:.4g}, beta = {gains['beta']:.4g}"
+    return f"paper's law, sigma = {gains['sigma']}, alpha*dt = {gains['alpha_dt']:.4g}"
+
+
 @dataclass
 class FormationPhase:
     """What the formation phase produced.
@@ -607,6 +640,21 @@ class FormationPhase:
     converged: np.ndarray | None = None
     law: str = "paper"
     beta: float = 0.0
+
+    def gains(self) -> dict:
+        """The law that ran and its gains (``law_gains``).
+
+        Examples
+        --------
+        >>> from polyformation.sim.simulation import run_scenario
+        >>> run_scenario("triangle-7").formation.gains()
+        {'law': 'paper', 'alpha': 0.3, 'dt': 0.2, 'alpha_dt': 0.06, 'sigma': 1}
+        """
+        return law_gains(self.law, self.alpha, self.dt, self.sigma, self.beta)
+
+    def law_text(self) -> str:
+        """The law and its gains in words, for figures and reports (``law_text``)."""
+        return law_text(self.gains())
 
     @property
     def max_error(self) -> np.ndarray:

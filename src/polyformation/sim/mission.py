@@ -92,6 +92,7 @@ from ..model.ring import Ring, polygon_corners
 from ..model.topology import Topology, chains_of, sorted_events
 from ..robot import program as prog
 from ..robot.program import STALE_MESSAGES, Inbox, Outbox, Params, State
+from .engine import law_gains
 
 __all__ = ["MissionResult", "run_mission", "STALE_MESSAGES"]
 
@@ -147,6 +148,7 @@ class MissionResult:
     topologies: list = field(default_factory=list)
     frame_topology: np.ndarray | None = None
     frame_counting: np.ndarray | None = None
+    gains: dict | None = None
 
     @property
     def time(self) -> np.ndarray:
@@ -241,6 +243,8 @@ class MissionResult:
             "converged_instant": None if conv < 0 else conv,
             "final_vertex_error": float(self.max_error[-1, 0]),
             "tolerance": self.tolerance,
+            "formation_law": None if self.gains is None else self.gains["law"],
+            "formation_gains": self.gains,
         }
 
     def plot(self):
@@ -292,7 +296,8 @@ class MissionResult:
                 initial_order=z["initial_order"].tolist(),
                 initial_vertices=meta["initial_vertices"], name=meta["scenario"],
                 stable=meta["stable"], topologies=unpack_topologies(z),
-                frame_topology=z["frame_topology"], frame_counting=z["frame_counting"])
+                frame_topology=z["frame_topology"], frame_counting=z["frame_counting"],
+                gains=meta.get("formation_gains"))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"cannot read the mission in {directory}: {e}") from None
 
@@ -820,7 +825,9 @@ class _Mission:
             order=topo.order(), vertices=list(topo.vertices), r_star=topo.r_star.copy(),
             initial_order=self.initial_order, initial_vertices=self.initial_vertices,
             topologies=self.topologies, frame_topology=np.asarray(self.rec_topology),
-            frame_counting=np.asarray(self.rec_counting))
+            frame_counting=np.asarray(self.rec_counting),
+            gains=None if self.formation is None else law_gains(
+                self.pp.law_f, self.pp.alpha_f, self.dt, self.pp.sigma_f, self.pp.beta_f))
 
 
 def run_mission(

@@ -38,7 +38,7 @@ from ..model.topology import check_events
 from ..robot import wire
 from ..robot.node import LOG_COLUMNS, read_log
 from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
-from .engine import first_ok_for_good
+from .engine import first_ok_for_good, law_gains
 from .simulation import record_frames, scenario_checks
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
@@ -553,7 +553,8 @@ def _mission_result(sc, ring, r_star, logs, L):
         vertices=verts, r_star=np.asarray(r_star), initial_order=list(range(ring.n)),
         initial_vertices=list(ring.vertices), name=sc.name, stable=True,
         topologies=topologies, frame_topology=topology_at[frames],
-        frame_counting=counting[frames])
+        frame_counting=counting[frames],
+        gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0))
 
 
 def _estimates(logs, K: int) -> list[dict]:

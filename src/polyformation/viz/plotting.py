@@ -89,7 +89,7 @@ def plot_snapshots(result, times=None):
             _draw_ring(ax, form.positions[i], result.ring, target, title=label)
         axes[0].legend(loc="best", fontsize=8)
         name = result.scenario.name or "scenario"
-        fig.suptitle(f"{name}: formation phase, sigma = {form.sigma} (time from formation start)")
+        fig.suptitle(f"{name}: formation phase, {form.law_text()} (time from formation start)")
     return fig
 
 
