@@ -6,6 +6,7 @@ detect a kill, and the recovery against the mission engine's.
     python benchmarks/bench_swarm.py --json     # one JSON object
     python benchmarks/bench_swarm.py --rates 50,200,500,1000   # the clock-driven table
     python benchmarks/bench_swarm.py --program  # one robot's instant, NumPy and compiled
+    python benchmarks/bench_swarm.py --memory   # a robot process's memory (PSS, RSS)
 
 For each size, in the same run and over the same Zenoh configuration (loopback peers, no
 scouting, the same messages, channels and liveliness tokens):
@@ -15,7 +16,7 @@ scouting, the same messages, channels and liveliness tokens):
 - the robot program: the paper's two phases on a ring of 4 equal chains, lockstep;
 
 and the ratio of their rounds per second (median of ``--repeat`` runs each). Then a kill:
-triangle-7 with robot 3 killed 150 instants after the switch, how long its neighbours took to
+triangle-7 with robot 3 killed at instant 215 (150 after the switch), how long its neighbours took to
 see its token go, and how many instants the formation took to be back within tolerance,
 beside the mission engine's same leave event.
 """
@@ -51,14 +52,14 @@ def sizes_row(n: int, steps: int, repeat: int) -> dict:
 
 
 def kill_row() -> dict:
-    s = run_swarm("triangle-7", faults=[parse_fault("kill", "3@150")], timeout=900).summary()
+    s = run_swarm("triangle-7", faults=[parse_fault("kill", "3@215")], timeout=900).summary()
     (ev,) = s["events"]
     data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
     data["events"] = [{"step": 150, "leave": 3}]
     m = run_scenario(scenario_from_dict(data, source="triangle-7 + leave")).summary()
     (rec,) = m["recovery"]
     return {"detected_by": ev["detected_by"], "detected_after_ms": ev["detected_after_ms"],
-            "kill_instant": ev["kill_instant"], "detected_instants": ev["detected_instants"],
+            "fault_instant": ev["fault_instant"], "detected_instants": ev["detected_instants"],
             "swarm_recovered_after_instants": ev["recovered_instant"] - ev["instant"],
             "mission_recovered_after_instants": rec["recovered_instant"] - rec["instant"]}
 
@@ -107,6 +108,35 @@ def program_row() -> dict:
     return out
 
 
+def memory_row() -> dict:
+    """The memory of triangle-7's robot processes while they run: proportional set size
+    (shared pages split among the processes that share them) and resident set size, MB, the
+    smallest and largest of the 7 (what ``sim.swarm.ROBOT_PROCESS_MB`` stands for)."""
+    import threading
+    import time
+    from pathlib import Path
+
+    seen: dict = {}
+
+    def sample(info):
+        time.sleep(1.0)  # in the middle of the run
+        for rid, pid in info["pids"].items():
+            try:
+                text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+            except OSError:
+                continue
+            vals = {ln.split(":")[0]: int(ln.split()[1]) / 1024 for ln in text.splitlines()
+                    if ln.split(":")[0] in ("Rss", "Pss")}
+            seen[rid] = vals
+
+    run_swarm("triangle-7", formation_steps=3000, timeout=900,
+              on_start=lambda info: threading.Thread(target=sample, args=(info,)).start())
+    pss = [v["Pss"] for v in seen.values()]
+    rss = [v["Rss"] for v in seen.values()]
+    return {"processes": len(seen), "pss_mb": [min(pss), max(pss)],
+            "rss_mb": [min(rss), max(rss)]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="7 and 20 processes only")
@@ -117,7 +147,12 @@ def main(argv=None) -> int:
                     "e.g. 50,200,500,1000")
     ap.add_argument("--program", action="store_true", help="only one robot's instant, NumPy "
                     "against compiled, and a process's start")
+    ap.add_argument("--memory", action="store_true", help="only the memory of a robot "
+                    "process")
     a = ap.parse_args(argv)
+    if a.memory:
+        print(json.dumps(memory_row()))
+        return 0
     if a.program:
         print(json.dumps(program_row()))
         return 0
@@ -137,7 +172,7 @@ def main(argv=None) -> int:
         print(f"{r['processes']:>9} {r['bare_rounds_per_s']:>9.0f} {r['robot_rounds_per_s']:>9.0f} "
               f"{r['ratio']:>6.2f} {r['latency_mean_ms']:>10.2f} "
               f"{r['bare_cpu_us_per_instant']:>16.0f} {r['robot_cpu_us_per_instant']:>6.0f}")
-    print(f"kill of robot 3 (triangle-7, 150 instants after the switch): detected by robots "
+    print(f"kill of robot 3 (triangle-7, instant 215, 150 after the switch): detected by robots "
           f"{kill['detected_by']} after {kill['detected_after_ms']} ms; formation back within "
           f"tolerance after {kill['swarm_recovered_after_instants']} instants (mission engine: "
           f"{kill['mission_recovered_after_instants']})")

@@ -132,3 +132,31 @@ def test_animation_frames_have_axes_in_metres():
     # (below the title line)
     dark_columns = (frame[40:270, :28] < 100).all(axis=-1).any(axis=0)
     assert dark_columns.sum() >= 5
+
+
+def test_figures_read_at_a_glance():
+    from polyformation.sim.flight import fly
+    from polyformation.sim.simulation import run_scenario
+    from polyformation.viz.flight import plot_flight
+    from polyformation.viz.plotting import plot_estimates, plot_snapshots
+
+    res = run_scenario("triangle-7")
+    # snapshots can share one scale
+    axes = plot_snapshots(res, same_scale=True).axes
+    widths = {round(ax.get_xlim()[1] - ax.get_xlim()[0], 9) for ax in axes}
+    heights = {round(ax.get_ylim()[1] - ax.get_ylim()[0], 9) for ax in axes}
+    assert len(widths) == 1 and widths == heights
+    assert len({round(ax.get_xlim()[1] - ax.get_xlim()[0], 9)
+                for ax in plot_snapshots(res).axes}) > 1
+    # the legend of estimates.png sits beside the curves, not on them
+    fig = plot_estimates(res)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    box = ax.get_legend().get_window_extent()
+    assert box.x0 >= ax.get_window_extent().x1
+    # flight.png names each drone's colour, the same in every panel
+    fig = plot_flight(fly("crazyflie-7"))
+    labels = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert labels[:2] == ["drone 0 (anchor)", "drone 1"] and len(labels) == 7
+    paths = [ln.get_color() for ln in fig.axes[0].get_lines()[:14:2]]
+    assert paths == [ln.get_color() for ln in fig.axes[1].get_lines()[:7]]

@@ -35,33 +35,74 @@ def assert_one_line_error(rc, out, err, *fragments):
 
 def test_estimate_json_contract(capsys):
     d = call_json(capsys, "estimate", "--robots", 20)
-    types = {"robots": int, "strategy": str, "estimate": int, "stopped_step": int,
-             "settled_step": int, "ratio": float, "spectral_radius": float, "stable": bool}
+    types = {"robots": int, "strategy": str, "declared": bool, "declared_estimate": int,
+             "declared_step": int, "declared_right": bool, "last_estimate": int,
+             "last_estimate_right": bool, "settled_step": int, "ratio": float,
+             "spectral_radius": float, "stable": bool}
     for key, typ in types.items():
         assert isinstance(d[key], typ), key
-    assert d["robots"] == 20 and d["estimate"] == 20 and d["stable"]
-    assert 0 <= d["settled_step"] <= d["stopped_step"]
+    assert d["robots"] == 20 and d["declared_estimate"] == 20 and d["stable"]
+    assert d["declared"] and d["declared_right"] and d["last_estimate_right"]
+    assert 0 <= d["settled_step"] <= d["declared_step"]
+    # no key that reads as a count declared when none was
+    assert not {"estimate", "stopped_step", "correct"} & set(d)
+
+
+def test_estimate_keys_say_whether_a_count_was_declared_and_whether_it_is_right(capsys):
+    d = call_json(capsys, "estimate", "-n", 20, "--strategy", "two-instant-as-printed",
+                  "--max-steps", 3000)
+    assert d["declared"] is False and d["declared_estimate"] is None
+    assert d["declared_step"] is None and d["declared_right"] is None
+    assert d["last_estimate"] == 18 and d["last_estimate_right"] is False
+    rc, out, _ = call(capsys, "estimate", "-n", 20, "--strategy", "two-instant-as-printed",
+                      "--max-steps", 3000)
+    assert "none declared" in out and "rounds to 18" in out and "wrong" in out
+    # perturbed: the mission engine's count, the same keys
+    d = call_json(capsys, "estimate", "-n", 6, "--delay", "2", "--max-steps", 20000)
+    assert d["declared"] and d["declared_estimate"] == 6 and d["declared_right"]
+    assert d["last_estimate"] == 6 and d["perturbations"]["delay"] == 2
+
+
+def test_progress_goes_to_stderr_with_a_total_and_the_time_left(capsys, monkeypatch):
+    import polyformation.cli as cli
+
+    monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.0)  # a line at every report
+    d = call_json(capsys, "run", "triangle-7")  # stdout: exactly one JSON object
+    assert d["robots"] == 7
+    rc = main(["run", "triangle-7", "--json"])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 0 and json.loads(out) and lines
+    assert all(line.startswith("polyform: running triangle-7: ") for line in lines)
+    assert all(" steps (" in line and " so far" in line for line in lines)
+    assert any(line.endswith(" left") for line in lines)
+    # once the estimation ends, the total is exact: the last line's total is the run's
+    s = d
+    total = s["estimation_steps"] + s["formation_steps"]
+    assert f"/{total:,} steps" in lines[-1]
+    rc = main(["run", "triangle-7", "--json", "--quiet"])
+    assert capsys.readouterr().err == ""
 
 
 @pytest.mark.parametrize("strategy", ["latest", "two-instant"])
 def test_estimate_strategies_and_seeds(capsys, strategy):
     for seed in (0, 1):
         d = call_json(capsys, "estimate", "-n", 9, "--strategy", strategy, "--seed", seed)
-        assert d["estimate"] == 9 and d["strategy"] == strategy
+        assert d["declared_estimate"] == 9 and d["strategy"] == strategy
 
 
 def test_estimate_printed_strategy_is_biased(capsys):
     d = call_json(capsys, "estimate", "-n", 20, "--strategy", "two-instant-as-printed",
                   "--max-steps", 8000)
-    assert d["estimate"] == 18 and d["stopped_step"] is None
-    assert abs(d["estimate_value"] - 18.2688) < 1e-3
+    assert d["last_estimate"] == 18 and d["declared_step"] is None
+    assert abs(d["last_estimate_value"] - 18.2688) < 1e-3
 
 
 def test_estimate_init_file(tmp_path, capsys):
     f = tmp_path / "init.txt"
     f.write_text("\n".join(f"{i},{-i * 0.5}" for i in range(1, 7)) + "\n")
     d = call_json(capsys, "estimate", "-n", 7, "--init", f)
-    assert d["estimate"] == 7
+    assert d["declared_estimate"] == 7
     f.write_text("1,2\n3,4\n")
     assert_one_line_error(*call(capsys, "estimate", "-n", 7, "--init", f), "expected 6 rows")
     f.write_text("\n".join(["1,2"] * 5 + ["1,abc"]) + "\n")
@@ -259,7 +300,7 @@ def test_console_script_end_to_end(tmp_path):
     assert p.returncode == 2 and p.stdout == "" and len(p.stderr.strip().splitlines()) == 1
     p = subprocess.run(exe + ["estimate", "--robots", "6", "--json"], capture_output=True,
                        text=True)
-    assert p.returncode == 0 and json.loads(p.stdout)["estimate"] == 6
+    assert p.returncode == 0 and json.loads(p.stdout)["declared_estimate"] == 6
 
 
 def _fewer_steps(monkeypatch, name, steps=20):
@@ -411,3 +452,42 @@ def test_bench_table_gives_a_slow_engine_a_ratio_that_reads():
             dict(row, engine="python", robot_steps_per_s=1e4)]
     python_line = bench_table(rows).splitlines()[2]
     assert python_line.split()[6] == "1/2,300" and "0.00x" not in python_line
+
+
+def test_every_built_in_scenario_is_listed_in_run_help_and_the_docs(capsys):
+    from pathlib import Path
+
+    from polyformation.io.scenario import BUILTIN, BUILTIN_ABOUT
+
+    assert set(BUILTIN_ABOUT) == set(BUILTIN)
+    rc, out, _ = call(capsys, "run", "--help")
+    page = (Path(__file__).parent.parent / "docs" / "scenarios.md").read_text()
+    flat = " ".join(out.split())
+    for name in BUILTIN:
+        assert name in flat and f"| `{name}` |" in page, name
+
+
+def test_the_readme_main_job_installs_the_core_only_and_runs_without_the_extras(tmp_path):
+    """The README's first command installs no extra; the main job's command runs with none of
+    them importable (here with a 7-robot ring, the same code path)."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    first, second = re.findall(r"```bash\n(.*?)\n```", readme, re.S)[:2]
+    assert first == "python -m pip install . && polyform run hexagon-120 --out runs/hexagon-120"
+    assert second == 'python -m pip install ".[test]" && python -m pytest'
+    code = ("import sys\n"
+            "for m in ('numba', 'dask', 'distributed', 'zenoh', 'msgspec', 'crazyflow', 'cflib',"
+            " 'pandas', 'imageio_ffmpeg', 'playwright'):\n"
+            "    sys.modules[m] = None\n"
+            "from polyformation.cli import main\n"
+            f"sys.exit(main(['run', 'triangle-7', '--out', {str(tmp_path / 'tri')!r}]))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "wrote 10 files" in p.stdout
+    for name in ("summary.json", "trajectories.npz", "trajectories.csv", "result.npz",
+                 "run.json", "snapshots.png", "formation.png", "estimates.png",
+                 "vertex_errors.png", "vertex_speeds.png"):
+        assert (tmp_path / "tri" / name).is_file(), name
+        assert f"`{name}`" in readme, name

@@ -355,3 +355,84 @@ def test_limits_and_odd_names_give_one_line(args, fragment, capsys):
     assert main(args) == 2
     out, err = capsys.readouterr()
     assert err.count("\n") == 1 and fragment in err, err
+
+
+# ------------------------------------------- sweeps, swarm sizes, dry runs, robot processes
+SIZES = ["0", "1", "2", "-1", "x", "2.5", "100000", "1000000000", "10000000"]
+PATHS = ["/proc/x.csv", "/proc/nope/x.csv", "/dev/null", ".", "", "x.txt", "x.csv", "a/b.csv",
+         "/nonexistent/x.parquet"]
+
+
+@st.composite
+def targeted_lines(draw):
+    """Command lines aimed at the newcomer's defects: a sweep's output file, a swarm's size,
+    a cflib dry run; each with junk options of that command after it."""
+    kind = draw(st.sampled_from(["sweep", "swarm", "fly"]))
+    if kind == "sweep":
+        args = ["sweep", "{spec}", "--out", draw(st.sampled_from(PATHS))]
+    elif kind == "swarm":
+        args = ["swarm", "{size:" + draw(st.sampled_from(SIZES)) + "}"]
+    else:
+        args = ["fly", "crazyflie-7", "--backend", "cflib", "--dry-run"]
+    opts = [o for o in _option_names(kind) if o not in ("--timeout",)]
+    for _ in range(draw(st.integers(0, 3))):
+        args.append(draw(st.sampled_from(opts)))
+        args.append(draw(st.one_of(st.sampled_from(JUNK + PATHS), st.text(max_size=6))))
+    return args
+
+
+def _materialize(args, where: Path) -> list:
+    """Write the files a targeted command line names: a valid sweep spec, a swarm scenario of
+    the drawn size."""
+    out = []
+    for a in args:
+        if a == "{spec}":
+            spec = where / "spec.toml"
+            spec.write_text('kind = "estimate"\n[grid]\nrobots = [3, 4]\n')
+            a = str(spec)
+        elif a.startswith("{size:"):
+            size = a[len("{size:"):-1]
+            sc = where / "swarm.toml"
+            sc.write_text(f'name = "sized"\nrobots = {size}\nshape = "regular:3"\n'
+                          'vertices = "auto"\n')
+            a = str(sc)
+        out.append(a)
+    return out
+
+
+@settings(max_examples=FUZZ or 30, deadline=None, derandomize=not FUZZ,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(args=targeted_lines())
+def test_sweeps_swarm_sizes_and_dry_runs_fail_cleanly(args, capsys, tmp_path_factory):
+    """Sweep outputs, swarm sizes (none here is small enough to start), ``fly --dry-run``:
+    exit 0, or 2 (130 when interrupted after 1 s) with one line."""
+    args = _materialize(args, tmp_path_factory.mktemp("t"))
+    if args[0] == "swarm":
+        args.append("--quiet")
+    _fails_cleanly(args, capsys, 1.0)
+
+
+@pytest.mark.slow
+@settings(max_examples=FUZZ or 25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(extra=st.lists(st.tuples(st.sampled_from(["--id", "--endpoint", "--connect", "--rate",
+                                                 "--start-at", "--max-steps", "--join-after",
+                                                 "--join-at", "--key", "--log-dir",
+                                                 "--zenoh-config", "--halt-at", "--join-due"]),
+                                st.one_of(st.sampled_from(JUNK), st.text(max_size=6))),
+                      max_size=3))
+def test_robot_command_lines_fail_cleanly(extra):
+    """``polyform robot`` in its own process (it ends with ``os._exit``): exit 2 with one line
+    for bad input, or 3 once it gives up waiting for neighbours that never come."""
+    args = ["robot", "triangle-7", "--swarm", f"fuzz{os.getpid()}", "--id", "0",
+            "--wait-timeout", "1"]
+    for opt, value in extra:
+        args += [opt, value]
+    with tempfile.TemporaryDirectory() as d:
+        p = subprocess.run([sys.executable, "-m", "polyformation", *args], cwd=d,
+                           capture_output=True, text=True, timeout=60)
+    assert "Traceback" not in p.stderr, (args, p.stderr)
+    assert p.returncode in (2, 3), (args, p.returncode, p.stderr)
+    if p.returncode == 2:
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("polyform: "), (args, p.stderr)

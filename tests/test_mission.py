@@ -359,11 +359,12 @@ def test_estimate_cli_under_perturbations(capsys):
     assert main(["estimate", "-n", "8", "--loss", "0.05", "--stale-messages", "alternate",
                  "--alpha", "0.1", "--dt", "1", "--max-steps", "3000", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert (d["estimate"], d["correct"], d["perturbations"]["loss"]) == (8, True, 0.05)
+    assert (d["declared_estimate"], d["declared_right"], d["perturbations"]["loss"]) == (
+        8, True, 0.05)
     assert main(["estimate", "-n", "8", "--delay", "1", "--strategy", "two-instant",
                  "--alpha", "0.05", "--dt", "1", "--max-steps", "3000", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["correct"] is False  # an odd delay fools the estimator
+    assert d["declared_right"] is not True  # an odd delay fools the estimator
 
 
 @pytest.mark.slow
@@ -405,3 +406,36 @@ def test_view_plays_a_mission(tmp_path, capsys):
     capsys.readouterr()
     assert main(["view", str(tmp_path)]) == 0
     assert "window.polyview" in (tmp_path / "view.html").read_text()
+
+
+def test_robustness_figures_tell_every_series_apart_and_draw_delays_as_integers():
+    from polyformation.studies.robustness import robustness_figures
+
+    rows = []
+    for strategy in ("latest", "two-instant"):
+        for stale in ("reuse", "alternate"):
+            for key, values in (("loss", (0.01, 0.1)), ("delay", (0, 1, 2))):
+                rows += [{"phase": "estimation", "strategy": strategy, "stale_messages": stale,
+                          key: x, "runs": 10, "correct": 7, "wrong": 2, "no_stop": 1}
+                         for x in values]
+    rows += [{"phase": "formation", "delay": d, "median_error": 1e-4, "p95_error": 1e-3}
+             for d in (0, 1, 2, 3)]
+    figs = robustness_figures({"rows": rows})
+    ax_loss, ax_delay = figs["estimation-loss-delay.png"].axes[:2]
+    for ax in (ax_loss, ax_delay):
+        lines = [ln for ln in ax.get_lines() if not ln.get_label().startswith("_")]
+        assert len(lines) == 8
+        styles = {(ln.get_color(), ln.get_marker(), ln.get_markerfacecolor() == "none")
+                  for ln in lines}
+        assert len(styles) == 8  # every series its own look
+        series = {}
+        for ln in lines:
+            series.setdefault(ln.get_label().rsplit(":", 1)[0], set()).add(
+                (ln.get_color(), ln.get_marker()))
+        assert len(series) == 4 and all(len(v) == 1 for v in series.values())
+    assert all(ln.get_linestyle() == "None" for ln in ax_delay.get_lines())
+    ticks = [t for t in ax_delay.get_xticks() if ax_delay.get_xlim()[0] <= t
+             <= ax_delay.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks)
+    ax_fdelay = figs["formation.png"].axes[2]
+    assert all(ln.get_linestyle() == "None" for ln in ax_fdelay.get_lines()[:2])

@@ -394,3 +394,94 @@ def test_a_swarm_with_kills_and_joins_writes_a_folder_that_view_and_animate_open
     res = load_run(out)
     orders = [t["order"] for t in res.topologies]
     assert 3 in orders[0] and 3 not in orders[-1] and 7 in orders[-1]
+
+
+def _comparable(summary: dict) -> dict:
+    """A swarm's summary without what timing and processes change from run to run."""
+    s = json.loads(json.dumps(summary))
+    for key in ("pids", "wall_s", "rounds_per_s", "latency_mean_ms", "latency_max_ms",
+                "run_wall_s", "cpu_per_instant_us", "messages_sent", "messages_received",
+                "stale_inputs", "messages_asked_again"):
+        s.pop(key, None)
+    for ev in s["events"]:
+        ev.pop("detected_after_ms", None)
+    return s
+
+
+@pytest.mark.slow
+def test_lockstep_kills_and_joins_take_effect_at_exactly_their_instant():
+    faults = [parse_fault("kill", "3@150"), parse_fault("join", "5@300")]
+    runs = [run_swarm("triangle-7", faults=faults, timeout=TIMEOUT).summary() for _ in range(3)]
+    assert _comparable(runs[0]) == _comparable(runs[1]) == _comparable(runs[2])
+    kill, join = runs[0]["events"]
+    # instants count from the start, as polyform run's
+    assert runs[0]["formation_start"] == runs[0]["switch_instant"] == 65
+    assert kill["fault_instant"] == kill["instant"] == 150
+    assert kill["detected_instants"] == [150, 150]
+    assert join["instant"] == 300 and [t["instant"] for t in join["taken_by"]] == [300, 300]
+
+
+@pytest.mark.slow
+def test_a_kill_reports_the_same_instant_as_a_crash_in_polyform_run(capsys):
+    assert main(["run", "triangle-7", "--crash", "3@150", "--json", "--quiet"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert main(["swarm", "triangle-7", "--kill", "3@150", "--json"]) == 0
+    swarm = json.loads(capsys.readouterr().out)
+    assert run["formation_start"] == swarm["formation_start"] == 65
+    (crash,), (kill,) = run["events"], swarm["events"]
+    assert crash["fault_instant"] == kill["fault_instant"] == 150
+    # the simulated crash is noticed by its silence, the killed process by its token
+    assert crash["instant"] == crash["after_formation_start"] + 65 > 150
+    assert all("step" not in e for e in run["events"] + swarm["events"])
+
+
+@pytest.mark.slow
+def test_a_kill_or_join_before_the_phase_switch_is_refused_in_one_line(capsys):
+    for flag in ("--kill", "--join"):
+        rc = main(["swarm", "triangle-7", flag, "3@40", "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and len(err.strip().splitlines()) == 1, err
+        assert "only after the phase switch" in err and "instants count from the start" in err
+
+
+def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(capsys, tmp_path,
+                                                                            monkeypatch):
+    import polyformation.sim.swarm as swarm_mod
+
+    big = tmp_path / "big.toml"
+    big.write_text('name = "big"\nrobots = 100000\nshape = "regular:3"\nvertices = "auto"\n')
+    started = []
+    monkeypatch.setattr(swarm_mod, "_Launcher", lambda *a, **k: started.append(1))
+    rc = main(["swarm", str(big)])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "100000 robot processes need about" in err and "polyform run" in err
+    # 300 processes under a 4 GB memory limit: the limit is named, and how many fit
+    big.write_text(big.read_text().replace("100000", "300"))
+    monkeypatch.setattr(swarm_mod, "available_memory",
+                        lambda: (4 * 2**30, "the memory limit of this process's cgroup"))
+    rc = main(["swarm", str(big)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "300 robot processes need about 20.5 GB (70 MB each" in err
+    assert "cgroup leaves 4.0 GB: this machine holds at most 58" in err
+    assert started == []
+
+
+def test_the_memory_left_is_read_from_the_kernel_or_a_cgroup():
+    from polyformation.sim.swarm import available_memory
+
+    left, what = available_memory()
+    assert 0 < left < 2**62 and ("memory" in what)
+
+
+@pytest.mark.slow
+def test_a_lonely_robot_honours_its_wait_timeout_at_start_up_and_says_whom_it_waits_for():
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "polyformation", "robot", "triangle-7", "--swarm",
+                        f"lonely{os.getpid()}", "--id", "0", "--wait-timeout", "2"],
+                       capture_output=True, text=True, timeout=60)
+    took = time.monotonic() - t0
+    assert p.returncode == 3 and took < 30, (p.returncode, took, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert lines[0].startswith(f"robot 0: waiting for robot 1 and robot 6 of swarm 'lonely")
+    assert "did not appear within 2 s; giving up" in lines[-1]

@@ -128,3 +128,42 @@ def test_example_spec_is_valid():
     spec = load_spec(root / "fig4-1000-seeds.toml")
     assert len(spec.points()) == 26 * 2 * 1000
     assert len(load_spec(root / "hexagon-sigma-seeds.toml").points()) == 30
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("whole_group", [True, False])
+def test_ctrl_c_closes_the_cluster_quietly_and_the_csv_resumes(tmp_path, whole_group):
+    """A terminal's Ctrl-C reaches the launcher and its Dask workers (the whole process
+    group); ``kill -INT`` the launcher alone. Either way: one line, exit 130, a valid CSV,
+    and the same command finishes it."""
+    import os
+
+    spec = tmp_path / "big.toml"
+    spec.write_text(SPEC.replace("robots = [3, 4, 5, 6, 7, 8]",
+                                 "robots = [20, 21, 22, 23, 24, 25, 26]").replace(
+                    "count = 2", "count = 30"))
+    out = tmp_path / "s.csv"
+    cmd = [sys.executable, "-m", "polyformation", "sweep", str(spec), "--out", str(out),
+           "--workers", "2", "--quiet"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and len(read_rows(out)) < 20:
+            time.sleep(0.1)
+        assert len(read_rows(out)) >= 20, "the sweep did not start"
+        if whole_group:
+            os.killpg(p.pid, signal.SIGINT)
+        else:
+            p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130 and err.strip() == "polyform: interrupted", err
+    partial = read_rows(out)
+    assert 0 < len(partial) < 420
+    r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = read_rows(out)
+    assert len(rows) == 420 and len({x["run_id"] for x in rows}) == 420

@@ -11,6 +11,7 @@ import math
 import os
 import signal
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
@@ -21,6 +22,7 @@ import typer
 from . import defaults
 from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
+from .io.scenario import builtin_names
 from .interrupts import held_while_compiling
 from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_empty_made
 from .model.analysis import PHASES, stability_report
@@ -61,14 +63,90 @@ def _emit_json(obj) -> None:
     sys.stdout.write(json.dumps(obj) + "\n")
 
 
+#: Seconds between two progress lines when stderr is not a terminal (a log, a pipe).
+PROGRESS_EVERY_S = 5.0
+
+
+def _duration(seconds: float) -> str:
+    """``42 s``, ``3 min 5 s``, ``1 h 12 min``."""
+    seconds = max(0.0, seconds)
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{int(seconds // 60)} min {int(seconds % 60)} s"
+    return f"{int(seconds // 3600)} h {int(seconds % 3600 // 60)} min"
+
+
+class _LineProgress:
+    """Progress for a log or a pipe: one line on stderr every ``PROGRESS_EVERY_S`` seconds,
+    with the count, the total, the time taken and the time left. ``at_most``: the total is a
+    cap (the run may end sooner), so the time left is a bound; otherwise it is an estimate
+    until the runner calls ``set_total`` with the exact one."""
+
+    def __init__(self, label, total, completed, unit, at_most):
+        self.label, self.total, self.done, self.unit = label, total, completed, unit
+        self.at_most = at_most
+        self.t0 = self.last = time.monotonic()
+        # the rate counts from the first report (start-up, compiling, launching excluded)
+        self.first: tuple | None = None
+
+    def set_total(self, total: int) -> None:
+        self.total, self.at_most = int(total), False
+
+    def __call__(self, n) -> None:
+        if self.first is None:
+            self.first = (time.monotonic(), self.done)
+        self.done += n
+        if self.total is not None and self.done > self.total and not self.at_most:
+            self.total = self.done  # the estimate was short
+        now = time.monotonic()
+        if now - self.last >= PROGRESS_EVERY_S:
+            self.last = now
+            sys.stderr.write(f"polyform: {self.line(now)}\n")
+            sys.stderr.flush()
+
+    def line(self, now) -> str:
+        took = now - self.t0
+        text = f"{self.label}: {self.done:,}"
+        if self.total:
+            text += f"/{'at most ' if self.at_most else ''}{self.total:,} {self.unit} " \
+                    f"({min(100, 100 * self.done / self.total):.0f} %)"
+        else:
+            text += f" {self.unit}"
+        text += f", {_duration(took)} so far"
+        if self.total and self.first is not None and self.done > self.first[1]:
+            rate = (self.done - self.first[1]) / max(now - self.first[0], 1e-9)
+            left = max(self.total - self.done, 0) / rate
+            text += f", {'at most ' if self.at_most else 'about '}{_duration(left)} left"
+        return text
+
+
+class _BarProgress:
+    """Progress on a terminal: a rich bar with the time left (``set_total`` as above)."""
+
+    def __init__(self, prog, task):
+        self.prog, self.task = prog, task
+
+    def set_total(self, total: int) -> None:
+        self.prog.update(self.task, total=int(total))
+
+    def __call__(self, n) -> None:
+        self.prog.update(self.task, advance=n)
+
+
 @contextmanager
 def _progress(enabled: bool, label: str, total: int | None = None, completed: int = 0,
-              unit: str = "steps"):
-    """A rich progress display on stderr (a bar when ``total`` is known, else a spinner with a
-    count), or ``None`` when disabled or when stdout or stderr is not a terminal. Yields the
-    callback that advances it."""
-    if not (enabled and sys.stderr.isatty() and sys.stdout.isatty()):
+              unit: str = "steps", at_most: bool = False):
+    """Progress on stderr, never on stdout (so ``--json`` output stays one object): a rich
+    bar with the time left when stderr is a terminal, else one plain line every few seconds.
+    ``None`` when disabled (``--quiet``). ``total`` may be a cap (``at_most``: the run can end
+    sooner) or an estimate that the runner corrects (``set_total``). Yields the callback that
+    advances it by a count."""
+    if not enabled:
         yield None
+        return
+    if not sys.stderr.isatty():
+        yield _LineProgress(label, total, completed, unit, at_most)
         return
     from rich.console import Console
     from rich.progress import (
@@ -77,18 +155,20 @@ def _progress(enabled: bool, label: str, total: int | None = None, completed: in
         SpinnerColumn,
         TextColumn,
         TimeElapsedColumn,
+        TimeRemainingColumn,
     )
 
     if total is None:
         columns = (SpinnerColumn(), TextColumn("{task.description}"),
-                   TextColumn("{task.completed:,.0f} " + unit))
+                   TextColumn("{task.completed:,.0f} " + unit), TimeElapsedColumn())
     else:
         columns = (TextColumn("{task.description}"), BarColumn(),
-                   TextColumn("{task.completed}/{task.total} " + unit))
-    with Progress(*columns, TimeElapsedColumn(), console=Console(stderr=True),
-                  transient=True) as prog:
-        task = prog.add_task(label, total=total, completed=completed)
-        yield lambda n: prog.update(task, advance=n)
+                   TextColumn("{task.completed:,.0f}/" + ("at most " if at_most else "")
+                              + "{task.total:,.0f} " + unit), TimeElapsedColumn(),
+                   TextColumn("left" + (" at most" if at_most else "")),
+                   TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as prog:
+        yield _BarProgress(prog, prog.add_task(label, total=total, completed=completed))
 
 
 # Perturbation flags, shared by ``run`` and ``estimate`` (each replaces the scenario's key).
@@ -200,9 +280,10 @@ def estimate(
     _check_stale_messages(stale_messages)
     if changes or stale_messages is not None:
         _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, changes,
-                            stale_messages or "reuse", rho, quiet or json_out, json_out)
+                            stale_messages or "reuse", rho, quiet, json_out)
         return
-    with _progress(not (quiet or json_out), f"estimating a chain of {robots}") as prog, \
+    with _progress(not quiet, f"estimating a chain of {robots}", total=max_steps,
+                   at_most=True) as prog, \
             np.errstate(over="ignore", invalid="ignore"):
         est = run_estimation(ring, q0, strategy=strategy, alpha=alpha, dt=dt,
                              max_steps=max_steps, continue_for=1.0, record_every=None,
@@ -211,12 +292,13 @@ def estimate(
     settled = int(est.settled_step([robots, 1])[0])
     final_ratio = float(est.ratio[-1, 0])
     value = float(est.value[est.steps, 0])
-    result = {
-        "robots": robots,
-        "strategy": strategy,
-        "estimate": int(est.estimate[0]) if est.estimate[0] >= 1 else None,
-        "estimate_value": value if math.isfinite(value) else None,
-        "stopped_step": stopped if stopped >= 0 else None,
+    last = float(est.value[-1, 0])
+    result = _estimate_result(
+        robots, strategy, declared=stopped >= 0,
+        estimate=int(est.estimate[0]) if est.estimate[0] >= 1 else None, value=value,
+        step=stopped, last=round(last) if math.isfinite(last) and last >= 0.5 else None,
+        last_value=last)
+    result.update({
         "settled_step": settled if settled >= 0 else None,
         "steps_simulated": est.horizon,
         "ratio": final_ratio if math.isfinite(final_ratio) and rho is not None else None,
@@ -224,13 +306,33 @@ def estimate(
         "stable": rho is None or bool(rho < 1.0),
         "alpha": alpha,
         "dt": dt,
-    }
+    })
     if rho is None:  # counted by events: where the robots are once counted
         result["final_offset_m"] = float(np.abs(est.q - q0).max())
     if json_out:
         _emit_json(result)
         return
     _print_estimate(result, est, sigma, delta, max_steps)
+
+
+def _estimate_result(robots, strategy, *, declared, estimate, value, step, last,
+                     last_value) -> dict:
+    """The keys of ``estimate --json`` that say what was counted, named so that they cannot
+    be misread: whether the vertex robot's stopping rule declared a count (``declared``), the
+    count it declared and when (``declared_estimate``, ``declared_value``, ``declared_step``)
+    and whether that is the chain's size (``declared_right``, null when nothing was
+    declared); and the rounded estimate at the end of the run whether declared or not
+    (``last_estimate``, ``last_estimate_value``, ``last_estimate_right``)."""
+    def real(x):
+        return float(x) if x is not None and math.isfinite(x) else None
+
+    return {"robots": robots, "strategy": strategy, "declared": bool(declared),
+            "declared_estimate": estimate if declared else None,
+            "declared_value": real(value) if declared else None,
+            "declared_step": int(step) if declared else None,
+            "declared_right": (estimate == robots) if declared else None,
+            "last_estimate": last, "last_estimate_value": real(last_value),
+            "last_estimate_right": last == robots}
 
 
 def _check_chain(robots, strategy, alpha, dt, spread, max_steps, force) -> float:
@@ -262,21 +364,27 @@ def _check_chain(robots, strategy, alpha, dt, spread, max_steps, force) -> float
 def _print_estimate(result, est, sigma, delta, max_steps) -> None:
     """The human-readable report of one chain's estimation."""
     robots, dt, rho = result["robots"], result["dt"], result["spectral_radius"]
-    stopped = -1 if result["stopped_step"] is None else result["stopped_step"]
+    stopped = -1 if result["declared_step"] is None else result["declared_step"]
     settled = -1 if result["settled_step"] is None else result["settled_step"]
-    value, final_ratio = result["estimate_value"], float(est.ratio[-1, 0])
+    value, final_ratio = result["declared_value"], float(est.ratio[-1, 0])
     if rho is None:
         print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']}: "
               f"{EVENT_LABELS[result['strategy']]}")
     else:
         print(f"chain of {robots} robots ({robots - 1} move), strategy {result['strategy']} "
               f"(sigma={sigma}), alpha*dt = {delta:g}")
-    if result["estimate"] is None:
-        print("estimate: none (the measured ratio never gave a finite estimate)")
+    if result["declared"]:
+        print(f"estimate: {result['declared_estimate']}  (declared final at step {stopped}, "
+              f"t = {stopped * dt:.4g} s; real value {value:.6f})"
+              + ("" if result["declared_right"] else f"  WRONG: the chain has {robots}"))
+    elif result["last_estimate"] is None:
+        print(f"estimate: none declared within {max_steps} steps, and the measured ratio "
+              "never gave a finite estimate")
     else:
-        when = (f"declared final at step {stopped} (t = {stopped * dt:.4g} s)" if stopped >= 0
-                else f"the stopping rule never fired within {max_steps} steps; rounded last value")
-        print(f"estimate: {result['estimate']}  ({when}; real value {value:.6f})")
+        print(f"estimate: none declared (the stopping rule never fired within {max_steps} "
+              f"steps); the last value rounds to {result['last_estimate']} "
+              f"({result['last_estimate_value']:.6f}, "
+              + ("right)" if result["last_estimate_right"] else "wrong)"))
     if settled >= 0:
         print(f"rounded estimate equals {robots} from step {settled} (t = {settled * dt:.4g} s) "
               f"to the end of the {est.horizon}-step run")
@@ -304,7 +412,8 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
     pert = Perturbations(**{**changes, "crashes": tuple(changes.get("crashes", ()))})
     cfg = EstimationConfig(strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
                            stale_messages=lost)
-    with _progress(not quiet, f"estimating a chain of {robots} (perturbed)") as prog, \
+    with _progress(not quiet, f"estimating a chain of {robots} (perturbed)",
+                   total=max_steps, at_most=True) as prog, \
             np.errstate(over="ignore", invalid="ignore"):
         res = run_mission(ring, [[1.0, 0.0], [-1.0, 0.0]], q0, estimation=cfg,
                           perturbations=pert, progress=prog)
@@ -312,12 +421,11 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
     e = mine[0] if mine else None
     stopped = None if e is None or e["forced"] else e["stopped"]
     estimate = None if e is None or e["estimate"] < 1 else e["estimate"]
-    result = {
-        "robots": robots,
-        "strategy": strategy,
-        "estimate": estimate,
-        "estimate_value": None if e is None else e["value"],
-        "stopped_step": stopped,
+    result = _estimate_result(robots, strategy, declared=stopped is not None,
+                              estimate=estimate, value=None if e is None else e["value"],
+                              step=stopped, last=estimate,
+                              last_value=None if e is None else e["value"])
+    result.update({
         "settled_step": None,
         "steps_simulated": res.steps,
         "spectral_radius": rho,
@@ -326,8 +434,7 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
         "dt": dt,
         "perturbations": pert.to_dict(),
         "stale_messages": lost,
-        "correct": estimate == robots and stopped is not None,
-    }
+    })
     if json_out:
         _emit_json(result)
         return
@@ -336,8 +443,9 @@ def _estimate_perturbed(ring, q0, robots, strategy, alpha, dt, max_steps, change
           + f"; perturbations: {pert.describe()}"
           + (f"; stale messages: {lost}" if pert.loss or pert.delay else ""))
     if stopped is None:
-        print(f"estimate: the stopping rule never fired within {max_steps} steps"
-              + ("" if estimate is None else f"; rounded last value {estimate}"))
+        print(f"estimate: none declared (the stopping rule never fired within {max_steps} "
+              "steps)" + ("" if estimate is None else f"; the last value rounds to {estimate} "
+                          + ("(right)" if estimate == robots else "(wrong)")))
     else:
         print(f"estimate: {estimate} (declared final at step {stopped}, t = {stopped * dt:.4g} "
               f"s; real value {e['value']:.6f})"
@@ -403,8 +511,8 @@ def _print_mission(result, summary) -> None:
           f"{result.perturbations.describe()}")
     start = summary["formation_start"]
     if "switch_instant" in summary:  # a swarm: the paper's phases, then a mission
-        print(f"estimation phase: {summary['switch_instant']} steps, then the switch; "
-              "formation instants count from the switch")
+        print(f"estimation phase: {summary['switch_instant']} steps, then the switch "
+              "(instants count from the start)")
     else:
         print("first estimates complete at step " + ("-" if start is None else
                                                       f"{start} (t = {start * result.dt:.4g} s)"))
@@ -489,8 +597,8 @@ def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
 
 @app.command()
 def run(
-    scenario: Optional[str] = typer.Argument(None, help="TOML file or built-in name "
-                                             "(hexagon-120, triangle-7)"),
+    scenario: Optional[str] = typer.Argument(None, help="TOML file or built-in name: "
+                                             + builtin_names()),
     shape: Optional[str] = typer.Option(None, help="regular:K, star:K or star:K:RATIO "
                                         "(replaces the scenario's polygon)"),
     radius: Optional[float] = typer.Option(None, help="circumradius for --shape [m]"),
@@ -523,7 +631,7 @@ def run(
 ) -> None:
     """Run a scenario: estimation on every chain, then the formation (with perturbations or
     [[events]]: a mission, every chain on its own)."""
-    from .sim.simulation import run_scenario
+    from .sim.simulation import expected_steps, run_scenario
 
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
@@ -534,7 +642,9 @@ def run(
                                   changes, stale_messages, max_steps, law, strategy)
     if out is not None:
         check_writable(out)
-    with _progress(not (quiet or json_out), f"running {sc.name or scenario}") as prog:
+    with _progress(not quiet, f"running {sc.name or scenario}",
+                   total=sum(expected_steps(sc, skip_estimation)),
+                   at_most=sc.is_mission) as prog:
         result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog,
                               stop_when_formed=max_steps is None)
     summary = result.summary()
@@ -618,10 +728,17 @@ def robot(
                                              "instant 0 (seconds since the epoch)"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
     join_after: Optional[int] = typer.Option(None, help="join the ring behind this robot"),
-    join_step: int = typer.Option(0, help="with --join-after: join this many instants after "
-                                  "the phase switch"),
+    join_at: int = typer.Option(0, help="with --join-after: join at this instant (counted "
+                                "from the start; after the phase switch)"),
     wait_timeout: float = typer.Option(10.0, help="give up after waiting this long for a "
-                                       "neighbour [s]"),
+                                       "neighbour [s], at start-up too"),
+    startup_timeout: Optional[float] = typer.Option(None, help="wait this long at start-up "
+                                                    "for the neighbours to appear [s] "
+                                                    "(default: --wait-timeout)"),
+    halt_at: Optional[int] = typer.Option(None, hidden=True, help="lockstep: stop before "
+                                          "this instant and wait to be killed"),
+    join_due: Optional[list[str]] = typer.Option(None, hidden=True, help="INSTANT:ID: robot "
+                                                 "ID joins behind this one at INSTANT"),
     bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
 ) -> None:
     """One robot: the robot program in its own process, talking to its two ring neighbours over
@@ -632,8 +749,17 @@ def robot(
     die_with_parent()
     if rate is not None and not rate > 0:
         raise InputError(f"--rate must be > 0, got {rate}")
-    if wait_timeout <= 0:
+    if not wait_timeout > 0:
         raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
+    if startup_timeout is not None and not startup_timeout > 0:
+        raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
+    due = []
+    for text in join_due or []:
+        at, _, rid = text.partition(":")
+        try:
+            due.append((int(at), int(rid)))
+        except ValueError:
+            raise InputError(f"--join-due must be INSTANT:ID, got '{text}'") from None
     if log_dir is not None:
         check_writable(log_dir)
     cfg = NodeConfig(swarm=swarm, robot=robot_id, scenario=_load_any_scenario(scenario),
@@ -642,7 +768,9 @@ def robot(
                      zenoh_config=str(zenoh_config) if zenoh_config else None,
                      log_dir=str(log_dir) if log_dir else None, rate_hz=rate,
                      start_at=start_at, formation_steps=max_steps, join_after=join_after,
-                     join_step=join_step, wait_timeout=wait_timeout, bare=bare)
+                     join_at=join_at, wait_timeout=wait_timeout,
+                     startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
+                     bare=bare)
     status = RobotNode(cfg).run()
     # Zenoh's callback threads must not keep a finished robot alive (they are not daemons):
     # leave now, with the robot's status
@@ -658,9 +786,11 @@ def swarm(
                                   "neighbours' messages (the default)"),
     rate: Optional[float] = typer.Option(None, help="run on the wall clock at this rate [Hz]"),
     kill: Optional[list[str]] = typer.Option(None, help="ROBOT@STEP: SIGKILL that robot's "
-                                             "process STEP instants after the phase switch"),
-    join: Optional[list[str]] = typer.Option(None, help="AFTER@STEP: start a new robot that "
-                                             "joins behind AFTER, STEP instants after the switch"),
+                                             "process at instant STEP (counted from the start, "
+                                             "as --crash; after the phase switch)"),
+    join: Optional[list[str]] = typer.Option(None, help="AFTER@STEP: a new robot joins "
+                                             "behind AFTER at instant STEP (from the start; "
+                                             "after the phase switch)"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
     key: Optional[Path] = typer.Option(None, help="shared key file for HMAC-SHA256"),
     zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration"),
@@ -669,11 +799,13 @@ def swarm(
                                        "for a neighbour [s]"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Every robot its own process: launch the swarm over Zenoh on loopback, play the ground
     station, kill and join robots when told, and gather the result."""
     from .robot.wire import read_key
+    from .sim.simulation import expected_steps
     from .sim.swarm import SwarmError, parse_fault, run_swarm
 
     if lockstep and rate is not None:
@@ -686,10 +818,14 @@ def swarm(
         check_writable(out)
     faults = ([parse_fault("kill", k) for k in kill or []]
               + [parse_fault("join", j) for j in join or []])
+    sc = _load_any_scenario(scenario)
+    est_steps, form_steps = expected_steps(sc)
     try:
-        res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
-                        key_file=key, zenoh_config=zenoh_config, timeout=timeout,
-                        wait_timeout=wait_timeout, force=force)
+        with _progress(not quiet, f"swarm {sc.name or scenario} (the anchor's instant)",
+                       total=est_steps + (max_steps or form_steps), unit="instants") as prog:
+            res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
+                            key_file=key, zenoh_config=zenoh_config, timeout=timeout,
+                            wait_timeout=wait_timeout, force=force, progress=prog)
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)
@@ -745,6 +881,7 @@ def fly(
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
     force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
                                "chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Fly a scenario: takeoff, estimation, formation, hover, landing, on simulated or real
@@ -753,6 +890,7 @@ def fly(
     limit."""
     from .robot.body import BodyError
     from .sim.flight import fly as run_flight
+    from .sim.simulation import expected_steps
 
     if packets and not dry_run:
         raise InputError("--packets goes with --dry-run (it prints the recorded packets)")
@@ -769,7 +907,8 @@ def fly(
         data["estimation"] = {**data.get("estimation", {}), "strategy": _check_strategy(strategy)}
         sc = scenario_from_dict(data, source=sc.name or scenario, base_dir=sc.base_dir)
     try:
-        with _progress(not json_out and backend != "kinematic", f"fly {backend}") as prog:
+        with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
+                       total=sum(expected_steps(sc)) + 2, unit="instants") as prog:
             res = run_flight(sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise,
                              seed=seed, progress=prog, **flight)
     except BodyError as e:
@@ -847,7 +986,7 @@ def reproduce(
     from .studies.reproduce import build_report, work_units, write_reproduction
 
     check_writable(out)
-    with _progress(not (quiet or json_out), "reproducing Section V", total=work_units(quick),
+    with _progress(not quiet, "reproducing Section V", total=work_units(quick),
                    unit="parts") as prog:
         rep = build_report(quick=quick, progress=prog)
     write_reproduction(rep, out)
@@ -882,7 +1021,7 @@ def robustness(
     if not 1 <= runs <= 100_000:
         raise InputError(f"--runs must be in 1..100000, got {runs}")
     check_writable(out)
-    with _progress(not (quiet or json_out), "robustness study", total=work_units(quick),
+    with _progress(not quiet, "robustness study", total=work_units(quick),
                    unit="points") as prog:
         study = build_study(quick=quick, runs=runs, progress=prog)
     written = write_robustness(study, out)
@@ -908,6 +1047,7 @@ def compare(
     skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
     out: Optional[Path] = typer.Option(None, help="write compare.json, compare.md and "
                                        "compare.png here"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Formation laws side by side: displacement-based consensus (the textbook baseline), the
@@ -917,8 +1057,12 @@ def compare(
 
     if out is not None:
         check_writable(out)
-    res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
-                      skip_estimation=skip_estimation)
+    from .studies.compare import LAWS
+
+    with _progress(not quiet, "comparing the formation laws", total=len(LAWS),
+                   unit="laws") as prog:
+        res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
+                          skip_estimation=skip_estimation, progress=prog)
     written = write_compare(res, out) if out is not None else []
     if json_out:
         _emit_json(public(res))
@@ -945,7 +1089,12 @@ def _load_or_run(source: str, quiet: bool):
     p = Path(source)
     if p.is_dir():
         return load_run(p)
-    with _progress(not quiet, f"running {source}") as prog:
+    from .io.scenario import load_scenario
+    from .sim.simulation import expected_steps
+
+    sc = load_scenario(source)
+    with _progress(not quiet, f"running {source}", total=sum(expected_steps(sc)),
+                   at_most=sc.is_mission) as prog:
         return run_scenario(source, progress=prog)
 
 
@@ -966,10 +1115,11 @@ def animate(
         raise InputError(f"--size must be in 100..2000, got {size}")
     check_writable_file(out)
     result = _load_or_run(source, quiet)
-    with _progress(not quiet, f"rendering {out.name}"):
-        path = write_animation(result, out, fps=fps, duration=duration, size_px=size)
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {max(2, round(fps * duration))} "
-          f"frames)")
+    frames = max(2, round(fps * duration))
+    with _progress(not quiet, f"rendering {out.name}", total=frames, unit="frames") as prog:
+        path = write_animation(result, out, fps=fps, duration=duration, size_px=size,
+                               progress=prog)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {frames} frames)")
 
 
 @app.command()
@@ -1066,7 +1216,7 @@ def bench(
             if n < 12:
                 raise InputError(f"--robots must be >= 12, got {n}")
         cases = default_cases(quick=quick, robots=robots, engines=engines, batch=batch)
-    with _progress(not (quiet or json_out), "benchmarking", total=runs_made(cases),
+    with _progress(not quiet, "benchmarking", total=runs_made(cases),
                    unit="runs") as prog:
         rows = measure_all(cases, repeats=3, progress=prog)
     if json_out:
@@ -1104,7 +1254,7 @@ def sweep(
                              "a .csv") from None
     journal = out.with_suffix(".csv") if parquet else out
     total = len(sp.points())
-    with _progress(not (quiet or json_out), "sweep", total=total,
+    with _progress(not quiet, "sweep", total=total,
                    completed=len(read_rows(journal)), unit="runs") as prog:
         info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial,
                          progress=prog)

@@ -77,6 +77,8 @@ __all__ = [
     "CrashConfig",
     "FlightConfig",
     "BUILTIN",
+    "BUILTIN_ABOUT",
+    "builtin_names",
     "load_scenario",
     "scenario_data",
     "scenario_from_dict",
@@ -462,6 +464,26 @@ BUILTIN: dict[str, dict] = {
                    "uris": [f"radio://0/80/2M/E7E7E7E70{i}" for i in range(7)]},
     },
 }
+
+
+#: One line on each built-in scenario (``polyform run --help`` and the docs list them all).
+BUILTIN_ABOUT: dict[str, str] = {
+    "hexagon-120": "the paper's Section V-B: 120 robots forming a hexagon",
+    "triangle-7": "the paper's Section V-C experiment: 7 robots forming a triangle",
+    "crazyflie-7": "triangle-7 laid out for 7 Crazyflies in a 4 m room; polyform fly's "
+                   "default",
+}
+
+
+def builtin_names() -> str:
+    """The built-in scenarios, named and described in one line for help texts.
+
+    Examples
+    --------
+    >>> builtin_names().split("; ")[0]
+    "hexagon-120 (the paper's Section V-B: 120 robots forming a hexagon)"
+    """
+    return "; ".join(f"{name} ({BUILTIN_ABOUT[name]})" for name in BUILTIN)
 
 
 def _format_validation_error(err: ValidationError, source: str) -> str:

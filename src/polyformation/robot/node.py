@@ -71,8 +71,6 @@ __all__ = ["NodeConfig", "RobotNode", "LOG_COLUMNS", "phase_params", "read_log",
 LOG_COLUMNS = ("step", "phase", "qx", "qy", "vx", "vy", "vertex", "anchor", "value", "ratio",
                "count", "vu", "vd", "pred", "succ")
 HISTORY = 2 * wire.STEP_WINDOW
-#: How long a robot waits at startup for its neighbours' tokens [s].
-STARTUP_TIMEOUT = 120.0
 
 
 def phase_params(sc) -> tuple[Params, Params]:
@@ -112,9 +110,22 @@ class NodeConfig:
     start_at: float | None = None
     formation_steps: int | None = None
     join_after: int | None = None
-    join_step: int = 0
+    #: with ``join_after``: the instant (from the start) at which this robot joins
+    join_at: int = 0
     wait_timeout: float = 10.0
+    #: how long to wait at start-up for the neighbours to appear [s] (``None``: wait_timeout)
+    startup_timeout: float | None = None
+    #: lockstep: stop before instant ``halt_at`` and wait to be killed (a kill that takes
+    #: effect at exactly that instant)
+    halt_at: int | None = None
+    #: ``(instant, id)`` pairs: robot ``id`` joins behind this one at that instant; hold
+    #: there for it (lockstep)
+    join_due: tuple = ()
     bare: bool = False
+
+    @property
+    def startup_s(self) -> float:
+        return self.wait_timeout if self.startup_timeout is None else self.startup_timeout
 
 
 class _Neighbour:
@@ -411,6 +422,7 @@ class RobotNode:
             v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
             tok=r.num("tok") if p.token else 0,
             ver_succ=vd, ver_pred=vu, pred=self.pred.id, succ=self.succ.id,
+            joiner=next((rid for at, rid in self.cfg.join_due if at == k), -1),
             pred_vertex=pl.vertex if pl is not None else False,
             succ_vertex=sl.vertex if sl is not None else False,
             vertex=vertex, anchor=bool(r.num("is_anchor")), up_r_star=r.vec("up_r_star"),
@@ -661,9 +673,27 @@ class RobotNode:
     def _both(self, k: int) -> bool:
         if self._joins:
             self._apply_joins(k)
+        if self._join_pending(k) is not None:
+            return False
         return k in self.pred.msgs and k in self.succ.msgs
 
+    def _join_pending(self, k: int) -> int | None:
+        """The robot that joins beside this one at instant ``k`` and has not been taken yet:
+        one the launcher said would join behind it, or the one its predecessor's message of
+        ``k`` names. In lockstep the instant waits for it, so a join takes effect at exactly
+        its instant."""
+        for at, rid in self.cfg.join_due:
+            if at == k and self.succ.id != rid:
+                return rid
+        mp = self.pred.msgs.get(k)
+        if mp is not None and mp.joiner >= 0 and mp.joiner not in (self.pred.id, self.id):
+            return mp.joiner
+        return None
+
     def _missing(self, k: int) -> str:
+        joiner = self._join_pending(k)
+        if joiner is not None:
+            return f"robot {joiner}, which joins beside this one at instant {k}"
         who = [nb.id for nb in (self.pred, self.succ) if k not in nb.msgs]
         text = f"robot {who[0]}'s instant {k}" if who else f"instant {k}"
         return text + "".join(f" and robot {r}'s" for r in who[1:])
@@ -694,11 +724,29 @@ class RobotNode:
             self._switch(k)
             self._step(k, mp, ms)
 
+    def _halt(self, k: int) -> None:
+        """A kill in lockstep: take no part in instant ``k`` or later; tell the launcher and
+        wait for its ``SIGKILL``."""
+        self._report("halted", k)
+        self._event(what="halted", instant=k)
+        t0 = time.monotonic()
+        while not self.launcher_gone:
+            if time.monotonic() - t0 > self.cfg.wait_timeout:
+                raise _Abort(f"robot {self.id}: halted at instant {k} and was not killed "
+                             f"within {self.cfg.wait_timeout:g} s")
+            self._pump(0.05)
+        raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
+
     def _lockstep(self) -> None:
         k = self.k
+        if k == self.cfg.halt_at:
+            self._halt(k)
         self._publish(k)
+        first = k
         while True:
-            self._wait_for(lambda: self._both(k), lambda: self._missing(k), k)
+            # the first instant waits for the whole ring to be up, as start-up does
+            self._wait_for(lambda: self._both(k), lambda: self._missing(k), k,
+                           timeout=self.cfg.startup_s if k == first else None)
             mp, ms = self.pred.msgs[k], self.succ.msgs[k]
             if self.phase == 0:
                 self._estimation_instant(k, mp, ms)
@@ -712,6 +760,8 @@ class RobotNode:
             self._started(k)
             if k >= self._end():
                 return self._log(k)
+            if k == self.cfg.halt_at:
+                self._halt(k)
             self._publish(k)
             self._pump(0)
 
@@ -731,7 +781,7 @@ class RobotNode:
         latest messages (new ones are handed over with their age)."""
         h = 1.0 / self.cfg.rate_hz
         self._wait_for(lambda: self.start_at is not None,
-                       lambda: "the launcher's time of instant 0", timeout=STARTUP_TIMEOUT)
+                       lambda: "the launcher's time of instant 0", timeout=self.cfg.startup_s)
         t0 = self.start_at
         self._t_start, self._k_start = max(time.time(), t0 + self.k * h), self.k
         self._cpu_start = time.process_time()
@@ -781,12 +831,21 @@ class RobotNode:
 
     # --- start and end
     def _startup(self) -> None:
+        """Wait, at most the start-up timeout, for both neighbours' tokens; after a second,
+        say on stderr whom it waits for."""
         need = {nb.id for nb in (self.pred, self.succ) if nb.id >= 0}
-        t_end = time.monotonic() + STARTUP_TIMEOUT
+        t0 = time.monotonic()
+        limit, warned = self.cfg.startup_s, False
         while not need <= self._seen:
-            if time.monotonic() > t_end:
-                raise _Abort(f"robot {self.id}: robots {sorted(need - self._seen)} did not "
-                             f"appear within {STARTUP_TIMEOUT:.0f} s")
+            waited = time.monotonic() - t0
+            missing = " and ".join(f"robot {r}" for r in sorted(need - self._seen))
+            if waited > limit:
+                raise _Abort(f"robot {self.id}: {missing} of swarm '{self.cfg.swarm}' did not "
+                             f"appear within {limit:g} s; giving up")
+            if waited > 1.0 and not warned:
+                warned = True
+                print(f"robot {self.id}: waiting for {missing} of swarm '{self.cfg.swarm}' to "
+                      f"appear (up to {limit:g} s)", file=sys.stderr, flush=True)
             self._pump(0.05)
 
     def _control_now(self) -> None:
@@ -797,18 +856,70 @@ class RobotNode:
                 self._take_control(r.ok.payload.to_bytes())
 
     def _join(self) -> None:
-        """Join behind robot ``join_after`` once the ring is ``join_step`` instants past the
-        switch: ask it and its successor to take this robot from an instant a little ahead."""
-        a = self.pred
-        t_end = time.monotonic() + STARTUP_TIMEOUT + self.cfg.wait_timeout
-        while self.K is None or a.last is None or a.last.step < self.K + self.cfg.join_step - 8:
+        """Join behind robot ``join_after`` at instant ``join_at``: wait for its message of
+        that instant and its successor's (both hold there for this robot in lockstep), start
+        at the midpoint of their positions, and ask both to take this robot from then on."""
+        a, J = self.pred, self.cfg.join_at
+        if self.cfg.rate_hz:  # on the wall clock nobody holds: join a little ahead instead
+            return self._join_on_the_clock()
+
+        def msg_at(nb, what):
+            t0 = heard = time.monotonic()
+            last, asked = None, t0
+            while J not in nb.msgs:
+                now = time.monotonic()
+                if nb.last is not None and (last is None or nb.last.step > last):
+                    last, heard = nb.last.step, now
+                if nb.last is not None and nb.last.step > J:
+                    raise _Abort(f"robot {self.id}: {what} is past the join instant {J} "
+                                 f"(at {nb.last.step})")
+                limit = self.cfg.startup_s if last is None else self.cfg.wait_timeout
+                if now - heard > limit or self.launcher_gone:
+                    raise _Abort(f"robot {self.id}: {what} never reached the join instant {J}")
+                if now - asked > 0.5:
+                    asked = now
+                    self._fetch(nb)
+                    if self.K is None:
+                        self._control_now()
+                self._pump(0.05)
+            return nb.msgs[J]
+
+        ma = msg_at(a, f"robot {a.id}")
+        if self.K is None:
+            self._control_now()
+        if self.K is None or J <= self.K:  # robots wait for the switch's word before it
+            self._report("early", J)
+            raise _Abort(f"robot {self.id}: a join at instant {J} is not after the phase "
+                         "switch")
+        self.succ = _Neighbour(ma.succ)
+        self._watch(self.succ)
+        self._fetch(self.succ)
+        ms = msg_at(self.succ, f"robot {ma.succ}")
+        self.q = 0.5 * (np.asarray(ma.q) + np.asarray(ms.q))
+        for rid, side in ((self.succ.id, "pred"), (a.id, "succ")):
+            msg = wire.Join(swarm=self.keys.swarm, sender=self.id, step=J, side=side,
+                            q=(float(self.q[0]), float(self.q[1])))
+            self.session.put(self.keys.join(rid), wire.encode(msg, self.cfg.key),
+                             congestion_control=self.zenoh.CongestionControl.BLOCK)
+        self.k = J
+        self._joining = False
+        self._event(what="joined", instant=J, after=a.id, before=self.succ.id,
+                    q=self.q.tolist())
+
+    def _join_on_the_clock(self) -> None:
+        """``_join`` for a robot on the wall clock: once robot ``join_after`` is close to the
+        join instant, ask it and its successor to take this robot from an instant a little
+        ahead of where they are."""
+        a, J = self.pred, self.cfg.join_at
+        t_end = time.monotonic() + self.cfg.startup_s + self.cfg.wait_timeout
+        while self.K is None or a.last is None or a.last.step < J - 8:
             if time.monotonic() > t_end or self.launcher_gone:
                 raise _Abort(f"robot {self.id}: robot {a.id} never reached the join instant")
             if self.K is None:
                 self._control_now()
             self._pump(0.05)
         last = a.last
-        k0 = max(self.K + self.cfg.join_step, last.step + 4)
+        k0 = max(J, last.step + 4)
         self.succ = _Neighbour(last.succ)
         self._watch(self.succ)
         self._fetch(self.succ)

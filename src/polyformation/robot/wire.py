@@ -78,6 +78,9 @@ class State(msgspec.Struct, array_like=True, tag="s"):
     up_r_star: Vec = (0.0, 0.0)
     sent: float = 0.0
     tok: int = 0
+    #: a robot that joins behind the sender at this instant (``-1``: none); its successor
+    #: holds the instant until that robot's join request has come
+    joiner: int = -1
 
 
 class Join(msgspec.Struct, array_like=True, tag="j"):

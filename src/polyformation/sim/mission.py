@@ -564,8 +564,11 @@ class _Mission:
         now_v = np.broadcast_to(topo.is_vertex(), (B, cap))
         self.robots.apply(prog.reconfigure, pc, sc, now_v, k=k, why=ev.kind, p=self.pp)
         self._sync_roles()
-        entry = {"step": ev.step, "instant": k, "time": k * self.dt, "what": ev.describe(),
-                 **ev.to_dict(), "robots": len(topo.order()), "vertices": list(topo.vertices)}
+        entry = {"instant": k, "time": k * self.dt, "what": ev.describe(), **ev.to_dict(),
+                 "robots": len(topo.order()), "vertices": list(topo.vertices)}
+        # the scenario's event step counts from the formation start; every key that names an
+        # instant counts from the start, so the step is given as what it is, a count
+        entry["after_formation_start"] = entry.pop("step")
         if info.get("heir") is not None:
             entry["heir"] = int(info["heir"])
         if ev.kind == "join":
@@ -598,15 +601,23 @@ class _Mission:
                 entry = self.apply_event(ev, k)
             except InputError as e:
                 self.abandoned.add(x)
-                self.events_log.append({"step": ev.step, "instant": k, "time": k * self.dt,
+                self.events_log.append({"instant": k, "time": k * self.dt,
                                         "what": f"robot {x} fell silent; not repaired: {e}",
                                         "silent": x, "detected_by": sorted(by),
-                                        "crashed": bool(self.crashed[x]), "repaired": False})
+                                        "crashed": bool(self.crashed[x]), "repaired": False,
+                                        **self._fault_instant(x)})
                 continue
             entry.update({"what": f"robot {x} silent for {self.pp.silence} instants: "
                                   "removed from the ring", "silent": x,
                           "detected_by": sorted(by), "crashed": bool(self.crashed[x]),
-                          "repaired": True})
+                          "repaired": True, **self._fault_instant(x)})
+
+    def _fault_instant(self, x: int) -> dict:
+        """``{"fault_instant": K}`` for a robot that crashed at instant ``K`` (as ``swarm
+        --kill`` reports a kill), else nothing."""
+        if not self.crashed[x]:
+            return {}
+        return {"fault_instant": min(k for k, rs in self.crash_at.items() if x in rs)}
 
     # --- one instant
     def measure(self, k: int) -> None:

@@ -17,8 +17,8 @@ import numpy as np
 from ..errors import InputError
 from ..io.files import is_mission_folder, phase_kwargs, read_run_folder, write_run
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
-from ..model.analysis import ChainCheck, check_ring, require_stable
-from ..model.estimators import strategy_sigma
+from ..model.analysis import ChainCheck, check_ring, require_stable, stability_report
+from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
 from ..model.ring import Ring, polygon_corners, vertex_errors
 from ..model.topology import check_events
 from .engine import (EstimationPhase, FormationPhase, first_ok_for_good, run_estimation,
@@ -356,6 +356,34 @@ def run_scenario(
     return _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress)
 
 
+def expected_steps(sc: Scenario, skip_estimation: bool = False) -> tuple[int, int]:
+    """About how many instants a run of ``sc`` takes, for a progress display: the estimation
+    (twice the slowest chain's predicted steps, ``stability_report``, within the step cap; the
+    event strategies' ``8 n``) and the formation's ``max_steps``.
+
+    Examples
+    --------
+    >>> sc = load_scenario("triangle-7")
+    >>> est, form = expected_steps(sc)
+    >>> 0 < est <= sc.estimation.max_steps, form == sc.formation.max_steps
+    (True, True)
+    """
+    e, f = sc.estimation, sc.formation
+    if skip_estimation:
+        return 0, int(f.max_steps)
+    sizes = [int(x) for x in sc.ring().chain_sizes]
+    if e.strategy in EVENT_STRATEGIES:
+        guess = 8 * max(sizes) + 8
+    else:
+        try:
+            rep = stability_report("estimation", max(max(sizes), 2), e.alpha, e.dt,
+                                   strategy_sigma(e.strategy))
+            guess = e.max_steps if rep.predicted_steps is None else 2 * rep.predicted_steps
+        except (OverflowError, ValueError):  # chains past what the formulas reach
+            guess = e.max_steps
+    return int(min(e.max_steps, guess)), int(f.max_steps)
+
+
 def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress):
     """The paper's two phases, one after the other, on the phase engine."""
     e, f = sc.estimation, sc.formation
@@ -372,6 +400,9 @@ def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progres
                                  max_steps=e.max_steps, record_every=record_every,
                                  progress=progress)
             counts = est.estimate.copy()
+            set_total = getattr(progress, "set_total", None)
+            if set_total is not None:  # now the run's length is known
+                set_total(int(est.horizon) + int(f.max_steps))
             bad = counts < 1
             counts[bad] = ring.chain_sizes[bad]  # pragma: no cover - only for diverged runs
             q, v, v_old = est.q, est.v, est.v_old

@@ -47,6 +47,87 @@ __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains",
 C = {name: i for i, name in enumerate(LOG_COLUMNS)}
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
 RATE_LEAD = 3
+#: Seconds of start-up a robot is allowed per robot process of the swarm (besides the
+#: wait timeout): a first robot waits for the last to start.
+STARTUP_S_PER_ROBOT = 2.0
+
+
+#: Memory of one robot process: its proportional set size, 67 to 68 MB measured for each of
+#: triangle-7's 7 processes (``python benchmarks/bench_swarm.py --memory`` measures it).
+ROBOT_PROCESS_MB = 70
+#: Open files the launcher holds per robot process (a port probed at start, then the robot's
+#: Zenoh link), besides its own.
+LAUNCHER_FILES_PER_ROBOT, LAUNCHER_FILES = 2, 64
+
+
+def available_memory() -> tuple[int, str]:
+    """Bytes of memory this process and its children may still take, and what sets it: the
+    kernel's ``MemAvailable``, or a cgroup's limit less its use when that is smaller."""
+    best, what = None, "this machine's available memory"
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                best = int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    for limit, used in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                        ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                         "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        try:
+            text = Path(limit).read_text().strip()
+            if text == "max" or int(text) >= 2**60:
+                continue
+            left = int(text) - int(Path(used).read_text().strip())
+        except (OSError, ValueError):
+            continue
+        if best is None or left < best:
+            best, what = left, f"the memory limit of this process's cgroup ({limit})"
+    return (best if best is not None else 2**62), what
+
+
+def open_files_limit(want: int) -> int:
+    """The launcher's limit on open files, raised towards ``want`` (up to the hard limit)
+    when it is lower."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < want:
+        new = want if hard == resource.RLIM_INFINITY else min(want, hard)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (new, hard))
+            soft = new
+        except (ValueError, OSError):
+            pass
+    return sys.maxsize if soft == resource.RLIM_INFINITY else int(soft)
+
+
+def check_capacity(processes: int, memory=None, open_files=None) -> None:
+    """Refuse, before anything starts, a swarm this machine cannot hold: more robot processes
+    than the launcher's open files allow or than the memory left holds
+    (``ROBOT_PROCESS_MB`` each). One line naming the limit and what to do instead.
+
+    Examples
+    --------
+    >>> check_capacity(7)
+    >>> check_capacity(300, memory=(4 * 2**30, "a 4 GB limit"))
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: 300 robot processes need about 20.5 GB (70 MB each, as measured), but a 4 GB limit leaves 4.0 GB: this machine holds at most 58; run fewer robots, or run the whole ring in one process with `polyform run`
+    """
+    files = LAUNCHER_FILES + LAUNCHER_FILES_PER_ROBOT * processes
+    have = open_files_limit(files) if open_files is None else open_files
+    if files > have:
+        raise InputError(f"{processes} robot processes need about {files} open files in the "
+                         f"launcher, but its limit is {have} (ulimit -n); raise the limit, or "
+                         "run fewer robots (`polyform run` runs the whole ring in one process)")
+    left, what = available_memory() if memory is None else memory
+    per = ROBOT_PROCESS_MB * 2**20
+    if processes * per > left:
+        raise InputError(f"{processes} robot processes need about "
+                         f"{processes * per / 2**30:.1f} GB ({ROBOT_PROCESS_MB} MB each, as "
+                         f"measured), but {what} leaves {left / 2**30:.1f} GB: this machine "
+                         f"holds at most {int(left // per)}; run fewer robots, or run the whole "
+                         "ring in one process with `polyform run`")
 
 
 class SwarmError(RuntimeError):
@@ -55,8 +136,9 @@ class SwarmError(RuntimeError):
 
 @dataclass(frozen=True)
 class Fault:
-    """``--kill ROBOT@STEP`` or ``--join AFTER@STEP`` (STEP: instants after the switch, as a
-    scenario event's step)."""
+    """``--kill ROBOT@STEP`` or ``--join AFTER@STEP``. STEP is an instant counted from the
+    start (instant 0 is the first of the estimation phase), as ``run --crash`` counts; it must
+    come after the phase switch."""
 
     kind: str
     robot: int
@@ -149,12 +231,26 @@ class _Launcher:
         self.session = None
         self.start_at = None
         self.join_ids: list[int] = []
+        self.joins = [x for x in self.faults if x.kind == "join"]
+        self.join_ids_planned = [self.n + j for j in range(len(self.joins))]
+        # robots start one after another (about a second each on 2 cores): the first waits
+        # for the last to appear
+        self.startup_timeout = self.wait_timeout + STARTUP_S_PER_ROBOT * (
+            self.n + len(self.joins))
 
     # --- processes
     def _command(self, rid: int, endpoint: str, connect, join: Fault | None) -> list[str]:
         cmd = [sys.executable, "-m", "polyformation", "robot", "--swarm", self.keys.swarm,
                "--id", str(rid), str(self.spec), "--endpoint", endpoint,
-               "--log-dir", str(self.log_dir), "--wait-timeout", str(self.wait_timeout)]
+               "--log-dir", str(self.log_dir), "--wait-timeout", str(self.wait_timeout),
+               "--startup-timeout", str(self.startup_timeout)]
+        if not self.rate:  # lockstep: every fault takes effect at exactly its instant
+            for x in self.faults:
+                if x.kind == "kill" and x.robot == rid:
+                    cmd += ["--halt-at", str(x.step)]
+            for x, jid in zip(self.joins, self.join_ids_planned):
+                if x.robot == rid:
+                    cmd += ["--join-due", f"{x.step}:{jid}"]
         for c in connect:
             cmd += ["--connect", c]
         if self.rate:
@@ -166,7 +262,7 @@ class _Launcher:
         if self.zenoh_config is not None:
             cmd += ["--zenoh-config", str(self.zenoh_config)]
         if join is not None:
-            cmd += ["--join-after", str(join.robot), "--join-step", str(join.step)]
+            cmd += ["--join-after", str(join.robot), "--join-at", str(join.step)]
         if self.bare:
             cmd += ["--bare"]
         return cmd
@@ -180,7 +276,7 @@ class _Launcher:
         err.close()
 
     def start(self) -> None:
-        joins = [x for x in self.faults if x.kind == "join"]
+        joins = self.joins
         ports = free_ports(self.n + len(joins) + 1)
         eps = [f"tcp/{LOOPBACK}:{p}" for p in ports]
         me = eps[-1]
@@ -236,16 +332,41 @@ class _Launcher:
                         K = max(K, int((time.time() - self.start_at) * self.rate) + RATE_LEAD)
                     self.K = K
                     self._announce("switch", K)
+                    early = [x for x in self.faults if x.step <= K]
+                    if early:
+                        self._too_early(early[0], K)
+            elif msg.kind == "halted":
+                self._halted(msg.sender, msg.step)
+            elif msg.kind == "early" and msg.sender in self.join_ids:
+                self._too_early(self.joins[self.join_ids.index(msg.sender)], self.K)
+
+    def _too_early(self, x: Fault, K: int | None) -> None:
+        when = (f"which came at instant {K}" if K is not None else
+                f"and this swarm had not switched by instant {x.step}")
+        raise InputError(f"--{x.kind} {x.robot}@{x.step}: robot processes handle kills and "
+                         f"joins only after the phase switch, {when}; give a later instant "
+                         "(instants count from the start)")
+
+    def _halted(self, rid: int, k: int) -> None:
+        """A lockstep kill: the robot stopped before instant ``k``; now kill it."""
+        if self.K is None or k <= self.K:
+            self._too_early(next(x for x in self.faults if x.kind == "kill" and
+                                 x.robot == rid), self.K)
+        if rid in self.killed:
+            return
+        os.kill(self.procs[rid].pid, signal.SIGKILL)
+        self.killed[rid] = {"t": time.time(), "seen_instant": k}
 
     def _kills(self) -> None:
-        """Kill each robot whose kill is due (once its messages reach the instant)."""
-        if self.K is None:
+        """On the wall clock: kill each robot whose kill is due, once its messages reach the
+        instant (in lockstep the robot halts at its instant itself, ``_halted``)."""
+        if self.K is None or not self.rate:
             return
         for x in self.faults:
             if x.kind != "kill" or x.robot in self.killed:
                 continue
             seen = self._watching.setdefault(x.robot, [self._watch(x.robot), -1])
-            if seen[1] >= self.K + x.step:
+            if seen[1] >= x.step:
                 os.kill(self.procs[x.robot].pid, signal.SIGKILL)
                 self.killed[x.robot] = {"t": time.time(), "seen_instant": seen[1]}
 
@@ -270,11 +391,17 @@ class _Launcher:
     def wait(self) -> None:
         """Run the ground station until every robot process has ended."""
         self._watching: dict = {}
+        shown, anchor = 0, self.ring.anchor
+        if self.progress is not None:  # the anchor's instant: one message an instant
+            self._watching[anchor] = [self._watch(anchor), -1]
         t_end = time.monotonic() + self.timeout
         while True:
             self._start_clock()
             self._reports(0.02)
             self._kills()
+            if self.progress is not None and self._watching[anchor][1] > shown:
+                self.progress(self._watching[anchor][1] - shown)
+                shown = self._watching[anchor][1]
             running = {i: p for i, p in self.procs.items() if p.poll() is None}
             failed = {i: p.returncode for i, p in self.procs.items()
                       if p.returncode not in (None, 0) and i not in self.killed}
@@ -425,6 +552,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         sc = scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
     faults = list(faults)
     ring, r_star, checks = _check(sc, faults, force)
+    check_capacity(ring.n + sum(x.kind == "join" for x in faults))
     require_zenoh()
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
     spec = scenario if isinstance(scenario, str) else None
@@ -499,7 +627,8 @@ def _topology_at(rows_at: dict):
 
 
 def _mission_result(sc, ring, r_star, logs, L):
-    """A ``MissionResult`` of a swarm with faults: instant 0 is the switch."""
+    """A ``MissionResult`` of a swarm with faults, from instant 0 (the formation starts at
+    the switch, ``K``), as the mission engine gives one."""
     from ..model.perturb import Perturbations
     from .mission import MissionResult
 
@@ -507,14 +636,13 @@ def _mission_result(sc, ring, r_star, logs, L):
     ids = sorted(logs)
     cap = max(ids) + 1
     end = max(int(g["rows"][-1, C["step"]]) for g in logs.values() if len(g["rows"]))
-    T = end - K + 1
+    T = end + 1
     Q = np.full((T, cap, 2), np.nan)
     V = np.full((T, cap, 2), np.nan)
     at: list[dict] = [dict() for _ in range(T)]
     for rid, g in logs.items():
         rows = g["rows"]
-        rows = rows[rows[:, C["step"]] >= K]
-        idx = rows[:, C["step"]].astype(int) - K
+        idx = rows[:, C["step"]].astype(int)
         Q[idx, rid] = rows[:, [C["qx"], C["qy"]]]
         V[idx, rid] = rows[:, [C["vx"], C["vy"]]]
         for t, row in zip(idx, rows):
@@ -537,16 +665,16 @@ def _mission_result(sc, ring, r_star, logs, L):
             topologies.append(now)
         topology_at[t] = len(topologies) - 1
         counting[t] = any(int(at[t][v][C["vu"]]) % 2 == 1 for v in verts if v in at[t])
-        if len(verts) == ring.m and all(v in at[t] for v in verts):
+        if t >= K and len(verts) == ring.m and all(v in at[t] for v in verts):
             vq = Q[t, verts]
             err[t] = np.linalg.norm(vq - np.roll(vq, -1, axis=0) - r_star, axis=-1).max()
-    every = max(1, f.max_steps // 1500)
+    every = max(1, (K + f.max_steps) // 1500)
     frames = record_frames(every, T - 1)
-    estimates = _estimates(logs, K)
-    events = _mission_events(L, logs, K, f.dt)
+    estimates = _estimates(logs)
+    events = _mission_events(L, logs, f.dt)
     conv = first_ok_for_good(err < f.tolerance)
     return MissionResult(
-        dt=float(f.dt), steps=T - 1, formation_start=0, tolerance=float(f.tolerance),
+        dt=float(f.dt), steps=T - 1, formation_start=K, tolerance=float(f.tolerance),
         perturbations=Perturbations(), events=events, estimates=estimates,
         max_error=err[:, None], converged=np.asarray(conv).reshape(1), q=Q[-1][None],
         v=V[-1][None], record_steps=frames, positions=Q[frames][:, None], order=order,
@@ -557,9 +685,9 @@ def _mission_result(sc, ring, r_star, logs, L):
         gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0))
 
 
-def _estimates(logs, K: int) -> list[dict]:
-    """Every count a vertex robot made, as the mission engine lists them (instants after the
-    switch count from it; the first round's keep the estimation phase's instants)."""
+def _estimates(logs) -> list[dict]:
+    """Every count a vertex robot made, as the mission engine lists them (instants from the
+    start)."""
     out = []
     for rid, g in sorted(logs.items()):
         for ev in g["events"]:
@@ -570,8 +698,7 @@ def _estimates(logs, K: int) -> list[dict]:
             later = ev.get("phase", 0) == 1
             out.append({"run": 0, "chain": [start, rid], "robots": size,
                         "estimate": ev["estimate"], "value": ev["value"],
-                        "started": ev["started"] - K if later else ev["started"],
-                        "stopped": k - K if later else k, "trigger": ev["trigger"],
+                        "started": ev["started"], "stopped": k, "trigger": ev["trigger"],
                         "forced": ev["forced"], "phase": "formation" if later else "estimation"})
     return sorted(out, key=lambda e: (e["phase"] == "formation", e["stopped"]))
 
@@ -606,29 +733,32 @@ def _chain_of(logs, rid: int, k: int) -> tuple[int, int | None]:
     return -1, None
 
 
-def _mission_events(L, logs, K: int, dt: float) -> list[dict]:
-    """The kills and joins as mission events (instants after the switch)."""
+def _mission_events(L, logs, dt: float) -> list[dict]:
+    """The kills and joins as mission events (instants from the start): ``fault_instant`` is
+    the instant the kill took effect (the victim took no part in it), ``instant`` when its
+    neighbours repaired the ring (the same instant in lockstep)."""
     out = []
     joins = iter(L.join_ids)
     for x in L.faults:
         if x.kind == "kill":
             kill = L.killed.get(x.robot, {})
             seen = [r for r in L.reports if r["kind"] == "fault" and r["value"] == x.robot]
-            k = min([r["instant"] for r in seen], default=kill.get("seen_instant", K + x.step))
-            out.append({"step": x.step, "instant": int(k - K), "time": (k - K) * dt,
+            fault = kill.get("seen_instant", x.step)
+            k = min([r["instant"] for r in seen], default=fault)
+            out.append({"instant": int(k), "time": k * dt,
                         "what": f"robot {x.robot} killed (SIGKILL)", "leave": x.robot,
-                        "kill_instant": kill.get("seen_instant", K + x.step) - K,
+                        "fault_instant": int(fault),
                         "detected_by": sorted(r["robot"] for r in seen),
-                        "detected_instants": sorted(r["instant"] - K for r in seen),
+                        "detected_instants": sorted(r["instant"] for r in seen),
                         "detected_after_ms": sorted(round(1e3 * (r["t"] - kill["t"]), 3)
                                                     for r in seen if kill) or None})
         else:
             rid = next(joins)
             mine = [e for e in logs.get(rid, {}).get("events", []) if e.get("what") == "joined"]
-            k = mine[0]["instant"] if mine else K + x.step
-            taken = [{"by": r, "instant": e["instant"] - K} for r, g in logs.items()
+            k = mine[0]["instant"] if mine else x.step
+            taken = [{"by": r, "instant": e["instant"]} for r, g in logs.items()
                      for e in g["events"] if e.get("what") == "join" and e.get("robot") == rid]
-            out.append({"step": x.step, "instant": int(k - K), "time": (k - K) * dt,
+            out.append({"instant": int(k), "time": k * dt,
                         "what": f"robot {rid} joined behind robot {x.robot}",
                         "join": {"after": x.robot}, "id": rid, "taken_by": taken})
     return sorted(out, key=lambda e: e["instant"])

@@ -26,6 +26,7 @@ from ..viz.report import Document
 
 __all__ = ["estimation_point", "formation_point", "join_leave", "build_study",
            "write_robustness", "STRATEGIES", "PARTS", "work_units", "tolerance_rows",
+           "robustness_figures",
            "TOLERANCE_HEADERS"]
 
 STRATEGIES = ("latest", "two-instant")
@@ -239,73 +240,110 @@ def _rate(r):
     return (r["correct"] / r["runs"], r["wrong"] / r["runs"], r["no_stop"] / r["runs"])
 
 
+#: One colour and one marker per (estimator, variant) series of the estimation figures.
+SERIES_STYLE = (("tab:blue", "o"), ("tab:orange", "s"), ("tab:green", "^"), ("tab:purple", "D"))
+
+
 def _figures(study) -> dict:
-    from ..viz.plotting import _STYLE, plt
-
-    rows = [r for r in study["rows"] if r["phase"] == "estimation"]
-    figs = {}
-    colors = {"latest": "tab:blue", "two-instant": "tab:orange"}
-
-    def panel(ax, key, variant, values, label_of, xlog=True):
-        for strategy in STRATEGIES:
-            for v in values:
-                sel = sorted((r for r in rows if key in r and r["strategy"] == strategy
-                              and r[variant] == v), key=lambda r: r[key])
-                if not sel:
-                    continue
-                x = [max(r[key], 1e-6) if xlog else r[key] for r in sel]
-                ls = "-" if v in (1, "reuse") else "--"
-                ax.plot(x, [_rate(r)[0] for r in sel], ls, marker="o", ms=4,
-                        color=colors[strategy], label=f"{strategy}, {label_of(v)} correct")
-                ax.plot(x, [_rate(r)[1] for r in sel], ls, marker="x", ms=6, color="tab:red",
-                        alpha=0.8, label=f"{strategy}, {label_of(v)} wrong")
-        if xlog:
-            ax.set_xscale("log")
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_ylabel("share of runs")
-        ax.grid(alpha=0.3)
-
-    def smooth(v):
-        return "single" if v == 1 else f"L={v}"
-
-    with plt.rc_context(_STYLE):
-        if rows:
-            figs.update(_estimation_figures(panel, smooth))
-        form = [r for r in study["rows"] if r["phase"] == "formation"]
-        if form:
-            figs["formation.png"] = _formation_figure(form)
+    """The report's figures as PNG bytes (``robustness_figures`` draws them)."""
+    figs = {name: figure_png(fig, dpi=100) for name, fig in robustness_figures(study).items()}
     if study["join_leave"] is not None:
         figs["join-leave.png"] = figure_png(study["join_leave"].plot(), dpi=100)
     return figs
 
 
-def _estimation_figures(panel, smooth) -> dict:
-    from ..viz.plotting import plt
+def robustness_figures(study) -> dict:
+    """The estimation and formation figures of a study as matplotlib figures, by file name.
+    Every series has its own colour and marker (correct: filled, solid; wrong: hollow,
+    dotted); delays, a few integers, are drawn as points with integer ticks and no lines
+    between them.
 
+    Examples
+    --------
+    >>> rows = [{"phase": "formation", "delay": d, "median_error": 1e-4, "p95_error": 1e-3}
+    ...         for d in (0, 1, 2)]
+    >>> sorted(robustness_figures({"rows": rows}))
+    ['formation.png']
+    """
+    from ..viz.plotting import _STYLE, plt
+
+    rows = [r for r in study["rows"] if r["phase"] == "estimation"]
+    form = [r for r in study["rows"] if r["phase"] == "formation"]
     figs = {}
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
-    panel(axes[0], "noise_velocity", "smoothing", (1, SMOOTHING), smooth)
-    axes[0].set_xlabel("velocity noise std [m/s] (excitation 1 m/s; 0 drawn at 1e-6)")
-    axes[0].set_title(f"estimation of {ROBOTS} robots vs velocity noise")
-    panel(axes[1], "noise_position", "smoothing", (1, SMOOTHING), smooth)
-    axes[1].set_xlabel("relative-position noise std [m]")
-    axes[1].set_title("vs position noise")
-    axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    figs["estimation-noise.png"] = figure_png(fig, dpi=100)
-
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
-    panel(axes[0], "loss", "stale_messages", ("reuse", "alternate"), str)
-    axes[0].set_xlabel("message loss probability")
-    axes[0].set_title(f"estimation of {ROBOTS} robots vs loss")
-    panel(axes[1], "delay", "stale_messages", ("reuse", "alternate"), str, xlog=False)
-    axes[1].set_xlabel("delay [steps]")
-    axes[1].set_title("vs delay")
-    axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    figs["estimation-loss-delay.png"] = figure_png(fig, dpi=100)
+    with plt.rc_context(_STYLE):
+        if rows:
+            figs.update(_estimation_figures(rows))
+        if form:
+            figs["formation.png"] = _formation_figure(form)
     return figs
 
 
-def _formation_figure(form) -> bytes:
+def _panel(ax, rows, key, variant, values, label_of, xlog=True) -> None:
+    """Share of runs right and wrong against ``key``, one series per estimator and variant."""
+    from matplotlib.ticker import MaxNLocator
+
+    series = [(strategy, v) for strategy in STRATEGIES for v in values]
+    for j, (strategy, v) in enumerate(series):
+        sel = sorted((r for r in rows if key in r and r["strategy"] == strategy
+                      and r[variant] == v), key=lambda r: r[key])
+        if not sel:
+            continue
+        color, marker = SERIES_STYLE[j % len(SERIES_STYLE)]
+        if xlog:
+            x, ls = [max(r[key], 1e-6) for r in sel], ("-", ":")
+        else:  # a few integers: points side by side, no line between them
+            x, ls = [r[key] + 0.08 * (j - (len(series) - 1) / 2) for r in sel], ("none",) * 2
+        name = f"{strategy}, {label_of(v)}"
+        ax.plot(x, [_rate(r)[0] for r in sel], linestyle=ls[0], marker=marker, ms=5,
+                color=color, label=f"{name}: right")
+        ax.plot(x, [_rate(r)[1] for r in sel], linestyle=ls[1], marker=marker, ms=6,
+                color=color, markerfacecolor="none", label=f"{name}: wrong")
+    if xlog:
+        ax.set_xscale("log")
+    else:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_ylabel("share of runs")
+    ax.grid(alpha=0.3)
+
+
+def _estimation_figures(rows) -> dict:
+    from ..viz.plotting import plt
+
+    def smooth(v):
+        return "single" if v == 1 else f"L={v}"
+
+    figs = {}
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4), constrained_layout=True)
+    _panel(axes[0], rows, "noise_velocity", "smoothing", (1, SMOOTHING), smooth)
+    axes[0].set_xlabel("velocity noise std [m/s] (excitation 1 m/s; 0 drawn at 1e-6)")
+    axes[0].set_title(f"estimation of {ROBOTS} robots vs velocity noise")
+    _panel(axes[1], rows, "noise_position", "smoothing", (1, SMOOTHING), smooth)
+    axes[1].set_xlabel("relative-position noise std [m]")
+    axes[1].set_title("vs position noise")
+    _legend_beside(axes[1])
+    figs["estimation-noise.png"] = fig
+
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4), constrained_layout=True)
+    _panel(axes[0], rows, "loss", "stale_messages", ("reuse", "alternate"), str)
+    axes[0].set_xlabel("message loss probability")
+    axes[0].set_title(f"estimation of {ROBOTS} robots vs loss")
+    _panel(axes[1], rows, "delay", "stale_messages", ("reuse", "alternate"), str, xlog=False)
+    axes[1].set_xlabel("delay [steps]")
+    axes[1].set_title("vs delay")
+    _legend_beside(axes[1])
+    figs["estimation-loss-delay.png"] = fig
+    return figs
+
+
+def _legend_beside(ax) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+
+
+def _formation_figure(form):
+    from matplotlib.ticker import MaxNLocator
+
     from ..viz.plotting import plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.0), constrained_layout=True)
@@ -314,12 +352,17 @@ def _formation_figure(form) -> bytes:
                                 "delay [steps]")):
         sel = sorted((r for r in form if key in r), key=lambda r: r[key])
         x = [r[key] for r in sel]
+        ls = ("-", "--")
         if key == "noise_position":
             x = [max(v, 1e-6) for v in x]
             ax.set_xscale("log")
-        ax.semilogy(x, [max(r["median_error"], 1e-16) for r in sel], "o-",
-                    label="median final error")
-        ax.semilogy(x, [max(r["p95_error"], 1e-16) for r in sel], "s--",
+        elif key == "delay":  # integers: points, no line between them
+            ls = ("none", "none")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.semilogy(x, [max(r["median_error"], 1e-16) for r in sel], linestyle=ls[0],
+                    marker="o", color="tab:blue", label="median final error")
+        ax.semilogy(x, [max(r["p95_error"], 1e-16) for r in sel], linestyle=ls[1],
+                    marker="s", color="tab:orange", markerfacecolor="none",
                     label="95th percentile")
         ax.axhline(defaults.FORMATION_TOLERANCE, color="0.4", ls=":", label="tolerance")
         ax.set_xlabel(xlabel)
@@ -329,7 +372,7 @@ def _formation_figure(form) -> bytes:
     axes[1].set_title("vs loss")
     axes[2].set_title("vs delay")
     axes[0].legend()
-    return figure_png(fig, dpi=100)
+    return fig
 
 
 def _steps(r) -> str:

@@ -28,14 +28,18 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import itertools
 import json
+import logging
 import math
 import os
+import signal
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -396,24 +400,76 @@ def _on_dask(spec, groups, write, scheduler, workers) -> None:
     except ImportError:
         raise InputError("sweeps run on Dask: pip install 'polyformation[sweep]' "
                          "(or use --serial)") from None
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as e:
-            raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+    cluster = client = None
+    futures: list = []
     try:
+        if scheduler is None:
+            with _quiet_workers():
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as e:
+                raise InputError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                 f"{e}") from None
         futures = [client.submit(run_task, spec, g, pure=False) for g in groups]
         for fut in as_completed(futures):
             write(fut.result())
+    except BaseException:
+        # interrupted or failed: what is written stays (each finished run a whole, synced
+        # line, so the same command resumes); the cluster goes without a word
+        _close_quietly(client, cluster, futures)
+        raise
+    _close_quietly(client, cluster, futures)
+
+
+@contextmanager
+def _quiet_workers():
+    """Start worker processes with Ctrl-C ignored (an ignored signal stays ignored in a
+    child, and Python then leaves it so): a terminal's Ctrl-C reaches the whole process
+    group, and only this process should act on it, by closing the cluster. A Ctrl-C pressed
+    in the seconds the cluster takes to start is ignored. The workers log errors only (not
+    their tasks cancelled when the cluster closes early)."""
+    env = os.environ.get("DASK_LOGGING__DISTRIBUTED")
+    os.environ["DASK_LOGGING__DISTRIBUTED"] = "error"
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: leave the signal as it is
+        old = None
+    try:
+        yield
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+        if env is None:
+            os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
+        else:
+            os.environ["DASK_LOGGING__DISTRIBUTED"] = env
+
+
+def _close_quietly(client, cluster, futures) -> None:
+    """Cancel what is left and close the client and the cluster, with Dask's and asyncio's
+    log of the shutdown (workers killed, tasks cancelled) kept off the terminal."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "asyncio", "tornado")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        with contextlib.suppress(Exception):
+            if client is not None and futures:
+                client.cancel(futures)
+        with contextlib.suppress(Exception):
+            if client is not None:
+                client.close(timeout=10)
+        with contextlib.suppress(Exception):
+            if cluster is not None:
+                cluster.close(timeout=10)
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 def run_sweep(spec: SweepSpec, out, scheduler: str | None = None, workers: int | None = None,

@@ -190,6 +190,12 @@ def render_frames(result, count: int, size_px: int = 520):
         plt.close(fig)
 
 
+def _counted(items, progress):
+    for it in items:
+        yield it
+        progress(1)
+
+
 _SWATCH = ["#1f77b4", "#d62728", "#2ca02c", "#000000", "#999999", "#ffffff", "#9ecae1",
            "#f4a6a6", "#a8d8a8"]
 
@@ -208,8 +214,9 @@ def _palette(rgb: np.ndarray):
 
 
 def write_animation(result, path, fps: int = 15, duration: float = 10.0,
-                    size_px: int = 520) -> Path:
-    """Write a GIF or MP4 (by the file's suffix) of ``duration`` seconds at ``fps``.
+                    size_px: int = 520, progress=None) -> Path:
+    """Write a GIF or MP4 (by the file's suffix) of ``duration`` seconds at ``fps``
+    (``progress(1)`` after each frame rendered).
 
     Examples
     --------
@@ -232,6 +239,8 @@ def write_animation(result, path, fps: int = 15, duration: float = 10.0,
         raise InputError(f"--duration must be in (0, 600] seconds, got {duration}")
     count = max(2, int(round(fps * duration)))
     frames = render_frames(result, count, size_px=size_px)
+    if progress is not None:
+        frames = _counted(frames, progress)
     if suffix == ".gif":
         from PIL import Image
 

@@ -44,7 +44,11 @@ def plot_flight(result):
     t = log["t"]
     ax2 = fig.add_subplot(2, 2, 2)
     err = np.linalg.norm(log["flown"][:, :, :2] - log["ref"][:, :, :2], axis=-1)
-    ax2.plot(t, err * 100, lw=0.7)
+    # the same colour for a drone in every panel, named in the legend beside
+    for i, line in enumerate(ax2.plot(t, err * 100, lw=0.7)):
+        line.set_label(f"drone {i}" + (" (anchor)" if i == run.ring.anchor else ""))
+    ax2.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, title="colour",
+               title_fontsize=7)
     ax2.set_ylabel("horizontal tracking\nerror [cm]")
     ax2.set_title("flown against commanded (every setpoint)")
     _phase_marks(ax2, log)

@@ -55,7 +55,7 @@ def _formation_frames(result):
     return form.record_steps, t
 
 
-def plot_snapshots(result, times=None):
+def plot_snapshots(result, times=None, same_scale: bool = False):
     """Formation snapshots, with the target polygon as a dashed outline.
 
     Parameters
@@ -63,6 +63,9 @@ def plot_snapshots(result, times=None):
     times : sequence of float, optional
         Formation-phase times in seconds. Default: the start, three evenly spaced instants up to
         convergence (or the end), and the end.
+    same_scale : bool
+        One scale for every panel (the largest one's), so that sizes compare across them;
+        by default each panel fits its own frame.
 
     Examples
     --------
@@ -87,10 +90,23 @@ def plot_snapshots(result, times=None):
             if conv >= 0 and steps[i] >= conv:
                 label += " (formed)"
             _draw_ring(ax, form.positions[i], result.ring, target, title=label)
+        if same_scale:
+            _one_scale(axes)
         axes[0].legend(loc="best", fontsize=8)
         name = result.scenario.name or "scenario"
         fig.suptitle(f"{name}: formation phase, {form.law_text()} (time from formation start)")
     return fig
+
+
+def _one_scale(axes) -> None:
+    """Give every panel the widest panel's span, each about its own centre."""
+    spans = [(ax.get_xlim(), ax.get_ylim()) for ax in axes]
+    half = max(max(x[1] - x[0], y[1] - y[0]) for x, y in spans) / 2
+    for ax, (x, y) in zip(axes, spans):
+        cx, cy = sum(x) / 2, sum(y) / 2
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
 
 
 def plot_formation(result, step=-1):
@@ -183,7 +199,7 @@ def plot_estimates(result):
     t = np.arange(est.value.shape[0]) * est.dt
     ring = result.ring
     with plt.rc_context(_STYLE):
-        fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(8.4, 4), constrained_layout=True)
         for i, size in enumerate(ring.chain_sizes):
             (line,) = ax.plot(t, est.value[:, i], lw=1.2, label=f"chain {i} ({size} robots)")
             ax.axhline(size, color=line.get_color(), ls=":", lw=0.8)
@@ -198,7 +214,9 @@ def plot_estimates(result):
         fires = ("count declared (no estimate before)" if est.strategy in EVENT_STRATEGIES
                  else "stopping rule fires")
         ax.set_title(f"Estimation ({est.strategy}); dots: {fires}")
-        ax.legend(loc="upper right", ncol=2, fontsize=8)
+        # beside the plot, never over the curves
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                  title="dotted: true size", title_fontsize=8)
         ax.grid(True, alpha=0.3)
     return fig
 
