@@ -891,20 +891,9 @@ class RobotNode:
             self._report("early", J)
             raise _Abort(f"robot {self.id}: a join at instant {J} is not after the phase "
                          "switch")
-        self.succ = _Neighbour(ma.succ)
-        self._watch(self.succ)
-        self._fetch(self.succ)
+        self._take_successor(ma.succ)
         ms = msg_at(self.succ, f"robot {ma.succ}")
-        self.q = 0.5 * (np.asarray(ma.q) + np.asarray(ms.q))
-        for rid, side in ((self.succ.id, "pred"), (a.id, "succ")):
-            msg = wire.Join(swarm=self.keys.swarm, sender=self.id, step=J, side=side,
-                            q=(float(self.q[0]), float(self.q[1])))
-            self.session.put(self.keys.join(rid), wire.encode(msg, self.cfg.key),
-                             congestion_control=self.zenoh.CongestionControl.BLOCK)
-        self.k = J
-        self._joining = False
-        self._event(what="joined", instant=J, after=a.id, before=self.succ.id,
-                    q=self.q.tolist())
+        self._ask_to_join(J, 0.5 * (np.asarray(ma.q) + np.asarray(ms.q)))
 
     def _join_on_the_clock(self) -> None:
         """``_join`` for a robot on the wall clock: once robot ``join_after`` is close to the
@@ -919,20 +908,29 @@ class RobotNode:
                 self._control_now()
             self._pump(0.05)
         last = a.last
-        k0 = max(J, last.step + 4)
-        self.succ = _Neighbour(last.succ)
+        self._take_successor(last.succ)
+        s_last = self.succ.last
+        self._ask_to_join(max(J, last.step + 4),
+                          0.5 * (np.asarray(last.q) + np.asarray(s_last.q if s_last else last.q)))
+
+    def _take_successor(self, rid: int) -> None:
+        """The joiner's successor-to-be: watch it and fetch its recent messages."""
+        self.succ = _Neighbour(rid)
         self._watch(self.succ)
         self._fetch(self.succ)
-        s_last = self.succ.last
-        self.q = 0.5 * (np.asarray(last.q) + np.asarray(s_last.q if s_last else last.q))
-        for rid, side in ((a.id, "succ"), (self.succ.id, "pred")):
+
+    def _ask_to_join(self, k0: int, q) -> None:
+        """Start at ``q`` and ask both new neighbours to take this robot from instant ``k0``
+        (the successor first: in lockstep both hold that instant for it)."""
+        self.q = np.asarray(q, dtype=float)
+        for rid, side in ((self.succ.id, "pred"), (self.pred.id, "succ")):
             msg = wire.Join(swarm=self.keys.swarm, sender=self.id, step=k0, side=side,
                             q=(float(self.q[0]), float(self.q[1])))
             self.session.put(self.keys.join(rid), wire.encode(msg, self.cfg.key),
                              congestion_control=self.zenoh.CongestionControl.BLOCK)
         self.k = k0
         self._joining = False
-        self._event(what="joined", instant=k0, after=a.id, before=self.succ.id,
+        self._event(what="joined", instant=k0, after=self.pred.id, before=self.succ.id,
                     q=self.q.tolist())
 
     def _linger(self, most: float = 1.0) -> None:

@@ -423,7 +423,9 @@ def _on_dask(spec, groups, write, scheduler, workers) -> None:
         # line, so the same command resumes); the cluster goes without a word
         _close_quietly(client, cluster, futures)
         raise
-    _close_quietly(client, cluster, futures)
+    client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 @contextmanager
@@ -463,10 +465,10 @@ def _close_quietly(client, cluster, futures) -> None:
                 client.cancel(futures)
         with contextlib.suppress(Exception):
             if client is not None:
-                client.close(timeout=10)
+                client.close()
         with contextlib.suppress(Exception):
             if cluster is not None:
-                cluster.close(timeout=10)
+                cluster.close()
     finally:
         for lg, level in zip(loggers, levels):
             lg.setLevel(level)
