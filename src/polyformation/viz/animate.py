@@ -165,7 +165,8 @@ def render_frames(result, count: int, size_px: int = 520):
     verts = ax.scatter([], [], s=36, color="tab:red", zorder=3)
     anchor = ax.scatter([], [], s=90, marker="*", color="black", zorder=4)
     left = ax.scatter([], [], s=40, marker="x", color="0.5", zorder=3, linewidths=1.5)
-    title = fig.text(0.5, 0.955, "", ha="center", va="center", fontsize=11)
+    title = fig.text(0.5, 0.955, "", ha="center", va="center",
+                     fontsize=max(7.0, min(11.0, 11.0 * size_px / 520)))
     name = result_name(result)
     try:
         for j, k in enumerate(idx):
@@ -181,8 +182,7 @@ def render_frames(result, count: int, size_px: int = 520):
             cx, cy, h = boxes[j]
             ax.set_xlim(cx - h, cx + h)
             ax.set_ylim(cy - h, cy + h)
-            title.set_text(f"{name}   t = {times[k]:7.1f} s   {phases[k]} phase   "
-                           f"(view {2 * h:.3g} m wide)")
+            title.set_text(f"{name}   t = {times[k]:.1f} s   {phases[k]} phase")
             fig.canvas.draw()
             buf = np.asarray(fig.canvas.buffer_rgba())
             yield buf[..., :3].copy()
