@@ -109,9 +109,10 @@ def program_row() -> dict:
 
 
 def memory_row() -> dict:
-    """The memory of triangle-7's robot processes while they run: proportional set size
-    (shared pages split among the processes that share them) and resident set size, MB, the
-    smallest and largest of the 7 (what ``sim.swarm.ROBOT_PROCESS_MB`` stands for)."""
+    """The memory of triangle-7's robot processes: each one's largest proportional set size
+    (shared pages split among the processes that share them) and resident set size over the
+    run, MB, the smallest and largest of the 7 (what ``sim.swarm.ROBOT_PROCESS_MB`` stands
+    for)."""
     import threading
     import time
     from pathlib import Path
@@ -119,18 +120,31 @@ def memory_row() -> dict:
     seen: dict = {}
 
     def sample(info):
-        time.sleep(1.0)  # in the middle of the run
-        for rid, pid in info["pids"].items():
-            try:
-                text = Path(f"/proc/{pid}/smaps_rollup").read_text()
-            except OSError:
-                continue
-            vals = {ln.split(":")[0]: int(ln.split()[1]) / 1024 for ln in text.splitlines()
-                    if ln.split(":")[0] in ("Rss", "Pss")}
-            seen[rid] = vals
+        """Every half second until the processes end: each one's largest PSS and RSS."""
+        alive = True
+        while alive:
+            time.sleep(0.5)
+            alive = False
+            for rid, pid in info["pids"].items():
+                try:
+                    text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+                except OSError:
+                    continue
+                alive = True
+                vals = {ln.split(":")[0]: int(ln.split()[1]) / 1024 for ln in text.splitlines()
+                        if ln.split(":")[0] in ("Rss", "Pss")}
+                old = seen.get(rid, {"Rss": 0.0, "Pss": 0.0})
+                seen[rid] = {k: max(old[k], vals.get(k, 0.0)) for k in old}
 
-    run_swarm("triangle-7", formation_steps=3000, timeout=900,
-              on_start=lambda info: threading.Thread(target=sample, args=(info,)).start())
+    threads = []
+
+    def start(info):
+        threads.append(threading.Thread(target=sample, args=(info,)))
+        threads[-1].start()
+
+    run_swarm("triangle-7", formation_steps=3000, timeout=900, on_start=start)
+    for t in threads:
+        t.join()
     pss = [v["Pss"] for v in seen.values()]
     rss = [v["Rss"] for v in seen.values()]
     return {"processes": len(seen), "pss_mb": [min(pss), max(pss)],

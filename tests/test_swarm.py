@@ -462,8 +462,8 @@ def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(caps
                         lambda: (4 * 2**30, "the memory limit of this process's cgroup"))
     rc = main(["swarm", str(big)])
     err = capsys.readouterr().err
-    assert rc == 2 and "300 robot processes need about 20.5 GB (70 MB each" in err
-    assert "cgroup leaves 4.0 GB: this machine holds at most 58" in err
+    assert rc == 2 and "300 robot processes need about 27.8 GB (95 MB each" in err
+    assert "cgroup leaves 4.0 GB: this machine holds at most 43" in err
     assert started == []
 
 

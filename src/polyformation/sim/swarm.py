@@ -52,9 +52,10 @@ RATE_LEAD = 3
 STARTUP_S_PER_ROBOT = 2.0
 
 
-#: Memory of one robot process: its proportional set size, 67 to 68 MB measured for each of
-#: triangle-7's 7 processes (``python benchmarks/bench_swarm.py --memory`` measures it).
-ROBOT_PROCESS_MB = 70
+#: Memory of one robot process: its largest proportional set size over a run, 94.4 to 94.9 MB
+#: measured for triangle-7's 7 processes (RSS 189 MB; ``python benchmarks/bench_swarm.py
+#: --memory`` measures it).
+ROBOT_PROCESS_MB = 95
 #: Open files the launcher holds per robot process (a port probed at start, then the robot's
 #: Zenoh link), besides its own.
 LAUNCHER_FILES_PER_ROBOT, LAUNCHER_FILES = 2, 64
@@ -112,7 +113,7 @@ def check_capacity(processes: int, memory=None, open_files=None) -> None:
     >>> check_capacity(300, memory=(4 * 2**30, "a 4 GB limit"))
     Traceback (most recent call last):
     ...
-    polyformation.errors.InputError: 300 robot processes need about 20.5 GB (70 MB each, as measured), but a 4 GB limit leaves 4.0 GB: this machine holds at most 58; run fewer robots, or run the whole ring in one process with `polyform run`
+    polyformation.errors.InputError: 300 robot processes need about 27.8 GB (95 MB each, as measured), but a 4 GB limit leaves 4.0 GB: this machine holds at most 43; run fewer robots, or run the whole ring in one process with `polyform run`
     """
     files = LAUNCHER_FILES + LAUNCHER_FILES_PER_ROBOT * processes
     have = open_files_limit(files) if open_files is None else open_files
