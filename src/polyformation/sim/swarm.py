@@ -231,9 +231,8 @@ class _Launcher:
         self.P, self.K = 0, None
         self.session = None
         self.start_at = None
-        self.join_ids: list[int] = []
         self.joins = [x for x in self.faults if x.kind == "join"]
-        self.join_ids_planned = [self.n + j for j in range(len(self.joins))]
+        self.join_ids = [self.n + j for j in range(len(self.joins))]  # the joiners' ids
         # robots start one after another (about a second each on 2 cores): the first waits
         # for the last to appear
         self.startup_timeout = self.wait_timeout + STARTUP_S_PER_ROBOT * (
@@ -249,7 +248,7 @@ class _Launcher:
             for x in self.faults:
                 if x.kind == "kill" and x.robot == rid:
                     cmd += ["--halt-at", str(x.step)]
-            for x, jid in zip(self.joins, self.join_ids_planned):
+            for x, jid in zip(self.joins, self.join_ids):
                 if x.robot == rid:
                     cmd += ["--join-due", f"{x.step}:{jid}"]
         for c in connect:
@@ -296,10 +295,8 @@ class _Launcher:
         self.zenoh = zenoh
         for i in range(self.n):
             self._spawn(i, self._command(i, eps[i], [me] + eps[:i], None))
-        for j, x in enumerate(joins):
-            rid = self.n + j
+        for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
             self._spawn(rid, self._command(rid, eps[self.n + j], [me] + eps[:self.n + j], x))
-            self.join_ids.append(rid)
         self.endpoints = eps
 
     def _answer(self, query) -> None:
