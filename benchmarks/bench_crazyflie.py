@@ -22,8 +22,8 @@ import time
 import numpy as np
 
 from polyformation.io.scenario import scenario_data
-from polyformation.robot.body import BodyError
-from polyformation.sim.flight import fly
+from polyformation.runtime.body import BodyError
+from polyformation.runtime.flight import fly
 
 
 def _scenario(**est):
@@ -90,8 +90,8 @@ def noise(stds_mm=(0.3, 1.0, 3.0, 10.0), seeds=2):
 
 
 def scale(sizes=(7, 25, 50, 100, 200, 400, 800, 1600), seconds=20.0):
-    from polyformation.robot.agent import Swarm
-    from polyformation.robot.crazyflow_body import CrazyflowBody
+    from polyformation.robot.agent import RobotRing
+    from polyformation.runtime.crazyflow_body import CrazyflowBody
     from polyformation.model.ring import Ring
 
     rows = []
@@ -104,7 +104,7 @@ def scale(sizes=(7, 25, 50, 100, 200, 400, 800, 1600), seconds=20.0):
         build = time.perf_counter() - t
         body.start(q0)
         body.follow(np.tile([0, 0, 0.5], (n, 1)), 2.0, "takeoff")  # compiles the step
-        swarm = Swarm(ring, q0, strategy="latest", alpha=0.1, dt=0.2)
+        swarm = RobotRing(ring, q0, strategy="latest", alpha=0.1, dt=0.2)
         t = time.perf_counter()
         steps = int(seconds / 0.2)
         for _ in range(steps):

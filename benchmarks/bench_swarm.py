@@ -32,7 +32,7 @@ import numpy as np
 
 from polyformation.io.scenario import load_scenario, scenario_from_dict
 from polyformation.sim.simulation import run_scenario
-from polyformation.sim.swarm import equal_chains, parse_fault, run_bare_ring, run_swarm
+from polyformation.runtime.launcher import equal_chains, parse_fault, run_bare_ring, run_swarm
 
 
 def sizes_row(n: int, steps: int, repeat: int) -> dict:
@@ -111,7 +111,7 @@ def program_row() -> dict:
 def memory_row() -> dict:
     """The memory of triangle-7's robot processes: each one's largest proportional set size
     (shared pages split among the processes that share them) and resident set size over the
-    run, MB, the smallest and largest of the 7 (what ``sim.swarm.ROBOT_PROCESS_MB`` stands
+    run, MB, the smallest and largest of the 7 (what ``runtime.launcher.ROBOT_PROCESS_MB`` stands
     for)."""
     import threading
     import time

@@ -135,7 +135,7 @@ def test_animation_frames_have_axes_in_metres():
 
 
 def test_figures_read_at_a_glance():
-    from polyformation.sim.flight import fly
+    from polyformation.runtime.flight import fly
     from polyformation.sim.simulation import run_scenario
     from polyformation.viz.flight import plot_flight
     from polyformation.viz.plotting import plot_estimates, plot_snapshots

@@ -6,7 +6,7 @@ from conftest import chains_ring
 
 from polyformation.model import stability as S
 from polyformation.model.ring import Ring, r_star_from_polygon
-from polyformation.robot.agent import Swarm
+from polyformation.robot.agent import RobotRing
 from polyformation.sim.engine import l_star, run_estimation, run_formation
 
 
@@ -134,7 +134,7 @@ def test_engine_equals_per_robot_agents(strategy, fsigma, fdelta):
     k_est, k_form = 150, 400
     est = run_estimation(ring, q0, strategy=strategy, alpha=0.5, dt=0.01, max_steps=k_est,
                          record_every=1)
-    swarm = Swarm(ring, q0, strategy=strategy, alpha=0.5, dt=0.01)
+    swarm = RobotRing(ring, q0, strategy=strategy, alpha=0.5, dt=0.01)
     for k in range(est.steps):
         np.testing.assert_allclose(swarm.positions(), est.positions[k], atol=1e-12)
         swarm.step_estimation()

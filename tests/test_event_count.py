@@ -11,7 +11,7 @@ from polyformation.model import laws
 from polyformation.model.estimators import echo_count, estimate_count
 from polyformation.model.perturb import Perturbations
 from polyformation.model.ring import Ring
-from polyformation.robot.agent import Swarm
+from polyformation.robot.agent import RobotRing
 from polyformation.sim.engine import run_estimation
 from polyformation.studies.counting import perturbed, settling
 
@@ -41,7 +41,7 @@ def test_the_echo_moves_as_written_by_hand(n):
     ring = Ring.single_chain(n)
     q0 = np.zeros((n + 1, 2))
     q0[:, 1] = np.arange(n + 1)  # along y: the pulse (along x) never brings two robots closer
-    swarm = Swarm(ring, q0, strategy="fast", alpha=0.5, dt=0.01)
+    swarm = RobotRing(ring, q0, strategy="fast", alpha=0.5, dt=0.01)
     steps = 6 * n + 12
     disp = []
     for _ in range(steps):
@@ -102,7 +102,7 @@ def test_the_vectorized_program_equals_the_per_robot_swarm(strategy):
         ring = Ring(n, verts)
         q0 = rng.uniform(-3, 3, (n, 2))
         est = run_estimation(ring, q0, strategy=strategy, alpha=0.1, dt=1.0, record_every=1)
-        swarm = Swarm(ring, q0, strategy=strategy, alpha=0.1, dt=1.0)
+        swarm = RobotRing(ring, q0, strategy=strategy, alpha=0.1, dt=1.0)
         np.testing.assert_allclose(est.positions[est.steps], est.q, atol=0)
         for k in range(est.steps + 1):  # the last count is declared at instant est.steps
             np.testing.assert_allclose(swarm.positions(), est.positions[k], atol=1e-12)

@@ -20,7 +20,7 @@ from polyformation.model.stability import (
     ring_fast_matrix,
     transient_peak,
 )
-from polyformation.robot.agent import Swarm
+from polyformation.robot.agent import RobotRing
 from polyformation.sim.engine import run_formation
 from polyformation.sim.simulation import run_scenario
 
@@ -130,7 +130,7 @@ def test_engine_and_per_robot_program_run_the_same_law():
     dt = 0.1
     form = run_formation(ring, r_star, counts, q0, law="fast", beta=beta, alpha=delta / dt,
                          dt=dt, max_steps=300, record_every=1)
-    swarm = Swarm(ring, q0, strategy="latest", alpha=0.5, dt=0.01)
+    swarm = RobotRing(ring, q0, strategy="latest", alpha=0.5, dt=0.01)
     swarm.start_formation(r_star, counts)
     for k in range(301):
         np.testing.assert_allclose(swarm.positions(), form.positions[k], rtol=0, atol=1e-12)
@@ -210,7 +210,7 @@ def _fast_triangle():
 
 
 def test_a_flight_runs_the_fast_law_as_the_engine_does():
-    from polyformation.sim.flight import fly
+    from polyformation.runtime.flight import fly
 
     d = _fast_triangle()
     d["flight"] = {"safety_radius": 0.01, "max_speed": 100.0}
@@ -225,7 +225,7 @@ def test_a_flight_runs_the_fast_law_as_the_engine_does():
 
 @pytest.mark.slow
 def test_robot_processes_run_the_fast_law_as_the_engine_does():
-    from polyformation.sim.swarm import run_swarm
+    from polyformation.runtime.launcher import run_swarm
 
     d = _fast_triangle()
     res = run_swarm(d)

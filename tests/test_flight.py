@@ -6,9 +6,9 @@ import pytest
 from polyformation.cli import main
 from polyformation.errors import InputError
 from polyformation.model.safety import Limits, check_segment, segment_min_distance
-from polyformation.robot.body import Body, BodyError, KinematicBody
-from polyformation.robot.cflib_body import check_uris, decode_setpoint
-from polyformation.sim.flight import SafetyError, fly, predict
+from polyformation.runtime.body import Body, BodyError, KinematicBody
+from polyformation.runtime.cflib_body import check_uris, decode_setpoint
+from polyformation.runtime.flight import SafetyError, fly, predict
 from polyformation.sim.simulation import run_scenario
 
 
@@ -273,7 +273,7 @@ def test_crazyflow_after_scipy_without_its_flag_is_one_line(monkeypatch):
     import sys
     import types
 
-    from polyformation.robot.crazyflow_body import require_crazyflow
+    from polyformation.runtime.crazyflow_body import require_crazyflow
 
     monkeypatch.setitem(sys.modules, "scipy", sys.modules.get("scipy", types.ModuleType("scipy")))
     monkeypatch.delenv("SCIPY_ARRAY_API", raising=False)

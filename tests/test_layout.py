@@ -9,7 +9,11 @@ import polyformation as pf
 ROOT = pathlib.Path(pf.__file__).parent
 #: Each layer may import from itself and the layers before it, never from a later one.
 LAYERS = [("errors", "defaults", "_version", "interrupts"), ("model",), ("io",), ("viz",),
-          ("robot",), ("sim",), ("studies",), ("cli", "__init__", "__main__")]
+          ("robot",), ("sim",), ("runtime",), ("studies",), ("cli", "__init__", "__main__")]
+#: Middleware, radios and physics engines: only ``runtime`` (and the command on top) may
+#: import them; the mathematics, the robot program and the simulation never do.
+OUTSIDE_WORLD = ("zenoh", "msgspec", "cflib", "crazyflow", "mujoco", "jax", "socket",
+                 "subprocess")
 LONGEST_FUNCTION = 80
 
 
@@ -67,6 +71,27 @@ def test_every_module_sits_in_a_layer_and_imports_only_downwards():
             if _layer(dep) > _layer(mod):
                 bad.append(f"{mod} imports {dep}")
     assert not bad, bad
+
+
+def _external_imports(path: pathlib.Path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            yield from (alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module.split(".")[0]
+
+
+def test_simulation_imports_no_middleware_radio_or_physics():
+    bad = []
+    for path in ROOT.rglob("*.py"):
+        name = _module_name(path)
+        if _layer(name) >= _layer("runtime"):
+            continue
+        bad += [f"{name} imports {dep}" for dep in _external_imports(path)
+                if dep in OUTSIDE_WORLD]
+    assert not bad, bad
+    runtime = {dep for path in (ROOT / "runtime").rglob("*.py") for dep in _external_imports(path)}
+    assert {"zenoh", "msgspec", "cflib", "crazyflow"} <= runtime  # the checker sees them
 
 
 def test_no_import_circles():

@@ -19,10 +19,10 @@ pytest.importorskip("msgspec")
 
 from polyformation.cli import main  # noqa: E402
 from polyformation.io.scenario import load_scenario, scenario_from_dict  # noqa: E402
-from polyformation.robot import wire  # noqa: E402
-from polyformation.robot.transport import Keys, open_session  # noqa: E402
+from polyformation.runtime import wire  # noqa: E402
+from polyformation.runtime.transport import Keys, open_session  # noqa: E402
 from polyformation.sim.simulation import run_scenario  # noqa: E402
-from polyformation.sim.swarm import equal_chains, parse_fault, run_swarm  # noqa: E402
+from polyformation.runtime.launcher import equal_chains, parse_fault, run_swarm  # noqa: E402
 
 TIMEOUT = 240  # seconds for any one swarm
 
@@ -339,7 +339,7 @@ def test_a_stopped_neighbour_is_waited_for_with_a_bound_and_said_so():
         threading.Thread(target=stop_later, daemon=True).start()
         holder["pids"] = list(info["pids"].values())
 
-    from polyformation.sim.swarm import SwarmError
+    from polyformation.runtime.launcher import SwarmError
 
     t0 = time.monotonic()
     # the robots beside it wait first; whoever's bound runs out first says whom it waited for
@@ -446,7 +446,7 @@ def test_a_kill_or_join_before_the_phase_switch_is_refused_in_one_line(capsys):
 
 def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(capsys, tmp_path,
                                                                             monkeypatch):
-    import polyformation.sim.swarm as swarm_mod
+    import polyformation.runtime.launcher as swarm_mod
 
     big = tmp_path / "big.toml"
     big.write_text('name = "big"\nrobots = 100000\nshape = "regular:3"\nvertices = "auto"\n')
@@ -468,7 +468,7 @@ def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(caps
 
 
 def test_the_memory_left_is_read_from_the_kernel_or_a_cgroup():
-    from polyformation.sim.swarm import available_memory
+    from polyformation.runtime.launcher import available_memory
 
     left, what = available_memory()
     assert 0 < left < 2**62 and ("memory" in what)

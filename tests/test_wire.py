@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("msgspec")
 
 from polyformation.errors import InputError  # noqa: E402
-from polyformation.robot import wire  # noqa: E402
+from polyformation.runtime import wire  # noqa: E402
 
 KEY = b"0123456789abcdef0123"
 

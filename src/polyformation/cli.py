@@ -743,8 +743,8 @@ def robot(
 ) -> None:
     """One robot: the robot program in its own process, talking to its two ring neighbours over
     Zenoh (normally started by `polyform swarm`)."""
-    from .robot.node import NodeConfig, RobotNode, die_with_parent
-    from .robot.wire import read_key
+    from .runtime.node import NodeConfig, RobotNode, die_with_parent
+    from .runtime.wire import read_key
 
     die_with_parent()
     if rate is not None and not rate > 0:
@@ -804,9 +804,9 @@ def swarm(
 ) -> None:
     """Every robot its own process: launch the swarm over Zenoh on loopback, play the ground
     station, kill and join robots when told, and gather the result."""
-    from .robot.wire import read_key
+    from .runtime.wire import read_key
     from .sim.simulation import expected_steps
-    from .sim.swarm import SwarmError, parse_fault, run_swarm
+    from .runtime.launcher import SwarmError, parse_fault, run_swarm
 
     if lockstep and rate is not None:
         raise InputError("give --lockstep or --rate HZ, not both")
@@ -888,8 +888,8 @@ def fly(
     Crazyflies. The flight is first predicted with the kinematic body and refused (exit 2)
     when a drone would leave the arena, come closer than the safety radius or pass the speed
     limit."""
-    from .robot.body import BodyError
-    from .sim.flight import fly as run_flight
+    from .runtime.body import BodyError
+    from .runtime.flight import fly as run_flight
     from .sim.simulation import expected_steps
 
     if packets and not dry_run:

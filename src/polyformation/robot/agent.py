@@ -10,7 +10,7 @@ Examples
 >>> from polyformation.model.ring import Ring
 >>> ring = Ring(7, (0, 2, 5))
 >>> q0 = np.random.default_rng(0).uniform(-1, 1, (7, 2))
->>> swarm = Swarm(ring, q0, strategy="latest", alpha=0.1, dt=1.0)
+>>> swarm = RobotRing(ring, q0, strategy="latest", alpha=0.1, dt=1.0)
 >>> for _ in range(100):
 ...     swarm.step_estimation()
 >>> [round(float(x)) for x in swarm.estimates()]
@@ -26,10 +26,10 @@ from ..model import laws
 from ..model.ring import Ring
 from .program import Inbox, Params, Robot, counted
 
-__all__ = ["Swarm"]
+__all__ = ["RobotRing"]
 
 
-class Swarm:
+class RobotRing:
     """A ring of ``program.Robot`` objects stepped one by one.
 
     The robots know nothing of each other but what the network hands them: at each instant
@@ -159,3 +159,14 @@ class Swarm:
         ring = self.ring
         return np.array([self.robots[ring.estimator_of(i)].state.last_x[0]
                          for i in range(ring.m)])
+
+
+def __getattr__(name: str):
+    """``Swarm``, the former name of ``RobotRing``, still works, with a one-line notice."""
+    if name == "Swarm":
+        import warnings
+
+        warnings.warn("polyformation.robot.agent.Swarm is now RobotRing (the swarm of robot "
+                      "processes is runtime.launcher)", DeprecationWarning, stacklevel=2)
+        return RobotRing
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -4,7 +4,7 @@ one integer per message), for a whole ring or a batch of rings at once.
 
 Every robot runs the robot program (``robot.program``) over one ``State`` of shape
 ``(B, n)`` on an ideal network (every message arrives at the instant it is sent), as the
-per-robot swarm (``robot.agent.Swarm``) does one robot at a time; the phase ends at the first
+per-robot swarm (``robot.agent.RobotRing``) does one robot at a time; the phase ends at the first
 instant at which every vertex robot has declared its count, and that instant is the
 formation's first (the robots' state is taken before they act on it), as in the phase engine.
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..model.estimators import StopRule
 from ..model.ring import Ring
-from ..robot.agent import Swarm
+from ..robot.agent import RobotRing
 from ..sim.engine import run_estimation, run_formation
 
 __all__ = ["measure", "measure_all", "runs_made", "default_cases", "mission_cases",
@@ -49,7 +49,7 @@ def state_bytes(robots: int, batch: int) -> int:
 
 def _python_steps(phase, sigma, ring, q0, steps):
     strategy = "latest" if sigma == 1 else "two-instant"
-    swarm = Swarm(ring, q0, strategy=strategy, alpha=0.5, dt=0.01)
+    swarm = RobotRing(ring, q0, strategy=strategy, alpha=0.5, dt=0.01)
     if phase == "estimation":
         for _ in range(steps):
             swarm.step_estimation()

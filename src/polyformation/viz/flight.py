@@ -19,7 +19,7 @@ def plot_flight(result):
 
     Examples
     --------
-    >>> from polyformation.sim.flight import fly
+    >>> from polyformation.runtime.flight import fly
     >>> len(plot_flight(fly("crazyflie-7")).axes)
     3
     """
@@ -76,7 +76,7 @@ def flight_figure_png(result) -> bytes:
 
     Examples
     --------
-    >>> from polyformation.sim.flight import fly
+    >>> from polyformation.runtime.flight import fly
     >>> flight_figure_png(fly("crazyflie-7"))[:4]
     b'\\x89PNG'
     """
@@ -90,7 +90,7 @@ def write_flight_animation(result, path, fps: int = 10, duration: float = 8.0) -
     Examples
     --------
     >>> import os, tempfile
-    >>> from polyformation.sim.flight import fly
+    >>> from polyformation.runtime.flight import fly
     >>> p = write_flight_animation(fly("crazyflie-7"), os.path.join(tempfile.mkdtemp(), "f.gif"),
     ...                            fps=4, duration=1.0)
     >>> p.read_bytes()[:6]

@@ -2,7 +2,7 @@
 loopback, launched, watched, faulted and gathered into the same result as ``polyform run``.
 
 The launcher is also the paper's ground station: it announces the instant of the phase switch
-(``robot.node``). It kills robots (``SIGKILL``) and starts joiners when told, and after the run
+(``runtime.node``). It kills robots (``SIGKILL``) and starts joiners when told, and after the run
 reads every robot's log into a ``RunResult`` (no fault: the same object, files and summary as
 ``polyform run``) or a ``MissionResult`` (kills and joins: frames from the switch on, events
 with the instants their neighbours detected them and the formation was back within tolerance).
@@ -35,11 +35,11 @@ from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
 from ..model.analysis import require_stable
 from ..model.topology import check_events
-from ..robot import wire
-from ..robot.node import LOG_COLUMNS, read_log
-from ..robot.transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
-from .engine import first_ok_for_good, law_gains
-from .simulation import record_frames, scenario_checks
+from . import wire
+from .node import LOG_COLUMNS, read_log
+from .transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
+from ..sim.engine import first_ok_for_good, law_gains
+from ..sim.simulation import record_frames, scenario_checks
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
@@ -457,7 +457,7 @@ def _gather(log_dir: Path, ids) -> dict:
 
 def _plain_result(sc, ring, r_star, checks, logs, K: int):
     """The ``RunResult`` of a swarm without faults, as ``polyform run`` makes it."""
-    from .simulation import result_from_instants
+    from ..sim.simulation import result_from_instants
 
     n, m = ring.n, ring.m
     rows = [logs[i]["rows"] for i in range(n)]
@@ -628,7 +628,7 @@ def _mission_result(sc, ring, r_star, logs, L):
     """A ``MissionResult`` of a swarm with faults, from instant 0 (the formation starts at
     the switch, ``K``), as the mission engine gives one."""
     from ..model.perturb import Perturbations
-    from .mission import MissionResult
+    from ..sim.mission import MissionResult
 
     K, f = L.K, sc.formation
     ids = sorted(logs)

@@ -194,7 +194,7 @@ class CflibBody(Body):
             if not found:
                 raise BodyError("no Crazyradio dongle found: radio:// URIs need one plugged in "
                                 "(--dry-run flies without)")
-        swarm = Swarm(self.uris, factory=CachedCfFactory(rw_cache=self.cache))  # pragma: no cover
+        swarm = RobotRing(self.uris, factory=CachedCfFactory(rw_cache=self.cache))  # pragma: no cover
         try:  # pragma: no cover - needs radios and drones
             swarm.open_links()
         except Exception as e:  # pragma: no cover

@@ -1,6 +1,6 @@
 """Fly a scenario on bodies: takeoff, the paper's estimation and formation, hover, landing.
 
-The robots are ``agent.Swarm``'s ``program.Robot`` objects, one per drone, and the loop is the
+The robots are ``agent.RobotRing``'s ``program.Robot`` objects, one per drone, and the loop is the
 paper's ground station: at every instant each robot senses its neighbours' positions from the
 bodies, decides its velocity, and the bodies fly the velocities decided at the instant before
 (``Body.follow``). The estimation phase ends at the instant the last vertex robot declares its
@@ -37,9 +37,9 @@ from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model.analysis import require_stable
 from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
-from ..robot.agent import Swarm
-from ..robot.body import PHASES, Body, BodyError, KinematicBody
-from .simulation import RunResult, result_from_instants, scenario_checks
+from ..robot.agent import RobotRing
+from .body import PHASES, Body, BodyError, KinematicBody
+from ..sim.simulation import RunResult, result_from_instants, scenario_checks
 
 __all__ = ["fly", "predict", "FlightResult", "SafetyError", "BACKENDS", "flight_settings"]
 
@@ -177,7 +177,7 @@ def _sense(body: Body, noise: float, rng) -> np.ndarray:
     return q
 
 
-def _estimate_record(swarm: Swarm):
+def _estimate_record(swarm: RobotRing):
     ring = swarm.ring
     value, ratio = [], []
     for i in range(ring.m):
@@ -197,7 +197,7 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
     ring, r_star, e, f, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.formation, sc.flight
     rng = np.random.default_rng(seed)
     n = ring.n
-    swarm = Swarm(ring, sc.initial_positions(), strategy=e.strategy, alpha=e.alpha, dt=e.dt,
+    swarm = RobotRing(ring, sc.initial_positions(), strategy=e.strategy, alpha=e.alpha, dt=e.dt,
                   excitation=e.excitation)
     zero = np.zeros((n, 3))
     state = {"phase": "ground", "instant": None}
@@ -267,7 +267,7 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
     return (np.array(Q), np.array(V), np.array(value), np.array(ratio), counts, stopped, K)
 
 
-def _finals_or_latest(swarm: Swarm, k: int) -> list[dict]:
+def _finals_or_latest(swarm: RobotRing, k: int) -> list[dict]:
     """Each chain's first final count, or, where its vertex robot has declared none, its
     latest rounded estimate (marked forced)."""
     out = []
@@ -373,7 +373,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     >>> fly("crazyflie-7", max_speed=0.2)
     Traceback (most recent call last):
     ...
-    polyformation.sim.flight.SafetyError: refused: drone 0 would be commanded 0.50 m/s (limit 0.2 m/s) in the takeoff (t = 2.0 s); --force flies anyway
+    polyformation.runtime.flight.SafetyError: refused: drone 0 would be commanded 0.50 m/s (limit 0.2 m/s) in the takeoff (t = 2.0 s); --force flies anyway
     """
     if backend not in BACKENDS:
         raise InputError(f"unknown backend '{backend}' (backends: {', '.join(BACKENDS)})")
@@ -388,7 +388,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     sc, checks = _checked(sc, force)
     fl = sc.flight
     if backend == "cflib":
-        from ..robot.cflib_body import check_uris
+        from .cflib_body import check_uris
 
         check_uris(fl.uris, sc.robots)
     t0 = time.time()
@@ -416,9 +416,9 @@ def _make_body(backend: str, sc: Scenario, *, dry_run: bool, seed: int) -> Body:
     if backend == "kinematic":
         return KinematicBody(sc.robots, fl.setpoint_hz)
     if backend == "crazyflow":
-        from ..robot.crazyflow_body import CrazyflowBody
+        from .crazyflow_body import CrazyflowBody
 
         return CrazyflowBody(sc.robots, fl.setpoint_hz, seed=seed)
-    from ..robot.cflib_body import CflibBody
+    from .cflib_body import CflibBody
 
     return CflibBody(fl.uris, fl.setpoint_hz, dry_run=dry_run)

@@ -2,7 +2,7 @@
 
 A robot knows its id, its two ring neighbours' ids, whether it is a vertex robot (and then the
 ``r*`` of the chain that ends at it, and whether it is the anchor) and its own body's position.
-Everything else it learns from messages (``robot.wire``): each instant it publishes one message
+Everything else it learns from messages (``runtime.wire``): each instant it publishes one message
 on its own key and reads its two neighbours' keys, and nothing else.
 
 Time
@@ -57,10 +57,10 @@ import numpy as np
 from ..errors import InputError
 from ..interrupts import raise_interrupt
 from ..model import laws
-from . import program as prog
+from ..robot import program as prog
 from . import wire
-from .compiled import FastRobot, make_robot
-from .program import Inbox, Params, Robot
+from ..robot.compiled import FastRobot, make_robot
+from ..robot.program import Inbox, Params, Robot
 from .transport import Keys, Mailbox, open_session, require_zenoh
 
 __all__ = ["NodeConfig", "RobotNode", "LOG_COLUMNS", "phase_params", "read_log", "die_with_parent"]

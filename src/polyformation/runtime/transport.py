@@ -9,7 +9,7 @@ only the endpoints named on the command line are added.
 
 Keys of swarm ``S`` (one robot ``I`` publishes on its own key only):
 
-``polyform/S/robot/I``    the robot's messages (``robot.wire``), one per instant
+``polyform/S/robot/I``    the robot's messages (``runtime.wire``), one per instant
 ``polyform/S/alive/I``    its liveliness token
 ``polyform/S/join/I``     where a joiner asks robot ``I`` to take it as a neighbour
 ``polyform/S/report``     robots' reports to the launcher (rounds ended, faults seen, the end)

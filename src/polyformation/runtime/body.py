@@ -1,6 +1,6 @@
 """Bodies: where each robot's velocity command goes, and where the position it senses comes from.
 
-The robot program decides one velocity per robot and instant (``agent.Swarm.instant``). A body
+The robot program decides one velocity per robot and instant (``agent.RobotRing.instant``). A body
 flies it: over the instant's interval it streams setpoints at its own rate, each a position on
 the reference path (integrated from the commanded velocities, ``laws.move``) with the velocity
 fed forward, the way Crazyflies take full-state setpoints from Crazyswarm or cflib. At the end of
@@ -8,9 +8,9 @@ the interval the robots sense where the bodies are.
 
 - ``KinematicBody`` is the paper's single integrator: a body is exactly at its setpoint. It is
   the default and the prediction every flight is checked against before takeoff.
-- ``robot.crazyflow_body.CrazyflowBody`` is simulated quadrotor physics (the ``crazyflow``
+- ``runtime.crazyflow_body.CrazyflowBody`` is simulated quadrotor physics (the ``crazyflow``
   package) with an onboard-style state controller.
-- ``robot.cflib_body.CflibBody`` is real Crazyflies through Bitcraze's cflib, or, dry-run, the
+- ``runtime.cflib_body.CflibBody`` is real Crazyflies through Bitcraze's cflib, or, dry-run, the
   same packets recorded without a radio.
 
 Every body records each setpoint it sent and where its drones were then (``FlightLog``).
