@@ -66,7 +66,9 @@ def cases(draw):
                     smoothing=draw(hs.sampled_from([1, 1, 4])),
                     stale_messages=draw(hs.sampled_from(["reuse", "alternate"])),
                     lossy=draw(hs.booleans()), max_speed=draw(hs.sampled_from([None, 0.5])),
-                    until_told=draw(hs.booleans()), est_cap=draw(hs.sampled_from([30, 30, 10**6])))
+                    until_told=draw(hs.booleans()), est_cap=draw(hs.sampled_from([30, 30, 10**6])),
+                    law_f=draw(hs.sampled_from(["paper", "paper", "fast"])),
+                    beta_f=draw(hs.sampled_from([0.0, 0.85])))
     vertex = draw(hs.sampled_from([True, True, False]))
     role = {"vertex": vertex, "anchor": vertex and draw(hs.booleans()),
             "counting": draw(hs.sampled_from([True, True, False])), "count": draw(hs.integers(0, 4)),

@@ -117,7 +117,7 @@ def test_scenario_gets_the_fastest_gains_unless_given():
     assert sc.formation.beta == pytest.approx(beta)
     sc = load_scenario(_fast_scenario(alpha=10.0, beta=0.5))
     assert (sc.formation.alpha, sc.formation.beta) == (10.0, 0.5)
-    with pytest.raises(InputError, match="beta goes with law"):
+    with pytest.raises(InputError, match="beta goes with a law"):
         load_scenario({**BUILTIN["triangle-7"], "formation": {"beta": 0.5}})
 
 
@@ -174,7 +174,7 @@ def test_cli_law(capsys):
     paper = run_scenario("triangle-7").summary()["formation_converged_step"]
     assert s["formation_law"] == "fast" and s["formation_converged_step"] < paper / 3
     assert main(["run", "triangle-7", "--law", "slow"]) == 2
-    assert "--law must be paper or fast" in capsys.readouterr().err
+    assert "unknown formation law 'slow' (choose from paper, fast)" in capsys.readouterr().err
 
 
 def test_json_text_and_figures_name_the_law_that_ran_and_its_gains(capsys):

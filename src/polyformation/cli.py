@@ -22,13 +22,21 @@ import typer
 from . import defaults
 from ._version import __version__
 from .errors import InputError, PolyformError, UnstableError
-from .io.scenario import builtin_names
+from .io.scenario import builtin_names, scenario_with_options
 from .interrupts import held_while_compiling
 from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_empty_made
 from .model.analysis import PHASES, stability_report
 from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGY_SIGMA, strategy_sigma
+from .model.formation_laws import FORMATION_LAWS
+from .model.registry import load_plugins
 from .model.ring import Ring
 from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
+
+try:  # plugins register their variants before the options' choices and help are made
+    load_plugins()
+    _PLUGIN_ERROR = None
+except InputError as _e:  # reported as one line when the command runs
+    _PLUGIN_ERROR = _e
 
 def _print_version(value: bool) -> None:
     if value:
@@ -538,63 +546,6 @@ def _print_mission(result, summary) -> None:
           + f"; final vertex error {summary['final_vertex_error']:.3g} m")
 
 
-def _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                             perturbations=None, stale_messages=None, max_steps=None,
-                             law=None, strategy=None):
-    """A scenario dict from a file or built-in, with the command line's polygon and
-    perturbation options. ``--law fast`` drops the scenario's formation gains so that the fast
-    law gets its own (``stability.fast_best_gains``) unless the file chose the fast law."""
-    from .io.scenario import scenario_data, scenario_from_dict, with_formation_law
-
-    if scenario is None and shape is None and polygon is None:
-        raise InputError("give a SCENARIO (TOML file or built-in name) or --shape / --polygon")
-    if scenario is not None:
-        data, source, base = scenario_data(scenario)
-    else:
-        name = shape if shape is not None else Path(polygon).stem
-        data, source, base = {"name": name, "robots": 12, "vertices": "auto"}, "command line", None
-    if shape is not None or polygon is not None:
-        if shape is not None and polygon is not None:
-            raise InputError("give --shape or --polygon, not both")
-        for key in ("r_star", "polygon", "shape", "radius", "polygon_file"):
-            data.pop(key, None)
-        if shape is not None:
-            data["shape"] = shape
-            if radius is not None:
-                data["radius"] = radius
-        else:
-            data["polygon_file"] = str(Path(polygon).resolve())
-        if vertices is None:
-            data["vertices"] = "auto"
-    elif radius is not None:
-        data["radius"] = radius
-    if robots is not None:
-        data["robots"] = robots
-        if vertices is None:
-            data["vertices"] = "auto"
-    if perturbations:
-        data["perturbations"] = {**(data.get("perturbations") or {}), **perturbations}
-    if stale_messages is not None:
-        data["estimation"] = {**(data.get("estimation") or {}), "stale_messages": stale_messages}
-    if strategy is not None:
-        data["estimation"] = {**(data.get("estimation") or {}), "strategy":
-                              _check_strategy(strategy)}
-    if max_steps is not None:
-        data["formation"] = {**(data.get("formation") or {}), "max_steps": max_steps}
-    if law is not None:
-        data = with_formation_law(data, law)
-    if vertices is not None:
-        if vertices == "auto":
-            data["vertices"] = "auto"
-        else:
-            try:
-                data["vertices"] = [int(x) for x in vertices.split(",")]
-            except ValueError:
-                raise InputError(f"--vertices must be 'auto' or a comma-separated list of "
-                                 f"integers, got '{vertices}'") from None
-    return scenario_from_dict(data, source=source, base_dir=base)
-
-
 @app.command()
 def run(
     scenario: Optional[str] = typer.Argument(None, help="TOML file or built-in name: "
@@ -621,8 +572,8 @@ def run(
     crash: Optional[list[str]] = CRASH,
     perturbation_seed: Optional[int] = PERTURBATION_SEED,
     stale_messages: Optional[str] = STALE_MESSAGES,
-    law: Optional[str] = typer.Option(None, help="formation law: paper (22) or fast (beyond "
-                                      "the paper, with its own gains)"),
+    law: Optional[str] = typer.Option(None, help="formation law (a new law gets its own "
+                                      "gains): " + FORMATION_LAWS.help()),
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
                                            "scenario's): latest, two-instant, "
                                            "two-instant-as-printed, fast, token"),
@@ -636,10 +587,10 @@ def run(
     changes = _perturbation_changes(noise_position, noise_velocity, max_speed, delay, loss,
                                     crash, perturbation_seed)
     _check_stale_messages(stale_messages)
-    if law is not None and law not in ("paper", "fast"):
-        raise InputError(f"--law must be paper or fast, got '{law}'")
-    sc = _scenario_with_overrides(scenario, shape, radius, polygon, robots, vertices,
-                                  changes, stale_messages, max_steps, law, strategy)
+    if law is not None:
+        law = FORMATION_LAWS.canonical(law)
+    sc = scenario_with_options(scenario, shape, radius, polygon, robots, vertices,
+                               changes, stale_messages, max_steps, law, strategy)
     if out is not None:
         check_writable(out)
     with _progress(not quiet, f"running {sc.name or scenario}",
@@ -901,11 +852,7 @@ def fly(
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
     sc = _load_any_scenario(scenario)
     if strategy is not None:
-        from .io.scenario import scenario_from_dict
-
-        data = sc.model_dump(exclude_none=True)
-        data["estimation"] = {**data.get("estimation", {}), "strategy": _check_strategy(strategy)}
-        sc = scenario_from_dict(data, source=sc.name or scenario, base_dir=sc.base_dir)
+        sc = sc.replace(estimation={"strategy": _check_strategy(strategy)})
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
                        total=sum(expected_steps(sc)) + 2, unit="instants") as prog:
@@ -1318,6 +1265,8 @@ def main(argv=None) -> int:
 def _main(argv) -> int:
     command = typer.main.get_command(app)
     try:
+        if _PLUGIN_ERROR is not None:
+            raise _PLUGIN_ERROR
         rv = command.main(args=argv, prog_name="polyform", standalone_mode=False)
     except PolyformError as e:
         sys.stderr.write(f"polyform: error: {_one_line(e)}\n")

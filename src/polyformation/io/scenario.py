@@ -33,6 +33,7 @@ Examples
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from pathlib import Path
@@ -51,6 +52,7 @@ from pydantic import (
 
 from .. import defaults
 from ..errors import InputError
+from ..model.formation_laws import FORMATION_LAWS
 from ..model.perturb import Crash, Event, Perturbations
 from ..model.ring import Ring, check_r_star, polygon_corners, r_star_from_polygon
 from ..model.shapes import (
@@ -143,9 +145,8 @@ class FormationConfig(_Strict):
     tolerance: float = Field(defaults.FORMATION_TOLERANCE, description="vertex error tolerance")
     max_steps: int = Field(defaults.FORMATION_MAX_STEPS, gt=0,
                            le=defaults.MAX_FORMATION_STEPS, description="steps simulated")
-    law: Literal["paper", "fast"] = Field(
-        "paper", description='"paper": the law (22); "fast": heavy-ball steps on predicted '
-                             'positions (beyond the paper; docs/beyond-the-paper.md)')
+    law: str = Field("paper", description="the formation law, one of the registered ones: "
+                                          + FORMATION_LAWS.help())
     beta: Optional[float] = Field(
         None, ge=0.0, lt=1.0, description="momentum of the fast law in [0, 1) (unset: with "
                                           "alpha unset too, the fastest gains for the "
@@ -155,6 +156,11 @@ class FormationConfig(_Strict):
     @classmethod
     def _pos(cls, v, info):
         return _positive_finite(v, info.field_name)
+
+    @field_validator("law")
+    @classmethod
+    def _law(cls, v):
+        return FORMATION_LAWS.canonical(v)
 
 
 class InitialConfig(_Strict):
@@ -325,7 +331,7 @@ class Scenario(_Strict):
             raise InputError(f"{key} has {len(r_star)} entries but there are {ring.m} vertex "
                              "robots")
         self._r_star = check_r_star(r_star, ring.m)
-        self._fast_gains(ring)
+        self._law_gains(ring)
         self.perturbations.model()  # one line for an impossible combination
         pos = self.initial.positions
         if isinstance(pos, list):
@@ -348,17 +354,21 @@ class Scenario(_Strict):
         self._events = events
         return self
 
-    def _fast_gains(self, ring: Ring) -> None:
+    def _law_gains(self, ring: Ring) -> None:
         """The fast law with gains left unset gets the fastest ones for the longest chain
         (``stability.fast_best_gains``): alpha = delta / dt and beta."""
         f = self.formation
-        if f.law != "fast":
+        law = FORMATION_LAWS.get(f.law)
+        if not law.momentum:
             if f.beta is not None:
-                raise InputError("formation.beta goes with law = \"fast\"")
+                with_beta = [x.name for x in FORMATION_LAWS if x.momentum]
+                raise InputError(f"formation.beta goes with a law with momentum "
+                                 f"({', '.join(with_beta)}), not {f.law!r}")
             return
-        from ..model.stability import fast_best_gains
-
-        delta, beta, _ = fast_best_gains(int(ring.chain_sizes.max()))
+        if law.best_gains is None:
+            f.beta = 0.0 if f.beta is None else f.beta
+            return
+        delta, beta = law.best_gains(int(ring.chain_sizes.max()))
         if "alpha" not in f.model_fields_set and f.beta is None:
             f.alpha = delta / f.dt
         if f.beta is None:
@@ -369,11 +379,32 @@ class Scenario(_Strict):
         """Whether the scenario needs the mission engine (perturbations or events)."""
         return bool(self._events) or self.perturbations.model().active
 
+    def replace(self, changes: Optional[dict] = None, /, **keys) -> "Scenario":
+        """A copy with some keys replaced, validated like the file; the one way a scenario is
+        edited (the command's options, flights, swarms, comparisons and sweeps all use it).
+
+        A keyword sets a top-level key; a table given as a dict is merged into the
+        scenario's table (``formation={"max_steps": 100}`` keeps the other formation keys);
+        ``changes`` takes dotted keys (``{"formation.max_steps": 100}``), as sweeps give them.
+        ``formation={"law": ...}`` switches laws as ``with_formation_law`` does. ``None``
+        values are left out, so optional command-line flags pass straight through.
+
+        Examples
+        --------
+        >>> sc = load_scenario("triangle-7").replace(formation={"max_steps": 100})
+        >>> sc.formation.max_steps, sc.formation.alpha
+        (100, 0.3)
+        >>> load_scenario("triangle-7").replace({"estimation.strategy": "two-instant"},
+        ...                                     robots=9).estimation.strategy
+        'two-instant'
+        """
+        data = self.model_dump(exclude_none=True)
+        data = replace_keys(data, {**(changes or {}), **keys})
+        return scenario_from_dict(data, source=self.name or "scenario", base_dir=self.base_dir)
+
     def with_perturbations(self, changes: dict) -> "Scenario":
         """A copy with some ``[perturbations]`` keys replaced (validated like the file)."""
-        data = self.model_dump(exclude_none=True)
-        data["perturbations"] = {**data.get("perturbations", {}), **changes}
-        return scenario_from_dict(data, source=self.name or "scenario", base_dir=self.base_dir)
+        return self.replace(perturbations=changes)
 
     def event_list(self) -> list:
         """The validated events (``perturb.Event``), in the order given."""
@@ -528,6 +559,94 @@ def with_formation_law(data: dict, law: str) -> dict:
     return {**data, "formation": form}
 
 
+def replace_keys(data: dict, changes: dict, source: str = "scenario") -> dict:
+    """A scenario table with keys replaced (``Scenario.replace``): dotted keys reach into
+    tables, a dict merges into the table it names, ``None`` leaves a key alone, a new
+    ``robots`` count makes the vertex robots ``auto`` unless given too, and a new formation
+    law drops the other law's gains (``with_formation_law``). The input is not changed.
+
+    Examples
+    --------
+    >>> replace_keys({"robots": 7, "vertices": [0, 2, 4], "formation": {"dt": 0.2}},
+    ...              {"formation.max_steps": 9, "robots": 8})
+    {'robots': 8, 'vertices': 'auto', 'formation': {'dt': 0.2, 'max_steps': 9}}
+    """
+    out = copy.deepcopy(data)
+    flat = {}
+    for key, value in changes.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    for key, value in sorted(flat.items(), key=lambda kv: kv[0] != "formation.law"):
+        if value is None:
+            continue
+        *tables, last = key.split(".")
+        target = out
+        for name in tables:
+            target = target.setdefault(name, {})
+            if not isinstance(target, dict):
+                raise InputError(f"{source}: {key}: {name} is not a table")
+        if key == "formation.law":
+            out.update(with_formation_law(out, value))
+        else:
+            target[last] = value
+    if flat.get("robots") is not None and flat.get("vertices") is None:
+        out["vertices"] = "auto"
+    return out
+
+
+def scenario_with_options(scenario=None, shape=None, radius=None, polygon=None, robots=None,
+                          vertices=None, perturbations=None, stale_messages=None,
+                          max_steps=None, law=None, strategy=None) -> Scenario:
+    """A scenario from a file or built-in name (or none: a ring of 12 robots), with the
+    command line's polygon, ring and perturbation options applied (``replace_keys``). A new
+    shape, polygon or robot count makes the vertex robots ``auto`` unless ``vertices`` is
+    given (``"auto"`` or ``"0,4,8"``); ``law`` switches laws as ``with_formation_law`` does.
+
+    Examples
+    --------
+    >>> sc = scenario_with_options("triangle-7", robots=9, law="fast")
+    >>> sc.robots, sc.ring().vertices, sc.formation.law
+    (9, (0, 3, 6), 'fast')
+    >>> scenario_with_options(shape="regular:4", robots=8).ring().vertices
+    (0, 2, 4, 6)
+    """
+    if scenario is None and shape is None and polygon is None:
+        raise InputError("give a SCENARIO (TOML file or built-in name) or --shape / --polygon")
+    if scenario is not None:
+        data, source, base = scenario_data(scenario)
+    else:
+        name = shape if shape is not None else Path(polygon).stem
+        data, source, base = {"name": name, "robots": 12, "vertices": "auto"}, "command line", None
+    if shape is not None and polygon is not None:
+        raise InputError("give --shape or --polygon, not both")
+    if shape is not None or polygon is not None:
+        for key in ("r_star", "polygon", "shape", "radius", "polygon_file"):
+            data.pop(key, None)
+        data["vertices"] = "auto"
+        data.update({"shape": shape, "radius": radius} if shape is not None else
+                    {"polygon_file": str(Path(polygon).resolve())})
+    elif radius is not None:
+        data["radius"] = radius
+    if strategy is not None and strategy not in STRATEGY_SIGMA:
+        raise InputError(f"unknown strategy '{strategy}' "
+                         f"(choose from {', '.join(STRATEGY_SIGMA)})")
+    if vertices not in (None, "auto"):
+        try:
+            vertices = [int(x) for x in vertices.split(",")]
+        except ValueError:
+            raise InputError(f"--vertices must be 'auto' or a comma-separated list of "
+                             f"integers, got '{vertices}'") from None
+    data = replace_keys(data, {"robots": robots, "perturbations": perturbations or {},
+                               "estimation.stale_messages": stale_messages,
+                               "estimation.strategy": strategy,
+                               "formation.max_steps": max_steps, "formation.law": law,
+                               "vertices": vertices}, source=source)
+    return scenario_from_dict({k: v for k, v in data.items() if v is not None},
+                              source=source, base_dir=base)
+
+
 def scenario_from_dict(data: dict, source: str = "scenario", base_dir=None) -> Scenario:
     """Validate a scenario given as a dictionary (raises ``InputError`` with one line).
 
@@ -561,8 +680,6 @@ def scenario_data(spec) -> tuple[dict, str, Optional[Path]]:
     """
     name = str(spec)
     if name in BUILTIN:
-        import copy
-
         return copy.deepcopy(BUILTIN[name]), name, None
     path = Path(name)
     if not path.exists():

@@ -20,11 +20,10 @@ from dataclasses import asdict, dataclass
 from .. import defaults
 from ..errors import UnstableError
 from .estimators import steady_ratio
+from .formation_laws import FORMATION_LAWS, chain_checks_of
 from .ring import Ring
 from .stability import (
     best_delta,
-    fast_max_stable_delta,
-    fast_spectral_radius,
     formation_modes,
     last_chain_modes,
     max_stable_delta,
@@ -211,17 +210,16 @@ def check_ring(
             out.append(ChainCheck(i, int(size), "estimation", estimation_sigma, estimation_delta,
                                   spectral_radius(c, estimation_delta, estimation_sigma),
                                   max_stable_delta(c, estimation_sigma)))
+    law = FORMATION_LAWS.get(formation_law)
+    sigma = int(formation_sigma) if law.uses_sigma else 1
+    b = float(formation_beta) if law.momentum else 0.0
     for i, size in enumerate(sizes):
         c = formation_modes(int(size)) if i < ring.m - 1 else last_chain_modes(int(size))
-        if formation_law == "fast":
-            b = float(formation_beta)
-            out.append(ChainCheck(i, int(size), "formation", 1, formation_delta,
-                                  fast_spectral_radius(c, formation_delta, b),
-                                  fast_max_stable_delta(c, b), law="fast", beta=b))
+        exact = chain_checks_of(law, c, formation_delta, sigma, b)
+        if exact is None:  # a law without an exact analysis: nothing to check
             continue
-        out.append(ChainCheck(i, int(size), "formation", formation_sigma, formation_delta,
-                              spectral_radius(c, formation_delta, formation_sigma),
-                              max_stable_delta(c, formation_sigma)))
+        out.append(ChainCheck(i, int(size), "formation", sigma, formation_delta, *exact,
+                              law=law.name, beta=b))
     return out
 
 
@@ -241,8 +239,8 @@ def require_stable(ring: Ring, checks: list[ChainCheck]) -> None:
     """
     for chk in checks:
         if not chk.stable:
-            law = (f"fast law, beta={chk.beta:g}" if chk.law == "fast"
-                   else f"sigma={chk.sigma}")
+            law = (FORMATION_LAWS.get(chk.law).label(chk.sigma, chk.beta)
+                   if chk.phase == "formation" else f"sigma={chk.sigma}")
             raise UnstableError(
                 f"unstable: {ring.describe_chain(chk.chain)} in the {chk.phase} phase "
                 f"({law}) has spectral radius {chk.spectral_radius:.6f} at "

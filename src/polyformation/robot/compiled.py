@@ -4,7 +4,8 @@ microseconds an instant instead of about a hundred, for robot processes and hard
 It is the same program, written for one robot's scalars: ``receive``, ``adopt_versions``,
 ``estimate`` (the count from the ratio stays ``estimators.estimate_count``, NumPy's logarithm,
 and the stopping rule's window stays ``StopRule.window``), ``finish``,
-``command`` and ``advance``, every arithmetic operation in the order ``program`` and
+``command`` (the formation laws own functions, ``law_functions``) and ``advance``, every
+arithmetic operation in the order ``program`` and
 ``model.laws`` do them, so that a ``FastRobot`` and a ``program.Robot`` given the same inputs
 hold the same memory to the last bit (``tests/test_compiled.py`` drives both in lockstep).
 Between instants (``forget``, ``reconfigure``, a phase switch) a ``FastRobot`` hands its memory
@@ -16,11 +17,13 @@ Without numba, ``make_robot`` returns the NumPy ``program.Robot``.
 from __future__ import annotations
 
 import math
+import types
 from contextlib import contextmanager
 
 import numpy as np
 
 from ..model.estimators import EVENT_STRATEGIES, estimate_count
+from ..model.formation_laws import FORMATION_LAWS
 from .program import Inbox, Params, Robot, State
 
 try:  # pragma: no cover - numba is an extra
@@ -92,11 +95,63 @@ def unpack(f: np.ndarray, i: np.ndarray, trigger: str) -> State:
 
 
 def _consts(p: Params) -> np.ndarray:
+    sigma_f = p.sigma_f if p.law.uses_sigma else 1
     return np.array([p.alpha_e, p.alpha_f, p.exc[0], p.exc[1], p.exc_norm, p.delta_e,
                      p.rule.band, np.inf if p.max_speed is None else p.max_speed,
-                     0.0, 0.0, 0.0, 0.0, 0.0, p.sigma_e, p.sigma_f,
+                     p.dt, p.beta_f, 0.0, 0.0, 0.0, p.sigma_e, sigma_f,
                      p.smoothing, p.est_cap, p.rule.min_window, float(p.alternate),
                      float(p.until_told), float(p.max_speed is not None)])
+
+
+#: The numba signatures of a formation law's two functions, one coordinate at a time
+#: (``model.formation_laws``): non-vertex ``(q, q_prev, q_next, v, v_prev, v_next, dt, gain,
+#: beta)`` and vertex ``(q, q_prev, v, v_prev, l_star, dt, gain, beta)``.
+NON_VERTEX_SIG = "float64(" + ", ".join(["float64"] * 9) + ")"
+VERTEX_SIG = "float64(" + ", ".join(["float64"] * 8) + ")"
+_CFUNCS: dict = {}
+
+
+def _with_jitted_globals(fn, memo: dict):
+    """``fn`` with every plain function it calls by name replaced by its numba-compiled form
+    (so that a law written once, calling other laws, compiles as it is)."""
+    if fn in memo:
+        return memo[fn]
+    g = dict(fn.__globals__)
+    for name in fn.__code__.co_names:
+        obj = g.get(name)
+        if isinstance(obj, types.FunctionType):
+            g[name] = numba.njit(_with_jitted_globals(obj, memo), cache=_cacheable(obj))
+    new = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    new.__qualname__, new.__module__, new.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+    memo[fn] = new
+    return new
+
+
+def _cacheable(fn) -> bool:
+    """Whether numba can cache ``fn`` (it has a source file that is not the prompt's)."""
+    path = getattr(fn.__code__, "co_filename", "")
+    return path.endswith(".py")
+
+
+def law_functions(law):
+    """A formation law's two functions compiled (numba ``cfunc``: first-class functions, so
+    that the compiled executors take any law without being compiled again), cached per law.
+
+    Examples
+    --------
+    >>> from polyformation.model.formation_laws import formation_law
+    >>> nv, vx = law_functions(formation_law("paper"))  # doctest: +SKIP
+    >>> nv(0.0, -1.0, 3.0, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0)  # doctest: +SKIP
+    0.5
+    """
+    key = (law.name, law.non_vertex, law.vertex)
+    if key not in _CFUNCS:
+        memo: dict = {}
+        _CFUNCS[key] = tuple(
+            numba.cfunc(sig, cache=_cacheable(fn), error_model="numpy")(
+                _with_jitted_globals(fn, memo))
+            for fn, sig in ((law.non_vertex, NON_VERTEX_SIG), (law.vertex, VERTEX_SIG)))
+    return _CFUNCS[key]
 
 
 if numba is not None:  # pragma: no branch
@@ -171,9 +226,11 @@ if numba is not None:  # pragma: no branch
         return inband and i[6] >= max(int(c[17]), 4 * near), near
 
     @_jit
-    def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v):
+    def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v, est_law, nv, vx):
         """``finish`` (with ``until_told``), ``command`` and ``advance``; the command into
-        ``v``. Returns (done, capped) as the program's ``sense`` returns them."""
+        ``v``; ``est_law``: the estimation's law, ``nv`` and ``vx``: the formation law's
+        (``law_functions``). Returns (done, capped) as the program's ``sense`` returns
+        them."""
         capped = est_now and not done and (k - i[7] >= int(c[16]))
         if c[19] != 0.0:
             done = done and i[2] == 0
@@ -191,20 +248,20 @@ if numba is not None:  # pragma: no branch
                 f[2], f[3] = 0.0, 0.0
         # command
         cnt = i[0] % 2 == 1
-        alpha = c[0] if cnt else c[1]
         old = (int(c[13]) == 2) if cnt else (int(c[14]) == 2)
         vpx, vpy = (f[18], f[19]) if old else (f[14], f[15])
         vsx, vsy = (f[20], f[21]) if old else (f[16], f[17])
-        ha = 0.5 * alpha
-        nx = ((qs[0] + qp[0]) - 2.0 * q[0]) * ha + (vsx + vpx) * 0.5
-        ny = ((qs[1] + qp[1]) - 2.0 * q[1]) * ha + (vsy + vpy) * 0.5
+        law = est_law if cnt else nv
+        alpha, beta = (c[0], 0.0) if cnt else (c[1], c[9])
+        nx = law(q[0], qp[0], qs[0], f[0], vpx, vsx, c[8], alpha, beta)
+        ny = law(q[1], qp[1], qs[1], f[1], vpy, vsy, c[8], alpha, beta)
         vertex, anchor = i[3] != 0, i[4] != 0
         follow = vertex and not anchor and i[0] % 2 == 0 and i[1] % 2 == 0 and i[2] > 0
         if follow:
             m = float(max(i[2], 1))
             lx, ly = f[4] / m, f[5] / m
-            nx = c[1] * ((qp[0] - q[0]) - lx) + vpx
-            ny = c[1] * ((qp[1] - q[1]) - ly) + vpy
+            nx = vx(q[0], qp[0], f[0], vpx, lx, c[8], c[1], c[9])
+            ny = vx(q[1], qp[1], f[1], vpy, ly, c[8], c[1], c[9])
         if (vertex and not follow) or hold:
             nx, ny = 0.0, 0.0
         if c[20] != 0.0:
@@ -240,11 +297,10 @@ class FastRobot:
 
     @p.setter
     def p(self, params: Params) -> None:
-        if params.law_f != "paper":
-            raise ValueError(f"FastRobot compiles the paper's formation law only, not "
-                             f"{params.law_f!r}; use program.Robot")
         self._p = params
         self._c = _consts(params)
+        self._laws = (law_functions(FORMATION_LAWS.get("paper"))[0],
+                      *law_functions(params.law))
 
     @property
     def state(self) -> State:
@@ -305,7 +361,8 @@ class FastRobot:
                 win = win + 3 * p.smoothing
             done = bool(i[6] >= win)
         v = np.empty(2)
-        done, capped = _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v)
+        done, capped = _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v,
+                            *self._laws)
         if done or capped:
             x = float(f[_LAST_X])
             self.finals.append({"instant": k, "estimate": int(i[2]),
@@ -329,12 +386,14 @@ def _warm() -> None:
     z = np.zeros(2)
     _sense(f, i, 0, np.zeros(11), c)
     _stop(f, i, 1.0, c)
-    _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2))
+    est, nv, vx = law_functions(FORMATION_LAWS.get("paper"))[0], *law_functions(
+        FORMATION_LAWS.get("paper"))
+    _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
 
 
 def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed and the formation law is the paper's, else a
-    ``program.Robot``.
+    """A ``FastRobot`` where numba is installed (any formation law) and the counting is by
+    the velocity ratio, else a ``program.Robot``.
 
     Examples
     --------
@@ -342,6 +401,6 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None and params.law_f == "paper" and params.strategy not in EVENT_STRATEGIES:
+    if numba is not None and params.strategy not in EVENT_STRATEGIES:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

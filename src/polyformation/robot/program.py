@@ -46,6 +46,8 @@ import numpy as np
 
 from .. import defaults
 from ..model import laws
+from ..model.formation_laws import FORMATION_LAWS as REGISTERED_LAWS
+from ..model.formation_laws import FormationLaw
 from ..model.estimators import (EVENT_STRATEGIES, StopRule, echo_count, estimate_count,
                                 stop_update, strategy_sigma)
 
@@ -59,9 +61,8 @@ __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "
 #: excitation alternates in sign at every instant.
 STALE_MESSAGES = ("reuse", "alternate")
 
-#: Formation laws: the paper's (22), and ``fast`` (beyond the paper: heavy-ball steps on
-#: predicted positions, ``laws.fast_midpoint_law``).
-FORMATION_LAWS = ("paper", "fast")
+#: Formation laws: the names registered in ``model.formation_laws.FORMATION_LAWS``.
+FORMATION_LAWS = REGISTERED_LAWS
 
 
 def next_odd(v):
@@ -152,7 +153,8 @@ class Params:
         if strategy in EVENT_STRATEGIES:  # nothing alternates: a stale value is as it was
             stale_messages = "reuse"
         if law_f not in FORMATION_LAWS:
-            raise ValueError(f"law_f must be one of {FORMATION_LAWS}, got {law_f!r}")
+            raise ValueError(f"law_f must be one of {FORMATION_LAWS.names()}, got {law_f!r}")
+        law_f = FORMATION_LAWS.canonical(law_f)
         return cls(dt=float(dt), alpha_e=delta_e / dt, delta_e=float(delta_e),
                    sigma_e=strategy_sigma(strategy), strategy=strategy, alpha_f=float(alpha_f),
                    sigma_f=int(sigma_f), excitation=(float(exc[0]), float(exc[1])),
@@ -160,6 +162,11 @@ class Params:
                    alternate=stale_messages == "alternate" and lossy, max_speed=max_speed,
                    silence=int(silence), until_told=bool(until_told), law_f=str(law_f),
                    beta_f=float(beta_f))
+
+    @property
+    def law(self) -> FormationLaw:
+        """The formation law (``model.formation_laws``)."""
+        return FORMATION_LAWS.get(self.law_f)
 
     @property
     def exc(self) -> np.ndarray:
@@ -600,9 +607,9 @@ def act(st: State, q, q_pred, q_succ, p: Params, was_estimating, hold=None) -> n
 def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     """The velocity command for the next interval, from the laws: the midpoint law (with the
     estimation's gain while the chain is counted), the vertex law while both chains of a vertex
-    robot are counted, else hold still; then the speed limit. With ``p.law_f == "fast"`` the
-    counted robots run the fast law instead (its momentum acts on the robot's own command,
-    after the speed limit). ``hold`` forces robots still
+    robot are counted, else hold still; then the speed limit. Robots whose chains are counted
+    run the formation law ``p.law`` (``model.formation_laws``: a law with momentum acts on the
+    robot's own command, after the speed limit). ``hold`` forces robots still
     (those that do not run, for an executor).
 
     Examples
@@ -614,32 +621,28 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     array([[0.5, 0. ]])
     """
     cnt = counting(st)
-    alpha_r = np.where(cnt, p.alpha_e, p.alpha_f)[..., None]
-    use_old = np.where(cnt, p.sigma_e == 2, p.sigma_f == 2)[..., None]
+    law = p.law
+    use_old = np.where(cnt, p.sigma_e == 2, p.sigma_f == 2 and law.uses_sigma)[..., None]
     rp_v, rp_old = st.rp_v, st.rp_old
     if p.echo:  # from a round still on at the sender: a call or a relay's step, not a law's
         late = (~cnt & (st.rp_ver % 2 == 1))[..., None]
         rp_v, rp_old = np.where(late, 0.0, rp_v), np.where(late, 0.0, rp_old)
     vp = np.where(use_old, rp_old, rp_v)
     vs = np.where(use_old, st.rs_old, st.rs_v)
-    new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, alpha_r)
+    counted_any, forming_any = bool(cnt.any()), not cnt.all()
+    if counted_any:  # the estimation's law (3)/(16)
+        new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, p.alpha_e)
+    if forming_any:  # the formation law, whichever is registered
+        formed = law.non_vertex(q, q_pred, q_succ, st.V, vp, vs, p.dt, p.alpha_f, p.beta_f)
+        new = np.where(cnt[..., None], new, formed) if counted_any else formed
     if p.echo or p.token:  # counting by events: robots hold still but for an echo's steps
         steps = _echo(st, q, q_pred, q_succ, cnt, p) if p.echo else np.zeros_like(new)
         new = np.where((cnt & ~st.is_vertex)[..., None], steps, new)
-    fast = p.law_f == "fast"
-    if fast and not cnt.all():
-        quick = laws.fast_midpoint_law(q, q_pred, q_succ, st.V, rp_v, st.rs_v, p.dt,
-                                       p.alpha_f, p.beta_f)
-        new = np.where(cnt[..., None], new, quick)
     follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
               & (st.count > 0))
     if follow.any():
         ls = st.up_r_star / np.maximum(st.count, 1)[..., None]
-        if fast:
-            tracked = laws.fast_vertex_law(q, q_pred, st.V, rp_v, ls, p.dt, p.alpha_f,
-                                           p.beta_f)
-        else:
-            tracked = laws.vertex_law(q, q_pred, vp, ls, p.alpha_f)
+        tracked = law.vertex(q, q_pred, st.V, vp, ls, p.dt, p.alpha_f, p.beta_f)
         new = np.where(follow[..., None], tracked, new)
     still = st.is_vertex & ~follow
     if hold is not None:

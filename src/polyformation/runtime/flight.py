@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io.scenario import Scenario, load_scenario, scenario_from_dict
+from ..io.scenario import Scenario, load_scenario
 from ..model.analysis import require_stable
 from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
@@ -164,10 +164,7 @@ def flight_settings(sc: Scenario, **given) -> dict:
     >>> flight_settings(load_scenario("crazyflie-7"), height=0.5, arena=None).flight.height
     0.5
     """
-    data = sc.model_dump(exclude_none=True)
-    data["flight"] = {**data.get("flight", {}),
-                      **{k: v for k, v in given.items() if v is not None}}
-    return scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
+    return sc.replace(flight=given)
 
 
 def _sense(body: Body, noise: float, rng) -> np.ndarray:

@@ -543,11 +543,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     if formation_steps is not None:
         if formation_steps < 1:
             raise InputError(f"--max-steps must be >= 1, got {formation_steps}")
-        data = sc.model_dump(exclude_none=True)
-        data["formation"] = {**data.get("formation", {}), "max_steps": int(formation_steps)}
-        from ..io.scenario import scenario_from_dict
-
-        sc = scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
+        sc = sc.replace(formation={"max_steps": int(formation_steps)})
     faults = list(faults)
     ring, r_star, checks = _check(sc, faults, force)
     check_capacity(ring.n + sum(x.kind == "join" for x in faults))

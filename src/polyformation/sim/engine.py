@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..model import laws
 from ..model.estimators import (EVENT_STRATEGIES, StopRule, estimate_count, stop_update,
                                 strategy_sigma)
+from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring, l_star, vertex_offsets
 
 __all__ = ["EstimationPhase", "FormationPhase", "run_estimation", "run_formation", "l_star",
@@ -575,11 +576,12 @@ def law_gains(law: str, alpha: float, dt: float, sigma: int = 1, beta: float = 0
     >>> law_gains("fast", 0.9, 1.0, beta=0.85)
     {'law': 'fast', 'alpha': 0.9, 'dt': 1.0, 'alpha_dt': 0.9, 'beta': 0.85}
     """
-    out = {"law": str(law), "alpha": float(alpha), "dt": float(dt),
+    the_law = FORMATION_LAWS.get(law)
+    out = {"law": the_law.name, "alpha": float(alpha), "dt": float(dt),
            "alpha_dt": round(float(alpha) * float(dt), 12)}
-    if law == "fast":
+    if the_law.momentum:
         out["beta"] = float(beta)
-    else:
+    if the_law.uses_sigma:
         out["sigma"] = int(sigma)
     return out
 
@@ -594,9 +596,12 @@ def law_text(gains: dict) -> str:
     >>> law_text(law_gains("fast", 0.9, 1.0, beta=0.85))
     'fast law, alpha*dt = 0.9, beta = 0.85'
     """
-    if gains["law"] == "fast":
-        return f"fast law, alpha*dt = {gains['alpha_dt']:.4g}, beta = {gains['beta']:.4g}"
-    return f"paper's law, sigma = {gains['sigma']}, alpha*dt = {gains['alpha_dt']:.4g}"
+    name = "paper's law" if gains["law"] == "paper" else f"{gains['law']} law"
+    parts = [name] + ([f"sigma = {gains['sigma']}"] if "sigma" in gains else [])
+    parts.append(f"alpha*dt = {gains['alpha_dt']:.4g}")
+    if "beta" in gains:
+        parts.append(f"beta = {gains['beta']:.4g}")
+    return ", ".join(parts)
 
 
 @dataclass
@@ -674,8 +679,10 @@ class _NumpyFormation:
 
     per_step = 3  # numbers kept per chain, run and step: vertex error, speed, largest speed
 
-    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma):
-        self.alpha, self.dt, self.sigma, self.ls, self.r_star = alpha, dt, sigma, ls, r_star
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law=None, beta=0.0):
+        self.law = FORMATION_LAWS.get("paper") if law is None else law
+        self.sigma = sigma if self.law.uses_sigma else 1
+        self.alpha, self.dt, self.ls, self.r_star, self.beta = alpha, dt, ls, r_star, beta
         self.s_idx = np.asarray(ring.vertices)
         self.s_next = np.roll(self.s_idx, -1)
         self.movers = self.s_idx[1:]  # vertex robots that follow their predecessor
@@ -692,16 +699,16 @@ class _NumpyFormation:
 
     def step(self, steps: int):
         outs = []
+        law, a, dt, b, mv = self.law, self.alpha, self.dt, self.beta, self.movers
         for _ in range(steps):
             Q, V = self.Q, self.V
             qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
             VM = V if self.sigma == 1 else self.VO
             vp = VM[..., :-2, :]
-            new = laws.midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vp, VM[..., 2:, :],
-                                    self.alpha)
-            mv = self.movers
-            new[..., mv, :] = laws.vertex_law(qc[..., mv, :], qc[..., self.pm, :],
-                                              vp[..., mv, :], self.ls, self.alpha)
+            new = law.non_vertex(qc, Q[..., :-2, :], Q[..., 2:, :], vc, vp, VM[..., 2:, :],
+                                 dt, a, b)
+            new[..., mv, :] = law.vertex(qc[..., mv, :], qc[..., self.pm, :], vc[..., mv, :],
+                                         vp[..., mv, :], self.ls, dt, a, b)
             new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
             Q[..., 1:-1, :] = laws.move(qc, vc, self.dt)
             _wrap(Q)
@@ -711,33 +718,6 @@ class _NumpyFormation:
 
     def state(self):
         return self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy()
-
-
-class _FastFormation(_NumpyFormation):
-    """The ``fast`` law (beyond the paper; ``laws.fast_midpoint_law``) in NumPy."""
-
-    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, beta):
-        super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, 1)
-        self.beta = beta
-
-    def step(self, steps: int):
-        outs = []
-        a, dt, b = self.alpha, self.dt, self.beta
-        mv, pm = self.movers, self.pm
-        for _ in range(steps):
-            Q, V = self.Q, self.V
-            qc, vc = Q[..., 1:-1, :], V[..., 1:-1, :]
-            new = laws.fast_midpoint_law(qc, Q[..., :-2, :], Q[..., 2:, :], vc, V[..., :-2, :],
-                                         V[..., 2:, :], dt, a, b)
-            new[..., mv, :] = laws.fast_vertex_law(qc[..., mv, :], qc[..., pm, :],
-                                                   vc[..., mv, :], vc[..., pm, :], self.ls,
-                                                   dt, a, b)
-            new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
-            Q[..., 1:-1, :] = laws.move(qc, vc, dt)
-            _wrap(Q)
-            self.VO, self.V = V, _padded(new)
-            outs.append(self.measure())
-        return tuple(np.stack(x) for x in zip(*outs))
 
 
 class _FusedFormation:
@@ -824,12 +804,14 @@ def run_formation(
     law: str = "paper",
     beta: float = 0.0,
 ) -> FormationPhase:
-    """Run the formation law (22) for ``max_steps`` steps.
+    """Run a formation law (the paper's (22) unless ``law`` names another registered one,
+    ``model.formation_laws``) for ``max_steps`` steps.
 
-    Non-vertex robots run ``laws.midpoint_law``, vertex robots ``s_1..s_{m-1}`` run
-    ``laws.vertex_law`` with ``l* = r*_{j-1} / counts[j-1]``, the anchor holds still.
-    ``law="fast"`` runs ``laws.fast_midpoint_law`` and ``laws.fast_vertex_law`` instead, with
-    the gain ``alpha`` and the momentum ``beta`` (NumPy only).
+    Non-vertex robots run the law's ``non_vertex`` function (the paper's: ``laws.midpoint_law``),
+    vertex robots ``s_1..s_{m-1}`` its ``vertex`` function with ``l* = r*_{j-1} / counts[j-1]``
+    (``laws.vertex_law``), the anchor holds still; ``alpha`` is the gain, ``beta`` the momentum
+    of a law that has one. A law with a hand-fused kernel (the paper's) runs it on the fused
+    engine; any other runs the same functions in NumPy.
 
     Parameters
     ----------
@@ -848,18 +830,20 @@ def run_formation(
     >>> bool(f.max_error[-1] < 1e-9)
     True
     """
-    if sigma not in (1, 2) or law not in ("paper", "fast"):
-        raise ValueError(f"sigma must be 1 or 2 and law 'paper' or 'fast', got {sigma!r}, "
-                         f"{law!r}")
+    if sigma not in (1, 2) or law not in FORMATION_LAWS:
+        raise ValueError(f"sigma must be 1 or 2 and law one of {FORMATION_LAWS.names()}, got "
+                         f"{sigma!r}, {law!r}")
+    the_law = FORMATION_LAWS.get(law)
     q = _check_q0(ring, q0, copy=False)
     v = None if v0 is None else np.asarray(v0, dtype=float)
     v_old = None if v_old0 is None else np.asarray(v_old0, dtype=float)
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
-    kind = "fast" if law == "fast" else _engine(engine, int(np.prod(q.shape[:-1],
-                                                                    dtype=np.int64)))
+    kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
+    if kind == "fused" and the_law.kernel != "fused":  # no hand-fused kernel: NumPy
+        kind = "numpy"
     stepper = _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma,
-                                 history, tolerance, beta)
+                                 history, tolerance, beta, the_law)
     del v, v_old  # the stepper holds its own copies
     out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
     rec = _Recorder(record_every, dt)
@@ -897,17 +881,13 @@ def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:
 
 
 def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
-                       tolerance, beta=0.0):
-    if kind == "fast":
-        zero = np.zeros_like(q)
-        return _FastFormation(ring, q, zero if v is None else v, zero, ls, r_star, alpha, dt,
-                              float(beta))
+                       tolerance, beta=0.0, law=None):
     if kind == "fused":  # without history only the last instant's largest speed is kept
         return _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
                                tolerance)
     zero = np.zeros_like(q)
     return _NumpyFormation(ring, q, zero if v is None else v, zero if v_old is None else v_old,
-                           ls, r_star, alpha, dt, sigma)
+                           ls, r_star, alpha, dt, sigma, law, float(beta))
 
 
 class _FormationRecord:

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.files import atomic_write_bytes
-from ..io.scenario import Scenario, load_scenario, scenario_from_dict, with_formation_law
+from ..io.scenario import Scenario, load_scenario
 from ..model import laws
 from ..model.ring import vertex_errors
 from ..sim.engine import first_ok_for_good
@@ -104,10 +104,7 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
 def _program(sc: Scenario, law: str, vmax: float | None, skip_estimation: bool) -> dict:
     """The paper's law or the fast law, through the robot program (the mission engine with
     the speed limit), every step recorded."""
-    data = with_formation_law(sc.model_dump(exclude_none=True), law)
-    if vmax is not None:
-        data["perturbations"] = {**data.get("perturbations", {}), "max_speed": vmax}
-    one = scenario_from_dict(data, source=sc.name or "scenario", base_dir=sc.base_dir)
+    one = sc.replace(formation={"law": law}, perturbations={"max_speed": vmax})
     res = run_scenario(one, skip_estimation=skip_estimation, record_every=1)
     s = res.summary()
     pos = res.positions[:, 0]

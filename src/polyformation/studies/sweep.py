@@ -163,22 +163,10 @@ def load_spec(path) -> SweepSpec:
 
 
 def _scenario_for(spec: SweepSpec, point: dict, source: str = "sweep"):
-    import copy
-
-    from ..io.scenario import scenario_from_dict
+    from ..io.scenario import replace_keys, scenario_from_dict
 
     data, src, base_dir = spec.base
-    data = copy.deepcopy(data)
-    for key, value in point.items():
-        parts = key.split(".")
-        target = data
-        for p in parts[:-1]:
-            target = target.setdefault(p, {})
-            if not isinstance(target, dict):
-                raise InputError(f"{source}: grid.{key}: {p} is not a table")
-        target[parts[-1]] = value
-        if key == "robots" and "vertices" not in point:
-            data["vertices"] = "auto"
+    data = replace_keys(data, point, source=f"{source}: grid")
     return scenario_from_dict(data, source=f"{source} point {point}", base_dir=base_dir)
 
 
