@@ -54,6 +54,9 @@ def assert_equal(a, b):
                                     strategy="two-instant", smoothing=3),
      "formation": FormationConfig(alpha=0.05, dt=0.2, sigma=2, max_steps=2000)},
     {"formation": None},
+    {"formation": FormationConfig(law="fast", alpha=2.0, beta=0.8, dt=0.2, max_steps=2000)},
+    {"formation": FormationConfig(law="fast", alpha=2.0, beta=0.8, dt=0.2, max_steps=2000),
+     "perturbations": Perturbations(max_speed=0.5, crashes=({"robot": 6, "step": 500},))},
 ])
 def test_fused_equals_numpy_without_randomness(extra):
     q0 = np.random.default_rng(0).uniform(-3, 3, (3, 24, 2))

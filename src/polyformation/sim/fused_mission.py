@@ -32,6 +32,7 @@ import numpy as np
 
 from ..model import laws
 from ..model.estimators import latest_f, latest_roots
+from ..robot.compiled import law_functions
 from . import fused
 
 __all__ = ["available", "uniform", "normal", "count_of", "stop_rule_steps",
@@ -166,7 +167,6 @@ if fused.available():  # pragma: no branch
     njit, prange, u64 = numba.njit, numba.prange, numba.uint64
     _count_scalar = njit(cache=True, error_model="numpy")(_count_of)
     _mid = njit(inline="always", cache=True, error_model="numpy")(laws.midpoint_law)
-    _ver = njit(inline="always", cache=True, error_model="numpy")(laws.vertex_law)
     _move = njit(inline="always", cache=True, error_model="numpy")(laws.move)
     _count_in = njit(inline="always", cache=True, error_model="numpy")(_count_of)
 
@@ -485,11 +485,13 @@ if fused.available():  # pragma: no branch
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed, vlist,
-             fp, ip):
+             fp, ip, nv, vx):
         """Stage B of an instant for the lanes of a group: the velocity commands (every
-        robot by the midpoint law, then the vertex robots by theirs), then the move."""
+        robot of a counted chain by the midpoint law, every other by the formation law's
+        ``nv``, then the vertex robots by its ``vx``), then the move."""
         n = pred.size
         noise_q, ms, alpha_e, alpha_f, dt = fp[10], fp[6], fp[0], fp[1], fp[7]
+        beta = fp[17]
         old_e, old_f = ip[0] == 2, ip[1] == 2
         if noise_q > 0.0:
             for j in range(4):
@@ -508,8 +510,16 @@ if fused.available():  # pragma: no branch
                     qsx += noise_q * RQ[2, i, w]
                     qsy += noise_q * RQ[3, i, w]
                 jv = 9 if old else 7
-                nx = _mid(LQ[0, i, w], qpx, qsx, LV[jv, 0, i, w], LV[jv + 1, 0, i, w], alpha)
-                ny = _mid(LQ[1, i, w], qpy, qsy, LV[jv, 1, i, w], LV[jv + 1, 1, i, w], alpha)
+                if cnt:  # the estimation's law (3)/(16)
+                    nx = _mid(LQ[0, i, w], qpx, qsx, LV[jv, 0, i, w], LV[jv + 1, 0, i, w],
+                              alpha)
+                    ny = _mid(LQ[1, i, w], qpy, qsy, LV[jv, 1, i, w], LV[jv + 1, 1, i, w],
+                              alpha)
+                else:  # the formation law, whichever is registered
+                    nx = nv(LQ[0, i, w], qpx, qsx, LV[0, 0, i, w], LV[jv, 0, i, w],
+                            LV[jv + 1, 0, i, w], dt, alpha, beta)
+                    ny = nv(LQ[1, i, w], qpy, qsy, LV[0, 1, i, w], LV[jv, 1, i, w],
+                            LV[jv + 1, 1, i, w], dt, alpha, beta)
                 if LB[0, i, w] or still:
                     nx, ny = 0.0, 0.0
                 vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
@@ -528,8 +538,10 @@ if fused.available():  # pragma: no branch
                         qpy += noise_q * RQ[1, i, w]
                     jv = 9 if old_f else 7
                     c = max(count, 1)
-                    nx = _ver(LQ[0, i, w], qpx, LV[jv, 0, i, w], LV[2, 0, i, w] / c, alpha_f)
-                    ny = _ver(LQ[1, i, w], qpy, LV[jv, 1, i, w], LV[2, 1, i, w] / c, alpha_f)
+                    nx = vx(LQ[0, i, w], qpx, LV[0, 0, i, w], LV[jv, 0, i, w],
+                            LV[2, 0, i, w] / c, dt, alpha_f, beta)
+                    ny = vx(LQ[1, i, w], qpy, LV[0, 1, i, w], LV[jv, 1, i, w],
+                            LV[2, 1, i, w] / c, dt, alpha_f, beta)
                     vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
         for i in range(n):  # the move
             moves = alive[i] and not crashed[i]
@@ -643,7 +655,7 @@ if fused.available():  # pragma: no branch
     @njit(cache=True, error_model="numpy")
     def _group(g, runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok,
                pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs,
-               formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
+               formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks, nv, vx):
         """The runs of group g (``_W`` lanes, robot i of every lane side by side) from instant
         k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep. The group stops early
         where one of its runs needs the world (a silence, a full log), as the batch would
@@ -693,7 +705,7 @@ if fused.available():  # pragma: no branch
             if k == k1:  # stop_a: the first half of instant k1 only
                 break
             _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed,
-                 vlist, fp, ip)
+                 vlist, fp, ip, nv, vx)
             k += 1
             if k == k1 and stop_a == 0:
                 break
@@ -708,12 +720,13 @@ if fused.available():  # pragma: no branch
     @njit(parallel=True, cache=True, error_model="numpy")
     def _pass(runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
               succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs, formed,
-              last_bad, last_err, fin_i, fin_f, nfin, ignore, marks):
+              last_bad, last_err, fin_i, fin_f, nfin, ignore, marks, nv, vx):
         for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
             # _group would be compiled for both (the parfor's typing sees the signed one)
             _group(np.int64(g), runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v,
                    net_i, h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip,
-                   windows, errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks)
+                   windows, errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks,
+                   nv, vx)
 
 
 _I_STATE = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
@@ -814,6 +827,7 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
                    np.ascontiguousarray(topo.r_star, dtype=float))
     windows = world.windows(cap)
     ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
+    pp_law = world.pp.law
 
     groups = -(-B // _W)
     runs = np.minimum(np.arange(groups * _W).reshape(groups, _W), B - 1)
@@ -838,7 +852,7 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
         _pass(runs, nl, k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i,
               h, *topo_arrays[:5], vlist, topo_arrays[5], fp, ip, windows, errs,
               formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad, last_err,
-              fin_i, fin_f, nfin, ignore, marks)
+              fin_i, fin_f, nfin, ignore, marks, *law_functions(pp_law))
         return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,
                 formed, fin_i, fin_f, nfin, marks)
 
@@ -859,8 +873,9 @@ def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
     fp = np.array([pp.alpha_e, pp.alpha_f, pp.delta_e, pp.excitation[0], pp.excitation[1],
                    pp.exc_norm, -1.0 if pp.max_speed is None else pp.max_speed, world.dt,
                    world.tol, pp.rule.band, p.noise_position, p.noise_velocity, p.loss, r1, r2,
-                   fb1, logc])
-    ip = np.array([pp.sigma_e, pp.sigma_f, STRATEGY_CODES[pp.strategy], pp.smoothing,
+                   fb1, logc, pp.beta_f])
+    sigma_f = pp.sigma_f if pp.law.uses_sigma else 1
+    ip = np.array([pp.sigma_e, sigma_f, STRATEGY_CODES[pp.strategy], pp.smoothing,
                    pp.est_cap, int(pp.alternate), pp.silence, p.delay, pp.rule.min_window,
                    p.seed, int(world.E is not None), int(world.formation is not None),
                    int(may_stop), int(world.history)], dtype=np.int64)

@@ -926,14 +926,12 @@ def run_mission(
 def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = None) -> str:
     from . import fused
 
-    law = "paper" if params is None else params.law_f
     strategy = defaults.ESTIMATION_STRATEGY if params is None else params.strategy
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    # the compiled kernel holds the paper's estimators and formation law only
+    # the compiled kernel runs any registered formation law, and the paper's estimators
     why = (f"counts with the paper's estimators only, not '{strategy}'"
-           if strategy in EVENT_STRATEGIES else
-           f"runs the paper's formation law only, not '{law}'" if law != "paper" else None)
+           if strategy in EVENT_STRATEGIES else None)
     if why is not None:
         if backend == "fused":
             raise InputError(f"the fused mission backend {why}")
