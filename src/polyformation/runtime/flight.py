@@ -118,6 +118,8 @@ class FlightResult:
             "estimation_strategy": run["estimation_strategy"],
             "estimation_steps": run["estimation_steps"],
             "estimation_time_s": float(est.steps * est.dt),
+            "formation_law": run["formation_law"],
+            "formation_gains": run["formation_gains"],
             "formation_steps": form.steps,
             "formation_converged_step": conv,
             "formation_time_s": float(form.steps * form.dt),

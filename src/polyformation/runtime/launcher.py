@@ -676,7 +676,8 @@ def _mission_result(sc, ring, r_star, logs, L):
         initial_vertices=list(ring.vertices), name=sc.name, stable=True,
         topologies=topologies, frame_topology=topology_at[frames],
         frame_counting=counting[frames],
-        gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0))
+        gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0),
+        backend="robot-processes")
 
 
 def _estimates(logs) -> list[dict]:

@@ -60,7 +60,7 @@ from ..model import laws
 from ..robot import program as prog
 from . import wire
 from ..robot.compiled import FastRobot, make_robot
-from ..robot.program import Inbox, Params, Robot
+from ..robot.program import Inbox, Params
 from .transport import Keys, Mailbox, open_session, require_zenoh
 
 __all__ = ["NodeConfig", "RobotNode", "LOG_COLUMNS", "phase_params", "read_log", "die_with_parent"]
@@ -451,11 +451,9 @@ class RobotNode:
             fh.write(json.dumps(obj) + "\n")
 
     def _make(self, params, **kw):
-        """The compiled program where the formation law is the paper's (``FastRobot``
-        compiles that one only), else the NumPy one."""
-        if self.p_form.law_f == "paper":
-            return make_robot(params, **kw)
-        return Robot(params, **kw)
+        """The compiled program (``FastRobot``, any formation law) where numba is installed
+        and the strategy counts by the velocity ratio, else the NumPy one."""
+        return make_robot(params, **kw)
 
     def _log(self, k: int) -> None:
         if self.log_fd is None:

@@ -131,6 +131,9 @@ class EstimationPhase:
     velocities: np.ndarray
     complete: bool = field(default=True)
     settled: np.ndarray | None = None
+    #: The executor that ran the phase: ``numpy``, ``fused`` or ``program`` (the robot
+    #: program over the whole ring, for the strategies that count by events).
+    engine: str = "numpy"
 
     @property
     def delta(self) -> float:
@@ -406,7 +409,9 @@ def run_estimation(
         final = stepper.state()
     rec.add(int(books.phase_end), end_state[0], end_state[1], force=True)
     rec.add(k, final[0], final[1], force=True)
-    return books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
+    phase = books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
+    phase.engine = kind
+    return phase
 
 
 def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_for,
@@ -421,7 +426,7 @@ def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_fo
                           strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
                           excitation=excitation, continue_for=continue_for, history=history,
                           truth=truth, progress=progress)
-    return EstimationPhase(**out)
+    return EstimationPhase(**out, engine="program")
 
 
 def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
@@ -645,6 +650,8 @@ class FormationPhase:
     converged: np.ndarray | None = None
     law: str = "paper"
     beta: float = 0.0
+    #: The executor that ran the phase: ``numpy`` or ``fused``.
+    engine: str = "numpy"
 
     def gains(self) -> dict:
         """The law that ran and its gains (``law_gains``).
@@ -856,8 +863,8 @@ def run_formation(
         counts=np.asarray(counts), steps=int(max_steps), vertex_errors=out.errors,
         vertex_speeds=out.vspeeds, max_speed=out.maxspeed, q=q, v=v, record_steps=steps,
         positions=pos, velocities=vel,
-        converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1), law=law,
-        beta=float(beta))
+        converged=np.where(out.last_bad + 1 > max_steps, -1, out.last_bad + 1),
+        law=the_law.name, beta=float(beta), engine=kind)
 
 
 def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:

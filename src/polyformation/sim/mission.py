@@ -149,6 +149,9 @@ class MissionResult:
     frame_topology: np.ndarray | None = None
     frame_counting: np.ndarray | None = None
     gains: dict | None = None
+    #: The executor that ran it: ``numpy``, ``per_robot``, ``fused`` (the mission engine's
+    #: backends) or ``robot-processes`` (``polyform swarm``).
+    backend: str | None = None
 
     @property
     def time(self) -> np.ndarray:
@@ -245,6 +248,7 @@ class MissionResult:
             "tolerance": self.tolerance,
             "formation_law": None if self.gains is None else self.gains["law"],
             "formation_gains": self.gains,
+            "backend": self.backend,
         }
 
     def plot(self):
@@ -297,7 +301,7 @@ class MissionResult:
                 initial_vertices=meta["initial_vertices"], name=meta["scenario"],
                 stable=meta["stable"], topologies=unpack_topologies(z),
                 frame_topology=z["frame_topology"], frame_counting=z["frame_counting"],
-                gains=meta.get("formation_gains"))
+                gains=meta.get("formation_gains"), backend=meta.get("backend"))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"cannot read the mission in {directory}: {e}") from None
 
@@ -463,6 +467,7 @@ class _Mission:
                  backend, record_every, history, stop_when_formed):
         B = q0.shape[0]
         self.B, self.p, self.pp, self.formation, self.history = B, p, params, formation, history
+        self.backend = backend
         self.cap = cap = ring.n + sum(e.kind == "join" for e in evs)
         self.topo = topo = Topology(ring, r_star, capacity=cap)
         self.initial_order, self.initial_vertices = topo.order(), list(topo.vertices)
@@ -838,7 +843,8 @@ class _Mission:
             topologies=self.topologies, frame_topology=np.asarray(self.rec_topology),
             frame_counting=np.asarray(self.rec_counting),
             gains=None if self.formation is None else law_gains(
-                self.pp.law_f, self.pp.alpha_f, self.dt, self.pp.sigma_f, self.pp.beta_f))
+                self.pp.law_f, self.pp.alpha_f, self.dt, self.pp.sigma_f, self.pp.beta_f),
+            backend=self.backend)
 
 
 def run_mission(

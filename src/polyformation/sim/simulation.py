@@ -20,12 +20,24 @@ from ..io.scenario import Scenario, load_scenario, scenario_from_dict
 from ..model.analysis import ChainCheck, check_ring, require_stable, stability_report
 from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
 from ..model.ring import Ring, polygon_corners, vertex_errors
+from ..model.registry import Registry, Variant
 from ..model.topology import check_events
 from .engine import (EstimationPhase, FormationPhase, first_ok_for_good, run_estimation,
                      run_formation)
 from .mission import MissionResult, run_mission
 
-__all__ = ["RunResult", "run_scenario", "target_polygon", "load_run"]
+__all__ = ["RunResult", "run_scenario", "target_polygon", "load_run", "BACKENDS"]
+
+#: The executors ``run_scenario`` can run a scenario on (``polyform run --backend``).
+BACKENDS: Registry[Variant] = Registry("backend")
+BACKENDS.register(Variant("auto", "fused where numba is installed and the run is large, "
+                                  "else numpy"))
+BACKENDS.register(Variant("numpy", "every robot of a batch at once in NumPy arrays (the "
+                                   "reference)"))
+BACKENDS.register(Variant("fused", "the same robot program compiled with numba (the fast "
+                                   "extra)"))
+BACKENDS.register(Variant("per_robot", "one robot's program at a time, each on its own "
+                                       "memory (missions only)", aliases=("per-robot",)))
 
 
 def target_polygon(ring: Ring, r_star: np.ndarray, anchor_position) -> np.ndarray:
@@ -221,6 +233,8 @@ class RunResult:
             "estimation_strategy": None if est is None else est.strategy,
             "estimation_steps": 0 if est is None else int(est.steps),
             "estimation_complete": True if est is None else bool(est.complete),
+            "backend": {"estimation": None if est is None else est.engine,
+                        "formation": form.engine},
             "formation_law": str(form.law),
             "formation_sigma": form.gains().get("sigma"),
             "formation_gains": form.gains(),
@@ -307,6 +321,7 @@ def run_scenario(
     progress=None,
     perturbations: dict | None = None,
     stop_when_formed: bool = True,
+    backend: str = "auto",
 ):
     """Run a scenario (built-in name, TOML path, dict or ``Scenario``).
 
@@ -329,6 +344,10 @@ def run_scenario(
     stop_when_formed : bool
         A mission ends once it is within tolerance after its last event (``False``: it runs
         the formation's ``max_steps``).
+    backend : str
+        The executor (``BACKENDS``): ``numpy``, ``fused`` (numba), ``per_robot`` (a mission,
+        one robot's program at a time) or ``auto``; the summary's ``backend`` names the one
+        that ran.
 
     Raises
     ------
@@ -342,6 +361,10 @@ def run_scenario(
     True
     """
     sc: Scenario = load_scenario(scenario)
+    backend = BACKENDS.canonical(backend)
+    if backend == "per_robot" and not sc.is_mission:
+        raise InputError("the per_robot backend runs missions (perturbations or events); "
+                         "this scenario has none: use numpy or fused")
     if perturbations:
         sc = sc.with_perturbations(perturbations)
     ring = sc.ring()
@@ -352,8 +375,9 @@ def run_scenario(
     q0 = sc.initial_positions()
     if sc.is_mission:
         return _mission(sc, ring, r_star, q0, checks, skip_estimation, force, record_every,
-                        progress, stop_when_formed)
-    return _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress)
+                        progress, stop_when_formed, backend)
+    return _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress,
+                   backend)
 
 
 def expected_steps(sc: Scenario, skip_estimation: bool = False) -> tuple[int, int]:
@@ -384,7 +408,8 @@ def expected_steps(sc: Scenario, skip_estimation: bool = False) -> tuple[int, in
     return int(min(e.max_steps, guess)), int(f.max_steps)
 
 
-def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress):
+def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progress,
+            backend="auto"):
     """The paper's two phases, one after the other, on the phase engine."""
     e, f = sc.estimation, sc.formation
     if record_every is None:
@@ -398,7 +423,7 @@ def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progres
             est = run_estimation(ring, q0, strategy=e.strategy, alpha=e.alpha, dt=e.dt,
                                  excitation=e.excitation,
                                  max_steps=e.max_steps, record_every=record_every,
-                                 progress=progress)
+                                 progress=progress, engine=backend)
             counts = est.estimate.copy()
             set_total = getattr(progress, "set_total", None)
             if set_total is not None:  # now the run's length is known
@@ -409,13 +434,13 @@ def _phases(sc, ring, r_star, q0, checks, skip_estimation, record_every, progres
         form = run_formation(ring, r_star, counts, q, v, v_old, sigma=f.sigma, alpha=f.alpha,
                              dt=f.dt, max_steps=f.max_steps, tolerance=f.tolerance,
                              record_every=record_every, progress=progress, law=f.law,
-                             beta=f.beta or 0.0)
+                             beta=f.beta or 0.0, engine=backend)
     return RunResult(scenario=sc, ring=ring, r_star=r_star, estimation=est, formation=form,
                      checks=checks)
 
 
 def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, record_every,
-             progress, stop_when_formed=True):
+             progress, stop_when_formed=True, backend="auto"):
     """A scenario with perturbations or events, on the mission engine."""
 
     e, f = sc.estimation, sc.formation
@@ -435,7 +460,8 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
                           excitation=e.excitation,
                           counts=ring.chain_sizes if skip_estimation else None,
                           record_every=record_every, progress=progress,
-                          stop_when_formed=stop_when_formed)
+                          stop_when_formed=stop_when_formed, per_robot=backend == "per_robot",
+                          backend="auto" if backend == "per_robot" else backend)
     res.name = sc.name
     res.stable = stable[0]
     return res
