@@ -26,11 +26,13 @@ from .io.scenario import builtin_names, scenario_with_options
 from .interrupts import held_while_compiling
 from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_empty_made
 from .model.analysis import PHASES, stability_report
-from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGY_SIGMA, strategy_sigma
+from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGIES, strategy_sigma
 from .model.formation_laws import FORMATION_LAWS
-from .model.registry import load_plugins
+from .model.registry import load_plugins, notice
 from .model.ring import Ring
 from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
+
+from .runtime.flight import BODIES as FLIGHT_BODIES  # noqa: E402
 
 try:  # plugins register their variants before the options' choices and help are made
     load_plugins()
@@ -62,9 +64,7 @@ def _finite_positive(value: float, name: str) -> float:
 
 
 def _check_strategy(strategy: str) -> str:
-    if strategy not in STRATEGY_SIGMA:
-        raise InputError(f"unknown strategy '{strategy}' (choose from {', '.join(STRATEGY_SIGMA)})")
-    return strategy
+    return STRATEGIES.canonical(strategy)
 
 
 def _emit_json(obj) -> None:
@@ -247,9 +247,7 @@ def _root(
 def estimate(
     robots: int = typer.Option(..., "--robots", "-n", help="the paper's n: robots 0..N-1 "
                                "(robot 0 fixed, N-1 move); the virtual robot N estimates N"),
-    strategy: str = typer.Option(defaults.ESTIMATION_STRATEGY, help="latest | two-instant | "
-                                 "two-instant-as-printed | fast (an echo of motion) | token "
-                                 "(a hop-count token: a digital message)"),
+    strategy: str = typer.Option(defaults.ESTIMATION_STRATEGY, help=STRATEGIES.help()),
     alpha: float = typer.Option(defaults.ESTIMATION_ALPHA, help="gain alpha"),
     dt: float = typer.Option(defaults.ESTIMATION_DT, help="sampling interval [s]"),
     seed: int = typer.Option(defaults.INITIAL_SEED, help="seed of the random initial positions"),
@@ -575,8 +573,7 @@ def run(
     law: Optional[str] = typer.Option(None, help="formation law (a new law gets its own "
                                       "gains): " + FORMATION_LAWS.help()),
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
-                                           "scenario's): latest, two-instant, "
-                                           "two-instant-as-printed, fast, token"),
+                                           "scenario's): " + STRATEGIES.help()),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -810,7 +807,10 @@ def _parse_arena(text: Optional[str]):
 @app.command()
 def fly(
     scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
-    backend: str = typer.Option("kinematic", help="kinematic | crazyflow | cflib"),
+    body: Optional[str] = typer.Option(None, help="what carries the robots: "
+                                       + FLIGHT_BODIES.help() + " (default kinematic)"),
+    backend: Optional[str] = typer.Option(None, hidden=True, help="the former name of --body"),
+    law: Optional[str] = typer.Option(None, help="formation law: " + FORMATION_LAWS.choices()),
     height: Optional[float] = typer.Option(None, help="flight height [m]"),
     max_speed: Optional[float] = typer.Option(None, "--max-speed",
                                               help="largest commanded speed allowed [m/s]"),
@@ -819,7 +819,8 @@ def fly(
                                                   help="no two drones closer than this [m]"),
     uris: Optional[str] = typer.Option(None, help="comma-separated Crazyflie URIs, one per "
                                        "robot in ring order (cflib)"),
-    strategy: Optional[str] = typer.Option(None, help="estimation strategy"),
+    strategy: Optional[str] = typer.Option(None, help="estimation strategy: "
+                                           + STRATEGIES.choices()),
     setpoint_hz: Optional[float] = typer.Option(None, "--setpoint-hz",
                                                 help="setpoints streamed per second"),
     mocap_noise: float = typer.Option(0.0, "--mocap-noise", help="std of the noise on every "
@@ -850,9 +851,15 @@ def fly(
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
               "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
-    sc = _load_any_scenario(scenario)
-    if strategy is not None:
-        sc = sc.replace(estimation={"strategy": _check_strategy(strategy)})
+    if backend is not None:
+        if body is not None:
+            raise InputError("give --body (--backend is its former name), not both")
+        notice("fly --backend is now called --body")
+        body = backend
+    backend = FLIGHT_BODIES.canonical(body or "kinematic")
+    sc = _load_any_scenario(scenario).replace(
+        estimation={"strategy": strategy and _check_strategy(strategy)},
+        formation={"law": law and FORMATION_LAWS.canonical(law)})
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
                        total=sum(expected_steps(sc)) + 2, unit="instants") as prog:

@@ -52,6 +52,7 @@ from pydantic import (
 
 from .. import defaults
 from ..errors import InputError
+from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.perturb import Crash, Event, Perturbations
 from ..model.ring import Ring, check_r_star, polygon_corners, r_star_from_polygon
@@ -88,7 +89,7 @@ __all__ = [
     "read_positions",
 ]
 
-Strategy = Literal["latest", "two-instant", "two-instant-as-printed", "fast", "token"]
+Strategy = str  # one of model.estimators.STRATEGIES
 
 
 def _positive_finite(v: float, name: str) -> float:
@@ -106,7 +107,8 @@ class _Strict(BaseModel):
 class EstimationConfig(_Strict):
     """``[estimation]``: parameters of the estimation phase (Section III)."""
 
-    strategy: Strategy = Field(defaults.ESTIMATION_STRATEGY, description="estimator")
+    strategy: Strategy = Field(defaults.ESTIMATION_STRATEGY,
+                               description="the counting strategy: " + STRATEGIES.help())
     alpha: float = Field(defaults.ESTIMATION_ALPHA, description="gain alpha (> 0)")
     dt: float = Field(defaults.ESTIMATION_DT, description="sampling interval in s (> 0)")
     max_steps: int = Field(defaults.ESTIMATION_MAX_STEPS, gt=0,
@@ -127,6 +129,11 @@ class EstimationConfig(_Strict):
     @classmethod
     def _pos(cls, v, info):
         return _positive_finite(v, info.field_name)
+
+    @field_validator("strategy")
+    @classmethod
+    def _strategy(cls, v):
+        return STRATEGIES.canonical(v)
 
     @field_validator("excitation")
     @classmethod
@@ -629,9 +636,8 @@ def scenario_with_options(scenario=None, shape=None, radius=None, polygon=None, 
                     {"polygon_file": str(Path(polygon).resolve())})
     elif radius is not None:
         data["radius"] = radius
-    if strategy is not None and strategy not in STRATEGY_SIGMA:
-        raise InputError(f"unknown strategy '{strategy}' "
-                         f"(choose from {', '.join(STRATEGY_SIGMA)})")
+    if strategy is not None:
+        strategy = STRATEGIES.canonical(strategy)
     if vertices not in (None, "auto"):
         try:
             vertices = [int(x) for x in vertices.split(",")]

@@ -49,6 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 from .. import defaults
+from .registry import Registry, Variant
 from .stability import estimation_spectral_radius
 
 __all__ = [
@@ -65,20 +66,55 @@ __all__ = [
     "stop_update",
     "EVENT_STRATEGIES",
     "EVENT_LABELS",
+    "STRATEGIES",
+    "CountingStrategy",
     "ECHO_STEPS_PER_ROBOT",
     "echo_count",
 ]
 
-#: Which estimation dynamics (sigma) each strategy runs (the event strategies move no robot
-#: by the midpoint law while counting; 1 keeps every stability check of the phase trivial).
-STRATEGY_SIGMA = {"latest": 1, "two-instant": 2, "two-instant-as-printed": 2, "fast": 1,
-                  "token": 1}
+@dataclass(frozen=True)
+class CountingStrategy(Variant):
+    """A counting strategy: ``sigma``, the estimation dynamics it runs (1: latest
+    measurements, 2: last two instants; the event strategies move no robot by the midpoint
+    law while counting, and 1 keeps every stability check of the phase trivial); ``events``:
+    whether it counts by events (exact at the event, beyond the paper), and what it is in a
+    few words (``label``, for reports).
+
+    Examples
+    --------
+    >>> STRATEGIES.get("two-instant").sigma, STRATEGIES.get("token").events
+    (2, True)
+    """
+
+    sigma: int = 1
+    events: bool = False
+    label: str = ""
+
+
+#: Every counting strategy, by name (the scenario's ``[estimation] strategy``).
+STRATEGIES: Registry[CountingStrategy] = Registry("strategy")
+STRATEGIES.register(CountingStrategy(
+    "latest", "Theorem 2: the latest measurements", sigma=1, label="Theorem 2"))
+STRATEGIES.register(CountingStrategy(
+    "two-instant", "Theorem 4 (corrected): the last two instants", sigma=2,
+    label="Theorem 4, corrected"))
+STRATEGIES.register(CountingStrategy(
+    "two-instant-as-printed", "Theorem 4 as printed in the paper (wrong for some chains)",
+    sigma=2, label="Theorem 4 as printed"))
+STRATEGIES.register(CountingStrategy(
+    "fast", "an echo of motion (beyond the paper; the paper's sensing only)", events=True,
+    label="an echo of motion (beyond the paper; the paper's sensing only)"))
+STRATEGIES.register(CountingStrategy(
+    "token", "a hop-count token (beyond the paper; one integer a message)", events=True,
+    label="a hop-count token (beyond the paper; one integer per message, a digital message "
+          "the paper does not use)"))
+
+#: Which estimation dynamics (sigma) each strategy runs (``STRATEGIES``).
+STRATEGY_SIGMA = {s.name: s.sigma for s in STRATEGIES}
 #: Strategies that count by events (exact at the event), beyond the paper.
-EVENT_STRATEGIES = ("fast", "token")
+EVENT_STRATEGIES = tuple(s.name for s in STRATEGIES if s.events)
 #: What each event strategy is, in a few words (for reports).
-EVENT_LABELS = {"fast": "an echo of motion (beyond the paper; the paper's sensing only)",
-                "token": "a hop-count token (beyond the paper; one integer per message, a "
-                         "digital message the paper does not use)"}
+EVENT_LABELS = {s.name: s.label for s in STRATEGIES if s.events}
 #: Instants the echo of a ``fast`` round takes per robot of the chain beyond the first: three
 #: for the step out to be flown and confirmed by two readings, three for the step back.
 ECHO_STEPS_PER_ROBOT = 6

@@ -28,12 +28,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
+from ..model.registry import Registry, Variant
 from ..model.analysis import require_stable
 from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
@@ -41,10 +43,55 @@ from ..robot.agent import RobotRing
 from .body import PHASES, Body, BodyError, KinematicBody
 from ..sim.simulation import RunResult, result_from_instants, scenario_checks
 
-__all__ = ["fly", "predict", "FlightResult", "SafetyError", "BACKENDS", "flight_settings"]
+__all__ = ["fly", "predict", "FlightResult", "SafetyError", "BODIES", "BACKENDS",
+           "flight_settings"]
 
 #: Bodies ``polyform fly`` can fly.
-BACKENDS = ("kinematic", "crazyflow", "cflib")
+@dataclass(frozen=True)
+class BodyKind(Variant):
+    """A kind of body a flight can fly on: ``make(sc, dry_run=, seed=)`` builds one for the
+    scenario's drones; ``simulated``: whether its positions are simulated (motion-capture
+    noise applies); ``dry_run``: whether it can record what it would send instead.
+
+    Examples
+    --------
+    >>> BODIES.get("crazyflow").simulated, BODIES.get("cflib").dry_run
+    (True, True)
+    """
+
+    make: Callable = None
+    simulated: bool = True
+    dry_run: bool = False
+
+
+def _kinematic(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
+    return KinematicBody(sc.robots, sc.flight.setpoint_hz)
+
+
+def _crazyflow(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
+    from .crazyflow_body import CrazyflowBody
+
+    return CrazyflowBody(sc.robots, sc.flight.setpoint_hz, seed=seed)
+
+
+def _cflib(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
+    from .cflib_body import CflibBody, check_uris
+
+    check_uris(sc.flight.uris, sc.robots)
+    return CflibBody(sc.flight.uris, sc.flight.setpoint_hz, dry_run=dry_run)
+
+
+#: Every body a flight can fly on (``polyform fly --body``).
+BODIES: Registry[BodyKind] = Registry("body")
+BODIES.register(BodyKind("kinematic", "the paper's integrator: each drone is where its "
+                                      "setpoints put it", make=_kinematic))
+BODIES.register(BodyKind("crazyflow", "simulated Crazyflie quadrotors (crazyflow physics, the "
+                                      "crazyflie extra)", make=_crazyflow))
+BODIES.register(BodyKind("cflib", "real Crazyflies through Bitcraze's cflib (--uris), or the "
+                                  "packets it would send (--dry-run)", make=_cflib,
+                         simulated=False, dry_run=True))
+#: The names of ``BODIES`` (the former name of the registry).
+BACKENDS = BODIES.names()
 
 
 class SafetyError(InputError):
@@ -110,7 +157,8 @@ class FlightResult:
         conv = run["formation_converged_step"]
         return {
             "scenario": run["scenario"],
-            "backend": self.info.get("backend"),
+            "body": self.info.get("body", self.info.get("backend")),
+            "backend": self.info.get("backend"),  # the former name of "body"
             "dry_run": bool(self.info.get("dry_run", False)),
             "drones": run["robots"],
             "uris": self.info.get("uris"),
@@ -374,28 +422,29 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     ...
     polyformation.runtime.flight.SafetyError: refused: drone 0 would be commanded 0.50 m/s (limit 0.2 m/s) in the takeoff (t = 2.0 s); --force flies anyway
     """
-    if backend not in BACKENDS:
-        raise InputError(f"unknown backend '{backend}' (backends: {', '.join(BACKENDS)})")
+    kind = BODIES.get(backend)
+    backend = kind.name
     if not (np.isfinite(mocap_noise) and mocap_noise >= 0):
         raise InputError(f"--mocap-noise must be a finite number >= 0, got {mocap_noise}")
-    if dry_run and backend != "cflib":
-        raise InputError("--dry-run goes with --backend cflib")
-    if mocap_noise > 0 and backend == "cflib":
+    if dry_run and not kind.dry_run:
+        with_dry = ", ".join(b.name for b in BODIES if b.dry_run)
+        raise InputError(f"--dry-run goes with --body {with_dry}")
+    if mocap_noise > 0 and not kind.simulated:
         raise InputError("--mocap-noise is for simulated bodies; a real flight senses real "
                          "positions")
     sc = flight_settings(load_scenario(scenario), **flight)
     sc, checks = _checked(sc, force)
     fl = sc.flight
-    if backend == "cflib":
+    if not kind.simulated:  # the radio's addresses, before anything is predicted
         from .cflib_body import check_uris
 
         check_uris(fl.uris, sc.robots)
     t0 = time.time()
     pred = _predict(sc, checks, force)
     if body is None:
-        body = _make_body(backend, sc, dry_run=dry_run, seed=seed)
-    info = {"backend": backend, "dry_run": dry_run,
-            "uris": fl.uris if backend == "cflib" else None, "setpoint_hz":
+        body = kind.make(sc, dry_run=dry_run, seed=seed)
+    info = {"backend": backend, "body": backend, "dry_run": dry_run,
+            "uris": fl.uris if not kind.simulated else None, "setpoint_hz":
             fl.setpoint_hz, "height": fl.height, "mocap_noise": mocap_noise, "forced": force}
     k_pred = int(pred.run.estimation.steps)
     try:
@@ -408,16 +457,3 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     res = _result(sc, checks, body, raw, pred.log, info)
     res.body = body
     return res
-
-
-def _make_body(backend: str, sc: Scenario, *, dry_run: bool, seed: int) -> Body:
-    fl = sc.flight
-    if backend == "kinematic":
-        return KinematicBody(sc.robots, fl.setpoint_hz)
-    if backend == "crazyflow":
-        from .crazyflow_body import CrazyflowBody
-
-        return CrazyflowBody(sc.robots, fl.setpoint_hz, seed=seed)
-    from .cflib_body import CflibBody
-
-    return CflibBody(fl.uris, fl.setpoint_hz, dry_run=dry_run)
