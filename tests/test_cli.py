@@ -310,7 +310,7 @@ def _fewer_steps(monkeypatch, name, steps=20):
 
     grid = getattr(bench, name)
     monkeypatch.setattr(bench, name, lambda *a, **k: [
-        (*c[:5], min(c[5], steps)) for c in grid(*a, **k)])
+        (*c[:5], min(c[5], steps), *c[6:]) for c in grid(*a, **k)])
 
 
 def test_bench_rows_and_table(capsys, monkeypatch):
@@ -324,7 +324,8 @@ def test_bench_rows_and_table(capsys, monkeypatch):
         for s in (1, 2)}
     for r in rows:
         assert set(r) == {"engine", "phase", "sigma", "robots", "batch", "steps",
-                          "robot_steps_per_s", "peak_mem_bytes", "state_bytes"}
+                          "robot_steps_per_s", "peak_mem_bytes", "state_bytes", "law",
+                          "strategy"}
         assert r["robots"] == 200 and r["batch"] == 1 and r["robot_steps_per_s"] > 0
         assert r["peak_mem_bytes"] > 0
     from polyformation.cli import bench_table
@@ -348,14 +349,19 @@ def test_bench_progress_counts_every_run():
 def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
     _fewer_steps(monkeypatch, "mission_cases")
     rows = call_json(capsys, "bench", "--mission", "--quick", "--batch", "3")
-    assert {(r["engine"], r["phase"]) for r in rows} == {
-        (e, p) for e in ("mission-numpy", "mission-fused") for p in ("estimation", "formation")}
+    # one row per backend, and per strategy (estimation) or law (formation), each named
+    assert sorted((r["engine"], r["phase"], r["strategy"] if r["phase"] == "estimation"
+                   else r["law"]) for r in rows) == sorted(
+        [(e, "estimation", s) for e in ("mission-numpy", "mission-fused")
+         for s in ("latest", "two-instant", "two-instant-as-printed")]
+        + [(e, "formation", law) for e in ("mission-numpy", "mission-fused")
+           for law in ("paper", "fast")])
     assert all(r["batch"] == 3 and r["robots"] == 120 and r["robot_steps_per_s"] > 0
                for r in rows)
     from polyformation.cli import bench_table
 
     lines = bench_table(rows).splitlines()[1:]
-    assert all(line.split()[6].endswith("x") for line in lines)
+    assert all(line.split("MB")[0].split()[-2].endswith("x") for line in lines), lines
     assert_one_line_error(*call(capsys, "bench", "--mission", "--engine", "fused"),
                           "unknown engine")
     assert_one_line_error(*call(capsys, "bench", "--batch", "0"), "--batch must be in")

@@ -1,5 +1,7 @@
 """Flights: the kinematic body equals the phase engine, safety refusals, cflib's packets."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -175,7 +177,7 @@ def test_an_error_in_flight_lands_every_drone(error):
 
 def test_cli_fly(tmp_path, capsys):
     out = tmp_path / "flight"
-    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--out", str(out),
+    assert main(["fly", "crazyflie-7", "--body", "cflib", "--dry-run", "--out", str(out),
                  "--json", "--setpoint-hz", "5"]) == 0
     import json
 
@@ -188,29 +190,39 @@ def test_cli_fly(tmp_path, capsys):
     names = {p.name for p in out.iterdir()}
     assert {"flight.json", "flight.npz", "setpoints.csv", "packets.csv", "flight.png",
             "flight.gif", "summary.json", "trajectories.npz", "estimates.png"} <= names
-    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--setpoint-hz",
+    assert main(["fly", "crazyflie-7", "--body", "cflib", "--dry-run", "--setpoint-hz",
                  "5"]) == 0
     text = capsys.readouterr().out
     # the summary, not the stream: a few lines, the packet count last
     assert len(text.splitlines()) < 20 and "full_state" not in text
     assert "packets recorded (--out DIR writes them to packets.csv" in text.splitlines()[-1]
-    assert main(["fly", "crazyflie-7", "--backend", "cflib", "--dry-run", "--setpoint-hz",
+    assert main(["fly", "crazyflie-7", "--body", "cflib", "--dry-run", "--setpoint-hz",
                  "5", "--packets"]) == 0
     text = capsys.readouterr().out
     assert "full_state  pos (1.333, -0.667, 0.100)" in text and text.count("stop") >= 7
     assert "flight on cflib (dry run: no radio)" in text
 
 
+def test_the_former_backend_flag_still_flies_with_a_one_line_notice(capsys):
+    assert main(["fly", "crazyflie-7", "--backend", "kinematic", "--json", "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "polyform: notice: fly --backend is now called --body\n"
+    s = json.loads(out)
+    assert s["body"] == s["backend"] == "kinematic"
+    assert main(["fly", "--backend", "kinematic", "--body", "kinematic"]) == 2
+    assert "not both" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("args,msg", [
     (["hexagon-120", "--arena", "-2,2,-2,2"], "refused: drone 0 would leave the arena"),
     (["crazyflie-7", "--arena", "1,2"], "--arena must be X0,X1,Y0,Y1"),
     (["crazyflie-7", "--arena", "2,1,0,1"], "arena must be finite x0 < x1"),
-    (["crazyflie-7", "--backend", "cflib", "--uris", "radio://0/80/2M"], "7 drones but 1 URI"),
-    (["crazyflie-7", "--dry-run"], "--dry-run goes with --backend cflib"),
+    (["crazyflie-7", "--body", "cflib", "--uris", "radio://0/80/2M"], "7 drones but 1 URI"),
+    (["crazyflie-7", "--dry-run"], "--dry-run goes with --body cflib"),
     (["crazyflie-7", "--packets"], "--packets goes with --dry-run"),
     (["crazyflie-7", "--mocap-noise", "-1"], "--mocap-noise must be"),
     (["crazyflie-7", "--height", "0"], "height must be a finite number > 0"),
-    (["crazyflie-7", "--backend", "drone"], "unknown backend 'drone'"),
+    (["crazyflie-7", "--body", "drone"], "unknown body 'drone'"),
 ])
 def test_cli_fly_bad_input(args, msg, capsys):
     assert main(["fly", *args]) == 2
@@ -263,7 +275,7 @@ def test_a_real_flight_without_a_radio_ends_in_one_line(monkeypatch, capsys):
     import cflib.drivers.crazyradio as radio
 
     monkeypatch.setattr(radio, "get_serials", lambda: ())
-    assert main(["fly", "crazyflie-7", "--backend", "cflib"]) == 1
+    assert main(["fly", "crazyflie-7", "--body", "cflib"]) == 1
     err = capsys.readouterr().err
     assert err == ("polyform: flight ended: no Crazyradio dongle found: radio:// URIs need one "
                    "plugged in (--dry-run flies without)\n")

@@ -373,7 +373,7 @@ def targeted_lines(draw):
     elif kind == "swarm":
         args = ["swarm", "{size:" + draw(st.sampled_from(SIZES)) + "}"]
     else:
-        args = ["fly", "crazyflie-7", "--backend", "cflib", "--dry-run"]
+        args = ["fly", "crazyflie-7", "--body", "cflib", "--dry-run"]
     opts = [o for o in _option_names(kind) if o not in ("--timeout",)]
     for _ in range(draw(st.integers(0, 3))):
         args.append(draw(st.sampled_from(opts)))

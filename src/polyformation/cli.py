@@ -21,16 +21,15 @@ import typer
 
 from . import defaults
 from ._version import __version__
-from .errors import InputError, PolyformError, UnstableError
+from .errors import InputError, PolyformError
 from .io.scenario import builtin_names, scenario_with_options
 from .interrupts import held_while_compiling
 from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_empty_made
-from .model.analysis import PHASES, stability_report
+from .model.analysis import PHASES, check_one_chain, stability_report
 from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGIES, strategy_sigma
 from .model.formation_laws import FORMATION_LAWS
-from .model.registry import load_plugins, notice
+from .model.registry import load_plugins, notice, reset_notices
 from .model.ring import Ring
-from .model.stability import estimation_spectral_radius, max_stable_delta, path_modes
 
 from .runtime.flight import BODIES as FLIGHT_BODIES  # noqa: E402
 
@@ -272,7 +271,8 @@ def estimate(
     from .io.scenario import read_positions
     from .sim.engine import run_estimation
 
-    rho = _check_chain(robots, strategy, alpha, dt, spread, max_steps, force)
+    _finite_positive(spread, "--spread")
+    rho = check_one_chain(robots, strategy, alpha, dt, max_steps=max_steps, force=force)
     sigma, delta = strategy_sigma(strategy), alpha * dt
     # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
     ring = Ring.single_chain(robots)
@@ -339,32 +339,6 @@ def _estimate_result(robots, strategy, *, declared, estimate, value, step, last,
             "declared_right": (estimate == robots) if declared else None,
             "last_estimate": last, "last_estimate_value": real(last_value),
             "last_estimate_right": last == robots}
-
-
-def _check_chain(robots, strategy, alpha, dt, spread, max_steps, force) -> float:
-    """The estimate command's checks; returns the chain's exact spectral radius."""
-    if robots < 2:
-        raise InputError(f"--robots must be >= 2, got {robots}")
-    _check_strategy(strategy)
-    _finite_positive(alpha, "--alpha")
-    _finite_positive(dt, "--dt")
-    _finite_positive(spread, "--spread")
-    if not 1 <= max_steps <= defaults.MAX_ESTIMATION_STEPS:
-        raise InputError(f"--max-steps must be in 1..{defaults.MAX_ESTIMATION_STEPS:,}, got "
-                         f"{max_steps}")
-    sigma = strategy_sigma(strategy)
-    delta = alpha * dt
-    if strategy in EVENT_STRATEGIES:  # no dynamics to be unstable: robots step and step back
-        return None
-    rho = estimation_spectral_radius(robots - 1, delta, sigma)
-    if not rho < 1.0 and not force:
-        limit = max_stable_delta(path_modes(robots - 1), sigma)
-        raise UnstableError(
-            f"unstable: a chain of {robots} robots with strategy {strategy} (sigma={sigma}) has "
-            f"spectral radius {rho:.6f} at alpha*dt={delta:g}; it is stable only for "
-            f"alpha*dt < {limit:.6g} (--force runs it anyway)"
-        )
-    return rho
 
 
 def _print_estimate(result, est, sigma, delta, max_steps) -> None:
@@ -804,6 +778,27 @@ def _parse_arena(text: Optional[str]):
     return vals
 
 
+def _print_packets(stream) -> None:
+    """``fly --dry-run --packets``: every recorded packet, one line each."""
+    for r in stream:
+        line = f"{r['t']:9.3f} s  drone {r['drone']}  {r['uri']}  {r['kind']}"
+        if r["kind"] == "full_state":
+            x, y, z = r["pos"]
+            vx, vy, vz = r["vel"]
+            line += f"  pos ({x:.3f}, {y:.3f}, {z:.3f})  vel ({vx:.3f}, {vy:.3f}, {vz:.3f})"
+        print(line)
+
+
+def _flight_body(body: Optional[str], former: Optional[str]) -> str:
+    """``fly --body``, or its former name ``--backend`` (with a notice)."""
+    if former is not None:
+        if body is not None:
+            raise InputError("give --body (--backend is its former name), not both")
+        notice("fly --backend is now called --body")
+        body = former
+    return FLIGHT_BODIES.canonical(body or "kinematic")
+
+
 @app.command()
 def fly(
     scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
@@ -851,12 +846,7 @@ def fly(
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
               "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
-    if backend is not None:
-        if body is not None:
-            raise InputError("give --body (--backend is its former name), not both")
-        notice("fly --backend is now called --body")
-        body = backend
-    backend = FLIGHT_BODIES.canonical(body or "kinematic")
+    backend = _flight_body(body, backend)
     sc = _load_any_scenario(scenario).replace(
         estimation={"strategy": strategy and _check_strategy(strategy)},
         formation={"law": law and FORMATION_LAWS.canonical(law)})
@@ -870,14 +860,7 @@ def fly(
         raise typer.Exit(1)
     summary = res.summary()
     if packets and not json_out:
-        for r in res.body.stream():
-            line = f"{r['t']:9.3f} s  drone {r['drone']}  {r['uri']}  {r['kind']}"
-            if r["kind"] == "full_state":
-                x, y, z = r["pos"]
-                vx, vy, vz = r["vel"]
-                line += (f"  pos ({x:.3f}, {y:.3f}, {z:.3f})  "
-                         f"vel ({vx:.3f}, {vy:.3f}, {vz:.3f})")
-            print(line)
+        _print_packets(res.body.stream())
     written = res.save(out) if out is not None else []
     if json_out:
         _emit_json(summary)
@@ -1117,13 +1100,21 @@ def bench_table(rows) -> str:
     """Human-readable benchmark table with the ratios measured in the same run."""
     lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<13} "
              f"{'robot-steps/s':>14} {'vs numpy':>9} {'peak mem':>10} {'peak/state':>10}"]
-    base = {(r["phase"], r["sigma"], r["robots"], r["batch"]): r["robot_steps_per_s"]
-            for r in rows if r["engine"] in ("numpy", "mission-numpy")}
+    def key_of(r):
+        return (r["phase"], r["sigma"], r["robots"], r["batch"], r.get("law"), r.get("strategy"))
+
+    base = {key_of(r): r["robot_steps_per_s"] for r in rows
+            if r["engine"] in ("numpy", "mission-numpy")}
+    mission = any(r["engine"].startswith("mission-") for r in rows)
+    if mission:
+        lines[0] = f"{'what':<32} " + lines[0]
     for r in rows:
-        key = (r["phase"], r["sigma"], r["robots"], r["batch"])
+        key = key_of(r)
         ratio = (f"{speed_ratio(r['robot_steps_per_s'] / base[key]):>9}" if key in base
                  else f"{'-':>9}")  # no NumPy row to compare with
-        lines.append(f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
+        what = (f"{r.get('law')} law" if r["phase"] == "formation" else r.get("strategy"))
+        lines.append((f"{what:<32} " if mission else "") +
+                     f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
                      f"{r['engine']:<13} {r['robot_steps_per_s']:>14.3g} {ratio} "
                      f"{r['peak_mem_bytes'] / 1e6:>8.1f}MB "
                      f"{r['peak_mem_bytes'] / r['state_bytes']:>10.2f}")
@@ -1258,6 +1249,7 @@ def _interrupted(exc: BaseException) -> bool:
 def main(argv=None) -> int:
     """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
     MADE_FOLDERS.clear()
+    reset_notices()
     rc = 1
     try:
         with held_while_compiling(signal.SIGINT):  # Ctrl-C while numba compiles: after it

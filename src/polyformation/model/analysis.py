@@ -247,3 +247,43 @@ def require_stable(ring: Ring, checks: list[ChainCheck]) -> None:
                 f"alpha*dt={chk.delta:g}; it is stable only for alpha*dt < "
                 f"{chk.max_stable_delta:.6g} (--force runs it anyway)"
             )
+
+
+def check_one_chain(robots: int, strategy: str, alpha: float, dt: float, *,
+                    max_steps: int = defaults.ESTIMATION_MAX_STEPS, force: bool = False):
+    """The checks of ``polyform estimate`` (one chain of ``robots`` robots, Section III):
+    valid inputs, then the exact stability of its estimation (``require_stable``). Returns the
+    chain's spectral radius, or ``None`` for a strategy that counts by events (no dynamics to
+    be unstable: robots step and step back).
+
+    Examples
+    --------
+    >>> round(check_one_chain(5, "latest", 0.1, 1.0), 6)
+    0.910008
+    >>> try:
+    ...     check_one_chain(5, "latest", 5.0, 1.0)
+    ... except UnstableError as e:
+    ...     print(str(e)[:58])
+    unstable: chain 0 (robots 0..4, 5 robots) in the estimatio
+    """
+    from ..errors import InputError
+    from .estimators import STRATEGIES
+
+    if robots < 2:
+        raise InputError(f"--robots must be >= 2, got {robots}")
+    kind = STRATEGIES.get(strategy)
+    for value, name in ((alpha, "--alpha"), (dt, "--dt")):
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a finite number > 0, got {value:g}")
+    if not 1 <= max_steps <= defaults.MAX_ESTIMATION_STEPS:
+        raise InputError(f"--max-steps must be in 1..{defaults.MAX_ESTIMATION_STEPS:,}, got "
+                         f"{max_steps}")
+    if kind.events:
+        return None
+    ring = Ring.single_chain(robots)
+    checks = check_ring(ring, estimation_sigma=kind.sigma, estimation_delta=alpha * dt,
+                        formation_sigma=1, formation_delta=0.0)
+    est = [c for c in checks if c.phase == "estimation" and c.chain == 0]
+    if not force:
+        require_stable(ring, est)
+    return est[0].spectral_radius

@@ -27,7 +27,7 @@ from typing import Generic, Iterator, TypeVar
 
 from ..errors import InputError
 
-__all__ = ["Variant", "Registry", "notice", "load_plugins", "PLUGINS_ENV"]
+__all__ = ["Variant", "Registry", "notice", "reset_notices", "load_plugins", "PLUGINS_ENV"]
 
 #: Modules to import before any run (comma-separated), so that the variants they register are
 #: known to the command and to every robot process it starts (the environment is inherited).
@@ -46,6 +46,16 @@ def notice(message: str) -> None:
     if message not in _NOTICED:
         _NOTICED.add(message)
         sys.stderr.write(f"polyform: notice: {message}\n")
+
+
+def reset_notices() -> None:
+    """Forget which notices were given (each command gives each notice once).
+
+    Examples
+    --------
+    >>> reset_notices()
+    """
+    _NOTICED.clear()
 
 
 @dataclass(frozen=True)

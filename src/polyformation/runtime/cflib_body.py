@@ -63,7 +63,7 @@ def check_uris(uris, drones: int) -> None:
     polyformation.errors.InputError: URI 1 'usb://0' is also drone 0's
     """
     if not uris:
-        raise InputError("--backend cflib needs one URI per drone (--uris or [flight] uris)")
+        raise InputError("--body cflib needs one URI per drone (--uris or [flight] uris)")
     uris = list(uris)
     if len(uris) != drones:
         raise InputError(f"{drones} drones but {len(uris)} URI{'s' if len(uris) != 1 else ''}: "
@@ -94,7 +94,7 @@ def require_cflib():
         import cflib.crtp  # noqa: F401
         from cflib.crazyflie import Crazyflie
     except ImportError as e:
-        raise InputError("--backend cflib needs the crazyflie extra: "
+        raise InputError("--body cflib needs the crazyflie extra: "
                          f"pip install 'polyformation[crazyflie]' ({e})") from None
     return Crazyflie
 
@@ -194,7 +194,7 @@ class CflibBody(Body):
             if not found:
                 raise BodyError("no Crazyradio dongle found: radio:// URIs need one plugged in "
                                 "(--dry-run flies without)")
-        swarm = RobotRing(self.uris, factory=CachedCfFactory(rw_cache=self.cache))  # pragma: no cover
+        swarm = Swarm(self.uris, factory=CachedCfFactory(rw_cache=self.cache))  # pragma: no cover
         try:  # pragma: no cover - needs radios and drones
             swarm.open_links()
         except Exception as e:  # pragma: no cover

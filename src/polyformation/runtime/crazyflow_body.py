@@ -37,7 +37,7 @@ def require_crazyflow():
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
     if "scipy" in sys.modules and os.environ.get("SCIPY_ARRAY_API") != "1":
-        raise InputError("--backend crazyflow needs SciPy's array API mode, and SciPy was "
+        raise InputError("--body crazyflow needs SciPy's array API mode, and SciPy was "
                          "imported without it: set SCIPY_ARRAY_API=1 before anything imports "
                          "SciPy (or import crazyflow first)")
     try:
@@ -48,7 +48,7 @@ def require_crazyflow():
             from crazyflow.drones import Drone
             from crazyflow.sim import Sim
     except ImportError as e:
-        raise InputError("--backend crazyflow needs the crazyflie extra: "
+        raise InputError("--body crazyflow needs the crazyflie extra: "
                          f"pip install 'polyformation[crazyflie]' ({e})") from None
     _quiet_mujoco()
     return Sim, Control, Drone

@@ -409,9 +409,7 @@ def run_estimation(
         final = stepper.state()
     rec.add(int(books.phase_end), end_state[0], end_state[1], force=True)
     rec.add(k, final[0], final[1], force=True)
-    phase = books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
-    phase.engine = kind
-    return phase
+    return books.phase(strategy, alpha, dt, sigma, k, end_state, rec.arrays(shape))
 
 
 def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_for,
@@ -569,7 +567,8 @@ class _Bookkeeping:
             value=np.stack(self.values), estimate=estimate, stopped_step=self.stopped,
             q=q_end, v=v_end, v_old=v_old_end, record_steps=steps, positions=pos,
             velocities=vel, complete=bool(done.all()),
-            settled=None if lw is None else np.where(lw + 1 > k, -1, lw + 1))
+            settled=None if lw is None else np.where(lw + 1 > k, -1, lw + 1),
+            engine="fused" if self.compiled else "numpy")
 
 
 def law_gains(law: str, alpha: float, dt: float, sigma: int = 1, beta: float = 0.0) -> dict:

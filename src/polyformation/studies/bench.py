@@ -10,7 +10,7 @@ Examples
 --------
 >>> row = measure("numpy", "formation", 1, robots=200, batch=1, steps=20, repeats=1)
 >>> sorted(row)[:3]
-['batch', 'engine', 'peak_mem_bytes']
+['batch', 'engine', 'law']
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import tracemalloc
 
 import numpy as np
 
-from ..model.estimators import StopRule
+from ..model.estimators import STRATEGIES, StopRule
+from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..robot.agent import RobotRing
 from ..sim.engine import run_estimation, run_formation
@@ -65,10 +66,12 @@ def _python_steps(phase, sigma, ring, q0, steps):
 MISSION_PERTURBATIONS = {"noise_velocity": 1e-3, "loss": 0.1, "seed": 0}
 
 
-def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int):
+def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
+                    law: str = "paper", strategy: str | None = None):
     """A batch of hexagon-shaped missions under noise and loss: the estimation (every chain
-    counted, the rule never stopping, so exactly ``steps`` instants) or the formation (counts
-    given), on the mission engine's NumPy or fused backend."""
+    counted with ``strategy``, the rule never stopping, so exactly ``steps`` instants) or the
+    formation under ``law`` (counts given; a law with its own best gains gets them), on the
+    mission engine's NumPy or fused backend."""
     from ..io.scenario import EstimationConfig, FormationConfig
     from ..model.perturb import Perturbations
     from ..model.ring import r_star_from_polygon
@@ -78,11 +81,16 @@ def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int
     ring = _ring(robots)
     q0 = np.random.default_rng(0).uniform(-6, 6, (batch, robots, 2))
     r_star = r_star_from_polygon(shape_polygon(f"regular:{ring.m}", 5.0))
-    strategy = "latest" if sigma == 1 else "two-instant"
+    strategy = strategy or ("latest" if sigma == 1 else "two-instant")
     est = EstimationConfig(strategy=strategy, alpha=0.5, dt=0.01, max_steps=steps,
                            stale_messages="alternate")
-    form = FormationConfig(sigma=sigma, alpha=0.5 if sigma == 1 else 0.05, dt=0.05,
-                           max_steps=steps)
+    the_law = FORMATION_LAWS.get(law)
+    alpha, beta = (0.5 if sigma == 1 else 0.05), None
+    if the_law.best_gains is not None:
+        delta, beta = the_law.best_gains(int(ring.chain_sizes.max()))
+        alpha = delta / 0.05
+    form = FormationConfig(sigma=sigma, alpha=alpha, dt=0.05, max_steps=steps, law=law,
+                           beta=beta)
     p = Perturbations(**MISSION_PERTURBATIONS)
     backend = engine.split("-", 1)[1]
     counting = phase == "estimation"
@@ -96,10 +104,11 @@ def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int
     return once
 
 
-def _runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int):
+def _runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
+            law: str = "paper", strategy: str | None = None):
     """One run of a case, ready to time: a function of no arguments."""
     if engine.startswith("mission-"):
-        return _mission_runner(engine, phase, sigma, robots, batch, steps)
+        return _mission_runner(engine, phase, sigma, robots, batch, steps, law, strategy)
     ring = _ring(robots)
     shape = (robots, 2) if batch == 1 else (batch, robots, 2)
     q0 = np.random.default_rng(0).uniform(-10, 10, shape)
@@ -151,7 +160,9 @@ def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
             t.append(time.perf_counter() - start)
             tick(1)
     rows = []
-    for (engine, phase, sigma, robots, batch, steps), once, t in zip(cases, runs, times):
+    for case, once, t in zip(cases, runs, times):
+        engine, phase, sigma, robots, batch, steps = case[:6]
+        law, strategy = _law_and_strategy(case)
         tracemalloc.start()
         once()
         _, peak = tracemalloc.get_traced_memory()
@@ -160,8 +171,19 @@ def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
         rows.append({"engine": engine, "phase": phase, "sigma": sigma, "robots": robots,
                      "batch": batch, "steps": steps,
                      "robot_steps_per_s": robots * batch * steps / float(np.median(t)),
-                     "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch)})
+                     "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch),
+                     "law": law, "strategy": strategy})
     return rows
+
+
+def _law_and_strategy(case) -> tuple[str, str]:
+    """A case's formation law and counting strategy (its 7th and 8th items; by default the
+    paper's law and the strategy of its sigma)."""
+    sigma = case[2]
+    law = case[6] if len(case) > 6 else "paper"
+    strategy = case[7] if len(case) > 7 and case[7] else (
+        "latest" if sigma == 1 else "two-instant")
+    return law, strategy
 
 
 def runs_made(cases, repeats: int = 3) -> int:
@@ -191,18 +213,27 @@ def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps:
 def mission_cases(quick: bool = False, batch: int | None = None,
                   engines=("mission-fused", "mission-numpy")):
     """The mission engine's rows: a batch of ``batch`` (default 200; 20 with ``quick``)
-    hexagon-120 missions under noise and loss, estimation and formation, sigma = 1, on each
-    backend, with the same number of steps on both so that the ratio is per step.
+    hexagon-120 missions under noise and loss on each backend, with the same number of steps
+    on both so that the ratio is per step: the estimation under every strategy that counts
+    by the velocity ratio, and the formation under every registered law. A row is
+    ``(engine, phase, sigma, robots, batch, steps, law, strategy)``.
 
     Examples
     --------
-    >>> [c[:2] for c in mission_cases(quick=True, engines=("mission-numpy",))]
-    [('mission-numpy', 'estimation'), ('mission-numpy', 'formation')]
+    >>> [c[1] + ":" + (c[6] if c[1] == "formation" else c[7])
+    ...  for c in mission_cases(quick=True, engines=("mission-numpy",))]
+    ['estimation:latest', 'estimation:two-instant', 'estimation:two-instant-as-printed', \
+'formation:paper', 'formation:fast']
     """
     b = batch or (20 if quick else 200)
     steps = max(3, int((2e5 if quick else 5e6) / (b * 120)))
-    return [(eng, phase, 1, 120, b, steps) for eng in engines
-            for phase in ("estimation", "formation")]
+    cases = []
+    for eng in engines:
+        cases += [(eng, "estimation", s.sigma, 120, b, steps, "paper", s.name)
+                  for s in STRATEGIES if not s.events]
+        cases += [(eng, "formation", 1, 120, b, steps, law, "latest")
+                  for law in FORMATION_LAWS.names()]
+    return cases
 
 
 def default_cases(quick: bool = False, robots=None, engines=("fused", "numpy", "python"),
