@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from polyformation.sim import engine
+from polyformation.sim import counter_rng as rng
 from polyformation.sim import fused_mission as fm
 from polyformation.studies import bench
 
@@ -40,17 +41,17 @@ u64 = numba.uint64
 
 @numba.njit
 def _uniforms(N):
-    s, base = 0.0, fm._base(u64(1), u64(2), u64(3))
+    s, base = 0.0, rng._base(u64(1), u64(2), u64(3))
     for c in range(N):
-        s += fm._uni(base, u64(c))
+        s += rng._uni(base, u64(c))
     return s
 
 
 @numba.njit
 def _normals(N):
-    s, base = 0.0, fm._base(u64(1), u64(2), u64(3))
+    s, base = 0.0, rng._base(u64(1), u64(2), u64(3))
     for c in range(N):
-        s += fm._normal(base, u64(c))
+        s += rng._normal(base, u64(c))
     return s
 
 
@@ -66,7 +67,7 @@ def _random_rows(groups, n, steps):
         bases = np.zeros(fm._W, dtype=np.uint64)
         for k in range(steps):
             for w in range(fm._W):
-                bases[w] = fm._base(u64(0), u64(k), u64(g * fm._W + w))
+                bases[w] = rng._base(u64(0), u64(k), u64(g * fm._W + w))
             fm._uniform_rows(bases, n, 0, RU, 0)
             fm._uniform_rows(bases, n, 1, RU, 1)
             for j in range(4):
@@ -79,9 +80,9 @@ def _random_rows(groups, n, steps):
 def _hash_rows(bases, n, c_off, out, j, slow):
     """The hash of each number of a row of normal numbers, and nothing else."""
     for i in range(n):
-        c = u64(i * fm._STREAMS + c_off)
+        c = u64(i * rng._STREAMS + c_off)
         for w in range(out.shape[2]):
-            out[j, i, w] = float(fm._draw(bases[w], c) >> u64(11))
+            out[j, i, w] = float(rng._draw(bases[w], c) >> u64(11))
 
 
 @numba.njit
@@ -89,11 +90,11 @@ def _common_rows(bases, n, c_off, out, j, slow):
     """``fm._normal_rows`` without its rare branch (not the normal numbers, only their
     common case's cost)."""
     for i in range(n):
-        c = u64(i * fm._STREAMS + c_off)
+        c = u64(i * rng._STREAMS + c_off)
         for w in range(out.shape[2]):
-            hz, iz = fm._zig_bits(fm._draw(bases[w], c))
-            out[j, i, w] = hz * fm._WN[iz]
-            slow[i, w] = not abs(hz) < fm._KN[iz]
+            hz, iz = rng._zig_bits(rng._draw(bases[w], c))
+            out[j, i, w] = hz * rng._WN[iz]
+            slow[i, w] = not abs(hz) < rng._KN[iz]
 
 
 @numba.njit
@@ -105,9 +106,9 @@ def _flat_uniforms(bases, n, c_off, out, j, slow):
     bb, cc = np.empty(n * L, np.uint64), np.empty(n * L, np.uint64)
     for i in range(n):
         for w in range(L):
-            bb[i * L + w], cc[i * L + w] = bases[w], u64(i * fm._STREAMS + c_off)
+            bb[i * L + w], cc[i * L + w] = bases[w], u64(i * rng._STREAMS + c_off)
     for e in range(n * L):
-        o[e] = fm._uni(bb[e], cc[e])
+        o[e] = rng._uni(bb[e], cc[e])
 
 
 @numba.njit
@@ -130,7 +131,7 @@ def _number_parts() -> None:
     """ns per number of the parts of the kernel's rows of random numbers, on one thread,
     timed in turns (7 rounds, medians)."""
     n, reps = 120, 20_000
-    bases = np.array([fm._base(u64(7), u64(3), u64(b)) for b in range(fm._W)], dtype=np.uint64)
+    bases = np.array([rng._base(u64(7), u64(3), u64(b)) for b in range(fm._W)], dtype=np.uint64)
     out, slow = np.zeros((1, n, fm._W)), np.zeros((n, fm._W), dtype=np.bool_)
     names = ("hash", "common case", "whole normal", "uniform (kernel)", "uniform (flat)")
     times = {k: [] for k in range(len(names))}

@@ -12,7 +12,9 @@ from polyformation.model.estimators import estimate_count
 from polyformation.model.perturb import Perturbations
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.model.shapes import shape_polygon
+from polyformation.sim import counter_rng as rng
 from polyformation.sim import fused_mission as fm
+from polyformation.sim import fused_rule
 from polyformation.sim.mission import run_mission
 
 SQUARE = [[0.0, -6.0], [6.0, 0.0], [0.0, 6.0], [-6.0, 0.0]]
@@ -218,7 +220,7 @@ def test_the_kernels_rows_of_random_numbers_are_its_numbers():
     """The kernel draws a whole row of lanes at once (``_uniform_rows``, ``_normal_rows``,
     the ziggurat's rare branch after the row): each number equals the one drawn alone."""
     n, seed, k = 300, 11, 5
-    bases = np.array([fm._base(np.uint64(seed), np.uint64(k), np.uint64(b))
+    bases = np.array([rng._base(np.uint64(seed), np.uint64(k), np.uint64(b))
                       for b in range(fm._W)], dtype=np.uint64)
     rows, slow = np.zeros((4, n, fm._W)), np.zeros((n, fm._W), dtype=np.bool_)
     for j in range(4):
@@ -230,8 +232,8 @@ def test_the_kernels_rows_of_random_numbers_are_its_numbers():
     np.testing.assert_array_equal(rows, want)
     np.testing.assert_array_equal(
         uni[1], [[fm.uniform(seed, k, b, i, 1) for b in range(fm._W)] for i in range(n)])
-    kn = fm._KN
-    h = np.array([[int(fm._draw(bases[b], np.uint64(i * fm._STREAMS + 2)))
+    kn = rng._KN
+    h = np.array([[int(rng._draw(bases[b], np.uint64(i * rng._STREAMS + 2)))
                    for b in range(fm._W)] for i in range(n)], dtype=np.uint64)
     hz = (h >> np.uint64(32)).astype(np.int64) - 2**31
     rare = ~(np.abs(hz) < kn[(h & np.uint64(127)).astype(np.int64)])
@@ -263,7 +265,7 @@ def test_the_compiled_rule_gets_writable_truth():
     from types import SimpleNamespace
 
     for given_truth in (np.array([[3, 4], [3, 4]]), np.array([[3, 4]]), np.array([3, 4])):
-        truth, lw = fm._truth_arrays(SimpleNamespace(truth=given_truth, last_wrong=None),
+        truth, lw = fused_rule._truth_arrays(SimpleNamespace(truth=given_truth, last_wrong=None),
                                      (2, 2))
         assert truth.flags.writeable and truth.tolist() == [3, 4, 3, 4] and lw.size == 0
 

@@ -9,9 +9,9 @@ import pytest
 from conftest import chains_ring
 
 from polyformation.model.estimators import StopRule
-from polyformation.sim import fused, fused_mission
+from polyformation.sim import fused, fused_rule
 from polyformation.sim.engine import run_estimation
-from polyformation.sim.fused_mission import count_of, region_of, region_table
+from polyformation.sim.fused_rule import count_of, region_of, region_table
 
 assert fused.available(), "numba is part of the test extra"
 
@@ -22,13 +22,13 @@ STRATEGIES = ["latest", "two-instant", "two-instant-as-printed"]
 def ruled_calls(monkeypatch):
     """Counts the calls of the in-kernel rule, so a test knows the path it took."""
     calls = []
-    real = fused_mission.ruled_estimation_steps
+    real = fused_rule.ruled_estimation_steps
 
     def counted(*a, **k):
         calls.append(a[3])
         return real(*a, **k)
 
-    monkeypatch.setattr(fused_mission, "ruled_estimation_steps", counted)
+    monkeypatch.setattr(fused_rule, "ruled_estimation_steps", counted)
     return calls
 
 
@@ -144,7 +144,7 @@ def test_past_the_rule_tables_reach_the_engine_steps_as_before(monkeypatch, rule
     the run equals the NumPy engine's."""
     from polyformation.sim import engine
 
-    monkeypatch.setattr(fused_mission, "RULED_TABLE_MAX", 64)  # the rule leaves at 256
+    monkeypatch.setattr(fused_rule, "RULED_TABLE_MAX", 64)  # the rule leaves at 256
     sizes = []
     real = engine._FusedEstimation.step
 

@@ -304,15 +304,15 @@ class _FusedEstimation:
         """Up to which instant ``step_ruled`` can run this phase (0: not at all): small rings,
         no history, the compiled rule, and as far as its window table reaches."""
         if books.compiled and not books.history and not self.fused.records_needed(self.n):
-            from .fused_mission import RULED_TABLE_MAX
+            from .fused_rule import RULED_TABLE_MAX
 
             return 4 * RULED_TABLE_MAX
         return 0
 
     def step_ruled(self, k: int, steps: int, books) -> bool:
         """``steps`` steps from instant ``k`` with the stopping rule in the kernel
-        (``fused_mission.ruled_estimation_steps``); True when the phase ended at the last."""
-        from .fused_mission import ruled_estimation_steps
+        (``fused_rule.ruled_estimation_steps``); True when the phase ended at the last."""
+        from .fused_rule import ruled_estimation_steps
 
         return ruled_estimation_steps(self.st, self.consts, k, steps, books)
 
@@ -479,7 +479,7 @@ def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
 class _Bookkeeping:
     """What the vertex robots do with their measurements during the estimation phase: the
     estimate, the stopping rule (``estimators.stop_update``, or its compiled twin
-    ``fused_mission.stop_rule_steps`` over a whole chunk of instants), the history, and
+    ``fused_rule.stop_rule_steps`` over a whole chunk of instants), the history, and
     the tracking of ``settled`` against the truth."""
 
     def __init__(self, m_shape, rule, delta, sigma, strategy, history, truth,
@@ -507,7 +507,7 @@ class _Bookkeeping:
         """The instants ``k0, k0 + 1, ...`` of ``ratios`` (one row each); True when the phase
         ends at the last of them (a chunk never runs past the phase's end)."""
         if self.compiled:
-            from .fused_mission import stop_rule_steps
+            from .fused_rule import stop_rule_steps
 
             values, end = stop_rule_steps(self, k0, ratios)
         else:

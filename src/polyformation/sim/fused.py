@@ -28,7 +28,7 @@ are recorded at every step, so vertex errors, speeds and measured ratios are exa
 
 The kernels only move robots. The stopping rule and the phase switch stay in ``engine``, which
 calls the kernels in chunks of steps; for small rings whose history is not kept, the
-estimation's stopping rule runs in ``fused_mission.ruled_estimation_steps``, a kernel that
+estimation's stopping rule runs in ``fused_rule.ruled_estimation_steps``, a kernel that
 steps as ``_whole`` does (``_load``, ``_sweep``, ``_store``) with the rule after each step.
 
 Examples
