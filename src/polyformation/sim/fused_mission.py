@@ -43,7 +43,7 @@ from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .fused_rule import (STRATEGY_CODES, _count_in, _in_band, _latest_constants, _rule_next,
                          _window, count_of)
 
-__all__ = ["available", "uniform", "normal", "count_of", "run_chunk", "TRIGGERS",
+__all__ = ["available", "uniform", "normal", "count_of", "TRIGGERS",
            "STRATEGY_CODES"]
 
 #: The reasons a count starts, as the kernel stores them.
