@@ -31,13 +31,13 @@ def main() -> None:
     runs = 100 if args.quick else 1000
     sizes = [2, 5, 10, 20, 50] if args.quick else list(range(2, 51))
     out = {"runs": runs, "ideal": [], "perturbed": [], "seconds": {}}
-    for strategy, which, n_runs in (("fast", sizes, runs), ("token", sizes, runs),
+    for strategy, which, n_runs in (("echo", sizes, runs), ("token", sizes, runs),
                                     ("latest", [5, 10, 20] if args.quick else [5, 10, 20, 50],
                                      20)):
         t = time.perf_counter()
         out["ideal"] += settling(strategy, which, runs=n_runs)
         out["seconds"][f"ideal {strategy}"] = round(time.perf_counter() - t, 1)
-    for strategy in ("fast", "token"):
+    for strategy in ("echo", "token"):
         for robots in (10, 50):
             t = time.perf_counter()
             out["perturbed"] += [{**r, "robots": robots} for r in

@@ -1,4 +1,4 @@
-"""The counting strategies beyond the paper: ``fast`` (an echo of motion) and ``token`` (a
+"""The counting strategies beyond the paper: ``echo`` (an echo of motion) and ``token`` (a
 hop-count token). Each is checked against a direct computation: the echo's law step by step,
 the count of every chain size, the vectorized program against the per-robot swarm, the
 mission engine against the engine, and the counts under noise, loss and delay."""
@@ -6,7 +6,9 @@ mission engine against the engine, and the counts under noise, loss and delay.""
 import numpy as np
 import pytest
 
+from polyformation.cli import main
 from polyformation.errors import InputError
+from polyformation.io.scenario import load_scenario
 from polyformation.model import laws
 from polyformation.model.estimators import echo_count, estimate_count
 from polyformation.model.perturb import Perturbations
@@ -41,7 +43,7 @@ def test_the_echo_moves_as_written_by_hand(n):
     ring = Ring.single_chain(n)
     q0 = np.zeros((n + 1, 2))
     q0[:, 1] = np.arange(n + 1)  # along y: the pulse (along x) never brings two robots closer
-    swarm = RobotRing(ring, q0, strategy="fast", alpha=0.5, dt=0.01)
+    swarm = RobotRing(ring, q0, strategy="echo", alpha=0.5, dt=0.01)
     steps = 6 * n + 12
     disp = []
     for _ in range(steps):
@@ -66,10 +68,10 @@ def test_relay_law_cases():
     assert laws.level(t_, np.array([True, False, True, False]),
                       np.array([False, False, True, True])).tolist() == [True, False, True, False]
     with pytest.raises(ValueError, match="events"):
-        estimate_count(0.5, 0.005, "fast")
+        estimate_count(0.5, 0.005, "echo")
 
 
-@pytest.mark.parametrize("strategy, steps", [("fast", lambda n: 6 * n + 5),
+@pytest.mark.parametrize("strategy, steps", [("echo", lambda n: 6 * n + 5),
                                              ("token", lambda n: n)])
 def test_every_chain_size_up_to_50_is_exact_within_10n_steps(strategy, steps):
     rows = settling(strategy, range(2, 51), runs=2)
@@ -80,10 +82,10 @@ def test_every_chain_size_up_to_50_is_exact_within_10n_steps(strategy, steps):
         assert r["max_settled_step"] <= 10 * n
 
 
-def test_fast_leaves_every_robot_where_it_started():
+def test_echo_leaves_every_robot_where_it_started():
     ring = Ring(30, (0, 1, 5, 17))  # chains of 1, 4, 12 and 13
     q0 = np.random.default_rng(3).uniform(-5, 5, (4, 30, 2))
-    est = run_estimation(ring, q0, strategy="fast", dt=0.01, record_every=1)
+    est = run_estimation(ring, q0, strategy="echo", dt=0.01, record_every=1)
     assert est.estimate.tolist() == [[1, 4, 12, 13]] * 4
     np.testing.assert_allclose(est.q, q0, atol=1e-12)
     np.testing.assert_allclose(est.v, 0.0, atol=1e-12)
@@ -93,7 +95,7 @@ def test_fast_leaves_every_robot_where_it_started():
                                                                       est.positions[..., 1].shape))
 
 
-@pytest.mark.parametrize("strategy", ["fast", "token"])
+@pytest.mark.parametrize("strategy", ["echo", "token"])
 def test_the_vectorized_program_equals_the_per_robot_swarm(strategy):
     rng = np.random.default_rng(11)
     for _ in range(3):
@@ -112,7 +114,7 @@ def test_the_vectorized_program_equals_the_per_robot_swarm(strategy):
         assert [f["instant"] for f in finals] == est.stopped_step.tolist()
 
 
-@pytest.mark.parametrize("strategy", ["fast", "token"])
+@pytest.mark.parametrize("strategy", ["echo", "token"])
 def test_the_mission_engine_counts_as_the_engine(strategy):
     from polyformation.io.scenario import EstimationConfig
     from polyformation.sim.mission import run_mission
@@ -128,7 +130,7 @@ def test_the_mission_engine_counts_as_the_engine(strategy):
         zip(est.estimate.tolist(), est.stopped_step.tolist()))
 
 
-@pytest.mark.parametrize("strategy", ["fast", "token"])
+@pytest.mark.parametrize("strategy", ["echo", "token"])
 def test_counts_stay_exact_under_noise_loss_and_delay(strategy):
     """5 % velocity noise, 30 % loss and 3 steps of delay, alone and together (the study's
     grid); a few runs here, 1,000 per point in benchmarks/bench_counting.py."""
@@ -147,20 +149,20 @@ def test_the_compiled_paths_refuse_the_event_strategies():
     with pytest.raises(InputError, match="fused engine counts with the paper's estimators"):
         run_estimation(ring, q0, strategy="token", engine="fused")
     with pytest.raises(InputError, match="fused mission backend counts"):
-        run_mission(ring, [[1, 0], [-1, 0]], q0, estimation=EstimationConfig(strategy="fast"),
+        run_mission(ring, [[1, 0], [-1, 0]], q0, estimation=EstimationConfig(strategy="echo"),
                     backend="fused")
-    assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy="fast"))) is Robot
+    assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy="echo"))) is Robot
 
 
 def test_position_noise_of_a_tenth_of_the_pulse_keeps_the_echo_exact():
-    row = perturbed("fast", 10, runs=20, grid=[{"noise_position": 1e-3}])[0]
+    row = perturbed("echo", 10, runs=20, grid=[{"noise_position": 1e-3}])[0]
     assert (row["correct"], row["wrong"], row["no_stop"]) == (20, 0, 0), row
 
 
 def test_estimate_command_reports_the_event_strategies(capsys):
     from polyformation.cli import main
 
-    assert main(["estimate", "--robots", "30", "--strategy", "fast"]) == 0
+    assert main(["estimate", "--robots", "30", "--strategy", "echo"]) == 0
     out = capsys.readouterr().out
     assert "an echo of motion" in out and "estimate: 30" in out and "step 185" in out
     assert "every robot is back where it started (largest offset 0 m)" in out
@@ -168,7 +170,7 @@ def test_estimate_command_reports_the_event_strategies(capsys):
     assert "estimate: 30" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("strategy", ["fast", "token"])
+@pytest.mark.parametrize("strategy", ["echo", "token"])
 def test_a_mission_recounts_after_a_leave_and_a_join(strategy):
     """After the formation has settled a robot leaves and another joins: the two chains that
     changed count themselves again, right, while the robots of the formation move."""
@@ -198,19 +200,19 @@ def test_a_sweep_runs_the_event_strategies(tmp_path, capsys):
     from polyformation.cli import main
 
     spec = tmp_path / "s.toml"
-    spec.write_text('kind = "estimate"\n[grid]\nrobots = [6]\nstrategy = ["fast", "token"]\n'
+    spec.write_text('kind = "estimate"\n[grid]\nrobots = [6]\nstrategy = ["echo", "token"]\n'
                     'alpha = [0.5]\ndt = [0.01]\nseed = { start = 0, count = 2 }\n')
     assert main(["sweep", str(spec), "--out", str(tmp_path / "s.csv"), "--serial"]) == 0
     rows = list(csv.DictReader(open(tmp_path / "s.csv")))
     assert sorted((r["strategy"], r["estimate"], r["stopped_step"]) for r in rows) == [
-        ("fast", "6", "41"), ("fast", "6", "41"), ("token", "6", "6"), ("token", "6", "6")]
+        ("echo", "6", "41"), ("echo", "6", "41"), ("token", "6", "6"), ("token", "6", "6")]
     assert all(r["spectral_radius"] == "" and r["stable"] == "True" for r in rows)
 
 
 def test_a_broken_echo_starts_a_new_round_instead_of_declaring():
     from polyformation.robot import program as prog
 
-    p = prog.Params.make(delta_e=0.005, dt=0.01, strategy="fast")
+    p = prog.Params.make(delta_e=0.005, dt=0.01, strategy="echo")
     st = prog.State.blank((1,))
     st.is_vertex[:], st.vu[:], st.vd[:] = True, 3, 2
     st.rp_ver[:], st.echo[:], st.t_first[:] = 3, -1, 5  # an echo time that is no whole echo
@@ -228,9 +230,9 @@ def test_run_takes_the_strategy_and_the_figure_says_what_it_shows(capsys):
     from polyformation.sim.simulation import run_scenario
     from polyformation.viz.plotting import plot_estimates
 
-    assert main(["run", "triangle-7", "--strategy", "fast", "--json"]) == 0
+    assert main(["run", "triangle-7", "--strategy", "echo", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["estimation_strategy"] == "fast" and s["estimation_steps"] == 23
+    assert s["estimation_strategy"] == "echo" and s["estimation_steps"] == 23
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
     assert main(["run", "triangle-7", "--strategy", "quick"]) == 2
     err = capsys.readouterr().err
@@ -240,3 +242,14 @@ def test_run_takes_the_strategy_and_the_figure_says_what_it_shows(capsys):
                         "estimation": {"strategy": "token", "alpha": 0.1, "dt": 1.0}})
     ax = plot_estimates(res).axes[0]
     assert "count declared" in ax.get_title() and ax.get_xlim()[0] == 0
+
+
+def test_the_former_name_fast_still_counts_by_echo_with_a_one_line_notice(capsys):
+    import json
+
+    assert main(["estimate", "--robots", "6", "--strategy", "fast", "--json", "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "polyform: notice: the strategy 'fast' is now called 'echo'\n"
+    assert json.loads(out)["strategy"] == "echo"
+    sc = load_scenario("triangle-7").replace(estimation={"strategy": "fast"})
+    assert sc.estimation.strategy == "echo"

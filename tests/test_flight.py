@@ -14,7 +14,7 @@ from polyformation.runtime.flight import SafetyError, fly, predict
 from polyformation.sim.simulation import run_scenario
 
 
-@pytest.mark.parametrize("strategy", ["latest", "fast", "token"])
+@pytest.mark.parametrize("strategy", ["latest", "echo", "token"])
 def test_kinematic_flight_is_the_phase_engine(strategy):
     sc = {**_builtin("crazyflie-7"), "estimation": {**_builtin("crazyflie-7")["estimation"],
                                                     "strategy": strategy}}
@@ -231,7 +231,7 @@ def test_cli_fly_bad_input(args, msg, capsys):
 
 
 @pytest.mark.crazyflie
-@pytest.mark.parametrize("strategy", ["latest", "two-instant", "fast", "token"])
+@pytest.mark.parametrize("strategy", ["latest", "two-instant", "echo", "token"])
 def test_crazyflow_flies_the_paper_experiment(strategy):
     pytest.importorskip("crazyflow")
     res = fly({**_builtin("crazyflie-7"), "estimation": {**_builtin("crazyflie-7")["estimation"],

@@ -363,7 +363,7 @@ def test_on_a_real_time_clock_the_counts_hold(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("strategy", ["fast", "token"])
+@pytest.mark.parametrize("strategy", ["echo", "token"])
 def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tmp_path):
     """One process per robot over Zenoh counts by an echo of motion (``fast``) or passes the
     hop-count token in its messages (``token``), and gives ``polyform run``'s numbers."""
@@ -375,7 +375,7 @@ def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tm
     res = run_swarm(str(path), timeout=TIMEOUT)
     s = assert_equals_simulation(res, load_scenario(str(path)))
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
-    assert s["estimation_steps"] == (23 if strategy == "fast" else 3)  # 6 n + 5, n
+    assert s["estimation_steps"] == (23 if strategy == "echo" else 3)  # 6 n + 5, n
 
 
 @pytest.mark.slow

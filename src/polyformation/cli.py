@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
@@ -28,7 +29,7 @@ from .io.files import MADE_FOLDERS, check_writable, check_writable_file, remove_
 from .model.analysis import PHASES, check_one_chain, stability_report
 from .model.estimators import EVENT_LABELS, EVENT_STRATEGIES, STRATEGIES, strategy_sigma
 from .model.formation_laws import FORMATION_LAWS
-from .model.registry import load_plugins, notice, reset_notices
+from .model.registry import load_plugins, notice
 from .model.ring import Ring
 
 from .runtime.flight import BODIES as FLIGHT_BODIES  # noqa: E402
@@ -272,6 +273,7 @@ def estimate(
     from .sim.engine import run_estimation
 
     _finite_positive(spread, "--spread")
+    strategy = _check_strategy(strategy)
     rho = check_one_chain(robots, strategy, alpha, dt, max_steps=max_steps, force=force)
     sigma, delta = strategy_sigma(strategy), alpha * dt
     # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
@@ -1150,7 +1152,7 @@ def bench(
     fused_name = "mission-fused" if mission else "fused"
     if fused_name in engines and not fused.available():
         if engine:
-            raise InputError("the fused engine needs numba: pip install 'polyformation[fast]'")
+            raise InputError("the fused engine needs numba: pip install 'polyformation[compiled]'")
         engines = tuple(e for e in engines if e != fused_name)
     if mission:
         if robots:
@@ -1246,14 +1248,31 @@ def _interrupted(exc: BaseException) -> bool:
     return False
 
 
+@contextmanager
+def _notices_as_lines():
+    """A former name's notice (``registry.notice``, a ``FutureWarning``) as one line on
+    stderr, once per command."""
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        if text not in seen:
+            seen.add(text)
+            sys.stderr.write(f"polyform: notice: {text}\n")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", FutureWarning)
+        warnings.showwarning = show
+        yield
+
+
 def main(argv=None) -> int:
     """Entry point of the ``polyform`` script: one line on stderr and exit 2 for bad input."""
     MADE_FOLDERS.clear()
-    reset_notices()
     rc = 1
     try:
-        with held_while_compiling(signal.SIGINT):  # Ctrl-C while numba compiles: after it
-            rc = _main(argv)
+        with held_while_compiling(signal.SIGINT), _notices_as_lines():
+            rc = _main(argv)  # (Ctrl-C while numba compiles is raised after the compile)
         return rc
     finally:
         if rc != 0:  # a failed or interrupted command leaves no empty output folder behind

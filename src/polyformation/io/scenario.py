@@ -7,7 +7,7 @@ A scenario file::
     r_star = [[1, -2], [2, 2], [-3, 0]]     # or: polygon = [[x, y], ...] in ring order
 
     [estimation]
-    strategy = "latest"        # latest | two-instant | two-instant-as-printed | fast | token
+    strategy = "latest"        # latest | two-instant | two-instant-as-printed | echo | token
     alpha = 0.1
     dt = 1.0
     max_steps = 500000

@@ -15,7 +15,8 @@ Beyond the paper, two strategies count by events instead of a steady ratio, so t
 formula from a ratio and no stopping window: the vertex robot declares the exact integer at
 the event itself.
 
-* ``fast`` (an echo of motion, the paper's sensing only): the vertex robot calls its
+* ``echo`` (an echo of motion, the paper's sensing only; formerly ``fast``): the vertex
+  robot calls its
   predecessor; every robot of the chain steps one pulse out after its successor did, and
   back after its predecessor came back (``laws.relay_law``). The vertex robot times its
   predecessor's step out and back: ``echo_count``. About ``6 n`` steps.
@@ -102,7 +103,8 @@ STRATEGIES.register(CountingStrategy(
     "two-instant-as-printed", "Theorem 4 as printed in the paper (wrong for some chains)",
     sigma=2, label="Theorem 4 as printed"))
 STRATEGIES.register(CountingStrategy(
-    "fast", "an echo of motion (beyond the paper; the paper's sensing only)", events=True,
+    "echo", "an echo of motion (beyond the paper; the paper's sensing only)", events=True,
+    aliases=("fast",),
     label="an echo of motion (beyond the paper; the paper's sensing only)"))
 STRATEGIES.register(CountingStrategy(
     "token", "a hop-count token (beyond the paper; one integer a message)", events=True,
@@ -115,7 +117,7 @@ STRATEGY_SIGMA = {s.name: s.sigma for s in STRATEGIES}
 EVENT_STRATEGIES = tuple(s.name for s in STRATEGIES if s.events)
 #: What each event strategy is, in a few words (for reports).
 EVENT_LABELS = {s.name: s.label for s in STRATEGIES if s.events}
-#: Instants the echo of a ``fast`` round takes per robot of the chain beyond the first: three
+#: Instants the echo of an ``echo`` round takes per robot of the chain beyond the first: three
 #: for the step out to be flown and confirmed by two readings, three for the step back.
 ECHO_STEPS_PER_ROBOT = 6
 
@@ -128,12 +130,7 @@ def strategy_sigma(strategy: str) -> int:
     >>> strategy_sigma("two-instant")
     2
     """
-    try:
-        return STRATEGY_SIGMA[strategy]
-    except KeyError:
-        raise ValueError(
-            f"unknown strategy {strategy!r} (choose from {', '.join(STRATEGY_SIGMA)})"
-        ) from None
+    return STRATEGIES.get(strategy).sigma
 
 
 def latest_roots(delta: float) -> tuple[float, float]:
@@ -224,7 +221,7 @@ _NPRIME = {
 
 
 def echo_count(out_to_back):
-    """The chain size from the echo of a ``fast`` round: the instants between the vertex
+    """The chain size from the echo of an ``echo`` round: the instants between the vertex
     robot sensing its predecessor step out and sensing it back, ``6 (n - 1)``. ``-1`` where
     that time is not a whole echo (the round is then counted again).
 
@@ -246,7 +243,7 @@ def estimate_count(ratio, delta: float, strategy: str):
     >>> round(float(estimate_count(0.0, 0.005, "latest")), 12)  # predecessor is a vertex robot
     1.0
     """
-    strategy_sigma(strategy)
+    strategy = STRATEGIES.canonical(strategy)
     if strategy in EVENT_STRATEGIES:
         raise ValueError(f"strategy {strategy!r} counts by events, not from a ratio")
     return _NPRIME[strategy](ratio, delta) + 1.0
@@ -262,6 +259,7 @@ def steady_ratio(count: float, delta: float, strategy: str) -> float:
     0.498753
     """
     nprime = float(count) - 1.0
+    strategy = STRATEGIES.canonical(strategy)
     if strategy in EVENT_STRATEGIES:
         raise ValueError(f"strategy {strategy!r} counts by events, it has no steady ratio")
     if strategy_sigma(strategy) == 2:

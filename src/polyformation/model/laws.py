@@ -184,8 +184,8 @@ def saturate(v, max_speed):
     return v * scale
 
 
-# --- beyond the paper: counting by an echo of motion (``fast``) and by a hop-count token
-#: Stages of a robot in an echo round (strategy ``fast``): not started (no baseline taken yet),
+# --- beyond the paper: counting by an echo of motion (``echo``) and by a hop-count token
+#: Stages of a robot in an echo round (strategy ``echo``): not started (no baseline taken yet),
 #: idle (baseline taken), out (it stepped one pulse towards ``+e``), waiting for its
 #: predecessor's return, back (it stepped back: the round is over for it).
 RELAY_NEW, RELAY_IDLE, RELAY_OUT, RELAY_WAIT, RELAY_BACK = 0, 1, 2, 3, 4
@@ -193,7 +193,7 @@ RELAY_NEW, RELAY_IDLE, RELAY_OUT, RELAY_WAIT, RELAY_BACK = 0, 1, 2, 3, 4
 #: step is flown over the interval after the decision, confirmed by two readings (``level``),
 #: and the follower's step likewise: three instants a hop, twice.
 RELAY_CHECK = 6
-#: Instants a counting vertex robot waits before it calls (strategy ``fast``): the robots of
+#: Instants a counting vertex robot waits before it calls (strategy ``echo``): the robots of
 #: its chain average their baselines over them.
 ECHO_CALL_AFTER = 8
 

@@ -21,41 +21,32 @@ from __future__ import annotations
 
 import importlib
 import os
-import sys
+import warnings
 from dataclasses import dataclass
 from typing import Generic, Iterator, TypeVar
 
 from ..errors import InputError
 
-__all__ = ["Variant", "Registry", "notice", "reset_notices", "load_plugins", "PLUGINS_ENV"]
+__all__ = ["Variant", "Registry", "notice", "load_plugins", "PLUGINS_ENV"]
 
 #: Modules to import before any run (comma-separated), so that the variants they register are
 #: known to the command and to every robot process it starts (the environment is inherited).
 PLUGINS_ENV = "POLYFORMATION_PLUGINS"
 
-_NOTICED: set[str] = set()
-
-
 def notice(message: str) -> None:
-    """One line on stderr, once per message (a renamed option or name that still works).
+    """Say that a former name was used (a ``FutureWarning``; the command prints it as one line,
+    ``polyform: notice: ...``, once per command).
 
     Examples
     --------
-    >>> notice("a test notice")  # doctest: +SKIP
+    >>> import warnings
+    >>> with warnings.catch_warnings(record=True) as seen:
+    ...     warnings.simplefilter("always")
+    ...     notice("the option --x is now called --y")
+    >>> str(seen[0].message)
+    'the option --x is now called --y'
     """
-    if message not in _NOTICED:
-        _NOTICED.add(message)
-        sys.stderr.write(f"polyform: notice: {message}\n")
-
-
-def reset_notices() -> None:
-    """Forget which notices were given (each command gives each notice once).
-
-    Examples
-    --------
-    >>> reset_notices()
-    """
-    _NOTICED.clear()
+    warnings.warn(message, FutureWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)

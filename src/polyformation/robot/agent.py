@@ -144,7 +144,7 @@ class RobotRing:
 
     def step_formation(self, sigma: int, alpha: float, dt: float, law: str = "paper",
                        beta: float = 0.0) -> None:
-        """One step of the formation phase (``law``: ``paper`` or ``fast``)."""
+        """One step of the formation phase (``law``: any registered formation law)."""
         self._use_formation(sigma, alpha, dt, law, beta)
         self._step(dt)
 

@@ -48,8 +48,8 @@ from .. import defaults
 from ..model import laws
 from ..model.formation_laws import FORMATION_LAWS as REGISTERED_LAWS
 from ..model.formation_laws import FormationLaw
-from ..model.estimators import (EVENT_STRATEGIES, StopRule, echo_count, estimate_count,
-                                stop_update, strategy_sigma)
+from ..model.estimators import (EVENT_STRATEGIES, STRATEGIES, StopRule, echo_count,
+                                estimate_count, stop_update, strategy_sigma)
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
            "estimate", "finish", "sense", "act", "command", "advance", "forget", "reconfigure", "restart",
@@ -150,6 +150,7 @@ class Params:
             exc = exc * min(1.0, 0.5 * max_speed / max(float(np.linalg.norm(exc)), 1e-300))
         if float(np.linalg.norm(exc)) <= 0:
             raise ValueError("the excitation velocity must be non-zero")
+        strategy = STRATEGIES.canonical(strategy)
         if strategy in EVENT_STRATEGIES:  # nothing alternates: a stale value is as it was
             stale_messages = "reuse"
         if law_f not in FORMATION_LAWS:
@@ -174,8 +175,8 @@ class Params:
 
     @property
     def echo(self) -> bool:
-        """Counting by an echo of motion (strategy ``fast``)."""
-        return self.strategy == "fast"
+        """Counting by an echo of motion (strategy ``echo``)."""
+        return self.strategy == "echo"
 
     @property
     def token(self) -> bool:
@@ -222,7 +223,7 @@ class State:
     over ``n_base`` readings while all is still), ``hit_p``/``hit_s`` (the last reading said
     the neighbour is out) and ``out_p``/``out_s`` (confirmed by two), ``disp`` (its own
     displacement in pulses), ``t_first`` (a vertex robot's clock when its predecessor stepped
-    out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``fast``).
+    out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``echo``).
     """
 
     V: np.ndarray
@@ -514,7 +515,7 @@ def _event_count(st: State, k: int, est_now, p: Params) -> np.ndarray:
     """The count of the event strategies (beyond the paper), exact at the event: the token
     the predecessor passed in this round (``token``), or the echo read in the last instant's
     sensing, or a call heard from a vertex predecessor before any robot stepped (a chain of
-    one, ``fast``). A broken echo counts the chain again, in a new round (the next odd chain
+    one, ``echo``). A broken echo counts the chain again, in a new round (the next odd chain
     version, which the chain's robots adopt hop by hop). Returns where a count is final."""
     this_round = st.rp_ver == st.vu
     if p.token:
@@ -684,7 +685,7 @@ def _echo_sense(st: State, rel_p, rel_s, cnt, p: Params):
 
 
 def _echo(st: State, q, q_pred, q_succ, cnt, p: Params) -> np.ndarray:
-    """One instant of an echo round (strategy ``fast``) for the robots of chains being counted
+    """One instant of an echo round (strategy ``echo``) for the robots of chains being counted
     (``_echo_sense``, then): non-vertex robots run ``laws.relay_law``; a counting vertex robot
     calls from ``laws.ECHO_CALL_AFTER`` instants on, and times its predecessor's step out and
     back (``estimators.echo_count``; read at the next instant). Returns the relays'

@@ -31,7 +31,7 @@ import numpy as np
 from .. import defaults
 from ..errors import InputError
 from ..model import laws
-from ..model.estimators import (EVENT_STRATEGIES, StopRule, estimate_count, stop_update,
+from ..model.estimators import (EVENT_STRATEGIES, STRATEGIES, StopRule, estimate_count, stop_update,
                                 strategy_sigma)
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring, l_star, vertex_offsets
@@ -373,7 +373,7 @@ def run_estimation(
         depend on how long the rest of a batch keeps going).
     engine : ``"auto"``, ``"numpy"`` or ``"fused"``
         ``numpy`` is the reference; ``fused`` runs the same laws compiled with numba (extra
-        ``fast``); ``auto`` takes ``fused`` when numba is installed and the run has at least
+        ``compiled``); ``auto`` takes ``fused`` when numba is installed and the run has at least
         ``AUTO_FUSED_ROBOTS`` robots in all. Both give the same numbers.
 
     Examples
@@ -384,6 +384,7 @@ def run_estimation(
     >>> int(est.estimate[0])
     20
     """
+    strategy = STRATEGIES.canonical(strategy)
     sigma = strategy_sigma(strategy)
     if strategy in EVENT_STRATEGIES:
         return _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_for,

@@ -1,4 +1,4 @@
-"""The estimation phase of the strategies that count by events (beyond the paper): ``fast``
+"""The estimation phase of the strategies that count by events (beyond the paper): ``echo``
 (an echo of motion, the paper's sensing and messages only) and ``token`` (a hop-count token,
 one integer per message), for a whole ring or a batch of rings at once.
 
@@ -17,7 +17,7 @@ Examples
 >>> from polyformation.sim.engine import run_estimation
 >>> ring = Ring(12, (0, 5, 7))
 >>> q0 = np.random.default_rng(1).uniform(-1, 1, (12, 2))
->>> est = run_estimation(ring, q0, strategy="fast", dt=0.01)
+>>> est = run_estimation(ring, q0, strategy="echo", dt=0.01)
 >>> est.estimate.tolist(), est.stopped_step.tolist()
 ([5, 2, 5], [35, 17, 35])
 """
@@ -67,7 +67,7 @@ def count_by_events(ring: Ring, q: np.ndarray, rec, *, strategy: str, alpha: flo
     """Run the estimation phase with an event strategy from the checked start ``q``
     ``(..., n, 2)``, recording into ``rec`` (``engine``'s recorder). Returns the fields of
     ``engine.EstimationPhase``: its ``ratio`` holds what the vertex robots read (the
-    predecessor's displacement along the excitation in pulses for ``fast``, the token heard for
+    predecessor's displacement along the excitation in pulses for ``echo``, the token heard for
     ``token``) and ``value`` the count once declared (NaN before). ``alpha`` plays no part in
     the counting; it is kept for the record. The other arguments are
     ``engine.run_estimation``'s.

@@ -1,4 +1,4 @@
-"""Fused kernels (numba, optional extra ``fast``): the same laws, compiled, blocked in time.
+"""Fused kernels (numba, optional extra ``compiled``): the same laws, compiled, blocked in time.
 
 The per-robot laws of ``laws`` are compiled as they are (``numba.njit(laws.midpoint_law)``,
 ...) and called robot by robot, so the kernels cannot drift from the reference NumPy engine:
@@ -69,7 +69,7 @@ KIND_VERTEX, KIND_HOLD, KIND_EXCITED = 0, 1, 2
 
 
 def available() -> bool:
-    """Whether numba is installed (``pip install 'polyformation[fast]'``).
+    """Whether numba is installed (``pip install 'polyformation[compiled]'``).
 
     Examples
     --------
@@ -516,7 +516,7 @@ if _HAVE_NUMBA:  # pragma: no branch
 
 def _need():
     if not _HAVE_NUMBA:  # pragma: no cover
-        raise ImportError("the fused engine needs numba: pip install 'polyformation[fast]'")
+        raise ImportError("the fused engine needs numba: pip install 'polyformation[compiled]'")
 
 
 def _advance(st, special, kind, idx, par, exc, probe, steps, alpha, dt, sigma, need_ms,

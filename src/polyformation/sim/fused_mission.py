@@ -1,4 +1,4 @@
-"""The mission engine's compiled backend (numba, optional extra ``fast``): the robot program of
+"""The mission engine's compiled backend (numba, optional extra ``compiled``): the robot program of
 ``robot.program``, compiled robot by robot, with the network (delay, loss, noise) and the
 sensing in the same kernel, for a batch of rings, many instants per call.
 

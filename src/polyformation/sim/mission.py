@@ -944,7 +944,7 @@ def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = 
         return "numpy"
     if backend == "fused" and not fused.available():
         raise InputError("the fused mission backend needs numba: pip install "
-                         "'polyformation[fast]'")
+                         "'polyformation[compiled]'")
     if backend == "auto":
         big = robots >= AUTO_FUSED_ROBOTS or robots * steps >= AUTO_FUSED_WORK
         return "fused" if fused.available() and big else "numpy"

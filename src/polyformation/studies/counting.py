@@ -5,7 +5,7 @@ one chain per size, ideal (``settling``) and under velocity noise, message loss 
 
 Examples
 --------
->>> [(r["robots"], r["correct"], r["max_settled_step"]) for r in settling("fast", [2, 9], runs=3)]
+>>> [(r["robots"], r["correct"], r["max_settled_step"]) for r in settling("echo", [2, 9], runs=3)]
 [(2, 3, 17), (9, 3, 59)]
 """
 
@@ -19,7 +19,7 @@ from .robustness import estimation_point
 
 __all__ = ["settling", "perturbed", "PERTURBATION_GRID", "STEPS_PER_ROBOT_TARGET"]
 
-#: The target of the fast strategy: a settled count within this many steps per robot.
+#: The target of the echo strategy: a settled count within this many steps per robot.
 STEPS_PER_ROBOT_TARGET = 10
 #: The conditions of the perturbed study (velocity noise in excitations: the excitation is
 #: 1 m/s), one at a time and all together.
@@ -74,7 +74,7 @@ def perturbed(strategy: str, robots: int, *, runs: int, grid=PERTURBATION_GRID,
 
     Examples
     --------
-    >>> [r["correct"] for r in perturbed("fast", 5, runs=2, grid=[{"loss": 0.3}])]
+    >>> [r["correct"] for r in perturbed("echo", 5, runs=2, grid=[{"loss": 0.3}])]
     [2]
     """
     cap = 20 * robots + 200
