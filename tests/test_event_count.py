@@ -251,5 +251,6 @@ def test_the_former_name_fast_still_counts_by_echo_with_a_one_line_notice(capsys
     out, err = capsys.readouterr()
     assert err == "polyform: notice: the strategy 'fast' is now called 'echo'\n"
     assert json.loads(out)["strategy"] == "echo"
-    sc = load_scenario("triangle-7").replace(estimation={"strategy": "fast"})
+    with pytest.warns(FutureWarning, match="now called 'echo'"):
+        sc = load_scenario("triangle-7").replace(estimation={"strategy": "fast"})
     assert sc.estimation.strategy == "echo"
