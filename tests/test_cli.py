@@ -64,7 +64,7 @@ def test_estimate_keys_say_whether_a_count_was_declared_and_whether_it_is_right(
 
 
 def test_progress_goes_to_stderr_with_a_total_and_the_time_left(capsys, monkeypatch):
-    import polyformation.cli as cli
+    import polyformation.cli.common as cli
 
     monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.0)  # a line at every report
     d = call_json(capsys, "run", "triangle-7")  # stdout: exactly one JSON object

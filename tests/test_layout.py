@@ -131,6 +131,32 @@ def test_no_function_is_longer_than_about_80_lines():
     assert not long, long
 
 
+#: The size a module should stay under (lines), and the command's modules' (each of them).
+LONGEST_MODULE, LONGEST_COMMAND_MODULE = 600, 500
+#: Modules still over that size, each with the most lines it may have: a ratchet, lowered as
+#: they are split (the robot process into protocol and I/O, the engine's and the mission's
+#: steppers into their own modules), never raised.
+OVERSIZED = {"sim.fused_mission": 680, "io.scenario": 725, "sim.fused": 725,
+             "studies.reproduce": 780, "runtime.launcher": 830, "robot.program": 880,
+             "sim.engine": 930, "sim.mission": 965, "runtime.node": 1070}
+
+
+def test_modules_stay_small_and_the_oversized_do_not_grow():
+    too_long = []
+    for path in ROOT.rglob("*.py"):
+        name = _module_name(path)
+        limit = LONGEST_COMMAND_MODULE if name.split(".")[0] == "cli" else LONGEST_MODULE
+        limit = OVERSIZED.get(name, limit)
+        size = len(path.read_text().splitlines())
+        if size > limit:
+            too_long.append(f"{name}: {size} lines (at most {limit})")
+    assert not too_long, too_long
+    assert not (ROOT / "cli.py").exists()  # the command is a package of small modules
+    for name in OVERSIZED:  # an entry for a module that is gone or small again goes too
+        path = ROOT / (name.replace(".", "/") + ".py")
+        assert len(path.read_text().splitlines()) > LONGEST_MODULE, name
+
+
 def test_public_names_keep_working():
     for name in pf.__all__:
         assert hasattr(pf, name), name

@@ -1,0 +1,230 @@
+"""The commands that run robots outside the simulation: ``robot``, ``swarm`` and ``fly``."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..errors import InputError
+from ..io.files import check_writable
+from ..model.estimators import STRATEGIES
+from ..model.formation_laws import FORMATION_LAWS
+from .common import (FLIGHT_BODIES, _check_strategy, _emit_json, _flight_body, _load_any_scenario,
+                     _one_line, _parse_arena, _progress, app)
+from .printing import _print_flight, _print_mission, _print_packets, _print_run, _print_swarm
+
+
+@app.command()
+def robot(
+    scenario: str = typer.Argument(..., help="TOML file or built-in name (every robot of a "
+                                   "swarm runs the same)"),
+    swarm: str = typer.Option(..., "--swarm", help="the swarm's name (its Zenoh keys)"),
+    robot_id: int = typer.Option(..., "--id", help="this robot's id in the ring"),
+    endpoint: Optional[str] = typer.Option(None, help="listen here, e.g. tcp/127.0.0.1:7447"),
+    connect: Optional[list[str]] = typer.Option(None, help="connect to this endpoint "
+                                                "(repeat)"),
+    key: Optional[Path] = typer.Option(None, help="shared key file: HMAC-SHA256 on every "
+                                       "message, drop what fails it"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration (TLS, "
+                                                "users, routers) instead of loopback peers"),
+    log_dir: Optional[Path] = typer.Option(None, help="write this robot's log here"),
+    rate: Optional[float] = typer.Option(None, help="run on the wall clock at this rate [Hz] "
+                                         "instead of lockstep"),
+    start_at: Optional[float] = typer.Option(None, help="with --rate: wall-clock time of "
+                                             "instant 0 (seconds since the epoch)"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
+    join_after: Optional[int] = typer.Option(None, help="join the ring behind this robot"),
+    join_at: int = typer.Option(0, help="with --join-after: join at this instant (counted "
+                                "from the start; after the phase switch)"),
+    wait_timeout: float = typer.Option(10.0, help="give up after waiting this long for a "
+                                       "neighbour [s], at start-up too"),
+    startup_timeout: Optional[float] = typer.Option(None, help="wait this long at start-up "
+                                                    "for the neighbours to appear [s] "
+                                                    "(default: --wait-timeout)"),
+    halt_at: Optional[int] = typer.Option(None, hidden=True, help="lockstep: stop before "
+                                          "this instant and wait to be killed"),
+    join_due: Optional[list[str]] = typer.Option(None, hidden=True, help="INSTANT:ID: robot "
+                                                 "ID joins behind this one at INSTANT"),
+    bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
+) -> None:
+    """One robot: the robot program in its own process, talking to its two ring neighbours over
+    Zenoh (normally started by `polyform swarm`)."""
+    from ..runtime.node import NodeConfig, RobotNode, die_with_parent
+    from ..runtime.wire import read_key
+
+    die_with_parent()
+    if rate is not None and not rate > 0:
+        raise InputError(f"--rate must be > 0, got {rate}")
+    if not wait_timeout > 0:
+        raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
+    if startup_timeout is not None and not startup_timeout > 0:
+        raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
+    due = []
+    for text in join_due or []:
+        at, _, rid = text.partition(":")
+        try:
+            due.append((int(at), int(rid)))
+        except ValueError:
+            raise InputError(f"--join-due must be INSTANT:ID, got '{text}'") from None
+    if log_dir is not None:
+        check_writable(log_dir)
+    cfg = NodeConfig(swarm=swarm, robot=robot_id, scenario=_load_any_scenario(scenario),
+                     listen=endpoint, connect=list(connect or []),
+                     key=read_key(key) if key is not None else None,
+                     zenoh_config=str(zenoh_config) if zenoh_config else None,
+                     log_dir=str(log_dir) if log_dir else None, rate_hz=rate,
+                     start_at=start_at, formation_steps=max_steps, join_after=join_after,
+                     join_at=join_at, wait_timeout=wait_timeout,
+                     startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
+                     bare=bare)
+    status = RobotNode(cfg).run()
+    # Zenoh's callback threads must not keep a finished robot alive (they are not daemons):
+    # leave now, with the robot's status
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
+@app.command()
+def swarm(
+    scenario: str = typer.Argument("triangle-7", help="TOML file or built-in name"),
+    lockstep: bool = typer.Option(False, "--lockstep", help="each instant waits for both "
+                                  "neighbours' messages (the default)"),
+    rate: Optional[float] = typer.Option(None, help="run on the wall clock at this rate [Hz]"),
+    kill: Optional[list[str]] = typer.Option(None, help="ROBOT@STEP: SIGKILL that robot's "
+                                             "process at instant STEP (counted from the start, "
+                                             "as --crash; after the phase switch)"),
+    join: Optional[list[str]] = typer.Option(None, help="AFTER@STEP: a new robot joins "
+                                             "behind AFTER at instant STEP (from the start; "
+                                             "after the phase switch)"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
+    key: Optional[Path] = typer.Option(None, help="shared key file for HMAC-SHA256"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration"),
+    timeout: float = typer.Option(600.0, help="end everything after this long [s]"),
+    wait_timeout: float = typer.Option(10.0, help="a robot gives up after waiting this long "
+                                       "for a neighbour [s]"),
+    out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Every robot its own process: launch the swarm over Zenoh on loopback, play the ground
+    station, kill and join robots when told, and gather the result."""
+    from ..runtime.wire import read_key
+    from ..sim.simulation import expected_steps
+    from ..runtime.launcher import SwarmError, parse_fault, run_swarm
+
+    if lockstep and rate is not None:
+        raise InputError("give --lockstep or --rate HZ, not both")
+    if rate is not None and not rate > 0:
+        raise InputError(f"--rate must be > 0, got {rate}")
+    if key is not None:
+        read_key(key)
+    if out is not None:
+        check_writable(out)
+    faults = ([parse_fault("kill", k) for k in kill or []]
+              + [parse_fault("join", j) for j in join or []])
+    sc = _load_any_scenario(scenario)
+    est_steps, form_steps = expected_steps(sc)
+    try:
+        with _progress(not quiet, f"swarm {sc.name or scenario} (the anchor's instant)",
+                       total=est_steps + (max_steps or form_steps), unit="instants") as prog:
+            res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
+                            key_file=key, zenoh_config=zenoh_config, timeout=timeout,
+                            wait_timeout=wait_timeout, force=force, progress=prog)
+    except SwarmError as e:
+        sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
+        raise typer.Exit(1)
+    summary = res.summary()
+    written = res.save(out) if out is not None else []
+    if json_out:
+        _emit_json(summary)
+        return
+    if summary.get("mission"):
+        _print_mission(res.result, summary)
+    else:
+        _print_run(res.result, summary, scenario)
+    _print_swarm(summary)
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
+@app.command()
+def fly(
+    scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
+    body: Optional[str] = typer.Option(None, help="what carries the robots: "
+                                       + FLIGHT_BODIES.help() + " (default kinematic)"),
+    backend: Optional[str] = typer.Option(None, hidden=True, help="the former name of --body"),
+    law: Optional[str] = typer.Option(None, help="formation law: " + FORMATION_LAWS.choices()),
+    height: Optional[float] = typer.Option(None, help="flight height [m]"),
+    max_speed: Optional[float] = typer.Option(None, "--max-speed",
+                                              help="largest commanded speed allowed [m/s]"),
+    arena: Optional[str] = typer.Option(None, help="X0,X1,Y0,Y1 [m]: no drone may leave it"),
+    safety_radius: Optional[float] = typer.Option(None, "--safety-radius",
+                                                  help="no two drones closer than this [m]"),
+    uris: Optional[str] = typer.Option(None, help="comma-separated Crazyflie URIs, one per "
+                                       "robot in ring order (cflib)"),
+    strategy: Optional[str] = typer.Option(None, help="estimation strategy: "
+                                           + STRATEGIES.choices()),
+    setpoint_hz: Optional[float] = typer.Option(None, "--setpoint-hz",
+                                                help="setpoints streamed per second"),
+    mocap_noise: float = typer.Option(0.0, "--mocap-noise", help="std of the noise on every "
+                                      "sensed position [m] (simulated bodies)"),
+    seed: int = typer.Option(0, help="seed of the motion-capture noise"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="cflib: record every packet cflib "
+                                 "would send, no radio (--out writes them to packets.csv)"),
+    packets: bool = typer.Option(False, "--packets", help="with --dry-run: also print every "
+                                 "packet on stdout, one line each, before the summary"),
+    out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
+                               "chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Fly a scenario: takeoff, estimation, formation, hover, landing, on simulated or real
+    Crazyflies. The flight is first predicted with the kinematic body and refused (exit 2)
+    when a drone would leave the arena, come closer than the safety radius or pass the speed
+    limit."""
+    from ..runtime.body import BodyError
+    from ..runtime.flight import fly as run_flight
+    from ..sim.simulation import expected_steps
+
+    if packets and not dry_run:
+        raise InputError("--packets goes with --dry-run (it prints the recorded packets)")
+    if out is not None:
+        check_writable(out)
+    flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
+              "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
+              "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
+    backend = _flight_body(body, backend)
+    sc = _load_any_scenario(scenario).replace(
+        estimation={"strategy": strategy and _check_strategy(strategy)},
+        formation={"law": law and FORMATION_LAWS.canonical(law)})
+    try:
+        with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
+                       total=sum(expected_steps(sc)) + 2, unit="instants") as prog:
+            res = run_flight(sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise,
+                             seed=seed, progress=prog, **flight)
+    except BodyError as e:
+        sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
+        raise typer.Exit(1)
+    summary = res.summary()
+    if packets and not json_out:
+        _print_packets(res.body.stream())
+    written = res.save(out) if out is not None else []
+    if json_out:
+        _emit_json(summary)
+        return
+    _print_run(res.run, res.run.summary(), scenario)
+    _print_flight(summary)
+    if dry_run:
+        count = sum(1 for _ in res.body.stream())
+        where = (f"written to {out / 'packets.csv'}" if written else
+                 "--out DIR writes them to packets.csv, --packets prints them")
+        print(f"dry run: {count} packets recorded ({where})")
+    if written:
+        print(f"wrote the run and the flight log to {out}")

@@ -1,0 +1,276 @@
+"""The commands of the studies and the files: ``reproduce``, ``robustness``, ``compare``,
+``animate``, ``view``, ``bench``, ``sweep`` and ``version``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .._version import __version__
+from ..errors import InputError
+from ..io.files import check_writable, check_writable_file
+from .common import _emit_json, _load_any_scenario, _load_or_run, _progress, app
+from .printing import bench_table
+
+
+@app.command()
+def reproduce(
+    out: Path = typer.Option(Path("reproduction"), help="folder for report.md, report.html, "
+                             "claims.json and the figures"),
+    quick: bool = typer.Option(False, help="smaller grids and fewer runs (about 30 s)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print claims.json's object"),
+) -> None:
+    """Regenerate Section V of the paper and check every claim: report.md, report.html,
+    claims.json."""
+    from ..studies.reproduce import build_report, work_units, write_reproduction
+
+    check_writable(out)
+    with _progress(not quiet, "reproducing Section V", total=work_units(quick),
+                   unit="parts") as prog:
+        rep = build_report(quick=quick, progress=prog)
+    write_reproduction(rep, out)
+    if json_out:
+        _emit_json(rep.claims_json())
+        return
+    verdicts = [c.verdict for c in rep.claims]
+    print(f"{len(rep.claims)} claims checked: {verdicts.count('agree')} agree, "
+          f"{verdicts.count('partly')} partly, {verdicts.count('differ')} differ "
+          f"({rep.facts['elapsed_s']:.0f} s)")
+    for c in rep.claims:
+        print(f"  {c.verdict:<7} {c.source}: {c.claim}")
+    print(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'claims.json'} and "
+          f"{len(rep.figures)} figures")
+
+
+@app.command()
+def robustness(
+    out: Path = typer.Option(Path("robustness"), help="folder for robustness.md, .html, "
+                             ".json and the figures"),
+    runs: int = typer.Option(200, help="Monte Carlo runs per point"),
+    quick: bool = typer.Option(False, help="small grids and a 7-robot join/leave (about a "
+                               "minute with --runs 20)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print the tolerated limits as JSON"),
+) -> None:
+    """Measure what holds under noise, loss, delay, leaving and joining: Monte Carlo report."""
+    from ..studies.robustness import (TOLERANCE_HEADERS, build_study, tolerance_rows,
+                                     work_units, write_robustness)
+    from ..viz.report import text_table
+
+    if not 1 <= runs <= 100_000:
+        raise InputError(f"--runs must be in 1..100000, got {runs}")
+    check_writable(out)
+    with _progress(not quiet, "robustness study", total=work_units(quick),
+                   unit="points") as prog:
+        study = build_study(quick=quick, runs=runs, progress=prog)
+    written = write_robustness(study, out)
+    if json_out:
+        _emit_json({"tolerates": study["tolerates"], "runs": runs,
+                    "recovery": study["join_leave"].recovery()})
+        return
+    if study["tolerates"]:
+        print(text_table(TOLERANCE_HEADERS, tolerance_rows(study["tolerates"])))
+    recovery = study["join_leave"].recovery()
+    if recovery:
+        print()
+        print(text_table([f"{study['join_leave'].name}: event", "recovered after [s]"],
+                         [[r["event"], "never" if r["recovery_time"] is None
+                           else round(r["recovery_time"], 1)] for r in recovery]))
+    print(f"wrote {len(written)} files to {out} ({study['elapsed_s']:.0f} s)")
+
+
+@app.command()
+def compare(
+    scenario: str = typer.Argument("hexagon-120", help="TOML file or built-in name"),
+    max_speed: float = typer.Option(1.0, "--max-speed", help="speed limit for every law [m/s]"),
+    skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
+    out: Optional[Path] = typer.Option(None, help="write compare.json, compare.md and "
+                                       "compare.png here"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Formation laws side by side: displacement-based consensus (the textbook baseline), the
+    paper's law and the fast law, under one speed limit."""
+    from ..studies.compare import compare as run_compare
+    from ..studies.compare import public, write_compare
+
+    if out is not None:
+        check_writable(out)
+    from ..studies.compare import LAWS
+
+    with _progress(not quiet, "comparing the formation laws", total=len(LAWS),
+                   unit="laws") as prog:
+        res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
+                          skip_estimation=skip_estimation, progress=prog)
+    written = write_compare(res, out) if out is not None else []
+    if json_out:
+        _emit_json(public(res))
+        return
+    b = res["bound_time_s"]
+    print(f"{res['scenario']}: {res['robots']} robots, speed limit {max_speed:g} m/s, "
+          f"travel-time bound {b:.1f} s")
+    print(f"{'law':>10} {'local':>6} {'steps':>7} {'time s':>8} {'x bound':>8} "
+          f"{'excursion m':>12} {'final error':>12}")
+    for r in res["rows"]:
+        t = r["converged_time_s"]
+        print(f"{r['law']:>10} {'yes' if r['local'] else 'no':>6} "
+              f"{'-' if t is None else r['converged_step']:>7} "
+              f"{'-' if t is None else f'{t:.1f}':>8} {'-' if t is None else f'{t / b:.2f}':>8} "
+              f"{r['peak_excursion_m']:>12.2f} {r['final_vertex_error']:>12.2e}")
+    if written:
+        print(f"wrote {len(written)} files to {out}")
+
+
+@app.command()
+def animate(
+    source: str = typer.Argument(..., help="run folder (from run --out) or scenario"),
+    out: Path = typer.Option(..., help="FILE.gif or FILE.mp4"),
+    fps: int = typer.Option(15, help="frames per second"),
+    duration: float = typer.Option(10.0, help="length of the animation [s]; frames are "
+                                   "sampled evenly in time"),
+    size: int = typer.Option(520, help="frame width and height [px]"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+) -> None:
+    """Animate a run: ring edges, vertex robots, target outline, time and phase."""
+    from ..viz.animate import write_animation
+
+    if not 100 <= size <= 2000:
+        raise InputError(f"--size must be in 100..2000, got {size}")
+    check_writable_file(out)
+    result = _load_or_run(source, quiet)
+    frames = max(2, round(fps * duration))
+    with _progress(not quiet, f"rendering {out.name}", total=frames, unit="frames") as prog:
+        path = write_animation(result, out, fps=fps, duration=duration, size_px=size,
+                               progress=prog)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {frames} frames)")
+
+
+@app.command()
+def view(
+    source: str = typer.Argument(..., help="run folder (from run --out) or scenario"),
+    out: Optional[Path] = typer.Option(None, help="HTML file (default: RUN_DIR/view.html)"),
+    max_frames: int = typer.Option(600, help="frames kept, evenly in time"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+) -> None:
+    """Write one self-contained HTML page that plays a run (no network needed)."""
+    from ..io.files import atomic_write_bytes
+    from ..viz.view import viewer_html
+
+    if max_frames < 2:
+        raise InputError(f"--max-frames must be >= 2, got {max_frames}")
+    if out is not None:
+        check_writable_file(out)
+    result = _load_or_run(source, quiet)
+    if out is None:
+        out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
+    path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
+
+
+@app.command()
+def bench(
+    robots: Optional[list[int]] = typer.Option(None, "--robots", "-n", help="ring sizes "
+                                               "(repeat the option); default 1e3, 1e5, 1e6"),
+    batch: Optional[int] = typer.Option(None, "--batch", "-b", help="rings of 120 robots in "
+                                        "the batch rows (default 1000; with --mission 200)"),
+    mission: bool = typer.Option(False, "--mission", help="time the mission engine (noise "
+                                 "and loss) on its NumPy and fused backends instead"),
+    quick: bool = typer.Option(False, help="fewer steps and no 1e6 case"),
+    engine: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat); "
+                                               "with --mission: mission-fused | "
+                                               "mission-numpy"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print a JSON list of rows"),
+) -> None:
+    """Robot-steps per second and peak memory of each engine, measured in one run."""
+    from ..sim import fused
+    from ..studies.bench import default_cases, measure_all, mission_cases, runs_made
+
+    if batch is not None and not 1 <= batch <= 100_000:
+        raise InputError(f"--batch must be in 1..100000, got {batch}")
+    known = ("mission-fused", "mission-numpy") if mission else ("fused", "numpy", "python")
+    engines = tuple(engine) if engine else known
+    for e in engines:
+        if e not in known:
+            raise InputError(f"unknown engine '{e}' (choose from {', '.join(known)})")
+    fused_name = "mission-fused" if mission else "fused"
+    if fused_name in engines and not fused.available():
+        if engine:
+            raise InputError("the fused engine needs numba: pip install 'polyformation[compiled]'")
+        engines = tuple(e for e in engines if e != fused_name)
+    if mission:
+        if robots:
+            raise InputError("--mission times rings of 120 robots; leave out --robots")
+        cases = mission_cases(quick=quick, batch=batch, engines=engines)
+    else:
+        for n in robots or []:
+            if n < 12:
+                raise InputError(f"--robots must be >= 12, got {n}")
+        cases = default_cases(quick=quick, robots=robots, engines=engines, batch=batch)
+    with _progress(not quiet, "benchmarking", total=runs_made(cases),
+                   unit="runs") as prog:
+        rows = measure_all(cases, repeats=3, progress=prog)
+    if json_out:
+        sys.stdout.write(json.dumps(rows) + "\n")
+        return
+    print(bench_table(rows))
+
+
+@app.command()
+def sweep(
+    spec: Path = typer.Argument(..., help="sweep spec (TOML)"),
+    out: Path = typer.Option(..., help="results: FILE.csv (or FILE.parquet with pyarrow)"),
+    scheduler: Optional[str] = typer.Option(None, help="existing Dask scheduler, "
+                                            "tcp://HOST:PORT (default: a local cluster)"),
+    workers: Optional[int] = typer.Option(None, help="local cluster workers (default: cores)"),
+    serial: bool = typer.Option(False, help="run in this process, without Dask"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+    json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
+) -> None:
+    """Run a grid of runs on Dask, one row per run; resumable with the same --out."""
+    from ..studies.sweep import load_spec, read_rows, run_sweep
+
+    sp = load_spec(spec)
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if not str(out) or out.is_dir() or out.suffix.lower() not in (".csv", ".parquet"):
+        raise InputError(f"--out must be a file ending in .csv or .parquet, got '{out}'")
+    check_writable_file(out)
+    parquet = out.suffix.lower() == ".parquet"
+    if parquet:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise InputError("Parquet output needs pyarrow (pip install pyarrow), or write "
+                             "a .csv") from None
+    journal = out.with_suffix(".csv") if parquet else out
+    total = len(sp.points())
+    with _progress(not quiet, "sweep", total=total,
+                   completed=len(read_rows(journal)), unit="runs") as prog:
+        info = run_sweep(sp, journal, scheduler=scheduler, workers=workers, serial=serial,
+                         progress=prog)
+    if parquet:
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        from ..io.files import atomic_target
+
+        with atomic_target(out) as tmp:
+            pq.write_table(pacsv.read_csv(str(journal)), str(tmp))
+        info["out"] = str(out)
+    if json_out:
+        _emit_json(info)
+        return
+    print(f"{info['total']} runs: {info['ran']} ran now, {info['skipped']} already in "
+          f"{journal}; results in {info['out']}")
+
+
+@app.command()
+def version() -> None:
+    """Print the version."""
+    print(__version__)
