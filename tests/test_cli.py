@@ -497,3 +497,15 @@ def test_the_readme_main_job_installs_the_core_only_and_runs_without_the_extras(
                  "vertex_errors.png", "vertex_speeds.png"):
         assert (tmp_path / "tri" / name).is_file(), name
         assert f"`{name}`" in readme, name
+
+
+def test_run_takes_the_backend_and_the_summary_names_it(capsys):
+    s = call_json(capsys, "run", "triangle-7", "--backend", "numpy", "-q")
+    assert s["backend"] == {"estimation": "numpy", "formation": "numpy"}
+    m = call_json(capsys, "run", "triangle-7", "--max-speed", "0.5", "--backend", "per-robot",
+                  "-q")
+    assert m["backend"] == "per_robot"
+    assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "gpu"),
+                          "unknown backend 'gpu' (choose from auto, numpy, fused, per_robot)")
+    assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "per_robot"),
+                          "the per_robot backend runs missions")

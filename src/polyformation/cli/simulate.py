@@ -17,6 +17,7 @@ from ..model.analysis import PHASES, check_one_chain, stability_report
 from ..model.estimators import STRATEGIES, strategy_sigma
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
+from ..sim.simulation import BACKENDS
 from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY,
                      PERTURBATION_SEED, STALE_MESSAGES, _check_stale_messages, _check_strategy,
                      _emit_json, _finite_positive, _perturbation_changes, _progress, app)
@@ -236,6 +237,7 @@ def run(
                                       "gains): " + FORMATION_LAWS.help()),
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
                                            "scenario's): " + STRATEGIES.help()),
+    backend: str = typer.Option("auto", help="the executor: " + BACKENDS.help()),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -256,7 +258,7 @@ def run(
                    total=sum(expected_steps(sc, skip_estimation)),
                    at_most=sc.is_mission) as prog:
         result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog,
-                              stop_when_formed=max_steps is None)
+                              stop_when_formed=max_steps is None, backend=backend)
     summary = result.summary()
     written = []
     if out is not None:

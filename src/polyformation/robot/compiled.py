@@ -212,18 +212,53 @@ if numba is not None:  # pragma: no branch
             ratio = math.sqrt(f[6] * f[6] + f[7] * f[7]) / c[4]
         return news, est_now, measured, ratio
 
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _in_band(x, band):
+        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
+        ``estimators.stop_update`` decides it)."""
+        if math.isfinite(x):
+            near = np.int64(np.rint(x))
+            if near >= 1 and abs(x - near) <= band:
+                return near
+        return np.int64(-1)
+
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
+                   settle_until_stop, ended):
+        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
+        only (the callers load and store its arrays: helpers that take arrays cost two
+        atomic reference counts per array and call, more than the rule itself). Its estimate
+        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
+        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
+        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
+        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
+        the table (``-1``: none; then the caller keeps nothing and calls again)."""
+        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
+            lw = k
+        if ended == 1:
+            return nh, rn, dn, lw, False, np.int64(-1)
+        r = np.int64(0)
+        if near >= 1:
+            r = rn + 1 if near == nh else np.int64(1)
+        if near >= 1 and r >= max(min_window, 4 * near):
+            if near >= nw:
+                return near, r, dn, lw, False, near
+            if r >= win and not dn:
+                return near, r, True, lw, True, np.int64(-1)
+        return near, r, dn, lw, False, np.int64(-1)
+
+
     @_jit
-    def _stop(f, i, x, c):
-        """``stop_update`` up to the window: returns (due: the window decides, near)."""
+    def _stop(f, i, k, x, c):
+        """``stop_update`` up to the window, by the rule's own step (``_rule_next``, which
+        the mission kernel and the phase engine's compiled rule run too) with no window
+        table: returns (due: the window decides, near)."""
         f[22] = x
-        finite = math.isfinite(x)
-        near = np.int64(np.rint(x)) if finite else -1
-        inband = finite and near >= 1 and abs(x - near) <= c[6]
-        if not inband:
-            near = -1
-        i[6] = (i[6] + 1 if near == i[5] else 1) if inband else 0
-        i[5] = near
-        return inband and i[6] >= max(int(c[17]), 4 * near), near
+        near = _in_band(x, c[6])
+        nh, rn, _, _, _, due = _rule_next(k, near, False, i[5], i[6], False, 0, 0, 0,
+                                           int(c[17]), False, 0, 0)
+        i[5], i[6] = nh, rn
+        return due >= 1, due
 
     @_jit
     def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v, est_law, nv, vx):
@@ -354,7 +389,7 @@ class FastRobot:
         due = False
         if measured:
             x = float(estimate_count(np.array([ratio]), p.delta_e, p.strategy)[0])
-            due, near = _stop(f, i, x, c)
+            due, near = _stop(f, i, k, x, c)
         if due:
             win = p.rule.window(int(near), p.delta_e, p.sigma_e)
             if p.smoothing > 1:
@@ -385,7 +420,7 @@ def _warm() -> None:
     c = _consts(Params.make(delta_e=0.1, dt=1.0))
     z = np.zeros(2)
     _sense(f, i, 0, np.zeros(11), c)
-    _stop(f, i, 1.0, c)
+    _stop(f, i, 0, 1.0, c)
     est, nv, vx = law_functions(FORMATION_LAWS.get("paper"))[0], *law_functions(
         FORMATION_LAWS.get("paper"))
     _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)

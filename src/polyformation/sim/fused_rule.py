@@ -1,6 +1,7 @@
 """The stopping rule and the count's formulas compiled (numba), for the mission kernel and the
 phase engine's estimation: ``count_of`` is ``estimators.estimate_count`` for one robot, the
-rule's step (``_rule_next``) is ``estimators.stop_update`` on numbers, and
+rule's step (``_rule_next``, ``robot.compiled``'s: the compiled robot, the mission kernel and
+the phase engine's rule run the one compiled step) is ``estimators.stop_update`` on numbers, and
 ``ruled_estimation_steps`` / ``stop_rule_steps`` run the whole rule of a chunk of instants
 in a kernel (the phase engine calls them; its bookkeeping is the engine's ``_Bookkeeping``).
 
@@ -67,51 +68,17 @@ _T = 16
 
 
 if fused.available():  # pragma: no branch
+    from ..robot.compiled import _in_band, _rule_next  # the rule's step, the compiled robot's
+
     njit, prange = numba.njit, numba.prange
     _count_scalar = njit(cache=True, error_model="numpy")(_count_of)
     _count_in = njit(inline="always", cache=True, error_model="numpy")(_count_of)
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _in_band(x, band):
-        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
-        ``estimators.stop_update`` decides it)."""
-        if math.isfinite(x):
-            near = np.int64(np.rint(x))
-            if near >= 1 and abs(x - near) <= band:
-                return near
-        return np.int64(-1)
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _window(windows, c):
         if c < 0 or c >= windows.size:
             return np.int64(9223372036854775807)
         return windows[c]
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
-                   settle_until_stop, ended):
-        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
-        only (the callers load and store its arrays: helpers that take arrays cost two
-        atomic reference counts per array and call, more than the rule itself). Its estimate
-        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
-        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
-        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
-        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
-        the table (``-1``: none; then the caller keeps nothing and calls again)."""
-        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
-            lw = k
-        if ended == 1:
-            return nh, rn, dn, lw, False, np.int64(-1)
-        r = np.int64(0)
-        if near >= 1:
-            r = rn + 1 if near == nh else np.int64(1)
-        if near >= 1 and r >= max(min_window, 4 * near):
-            if near >= nw:
-                return near, r, dn, lw, False, near
-            if r >= win and not dn:
-                return near, r, True, lw, True, np.int64(-1)
-        return near, r, dn, lw, False, np.int64(-1)
-
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _wrong(x, has_truth, t):
