@@ -509,3 +509,12 @@ def test_run_takes_the_backend_and_the_summary_names_it(capsys):
                           "unknown backend 'gpu' (choose from auto, numpy, fused, per_robot)")
     assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "per_robot"),
                           "the per_robot backend runs missions")
+
+
+def test_a_compiled_backend_without_numba_is_one_line(capsys, monkeypatch):
+    from polyformation.sim import fused
+
+    monkeypatch.setattr(fused, "available", lambda: False)
+    for extra in ([], ["--max-speed", "0.5"]):  # the phase engine, a mission
+        assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "fused", *extra),
+                              "needs numba: pip install 'polyformation[compiled]'")

@@ -196,10 +196,12 @@ AUTO_FUSED_ROBOTS = 4096
 def _engine(engine: str, robots: int = AUTO_FUSED_ROBOTS) -> str:
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "auto":
-        from . import fused
+    from . import fused
 
+    if engine == "auto":
         return "fused" if fused.available() and robots >= AUTO_FUSED_ROBOTS else "numpy"
+    if engine == "fused" and not fused.available():
+        raise InputError("the fused engine needs numba: pip install 'polyformation[compiled]'")
     return engine
 
 
