@@ -46,7 +46,7 @@ from .stability import (
     spectral_radius,
 )
 
-__all__ = ["FormationLaw", "FORMATION_LAWS", "formation_law"]
+__all__ = ["FormationLaw", "FORMATION_LAWS", "ESTIMATION_LAW", "formation_law"]
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,12 @@ FORMATION_LAWS.register(FormationLaw(
     params=("alpha", "dt", "beta"), non_vertex=laws.fast_midpoint_law, vertex=laws.fast_vertex_law,
     uses_sigma=False, momentum=True, radius=_fast_radius, limit=_fast_limit,
     best_gains=_fast_gains, knows="the same as the paper's law"))
+
+
+#: The estimation phase's law (3)/(16) in a law's form: every robot of a chain being counted
+#: runs the midpoint law, whatever the formation law (not registered: it is no formation law).
+ESTIMATION_LAW = FormationLaw("estimation", "the midpoint law of the estimation (3)/(16)",
+                              non_vertex=paper_non_vertex, vertex=paper_vertex)
 
 
 def formation_law(name: str) -> FormationLaw:

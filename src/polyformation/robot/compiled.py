@@ -23,7 +23,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..model.estimators import EVENT_STRATEGIES, estimate_count
-from ..model.formation_laws import FORMATION_LAWS
+from ..model.formation_laws import ESTIMATION_LAW
 from .program import Inbox, Params, Robot, State
 
 try:  # pragma: no cover - numba is an extra
@@ -334,7 +334,7 @@ class FastRobot:
     def p(self, params: Params) -> None:
         self._p = params
         self._c = _consts(params)
-        self._laws = (law_functions(FORMATION_LAWS.get("paper"))[0],
+        self._laws = (law_functions(ESTIMATION_LAW)[0],
                       *law_functions(params.law))
 
     @property
@@ -421,8 +421,7 @@ def _warm() -> None:
     z = np.zeros(2)
     _sense(f, i, 0, np.zeros(11), c)
     _stop(f, i, 0, 1.0, c)
-    est, nv, vx = law_functions(FORMATION_LAWS.get("paper"))[0], *law_functions(
-        FORMATION_LAWS.get("paper"))
+    est, nv, vx = law_functions(ESTIMATION_LAW)[0], *law_functions(ESTIMATION_LAW)
     _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
 
 
