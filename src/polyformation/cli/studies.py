@@ -101,9 +101,9 @@ def compare(
 
     if out is not None:
         check_writable(out)
-    from ..studies.compare import LAWS
+    from ..studies.compare import laws_compared
 
-    with _progress(not quiet, "comparing the formation laws", total=len(LAWS),
+    with _progress(not quiet, "comparing the formation laws", total=len(laws_compared()),
                    unit="laws") as prog:
         res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
                           skip_estimation=skip_estimation, progress=prog)

@@ -73,7 +73,8 @@ class FormationLaw(Variant):
     radius: Optional[Callable] = None
     limit: Optional[Callable] = None
     best_gains: Optional[Callable] = None
-    knows: str = "neighbours' relative positions and velocities; vertex robots r* and the count"
+    knows: str = ("neighbours' relative positions and velocities; vertex robots r* and the chain "
+                  "count")
     sends: str = "its velocity"
     kernel: Optional[str] = None
 

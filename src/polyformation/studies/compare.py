@@ -29,23 +29,33 @@ from ..errors import InputError
 from ..io.files import atomic_write_bytes
 from ..io.scenario import Scenario, load_scenario
 from ..model import laws
+from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import vertex_errors
 from ..sim.engine import first_ok_for_good
 from ..sim.simulation import run_scenario, target_polygon
 
-__all__ = ["compare", "final_places", "write_compare", "plot_compare", "public", "LAWS"]
+__all__ = ["compare", "final_places", "write_compare", "plot_compare", "public", "LAWS",
+           "laws_compared"]
 
-#: The rows, in order: the baseline, the paper's law, the fast law.
-LAWS = ("consensus", "paper", "fast")
+#: The baseline's row: what each robot must know and send under it (for the report).
+CONSENSUS_KNOWS = ("its own place in the polygon and its neighbours' (a global frame)",
+                   "nothing (it senses positions)")
 
-#: What each robot must know and send under each law (for the report).
-KNOWS = {
-    "consensus": ("its own place in the polygon and its neighbours' (a global frame)",
-                  "nothing (it senses positions)"),
-    "paper": ("neighbours' relative positions and velocities; vertex robots r* and the chain "
-              "count", "its velocity"),
-    "fast": ("the same as the paper's law", "its velocity"),
-}
+
+def laws_compared() -> tuple[str, ...]:
+    """The rows, in order: the baseline, then every registered formation law
+    (``model.formation_laws``; the paper's first).
+
+    Examples
+    --------
+    >>> laws_compared()[:3]
+    ('consensus', 'paper', 'fast')
+    """
+    return ("consensus",) + FORMATION_LAWS.names()
+
+
+#: The rows of the laws the package has (``laws_compared()`` adds any a plugin registers).
+LAWS = laws_compared()
 
 #: The consensus baseline's gain in steps: the lagged first-order loop is stable for
 #: ``delta * lambda_max < 1`` with ``lambda_max <= 4`` on a ring; this keeps a margin.
@@ -142,14 +152,16 @@ def compare(scenario, *, max_speed: float | None = 1.0, skip_estimation: bool = 
     bound = (float(np.linalg.norm(q0 - places, axis=1).max() / max_speed)
              if max_speed is not None else None)
     rows = []
-    for law in LAWS:
+    for law in laws_compared():
         t = time.perf_counter()
         row = (_consensus(sc, max_speed) if law == "consensus"
                else _program(sc, law, max_speed, skip_estimation))
         conv = row["converged_step"]
+        knows, sends = (CONSENSUS_KNOWS if law == "consensus" else
+                        (FORMATION_LAWS.get(law).knows, FORMATION_LAWS.get(law).sends))
         rows.append({"law": law, "local": law != "consensus", **row,
                      "converged_time_s": None if conv is None else conv * sc.formation.dt,
-                     "knows": KNOWS[law][0], "sends": KNOWS[law][1],
+                     "knows": knows, "sends": sends,
                      "wall_s": time.perf_counter() - t})
         if progress is not None:
             progress(1)
