@@ -4,8 +4,8 @@ per-robot and compiled backends, the compiled robot, a kinematic flight and robo
 
 import importlib
 import os
+import pathlib
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -15,49 +15,28 @@ from polyformation.model.formation_laws import FORMATION_LAWS
 from polyformation.model.registry import PLUGINS_ENV
 from polyformation.sim.simulation import run_scenario
 
-MODULE = "toy_formation_law_plugin"
-
-#: A law the package does not have: the midpoint without the neighbours' velocities fed
-#: forward, and a vertex robot that tracks its offset with a gain of its own (half the law's).
-SOURCE = textwrap.dedent('''
-    from polyformation.model.formation_laws import FORMATION_LAWS, FormationLaw
-
-
-    def toy_non_vertex(q, q_prev, q_next, v, v_prev, v_next, dt, gain, beta):
-        out = q_prev + q_next
-        out = out - 2.0 * q
-        out *= 0.5 * gain
-        return out
-
-
-    def toy_vertex(q, q_prev, v, v_prev, l_star, dt, gain, beta):
-        out = q_prev - q
-        out = out - l_star
-        out *= 0.5 * gain
-        return out
-
-
-    FORMATION_LAWS.register(FormationLaw(
-        "toy", "the midpoint without feed-forward (a test's plugin)", params=("alpha", "dt"),
-        non_vertex=toy_non_vertex, vertex=toy_vertex, uses_sigma=False), replace=True)
-''')
+#: The example plugin (examples/plugins): a law the package does not have, the midpoint without
+#: the neighbours' velocities fed forward, and a vertex robot that tracks its offset with half
+#: the gain.
+PLUGIN = pathlib.Path(__file__).parent.parent / "examples" / "plugins" / "midpoint_only_law.py"
+MODULE, LAW = PLUGIN.stem, "midpoint-only"
 
 
 @pytest.fixture()
 def toy_law(tmp_path, monkeypatch):
-    (tmp_path / f"{MODULE}.py").write_text(SOURCE)
+    (tmp_path / f"{MODULE}.py").write_text(PLUGIN.read_text())
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path)] + sys.path))
     monkeypatch.setenv(PLUGINS_ENV, MODULE)
     sys.modules.pop(MODULE, None)
     importlib.import_module(MODULE)
-    yield FORMATION_LAWS.get("toy")
-    FORMATION_LAWS.unregister("toy")
+    yield FORMATION_LAWS.get(LAW)
+    FORMATION_LAWS.unregister(LAW)
     sys.modules.pop(MODULE, None)
 
 
 def _scenario(**perturbations):
-    sc = load_scenario("triangle-7").replace(formation={"law": "toy", "max_steps": 3000})
+    sc = load_scenario("triangle-7").replace(formation={"law": LAW, "max_steps": 3000})
     return sc.replace(perturbations=perturbations) if perturbations else sc
 
 
@@ -83,8 +62,8 @@ def _direct(sc, counts, steps):
 
 
 def test_the_toy_law_is_registered_and_refused_unknown_laws_name_it(toy_law):
-    assert "toy" in FORMATION_LAWS.names()
-    with pytest.raises(Exception, match="choose from paper, fast, toy"):
+    assert LAW in FORMATION_LAWS.names()
+    with pytest.raises(Exception, match="choose from paper, fast, midpoint-only"):
         load_scenario("triangle-7").replace(formation={"law": "nope"})
 
 
@@ -92,7 +71,7 @@ def test_the_phase_engine_runs_the_toy_law_as_written(toy_law):
     sc = _scenario()
     res = run_scenario(sc, skip_estimation=True, record_every=1)
     s = res.summary()
-    assert s["formation_law"] == "toy" and s["backend"]["formation"] == "numpy"
+    assert s["formation_law"] == LAW and s["backend"]["formation"] == "numpy"
     assert s["formation_converged_step"] is not None and s["final_vertex_error"] < 1e-3
     counts = sc.ring().chain_sizes
     np.testing.assert_allclose(res.formation.positions[200], _direct(sc, counts, 200),
@@ -104,7 +83,7 @@ def test_every_mission_backend_runs_the_toy_law_alike(toy_law):
     runs = {b: run_scenario(sc, backend=b, record_every=1)
             for b in ("numpy", "per_robot", "fused")}
     ref = runs["numpy"]
-    assert ref.summary()["formation_law"] == "toy" and ref.converged[0] > 0
+    assert ref.summary()["formation_law"] == LAW and ref.converged[0] > 0
     assert ref.max_error[-1, 0] < 1e-3
     for name, res in runs.items():
         assert res.summary()["backend"] == name
@@ -119,7 +98,7 @@ def test_the_compiled_robot_equals_the_program_under_the_toy_law(toy_law):
 
     if not available():
         pytest.skip("numba is not installed")
-    p = Params.make(delta_e=0.1, dt=0.2, alpha_f=0.3, law_f="toy")
+    p = Params.make(delta_e=0.1, dt=0.2, alpha_f=0.3, law_f=LAW)
     for role in ({"vertex": False}, {"vertex": True, "count": 3, "r_star_upstream": (1.0, 2.0)}):
         slow, fast = Robot(p, counting=False, **role), FastRobot(p, counting=False, **role)
         rng = np.random.default_rng(4)
@@ -134,10 +113,10 @@ def test_the_compiled_robot_equals_the_program_under_the_toy_law(toy_law):
 def test_a_kinematic_flight_flies_the_toy_law(toy_law):
     from polyformation.runtime.flight import fly
 
-    sc = load_scenario("crazyflie-7").replace(formation={"law": "toy", "max_steps": 3000})
+    sc = load_scenario("crazyflie-7").replace(formation={"law": LAW, "max_steps": 3000})
     res = fly(sc, "kinematic", force=True)
     s = res.summary()
-    assert s["formation_law"] == "toy" and s["formation_converged_step"] is not None
+    assert s["formation_law"] == LAW and s["formation_converged_step"] is not None
     assert s["final_vertex_error"] < sc.formation.tolerance
 
 
@@ -146,11 +125,31 @@ def test_robot_processes_run_the_toy_law_and_equal_the_simulation(toy_law):
     pytest.importorskip("zenoh")
     from polyformation.runtime.launcher import run_swarm
 
-    sc = load_scenario("triangle-7").replace(formation={"law": "toy", "max_steps": 600})
+    sc = load_scenario("triangle-7").replace(formation={"law": LAW, "max_steps": 600})
     res = run_swarm(sc, timeout=240)
     ref = run_scenario(sc)
     a, b = res.summary(), ref.summary()
-    assert a["formation_law"] == "toy" == b["formation_law"]
+    assert a["formation_law"] == LAW == b["formation_law"]
     assert a["formation_converged_step"] == b["formation_converged_step"]
     np.testing.assert_allclose(res.result.formation.positions, ref.formation.positions,
                                rtol=0, atol=1e-12)
+
+
+def test_the_command_loads_the_plugin_from_the_environment(toy_law):
+    import json
+    import subprocess
+
+    def polyform(*args):
+        return subprocess.run([sys.executable, "-m", "polyformation", *args],
+                              capture_output=True, text=True, timeout=300, env=os.environ)
+
+    done = polyform("run", "triangle-7", "--law", LAW, "--json", "-q")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["formation_law"] == LAW
+    assert LAW in polyform("run", "--help").stdout  # the option's help lists it
+    env_bad = dict(os.environ, POLYFORMATION_PLUGINS="no_such_plugin_module")
+    bad = subprocess.run([sys.executable, "-m", "polyformation", "run", "triangle-7"],
+                         capture_output=True, text=True, timeout=120, env=env_bad)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "polyform: error: cannot import the plugin 'no_such_plugin_module' named in "
+        "$POLYFORMATION_PLUGINS: No module named 'no_such_plugin_module'"]
