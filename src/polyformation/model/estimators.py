@@ -100,7 +100,7 @@ STRATEGIES.register(CountingStrategy(
     "two-instant", "Theorem 4 (corrected): the last two instants", sigma=2,
     label="Theorem 4, corrected"))
 STRATEGIES.register(CountingStrategy(
-    "two-instant-as-printed", "Theorem 4 as printed in the paper (wrong for some chains)",
+    "two-instant-as-printed", "Theorem 4 as printed in the paper (biased; kept for comparison)",
     sigma=2, label="Theorem 4 as printed"))
 STRATEGIES.register(CountingStrategy(
     "echo", "an echo of motion (beyond the paper; the paper's sensing only)", events=True,

@@ -120,9 +120,10 @@ class Registry(Generic[V]):
 
         Examples
         --------
-        >>> r = Registry("backend"); _ = r.register(Variant("compiled", "numba", aliases=("fused",)))
-        >>> r.canonical("compiled")
-        'compiled'
+        >>> r = Registry("strategy")
+        >>> _ = r.register(Variant("echo", "an echo", aliases=("fast",)))
+        >>> r.canonical("echo")
+        'echo'
         """
         if name in self._items:
             return name
@@ -158,7 +159,8 @@ class Registry(Generic[V]):
 
         Examples
         --------
-        >>> r = Registry("law"); _ = r.register(Variant("a", "x")); _ = r.register(Variant("b", "y"))
+        >>> r = Registry("law")
+        >>> _ = r.register(Variant("a", "x")); _ = r.register(Variant("b", "y"))
         >>> r.choices()
         'a | b'
         """
@@ -169,7 +171,8 @@ class Registry(Generic[V]):
 
         Examples
         --------
-        >>> r = Registry("law"); _ = r.register(Variant("a", "x")); _ = r.register(Variant("b", "y"))
+        >>> r = Registry("law")
+        >>> _ = r.register(Variant("a", "x")); _ = r.register(Variant("b", "y"))
         >>> r.help()
         'a: x; b: y'
         """
