@@ -518,3 +518,17 @@ def test_a_compiled_backend_without_numba_is_one_line(capsys, monkeypatch):
     for extra in ([], ["--max-speed", "0.5"]):  # the phase engine, a mission
         assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "fused", *extra),
                               "needs numba: pip install 'polyformation[compiled]'")
+
+
+def test_variants_lists_every_registry(capsys):
+    table = call_json(capsys, "variants")
+    names = {kind: [v["name"] for v in rows] for kind, rows in table.items()}
+    assert names["formation laws"][:2] == ["paper", "fast"]
+    assert names["counting strategies"] == ["latest", "two-instant", "two-instant-as-printed",
+                                            "echo", "token"]
+    assert names["backends"] == ["auto", "numpy", "fused", "per_robot"]
+    assert names["bodies"] == ["kinematic", "crazyflow", "cflib"]
+    echo = next(v for v in table["counting strategies"] if v["name"] == "echo")
+    assert echo["former_names"] == ["fast"]
+    rc, out, err = call(capsys, "variants")
+    assert rc == 0 and "echo" in out and "(formerly fast)" in out

@@ -271,6 +271,32 @@ def sweep(
 
 
 @app.command()
+def variants(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """List the registered variants: formation laws, counting strategies, backends and bodies
+    (with those that plugins named in $POLYFORMATION_PLUGINS add)."""
+    from ..model.estimators import STRATEGIES
+    from ..model.formation_laws import FORMATION_LAWS
+    from ..runtime.flight import BODIES
+    from ..sim.simulation import BACKENDS
+
+    kinds = {"formation laws": FORMATION_LAWS, "counting strategies": STRATEGIES,
+             "backends": BACKENDS, "bodies": BODIES}
+    table = {kind: [{"name": v.name, "about": v.about, "params": list(v.params),
+                     "former_names": list(v.aliases)} for v in reg]
+             for kind, reg in kinds.items()}
+    if json_out:
+        _emit_json(table)
+        return
+    for kind, rows in table.items():
+        print(f"{kind}:")
+        for r in rows:
+            former = f" (formerly {', '.join(r['former_names'])})" if r["former_names"] else ""
+            print(f"  {r['name']:<24} {r['about']}{former}")
+
+
+@app.command()
 def version() -> None:
     """Print the version."""
     print(__version__)

@@ -34,7 +34,7 @@ BACKENDS.register(Variant("auto", "fused where numba is installed and the run is
                                   "else numpy"))
 BACKENDS.register(Variant("numpy", "every robot of a batch at once in NumPy arrays (the "
                                    "reference)"))
-BACKENDS.register(Variant("fused", "the same robot program compiled with numba (the fast "
+BACKENDS.register(Variant("fused", "the same robot program compiled with numba (the compiled "
                                    "extra)"))
 BACKENDS.register(Variant("per_robot", "one robot's program at a time, each on its own "
                                        "memory (missions only)", aliases=("per-robot",)))
