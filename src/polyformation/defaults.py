@@ -11,11 +11,8 @@ ESTIMATION_ALPHA = 0.5
 ESTIMATION_DT = 0.01
 #: Hard cap on estimation steps; the phase normally ends when every vertex robot has stopped.
 ESTIMATION_MAX_STEPS = 500_000
-#: Strategy names. ``latest`` is Theorem 2 (sigma = 1); ``two-instant`` the corrected Theorem 4
-#: (sigma = 2); ``two-instant-as-printed`` the formula as printed in the paper (biased). Beyond
-#: the paper: ``echo`` counts by an echo of motion (the paper's sensing, about 6 n steps) and
-#: ``token`` by a hop-count token (one integer per message, about n steps).
-STRATEGIES = ("latest", "two-instant", "two-instant-as-printed", "echo", "token")
+#: The default counting strategy (Theorem 2); every strategy is registered in
+#: ``model.estimators.STRATEGIES``.
 ESTIMATION_STRATEGY = "latest"
 #: Magnitude (and direction) of the virtual excitation velocity v_n(0) sent by a vertex robot.
 EXCITATION = (1.0, 0.0)
