@@ -15,7 +15,6 @@ import typer
 
 from .._version import __version__
 from ..errors import InputError
-from ..model.estimators import STRATEGIES
 from ..model.registry import load_plugins, notice
 
 
@@ -49,10 +48,6 @@ def _finite_positive(value: float, name: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise InputError(f"{name} must be a finite number > 0, got {value:g}")
     return value
-
-
-def _check_strategy(strategy: str) -> str:
-    return STRATEGIES.canonical(strategy)
 
 
 def _emit_json(obj) -> None:

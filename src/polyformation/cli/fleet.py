@@ -13,7 +13,7 @@ from ..errors import InputError
 from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
-from .common import (FLIGHT_BODIES, _check_strategy, _emit_json, _flight_body, _load_any_scenario,
+from .common import (FLIGHT_BODIES, _emit_json, _flight_body, _load_any_scenario,
                      _one_line, _parse_arena, _progress, app)
 from .printing import _print_flight, _print_mission, _print_packets, _print_run, _print_swarm
 
@@ -202,7 +202,7 @@ def fly(
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
     backend = _flight_body(body, backend)
     sc = _load_any_scenario(scenario).replace(
-        estimation={"strategy": strategy and _check_strategy(strategy)},
+        estimation={"strategy": strategy and STRATEGIES.canonical(strategy)},
         formation={"law": law and FORMATION_LAWS.canonical(law)})
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",

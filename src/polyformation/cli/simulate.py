@@ -19,8 +19,8 @@ from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..sim.simulation import BACKENDS
 from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY,
-                     PERTURBATION_SEED, STALE_MESSAGES, _check_stale_messages, _check_strategy,
-                     _emit_json, _finite_positive, _perturbation_changes, _progress, app)
+                     PERTURBATION_SEED, STALE_MESSAGES, _check_stale_messages, _emit_json,
+                     _finite_positive, _perturbation_changes, _progress, app)
 from .printing import _estimate_result, _print_estimate, _print_mission, _print_run
 
 
@@ -54,7 +54,7 @@ def estimate(
     from ..sim.engine import run_estimation
 
     _finite_positive(spread, "--spread")
-    strategy = _check_strategy(strategy)
+    strategy = STRATEGIES.canonical(strategy)
     rho = check_one_chain(robots, strategy, alpha, dt, max_steps=max_steps, force=force)
     sigma, delta = strategy_sigma(strategy), alpha * dt
     # Section III: robots 0..N-1 real (0 fixed at the origin), virtual robot N at the origin.
@@ -172,7 +172,7 @@ def stability(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Exact stability of one chain, beside the paper's sufficient bound."""
-    _check_strategy(strategy)
+    strategy = STRATEGIES.canonical(strategy)
     if phase not in PHASES:
         raise InputError(f"unknown phase '{phase}' (choose from {', '.join(PHASES)})")
     _finite_positive(alpha, "--alpha")

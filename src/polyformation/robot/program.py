@@ -46,7 +46,7 @@ import numpy as np
 
 from .. import defaults
 from ..model import laws
-from ..model.formation_laws import FORMATION_LAWS as REGISTERED_LAWS
+from ..model.formation_laws import FORMATION_LAWS
 from ..model.formation_laws import FormationLaw
 from ..model.estimators import (EVENT_STRATEGIES, STRATEGIES, StopRule, echo_count,
                                 estimate_count, stop_update, strategy_sigma)
@@ -61,8 +61,6 @@ __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "
 #: excitation alternates in sign at every instant.
 STALE_MESSAGES = ("reuse", "alternate")
 
-#: Formation laws: the names registered in ``model.formation_laws.FORMATION_LAWS``.
-FORMATION_LAWS = REGISTERED_LAWS
 
 
 def next_odd(v):
