@@ -528,6 +528,7 @@ def test_variants_lists_every_registry(capsys):
                                             "echo", "token"]
     assert names["backends"] == ["auto", "numpy", "fused", "per_robot"]
     assert names["bodies"] == ["kinematic", "crazyflow", "cflib"]
+    assert names["transports"] == ["zenoh", "loopback"]
     echo = next(v for v in table["counting strategies"] if v["name"] == "echo")
     assert echo["former_names"] == ["fast"]
     rc, out, err = call(capsys, "variants")

@@ -137,7 +137,7 @@ LONGEST_MODULE, LONGEST_COMMAND_MODULE = 600, 500
 #: they are split (the robot process into protocol and I/O, the engine's and the mission's
 #: steppers into their own modules), never raised.
 OVERSIZED = {"sim.fused_mission": 680, "io.scenario": 725, "sim.fused": 725,
-             "studies.reproduce": 780, "runtime.launcher": 830, "robot.program": 880,
+             "studies.reproduce": 780, "robot.program": 880,
              "sim.engine": 930, "sim.mission": 965, "runtime.node": 1070}
 
 

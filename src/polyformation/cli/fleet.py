@@ -13,6 +13,7 @@ from ..errors import InputError
 from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
+from ..runtime.transport import TRANSPORTS
 from .common import (FLIGHT_BODIES, _emit_json, _flight_body, _load_any_scenario,
                      _one_line, _parse_arena, _progress, app)
 from .printing import _print_flight, _print_mission, _print_packets, _print_run, _print_swarm
@@ -104,6 +105,8 @@ def swarm(
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="formation steps"),
     key: Optional[Path] = typer.Option(None, help="shared key file for HMAC-SHA256"),
     zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration"),
+    transport: str = typer.Option("zenoh", help="what the robots talk over: "
+                                  + TRANSPORTS.help()),
     timeout: float = typer.Option(600.0, help="end everything after this long [s]"),
     wait_timeout: float = typer.Option(10.0, help="a robot gives up after waiting this long "
                                        "for a neighbour [s]"),
@@ -112,8 +115,9 @@ def swarm(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Every robot its own process: launch the swarm over Zenoh on loopback, play the ground
-    station, kill and join robots when told, and gather the result."""
+    """Every robot its own process: launch the swarm over Zenoh on loopback (or every robot a
+    thread, --transport loopback), play the ground station, kill and join robots when told,
+    and gather the result."""
     from ..runtime.wire import read_key
     from ..sim.simulation import expected_steps
     from ..runtime.launcher import SwarmError, parse_fault, run_swarm
@@ -135,7 +139,8 @@ def swarm(
                        total=est_steps + (max_steps or form_steps), unit="instants") as prog:
             res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
                             key_file=key, zenoh_config=zenoh_config, timeout=timeout,
-                            wait_timeout=wait_timeout, force=force, progress=prog)
+                            wait_timeout=wait_timeout, force=force, progress=prog,
+                            transport=TRANSPORTS.canonical(transport))
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)

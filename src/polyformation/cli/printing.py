@@ -161,7 +161,11 @@ def _print_flight(s: dict) -> None:
 def _print_swarm(s: dict) -> None:
     t = s["transport"]
     drops = sum(s["messages_dropped"].values())
-    print(f"swarm: {s['processes']} processes over Zenoh ({t['mode']}, {t['endpoints']}, "
+    if t["middleware"] == "zenoh":
+        how = f"{s['processes']} processes over Zenoh ({t['mode']}, {t['endpoints']}, "
+    else:
+        how = f"{s['robots']} robots, {t['robots']}, over {t['middleware']} ("
+    print(f"swarm: {how}"
           f"{t['time']}{', HMAC' if t['hmac'] else ''}): {s['rounds_per_s']:.0f} rounds/s, "
           f"{s['messages_sent']} messages sent, {s['messages_received']} received, "
           f"{drops} dropped" + (f" {s['messages_dropped']}" if drops else "")

@@ -279,10 +279,11 @@ def variants(
     from ..model.estimators import STRATEGIES
     from ..model.formation_laws import FORMATION_LAWS
     from ..runtime.flight import BODIES
+    from ..runtime.transport import TRANSPORTS
     from ..sim.simulation import BACKENDS
 
     kinds = {"formation laws": FORMATION_LAWS, "counting strategies": STRATEGIES,
-             "backends": BACKENDS, "bodies": BODIES}
+             "backends": BACKENDS, "bodies": BODIES, "transports": TRANSPORTS}
     table = {kind: [{"name": v.name, "about": v.about, "params": list(v.params),
                      "former_names": list(v.aliases)} for v in reg]
              for kind, reg in kinds.items()}

@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,15 +36,17 @@ from ..io.scenario import Scenario, load_scenario
 from ..model.analysis import require_stable
 from ..model.topology import check_events
 from . import wire
-from .node import LOG_COLUMNS, read_log
-from .transport import LOOPBACK, Keys, Mailbox, free_ports, open_session, require_zenoh
-from ..sim.engine import first_ok_for_good, law_gains
-from ..sim.simulation import record_frames, scenario_checks
+from .loopback import LoopbackHub, RobotThread
+from .node import NodeConfig
+from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
+    _plain_result
+from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
+    require_zenoh
+from ..sim.simulation import scenario_checks
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
 
-C = {name: i for i, name in enumerate(LOG_COLUMNS)}
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
 RATE_LEAD = 3
 #: Seconds of start-up a robot is allowed per robot process of the swarm (besides the
@@ -164,33 +166,6 @@ def parse_fault(kind: str, text: str) -> Fault:
     return Fault(kind, r, s)
 
 
-@dataclass
-class SwarmResult:
-    """What a swarm run produced: ``result`` (``RunResult`` or ``MissionResult``, built from the
-    robots' logs) and ``info`` (the runtime's own keys: transport, processes, pids, rounds per
-    second, messages, events)."""
-
-    result: object
-    info: dict = field(default_factory=dict)
-
-    def summary(self) -> dict:
-        return {**self.result.summary(), **self.info}
-
-    def save(self, directory, figures: bool = True):
-        """The result's files (as ``polyform run`` writes them), with ``summary.json`` holding
-        the swarm's keys too, and each robot's own record in ``robots.json``."""
-        from ..io.files import atomic_write_bytes
-
-        written = self.result.save(directory, figures=figures)
-        d = Path(directory)
-        atomic_write_bytes(d / "summary.json",
-                           (json.dumps(self.summary(), indent=2) + "\n").encode())
-        robots = d / "robots.json"
-        atomic_write_bytes(robots, (json.dumps(getattr(self, "logs", {}), indent=1,
-                                               default=str) + "\n").encode())
-        return [*written, robots]
-
-
 def _check(sc: Scenario, faults, force: bool):
     if sc.is_mission:
         raise InputError("swarm runs a scenario without [perturbations] or [[events]] (the "
@@ -210,8 +185,9 @@ class _Launcher:
     """The processes, the ground station and the bookkeeping of one swarm run."""
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
-                 timeout, wait_timeout, name, log_dir, progress, bare=False):
+                 timeout, wait_timeout, name, log_dir, progress, bare=False, transport="zenoh"):
         self.bare = bare
+        self.hub = LoopbackHub() if transport == "loopback" else None
         self.sc, self.spec, self.rate = sc, spec, rate
         self.faults = sorted(faults, key=lambda x: x.step)
         self.formation_steps = formation_steps
@@ -224,12 +200,12 @@ class _Launcher:
         self.ring = sc.ring()
         self.n = self.ring.n
         self.box = Mailbox()
-        self.procs: dict[int, subprocess.Popen] = {}
+        self.procs: dict = {}  # id -> subprocess.Popen (or a loopback RobotThread)
         self.killed: dict[int, dict] = {}
         self.finals: dict[int, tuple[int, int]] = {}
         self.reports: list[dict] = []
         self.P, self.K = 0, None
-        self.session = None
+        self.bus = None
         self.start_at = None
         self.joins = [x for x in self.faults if x.kind == "join"]
         self.join_ids = [self.n + j for j in range(len(self.joins))]  # the joiners' ids
@@ -238,36 +214,56 @@ class _Launcher:
         self.startup_timeout = self.wait_timeout + STARTUP_S_PER_ROBOT * (
             self.n + len(self.joins))
 
-    # --- processes
-    def _command(self, rid: int, endpoint: str, connect, join: Fault | None) -> list[str]:
-        cmd = [sys.executable, "-m", "polyformation", "robot", "--swarm", self.keys.swarm,
-               "--id", str(rid), str(self.spec), "--endpoint", endpoint,
-               "--log-dir", str(self.log_dir), "--wait-timeout", str(self.wait_timeout),
-               "--startup-timeout", str(self.startup_timeout)]
+    # --- robots
+    def _config(self, rid: int, endpoint, connect, join: Fault | None) -> NodeConfig:
+        """What robot ``rid`` is told (a process gets it as its command line)."""
+        halt, due = None, ()
         if not self.rate:  # lockstep: every fault takes effect at exactly its instant
-            for x in self.faults:
-                if x.kind == "kill" and x.robot == rid:
-                    cmd += ["--halt-at", str(x.step)]
-            for x, jid in zip(self.joins, self.join_ids):
-                if x.robot == rid:
-                    cmd += ["--join-due", f"{x.step}:{jid}"]
-        for c in connect:
+            halt = next((x.step for x in self.faults if x.kind == "kill" and x.robot == rid),
+                        None)
+            due = tuple((x.step, jid) for x, jid in zip(self.joins, self.join_ids)
+                        if x.robot == rid)
+        return NodeConfig(
+            swarm=self.keys.swarm, robot=rid, scenario=self.sc, listen=endpoint,
+            connect=list(connect), key=self.key, zenoh_config=self.zenoh_config,
+            log_dir=str(self.log_dir), rate_hz=self.rate, formation_steps=self.formation_steps,
+            join_after=None if join is None else join.robot,
+            join_at=0 if join is None else join.step, wait_timeout=self.wait_timeout,
+            startup_timeout=self.startup_timeout, halt_at=halt, join_due=due, bare=self.bare)
+
+    def _command(self, cfg: NodeConfig) -> list[str]:
+        """``polyform robot``'s command line for ``cfg``."""
+        cmd = [sys.executable, "-m", "polyformation", "robot", "--swarm", cfg.swarm,
+               "--id", str(cfg.robot), str(self.spec), "--endpoint", cfg.listen,
+               "--log-dir", cfg.log_dir, "--wait-timeout", str(cfg.wait_timeout),
+               "--startup-timeout", str(cfg.startup_timeout)]
+        if cfg.halt_at is not None:
+            cmd += ["--halt-at", str(cfg.halt_at)]
+        for at, jid in cfg.join_due:
+            cmd += ["--join-due", f"{at}:{jid}"]
+        for c in cfg.connect:
             cmd += ["--connect", c]
-        if self.rate:
-            cmd += ["--rate", str(self.rate)]  # instant 0's time comes once all are up
-        if self.formation_steps is not None:
-            cmd += ["--max-steps", str(self.formation_steps)]
+        if cfg.rate_hz:
+            cmd += ["--rate", str(cfg.rate_hz)]  # instant 0's time comes once all are up
+        if cfg.formation_steps is not None:
+            cmd += ["--max-steps", str(cfg.formation_steps)]
         if self.key_file is not None:
             cmd += ["--key", str(self.key_file)]
-        if self.zenoh_config is not None:
-            cmd += ["--zenoh-config", str(self.zenoh_config)]
-        if join is not None:
-            cmd += ["--join-after", str(join.robot), "--join-at", str(join.step)]
-        if self.bare:
+        if cfg.zenoh_config is not None:
+            cmd += ["--zenoh-config", str(cfg.zenoh_config)]
+        if cfg.join_after is not None:
+            cmd += ["--join-after", str(cfg.join_after), "--join-at", str(cfg.join_at)]
+        if cfg.bare:
             cmd += ["--bare"]
         return cmd
 
-    def _spawn(self, rid, cmd) -> None:
+    def _spawn(self, cfg: NodeConfig) -> None:
+        """Start robot ``cfg.robot``: its own process, or a thread on the loopback hub."""
+        rid = cfg.robot
+        if self.hub is not None:
+            self.procs[rid] = RobotThread(cfg, self.hub)
+            return
+        cmd = self._command(cfg)
         env = {**os.environ, "POLYFORM_LAUNCHER_PID": str(os.getpid())}
         err = open(self.log_dir / f"robot-{rid}.stderr", "wb")
         self.procs[rid] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
@@ -277,37 +273,33 @@ class _Launcher:
 
     def start(self) -> None:
         joins = self.joins
-        ports = free_ports(self.n + len(joins) + 1)
-        eps = [f"tcp/{LOOPBACK}:{p}" for p in ports]
-        me = eps[-1]
-        self.session = open_session(me, [], self.zenoh_config)
-        zenoh = require_zenoh()
-        s = self.session
-        self.token = s.liveliness().declare_token(self.keys.alive("launcher"))
-        self.sub = s.declare_subscriber(self.keys.report,
-                                        lambda x: self.box.put(x.payload.to_bytes()))
+        count = self.n + len(joins)
+        if self.hub is not None:
+            eps, me = [None] * count, None
+            self.bus = self.hub.transport()
+        else:
+            eps = [f"tcp/{LOOPBACK}:{p}" for p in free_ports(count + 1)]
+            me = eps.pop()
+            self.bus = ZenohTransport(me, [], self.zenoh_config)
+        b = self.bus
+        self.token = b.token(self.keys.alive("launcher"))
+        self.sub = b.subscribe(self.keys.report, self.box.put)
         # a stuck robot must not stop the launcher: robots ask again for what they missed
-        self.ctl = s.declare_publisher(self.keys.control,
-                                       congestion_control=zenoh.CongestionControl.DROP,
-                                       reliability=zenoh.Reliability.RELIABLE)
+        self.ctl = b.publisher(self.keys.control, lossy=True)
         self.announced: dict[str, bytes] = {}
-        self.qbl = s.declare_queryable(self.keys.control, self._answer)
-        self.zenoh = zenoh
+        self.qbl = b.serve(self.keys.control, lambda: list(self.announced.values()))
+        up = [] if me is None else [me]
         for i in range(self.n):
-            self._spawn(i, self._command(i, eps[i], [me] + eps[:i], None))
+            self._spawn(self._config(i, eps[i], up + eps[:i], None))
         for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
-            self._spawn(rid, self._command(rid, eps[self.n + j], [me] + eps[:self.n + j], x))
-        self.endpoints = eps
-
-    def _answer(self, query) -> None:
-        for payload in list(self.announced.values()):
-            query.reply(self.keys.control, payload)
+            self._spawn(self._config(rid, eps[self.n + j], up + eps[:self.n + j], x))
+        self.endpoints = eps + up if me is not None else []
 
     def _announce(self, kind: str, step: int) -> None:
         payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
                               self.key)
         self.announced[kind] = payload
-        self.ctl.put(payload)
+        self.ctl(payload)
 
     # --- the ground station
     def _reports(self, timeout: float) -> None:
@@ -352,7 +344,7 @@ class _Launcher:
                                  x.robot == rid), self.K)
         if rid in self.killed:
             return
-        os.kill(self.procs[rid].pid, signal.SIGKILL)
+        self.procs[rid].kill()  # SIGKILL
         self.killed[rid] = {"t": time.time(), "seen_instant": k}
 
     def _kills(self) -> None:
@@ -365,23 +357,22 @@ class _Launcher:
                 continue
             seen = self._watching.setdefault(x.robot, [self._watch(x.robot), -1])
             if seen[1] >= x.step:
-                os.kill(self.procs[x.robot].pid, signal.SIGKILL)
+                self.procs[x.robot].kill()
                 self.killed[x.robot] = {"t": time.time(), "seen_instant": seen[1]}
 
     def _watch(self, rid: int):
-        def seen(sample, rid=rid):
-            msg = wire.decode(sample.payload.to_bytes(), self.key)
+        def seen(payload, rid=rid):
+            msg = wire.decode(payload, self.key)
             if isinstance(msg, wire.State):
                 self._watching[rid][1] = max(self._watching[rid][1], msg.step)
-        return self.session.declare_subscriber(self.keys.robot(rid), seen)
+        return self.bus.subscribe(self.keys.robot(rid), seen)
 
     def _start_clock(self) -> None:
         """A rate-driven swarm: once every robot's token is up, announce the wall-clock time
         of instant 0 (in milliseconds), a moment ahead."""
         if not self.rate or self.start_at is not None:
             return
-        up = [r for r in self.session.liveliness().get(self.keys.alive("*"), timeout=0.5)
-              if r.ok is not None]
+        up = self.bus.alive(self.keys.alive("*"), 0.5)
         if len(up) >= len(self.procs) + 1:  # and the launcher's own
             self.start_at = time.time() + 0.5
             self._announce("start", int(self.start_at * 1000))
@@ -413,14 +404,17 @@ class _Launcher:
                 raise SwarmError(f"the swarm did not finish within {self.timeout:.0f} s")
 
     def _why(self, rid: int) -> str | None:
+        """A failed robot's last word: its stderr's last line (a process), or why its summary
+        says it ended (a thread)."""
         path = self.log_dir / f"robot-{rid}.stderr"
         if path.exists():
             lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
             return lines[-1] if lines else None
-        return None
+        path = self.log_dir / f"robot-{rid}.json"
+        return json.loads(path.read_text()).get("why") if path.exists() else None
 
     def stop(self) -> None:
-        """End every robot process still running (SIGTERM, then SIGKILL) and the session."""
+        """End every robot still running (SIGTERM, then SIGKILL) and the transport."""
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -431,102 +425,28 @@ class _Launcher:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        if self.session is not None:
+        if self.bus is not None:
             try:
-                self.session.close()
-            except Exception:  # already closed
+                self.bus.close()
+            except Exception:  # noqa: BLE001 - already closed
                 pass
-            self.session = None
-
-
-# --- what the robots left
-def _gather(log_dir: Path, ids) -> dict:
-    """Every robot's log rows, events and end summary."""
-    out = {}
-    for rid in ids:
-        log = log_dir / f"robot-{rid}.log"
-        rows = read_log(log) if log.exists() else np.zeros((0, len(LOG_COLUMNS)))
-        ev_path = log_dir / f"robot-{rid}.events.jsonl"
-        events = ([json.loads(ln) for ln in ev_path.read_text().splitlines() if ln.strip()]
-                  if ev_path.exists() else [])
-        end_path = log_dir / f"robot-{rid}.json"
-        end = json.loads(end_path.read_text()) if end_path.exists() else None
-        out[rid] = {"rows": rows, "events": events, "end": end}
-    return out
-
-
-def _plain_result(sc, ring, r_star, checks, logs, K: int):
-    """The ``RunResult`` of a swarm without faults, as ``polyform run`` makes it."""
-    from ..sim.simulation import result_from_instants
-
-    n, m = ring.n, ring.m
-    rows = [logs[i]["rows"] for i in range(n)]
-    T = min(len(r) for r in rows)
-    Q = np.stack([r[:T, [C["qx"], C["qy"]]] for r in rows], axis=1)
-    V = np.stack([r[:T, [C["vx"], C["vy"]]] for r in rows], axis=1)
-    est_of = [ring.estimator_of(i) for i in range(m)]
-    value = np.stack([rows[s][:K + 1, C["value"]] for s in est_of], axis=1)
-    ratio = np.stack([rows[s][:K + 1, C["ratio"]] for s in est_of], axis=1)
-    estimate = np.array([int(rows[s][K, C["count"]]) for s in est_of])
-    stopped = np.full(m, -1)
-    for c, s in enumerate(est_of):
-        first = [ev for ev in logs[s]["events"] if ev.get("what") == "count"]
-        if first and not first[0]["forced"]:
-            stopped[c] = first[0]["instant"]
-    return result_from_instants(sc, ring, r_star, checks, Q, V, value, ratio, estimate,
-                                stopped, K)
-
-
-def _counters(logs) -> dict:
-    sent = received = 0
-    dropped: dict[str, int] = {}
-    lat, lat_n, lat_max = 0.0, 0, 0.0
-    starts, ends, instants, cpu = [], [], [], []
-    late = asked = 0
-    for rid, g in logs.items():
-        end = g["end"]
-        if end is None:
-            continue
-        sent += end["sent"]
-        late += end.get("late", 0)
-        asked += end.get("asked", 0)
-        if end.get("cpu_per_instant_us") is not None:
-            cpu.append(end["cpu_per_instant_us"])
-        received += end["received"]
-        for reason, c in end["dropped"].items():
-            dropped[reason] = dropped.get(reason, 0) + c
-        if end["latency_mean_s"] is not None:
-            lat += end["latency_mean_s"] * end["received"]
-            lat_n += end["received"]
-            lat_max = max(lat_max, end["latency_max_s"])
-        if end["loop_start"] is not None:
-            starts.append(end["loop_start"])
-            ends.append(end["loop_end"])
-            instants.append(end["instant"] - end.get("loop_start_instant", 0))
-    # from the instant every robot had done its first (before it they wait for the last to
-    # start) to the last one's end
-    wall = (max(ends) - max(starts)) if starts else None
-    return {"messages_sent": sent, "messages_received": received,
-            "messages_dropped": dict(sorted(dropped.items())),
-            "latency_mean_ms": 1e3 * lat / lat_n if lat_n else None,
-            "latency_max_ms": 1e3 * lat_max if lat_n else None,
-            "rounds_per_s": min(instants) / wall if wall else None,
-            "stale_inputs": late, "messages_asked_again": asked,
-            "cpu_per_instant_us": (float(np.median(cpu)) if cpu else None),
-            "run_wall_s": wall}
+            self.bus = None
 
 
 def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
-              progress=None, on_start=None) -> SwarmResult:
+              progress=None, on_start=None, transport: str = "zenoh") -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
+
+    ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
+    robot a thread of this process, the same robot program, in lockstep).
 
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
-    Zenoh endpoints (the launcher's last) and the robots' pids (for tools and tests that join
-    the swarm from outside).
+    Zenoh endpoints (the launcher's last), the robots' pids and the loopback hub (``None``
+    over Zenoh), for tools and tests that join the swarm from outside.
 
     Raises
     ------
@@ -545,9 +465,9 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
             raise InputError(f"--max-steps must be >= 1, got {formation_steps}")
         sc = sc.replace(formation={"max_steps": int(formation_steps)})
     faults = list(faults)
+    kind = TRANSPORTS.get(transport)
     ring, r_star, checks = _check(sc, faults, force)
-    check_capacity(ring.n + sum(x.kind == "join" for x in faults))
-    require_zenoh()
+    _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
     spec = scenario if isinstance(scenario, str) else None
     if spec is not None and Path(spec).exists():
@@ -558,13 +478,14 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
-                  wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress)
+                  wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
+                  transport=kind.name)
     t0 = time.time()
     try:
         L.start()
         if on_start is not None:
             on_start({"swarm": L.keys.swarm, "endpoints": list(L.endpoints),
-                      "pids": {i: p.pid for i, p in L.procs.items()}})
+                      "pids": {i: p.pid for i, p in L.procs.items()}, "hub": L.hub})
         L.wait()
     finally:
         L.stop()
@@ -577,8 +498,10 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
             result = _plain_result(sc, ring, r_star, checks, logs, L.K)
         else:
             result = _mission_result(sc, ring, r_star, logs, L)
-        info = {"transport": _transport(rate, zenoh_config, key_file), "processes": len(ids),
-                "pids": [L.procs[i].pid for i in ids], **_counters(logs),
+        info = {"transport": _transport(kind, rate, zenoh_config, key_file),
+                "processes": len(ids) if kind.processes else 0,
+                "pids": [L.procs[i].pid for i in ids] if kind.processes else [],
+                **_counters(logs),
                 "events": _events(L, logs, result), "switch_instant": L.K,
                 "estimation_steps": L.K,
                 "wall_s": time.time() - t0}
@@ -589,188 +512,29 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         shutil.rmtree(log_dir, ignore_errors=True)
 
 
-def _transport(rate, zenoh_config, key_file) -> dict:
+def _check_transport(kind, robots: int, rate, zenoh_config) -> None:
+    """Whether this transport can run these robots so (one line if not)."""
+    if kind.processes:
+        check_capacity(robots)
+        require_zenoh()
+        return
+    for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config)):
+        if given is not None:
+            raise InputError(f"{what} is not for --transport {kind.name} (its robots run in "
+                             "lockstep in this process)")
+
+
+def _transport(kind, rate, zenoh_config, key_file) -> dict:
+    if not kind.processes:
+        return {"middleware": kind.name, "robots": "threads of one process",
+                "time": "lockstep", "hmac": key_file is not None,
+                "serializer": "msgpack (msgspec)", "schema": wire.SCHEMA}
     return {"middleware": "zenoh", "mode": "peer" if zenoh_config is None else "config file",
             "endpoints": f"tcp/{LOOPBACK}" if zenoh_config is None else "from the file",
             "scouting": "off" if zenoh_config is None else "from the file",
             "time": "lockstep" if not rate else f"rate {rate:g} Hz",
             "hmac": key_file is not None, "serializer": "msgpack (msgspec)",
             "schema": wire.SCHEMA}
-
-
-def _ring_order(anchor: int, succ: dict, vertex: dict):
-    """Ring order from the anchor by successor pointers, and its vertex robots (``None`` if the
-    pointers do not close a ring, as for an instant in the middle of a repair)."""
-    order, j = [anchor], succ.get(anchor)
-    while j is not None and j != anchor and len(order) <= len(succ):
-        order.append(j)
-        j = succ.get(j)
-    if j != anchor:
-        return None
-    return order, [r for r in order if vertex.get(r)]
-
-
-def _topology_at(rows_at: dict):
-    """Order and vertex robots from one instant's rows (robot id -> row)."""
-    anchors = [r for r, row in rows_at.items() if row[C["anchor"]] > 0]
-    if len(anchors) != 1:
-        return None
-    succ = {r: int(row[C["succ"]]) for r, row in rows_at.items()}
-    vertex = {r: bool(row[C["vertex"]]) for r, row in rows_at.items()}
-    return _ring_order(anchors[0], succ, vertex)
-
-
-def _mission_result(sc, ring, r_star, logs, L):
-    """A ``MissionResult`` of a swarm with faults, from instant 0 (the formation starts at
-    the switch, ``K``), as the mission engine gives one."""
-    from ..model.perturb import Perturbations
-    from ..sim.mission import MissionResult
-
-    K, f = L.K, sc.formation
-    ids = sorted(logs)
-    cap = max(ids) + 1
-    end = max(int(g["rows"][-1, C["step"]]) for g in logs.values() if len(g["rows"]))
-    T = end + 1
-    Q = np.full((T, cap, 2), np.nan)
-    V = np.full((T, cap, 2), np.nan)
-    at: list[dict] = [dict() for _ in range(T)]
-    for rid, g in logs.items():
-        rows = g["rows"]
-        idx = rows[:, C["step"]].astype(int)
-        Q[idx, rid] = rows[:, [C["qx"], C["qy"]]]
-        V[idx, rid] = rows[:, [C["vx"], C["vy"]]]
-        for t, row in zip(idx, rows):
-            at[t][rid] = row
-    err = np.full(T, np.inf)
-    topo, order, verts = None, list(range(ring.n)), list(ring.vertices)
-    r_star_list = np.asarray(r_star, dtype=float).tolist()
-    topologies, topology_at, counting = [], np.zeros(T, dtype=np.int64), np.zeros(T, dtype=bool)
-    for t in range(T):
-        sig = tuple(sorted((r, int(row[C["succ"]]), int(row[C["vertex"]]), int(row[C["anchor"]]))
-                           for r, row in at[t].items()))
-        if sig != topo:
-            topo = sig
-            got = _topology_at(at[t])
-            if got is not None:
-                order, verts = got
-        now = {"order": [int(r) for r in order], "vertices": [int(v) for v in verts],
-               "r_star": r_star_list}
-        if not topologies or topologies[-1] != now:
-            topologies.append(now)
-        topology_at[t] = len(topologies) - 1
-        counting[t] = any(int(at[t][v][C["vu"]]) % 2 == 1 for v in verts if v in at[t])
-        if t >= K and len(verts) == ring.m and all(v in at[t] for v in verts):
-            vq = Q[t, verts]
-            err[t] = np.linalg.norm(vq - np.roll(vq, -1, axis=0) - r_star, axis=-1).max()
-    every = max(1, (K + f.max_steps) // 1500)
-    frames = record_frames(every, T - 1)
-    estimates = _estimates(logs)
-    events = _mission_events(L, logs, f.dt)
-    conv = first_ok_for_good(err < f.tolerance)
-    return MissionResult(
-        dt=float(f.dt), steps=T - 1, formation_start=K, tolerance=float(f.tolerance),
-        perturbations=Perturbations(), events=events, estimates=estimates,
-        max_error=err[:, None], converged=np.asarray(conv).reshape(1), q=Q[-1][None],
-        v=V[-1][None], record_steps=frames, positions=Q[frames][:, None], order=order,
-        vertices=verts, r_star=np.asarray(r_star), initial_order=list(range(ring.n)),
-        initial_vertices=list(ring.vertices), name=sc.name, stable=True,
-        topologies=topologies, frame_topology=topology_at[frames],
-        frame_counting=counting[frames],
-        gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0),
-        backend="robot-processes")
-
-
-def _estimates(logs) -> list[dict]:
-    """Every count a vertex robot made, as the mission engine lists them (instants from the
-    start)."""
-    out = []
-    for rid, g in sorted(logs.items()):
-        for ev in g["events"]:
-            if ev.get("what") != "count":
-                continue
-            k = ev["instant"]
-            start, size = _chain_of(logs, rid, k)
-            later = ev.get("phase", 0) == 1
-            out.append({"run": 0, "chain": [start, rid], "robots": size,
-                        "estimate": ev["estimate"], "value": ev["value"],
-                        "started": ev["started"], "stopped": k, "trigger": ev["trigger"],
-                        "forced": ev["forced"], "phase": "formation" if later else "estimation"})
-    return sorted(out, key=lambda e: (e["phase"] == "formation", e["stopped"]))
-
-
-def _row(logs, rid: int, k: int):
-    """Robot ``rid``'s log row of instant ``k`` (its last one if it has none then)."""
-    rows = logs.get(rid, {}).get("rows")
-    if rows is None or not len(rows):
-        return None
-    t = int(k - rows[0, C["step"]])
-    if 0 <= t < len(rows) and rows[t, C["step"]] == k:
-        return rows[t]
-    return rows[-1]
-
-
-def _chain_of(logs, rid: int, k: int) -> tuple[int, int | None]:
-    """The vertex robot that starts the chain ending at ``rid`` at instant ``k``, and the
-    chain's size, walking the predecessors in the logs (``(-1, None)`` if they do not lead to
-    a vertex robot)."""
-    j, size = rid, 0
-    while size <= len(logs):
-        row = _row(logs, j, k)
-        if row is None:
-            return -1, None
-        j = int(row[C["pred"]])
-        size += 1
-        prow = _row(logs, j, k)
-        if prow is None:
-            return -1, None
-        if prow[C["vertex"]] > 0:
-            return j, size
-    return -1, None
-
-
-def _mission_events(L, logs, dt: float) -> list[dict]:
-    """The kills and joins as mission events (instants from the start): ``fault_instant`` is
-    the instant the kill took effect (the victim took no part in it), ``instant`` when its
-    neighbours repaired the ring (the same instant in lockstep)."""
-    out = []
-    joins = iter(L.join_ids)
-    for x in L.faults:
-        if x.kind == "kill":
-            kill = L.killed.get(x.robot, {})
-            seen = [r for r in L.reports if r["kind"] == "fault" and r["value"] == x.robot]
-            fault = kill.get("seen_instant", x.step)
-            k = min([r["instant"] for r in seen], default=fault)
-            out.append({"instant": int(k), "time": k * dt,
-                        "what": f"robot {x.robot} killed (SIGKILL)", "leave": x.robot,
-                        "fault_instant": int(fault),
-                        "detected_by": sorted(r["robot"] for r in seen),
-                        "detected_instants": sorted(r["instant"] for r in seen),
-                        "detected_after_ms": sorted(round(1e3 * (r["t"] - kill["t"]), 3)
-                                                    for r in seen if kill) or None})
-        else:
-            rid = next(joins)
-            mine = [e for e in logs.get(rid, {}).get("events", []) if e.get("what") == "joined"]
-            k = mine[0]["instant"] if mine else x.step
-            taken = [{"by": r, "instant": e["instant"]} for r, g in logs.items()
-                     for e in g["events"] if e.get("what") == "join" and e.get("robot") == rid]
-            out.append({"instant": int(k), "time": k * dt,
-                        "what": f"robot {rid} joined behind robot {x.robot}",
-                        "join": {"after": x.robot}, "id": rid, "taken_by": taken})
-    return sorted(out, key=lambda e: e["instant"])
-
-
-def _events(L, logs, result) -> list[dict]:
-    """The swarm's ``events`` key: each kill and join with the instants its neighbours
-    detected it and the formation was back within tolerance."""
-    if not L.faults:
-        return []
-    rec = {r["instant"]: r for r in result.recovery()}
-    out = []
-    for ev in result.events:
-        r = rec.get(ev["instant"], {})
-        out.append({**ev, "recovered_instant": r.get("recovered_instant"),
-                    "recovery_time_s": r.get("recovery_time")})
-    return out
 
 
 def equal_chains(robots: int, chains: int = 4, formation_steps: int = 2000, radius=3.0):

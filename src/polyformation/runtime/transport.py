@@ -1,5 +1,7 @@
-"""Zenoh sessions for robot processes: the configuration, the keys of a swarm, free loopback
-ports, and a mailbox that wakes a robot when something arrives.
+"""What robot processes and the launcher need of a middleware (``Transport``), its Zenoh
+implementation (``ZenohTransport``: the configuration, sessions), the keys of a swarm, free
+loopback ports, and a mailbox that wakes a robot when something arrives. ``runtime.loopback``
+is the other implementation: robots in threads of one process, for tests.
 
 By default every session is a Zenoh *peer* with multicast and gossip scouting off, listening on
 one explicit ``tcp/127.0.0.1:PORT`` endpoint and connecting to explicit endpoints: nothing
@@ -21,13 +23,17 @@ from __future__ import annotations
 import json
 import socket
 import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from contextlib import closing
 from pathlib import Path
+from typing import Callable, Iterable
 
 from ..errors import InputError
+from ..model.registry import Registry, Variant
 
 __all__ = ["require_zenoh", "session_config", "open_session", "free_ports", "Keys", "Mailbox",
-           "LOOPBACK"]
+           "LOOPBACK", "Transport", "ZenohTransport", "TRANSPORTS", "TransportKind"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -185,3 +191,163 @@ class Mailbox:
             items, self._items = self._items, []
         return items
 
+
+
+class Transport(ABC):
+    """The middleware as a robot process and the launcher use it: keys carry byte payloads;
+    a key may be served (answered on query from a history); a liveliness token says that a
+    participant is up. Every handle a method returns has ``undeclare()``.
+
+    Implementations: ``ZenohTransport`` (one Zenoh session) and ``runtime.loopback``'s
+    ``LoopbackTransport`` (threads of one process, no network).
+    """
+
+    @abstractmethod
+    def publisher(self, key: str, *, lossy: bool = False) -> Callable[[bytes], None]:
+        """A function that puts payloads on ``key`` (``lossy``: dropped when the way is
+        congested, rather than blocking the sender)."""
+
+    @abstractmethod
+    def put(self, key: str, payload: bytes, *, local: bool = False) -> None:
+        """One payload on ``key`` (``local``: for this transport's own subscribers only)."""
+
+    @abstractmethod
+    def subscribe(self, key: str, callback: Callable[[bytes], None]):
+        """Call ``callback(payload)`` for every payload put on ``key``, on another thread."""
+
+    @abstractmethod
+    def channel(self, key: str):
+        """A queue of ``key``'s payloads that the caller reads itself: ``try_recv()`` (a
+        payload or None) and ``recv()`` (waits for one)."""
+
+    @abstractmethod
+    def serve(self, key: str, answer: Callable[[], Iterable[bytes]]):
+        """Answer queries on ``key`` with the payloads ``answer()`` gives."""
+
+    @abstractmethod
+    def query(self, key: str, timeout: float) -> list:
+        """The payloads whoever serves ``key`` answers, within ``timeout`` seconds."""
+
+    @abstractmethod
+    def token(self, key: str):
+        """Declare this participant alive under ``key`` until the handle is undeclared or the
+        transport closed."""
+
+    @abstractmethod
+    def watch_alive(self, key: str, callback: Callable[[bool], None]):
+        """Call ``callback(True)`` when a token on ``key`` appears (also one there already),
+        ``callback(False)`` when it vanishes."""
+
+    @abstractmethod
+    def alive(self, pattern: str, timeout: float) -> list:
+        """The keys of the tokens alive now that match ``pattern`` (``*`` for one chunk)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close everything; a closed transport's tokens vanish."""
+
+
+class ZenohTransport(Transport):
+    """``Transport`` over one Zenoh session (``open_session``'s configuration).
+
+    Examples
+    --------
+    >>> t = ZenohTransport(f"tcp/127.0.0.1:{free_ports(1)[0]}")
+    >>> ch = t.channel("demo/a")
+    >>> t.put("demo/a", b"hello", local=True)
+    >>> ch.recv()
+    b'hello'
+    >>> t.close()
+    """
+
+    def __init__(self, listen: str | None, connect=(), config_file=None) -> None:
+        self.zenoh = z = require_zenoh()
+        self.session = open_session(listen, connect, config_file)
+        self._block, self._reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE
+
+    def publisher(self, key, *, lossy=False):
+        z = self.zenoh
+        pub = self.session.declare_publisher(
+            key, express=lossy, reliability=self._reliable,
+            congestion_control=z.CongestionControl.DROP if lossy else self._block)
+        return pub.put
+
+    def put(self, key, payload, *, local=False):
+        if local:
+            self.session.put(key, payload, allowed_destination=self.zenoh.Locality.SESSION_LOCAL)
+        else:
+            self.session.put(key, payload, congestion_control=self._block)
+
+    def subscribe(self, key, callback):
+        return self.session.declare_subscriber(key, lambda s: callback(s.payload.to_bytes()))
+
+    def channel(self, key):
+        return _ZenohChannel(self.session.declare_subscriber(
+            key, self.zenoh.handlers.FifoChannel(4096)))
+
+    def serve(self, key, answer):
+        def reply(query):
+            for payload in answer():
+                query.reply(key, payload)
+        return self.session.declare_queryable(key, reply)
+
+    def query(self, key, timeout):
+        replies = self.session.get(key, timeout=timeout,
+                                   consolidation=self.zenoh.ConsolidationMode.NONE)
+        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+    def token(self, key):
+        return self.session.liveliness().declare_token(key)
+
+    def watch_alive(self, key, callback):
+        delete = self.zenoh.SampleKind.DELETE
+        return self.session.liveliness().declare_subscriber(
+            key, lambda s: callback(s.kind != delete), history=True)
+
+    def alive(self, pattern, timeout):
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(pattern,
+                                                                          timeout=timeout)
+                if r.ok is not None]
+
+    def close(self):
+        self.session.close()
+
+
+class _ZenohChannel:
+    """A Zenoh FIFO subscriber read as payloads."""
+
+    def __init__(self, sub) -> None:
+        self.sub = sub
+
+    def try_recv(self):
+        sample = self.sub.try_recv()
+        return None if sample is None else sample.payload.to_bytes()
+
+    def recv(self):
+        return self.sub.recv().payload.to_bytes()
+
+    def undeclare(self):
+        self.sub.undeclare()
+
+
+@dataclass(frozen=True)
+class TransportKind(Variant):
+    """A transport a swarm can run over; ``processes``: whether every robot is an OS process
+    of its own (else a thread of the launcher's process).
+
+    Examples
+    --------
+    >>> [(t.name, t.processes) for t in TRANSPORTS]
+    [('zenoh', True), ('loopback', False)]
+    """
+
+    processes: bool = True
+
+
+#: The transports ``polyform swarm --transport`` runs over.
+TRANSPORTS: Registry[TransportKind] = Registry("transport")
+TRANSPORTS.register(TransportKind("zenoh", "one OS process per robot over Zenoh (peer mode on "
+                                           "loopback TCP, or --zenoh-config)"))
+TRANSPORTS.register(TransportKind("loopback", "every robot a thread of this process, no network "
+                                              "(tests and debugging; lockstep)",
+                                  processes=False))
