@@ -82,3 +82,40 @@ def test_to_pandas(tri):
 def test_plot_returns_a_figure(tri):
     fig = tri.plot()
     assert len(fig.axes) == 4
+
+
+def test_every_kind_of_result_has_the_one_summary_schema(tmp_path):
+    """A run, a mission, a swarm (in threads) and a flight: the same core keys, meaning the
+    same thing, under their kind; the command's printer takes each."""
+    import contextlib
+    import io
+
+    from polyformation.cli.printing import print_result
+    from polyformation.io.summary import CORE, Result, check_summary
+    from polyformation.runtime.flight import fly
+    from polyformation.runtime.launcher import parse_fault, run_swarm
+    from polyformation.sim.simulation import run_scenario
+
+    results = {"run": run_scenario("triangle-7"),
+               "mission": run_scenario("triangle-7", perturbations={
+                   "crashes": [{"robot": 3, "step": 150}]}),
+               "swarm": run_swarm("triangle-7", transport="loopback",
+                                  faults=[parse_fault("kill", "3@150")]),
+               "flight": fly("crazyflie-7")}
+    cores = {}
+    for kind, res in results.items():
+        assert isinstance(res, Result), kind
+        s = check_summary(res.summary())
+        assert s["kind"] == kind and list(s)[:len(CORE)] == list(CORE), kind
+        cores[kind] = s
+        text = io.StringIO()
+        with contextlib.redirect_stdout(text):
+            print_result(res, s, "triangle-7")
+        assert "final vertex error" in text.getvalue(), kind
+    # the same scenario, the same meaning: the crash and the kill leave the same ring
+    m, w = cores["mission"], cores["swarm"]
+    for key in ("robots", "vertices", "estimation_strategy", "formation_law", "formation_gains"):
+        assert m[key] == w[key], key
+    assert cores["run"]["estimation_steps"] == w["estimation_steps"] == 65
+    assert w["backend"] == {"estimation": "robot-threads", "formation": "robot-threads"}
+    assert cores["flight"]["estimation_strategy"] == cores["run"]["estimation_strategy"]

@@ -504,7 +504,7 @@ def test_run_takes_the_backend_and_the_summary_names_it(capsys):
     assert s["backend"] == {"estimation": "numpy", "formation": "numpy"}
     m = call_json(capsys, "run", "triangle-7", "--max-speed", "0.5", "--backend", "per-robot",
                   "-q")
-    assert m["backend"] == "per_robot"
+    assert m["backend"] == {"estimation": "per_robot", "formation": "per_robot"}
     assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "gpu"),
                           "unknown backend 'gpu' (choose from auto, numpy, fused, per_robot)")
     assert_one_line_error(*call(capsys, "run", "triangle-7", "--backend", "per_robot"),

@@ -182,11 +182,12 @@ def test_cli_fly(tmp_path, capsys):
     import json
 
     s = json.loads(capsys.readouterr().out)
-    for key in ("backend", "drones", "chains", "estimation_time_s", "formation_time_s",
+    for key in ("body", "backend", "drones", "chains", "estimation_time_s", "formation_time_s",
                 "final_vertex_error", "min_separation_m", "max_speed_m_s",
                 "max_tracking_error_m", "flight_time_s"):
         assert key in s
-    assert s["backend"] == "cflib" and s["dry_run"] and s["drones"] == 7
+    assert s["body"] == "cflib" and s["dry_run"] and s["drones"] == 7
+    assert s["kind"] == "flight" and s["backend"]["formation"] in ("numpy", "fused")
     names = {p.name for p in out.iterdir()}
     assert {"flight.json", "flight.npz", "setpoints.csv", "packets.csv", "flight.png",
             "flight.gif", "summary.json", "trajectories.npz", "estimates.png"} <= names
@@ -208,7 +209,7 @@ def test_the_former_backend_flag_still_flies_with_a_one_line_notice(capsys):
     out, err = capsys.readouterr()
     assert err == "polyform: notice: fly --backend is now called --body\n"
     s = json.loads(out)
-    assert s["body"] == s["backend"] == "kinematic"
+    assert s["body"] == "kinematic"
     assert main(["fly", "--backend", "kinematic", "--body", "kinematic"]) == 2
     assert "not both" in capsys.readouterr().err
 

@@ -174,14 +174,15 @@ def command_lines(draw):
 
 def _fails_cleanly(args, capsys, alarm: float) -> None:
     """Exit 0, or 2 with exactly one line on stderr; a run that is still going after ``alarm``
-    seconds is interrupted (as by Ctrl-C) and must stop with 130 and one line."""
+    seconds gets a Ctrl-C (SIGINT, which the command holds through an import, a numba compile
+    or a Dask cluster's start) and must stop with 130 and one line."""
     capsys.readouterr()
     with tempfile.TemporaryDirectory() as d:
         cwd = os.getcwd()
         os.chdir(d)
 
         def stop(signum, frame):
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGINT)
 
         old = signal.signal(signal.SIGALRM, stop)
         signal.setitimer(signal.ITIMER_REAL, alarm)
@@ -285,6 +286,24 @@ def test_ctrl_c_inside_numbas_compiler_is_raised_once_the_compile_is_done():
             signal.raise_signal(signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert numba.njit(lambda x: x + 1)(1) == 2  # later compiles are left alone
+
+
+def test_ctrl_c_inside_an_import_comes_once_the_import_is_done(tmp_path, monkeypatch):
+    """An interrupt in the middle of an import would leave the module half made in
+    sys.modules (the next import of it fails): it is raised once the import is done."""
+    from polyformation.interrupts import held_while_compiling
+
+    name = f"slow_module_{os.getpid()}"
+    (tmp_path / f"{name}.py").write_text(
+        "import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\ntime.sleep(0.3)\n"
+        "DONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        with held_while_compiling(signal.SIGINT):
+            __import__(name)
+            time.sleep(5.0)
+    assert sys.modules[name].DONE and 0.3 <= time.monotonic() - t0 < 2.0
 
 
 def test_ctrl_c_during_a_real_compile_comes_after_the_compile():

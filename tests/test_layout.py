@@ -138,7 +138,7 @@ LONGEST_MODULE, LONGEST_COMMAND_MODULE = 600, 500
 #: steppers into their own modules), never raised.
 OVERSIZED = {"sim.fused_mission": 680, "io.scenario": 725, "sim.fused": 725,
              "studies.reproduce": 780, "robot.program": 880,
-             "sim.engine": 930, "sim.mission": 965, "runtime.node": 1070}
+             "sim.engine": 930, "sim.mission": 760, "runtime.node": 680}
 
 
 def test_modules_stay_small_and_the_oversized_do_not_grow():

@@ -86,7 +86,7 @@ def test_every_mission_backend_runs_the_toy_law_alike(toy_law):
     assert ref.summary()["formation_law"] == LAW and ref.converged[0] > 0
     assert ref.max_error[-1, 0] < 1e-3
     for name, res in runs.items():
-        assert res.summary()["backend"] == name
+        assert res.summary()["backend"] == {"estimation": name, "formation": name}
         np.testing.assert_allclose(res.positions, ref.positions, rtol=0, atol=1e-12,
                                    err_msg=name)
         assert res.steps == ref.steps and list(res.converged) == list(ref.converged)

@@ -1,14 +1,18 @@
-"""Interrupts that wait for numba's compiler.
+"""Interrupts that wait for numba's compiler and for imports.
 
 A KeyboardInterrupt raised while numba compiles breaks the compiler: the command ends in a
 traceback about a compiled object that is missing, or numba loses the interrupt and the run
-goes on to its end. ``raise_interrupt`` is a signal handler that raises KeyboardInterrupt at
-once, or, inside the compiler, as soon as the compiler lets go of its lock (at the end of the
-compile under way: seconds, on a cold cache). ``held_while_compiling`` installs it.
+goes on to its end. One raised inside an import leaves a module half made in ``sys.modules``
+(``module 'dask' has no attribute 'utils'`` at the next import in that process), or a library
+whose threads wait for it forever. ``raise_interrupt`` is a signal handler that raises
+KeyboardInterrupt at once; inside the compiler, as soon as the compiler lets go of its lock (at
+the end of the compile under way: seconds, on a cold cache); inside an import, once the import
+is done (the signal comes again every 50 ms until then). ``held_while_compiling`` installs it.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -18,6 +22,8 @@ __all__ = ["raise_interrupt", "held_while_compiling"]
 
 #: The listener that raises a held interrupt once numba's compiler is done (at most one).
 _HELD: list = []
+#: The signal sent again while an import is under way (at most one pending).
+_AGAIN: list = []
 
 
 def _compiler_lock():
@@ -46,16 +52,44 @@ def _raise_when_compiled(lock) -> None:
 
 
 def _let_go() -> None:
-    """Drop a held interrupt's listener, if any."""
+    """Drop a held interrupt's listener and a signal still to come again, if any."""
+    while _AGAIN:
+        try:
+            _AGAIN.pop().cancel()
+        except IndexError:  # it has just gone off
+            break
     if _HELD:
         from numba.core import event
 
         event.unregister("numba:compiler_lock", _HELD.pop())
 
 
+def _importing(frame) -> bool:
+    """Whether ``frame`` or a frame that called it is running an import."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _again(signum: int) -> None:
+    """Send ``signum`` to this process again in 50 ms."""
+    if _AGAIN:
+        return
+
+    def send():
+        _AGAIN.clear()
+        os.kill(os.getpid(), signum)
+
+    _AGAIN.append(threading.Timer(0.05, send))
+    _AGAIN[0].daemon = True
+    _AGAIN[0].start()
+
+
 def raise_interrupt(signum, frame) -> None:
     """A signal handler: KeyboardInterrupt now, or once numba's compiler is done where the
-    main thread is inside it.
+    main thread is inside it, or once the import under way is done.
 
     Examples
     --------
@@ -68,6 +102,9 @@ def raise_interrupt(signum, frame) -> None:
     lock = _compiler_lock()
     if lock is not None and lock.is_locked():
         _raise_when_compiled(lock)
+        return
+    if _importing(frame):
+        _again(signum)
         return
     raise KeyboardInterrupt
 

@@ -52,8 +52,11 @@ def _notices_as_lines():
     """A former name's notice (``registry.notice``, a ``FutureWarning``) as one line on
     stderr, once per command."""
     seen: set[str] = set()
+    others = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, FutureWarning):  # another library's: as Python shows it
+            return others(message, category, filename, lineno, file, line)
         text = str(message)
         if text not in seen:
             seen.add(text)

@@ -16,7 +16,7 @@ from ..model.formation_laws import FORMATION_LAWS
 from ..runtime.transport import TRANSPORTS
 from .common import (FLIGHT_BODIES, _emit_json, _flight_body, _load_any_scenario,
                      _one_line, _parse_arena, _progress, app)
-from .printing import _print_flight, _print_mission, _print_packets, _print_run, _print_swarm
+from .printing import _print_packets, print_result
 
 
 @app.command()
@@ -149,11 +149,7 @@ def swarm(
     if json_out:
         _emit_json(summary)
         return
-    if summary.get("mission"):
-        _print_mission(res.result, summary)
-    else:
-        _print_run(res.result, summary, scenario)
-    _print_swarm(summary)
+    print_result(res, summary, scenario)
     if written:
         print(f"wrote {len(written)} files to {out}")
 
@@ -224,8 +220,7 @@ def fly(
     if json_out:
         _emit_json(summary)
         return
-    _print_run(res.run, res.run.summary(), scenario)
-    _print_flight(summary)
+    print_result(res, summary, scenario)
     if dry_run:
         count = sum(1 for _ in res.body.stream())
         where = (f"written to {out / 'packets.csv'}" if written else

@@ -68,6 +68,28 @@ def _print_estimate(result, est, sigma, delta, max_steps) -> None:
           f"({'stable' if rho < 1 else 'UNSTABLE'})")
 
 
+def print_result(result, summary: dict | None = None, scenario: str | None = None) -> None:
+    """The human-readable report of any result (``io.summary.Result``), by the ``kind`` of
+    its summary: a run's chains, estimation and formation; a mission's events, estimates and
+    recoveries; then a swarm's runtime (transport, rounds per second, messages, faults) or a
+    flight's (the body, what was flown)."""
+    s = result.summary() if summary is None else summary
+    kind = s["kind"]
+    if kind == "flight":
+        _print_run(result.run, result.run.summary(), scenario)
+        _print_flight(s)
+    elif kind == "swarm":
+        if s.get("mission"):
+            _print_mission(result.result, s)
+        else:
+            _print_run(result.result, s, scenario)
+        _print_swarm(s)
+    elif kind == "mission":
+        _print_mission(result, s)
+    else:
+        _print_run(result, s, scenario)
+
+
 def _print_mission(result, summary) -> None:
     """The human-readable report of a mission run."""
     if not summary["stable"]:
@@ -146,7 +168,7 @@ def _print_packets(stream) -> None:
 
 
 def _print_flight(s: dict) -> None:
-    what = f"{s['backend']}" + (" (dry run: no radio)" if s["dry_run"] else "")
+    what = f"{s['body']}" + (" (dry run: no radio)" if s["dry_run"] else "")
     print(f"flight on {what}: {s['drones']} drones at {s['height_m']:g} m, "
           f"{s['flight_time_s']:.1f} s in all (estimation {s['estimation_time_s']:.1f} s, "
           f"formation {s['formation_time_s']:.1f} s), {s['setpoints']} setpoints at "

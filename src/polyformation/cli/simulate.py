@@ -21,7 +21,7 @@ from ..sim.simulation import BACKENDS
 from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY,
                      PERTURBATION_SEED, STALE_MESSAGES, _check_stale_messages, _emit_json,
                      _finite_positive, _perturbation_changes, _progress, app)
-from .printing import _estimate_result, _print_estimate, _print_mission, _print_run
+from .printing import _estimate_result, _print_estimate, print_result
 
 
 @app.command()
@@ -266,11 +266,6 @@ def run(
     if json_out:
         _emit_json(summary)
         return
-    if summary.get("mission"):
-        _print_mission(result, summary)
-        if written:
-            print(f"wrote {len(written)} files to {out}")
-        return
-    _print_run(result, summary, scenario)
+    print_result(result, summary, scenario)
     if written:
         print(f"wrote {len(written)} files to {out}")

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
+from ..io.summary import CORE, summary_of
 from ..model.registry import Registry, Variant
 from ..model.analysis import require_stable
 from ..model.ring import vertex_errors
@@ -154,24 +155,15 @@ class FlightResult:
         ok = dtk > 0
         vel = np.diff(flown, axis=0)[ok] / dtk[ok, None, None]
         cmd = np.linalg.norm(log["vel"][:, :, :2], axis=-1)
-        conv = run["formation_converged_step"]
-        return {
-            "scenario": run["scenario"],
-            "body": self.info.get("body", self.info.get("backend")),
-            "backend": self.info.get("backend"),  # the former name of "body"
+        core = {k: run[k] for k in CORE if k not in ("kind", "schema")}
+        return summary_of("flight", core, **{
+            "body": self.info.get("body"),
             "dry_run": bool(self.info.get("dry_run", False)),
             "drones": run["robots"],
             "uris": self.info.get("uris"),
-            "chains": run["chains"],
-            "estimation_strategy": run["estimation_strategy"],
-            "estimation_steps": run["estimation_steps"],
             "estimation_time_s": float(est.steps * est.dt),
-            "formation_law": run["formation_law"],
-            "formation_gains": run["formation_gains"],
             "formation_steps": form.steps,
-            "formation_converged_step": conv,
             "formation_time_s": float(form.steps * form.dt),
-            "final_vertex_error": run["final_vertex_error"],
             "min_separation_m": closest,
             "max_speed_m_s": float(np.linalg.norm(vel, axis=-1).max()) if vel.size else 0.0,
             "max_commanded_speed_m_s": float(cmd.max()),
@@ -184,7 +176,7 @@ class FlightResult:
             "mocap_noise_m": self.info.get("mocap_noise"),
             "forced": bool(self.info.get("forced", False)),
             "wall_s": self.info.get("wall_s"),
-        }
+        })
 
     def save(self, directory, figures: bool = True) -> Path:
         """The run's folder (``RunResult.save``) plus ``flight.json`` (the summary),
@@ -391,7 +383,7 @@ def _predict(sc: Scenario, checks: list, force: bool) -> FlightResult:
     guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
                                              max_speed=fl.max_speed))
     raw = _loop(sc, body, guard=guard)
-    return _result(sc, checks, body, raw, None, {"backend": "kinematic",
+    return _result(sc, checks, body, raw, None, {"body": "kinematic",
                                                   "setpoint_hz": fl.setpoint_hz,
                                                   "height": fl.height})
 
@@ -415,7 +407,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     Examples
     --------
     >>> res = fly("crazyflie-7", backend="cflib", dry_run=True)
-    >>> res.summary()["backend"], res.body.stream()[0]["kind"]
+    >>> res.summary()["body"], res.body.stream()[0]["kind"]
     ('cflib', 'full_state')
     >>> fly("crazyflie-7", max_speed=0.2)
     Traceback (most recent call last):
@@ -443,7 +435,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     pred = _predict(sc, checks, force)
     if body is None:
         body = kind.make(sc, dry_run=dry_run, seed=seed)
-    info = {"backend": backend, "body": backend, "dry_run": dry_run,
+    info = {"body": backend, "dry_run": dry_run,
             "uris": fl.uris if not kind.simulated else None, "setpoint_hz":
             fl.setpoint_hz, "height": fl.height, "mocap_noise": mocap_noise, "forced": force}
     k_pred = int(pred.run.estimation.steps)

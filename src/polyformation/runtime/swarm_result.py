@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.summary import CORE, summary_of
 from .node import LOG_COLUMNS, read_log
 from ..sim.engine import first_ok_for_good, law_gains
 from ..sim.simulation import record_frames
@@ -29,7 +30,16 @@ class SwarmResult:
     info: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
-        return {**self.result.summary(), **self.info}
+        """The result's summary as a ``swarm``'s (``io.summary``): its core keys, each phase
+        executed by the robots themselves, then the result's own keys and the runtime's."""
+        inner = self.result.summary()
+        who = "robot-processes" if self.info.get("processes") else "robot-threads"
+        inner["backend"] = {"estimation": who, "formation": who}
+        core = {k: inner.pop(k) for k in CORE if k not in ("kind", "schema")}
+        inner.pop("kind"), inner.pop("schema")
+        info = dict(self.info)
+        core.update((k, info.pop(k)) for k in list(info) if k in core)  # the switch's instant
+        return summary_of("swarm", core, **{**inner, **info})
 
     def save(self, directory, figures: bool = True):
         """The result's files (as ``polyform run`` writes them), with ``summary.json`` holding
@@ -204,7 +214,8 @@ def _mission_result(sc, ring, r_star, logs, L):
         topologies=topologies, frame_topology=topology_at[frames],
         frame_counting=counting[frames],
         gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0),
-        backend="robot-processes")
+        backend="robot-processes" if L.hub is None else "robot-threads",
+        strategy=sc.estimation.strategy)
 
 
 def _estimates(logs) -> list[dict]:

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.files import is_mission_folder, phase_kwargs, read_run_folder, write_run
 from ..io.scenario import Scenario, load_scenario, scenario_from_dict
+from ..io.summary import summary_of
 from ..model.analysis import ChainCheck, check_ring, require_stable, stability_report
 from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
 from ..model.ring import Ring, polygon_corners, vertex_errors
@@ -225,26 +226,26 @@ class RunResult:
                 "stopped_step": None if stopped is None or stopped < 0 else stopped,
             })
         conv = int(form.converged_step())
-        return {
+        core = {
             "scenario": self.scenario.name,
             "robots": ring.n,
             "vertices": list(ring.vertices),
             "chains": chains,
             "estimation_strategy": None if est is None else est.strategy,
             "estimation_steps": 0 if est is None else int(est.steps),
-            "estimation_complete": True if est is None else bool(est.complete),
+            "formation_law": str(form.law),
+            "formation_gains": form.gains(),
+            "formation_converged_step": None if conv < 0 else conv,
+            "final_vertex_error": float(form.max_error[-1]),
+            "stable": all(c.stable for c in self.checks),
             "backend": {"estimation": None if est is None else est.engine,
                         "formation": form.engine},
-            "formation_law": str(form.law),
-            "formation_sigma": form.gains().get("sigma"),
-            "formation_gains": form.gains(),
-            "formation_steps": form.steps,
-            "formation_converged_step": None if conv < 0 else conv,
-            "formation_converged_time": None if conv < 0 else conv * form.dt,
-            "final_vertex_error": float(form.max_error[-1]),
-            "final_max_speed": float(form.max_speed[-1]),
-            "stable": all(c.stable for c in self.checks),
         }
+        return summary_of(
+            "run", core, estimation_complete=True if est is None else bool(est.complete),
+            formation_sigma=form.gains().get("sigma"), formation_steps=form.steps,
+            formation_converged_time=None if conv < 0 else conv * form.dt,
+            final_max_speed=float(form.max_speed[-1]))
 
 
 def record_frames(every: int, last: int) -> np.ndarray:

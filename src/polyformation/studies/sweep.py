@@ -39,6 +39,8 @@ import math
 import os
 import signal
 import sys
+import threading
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -392,7 +394,9 @@ def _on_dask(spec, groups, write, scheduler, workers) -> None:
     futures: list = []
     try:
         if scheduler is None:
-            with _quiet_workers():
+            with _quiet_workers(), warnings.catch_warnings():
+                # its HTTP server (health checks) takes another port when 8787 is taken
+                warnings.filterwarnings("ignore", message="Port .* is already in use")
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                        threads_per_worker=1, processes=True,
                                        dashboard_address=None)
@@ -418,22 +422,22 @@ def _on_dask(spec, groups, write, scheduler, workers) -> None:
 
 @contextmanager
 def _quiet_workers():
-    """Start worker processes with Ctrl-C ignored (an ignored signal stays ignored in a
-    child, and Python then leaves it so): a terminal's Ctrl-C reaches the whole process
-    group, and only this process should act on it, by closing the cluster. A Ctrl-C pressed
-    in the seconds the cluster takes to start is ignored. The workers log errors only (not
-    their tasks cancelled when the cluster closes early)."""
+    """Start worker processes with Ctrl-C blocked (a blocked signal stays blocked in a child
+    and its threads): a terminal's Ctrl-C reaches the whole process group, and only this
+    process should act on it, by closing the cluster. A Ctrl-C pressed in the seconds the
+    cluster takes to start waits for it to be up (an interrupt in the middle of its start
+    would leave its threads waiting for it forever), then ends the sweep. The workers log
+    errors only (not their tasks cancelled when the cluster closes early)."""
     env = os.environ.get("DASK_LOGGING__DISTRIBUTED")
     os.environ["DASK_LOGGING__DISTRIBUTED"] = "error"
-    try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread: leave the signal as it is
-        old = None
+    main = threading.current_thread() is threading.main_thread()
+    if main:  # (elsewhere, leave the signal as it is)
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
+        if main:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         if env is None:
             os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
         else:
@@ -453,10 +457,10 @@ def _close_quietly(client, cluster, futures) -> None:
                 client.cancel(futures)
         with contextlib.suppress(Exception):
             if client is not None:
-                client.close()
+                client.close(timeout=5)
         with contextlib.suppress(Exception):
             if cluster is not None:
-                cluster.close()
+                cluster.close(timeout=5)
     finally:
         for lg, level in zip(loggers, levels):
             lg.setLevel(level)
