@@ -40,6 +40,7 @@ from ..model import laws
 from ..robot.compiled import law_functions
 from . import fused
 from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
+from .kernel_records import Logs, Memory, Rings, Settings, Wires
 from .fused_rule import (STRATEGY_CODES, _count_in, _in_band, _latest_constants, _rule_next,
                          _window, count_of)
 
@@ -419,14 +420,18 @@ if fused.available():  # pragma: no branch
                     formed[k - k0 - 1, b] = 1 if odd else 3
 
     @njit(cache=True, error_model="numpy")
-    def _group(g, runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok,
-               pred, succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs,
-               formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks, nv, vx):
+    def _group(g, runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs, nv, vx):
         """The runs of group g (``_W`` lanes, robot i of every lane side by side) from instant
-        k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep. The group stops early
-        where one of its runs needs the world (a silence, a full log), as the batch would
-        there; it marks the instant each run's first round of counts ended, and at each
-        instant whether each run is formed."""
+        k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep, over the records
+        (``Memory``, ``Wires``, ``Rings``, ``Settings``, ``Logs``) with the formation law
+        ``nv``, ``vx``. The group stops early where one of its runs needs the world (a
+        silence, a full log), as the batch would there; it marks the instant each run's first
+        round of counts ended, and at each instant whether each run is formed."""
+        Q, st_i, st_f, st_v, st_b = mem
+        net_v, net_i, h_ok = wires
+        pred, succ, alive, crashed, verts, vlist, r_star = rings
+        fp, ip, windows = settings
+        errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks = logs
         E_known = ip[10]
         D = ip[7] + 1
         n = pred.size
@@ -484,14 +489,10 @@ if fused.available():  # pragma: no branch
                LV, LB, NV, NI, H)
 
     @njit(parallel=True, cache=True, error_model="numpy")
-    def _pass(runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, pred,
-              succ, alive, crashed, verts, vlist, r_star, fp, ip, windows, errs, formed,
-              last_bad, last_err, fin_i, fin_f, nfin, ignore, marks, nv, vx):
+    def _pass(runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs, nv, vx):
         for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
             # _group would be compiled for both (the parfor's typing sees the signed one)
-            _group(np.int64(g), runs, nl, k0, k1, stop_a, Q, st_i, st_f, st_v, st_b, net_v,
-                   net_i, h_ok, pred, succ, alive, crashed, verts, vlist, r_star, fp, ip,
-                   windows, errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks,
+            _group(np.int64(g), runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs,
                    nv, vx)
 
 
@@ -615,10 +616,11 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
         fin_i, fin_f = np.empty((B, F, 6), dtype=np.int64), np.empty((B, F))  # nfin read
         nfin = np.zeros(B, dtype=np.int64)
         marks = np.full((B, 3), -1, dtype=np.int64)
-        _pass(runs, nl, k0, stop_at, int(stop_a), Q, st_i, st_f, st_v, st_b, net_v, net_i,
-              h, *topo_arrays[:5], vlist, topo_arrays[5], fp, ip, windows, errs,
-              formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad, last_err,
-              fin_i, fin_f, nfin, ignore, marks, *law_functions(pp_law))
+        _pass(runs, nl, k0, stop_at, int(stop_a), Memory(Q, st_i, st_f, st_v, st_b),
+              Wires(net_v, net_i, h), Rings(*topo_arrays[:5], vlist, topo_arrays[5]),
+              Settings(fp, ip, windows),
+              Logs(errs, formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad,
+                   last_err, fin_i, fin_f, nfin, ignore, marks), *law_functions(pp_law))
         return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,
                 formed, fin_i, fin_f, nfin, marks)
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..model.estimators import latest_f, latest_roots
 from . import fused
+from .kernel_records import RingState, RuleBooks, RuleConstants, RuleTables, Stepping
 
 __all__ = ["count_of", "stop_rule_steps", "ruled_estimation_steps", "region_table",
            "region_of", "STRATEGY_CODES", "RULED_TABLE_MAX"]
@@ -172,11 +173,10 @@ if fused.available():  # pragma: no branch
                     last_wrong[e] = lw
 
     @njit(parallel=True, cache=True, error_model="numpy")
-    def _whole_rule(q, v, vo, sigma, alpha, dt, steps, loc, ent, kind, idx, exc, probe, G,
-                    den, k0, strategy, delta, r1, r2, fb1, logc, band, min_window, windows,
-                    regions, r_low, nhat, run, done, stopped, estimate, truth, last_wrong,
-                    settle_until_stop, ended, last_ratio, last_x, need):
-        """The estimation phase of small rings with the stopping rule in the kernel:
+    def _whole_rule(rings, stepping, probe, G, k0, consts, tables, books, last_ratio, last_x):
+        """The estimation phase of small rings with the stopping rule in the kernel, over the
+        records of ``sim.kernel_records`` (``RingState``, ``Stepping``, ``RuleConstants``,
+        ``RuleTables``, ``RuleBooks``):
         ``fused._whole``'s stepping (``G`` rings back to back per thread), and after each
         step, for each chain of each ring, the ratio its estimator measures (speed of the
         predecessor at ``probe[j]`` over the virtual robot's, ``den``), its estimate
@@ -190,6 +190,11 @@ if fused.available():  # pragma: no branch
         any, and whether it rounds to a wrong count) cannot change (``_region``, from
         ``regions``), one for each instant modulo 2 (sigma = 1) or 4 (sigma = 2); while the
         ratio stays inside, the estimate itself is not needed."""
+        q, v, vo = rings
+        sigma, alpha, dt, steps, loc, ent, kind, idx, exc = stepping
+        strategy, delta, r1, r2 = consts.strategy, consts.delta, consts.r1, consts.r2
+        fb1, logc = consts.fb1, consts.logc
+        den = tables.den
         B, n = q.shape[0], q.shape[2]
         m = probe.shape[0]
         par = np.zeros((2, 1))
@@ -217,11 +222,8 @@ if fused.available():  # pragma: no branch
                         a_ = probe[j] * W + r
                         S[j * W + r, t] = vx[a_] ** 2 + vy[a_] ** 2
                 if t == _T - 1 or k == steps - 1:
-                    _chains(S, t + 1, k - t, b0, W, m, P, M, k0,
-                            (strategy, delta, r1, r2, fb1, logc, band, min_window,
-                             settle_until_stop, ended),
-                            (windows, regions, r_low, den, truth), (lo, hi, near_r, wrong_r),
-                            (nhat, run, done, stopped, estimate, last_wrong, need))
+                    _chains(S, t + 1, k - t, b0, W, m, P, M, k0, consts, tables,
+                            (lo, hi, near_r, wrong_r), books)
             vx, vy = buf[0, iv], buf[1, iv]
             for r in range(W):  # the last step's ratios and estimates
                 for j in range(m):
@@ -439,15 +441,16 @@ def ruled_estimation_steps(state: dict, consts: dict, k0: int, steps: int, books
         r_low = np.inf
     last_ratio, last_x = np.empty(B * m), np.empty(B * m)
     need = np.full(B * m, -1, dtype=np.int64)
-    _whole_rule(state["q"], state["v"], state["vo"], int(consts["sigma"]),
-                float(consts["alpha"]), float(consts["dt"]), steps, special,
-                np.arange(special.size, dtype=np.int64), kind, idx, exc, pred,
-                fused.batch_group(n, B) if group is None else group, den, k0 + 1,
-                STRATEGY_CODES[books.strategy], float(books.delta), r1, r2, fb1, logc,
-                float(books.rule.band), int(books.rule.min_window), windows, regions,
-                float(r_low), *flat, truth, lw,
-                int(books.settle_until_stop), int(books.phase_end is not None), last_ratio,
-                last_x, need)
+    _whole_rule(
+        RingState(state["q"], state["v"], state["vo"]),
+        Stepping(int(consts["sigma"]), float(consts["alpha"]), float(consts["dt"]), steps,
+                 special, np.arange(special.size, dtype=np.int64), kind, idx, exc),
+        pred, fused.batch_group(n, B) if group is None else group, k0 + 1,
+        RuleConstants(STRATEGY_CODES[books.strategy], float(books.delta), r1, r2, fb1, logc,
+                      float(books.rule.band), int(books.rule.min_window),
+                      int(books.settle_until_stop), int(books.phase_end is not None)),
+        RuleTables(windows, regions, float(r_low), den, truth),
+        RuleBooks(*flat, lw, need), last_ratio, last_x)
     assert need.max() < 0, "the window table is sized so that no count can outgrow it"
     fused.alternate(state, steps)
     for name, a in zip(("nhat", "run", "done", "stopped", "estimate"), flat):
