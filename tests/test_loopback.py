@@ -101,10 +101,10 @@ def test_a_strangers_garbage_and_forgeries_move_nothing_and_are_all_counted(tmp_
         for j in range(n):
             for payload, why in [
                     (b"\x00garbage", "hmac"),  # under a key, nothing unsigned is read
-                    (wire.encode(wire.State(**good, sender=j), None), "hmac"),
-                    (wire.encode(wire.State(**{**good, "q": (math.nan, 1.0)}, sender=j),
+                    (wire.encode(wire.Instant(**good, sender=j), None), "hmac"),
+                    (wire.encode(wire.Instant(**{**good, "q": (math.nan, 1.0)}, sender=j),
                                  wire.read_key(key)), "nonfinite"),
-                    (wire.encode(wire.State(**good, sender=(j + 3) % n), wire.read_key(key)),
+                    (wire.encode(wire.Instant(**good, sender=(j + 3) % n), wire.read_key(key)),
                      "sender")]:
                 sent.append((keys.robot(j), payload, why, 2))
         sent.append((keys.control, wire.encode(wire.Control(swarm=swarm, kind="switch",

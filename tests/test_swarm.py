@@ -159,11 +159,11 @@ def _hostile(swarm, n):
                 (b"\x00garbage", "decode"), (b"", "decode"),
                 (wire.encode(wire.Report(swarm=swarm, sender=j, step=3, kind="final"), None),
                  "decode"),
-                (wire.encode(wire.State(**{**good, "schema": 7}), None), "schema"),
-                (wire.encode(wire.State(**{**good, "swarm": "elsewhere"}), None), "swarm"),
-                (wire.encode(wire.State(**{**good, "sender": (j + 3) % n}), None), "sender"),
-                (wire.encode(wire.State(**{**good, "step": 10**7}), None), "step"),
-                (wire.encode(wire.State(**{**good, "q": (math.nan, 1.0)}), None),
+                (wire.encode(wire.Instant(**{**good, "schema": 7}), None), "schema"),
+                (wire.encode(wire.Instant(**{**good, "swarm": "elsewhere"}), None), "swarm"),
+                (wire.encode(wire.Instant(**{**good, "sender": (j + 3) % n}), None), "sender"),
+                (wire.encode(wire.Instant(**{**good, "step": 10**7}), None), "step"),
+                (wire.encode(wire.Instant(**{**good, "q": (math.nan, 1.0)}), None),
                  "nonfinite")]:
             out.append((keys.robot(j), payload, why, len(nb)))
     for payload in (b"junk", wire.encode(wire.Control(swarm=swarm, kind="stop", step=1,
@@ -232,7 +232,7 @@ def test_with_a_key_a_publisher_without_it_changes_no_robot(tmp_path):
     def on_start(info):
         keys = Keys(info["swarm"])
         # perfect forgeries of every robot's messages of the first instants, without the key
-        holder["msgs"] = [(keys.robot(j), wire.encode(wire.State(
+        holder["msgs"] = [(keys.robot(j), wire.encode(wire.Instant(
             swarm=info["swarm"], sender=j, step=k, q=(40.0, -40.0), v_succ=(5.0, 5.0),
             v_pred=(5.0, 5.0), ver_succ=1, ver_pred=1, pred=(j - 1) % n, succ=(j + 1) % n),
             None), "hmac", 2) for j in range(n) for k in range(20)]

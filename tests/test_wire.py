@@ -14,7 +14,7 @@ KEY = b"0123456789abcdef0123"
 
 def state(**kw):
     base = dict(swarm="s", sender=2, step=10, q=(1.0, 2.0), v_succ=(0.5, 0.0))
-    return wire.State(**{**base, **kw})
+    return wire.Instant(**{**base, **kw})
 
 
 def test_every_message_type_round_trips_with_and_without_a_key():
@@ -68,3 +68,8 @@ def test_a_key_file_must_hold_a_real_key(tmp_path):
     good = tmp_path / "key"
     good.write_bytes(KEY + b"\n")
     assert wire.read_key(good) == KEY
+
+
+def test_the_former_name_of_a_robots_message_still_works_with_a_notice():
+    with pytest.warns(FutureWarning, match="runtime.wire.State is now runtime.wire.Instant"):
+        assert wire.State is wire.Instant

@@ -363,7 +363,7 @@ class _Launcher:
     def _watch(self, rid: int):
         def seen(payload, rid=rid):
             msg = wire.decode(payload, self.key)
-            if isinstance(msg, wire.State):
+            if isinstance(msg, wire.Instant):
                 self._watching[rid][1] = max(self._watching[rid][1], msg.step)
         return self.bus.subscribe(self.keys.robot(rid), seen)
 

@@ -71,13 +71,13 @@ class _Neighbour:
 
     def __init__(self, rid: int) -> None:
         self.id = rid
-        self.msgs: dict[int, wire.State] = {}
-        self.last: wire.State | None = None
+        self.msgs: dict[int, wire.Instant] = {}
+        self.last: wire.Instant | None = None
         self.sub = None
         self.token = None
         self.fifo = False
 
-    def keep(self, msg: wire.State) -> bool:
+    def keep(self, msg: wire.Instant) -> bool:
         if msg.step in self.msgs:
             return False
         self.msgs[msg.step] = msg
@@ -164,7 +164,7 @@ class RobotProtocol:
         msg = wire.decode(payload, self.cfg.key)
         if isinstance(msg, str):
             return self._drop(msg)
-        if not isinstance(msg, wire.State):
+        if not isinstance(msg, wire.Instant):
             return self._drop("decode")
         nb = self.pred if rid == self.pred.id else self.succ if rid == self.succ.id else None
         if nb is None and msg.sender == rid:
@@ -207,7 +207,7 @@ class RobotProtocol:
         elif msg.kind == "start" and self.start_at is None:
             self.start_at = msg.step / 1000.0
 
-    def _message(self, k: int) -> wire.State:
+    def _message(self, k: int) -> wire.Instant:
         """This instant's message: ``program.outbox`` of this robot, its position and its
         place in the ring."""
         r = self.robot
@@ -219,7 +219,7 @@ class RobotProtocol:
         v_succ = v
         if p.echo:  # the program's own outbox: a counting vertex robot calls its successor
             v_succ = tuple(float(x) for x in r.outbox().v_succ[0])
-        return wire.State(
+        return wire.Instant(
             swarm=self.keys.swarm, sender=self.id, step=k, q=tuple(self.q.tolist()),
             phase=self.phase, v_succ=v_succ,
             v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
@@ -296,7 +296,7 @@ class RobotProtocol:
                 pass
             self._event(what="join", robot=j.sender, instant=k, side=side)
 
-    def _heard(self, msg: wire.State, towards_me: str):
+    def _heard(self, msg: wire.Instant, towards_me: str):
         """The velocity, version and token a neighbour's message sends me (``towards_me``: the
         field for its successor or predecessor), as sent once switched if it was sent before
         the switch (``start_formation``: every chain counted, no virtual velocity)."""

@@ -16,7 +16,7 @@ None of these moves a robot or changes its memory.
 
 Examples
 --------
->>> m = State(swarm="s", sender=1, step=4, q=(0.0, 1.0))
+>>> m = Instant(swarm="s", sender=1, step=4, q=(0.0, 1.0))
 >>> key = b"0123456789abcdef"
 >>> decode(encode(m, key), key) == m
 True
@@ -38,7 +38,7 @@ import msgspec
 
 from ..errors import InputError
 
-__all__ = ["SCHEMA", "STEP_WINDOW", "DROP_REASONS", "State", "Join", "Report", "Control",
+__all__ = ["SCHEMA", "STEP_WINDOW", "DROP_REASONS", "Instant", "Join", "Report", "Control",
            "encode", "decode", "check", "read_key"]
 
 #: The version of these messages; a robot drops messages of any other.
@@ -53,7 +53,7 @@ _MAC = 32
 Vec = tuple[float, float]
 
 
-class State(msgspec.Struct, array_like=True, tag="s"):
+class Instant(msgspec.Struct, array_like=True, tag="s"):
     """One robot's message of one instant: what it sends each side (``robot.program.Outbox``),
     its position (what a neighbour senses), and its place in the ring: its own neighbours'
     ids and roles, its role and the ``r*`` it holds (so that, if it crashes, its neighbours find
@@ -120,7 +120,7 @@ class Control(msgspec.Struct, array_like=True, tag="c"):
     sender: int = -1
 
 
-Message = Union[State, Join, Report, Control]
+Message = Union[Instant, Join, Report, Control]
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
 
@@ -162,7 +162,7 @@ def decode(payload: bytes, key: bytes | None):
 
 
 def _finite(msg) -> bool:
-    if isinstance(msg, State):
+    if isinstance(msg, Instant):
         return math.isfinite(msg.q[0] + msg.q[1] + msg.v_succ[0] + msg.v_succ[1] + msg.v_pred[0]
                              + msg.v_pred[1] + msg.up_r_star[0] + msg.up_r_star[1] + msg.sent) \
             or all(map(math.isfinite, (*msg.q, *msg.v_succ, *msg.v_pred, *msg.up_r_star,
@@ -182,7 +182,7 @@ def check(msg, swarm: str, senders, step: int | None = None) -> str | None:
 
     Examples
     --------
-    >>> m = State(swarm="s", sender=3, step=100, q=(0.0, 0.0))
+    >>> m = Instant(swarm="s", sender=3, step=100, q=(0.0, 0.0))
     >>> check(m, "s", {3}, 99), check(m, "s", {4}, 99), check(m, "s", {3}, 0)
     (None, 'sender', 'step')
     """
@@ -217,3 +217,14 @@ def read_key(path) -> bytes:
     if len(key) < 16:
         raise InputError(f"--key {path}: the key must be at least 16 bytes, got {len(key)}")
     return key
+
+
+def __getattr__(name: str):
+    """``State``, the former name of ``Instant`` (a robot's message of an instant; the robot
+    program's memory is ``robot.program.State``), with a notice."""
+    if name == "State":
+        from ..model.registry import notice
+
+        notice("runtime.wire.State is now runtime.wire.Instant")
+        return Instant
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
