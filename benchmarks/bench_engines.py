@@ -38,7 +38,7 @@ def main() -> None:
     print(file=sys.stderr)
     print(bench_table(rows))
     fused = {(r["phase"], r["sigma"], r["batch"]): r for r in rows
-             if r["engine"] == "fused" and r["robots"] in (120, 1_000_000)}
+             if r["backend"] == "fused" and r["robots"] in (120, 1_000_000)}
     for phase in ("estimation", "formation"):
         for sigma in (1, 2):
             big, batch = fused.get((phase, sigma, 1)), fused.get((phase, sigma, 1000))

@@ -63,7 +63,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the rows to this file")
     args = ap.parse_args()
     rows = measure_all(mission_cases(quick=args.quick, batch=args.batch), repeats=args.repeats)
-    base = {r["phase"]: r["robot_steps_per_s"] for r in rows if r["engine"] == "mission-numpy"}
+    base = {r["phase"]: r["robot_steps_per_s"] for r in rows if r["backend"] == "mission-numpy"}
     print(f"{'case':<44} {'engine':<14} {'robot-steps/s':>14} {'vs numpy':>9}")
     for r in rows:
         print(f"{'hexagon-120 x ' + str(r['batch']) + ', ' + r['phase']:<44} {r['engine']:<14} "
@@ -74,7 +74,7 @@ def main() -> None:
         for backend in ("numpy", "fused"):
             steps, robots, t = timed(case, backend, 1 if args.quick else args.repeats)
             out[backend] = robots * steps / t
-            rows.append({"engine": f"mission-{backend}", "case": name, "steps": steps,
+            rows.append({"backend": f"mission-{backend}", "case": name, "steps": steps,
                          "seconds": t, "robot_steps_per_s": out[backend]})
             print(f"{name:<44} {'mission-' + backend:<14} {out[backend]:>14.3g} "
                   f"{out[backend] / out['numpy']:>8.2f}x")

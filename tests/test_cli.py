@@ -317,13 +317,13 @@ def test_bench_rows_and_table(capsys, monkeypatch):
     """`bench --json`: one row per engine, phase and sigma, with the documented fields and a
     positive rate; the table compares with NumPy only where NumPy ran."""
     _fewer_steps(monkeypatch, "default_cases")
-    rows = call_json(capsys, "bench", "--quick", "-n", "200", "--engine", "numpy",
-                     "--engine", "fused")
-    assert {(r["engine"], r["phase"], r["sigma"]) for r in rows} == {
+    rows = call_json(capsys, "bench", "--quick", "-n", "200", "--backend", "numpy",
+                     "--backend", "fused")
+    assert {(r["backend"], r["phase"], r["sigma"]) for r in rows} == {
         (e, p, s) for e in ("numpy", "fused") for p in ("estimation", "formation")
         for s in (1, 2)}
     for r in rows:
-        assert set(r) == {"engine", "phase", "sigma", "robots", "batch", "steps",
+        assert set(r) == {"backend", "phase", "sigma", "robots", "batch", "steps",
                           "robot_steps_per_s", "peak_mem_bytes", "state_bytes", "law",
                           "strategy"}
         assert r["robots"] == 200 and r["batch"] == 1 and r["robot_steps_per_s"] > 0
@@ -332,9 +332,9 @@ def test_bench_rows_and_table(capsys, monkeypatch):
 
     both = bench_table(rows).splitlines()[1:]
     assert all(line.split()[6].endswith("x") for line in both)
-    alone = bench_table([r for r in rows if r["engine"] == "fused"]).splitlines()[1:]
+    alone = bench_table([r for r in rows if r["backend"] == "fused"]).splitlines()[1:]
     assert len(alone) == 4 and all(line.split()[6] == "-" for line in alone)
-    assert_one_line_error(*call(capsys, "bench", "--engine", "gpu"), "unknown engine")
+    assert_one_line_error(*call(capsys, "bench", "--backend", "gpu"), "unknown backend")
 
 
 def test_bench_progress_counts_every_run():
@@ -350,7 +350,7 @@ def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
     _fewer_steps(monkeypatch, "mission_cases")
     rows = call_json(capsys, "bench", "--mission", "--quick", "--batch", "3")
     # one row per backend, and per strategy (estimation) or law (formation), each named
-    assert sorted((r["engine"], r["phase"], r["strategy"] if r["phase"] == "estimation"
+    assert sorted((r["backend"], r["phase"], r["strategy"] if r["phase"] == "estimation"
                    else r["law"]) for r in rows) == sorted(
         [(e, "estimation", s) for e in ("mission-numpy", "mission-fused")
          for s in ("latest", "two-instant", "two-instant-as-printed")]
@@ -362,8 +362,12 @@ def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
 
     lines = bench_table(rows).splitlines()[1:]
     assert all(line.split("MB")[0].split()[-2].endswith("x") for line in lines), lines
-    assert_one_line_error(*call(capsys, "bench", "--mission", "--engine", "fused"),
-                          "unknown engine")
+    assert_one_line_error(*call(capsys, "bench", "--mission", "--backend", "fused"),
+                          "unknown backend")
+    rc, out, err = call(capsys, "bench", "--mission", "--engine", "fused")  # the former name
+    assert rc == 2 and err.splitlines() == ["polyform: notice: bench --engine is now called "
+                                            "--backend", "polyform: error: unknown backend "
+                                            "'fused' (choose from mission-fused, mission-numpy)"]
     assert_one_line_error(*call(capsys, "bench", "--batch", "0"), "--batch must be in")
 
 
@@ -449,13 +453,13 @@ def test_robustness_prints_tables_not_python_reprs(capsys, monkeypatch, tmp_path
     assert any(line.startswith("a robot joins") and line.endswith("never") for line in lines)
 
 
-def test_bench_table_gives_a_slow_engine_a_ratio_that_reads():
+def test_bench_table_gives_a_slow_backend_a_ratio_that_reads():
     from polyformation.cli import bench_table
 
     row = dict(phase="formation", sigma=1, robots=1000, batch=1, peak_mem_bytes=1e6,
                state_bytes=1e5)
-    rows = [dict(row, engine="numpy", robot_steps_per_s=2.3e7),
-            dict(row, engine="python", robot_steps_per_s=1e4)]
+    rows = [dict(row, backend="numpy", robot_steps_per_s=2.3e7),
+            dict(row, backend="python", robot_steps_per_s=1e4)]
     python_line = bench_table(rows).splitlines()[2]
     assert python_line.split()[6] == "1/2,300" and "0.00x" not in python_line
 

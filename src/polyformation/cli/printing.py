@@ -222,14 +222,14 @@ def speed_ratio(ratio: float) -> str:
 
 def bench_table(rows) -> str:
     """Human-readable benchmark table with the ratios measured in the same run."""
-    lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'engine':<13} "
+    lines = [f"{'phase':<10} {'sigma':>5} {'robots':>9} {'batch':>5} {'backend':<13} "
              f"{'robot-steps/s':>14} {'vs numpy':>9} {'peak mem':>10} {'peak/state':>10}"]
     def key_of(r):
         return (r["phase"], r["sigma"], r["robots"], r["batch"], r.get("law"), r.get("strategy"))
 
     base = {key_of(r): r["robot_steps_per_s"] for r in rows
-            if r["engine"] in ("numpy", "mission-numpy")}
-    mission = any(r["engine"].startswith("mission-") for r in rows)
+            if r["backend"] in ("numpy", "mission-numpy")}
+    mission = any(r["backend"].startswith("mission-") for r in rows)
     if mission:
         lines[0] = f"{'what':<32} " + lines[0]
     for r in rows:
@@ -239,7 +239,7 @@ def bench_table(rows) -> str:
         what = (f"{r.get('law')} law" if r["phase"] == "formation" else r.get("strategy"))
         lines.append((f"{what:<32} " if mission else "") +
                      f"{r['phase']:<10} {r['sigma']:>5} {r['robots']:>9,} {r['batch']:>5} "
-                     f"{r['engine']:<13} {r['robot_steps_per_s']:>14.3g} {ratio} "
+                     f"{r['backend']:<13} {r['robot_steps_per_s']:>14.3g} {ratio} "
                      f"{r['peak_mem_bytes'] / 1e6:>8.1f}MB "
                      f"{r['peak_mem_bytes'] / r['state_bytes']:>10.2f}")
     return "\n".join(lines)

@@ -12,6 +12,7 @@ import typer
 
 from .._version import __version__
 from ..errors import InputError
+from ..model.registry import notice
 from ..io.files import check_writable, check_writable_file
 from .common import _emit_json, _load_any_scenario, _load_or_run, _progress, app
 from .printing import bench_table
@@ -181,27 +182,36 @@ def bench(
     mission: bool = typer.Option(False, "--mission", help="time the mission engine (noise "
                                  "and loss) on its NumPy and fused backends instead"),
     quick: bool = typer.Option(False, help="fewer steps and no 1e6 case"),
-    engine: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat); "
-                                               "with --mission: mission-fused | "
-                                               "mission-numpy"),
+    backend: Optional[list[str]] = typer.Option(None, help="fused | numpy | python (repeat); "
+                                                "with --mission: mission-fused | "
+                                                "mission-numpy"),
+    engine: Optional[list[str]] = typer.Option(None, hidden=True,
+                                               help="the former name of --backend"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print a JSON list of rows"),
 ) -> None:
-    """Robot-steps per second and peak memory of each engine, measured in one run."""
+    """Robot-steps per second and peak memory of each backend, measured in one run."""
     from ..sim import fused
     from ..studies.bench import default_cases, measure_all, mission_cases, runs_made
 
+    if engine:
+        if backend:
+            raise InputError("give --backend (--engine is its former name), not both")
+        notice("bench --engine is now called --backend")
+        backend = engine
+    engine = backend
     if batch is not None and not 1 <= batch <= 100_000:
         raise InputError(f"--batch must be in 1..100000, got {batch}")
     known = ("mission-fused", "mission-numpy") if mission else ("fused", "numpy", "python")
     engines = tuple(engine) if engine else known
     for e in engines:
         if e not in known:
-            raise InputError(f"unknown engine '{e}' (choose from {', '.join(known)})")
+            raise InputError(f"unknown backend '{e}' (choose from {', '.join(known)})")
     fused_name = "mission-fused" if mission else "fused"
     if fused_name in engines and not fused.available():
         if engine:
-            raise InputError("the fused engine needs numba: pip install 'polyformation[compiled]'")
+            raise InputError("the fused backend needs numba: pip install "
+                             "'polyformation[compiled]'")
         engines = tuple(e for e in engines if e != fused_name)
     if mission:
         if robots:

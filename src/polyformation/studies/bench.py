@@ -1,4 +1,4 @@
-"""Throughput and memory of the engines: robot-steps per second and peak memory.
+"""Throughput and memory of the backends: robot-steps per second and peak memory.
 
 ``measure_all(cases)`` times configurations in turns (median of ``repeats`` after a warm-up)
 with recording and history off, so the memory it reports is the engine's working set;
@@ -10,7 +10,7 @@ Examples
 --------
 >>> row = measure("numpy", "formation", 1, robots=200, batch=1, steps=20, repeats=1)
 >>> sorted(row)[:3]
-['batch', 'engine', 'law']
+['backend', 'batch', 'law']
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         tick(1)
-        rows.append({"engine": engine, "phase": phase, "sigma": sigma, "robots": robots,
+        rows.append({"backend": engine, "phase": phase, "sigma": sigma, "robots": robots,
                      "batch": batch, "steps": steps,
                      "robot_steps_per_s": robots * batch * steps / float(np.median(t)),
                      "peak_mem_bytes": int(peak), "state_bytes": state_bytes(robots, batch),
@@ -204,7 +204,7 @@ def measure(engine: str, phase: str, sigma: int, robots: int, batch: int, steps:
 
     Examples
     --------
-    >>> measure("python", "estimation", 1, robots=30, batch=1, steps=5, repeats=1)["engine"]
+    >>> measure("python", "estimation", 1, robots=30, batch=1, steps=5, repeats=1)["backend"]
     'python'
     """
     return measure_all([(engine, phase, sigma, robots, batch, steps)], repeats)[0]
