@@ -59,7 +59,8 @@ class Case:
 
 @hs.composite
 def cases(draw):
-    strategy = draw(hs.sampled_from(["latest", "two-instant", "two-instant-as-printed"]))
+    strategy = draw(hs.sampled_from(["latest", "two-instant", "two-instant-as-printed",
+                                     "token"]))
     p = Params.make(delta_e=draw(hs.sampled_from([0.05, 0.1, 0.3])),
                     dt=draw(hs.sampled_from([0.2, 1.0])), dt_e=1.0, strategy=strategy,
                     alpha_f=0.3, sigma_f=draw(hs.sampled_from([1, 2])),
@@ -73,7 +74,8 @@ def cases(draw):
     role = {"vertex": vertex, "anchor": vertex and draw(hs.booleans()),
             "counting": draw(hs.sampled_from([True, True, False])), "count": draw(hs.integers(0, 4)),
             "r_star_upstream": draw(vec)}
-    ratio = draw(hs.sampled_from([steady_ratio(n, p.delta_e, strategy) for n in (1, 2, 5)]))
+    ratio = (draw(hs.sampled_from([0.0, 0.3])) if strategy == "token" else
+             draw(hs.sampled_from([steady_ratio(n, p.delta_e, strategy) for n in (1, 2, 5)])))
     steps = []
     base = 1 if role["counting"] else 2
     versions = hs.sampled_from([base] * 200 + [base + 1, base + 2, 0])
@@ -86,7 +88,7 @@ def cases(draw):
             "age": draw(ages), "age_s": draw(ages),
             "q": draw(vec), "qp": draw(vec), "qs": draw(vec), "hold": draw(hs.booleans()),
             "listening": draw(hs.sampled_from([True] * 19 + [False])), "event": ev,
-            "ratio": ratio,
+            "ratio": ratio, "tok": draw(hs.sampled_from([0, 0, 1, 2, 5])),
             "noise": draw(hs.sampled_from([0.0, 0.0, 1e-4, -1e-4, 3e-2]))})
     return Case(p, role, steps)
 
@@ -96,7 +98,7 @@ def _inbox(r, s):
     v_p = (s["ratio"] + s["noise"]) * virt  # a chain that answers the virtual velocity
     return Inbox(np.array([s["ok_p"]]), np.array([s["ok_s"]]), v_p.reshape(1, 2),
                  np.array([s["vs"]]), np.array([s["ver"]]), np.array([s["ver_s"]]),
-                 age=s["age"], age_s=s["age_s"])
+                 age=s["age"], age_s=s["age_s"], tok_p=np.array([s["tok"]]))
 
 
 def _event(r, s, k):
@@ -141,3 +143,19 @@ def test_fast_robot_equals_the_program_in_lockstep(case):
 @given(cases())
 def test_fast_robot_equals_the_program_in_lockstep_many(case):
     _lockstep(case)
+
+
+def test_fast_robot_counts_by_tokens_like_the_program():
+    """The token strategy compiled: a chain of 4 passes 1, 2, 3 to the vertex robot at its
+    end, which counts 4 at once; every instant's memory as the NumPy program's."""
+    p = Params.make(delta_e=0.1, dt=1.0, strategy="token")
+    slow, fast = (cls(p, vertex=True, counting=True) for cls in (Robot, FastRobot))
+    for k in range(6):
+        tok = 4 if k >= 3 else 0  # the predecessor's token once the chain has passed it on
+        boxes = [Inbox.one((np.zeros(2), 1, tok)) for _ in (slow, fast)]
+        v1 = slow.step(k, boxes[0], q=np.zeros(2), q_pred=np.zeros(2), q_succ=np.zeros(2))
+        v2 = fast.step(k, boxes[1], q=np.zeros(2), q_pred=np.zeros(2), q_succ=np.zeros(2))
+        np.testing.assert_array_equal(v1, v2)
+        assert_same(slow.state, fast.state)
+    assert slow.finals == fast.finals and slow.finals[0]["estimate"] == 4
+    assert fast.finals[0]["instant"] == 3 and fast.num("tok") == 1

@@ -129,3 +129,23 @@ def test_loopback_refuses_what_only_processes_do():
         run_swarm("triangle-7", transport="loopback", rate=50.0)
     with pytest.raises(InputError, match="unknown transport"):
         run_swarm("triangle-7", transport="carrier-pigeon")
+
+
+@pytest.mark.parametrize("strategy", ["token", "echo"])
+def test_the_event_strategies_in_threads_equal_the_simulation(strategy, tmp_path):
+    """Counting by tokens (the compiled robot) and by an echo of motion (the NumPy robot) in
+    the robot processes' own code, bit for bit as ``polyform run``."""
+    from polyformation.robot.compiled import FastRobot, available, make_robot
+    from polyformation.runtime.protocol import phase_params
+
+    path = tmp_path / f"triangle-7-{strategy}.toml"
+    path.write_text(f'name = "t"\nrobots = 7\nvertices = [0, 2, 5]\n'
+                    f'r_star = [[1, -2], [2, 2], [-3, 0]]\n'
+                    f'[estimation]\nstrategy = "{strategy}"\nalpha = 0.1\ndt = 1.0\n'
+                    f'[formation]\nalpha = 0.3\ndt = 0.2\nmax_steps = 800\n')
+    sc = load_scenario(str(path))
+    compiled = isinstance(make_robot(phase_params(sc)[0], counting=True), FastRobot)
+    assert compiled == (available() and strategy == "token")
+    s = _equal_to_the_simulation(run_swarm(sc, transport="loopback", timeout=TIMEOUT), sc)
+    assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
+    assert s["estimation_steps"] == (23 if strategy == "echo" else 3)  # 6 n + 5, n

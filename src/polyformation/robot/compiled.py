@@ -9,9 +9,10 @@ arithmetic operation in the order ``program`` and
 ``model.laws`` do them, so that a ``FastRobot`` and a ``program.Robot`` given the same inputs
 hold the same memory to the last bit (``tests/test_compiled.py`` drives both in lockstep).
 Between instants (``forget``, ``reconfigure``, a phase switch) a ``FastRobot`` hands its memory
-to the NumPy program as a ``State`` (``edit``).
+to the NumPy program as a ``State`` (``edit``). It counts by the velocity ratio (the paper's
+estimators) and by tokens (``_tokens``: the token's passing and its count).
 
-Without numba, ``make_robot`` returns the NumPy ``program.Robot``.
+Without numba, or for the echo strategy, ``make_robot`` returns the NumPy ``program.Robot``.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from ..model.estimators import EVENT_STRATEGIES, estimate_count
+from ..model.estimators import estimate_count
 from ..model.formation_laws import ESTIMATION_LAW
 from .program import Inbox, Params, Robot, State
 
@@ -40,7 +41,7 @@ _LAST_X = 22
 _NF = 23
 #: Integer memory (booleans as 0/1).
 _I = ("vu", "vd", "count", "is_vertex", "is_anchor", "nhat", "run", "started", "samples",
-      "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p")
+      "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p", "tok", "tok_p")
 _NI = len(_I)
 _INDEX = {name: j for j, name in enumerate(_I)}
 
@@ -63,7 +64,7 @@ def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
     --------
     >>> f, i = pack(State.blank((1,)))
     >>> f.shape, i.shape
-    ((23,), (14,))
+    ((23,), (16,))
     """
     f = np.empty(_NF)
     for name, at in _F.items():
@@ -100,7 +101,7 @@ def _consts(p: Params) -> np.ndarray:
                      p.rule.band, np.inf if p.max_speed is None else p.max_speed,
                      p.dt, p.beta_f, 0.0, 0.0, 0.0, p.sigma_e, sigma_f,
                      p.smoothing, p.est_cap, p.rule.min_window, float(p.alternate),
-                     float(p.until_told), float(p.max_speed is not None)])
+                     float(p.until_told), float(p.max_speed is not None), float(p.token)])
 
 
 #: The numba signatures of a formation law's two functions, one coordinate at a time
@@ -166,9 +167,10 @@ if numba is not None:  # pragma: no branch
 
     @_jit
     def _sense(f, i, k, box, c):
-        """``receive``, ``adopt_versions`` and ``estimate`` up to the stopping rule's window.
-        ``box``: ok_p, vpx, vpy, ver_p, age_p, ok_s, vsx, vsy, ver_s, age_s, listening.
-        Returns (news restart, est_now, due: the window must be looked up, near)."""
+        """``receive``, ``adopt_versions`` and ``estimate`` up to the stopping rule's window
+        (the token strategy counts in ``_tokens`` instead).
+        ``box``: ok_p, vpx, vpy, ver_p, age_p, ok_s, vsx, vsy, ver_s, age_s, listening, tok_p.
+        Returns (news restart, est_now, measured, ratio)."""
         # receive
         f[18], f[19], f[20], f[21] = f[14], f[15], f[16], f[17]
         i[9] += 1
@@ -176,7 +178,7 @@ if numba is not None:  # pragma: no branch
         i[13] = 0
         if box[0] != 0.0:
             f[10], f[11] = box[1], box[2]
-            i[9], i[11], i[13] = int(box[4]), int(box[3]), 1
+            i[9], i[11], i[13], i[15] = int(box[4]), int(box[3]), 1, int(box[11])
         if box[5] != 0.0:
             f[12], f[13] = box[6], box[7]
             i[10], i[12] = int(box[9]), int(box[8])
@@ -201,7 +203,7 @@ if numba is not None:  # pragma: no branch
         # estimate: the measurement (its count, estimators.estimate_count, is NumPy's)
         est_now = vertex and i[0] % 2 == 1 and listening
         ratio = math.nan
-        measured = est_now and i[13] != 0
+        measured = est_now and i[13] != 0 and c[21] == 0.0
         if measured:
             sign = 1.0 if (k - i[9] - i[7]) % 2 == 0 else -1.0
             f[8], f[9] = f[10] * sign, f[11] * sign
@@ -211,6 +213,21 @@ if numba is not None:  # pragma: no branch
             f[7] = f[7] + w * (f[9] - f[7])
             ratio = math.sqrt(f[6] * f[6] + f[7] * f[7]) / c[4]
         return news, est_now, measured, ratio
+
+    @_jit
+    def _tokens(f, i, est_now):
+        """The token strategy (``program.sense``'s passing, ``laws.token_law``, and
+        ``program._event_count``'s count), after ``adopt_versions``: whether the count of a
+        vertex robot is final now."""
+        cnt, vertex = i[0] % 2 == 1, i[3] != 0
+        heard = i[15] if (cnt and i[11] == i[0]) else 0
+        passing = (i[1] % 2 == 1) if vertex else cnt
+        i[14] = (1 if vertex else (heard + 1 if heard > 0 else 0)) if passing else 0
+        got = est_now and i[11] == i[0] and i[15] > 0
+        if got:
+            f[22] = float(i[15])
+            i[5] = i[15]
+        return got
 
     @numba.njit(inline="always", cache=True, error_model="numpy")
     def _in_band(x, band):
@@ -291,6 +308,8 @@ if numba is not None:  # pragma: no branch
         nx = law(q[0], qp[0], qs[0], f[0], vpx, vsx, c[8], alpha, beta)
         ny = law(q[1], qp[1], qs[1], f[1], vpy, vsy, c[8], alpha, beta)
         vertex, anchor = i[3] != 0, i[4] != 0
+        if c[21] != 0.0 and cnt and not vertex:  # counting by tokens: robots hold still
+            nx, ny = 0.0, 0.0
         follow = vertex and not anchor and i[0] % 2 == 0 and i[1] % 2 == 0 and i[2] > 0
         if follow:
             m = float(max(i[2], 1))
@@ -305,7 +324,7 @@ if numba is not None:  # pragma: no branch
             nx, ny = nx * scale, ny * scale
         # advance
         f[0], f[1] = nx, ny
-        if est_here:
+        if est_here and c[21] == 0.0:  # (a token round keeps its virtual velocity)
             f[2], f[3] = -f[2], -f[3]
         v[0], v[1] = nx, ny
         return done, capped
@@ -366,12 +385,13 @@ class FastRobot:
              hold: bool = False) -> np.ndarray:
         """``program.Robot.step``."""
         if inbox is None:
-            box = np.zeros(11)
+            box = np.zeros(12)
         else:
             age_s = inbox.age if inbox.age_s is None else inbox.age_s
             box = np.array([float(inbox.ok_p[0]), *inbox.v_p[0], inbox.ver_p[0],
                             np.asarray(inbox.age).reshape(-1)[0], float(inbox.ok_s[0]),
-                            *inbox.v_s[0], inbox.ver_s[0], np.asarray(age_s).reshape(-1)[0], 0.0])
+                            *inbox.v_s[0], inbox.ver_s[0], np.asarray(age_s).reshape(-1)[0], 0.0,
+                            np.asarray(inbox.tok_p).reshape(-1)[0]])
         box[10] = float(listening)
         return self.step_raw(k, box, np.asarray(q, float).reshape(2),
                              np.asarray(q_pred, float).reshape(2),
@@ -384,8 +404,8 @@ class FastRobot:
         news, est_now, measured, ratio = _sense(f, i, k, box, c)
         if news:
             self.trigger = "news"
-        done = False
         p = self._p
+        done = bool(_tokens(f, i, est_now)) if p.token else False
         due = False
         if measured:
             x = float(estimate_count(np.array([ratio]), p.delta_e, p.strategy)[0])
@@ -419,15 +439,16 @@ def _warm() -> None:
     f, i = pack(State.blank((1,)))
     c = _consts(Params.make(delta_e=0.1, dt=1.0))
     z = np.zeros(2)
-    _sense(f, i, 0, np.zeros(11), c)
+    _sense(f, i, 0, np.zeros(12), c)
+    _tokens(f, i, False)
     _stop(f, i, 0, 1.0, c)
     est, nv, vx = law_functions(ESTIMATION_LAW)[0], *law_functions(ESTIMATION_LAW)
     _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
 
 
 def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed (any formation law) and the counting is by
-    the velocity ratio, else a ``program.Robot``.
+    """A ``FastRobot`` where numba is installed (any formation law; counting by the velocity
+    ratio or by tokens), else a ``program.Robot`` (also for the echo strategy).
 
     Examples
     --------
@@ -435,6 +456,6 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None and params.strategy not in EVENT_STRATEGIES:
+    if numba is not None and not params.echo:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

@@ -317,10 +317,11 @@ class RobotProtocol:
 
     def _box(self, k: int, mp, ms, new_p: bool, new_s: bool) -> np.ndarray:
         """The inbox as ``compiled.FastRobot.step_raw`` reads it."""
-        box = np.zeros(11)
+        box = np.zeros(12)
         if new_p and mp is not None:
-            v, ver, _ = self._heard(mp, "succ")
+            v, ver, tok = self._heard(mp, "succ")
             box[0:5] = 1.0, v[0], v[1], ver, k - mp.step
+            box[11] = tok
         if new_s and ms is not None:
             v, ver, _ = self._heard(ms, "pred")
             box[5:10] = 1.0, v[0], v[1], ver, k - ms.step
