@@ -149,3 +149,22 @@ def test_the_event_strategies_in_threads_equal_the_simulation(strategy, tmp_path
     s = _equal_to_the_simulation(run_swarm(sc, transport="loopback", timeout=TIMEOUT), sc)
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
     assert s["estimation_steps"] == (23 if strategy == "echo" else 3)  # 6 n + 5, n
+
+
+def test_a_robot_thread_that_crashes_ends_the_swarm_with_its_error(monkeypatch):
+    from polyformation.runtime.launcher import SwarmError
+    from polyformation.runtime.node import RobotNode
+
+    run = RobotNode.run
+
+    def crash_robot_3(self):
+        if self.id == 3:
+            raise RuntimeError("its battery fell out")
+        return run(self)
+
+    monkeypatch.setattr(RobotNode, "run", crash_robot_3)
+    t0 = time.monotonic()
+    with pytest.raises(SwarmError, match="robot 3 failed: RuntimeError: its battery fell out"):
+        run_swarm("triangle-7", transport="loopback", timeout=TIMEOUT)
+    assert time.monotonic() - t0 < 30
+    assert not [t for t in threading.enumerate() if t.name.startswith("robot-")]

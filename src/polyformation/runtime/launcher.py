@@ -405,7 +405,10 @@ class _Launcher:
 
     def _why(self, rid: int) -> str | None:
         """A failed robot's last word: its stderr's last line (a process), or why its summary
-        says it ended (a thread)."""
+        says it ended, or the exception it crashed with (a thread)."""
+        crashed = getattr(self.procs.get(rid), "why", None)
+        if crashed is not None:
+            return crashed
         path = self.log_dir / f"robot-{rid}.stderr"
         if path.exists():
             lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]

@@ -176,6 +176,8 @@ class RobotThread:
     transport, as a killed process's does."""
 
     pid = None
+    #: why the robot crashed (an exception out of its run), if it did
+    why = None
 
     def __init__(self, cfg, hub: LoopbackHub) -> None:
         from .node import RobotNode
@@ -189,7 +191,8 @@ class RobotThread:
     def _run(self) -> None:
         try:
             status = self.node.run()
-        except BaseException:  # noqa: BLE001 - a robot's crash is its exit status
+        except BaseException as e:  # noqa: BLE001 - a robot's crash is its exit status
+            self.why = f"{type(e).__name__}: {e}"
             status = 1
         self.returncode = status
 
