@@ -39,7 +39,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -422,22 +421,23 @@ def _on_dask(spec, groups, write, scheduler, workers) -> None:
 
 @contextmanager
 def _quiet_workers():
-    """Start worker processes with Ctrl-C blocked (a blocked signal stays blocked in a child
-    and its threads): a terminal's Ctrl-C reaches the whole process group, and only this
-    process should act on it, by closing the cluster. A Ctrl-C pressed in the seconds the
-    cluster takes to start waits for it to be up (an interrupt in the middle of its start
-    would leave its threads waiting for it forever), then ends the sweep. The workers log
-    errors only (not their tasks cancelled when the cluster closes early)."""
+    """Start worker processes with Ctrl-C ignored (an ignored signal stays ignored in a
+    child, and Python then leaves it so): a terminal's Ctrl-C reaches the whole process
+    group, and only this process should act on it, by closing the cluster. A Ctrl-C pressed
+    in the seconds the cluster takes to start is ignored (an interrupt in the middle of its
+    start would leave its threads waiting for it forever). The workers log errors only (not
+    their tasks cancelled when the cluster closes early)."""
     env = os.environ.get("DASK_LOGGING__DISTRIBUTED")
     os.environ["DASK_LOGGING__DISTRIBUTED"] = "error"
-    main = threading.current_thread() is threading.main_thread()
-    if main:  # (elsewhere, leave the signal as it is)
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: leave the signal as it is
+        old = None
     try:
         yield
     finally:
-        if main:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
         if env is None:
             os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
         else:
