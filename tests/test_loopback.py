@@ -166,5 +166,5 @@ def test_a_robot_thread_that_crashes_ends_the_swarm_with_its_error(monkeypatch):
     t0 = time.monotonic()
     with pytest.raises(SwarmError, match="robot 3 failed: RuntimeError: its battery fell out"):
         run_swarm("triangle-7", transport="loopback", timeout=TIMEOUT)
-    assert time.monotonic() - t0 < 30
+    assert time.monotonic() - t0 < 15  # its neighbours do not wait out their start-up
     assert not [t for t in threading.enumerate() if t.name.startswith("robot-")]

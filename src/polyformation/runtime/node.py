@@ -384,7 +384,9 @@ class RobotNode(RobotProtocol):
         while True:
             while time.time() < t0 + k * h:
                 self._pump(max(0.0, min(0.01, t0 + k * h - time.time())))
+                self._apply_leaves(k)
                 self._apply_joins(k)
+            self._apply_leaves(k)  # (a robot behind the clock does not wait above)
             if self.launcher_gone:
                 raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
             mp, ms = self._latest(self.pred, k), self._latest(self.succ, k)
@@ -424,14 +426,16 @@ class RobotNode(RobotProtocol):
 
     # --- start and end
     def _startup(self) -> None:
-        """Wait, at most the start-up timeout, for both neighbours' tokens; after a second,
-        say on stderr whom it waits for."""
+        """Wait, at most the start-up timeout, for both neighbours' tokens (or until the
+        launcher is gone); after a second, say on stderr whom it waits for."""
         need = {nb.id for nb in (self.pred, self.succ) if nb.id >= 0}
         t0 = time.monotonic()
         limit, warned = self.cfg.startup_s, False
         while not need <= self._seen:
             waited = time.monotonic() - t0
             missing = " and ".join(f"robot {r}" for r in sorted(need - self._seen))
+            if self.launcher_gone:
+                raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
             if waited > limit:
                 raise _Abort(f"robot {self.id}: {missing} of swarm '{self.cfg.swarm}' did not "
                              f"appear within {limit:g} s; giving up")

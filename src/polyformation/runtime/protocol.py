@@ -132,6 +132,7 @@ class RobotProtocol:
             self.phase, self.k = 1, 0
         self._v_old = None
         self._joins: list = []
+        self._leaving: list = []  # (instant, id, time): neighbours gone after that instant
         self._seen_finals = 0
         self._joining = cfg.join_after is not None
 
@@ -232,7 +233,10 @@ class RobotProtocol:
             sent=time.time())
 
     def _gone(self, rid: int, t: float) -> None:
-        """A neighbour's token vanished: join up with the robot beyond it."""
+        """A neighbour's token vanished: join up with the robot beyond it, from the instant
+        after the last one it sent (one heard of while this robot still computes an instant
+        the neighbour sent takes effect at the next: the same instant however late the news
+        comes)."""
         side = "pred" if rid == self.pred.id else "succ" if rid == self.succ.id else None
         if side is None:
             return
@@ -240,6 +244,9 @@ class RobotProtocol:
         last = nb.last
         if last is not None and last.step >= self._end() - 1:
             return  # it ended with the run
+        if last is not None and last.step >= self.k:
+            self._leaving.append((last.step + 1, rid, t))
+            return
         self._report("fault", self.k, rid, t)
         if last is None:
             self._event(what="gone", robot=rid, instant=self.k, repaired=False)
@@ -285,6 +292,13 @@ class RobotProtocol:
         if why is not None:
             return self._drop(why)
         self._joins.append(msg)
+
+    def _apply_leaves(self, k: int) -> None:
+        """Departures due at instant ``k`` (``_gone``)."""
+        due = [x for x in self._leaving if x[0] <= k]
+        self._leaving = [x for x in self._leaving if x[0] > k]
+        for _, rid, t in due:
+            self._gone(rid, t)
 
     def _apply_joins(self, k: int) -> None:
         """Joins due at instant ``k``: the new robot takes the side it asked for."""
@@ -385,6 +399,8 @@ class RobotProtocol:
         self._event(what="switch", instant=k, count=count)
 
     def _both(self, k: int) -> bool:
+        if self._leaving:
+            self._apply_leaves(k)
         if self._joins:
             self._apply_joins(k)
         if self._join_pending(k) is not None:
