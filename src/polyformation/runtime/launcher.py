@@ -185,9 +185,10 @@ class _Launcher:
     """The processes, the ground station and the bookkeeping of one swarm run."""
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
-                 timeout, wait_timeout, name, log_dir, progress, bare=False, transport="zenoh"):
+                 timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None):
         self.bare = bare
-        self.hub = LoopbackHub() if transport == "loopback" else None
+        self.kind = transport or TRANSPORTS.get("zenoh")  # a TransportKind
+        self.hub = None if self.kind.processes else LoopbackHub()
         self.sc, self.spec, self.rate = sc, spec, rate
         self.faults = sorted(faults, key=lambda x: x.step)
         self.formation_steps = formation_steps
@@ -482,7 +483,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
-                  transport=kind.name)
+                  transport=kind)
     t0 = time.time()
     try:
         L.start()
@@ -508,7 +509,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
                 "events": _events(L, logs, result), "switch_instant": L.K,
                 "estimation_steps": L.K,
                 "wall_s": time.time() - t0}
-        out = SwarmResult(result, info)
+        out = SwarmResult(result, info, executor=kind.executor)
         out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
         return out
     finally:

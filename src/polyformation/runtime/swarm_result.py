@@ -28,13 +28,14 @@ class SwarmResult:
 
     result: object
     info: dict = field(default_factory=dict)
+    #: the backend of both phases (``TransportKind.executor``)
+    executor: str = "robot-processes"
 
     def summary(self) -> dict:
         """The result's summary as a ``swarm``'s (``io.summary``): its core keys, each phase
         executed by the robots themselves, then the result's own keys and the runtime's."""
         inner = self.result.summary()
-        who = "robot-processes" if self.info.get("processes") else "robot-threads"
-        inner["backend"] = {"estimation": who, "formation": who}
+        inner["backend"] = {"estimation": self.executor, "formation": self.executor}
         core = {k: inner.pop(k) for k in CORE if k not in ("kind", "schema")}
         inner.pop("kind"), inner.pop("schema")
         info = dict(self.info)
@@ -214,7 +215,7 @@ def _mission_result(sc, ring, r_star, logs, L):
         topologies=topologies, frame_topology=topology_at[frames],
         frame_counting=counting[frames],
         gains=law_gains(f.law, f.alpha, f.dt, f.sigma, getattr(f, "beta", None) or 0.0),
-        backend="robot-processes" if L.hub is None else "robot-threads",
+        backend=L.kind.executor,
         strategy=sc.estimation.strategy)
 
 

@@ -339,9 +339,17 @@ class TransportKind(Variant):
     --------
     >>> [(t.name, t.processes) for t in TRANSPORTS]
     [('zenoh', True), ('loopback', False)]
+    >>> TRANSPORTS.get("loopback").executor
+    'robot-threads'
     """
 
     processes: bool = True
+
+    @property
+    def executor(self) -> str:
+        """What a summary names as the backend of a swarm over it: ``robot-processes`` or
+        ``robot-threads``."""
+        return "robot-processes" if self.processes else "robot-threads"
 
 
 #: The transports ``polyform swarm --transport`` runs over.
