@@ -60,7 +60,7 @@ class Case:
 @hs.composite
 def cases(draw):
     strategy = draw(hs.sampled_from(["latest", "two-instant", "two-instant-as-printed",
-                                     "token"]))
+                                     "token", "echo"]))
     p = Params.make(delta_e=draw(hs.sampled_from([0.05, 0.1, 0.3])),
                     dt=draw(hs.sampled_from([0.2, 1.0])), dt_e=1.0, strategy=strategy,
                     alpha_f=0.3, sigma_f=draw(hs.sampled_from([1, 2])),
@@ -75,6 +75,7 @@ def cases(draw):
             "counting": draw(hs.sampled_from([True, True, False])), "count": draw(hs.integers(0, 4)),
             "r_star_upstream": draw(vec)}
     ratio = (draw(hs.sampled_from([0.0, 0.3])) if strategy == "token" else
+             draw(hs.sampled_from([0.0, 1.0])) if strategy == "echo" else
              draw(hs.sampled_from([steady_ratio(n, p.delta_e, strategy) for n in (1, 2, 5)])))
     steps = []
     base = 1 if role["counting"] else 2

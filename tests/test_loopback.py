@@ -133,8 +133,8 @@ def test_loopback_refuses_what_only_processes_do():
 
 @pytest.mark.parametrize("strategy", ["token", "echo"])
 def test_the_event_strategies_in_threads_equal_the_simulation(strategy, tmp_path):
-    """Counting by tokens (the compiled robot) and by an echo of motion (the NumPy robot) in
-    the robot processes' own code, bit for bit as ``polyform run``."""
+    """Counting by tokens and by an echo of motion (the compiled robot, where numba is
+    installed) in the robot processes' own code, bit for bit as ``polyform run``."""
     from polyformation.robot.compiled import FastRobot, available, make_robot
     from polyformation.runtime.protocol import phase_params
 
@@ -145,7 +145,7 @@ def test_the_event_strategies_in_threads_equal_the_simulation(strategy, tmp_path
                     f'[formation]\nalpha = 0.3\ndt = 0.2\nmax_steps = 800\n')
     sc = load_scenario(str(path))
     compiled = isinstance(make_robot(phase_params(sc)[0], counting=True), FastRobot)
-    assert compiled == (available() and strategy == "token")
+    assert compiled == available()
     s = _equal_to_the_simulation(run_swarm(sc, transport="loopback", timeout=TIMEOUT), sc)
     assert [c["estimate"] for c in s["chains"]] == [2, 3, 2]
     assert s["estimation_steps"] == (23 if strategy == "echo" else 3)  # 6 n + 5, n

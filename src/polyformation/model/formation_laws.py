@@ -5,7 +5,7 @@ processes and flights) takes the law from here; none names a law.
 
 A law is two functions of one coordinate's numbers, written with arithmetic only, so that the
 same function runs on NumPy arrays of any shape and, compiled by numba, on one robot's
-scalars (``robot.compiled`` compiles it; the compiled executors call it once per coordinate):
+scalars (``robot.jit`` compiles it; the compiled executors call it once per coordinate):
 
 - ``non_vertex(q, q_prev, q_next, v, v_prev, v_next, dt, gain, beta)``: a non-vertex robot's
   next velocity from its position ``q``, its own command ``v``, its neighbours' sensed
@@ -58,7 +58,8 @@ class FormationLaw(Variant):
     ``delta = gain * dt`` (``None``: no exact analysis; runs are not checked).
     ``best_gains(n_chain)``: the ``(delta, beta)`` it gets when the scenario leaves its gains
     unset. ``knows`` and ``sends``: what a robot must know and send (the comparison's table).
-    ``kernel``: the name of a hand-fused phase-engine kernel for it (``sim.fused``), if any.
+    ``kernel``: the name of a hand-fused phase-engine kernel for it (``sim.fused``), if any
+    (without one the phase engine's compiled backend steps its functions, ``sim.fused_laws``).
 
     Examples
     --------

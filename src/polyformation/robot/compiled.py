@@ -10,38 +10,45 @@ arithmetic operation in the order ``program`` and
 hold the same memory to the last bit (``tests/test_compiled.py`` drives both in lockstep).
 Between instants (``forget``, ``reconfigure``, a phase switch) a ``FastRobot`` hands its memory
 to the NumPy program as a ``State`` (``edit``). It counts by the velocity ratio (the paper's
-estimators) and by tokens (``_tokens``: the token's passing and its count).
+estimators) and by events: tokens (``_tokens``) and the echo (``_echo_count`` and the echo
+round in ``_act``), whose steps are ``robot.event_steps``'s functions compiled as they are
+(``compile_step``), the ones the mission kernel runs.
 
-Without numba, or for the echo strategy, ``make_robot`` returns the NumPy ``program.Robot``.
+Without numba ``make_robot`` returns the NumPy ``program.Robot``.
 """
 
 from __future__ import annotations
 
 import math
-import types
 from contextlib import contextmanager
 
 import numpy as np
 
 from ..model.estimators import estimate_count
 from ..model.formation_laws import ESTIMATION_LAW
-from .program import Inbox, Params, Robot, State
+from . import event_steps
+from .event_steps import Echo
+from .jit import compile_step, law_functions
+from .program import Inbox, Params, Robot, State, outbox
 
 try:  # pragma: no cover - numba is an extra
     import numba
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["available", "FastRobot", "make_robot", "pack", "unpack"]
+__all__ = ["available", "FastRobot", "make_robot", "pack", "unpack", "law_functions",
+           "RobotRows"]
 
 #: Float memory: name -> slice in the float vector.
 _F = {"V": 0, "virt": 2, "up_r_star": 4, "lockin": 6, "heard": 8, "raw_p": 10, "raw_s": 12,
-      "rp_v": 14, "rs_v": 16, "rp_old": 18, "rs_old": 20}
+      "rp_v": 14, "rs_v": 16, "rp_old": 18, "rs_old": 20, "base_p": 23, "base_s": 25}
 _LAST_X = 22
-_NF = 23
+_DISP = 27
+_NF = 28
 #: Integer memory (booleans as 0/1).
 _I = ("vu", "vd", "count", "is_vertex", "is_anchor", "nhat", "run", "started", "samples",
-      "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p", "tok", "tok_p")
+      "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p", "tok", "tok_p", "wave_ver", "n_base",
+      "stage", "clock", "t_first", "echo", "hit_p", "hit_s", "out_p", "out_s")
 _NI = len(_I)
 _INDEX = {name: j for j, name in enumerate(_I)}
 
@@ -64,12 +71,13 @@ def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
     --------
     >>> f, i = pack(State.blank((1,)))
     >>> f.shape, i.shape
-    ((23,), (16,))
+    ((28,), (26,))
     """
     f = np.empty(_NF)
     for name, at in _F.items():
         f[at:at + 2] = getattr(st, name)[0]
     f[_LAST_X] = st.last_x[0]
+    f[_DISP] = st.disp[0]
     i = np.array([int(getattr(st, name)[0]) for name in _I], dtype=np.int64)
     return f, i
 
@@ -88,6 +96,7 @@ def unpack(f: np.ndarray, i: np.ndarray, trigger: str) -> State:
     for name, at in _F.items():
         setattr(st, name, f[at:at + 2].reshape(1, 2).copy())
     st.last_x = np.array([f[_LAST_X]])
+    st.disp = np.array([f[_DISP]])
     for j, name in enumerate(_I):
         arr = getattr(st, name)
         setattr(st, name, np.array([i[j]], dtype=arr.dtype))
@@ -101,69 +110,55 @@ def _consts(p: Params) -> np.ndarray:
                      p.rule.band, np.inf if p.max_speed is None else p.max_speed,
                      p.dt, p.beta_f, 0.0, 0.0, 0.0, p.sigma_e, sigma_f,
                      p.smoothing, p.est_cap, p.rule.min_window, float(p.alternate),
-                     float(p.until_told), float(p.max_speed is not None), float(p.token)])
-
-
-#: The numba signatures of a formation law's two functions, one coordinate at a time
-#: (``model.formation_laws``): non-vertex ``(q, q_prev, q_next, v, v_prev, v_next, dt, gain,
-#: beta)`` and vertex ``(q, q_prev, v, v_prev, l_star, dt, gain, beta)``.
-NON_VERTEX_SIG = "float64(" + ", ".join(["float64"] * 9) + ")"
-VERTEX_SIG = "float64(" + ", ".join(["float64"] * 8) + ")"
-_CFUNCS: dict = {}
-
-
-def _with_jitted_globals(fn, memo: dict):
-    """``fn`` with every plain function it calls by name replaced by its numba-compiled form
-    (so that a law written once, calling other laws, compiles as it is)."""
-    if fn in memo:
-        return memo[fn]
-    g = dict(fn.__globals__)
-    for name in fn.__code__.co_names:
-        obj = g.get(name)
-        if isinstance(obj, types.FunctionType):
-            g[name] = numba.njit(_with_jitted_globals(obj, memo), cache=_cacheable(obj))
-    new = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
-    new.__qualname__, new.__module__, new.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
-    memo[fn] = new
-    return new
-
-
-def _cacheable(fn) -> bool:
-    """Whether numba can cache ``fn`` (it has a source file that is not the prompt's)."""
-    path = getattr(fn.__code__, "co_filename", "")
-    return path.endswith(".py")
-
-
-def law_functions(law):
-    """A formation law's two functions compiled (numba ``cfunc``: first-class functions, so
-    that the compiled executors take any law without being compiled again), cached per law.
-
-    Examples
-    --------
-    >>> from polyformation.model.formation_laws import formation_law
-    >>> nv, vx = law_functions(formation_law("paper"))  # doctest: +SKIP
-    >>> nv(0.0, -1.0, 3.0, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0)  # doctest: +SKIP
-    0.5
-    """
-    key = (law.name, law.non_vertex, law.vertex)
-    if key not in _CFUNCS:
-        memo: dict = {}
-        _CFUNCS[key] = tuple(
-            numba.cfunc(sig, cache=_cacheable(fn), error_model="numpy")(
-                _with_jitted_globals(fn, memo))
-            for fn, sig in ((law.non_vertex, NON_VERTEX_SIG), (law.vertex, VERTEX_SIG)))
-    return _CFUNCS[key]
+                     float(p.until_told), float(p.max_speed is not None), float(p.token),
+                     float(p.echo), float(p.exc @ p.exc), p.pulse * float(np.hypot(*p.exc))])
 
 
 if numba is not None:  # pragma: no branch
     _jit = numba.njit(cache=True, error_model="numpy")
 
+    _echo_heard = compile_step(event_steps.echo_heard)
+    _echo_round = compile_step(event_steps.echo_round)
+    _token_sent = compile_step(event_steps.token_sent)
+
     @_jit
     def _restart(f, i, k, c):
         i[5], i[6], i[7], i[8] = -1, 0, k, 0
         f[6], f[7] = 0.0, 0.0
-        f[2], f[3] = c[2], c[3]
+        if c[22] != 0.0:  # an echo round's virtual velocity: none until it calls
+            f[2], f[3] = 0.0 * c[2], 0.0 * c[3]
+        else:
+            f[2], f[3] = c[2], c[3]
+        i[18], i[20], i[21], i[16] = 0, -1, 0, 0  # stage, t_first, echo, wave_ver
         f[22] = math.nan
+
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _load_echo(f, i):
+        return Echo(i[16], f[23], f[24], f[25], f[26], i[17], f[27], i[18], i[19], i[20], i[21],
+                    i[22] != 0, i[23] != 0, i[24] != 0, i[25] != 0)
+
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _store_echo(m, f, i):
+        i[16], i[17], i[18], i[19], i[20], i[21] = (m.wave_ver, m.n_base, m.stage, m.clock,
+                                                    m.t_first, m.echo)
+        f[23], f[24], f[25], f[26], f[27] = m.base_px, m.base_py, m.base_sx, m.base_sy, m.disp
+        i[22], i[23], i[24], i[25] = m.hit_p, m.hit_s, m.out_p, m.out_s
+
+    @_jit
+    def _echo_count(f, i, k, est_now, c):
+        """The echo's count (``program._event_count``, ``event_steps.echo_heard``), after
+        ``adopt_versions``: whether the count is final now; a broken echo starts a new round
+        (the next odd version). Returns (final, broken)."""
+        m, broken, got = _echo_heard(_load_echo(f, i), est_now, i[11], i[0], f[14], f[15],
+                                     c[2], c[3], c[23])
+        _store_echo(m, f, i)
+        if broken:
+            i[0] += 2
+            _restart(f, i, k, c)
+        if got:
+            f[22] = float(i[21])
+            i[5] = i[21]
+        return got, broken
 
     @_jit
     def _sense(f, i, k, box, c):
@@ -203,7 +198,7 @@ if numba is not None:  # pragma: no branch
         # estimate: the measurement (its count, estimators.estimate_count, is NumPy's)
         est_now = vertex and i[0] % 2 == 1 and listening
         ratio = math.nan
-        measured = est_now and i[13] != 0 and c[21] == 0.0
+        measured = est_now and i[13] != 0 and c[21] == 0.0 and c[22] == 0.0
         if measured:
             sign = 1.0 if (k - i[9] - i[7]) % 2 == 0 else -1.0
             f[8], f[9] = f[10] * sign, f[11] * sign
@@ -219,10 +214,7 @@ if numba is not None:  # pragma: no branch
         """The token strategy (``program.sense``'s passing, ``laws.token_law``, and
         ``program._event_count``'s count), after ``adopt_versions``: whether the count of a
         vertex robot is final now."""
-        cnt, vertex = i[0] % 2 == 1, i[3] != 0
-        heard = i[15] if (cnt and i[11] == i[0]) else 0
-        passing = (i[1] % 2 == 1) if vertex else cnt
-        i[14] = (1 if vertex else (heard + 1 if heard > 0 else 0)) if passing else 0
+        i[14] = _token_sent(i[3] != 0, i[0] % 2 == 1, i[1], i[11], i[0], i[15])
         got = est_now and i[11] == i[0] and i[15] > 0
         if got:
             f[22] = float(i[15])
@@ -283,6 +275,14 @@ if numba is not None:  # pragma: no branch
         ``v``; ``est_law``: the estimation's law, ``nv`` and ``vx``: the formation law's
         (``law_functions``). Returns (done, capped) as the program's ``sense`` returns
         them."""
+        done, capped = _finish(f, i, k, est_now, done, c)
+        _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx)
+        return done, capped
+
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _finish(f, i, k, est_now, done, c):
+        """``finish`` (with ``until_told``): the end of the rounds the count or the cap
+        ended. Returns (done, capped)."""
         capped = est_now and not done and (k - i[7] >= int(c[16]))
         if c[19] != 0.0:
             done = done and i[2] == 0
@@ -298,11 +298,18 @@ if numba is not None:  # pragma: no branch
                 i[2] = i[5] if done else forced
                 i[0] += 1
                 f[2], f[3] = 0.0, 0.0
-        # command
+        return done, capped
+
+    @numba.njit(inline="always", cache=True, error_model="numpy")
+    def _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx):
+        """``command`` and ``advance``: the velocity command into ``v``."""
         cnt = i[0] % 2 == 1
         old = (int(c[13]) == 2) if cnt else (int(c[14]) == 2)
         vpx, vpy = (f[18], f[19]) if old else (f[14], f[15])
         vsx, vsy = (f[20], f[21]) if old else (f[16], f[17])
+        echo = c[22] != 0.0
+        if echo and not cnt and i[11] % 2 == 1:  # a call or a relay's step, not a law's
+            vpx, vpy = 0.0, 0.0
         law = est_law if cnt else nv
         alpha, beta = (c[0], 0.0) if cnt else (c[1], c[9])
         nx = law(q[0], qp[0], qs[0], f[0], vpx, vsx, c[8], alpha, beta)
@@ -310,6 +317,16 @@ if numba is not None:  # pragma: no branch
         vertex, anchor = i[3] != 0, i[4] != 0
         if c[21] != 0.0 and cnt and not vertex:  # counting by tokens: robots hold still
             nx, ny = 0.0, 0.0
+        if echo:  # an echo round: robots hold still but for the echo's steps
+            called = i[12] == i[0] and (f[16] * c[2] + f[17] * c[3]) / c[23] <= -0.5
+            m, pulse, calls = _echo_round(_load_echo(f, i), cnt, vertex, i[0], qp[0] - q[0],
+                                          qp[1] - q[1], qs[0] - q[0], qs[1] - q[1], called,
+                                          c[2], c[3], c[24])
+            _store_echo(m, f, i)
+            if calls:
+                f[2], f[3] = -c[2], -c[3]
+            if cnt and not vertex:
+                nx, ny = pulse * c[2], pulse * c[3]
         follow = vertex and not anchor and i[0] % 2 == 0 and i[1] % 2 == 0 and i[2] > 0
         if follow:
             m = float(max(i[2], 1))
@@ -323,11 +340,12 @@ if numba is not None:  # pragma: no branch
             scale = min(1.0, c[7] / max(speed, 2.2250738585072014e-308))
             nx, ny = nx * scale, ny * scale
         # advance
+        if echo:  # its own displacement in pulses, for the echo's sensing
+            f[27] = f[27] + (f[0] * c[2] + f[1] * c[3]) / c[23]
         f[0], f[1] = nx, ny
-        if est_here and c[21] == 0.0:  # (a token round keeps its virtual velocity)
+        if est_here and c[21] == 0.0 and not echo:  # (events keep their virtual velocity)
             f[2], f[3] = -f[2], -f[3]
         v[0], v[1] = nx, ny
-        return done, capped
 
 
 class FastRobot:
@@ -365,6 +383,10 @@ class FastRobot:
     def state(self, st: State) -> None:
         self.f, self.i = pack(st)
         self.trigger = str(st.trigger[0])
+
+    def outbox(self):
+        """What this robot sends at this instant (``program.outbox`` of its memory)."""
+        return outbox(self.state, self.p)
 
     @contextmanager
     def edit(self):
@@ -406,6 +428,11 @@ class FastRobot:
             self.trigger = "news"
         p = self._p
         done = bool(_tokens(f, i, est_now)) if p.token else False
+        if p.echo:
+            got, broken = _echo_count(f, i, k, est_now, c)
+            done = bool(got)
+            if broken:
+                self.trigger = "echo"
         due = False
         if measured:
             x = float(estimate_count(np.array([ratio]), p.delta_e, p.strategy)[0])
@@ -427,6 +454,91 @@ class FastRobot:
         return v
 
 
+class RobotRows:
+    """Many robots' memory as the compiled robot's rows (``pack``'s layout, one row a robot),
+    stepped together on rings over an ideal network (every message arrives at the instant it
+    is sent): the compiled ``program.sense`` and ``program.act`` of ``FastRobot``, robot by
+    robot, for the counting strategies that count by events (``sim.event_count``'s compiled
+    backend). ``n`` robots a ring, rings one after the other.
+
+    Examples
+    --------
+    >>> st = State.blank((2, 3))
+    >>> rows = RobotRows(st, Params.make(delta_e=0.1, dt=1.0, strategy="token"))
+    >>> rows.F.shape, rows.get("count").shape
+    ((6, 28), (2, 3))
+    """
+
+    def __init__(self, st: State, params: Params) -> None:
+        self.shape = st.vu.shape
+        flat = st.take(np.unravel_index(np.arange(st.vu.size), self.shape))
+        N = st.vu.size
+        self.F, self.I = np.empty((N, _NF)), np.empty((N, _NI), dtype=np.int64)
+        for name, at in _F.items():
+            self.F[:, at:at + 2] = getattr(flat, name)
+        self.F[:, _LAST_X], self.F[:, _DISP] = flat.last_x, flat.disp
+        for j, name in enumerate(_I):
+            self.I[:, j] = getattr(flat, name)
+        self.p, self.c = params, _consts(params)
+        self.laws = (law_functions(ESTIMATION_LAW)[0], *law_functions(params.law))
+        self.here = np.zeros(N, dtype=np.bool_)
+
+    def get(self, name: str) -> np.ndarray:
+        """A field of every robot, in the state's shape (a copy)."""
+        if name in _F:
+            at = _F[name]
+            return self.F[:, at:at + 2].reshape(self.shape + (2,)).copy()
+        return self.I[:, _INDEX[name]].reshape(self.shape).copy()
+
+    def sense(self, k: int) -> None:
+        """The first half of instant ``k``: send, receive, adopt versions, count, finish."""
+        _rows_sense(self.F, self.I, self.shape[-1], k, self.c, self.here)
+
+    def act(self, Q) -> None:
+        """The second half: every robot's command from positions ``Q`` (the state's shape,
+        plus 2), and advance."""
+        _rows_act(self.F, self.I, np.ascontiguousarray(Q).reshape(-1, 2), self.shape[-1],
+                  self.c, self.here, *self.laws)
+
+
+if numba is not None:  # pragma: no branch
+    @_jit
+    def _rows_sense(F, I, n, k, c, here):
+        N = F.shape[0]
+        out = np.empty((N, 4))  # what each robot sends: to its successor, its predecessor
+        for r in range(N):
+            vu, vertex = I[r, 0], I[r, 3] != 0
+            here[r] = vertex and vu % 2 == 1
+            out[r, 0], out[r, 1] = F[r, 0], F[r, 1]
+            if c[22] != 0.0 and vertex and I[r, 1] % 2 == 1:  # an echo round's call
+                out[r, 0], out[r, 1] = -c[2], -c[3]
+            out[r, 2], out[r, 3] = (F[r, 2], F[r, 3]) if here[r] else (F[r, 0], F[r, 1])
+        ver_s, ver_p, tok = I[:, 1].copy(), I[:, 0].copy(), I[:, 14].copy()
+        box = np.zeros(12)
+        for r in range(N):
+            b, j = r // n, r % n
+            p_, s_ = b * n + (j - 1) % n, b * n + (j + 1) % n
+            box[0], box[1], box[2], box[3] = 1.0, out[p_, 0], out[p_, 1], ver_s[p_]
+            box[5], box[6], box[7], box[8] = 1.0, out[s_, 2], out[s_, 3], ver_p[s_]
+            box[10], box[11] = 1.0, tok[p_]
+            f, i = F[r], I[r]
+            _, est_now, _, _ = _sense(f, i, k, box, c)
+            done = False
+            if c[21] != 0.0:
+                done = _tokens(f, i, est_now)
+            elif c[22] != 0.0:
+                done, _ = _echo_count(f, i, k, est_now, c)
+            _finish(f, i, k, est_now, done, c)
+
+    @_jit
+    def _rows_act(F, I, Q, n, c, here, est, nv, vx):
+        v = np.empty(2)
+        for r in range(F.shape[0]):
+            b, j = r // n, r % n
+            p_, s_ = b * n + (j - 1) % n, b * n + (j + 1) % n
+            _command(F[r], I[r], here[r], Q[r], Q[p_], Q[s_], False, c, v, est, nv, vx)
+
+
 _WARM = []
 
 
@@ -441,14 +553,15 @@ def _warm() -> None:
     z = np.zeros(2)
     _sense(f, i, 0, np.zeros(12), c)
     _tokens(f, i, False)
+    _echo_count(f, i, 0, False, c)
     _stop(f, i, 0, 1.0, c)
     est, nv, vx = law_functions(ESTIMATION_LAW)[0], *law_functions(ESTIMATION_LAW)
     _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
 
 
 def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed (any formation law; counting by the velocity
-    ratio or by tokens), else a ``program.Robot`` (also for the echo strategy).
+    """A ``FastRobot`` where numba is installed (any formation law, any counting strategy),
+    else a ``program.Robot``.
 
     Examples
     --------
@@ -456,6 +569,6 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None and not params.echo:
+    if numba is not None:
         return FastRobot(params, **kw)
     return Robot(params, **kw)
