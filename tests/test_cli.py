@@ -353,7 +353,7 @@ def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
     assert sorted((r["backend"], r["phase"], r["strategy"] if r["phase"] == "estimation"
                    else r["law"]) for r in rows) == sorted(
         [(e, "estimation", s) for e in ("mission-numpy", "mission-fused")
-         for s in ("latest", "two-instant", "two-instant-as-printed")]
+         for s in ("latest", "two-instant", "two-instant-as-printed", "echo", "token")]
         + [(e, "formation", law) for e in ("mission-numpy", "mission-fused")
            for law in ("paper", "fast")])
     assert all(r["batch"] == 3 and r["robots"] == 120 and r["robot_steps_per_s"] > 0

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from polyformation.cli import main
-from polyformation.errors import InputError
 from polyformation.io.scenario import load_scenario
 from polyformation.model import laws
 from polyformation.model.estimators import echo_count, estimate_count
@@ -138,20 +137,48 @@ def test_counts_stay_exact_under_noise_loss_and_delay(strategy):
         assert (row["correct"], row["wrong"], row["no_stop"]) == (8, 0, 0), row
 
 
-def test_the_compiled_paths_refuse_the_event_strategies():
+@pytest.mark.parametrize("strategy", ["echo", "token"])
+def test_the_compiled_engine_counts_by_events_bit_equal_to_the_program(strategy):
+    """The engine's estimation by events on the compiled robot (``robot.compiled.RobotRows``):
+    every field of the phase equal to the NumPy program's, to the last bit."""
+    from polyformation.robot.compiled import FastRobot, make_robot
+    from polyformation.robot.program import Params
+
+    ring = Ring.from_chain_sizes([9, 1, 4, 2], min_vertices=3)
+    q0 = np.random.default_rng(1).uniform(-1, 1, (3, ring.n, 2))
+    for kw in ({"continue_for": 0.5, "record_every": 3},
+               {"truth": ring.chain_sizes, "history": False}):
+        a, b = (run_estimation(ring, q0, strategy=strategy, dt=0.01, engine=e, **kw)
+                for e in ("numpy", "fused"))
+        assert (a.engine, b.engine) == ("numpy", "fused")
+        assert a.steps == b.steps and a.horizon == b.horizon
+        assert b.estimate[0].tolist() == [9, 1, 4, 2]
+        for f in ("estimate", "stopped_step", "q", "v", "v_old", "ratio", "value",
+                  "positions", "velocities", "record_steps", "settled"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (x is None) == (y is None), f
+            if x is not None:
+                np.testing.assert_array_equal(np.asarray(x, float), np.asarray(y, float), f)
+    assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy=strategy))) is FastRobot
+
+
+@pytest.mark.parametrize("strategy", ["echo", "token"])
+def test_the_compiled_mission_counts_by_events_as_the_program(strategy):
+    """The mission kernel runs the event strategies (``robot.event_steps`` compiled): the
+    same counts at the same instants and the same positions as the NumPy backend."""
     from polyformation.io.scenario import EstimationConfig
-    from polyformation.robot.compiled import make_robot
-    from polyformation.robot.program import Params, Robot
     from polyformation.sim.mission import run_mission
 
-    ring = Ring.single_chain(5)
-    q0 = np.zeros((6, 2))
-    with pytest.raises(InputError, match="fused engine counts with the paper's estimators"):
-        run_estimation(ring, q0, strategy="token", engine="fused")
-    with pytest.raises(InputError, match="fused mission backend counts"):
-        run_mission(ring, [[1, 0], [-1, 0]], q0, estimation=EstimationConfig(strategy="echo"),
-                    backend="fused")
-    assert type(make_robot(Params.make(delta_e=0.1, dt=1.0, strategy="echo"))) is Robot
+    ring = Ring.from_chain_sizes([9, 1, 4], min_vertices=3)
+    q0 = np.random.default_rng(3).uniform(-2, 2, (2, ring.n, 2))
+    kw = dict(ring=ring, r_star=[[1, 0], [-1, 1], [0, -1]], q0=q0,
+              estimation=EstimationConfig(strategy=strategy), formation=None)
+    a, b = (run_mission(backend=x, **kw) for x in ("numpy", "fused"))
+    assert b.backend == "fused" and a.steps == b.steps
+    assert [(e["run"], e["chain"], e["estimate"], e["stopped"]) for e in a.estimates] == \
+        [(e["run"], e["chain"], e["estimate"], e["stopped"]) for e in b.estimates]
+    assert sorted(e["estimate"] for e in b.estimates if e["run"] == 0) == [1, 4, 9]
+    np.testing.assert_array_equal(a.q, b.q)
 
 
 def test_position_noise_of_a_tenth_of_the_pulse_keeps_the_echo_exact():

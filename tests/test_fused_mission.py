@@ -59,6 +59,20 @@ def assert_equal(a, b):
     {"formation": FormationConfig(law="fast", alpha=2.0, beta=0.8, dt=0.2, max_steps=2000)},
     {"formation": FormationConfig(law="fast", alpha=2.0, beta=0.8, dt=0.2, max_steps=2000),
      "perturbations": Perturbations(max_speed=0.5, crashes=({"robot": 6, "step": 500},))},
+    {"estimation": EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000, strategy="token"),
+     "events": [{"step": 300, "leave": 8}, {"step": 600, "join": {"after": 14,
+                                                                 "position": [5, 5]}}]},
+    {"estimation": EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000, strategy="echo"),
+     "events": [{"step": 300, "leave": 8}, {"step": 600, "join": {"after": 14,
+                                                                 "position": [5, 5]}}]},
+    {"estimation": EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000, strategy="echo"),
+     "perturbations": Perturbations(delay=2, crashes=({"robot": 3, "step": 200},),
+                                    silence_timeout=10)},
+    {"estimation": EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000, strategy="token"),
+     "formation": FormationConfig(law="fast", alpha=2.0, beta=0.8, dt=0.2, max_steps=2000),
+     "perturbations": Perturbations(max_speed=0.5, crashes=({"robot": 6, "step": 500},))},
+    {"estimation": EstimationConfig(alpha=0.1, dt=1.0, max_steps=2000, strategy="echo"),
+     "formation": None},
 ])
 def test_fused_equals_numpy_without_randomness(extra):
     q0 = np.random.default_rng(0).uniform(-3, 3, (3, 24, 2))
@@ -74,7 +88,8 @@ def deterministic_missions(draw):
     sizes = draw(st.lists(st.integers(1, 6), min_size=m, max_size=m))
     ring = Ring.from_chain_sizes(sizes, min_vertices=3)
     r_star = r_star_from_polygon(shape_polygon(f"regular:{ring.m}", 3.0))
-    strategy = draw(st.sampled_from(["latest", "two-instant", "two-instant-as-printed"]))
+    strategy = draw(st.sampled_from(["latest", "two-instant", "two-instant-as-printed",
+                                     "token", "echo"]))
     est = EstimationConfig(alpha=0.1 if strategy == "latest" else 0.02, dt=1.0,
                            strategy=strategy, max_steps=draw(st.integers(50, 600)),
                            smoothing=draw(st.sampled_from([1, 2, 5])),

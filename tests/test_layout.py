@@ -136,9 +136,9 @@ LONGEST_MODULE, LONGEST_COMMAND_MODULE = 600, 500
 #: Modules still over that size, each with the most lines it may have: a ratchet, lowered as
 #: they are split (the robot process into protocol and I/O, the engine's and the mission's
 #: steppers into their own modules), never raised.
-OVERSIZED = {"sim.fused_mission": 680, "io.scenario": 725, "sim.fused": 725,
+OVERSIZED = {"io.scenario": 725, "sim.fused": 725,
              "studies.reproduce": 780, "robot.program": 880,
-             "sim.engine": 930, "sim.mission": 760, "runtime.node": 680}
+             "sim.engine": 930, "sim.mission": 730, "runtime.node": 680}
 
 
 def test_modules_stay_small_and_the_oversized_do_not_grow():

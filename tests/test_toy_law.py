@@ -76,6 +76,12 @@ def test_the_phase_engine_runs_the_toy_law_as_written(toy_law):
     counts = sc.ring().chain_sizes
     np.testing.assert_allclose(res.formation.positions[200], _direct(sc, counts, 200),
                                rtol=0, atol=1e-12)
+    from polyformation.sim import fused
+
+    if fused.available():  # the phase engine's compiled backend: the law's cfuncs, bit-equal
+        comp = run_scenario(sc, skip_estimation=True, record_every=1, backend="fused")
+        assert comp.summary()["backend"]["formation"] == "fused"
+        np.testing.assert_array_equal(comp.formation.positions, res.formation.positions)
 
 
 def test_every_mission_backend_runs_the_toy_law_alike(toy_law):

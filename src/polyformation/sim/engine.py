@@ -420,14 +420,12 @@ def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_fo
     """``run_estimation`` for the strategies that count by events (``sim.event_count``)."""
     from .event_count import count_by_events
 
-    if engine == "fused":
-        raise InputError(f"the fused engine counts with the paper's estimators only, not "
-                         f"'{strategy}'")
-    out = count_by_events(ring, _check_q0(ring, q0), _Recorder(record_every, dt),
-                          strategy=strategy, alpha=alpha, dt=dt, max_steps=max_steps,
-                          excitation=excitation, continue_for=continue_for, history=history,
-                          truth=truth, progress=progress)
-    return EstimationPhase(**out, engine="program")
+    q = _check_q0(ring, q0)
+    kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
+    return EstimationPhase(**count_by_events(
+        ring, q, _Recorder(record_every, dt), strategy=strategy, alpha=alpha, dt=dt,
+        max_steps=max_steps, excitation=excitation, continue_for=continue_for, history=history,
+        truth=truth, progress=progress, compiled=kind == "fused"), engine=kind)
 
 
 def _estimation_loop(stepper, books, rec, ring, batch, every, rule, progress):
@@ -819,8 +817,8 @@ def run_formation(
     Non-vertex robots run the law's ``non_vertex`` function (the paper's: ``laws.midpoint_law``),
     vertex robots ``s_1..s_{m-1}`` its ``vertex`` function with ``l* = r*_{j-1} / counts[j-1]``
     (``laws.vertex_law``), the anchor holds still; ``alpha`` is the gain, ``beta`` the momentum
-    of a law that has one. A law with a hand-fused kernel (the paper's) runs it on the fused
-    engine; any other runs the same functions in NumPy.
+    of a law that has one. On the fused engine a law with a hand-fused kernel (the paper's)
+    runs it; any other runs its own functions compiled (``sim.fused_laws``, bit-equal).
 
     Parameters
     ----------
@@ -849,8 +847,6 @@ def run_formation(
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
-    if kind == "fused" and the_law.kernel != "fused":  # no hand-fused kernel: NumPy
-        kind = "numpy"
     stepper = _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma,
                                  history, tolerance, beta, the_law)
     del v, v_old  # the stepper holds its own copies
@@ -891,10 +887,16 @@ def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:
 
 def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
                        tolerance, beta=0.0, law=None):
+    zero = np.zeros_like(q)
+    if kind == "fused" and law is not None and law.kernel != "fused":  # the law's own
+        from .fused_laws import LawFormation  # functions, compiled
+
+        return LawFormation(ring, q, zero if v is None else v,
+                            zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma,
+                            law, float(beta))
     if kind == "fused":  # without history only the last instant's largest speed is kept
         return _FusedFormation(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
                                tolerance)
-    zero = np.zeros_like(q)
     return _NumpyFormation(ring, q, zero if v is None else v, zero if v_old is None else v_old,
                            ls, r_star, alpha, dt, sigma, law, float(beta))
 

@@ -33,6 +33,7 @@ from ..model import laws
 from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
 from ..model.ring import Ring
 from ..robot import program as prog
+from ..robot.compiled import RobotRows
 
 __all__ = ["count_by_events"]
 
@@ -59,18 +60,41 @@ def _inbox(box: prog.Outbox, pred, succ) -> prog.Inbox:
                       tok_p=box.tok_succ[:, pred])
 
 
+class _Program:
+    """Every robot through the NumPy program at once (one ``State`` of shape ``(B, n)``)."""
+
+    def __init__(self, st: prog.State, p: prog.Params, n: int) -> None:
+        self.st, self.p = st, p
+        self.pred, self.succ = (np.arange(n) - 1) % n, (np.arange(n) + 1) % n
+
+    def get(self, name: str) -> np.ndarray:
+        return getattr(self.st, name)
+
+    def sense(self, k: int) -> None:
+        st = self.st
+        box = prog.outbox(st, self.p)
+        self.here = prog.estimating(st)
+        prog.sense(st, k, _inbox(box, self.pred, self.succ),
+                   np.ones(st.vu.shape, dtype=bool), self.p)
+
+    def act(self, Q) -> None:
+        prog.act(self.st, Q, Q[:, self.pred], Q[:, self.succ], self.p, self.here)
+
+
 def count_by_events(ring: Ring, q: np.ndarray, rec, *, strategy: str, alpha: float = 0.5,
                     dt: float = defaults.ESTIMATION_DT,
                     max_steps: int = defaults.ESTIMATION_MAX_STEPS,
                     excitation=defaults.EXCITATION, continue_for: float = 0.0,
-                    history: bool = True, truth=None, progress=None) -> dict:
+                    history: bool = True, truth=None, progress=None,
+                    compiled: bool = False) -> dict:
     """Run the estimation phase with an event strategy from the checked start ``q``
     ``(..., n, 2)``, recording into ``rec`` (``engine``'s recorder). Returns the fields of
     ``engine.EstimationPhase``: its ``ratio`` holds what the vertex robots read (the
     predecessor's displacement along the excitation in pulses for ``echo``, the token heard for
     ``token``) and ``value`` the count once declared (NaN before). ``alpha`` plays no part in
-    the counting; it is kept for the record. The other arguments are
-    ``engine.run_estimation``'s.
+    the counting; it is kept for the record. ``compiled``: every robot through the compiled
+    robot (``robot.compiled.RobotRows``, bit-equal to the NumPy program; needs numba). The
+    other arguments are ``engine.run_estimation``'s.
 
     Examples
     --------
@@ -87,36 +111,35 @@ def count_by_events(ring: Ring, q: np.ndarray, rec, *, strategy: str, alpha: flo
     Q = q.reshape(B, ring.n, 2)
     p = _params(strategy, alpha, dt, excitation, max_steps)
     st = _state(ring, B, p)
-    pred, succ = (np.arange(ring.n) - 1) % ring.n, (np.arange(ring.n) + 1) % ring.n
+    robots = RobotRows(st, p) if compiled else _Program(st, p, ring.n)
     books = _Books(ring, Q, p, truth, history)
     horizon, v_old, end, end_state, k = max_steps, np.zeros_like(Q), None, None, 0
     while True:
-        box = prog.outbox(st, p)
-        here = prog.estimating(st)
-        prog.sense(st, k, _inbox(box, pred, succ), np.ones((B, ring.n), dtype=bool), p)
-        counted = books.instant(k, st, Q)
-        rec.add(k, Q.reshape(q.shape), box.v.reshape(q.shape))
+        v = robots.get("V").copy()  # what every robot sends, and flies over this interval
+        robots.sense(k)
+        counted = books.instant(k, robots, Q)
+        rec.add(k, Q.reshape(q.shape), v.reshape(q.shape))
         if end is None and (counted.all() or k >= max_steps):
             end = k
             horizon = min(max_steps, k + int(math.ceil(continue_for * k)))
-            end_state = (Q.copy(), box.v.copy(), v_old.copy())
+            end_state = (Q.copy(), v.copy(), v_old.copy())
         if end is not None and k >= horizon:
             break
-        prog.act(st, Q, Q[:, pred], Q[:, succ], p, here)
-        v_old = box.v
-        Q = laws.move(Q, box.v, dt)
+        robots.act(Q)
+        v_old = v
+        Q = laws.move(Q, v, dt)
         k += 1
         if progress is not None:
             progress(1)
     shape = batch + (ring.m,)
     q_end, v_end, vo_end = (a.reshape(q.shape) for a in end_state)
     rec.add(end, q_end, v_end, force=True)
-    rec.add(k, Q.reshape(q.shape), st.V.reshape(q.shape), force=True)
+    rec.add(k, Q.reshape(q.shape), robots.get("V").reshape(q.shape), force=True)
     steps, pos, vel = rec.arrays(q.shape)
     return dict(strategy=strategy, alpha=float(alpha), dt=float(dt),
                 sigma=strategy_sigma(strategy), steps=int(end), horizon=int(k),
                 q=q_end, v=v_end, v_old=vo_end, record_steps=steps, positions=pos,
-                velocities=vel, **books.fields(st, k, shape))
+                velocities=vel, **books.fields(robots, k, shape))
 
 
 class _Books:
@@ -134,13 +157,14 @@ class _Books:
         self.signals: list = []
         self.values: list = []
 
-    def instant(self, k: int, st: prog.State, Q) -> np.ndarray:
+    def instant(self, k: int, robots, Q) -> np.ndarray:
         """Take instant ``k``'s reading and counts; returns which chains are counted."""
         est = self.est
-        counted = st.count[:, est] > 0
+        count = robots.get("count")
+        counted = count[:, est] > 0
         self.stopped = np.where(counted & (self.stopped < 0), k, self.stopped)
-        value = np.where(counted, st.count[:, est], np.nan).astype(float)
-        signal = (st.tok_p[:, est].astype(float) if self.p.token
+        value = np.where(counted, count[:, est], np.nan).astype(float)
+        signal = (robots.get("tok_p")[:, est].astype(float) if self.p.token
                   else (Q[:, est - 1] - self.q0_pred) @ self.e)
         if self.truth is not None:
             wrong = np.nan_to_num(value, nan=-1.0) != self.truth
@@ -148,9 +172,9 @@ class _Books:
         _keep(self.signals, self.values, signal, value, self.history)
         return counted
 
-    def fields(self, st: prog.State, k: int, shape) -> dict:
+    def fields(self, robots, k: int, shape) -> dict:
         stopped, lw = self.stopped, self.last_wrong
-        estimate = np.where(stopped >= 0, st.count[:, self.est], -1)
+        estimate = np.where(stopped >= 0, robots.get("count")[:, self.est], -1)
         return dict(ratio=np.stack(self.signals).reshape((-1,) + shape),
                     value=np.stack(self.values).reshape((-1,) + shape),
                     estimate=estimate.reshape(shape), stopped_step=stopped.reshape(shape),

@@ -14,7 +14,7 @@ tested equal). Events, detected silences, records and the logging of estimates s
 it.
 
 The formation law is whichever is registered (``model.formation_laws``): the kernel calls the
-law's own two functions, compiled as first-class functions (``robot.compiled.law_functions``),
+law's own two functions, compiled as first-class functions (``robot.jit.law_functions``),
 so one cached kernel runs every law. The count's formulas and the stopping rule's steps are
 ``sim.fused_rule``'s, shared with the phase engine's estimation.
 
@@ -41,14 +41,13 @@ from ..robot.compiled import law_functions
 from . import fused
 from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .kernel_records import Logs, Memory, Rings, Settings, Wires
-from .fused_rule import (STRATEGY_CODES, _count_in, _in_band, _latest_constants, _rule_next,
-                         _window, count_of)
+from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _count, _count_events,
+                          _W, _clamp, _echo_step, _follow, _lanes, _pack, _pass_token, _restart, _take_state,
+                          _virtual)
+from .fused_rule import STRATEGY_CODES, _latest_constants, count_of
 
 __all__ = ["available", "uniform", "normal", "count_of", "TRIGGERS",
            "STRATEGY_CODES"]
-
-#: The reasons a count starts, as the kernel stores them.
-TRIGGERS = ("start", "news", "leave", "join", "r_star", "vertices")
 
 # what ended a call
 END, E_SET, COUNTS_DONE, SILENT, FORMED, FULL = range(6)
@@ -57,8 +56,6 @@ available = fused.available
 
 numba = fused.numba
 
-#: Runs stepped side by side by the mission kernel (robot i of each, adjacent in memory).
-_W = 8
 
 
 if fused.available():  # pragma: no branch
@@ -67,86 +64,26 @@ if fused.available():  # pragma: no branch
     _move = njit(inline="always", cache=True, error_model="numpy")(laws.move)
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _restart(LI, LF, LV, i, w, k, why, exc_x, exc_y):
-        LI[6, i, w] = -1      # nhat
-        LI[7, i, w] = 0       # run
-        LI[8, i, w] = k       # started
-        LI[9, i, w] = 0       # samples
-        LV[4, 0, i, w] = 0.0  # lockin
-        LV[4, 1, i, w] = 0.0
-        LV[1, 0, i, w] = exc_x  # virt
-        LV[1, 1, i, w] = exc_y
-        LI[10, i, w] = why    # trigger
-        LF[i, w] = math.nan   # last_x
-
-    @njit(cache=True, error_model="numpy")
-    def _count(b, i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i, fin_f, nfin, log):
-        """A counting vertex robot measures (demodulated, averaged), applies the stopping
-        rule and ends its round when the estimate is final or the round's cap is reached
-        (``log``: the round's end goes to run b's log); returns whether the round ended."""
-        smoothing, est_cap = ip[3], ip[4]
-        done = False
-        if LB[2, i, w]:  # fresh
-            d_ = k - LI[11, i, w] - LI[8, i, w]
-            sign = 1.0 if (d_ & 1) == 0 else -1.0
-            samples = LI[9, i, w] + 1
-            LI[9, i, w] = samples
-            wt = 1.0 / min(samples, smoothing)
-            hx, hy = LV[5, 0, i, w] * sign, LV[5, 1, i, w] * sign
-            LV[3, 0, i, w], LV[3, 1, i, w] = hx, hy
-            lx = LV[4, 0, i, w] + wt * (hx - LV[4, 0, i, w])
-            ly = LV[4, 1, i, w] + wt * (hy - LV[4, 1, i, w])
-            LV[4, 0, i, w], LV[4, 1, i, w] = lx, ly
-            ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
-            x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
-            LF[i, w] = x
-            near = _in_band(x, fp[9])
-            win = _window(windows, near)
-            if smoothing > 1 and 1 <= near < windows.size:  # the average lags by about L steps
-                win += 3 * smoothing
-            nh, rn, _, _, done, _ = _rule_next(k, near, False, LI[6, i, w], LI[7, i, w], False,
-                                               np.int64(-1), win, windows.size, ip[8], False,
-                                               0, 0)
-            LI[7, i, w], LI[6, i, w] = rn, nh
-        capped = (not done) and (k - LI[8, i, w] >= est_cap)
-        if not (done or capped):
-            return False
-        x = LF[i, w]
-        if done:
-            LI[2, i, w] = LI[6, i, w]
-        else:
-            guess = np.int64(0)
-            if math.isfinite(x) and x >= 0.5:
-                guess = np.int64(np.rint(x))
-            LI[2, i, w] = guess if guess >= 1 else max(1, LI[2, i, w])
-        LI[0, i, w] += 1
-        LV[1, 0, i, w] = 0.0
-        LV[1, 1, i, w] = 0.0
-        if log:
-            j = nfin[b]
-            if j < fin_i.shape[1]:
-                fin_i[b, j, 0], fin_i[b, j, 1], fin_i[b, j, 2] = k, i, LI[2, i, w]
-                fin_i[b, j, 3], fin_i[b, j, 4] = LI[8, i, w], 1 if capped else 0
-                fin_i[b, j, 5] = LI[10, i, w]
-                fin_f[b, j] = x
-            nfin[b] = j + 1
-        return True
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _send(s, n, LI, LV, LB, NV, NI, EH):
-        """Every robot sends its velocity and versions (a counting vertex robot its virtual
-        velocity upstream) into slot s of the network."""
+    def _send(s, n, LI, LV, LB, NV, NI, EH, fp, ip):
+        """Every robot sends its velocity, versions and token into slot s of the network (a
+        counting vertex robot its virtual velocity upstream; in an echo round a vertex robot
+        whose downstream chain counts calls its successor)."""
+        echo = ip[14] == 2
         for i in range(n):
             for w in range(EH.shape[1]):
                 vu = LI[0, i, w]
                 e = LB[0, i, w] and (vu & 1) == 1
                 EH[i, w] = e
                 vx, vy = LV[0, 0, i, w], LV[0, 1, i, w]
-                NV[0, s, 0, i, w], NV[0, s, 1, i, w] = vx, vy
+                if echo and LB[0, i, w] and (LI[1, i, w] & 1) == 1:
+                    NV[0, s, 0, i, w], NV[0, s, 1, i, w] = -fp[3], -fp[4]
+                else:
+                    NV[0, s, 0, i, w], NV[0, s, 1, i, w] = vx, vy
                 NV[1, s, 0, i, w] = LV[1, 0, i, w] if e else vx
                 NV[1, s, 1, i, w] = LV[1, 1, i, w] if e else vy
                 NI[0, s, i, w] = LI[1, i, w]
                 NI[1, s, i, w] = vu
+                NI[2, s, i, w] = LI[15, i, w]
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
@@ -159,7 +96,7 @@ if fused.available():  # pragma: no branch
         delay = ip[7]
         D = delay + 1
         alternate, loss, noise_v = ip[5], fp[12], fp[11]
-        _send(k % D, n, LI, LV, LB, NV, NI, EH)
+        _send(k % D, n, LI, LV, LB, NV, NI, EH, fp, ip)
         s2 = (k - delay) % D
         keep_old = ip[0] == 2 or ip[1] == 2  # only sigma = 2 hears the previous instant
         hear = k >= delay
@@ -181,7 +118,7 @@ if fused.available():  # pragma: no branch
                 fresh = False
                 pvx, pvy = LV[5, 0, i, w], LV[5, 1, i, w]
                 svx, svy = LV[6, 0, i, w], LV[6, 1, i, w]
-                ver_p, ver_s = LI[13, i, w], LI[14, i, w]
+                ver_p, ver_s, tok_p = LI[13, i, w], LI[14, i, w], LI[16, i, w]
                 if hear:
                     okp = H[s2, p_, w] and live
                     oks = H[s2, q_, w] and live
@@ -198,12 +135,13 @@ if fused.available():  # pragma: no branch
                     nvp, nvs = NI[0, s2, p_, w], NI[1, s2, q_, w]
                     if okp:
                         pvx, pvy, age_p, ver_p, fresh = npx, npy, delay, nvp, True
+                        tok_p = NI[2, s2, p_, w]
                     if oks:
                         svx, svy, age_s, ver_s = nsx, nsy, delay, nvs
                 LV[5, 0, i, w], LV[5, 1, i, w] = pvx, pvy
                 LV[6, 0, i, w], LV[6, 1, i, w] = svx, svy
                 LI[11, i, w], LI[12, i, w] = age_p, age_s
-                LI[13, i, w], LI[14, i, w] = ver_p, ver_s
+                LI[13, i, w], LI[14, i, w], LI[16, i, w] = ver_p, ver_s, tok_p
                 LB[2, i, w] = fresh
                 vu, vd = LI[0, i, w], LI[1, i, w]
                 if alternate == 1 and (vu & 1) == 1:
@@ -221,6 +159,8 @@ if fused.available():  # pragma: no branch
                     vu = vd = max(vu, vd)
                 LI[0, i, w], LI[1, i, w] = vu, vd
                 RS[i, w] = vertex and vu > old_vu and (vu & 1) == 1
+                if ip[14] == 1:
+                    _pass_token(LI, LB, i, w)
         _sense_vertices(g, k, runs, nl, LI, LF, LV, LB, RS, alive, crashed, vlist, fp, ip,
                         windows, fin_i, fin_f, nfin, any_final)
 
@@ -231,27 +171,25 @@ if fused.available():  # pragma: no branch
         one measures and may finish (``any_final``: a round ended in that lane)."""
         for w in range(any_final.size):
             any_final[w] = False
+        vx0, vy0 = _virtual(fp, ip)
         for j in range(vlist.size):
             i = vlist[j]
             listening = alive[i] and not crashed[i]
             for w in range(any_final.size):
                 if RS[i, w]:
-                    _restart(LI, LF, LV, i, w, k, 1, fp[3], fp[4])
+                    _restart(LI, LF, LV, i, w, k, 1, vx0, vy0)
                 if LB[0, i, w] and (LI[0, i, w] & 1) == 1 and listening:
-                    if _count(runs[g, w], i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i,
-                              fin_f, nfin, w < nl[g]):
+                    if ip[14] != 0:
+                        ended = _count_events(runs[g, w], i, w, k, LI, LF, LV, LB, fp, ip,
+                                              fin_i, fin_f, nfin, w < nl[g])
+                    else:
+                        ended = _count(runs[g, w], i, w, k, LI, LF, LV, LB, fp, ip, windows,
+                                       fin_i, fin_f, nfin, w < nl[g])
+                    if ended:
                         any_final[w] = True
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _clamp(nx, ny, ms):
-        if ms > 0.0:
-            speed = math.sqrt(nx * nx + ny * ny)
-            scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
-            nx, ny = nx * scale, ny * scale
-        return nx, ny
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed, vlist,
+    def _act(LQ, LI, LV, LB, LF, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed, vlist,
              fp, ip, nv, vx):
         """Stage B of an instant for the lanes of a group: the velocity commands (every
         robot of a counted chain by the midpoint law, every other by the formation law's
@@ -260,6 +198,7 @@ if fused.available():  # pragma: no branch
         noise_q, ms, alpha_e, alpha_f, dt = fp[10], fp[6], fp[0], fp[1], fp[7]
         beta = fp[17]
         old_e, old_f = ip[0] == 2, ip[1] == 2
+        events, echo = ip[14] != 0, ip[14] == 2
         if noise_q > 0.0:
             for j in range(4):
                 _normal_rows(bases, n, 6 + j, RQ, j, slow)
@@ -277,46 +216,40 @@ if fused.available():  # pragma: no branch
                     qsx += noise_q * RQ[2, i, w]
                     qsy += noise_q * RQ[3, i, w]
                 jv = 9 if old else 7
+                vpx, vpy = LV[jv, 0, i, w], LV[jv, 1, i, w]
+                if echo and not cnt and (LI[13, i, w] & 1) == 1:
+                    vpx, vpy = 0.0, 0.0  # a call or a relay's step from a round still on
                 if cnt:  # the estimation's law (3)/(16)
-                    nx = _mid(LQ[0, i, w], qpx, qsx, LV[jv, 0, i, w], LV[jv + 1, 0, i, w],
-                              alpha)
-                    ny = _mid(LQ[1, i, w], qpy, qsy, LV[jv, 1, i, w], LV[jv + 1, 1, i, w],
-                              alpha)
+                    nx = _mid(LQ[0, i, w], qpx, qsx, vpx, LV[jv + 1, 0, i, w], alpha)
+                    ny = _mid(LQ[1, i, w], qpy, qsy, vpy, LV[jv + 1, 1, i, w], alpha)
                 else:  # the formation law, whichever is registered
-                    nx = nv(LQ[0, i, w], qpx, qsx, LV[0, 0, i, w], LV[jv, 0, i, w],
-                            LV[jv + 1, 0, i, w], dt, alpha, beta)
-                    ny = nv(LQ[1, i, w], qpy, qsy, LV[0, 1, i, w], LV[jv, 1, i, w],
-                            LV[jv + 1, 1, i, w], dt, alpha, beta)
+                    nx = nv(LQ[0, i, w], qpx, qsx, LV[0, 0, i, w], vpx, LV[jv + 1, 0, i, w],
+                            dt, alpha, beta)
+                    ny = nv(LQ[1, i, w], qpy, qsy, LV[0, 1, i, w], vpy, LV[jv + 1, 1, i, w],
+                            dt, alpha, beta)
+                if events:  # counting by events: robots hold still but for an echo's steps
+                    sx, sy = 0.0, 0.0
+                    if echo:
+                        sx, sy = _echo_step(LI, LV, LB, LF, i, w, cnt, qpx - LQ[0, i, w],
+                                            qpy - LQ[1, i, w], qsx - LQ[0, i, w],
+                                            qsy - LQ[1, i, w], fp)
+                    if cnt and not LB[0, i, w]:
+                        nx, ny = sx, sy
                 if LB[0, i, w] or still:
                     nx, ny = 0.0, 0.0
                 vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
-        for j in range(vlist.size):  # a vertex robot follows its predecessor, or holds
-            i = vlist[j]
-            p_ = pred[i]
-            still = crashed[i] or not alive[i]
-            for w in range(EH.shape[1]):
-                vu, vd, count = LI[0, i, w], LI[1, i, w], LI[2, i, w]
-                follow = (LB[0, i, w] and not LB[1, i, w] and (vu & 1) == 0
-                          and (vd & 1) == 0 and count > 0)
-                if follow and not still:
-                    qpx, qpy = LQ[0, p_, w], LQ[1, p_, w]
-                    if noise_q > 0.0:
-                        qpx += noise_q * RQ[0, i, w]
-                        qpy += noise_q * RQ[1, i, w]
-                    jv = 9 if old_f else 7
-                    c = max(count, 1)
-                    nx = vx(LQ[0, i, w], qpx, LV[0, 0, i, w], LV[jv, 0, i, w],
-                            LV[2, 0, i, w] / c, dt, alpha_f, beta)
-                    ny = vx(LQ[1, i, w], qpy, LV[0, 1, i, w], LV[jv, 1, i, w],
-                            LV[2, 1, i, w] / c, dt, alpha_f, beta)
-                    vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+        _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx)
         for i in range(n):  # the move
             moves = alive[i] and not crashed[i]
             for w in range(vnew.shape[2]):
                 if moves:
                     LQ[0, i, w] = _move(LQ[0, i, w], LV[0, 0, i, w], dt)
                     LQ[1, i, w] = _move(LQ[1, i, w], LV[0, 1, i, w], dt)
+                if echo:  # its own displacement in pulses, for the echo's sensing
+                    LF[1, i, w] += (LV[0, 0, i, w] * fp[3] + LV[0, 1, i, w] * fp[4]) / fp[18]
                 LV[0, 0, i, w], LV[0, 1, i, w] = vnew[0, i, w], vnew[1, i, w]
+        if events:  # an echo round's call and a token round keep their virtual velocity
+            return
         for j in range(vlist.size):
             i = vlist[j]
             for w in range(EH.shape[1]):
@@ -336,46 +269,6 @@ if fused.available():  # pragma: no branch
             if not (e <= worst):  # NaN propagates as NumPy's max does
                 worst = e
         return worst if math.isfinite(worst) else math.inf
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _lanes(g, runs, nl, into, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
-               LV, LB, NV, NI, H):
-        """Copy the runs of group g into its lanes (``into``), or its real lanes back."""
-        n, D = Q.shape[1], H.shape[0]
-        for w in range(nl[g] if not into else _W):
-            b = runs[g, w]
-            if into:
-                for i in range(n):
-                    LQ[0, i, w], LQ[1, i, w] = Q[b, i, 0], Q[b, i, 1]
-                    LF[i, w] = st_f[0, b, i]
-                    for f in range(LI.shape[0]):
-                        LI[f, i, w] = st_i[f, b, i]
-                    for f in range(LV.shape[0]):
-                        LV[f, 0, i, w], LV[f, 1, i, w] = st_v[f, b, i, 0], st_v[f, b, i, 1]
-                    for f in range(LB.shape[0]):
-                        LB[f, i, w] = st_b[f, b, i]
-                    for s in range(D):
-                        H[s, i, w] = h_ok[s, b, i]
-                        for a in range(2):
-                            NI[a, s, i, w] = net_i[a, s, b, i]
-                            NV[a, s, 0, i, w] = net_v[a, s, b, i, 0]
-                            NV[a, s, 1, i, w] = net_v[a, s, b, i, 1]
-            else:
-                for i in range(n):
-                    Q[b, i, 0], Q[b, i, 1] = LQ[0, i, w], LQ[1, i, w]
-                    st_f[0, b, i] = LF[i, w]
-                    for f in range(LI.shape[0]):
-                        st_i[f, b, i] = LI[f, i, w]
-                    for f in range(LV.shape[0]):
-                        st_v[f, b, i, 0], st_v[f, b, i, 1] = LV[f, 0, i, w], LV[f, 1, i, w]
-                    for f in range(LB.shape[0]):
-                        st_b[f, b, i] = LB[f, i, w]
-                    for s in range(D):
-                        h_ok[s, b, i] = H[s, i, w]
-                        for a in range(2):
-                            net_i[a, s, b, i] = NI[a, s, i, w]
-                            net_v[a, s, b, i, 0] = NV[a, s, 0, i, w]
-                            net_v[a, s, b, i, 1] = NV[a, s, 1, i, w]
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _needs_world(g, k, runs, nl, LI, nfin, F, alive, crashed, ignore, silence, marks):
@@ -419,14 +312,42 @@ if fused.available():  # pragma: no branch
                             odd = True
                     formed[k - k0 - 1, b] = 1 if odd else 3
 
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _first_round(g, k, runs, nl, LI, LB, vlist, any_final, marks, cut):
+        """Mark the runs of group g whose first round of counts ended at instant k (a round
+        ended there and no vertex robot counts). Returns whether the group stops here: it
+        may (``cut``) and every one of its runs has ended its first round (then marked)."""
+        for w in range(nl[g]):
+            b = runs[g, w]
+            if any_final[w] and marks[b, 0] < 0:
+                counting = False
+                for j in range(vlist.size):
+                    i = vlist[j]
+                    if LB[0, i, w] and (LI[0, i, w] & 1) == 1:
+                        counting = True
+                if not counting:
+                    marks[b, 0] = k
+        if not cut:
+            return False
+        for w in range(nl[g]):
+            if marks[runs[g, w], 0] < 0:
+                return False
+        for w in range(nl[g]):
+            marks[runs[g, w], 3] = k
+        return True
+
     @njit(cache=True, error_model="numpy")
-    def _group(g, runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs, nv, vx):
+    def _group(g, runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings, logs, nv,
+               vx):
         """The runs of group g (``_W`` lanes, robot i of every lane side by side) from instant
         k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep, over the records
         (``Memory``, ``Wires``, ``Rings``, ``Settings``, ``Logs``) with the formation law
         ``nv``, ``vx``. The group stops early where one of its runs needs the world (a
         silence, a full log), as the batch would there; it marks the instant each run's first
-        round of counts ended, and at each instant whether each run is formed."""
+        round of counts ended, and at each instant whether each run is formed. Where the
+        pass may be cut short (``ip[15]``) the group stops after the first half of the
+        instant at which the last of its runs ended its first round; a group with a start
+        (``starts[g] >= 0``) goes on from there, with the second half of that instant."""
         Q, st_i, st_f, st_v, st_b = mem
         net_v, net_i, h_ok = wires
         pred, succ, alive, crashed, verts, vlist, r_star = rings
@@ -436,21 +357,27 @@ if fused.available():  # pragma: no branch
         D = ip[7] + 1
         n = pred.size
         F = fin_i.shape[1]
-        LQ, LF, vnew = np.empty((2, n, _W)), np.empty((n, _W)), np.empty((2, n, _W))
+        LQ, vnew = np.empty((2, n, _W)), np.empty((2, n, _W))
+        LF = np.empty((st_f.shape[0], n, _W))
         LI = np.empty((st_i.shape[0], n, _W), dtype=np.int64)
         LV = np.empty((st_v.shape[0], 2, n, _W))
         LB = np.empty((st_b.shape[0], n, _W), dtype=np.bool_)
         NV = np.empty((2, D, 2, n, _W))
-        NI = np.empty((2, D, n, _W), dtype=np.int64)
+        NI = np.empty((net_i.shape[0], D, n, _W), dtype=np.int64)
         H = np.empty((D, n, _W), dtype=np.bool_)
         EH, RS = np.zeros((n, _W), dtype=np.bool_), np.zeros((n, _W), dtype=np.bool_)
         slow = np.zeros((n, _W), dtype=np.bool_)
         RU, RN, RQ = np.zeros((2, n, _W)), np.zeros((4, n, _W)), np.zeros((4, n, _W))
         bases = np.zeros(_W, dtype=np.uint64)
         any_final = np.zeros(_W, dtype=np.bool_)
+        if starts[g] == -2:  # (resuming a pass: this group ran to its end)
+            return
         _lanes(g, runs, nl, True, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
                LV, LB, NV, NI, H)
-        k = k0
+        resumed = starts[g] >= 0
+        k = starts[g] if resumed else k0
+        if resumed:  # who was counting when the instant's messages went out
+            EH[:, :] = LB[_SENT_COUNTING]
         while True:
             s = k % D
             if k - k0 < D:  # the same in every slot once the chunk has filled them
@@ -459,23 +386,18 @@ if fused.available():  # pragma: no branch
                         H[s, i, w] = alive[i] and not crashed[i]
             for w in range(bases.size):
                 bases[w] = _base(u64(ip[9]), u64(k), u64(runs[g, w]))
-            _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
-                   pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
-                   any_final)
-            if E_known == 0:
-                for w in range(nl[g]):
-                    b = runs[g, w]
-                    if any_final[w] and marks[b, 0] < 0:
-                        counting = False
-                        for j in range(vlist.size):
-                            i = vlist[j]
-                            if LB[0, i, w] and (LI[0, i, w] & 1) == 1:
-                                counting = True
-                        if not counting:
-                            marks[b, 0] = k
+            if not resumed:
+                _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
+                       pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
+                       any_final)
+                if E_known == 0 and _first_round(g, k, runs, nl, LI, LB, vlist, any_final,
+                                                 marks, ip[15] == 1):
+                    LB[_SENT_COUNTING, :, :] = EH
+                    break  # (run_chunk goes on from here, or runs the pass again)
+            resumed = False
             if k == k1:  # stop_a: the first half of instant k1 only
                 break
-            _act(LQ, LI, LV, LB, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed,
+            _act(LQ, LI, LV, LB, LF, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed,
                  vlist, fp, ip, nv, vx)
             k += 1
             if k == k1 and stop_a == 0:
@@ -489,52 +411,11 @@ if fused.available():  # pragma: no branch
                LV, LB, NV, NI, H)
 
     @njit(parallel=True, cache=True, error_model="numpy")
-    def _pass(runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs, nv, vx):
+    def _pass(runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings, logs, nv, vx):
         for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
             # _group would be compiled for both (the parfor's typing sees the signed one)
-            _group(np.int64(g), runs, nl, k0, k1, stop_a, mem, wires, rings, settings, logs,
-                   nv, vx)
-
-
-_I_STATE = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
-            "trigger", "age_p", "age_s", "rp_ver", "rs_ver")
-_V_STATE = ("V", "virt", "up_r_star", "heard", "lockin", "raw_p", "raw_s", "rp_v", "rs_v",
-            "rp_old", "rs_old")
-_B_STATE = ("is_vertex", "is_anchor", "fresh_p")
-
-
-def _pack(st):
-    """The state's arrays stacked by kind, as the kernel reads them."""
-    B, cap = st.vu.shape
-    st_i = np.zeros((len(_I_STATE), B, cap), dtype=np.int64)
-    codes = {name: c for c, name in enumerate(TRIGGERS)}
-    for j, name in enumerate(_I_STATE):
-        if name == "trigger":
-            trig = np.zeros((B, cap), dtype=np.int64)
-            for value in set(st.trigger.ravel().tolist()):
-                trig[st.trigger == value] = codes[value]
-            st_i[j] = trig
-        elif name is not None:
-            st_i[j] = getattr(st, name)
-    st_v = np.ascontiguousarray(np.stack([getattr(st, f) for f in _V_STATE]))
-    st_b = np.ascontiguousarray(np.stack([getattr(st, f) for f in _B_STATE]))
-    st_f = np.ascontiguousarray(st.last_x[None].astype(float))
-    return st_i, st_f, st_v, st_b
-
-
-def _unpack(st, st_i, st_f, st_v, st_b) -> None:
-    """The kernel's output arrays as the state's fields (views: the pass that made them is
-    the accepted one, and nothing else holds them)."""
-    for j, name in enumerate(_I_STATE):
-        if name == "trigger":
-            st.trigger = np.asarray(TRIGGERS, dtype=object)[st_i[j]]
-        elif name is not None:
-            setattr(st, name, st_i[j])
-    for j, name in enumerate(_V_STATE):
-        setattr(st, name, st_v[j])
-    for j, name in enumerate(_B_STATE):
-        setattr(st, name, st_b[j])
-    st.last_x = st_f[0]
+            _group(np.int64(g), runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings,
+                   logs, nv, vx)
 
 
 def _stop(world, k0: int, k1: int, marks, formed, start_bad) -> tuple[int, int, bool]:
@@ -542,7 +423,7 @@ def _stop(world, k0: int, k1: int, marks, formed, start_bad) -> tuple[int, int, 
     stop_a)``. A silence or a full log stops every run at the top of that instant; the end of
     the first round (the last run's) ends a mission without formation after the first half
     of that instant, or sets the formation's start after it; a formed batch stops there."""
-    top = [int(x) for x in marks[:, 1:].ravel() if x >= 0]
+    top = [int(x) for x in marks[:, 1:3].ravel() if x >= 0]
     t_top = min(top) if top else None
     code_top = None
     if t_top is not None:
@@ -576,62 +457,102 @@ def run_chunk(world, k0: int, k1: int, *, may_stop: bool, ignore) -> tuple[int, 
     each group through the whole chunk, and a group stops early where one of its runs meets
     a silence or a full log; where the batch must stop earlier than some run went (a silence
     or the end of the first round in another run, a formed batch), the chunk is run again
-    from its start up to that instant. The random numbers are functions of (instant, run,
-    robot), so the second pass repeats the first exactly, and a run does not depend on the
-    group it is stepped in."""
-    st, p, net, topo = world.robots.st, world.p, world.net, world.topo
-    B, cap = st.vu.shape
+    from its start up to that instant. While the first round is on a group stops where its
+    runs have all ended it; the groups then go on from there, each from its own instant, to
+    the call's end. The random numbers are functions of (instant, run, robot), so a second
+    pass repeats the first exactly, and a run does not depend on the group it is stepped
+    in."""
     if getattr(world, "fused_done", None) is None:
-        world.fused_done = np.full(B, -1, dtype=np.int64)
-    fp, ip = _params(world, may_stop)
-    D = p.delay + 1
-    h_ok = getattr(net, "h_ok_runs", None)  # per run, once this backend has run
-    if h_ok is None:
-        h_ok = np.broadcast_to(net.h_ok[:, None, :], (D, B, cap))
-    topo_arrays = (np.ascontiguousarray(topo.pred), np.ascontiguousarray(topo.succ),
-                   np.ascontiguousarray(topo.alive), np.ascontiguousarray(world.crashed),
-                   np.asarray(topo.vertices, dtype=np.int64),
-                   np.ascontiguousarray(topo.r_star, dtype=float))
-    windows = world.windows(cap)
-    ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
-    pp_law = world.pp.law
+        world.fused_done = np.full(world.robots.st.vu.shape[0], -1, dtype=np.int64)
+    one_pass = _Passes(world, k0, may_stop, ignore).run
+    # while the first round is on, a group whose runs have all counted stops there and goes
+    # on from there in a second pass; a pass run again from the start after a cut one is
+    # checked once more (it may meet a silence the cut one missed, and end earlier)
+    out = one_pass(k1, False, cut=world.E is None)
+    k, code, stop_a = _stop(world, k0, k1, out[-1], out[8], world.last_bad)
+    marks = out[-1]
+    cut = bool((marks[:, 3] >= 0).any())
+    if cut and code in (END, E_SET, COUNTS_DONE) and (marks[:, 1:3] < 0).all():
+        # groups stopped where their runs had counted: each goes on from there to the end
+        # of the call (of the batch's first round), unless one meets the world on the way
+        out = one_pass(k, stop_a, resume=out)
+        if (out[-1][:, 1:3] < 0).all():
+            return _take(world, out, k0, k, code, stop_a)
+        out = None
+    if out is None or stop_a or cut or not _whole(out[-1], k1, k, code):
+        while True:
+            out = one_pass(k, stop_a)
+            again = _stop(world, k0, k, out[-1], out[8], world.last_bad)
+            if not cut or again == (k, code, stop_a):
+                break
+            k, code, stop_a = again
+    return _take(world, out, k0, k, code, stop_a)
 
-    groups = -(-B // _W)
-    runs = np.minimum(np.arange(groups * _W).reshape(groups, _W), B - 1)
-    nl = np.minimum(B - _W * np.arange(groups), _W).astype(np.int64)
-    vlist = np.flatnonzero(st.is_vertex.any(axis=0)).astype(np.int64)
 
-    def one_pass(stop_at: int, stop_a: bool):
-        # the kernel's own copies of the world, which stays as it was until _take
-        Q = np.array(world.Q, dtype=float, order="C")
-        st_i, st_f, st_v, st_b = _pack(st)
-        net_v = np.ascontiguousarray(np.stack([net.hs_v, net.hp_v]))
-        net_i = np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver]))
-        h = np.array(h_ok, order="C")
-        last_bad, last_err = world.last_bad.copy(), world.last_err.astype(float)
-        K = max(stop_at - k0, 1)
-        errs = np.zeros((K if world.history else 1, B))
-        formed = np.zeros((K if may_stop else 0, B), dtype=np.int8)
+class _Passes:
+    """The kernel's passes over one call of ``run_chunk``: what every pass reads of the world,
+    made once; ``run`` makes one pass on the kernel's own copies of the world (which stays as
+    it was until ``_take``), or goes on with a pass that groups cut short (``resume``)."""
+
+    def __init__(self, world, k0: int, may_stop: bool, ignore) -> None:
+        st, p, net, topo = world.robots.st, world.p, world.net, world.topo
+        B, cap = st.vu.shape
+        self.world, self.k0, self.may_stop = world, k0, may_stop
+        self.fp, self.ip = _params(world, may_stop)
+        D = p.delay + 1
+        h_ok = getattr(net, "h_ok_runs", None)  # per run, once this backend has run
+        self.h_ok = (np.broadcast_to(net.h_ok[:, None, :], (D, B, cap)) if h_ok is None
+                     else h_ok)
+        groups = -(-B // _W)
+        self.runs = np.minimum(np.arange(groups * _W).reshape(groups, _W), B - 1)
+        self.nl = np.minimum(B - _W * np.arange(groups), _W).astype(np.int64)
+        vlist = np.flatnonzero(st.is_vertex.any(axis=0)).astype(np.int64)
+        self.rings = Rings(np.ascontiguousarray(topo.pred), np.ascontiguousarray(topo.succ),
+                           np.ascontiguousarray(topo.alive),
+                           np.ascontiguousarray(world.crashed),
+                           np.asarray(topo.vertices, dtype=np.int64), vlist,
+                           np.ascontiguousarray(topo.r_star, dtype=float))
+        self.windows = world.windows(cap)
+        self.ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
+        self.law = law_functions(world.pp.law)
+
+    def _fresh(self, stop_at: int):
+        world, st, net = self.world, self.world.robots.st, self.world.net
+        B, cap = st.vu.shape
+        K = max(stop_at - self.k0, 1)
         F = 4 * cap + 16
-        fin_i, fin_f = np.empty((B, F, 6), dtype=np.int64), np.empty((B, F))  # nfin read
-        nfin = np.zeros(B, dtype=np.int64)
-        marks = np.full((B, 3), -1, dtype=np.int64)
-        _pass(runs, nl, k0, stop_at, int(stop_a), Memory(Q, st_i, st_f, st_v, st_b),
-              Wires(net_v, net_i, h), Rings(*topo_arrays[:5], vlist, topo_arrays[5]),
-              Settings(fp, ip, windows),
-              Logs(errs, formed if may_stop else np.zeros((1, B), dtype=np.int8), last_bad,
-                   last_err, fin_i, fin_f, nfin, ignore, marks), *law_functions(pp_law))
-        return (Q, (st_i, st_f, st_v, st_b), net_v, net_i, h, last_bad, last_err, errs,
-                formed, fin_i, fin_f, nfin, marks)
+        return (np.array(world.Q, dtype=float, order="C"), _pack(st),
+                np.ascontiguousarray(np.stack([net.hs_v, net.hp_v])),
+                np.ascontiguousarray(np.stack([net.hs_ver, net.hp_ver, net.hs_tok])),
+                np.array(self.h_ok, order="C"), world.last_bad.copy(),
+                world.last_err.astype(float), np.zeros((K if world.history else 1, B)),
+                np.zeros((K if self.may_stop else 0, B), dtype=np.int8),
+                np.empty((B, F, 6), dtype=np.int64), np.empty((B, F)),  # nfin read
+                np.zeros(B, dtype=np.int64), np.full((B, 4), -1, dtype=np.int64))
 
-    out = one_pass(k1, False)
-    marks, formed = out[-1], out[8]
-    k, code, stop_a = _stop(world, k0, k1, marks, formed, world.last_bad)
+    def run(self, stop_at: int, stop_a: bool, cut: bool = False, resume=None):
+        out = self._fresh(stop_at) if resume is None else resume
+        (Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin,
+         marks) = out
+        first = marks[self.runs[:, 0], 3]
+        starts = (np.full(self.runs.shape[0], -1, dtype=np.int64) if resume is None
+                  else np.where(first >= 0, first, -2))
+        ip = self.ip.copy()
+        ip[15] = int(cut)
+        B = Q.shape[0]
+        _pass(self.runs, self.nl, self.k0, stop_at, int(stop_a), starts, Memory(Q, *packed),
+              Wires(net_v, net_i, h), self.rings, Settings(self.fp, ip, self.windows),
+              Logs(errs, formed if self.may_stop else np.zeros((1, B), dtype=np.int8),
+                   last_bad, last_err, fin_i, fin_f, nfin, self.ignore, marks), *self.law)
+        return out
+
+
+def _whole(marks, k1: int, k: int, code: int) -> bool:
+    """Whether a pass that ran to ``k1`` (each run to its own stop for the world) may be
+    taken as it is for a call that ends at ``k`` for ``code``."""
     stopped = np.where(marks[:, 1] >= 0, marks[:, 1], np.where(marks[:, 2] >= 0, marks[:, 2],
                                                                 k1))
-    if stop_a or (code != END and not (stopped == k).all()):
-        out = one_pass(k, stop_a)
-    return _take(world, out, k0, k, code, stop_a)
+    return code == END or bool((stopped == k).all())
 
 
 def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -641,26 +562,27 @@ def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
     fp = np.array([pp.alpha_e, pp.alpha_f, pp.delta_e, pp.excitation[0], pp.excitation[1],
                    pp.exc_norm, -1.0 if pp.max_speed is None else pp.max_speed, world.dt,
                    world.tol, pp.rule.band, p.noise_position, p.noise_velocity, p.loss, r1, r2,
-                   fb1, logc, pp.beta_f])
+                   fb1, logc, pp.beta_f, float(pp.exc @ pp.exc),
+                   pp.pulse * float(np.hypot(*pp.exc))])
     sigma_f = pp.sigma_f if pp.law.uses_sigma else 1
-    ip = np.array([pp.sigma_e, sigma_f, STRATEGY_CODES[pp.strategy], pp.smoothing,
+    ip = np.array([pp.sigma_e, sigma_f, STRATEGY_CODES.get(pp.strategy, 0), pp.smoothing,
                    pp.est_cap, int(pp.alternate), pp.silence, p.delay, pp.rule.min_window,
                    p.seed, int(world.E is not None), int(world.formation is not None),
-                   int(may_stop), int(world.history)], dtype=np.int64)
+                   int(may_stop), int(world.history), EVENT_CODES.get(pp.strategy, 0), 0],
+                  dtype=np.int64)
     return fp, ip
 
 
 def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
     """Make the accepted pass the world's state; returns what ``run_chunk`` returns."""
     st, net = world.robots.st, world.net
-    B = st.vu.shape[0]
     Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin, marks = out
     fresh = (world.fused_done < 0) & (marks[:, 0] >= 0)
     world.fused_done[fresh] = marks[fresh, 0]
     world.Q = Q
-    _unpack(st, *packed)
+    _take_state(st, *packed)
     net.hs_v, net.hp_v = net_v[0], net_v[1]
-    net.hs_ver, net.hp_ver = net_i[0], net_i[1]
+    net.hs_ver, net.hp_ver, net.hs_tok = net_i[0], net_i[1], net_i[2]
     net.h_ok_runs = h
     world.last_bad[:] = last_bad
     measured = k - k0 if stop_a else k - k0 - 1
@@ -668,12 +590,11 @@ def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
         world.errors.extend(errs[:measured])
     if measured > 0:
         world.last_err = last_err
-    finals = []
-    for b in range(B):
-        for j in range(int(nfin[b])):
-            kk, i, cnt, started, forced, trig = (int(x) for x in fin_i[b, j])
-            val = float(fin_f[b, j])
-            finals.append((kk, b, i, cnt, val if math.isfinite(val) else None, started,
-                           bool(forced), TRIGGERS[trig]))
-    finals.sort(key=lambda f: (f[0], f[1], f[2]))
+    logged = np.arange(fin_i.shape[1])[None] < np.minimum(nfin, fin_i.shape[1])[:, None]
+    rows, runs, vals = fin_i[logged], np.nonzero(logged)[0], fin_f[logged]
+    order = np.lexsort((rows[:, 1], runs, rows[:, 0]))  # by instant, run, robot
+    finals = [(kk, b, i, cnt, val if math.isfinite(val) else None, started, bool(forced),
+               TRIGGERS[trig])
+              for (kk, i, cnt, started, forced, trig), b, val in
+              zip(rows[order].tolist(), runs[order].tolist(), vals[order].tolist())]
     return int(k), int(code), finals

@@ -24,7 +24,7 @@ __all__ = ["Memory", "Wires", "Rings", "Settings", "Logs", "RingState", "Steppin
 
 
 class Memory(NamedTuple):
-    """Every run's positions ``(B, cap, 2)`` and its robots' memory (``fused_mission._pack``:
+    """Every run's positions ``(B, cap, 2)`` and its robots' memory (``fused_robot._pack``:
     integers, floats, vectors, booleans)."""
     Q: np.ndarray
     st_i: np.ndarray

@@ -84,7 +84,7 @@ import numpy as np
 from .. import defaults
 from ..errors import InputError
 from ..model import laws
-from ..model.estimators import EVENT_STRATEGIES, StopRule
+from ..model.estimators import StopRule
 from ..model.perturb import Event, Perturbations
 from ..model.ring import Ring
 from ..model.topology import Topology, chains_of, sorted_events
@@ -530,27 +530,10 @@ class _Mission:
                                      dtype=np.int64)
         return self._windows
 
-    def _earliest_first_round_end(self, k: int) -> int:
-        """No earlier than this instant can the first round of counts end (every counting
-        vertex robot needs its window of in-band steps, or its round's cap): a call of the
-        kernel that ends there never runs past the round's end (no rewinding)."""
-        st, pp = self.robots.st, self.pp
-        listening = (self.topo.alive & ~self.crashed)[None]
-        counting = st.is_vertex & (st.vu % 2 == 1) & listening
-        if not counting.any():
-            return k
-        need = pp.rule.earliest(st.nhat[counting], st.run[counting], pp.delta_e, pp.sigma_e,
-                                lag=3 * pp.smoothing if pp.smoothing > 1 else 0)
-        early = k + np.maximum(need - 1, 0)
-        early = np.minimum(early, st.started[counting] + pp.est_cap)
-        return int(early.max())
-
     def _chunk_end(self, k: int) -> int:
         short = self.E is None or self.stop_when_formed
         ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every,
                 k + (FUSED_CHUNK_SHORT if short else FUSED_CHUNK)]
-        if self.E is None:
-            ends.append(self._earliest_first_round_end(k))
         if self.E is not None and self.pending:
             ends.append(self.E + self.pending[0].step)
         ends += [s for s in self.crash_at if s > k]
@@ -722,16 +705,9 @@ def run_mission(
 def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = None) -> str:
     from . import fused
 
-    strategy = defaults.ESTIMATION_STRATEGY if params is None else params.strategy
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    # the compiled kernel runs any registered formation law, and the paper's estimators
-    why = (f"counts with the paper's estimators only, not '{strategy}'"
-           if strategy in EVENT_STRATEGIES else None)
-    if why is not None:
-        if backend == "fused":
-            raise InputError(f"the fused mission backend {why}")
-        return "numpy"
+    # the compiled kernel runs every registered formation law and every counting strategy
     if backend == "fused" and not fused.available():
         raise InputError("the fused mission backend needs numba: pip install "
                          "'polyformation[compiled]'")

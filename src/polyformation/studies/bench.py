@@ -69,9 +69,11 @@ MISSION_PERTURBATIONS = {"noise_velocity": 1e-3, "loss": 0.1, "seed": 0}
 def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int, steps: int,
                     law: str = "paper", strategy: str | None = None):
     """A batch of hexagon-shaped missions under noise and loss: the estimation (every chain
-    counted with ``strategy``, the rule never stopping, so exactly ``steps`` instants) or the
-    formation under ``law`` (counts given; a law with its own best gains gets them), on the
-    mission engine's NumPy or fused backend."""
+    counted with ``strategy``, the rule never stopping, so exactly ``steps`` instants; a
+    strategy that counts by events runs until every chain is counted, at most ``steps``
+    instants, and the runner returns how many it ran) or the formation under ``law`` (counts
+    given; a law with its own best gains gets them), on the mission engine's NumPy or fused
+    backend."""
     from ..io.scenario import EstimationConfig, FormationConfig
     from ..model.perturb import Perturbations
     from ..model.ring import r_star_from_polygon
@@ -95,11 +97,14 @@ def _mission_runner(engine: str, phase: str, sigma: int, robots: int, batch: int
     backend = engine.split("-", 1)[1]
     counting = phase == "estimation"
 
+    events = counting and STRATEGIES.get(strategy).events
+
     def once():
-        run_mission(ring, r_star, q0, estimation=est, formation=None if counting else form,
-                    counts=None if counting else ring.chain_sizes, perturbations=p,
-                    rule=_NEVER if counting else None, history=False, record_every=10**12,
-                    stop_when_formed=False, backend=backend)
+        res = run_mission(ring, r_star, q0, estimation=est, formation=None if counting else form,
+                          counts=None if counting else ring.chain_sizes, perturbations=p,
+                          rule=_NEVER if counting and not events else None, history=False,
+                          record_every=10**12, stop_when_formed=False, backend=backend)
+        return res.steps if events else None
 
     return once
 
@@ -153,15 +158,17 @@ def measure_all(cases, repeats: int = 3, progress=None) -> list[dict]:
             once()  # warm-up (and compilation for the fused engine)
         tick(1)
     times = [[] for _ in cases]
+    ran = [None] * len(cases)  # the steps a run that stops on its own ran
     for _ in range(repeats):
-        for t, once in zip(times, runs):
+        for j, (t, once) in enumerate(zip(times, runs)):
             start = time.perf_counter()
-            once()
+            ran[j] = once()
             t.append(time.perf_counter() - start)
             tick(1)
     rows = []
-    for case, once, t in zip(cases, runs, times):
+    for case, once, t, made in zip(cases, runs, times, ran):
         engine, phase, sigma, robots, batch, steps = case[:6]
+        steps = steps if made is None else int(made)
         law, strategy = _law_and_strategy(case)
         tracemalloc.start()
         once()
@@ -214,8 +221,9 @@ def mission_cases(quick: bool = False, batch: int | None = None,
                   engines=("mission-fused", "mission-numpy")):
     """The mission engine's rows: a batch of ``batch`` (default 200; 20 with ``quick``)
     hexagon-120 missions under noise and loss on each backend, with the same number of steps
-    on both so that the ratio is per step: the estimation under every strategy that counts
-    by the velocity ratio, and the formation under every registered law. A row is
+    on both so that the ratio is per step: the estimation under every counting strategy (one
+    that counts by events runs until its counts are made, at most ``steps``; its row gives
+    the steps run) and the formation under every registered law. A row is
     ``(engine, phase, sigma, robots, batch, steps, law, strategy)``.
 
     Examples
@@ -223,14 +231,14 @@ def mission_cases(quick: bool = False, batch: int | None = None,
     >>> [c[1] + ":" + (c[6] if c[1] == "formation" else c[7])
     ...  for c in mission_cases(quick=True, engines=("mission-numpy",))]
     ['estimation:latest', 'estimation:two-instant', 'estimation:two-instant-as-printed', \
-'formation:paper', 'formation:fast']
+'estimation:echo', 'estimation:token', 'formation:paper', 'formation:fast']
     """
     b = batch or (20 if quick else 200)
     steps = max(3, int((2e5 if quick else 5e6) / (b * 120)))
     cases = []
     for eng in engines:
-        cases += [(eng, "estimation", s.sigma, 120, b, steps, "paper", s.name)
-                  for s in STRATEGIES if not s.events]
+        cases += [(eng, "estimation", s.sigma, 120, b, 100 * steps if s.events else steps,
+                   "paper", s.name) for s in STRATEGIES]
         cases += [(eng, "formation", 1, 120, b, steps, law, "latest")
                   for law in FORMATION_LAWS.names()]
     return cases

@@ -1,0 +1,351 @@
+"""The mission kernel's memory and a robot's own steps in it (numba; ``sim.fused_mission``
+calls them): the state packed for the kernel and back (``_pack``, ``_take_state``), a group's
+lanes filled from it and emptied into it (``_lanes``), a vertex robot following its
+predecessor and the speed limit (``_follow``, ``_clamp``), restarting a count, the velocity
+ratio's count and the stopping rule, the counts by events (``token``, ``echo``) and an echo
+round's instant, and the end of a round.
+
+The kernel keeps the runs of a group side by side: field ``f`` of robot ``i`` in lane ``w``
+is ``LI[f, i, w]`` (integers), ``LV[f, :, i, w]`` (vectors), ``LB[f, i, w]`` (flags) and
+``LF[f, i, w]`` (reals), the fields of ``program.State`` named in ``I_FIELDS``, ``V_FIELDS``,
+``B_FIELDS`` and ``F_FIELDS`` (the kernel's own scratch fields unnamed). The event strategies'
+steps are ``robot.event_steps``'s functions, compiled as they are (``compile_step``): this
+module only loads a robot's memory, calls them and stores what they return.
+
+Examples
+--------
+>>> I_FIELDS.index("tok"), V_FIELDS.index("base_p"), F_FIELDS
+(15, 11, ('last_x', 'disp'))
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..robot import event_steps as es
+from ..robot.event_steps import Echo
+from . import fused
+from .fused_rule import _count_in, _in_band, _rule_next, _window
+
+__all__ = ["I_FIELDS", "V_FIELDS", "B_FIELDS", "F_FIELDS", "EVENT_CODES", "TRIGGERS"]
+
+#: The memory's fields by kind (``program.State``'s names; ``None``: the kernel's scratch).
+I_FIELDS = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
+            "trigger", "age_p", "age_s", "rp_ver", "rs_ver", "tok", "tok_p", "stage", "clock",
+            "wave_ver", "t_first", "echo", "n_base")
+V_FIELDS = ("V", "virt", "up_r_star", "heard", "lockin", "raw_p", "raw_s", "rp_v", "rs_v",
+            "rp_old", "rs_old", "base_p", "base_s")
+B_FIELDS = ("is_vertex", "is_anchor", "fresh_p", "hit_p", "hit_s", "out_p", "out_s", None)
+F_FIELDS = ("last_x", "disp")
+#: How the kernel counts (its integer parameter ``ip[14]``): by the velocity ratio (0, the
+#: paper's estimators) or by events.
+EVENT_CODES = {"token": 1, "echo": 2}
+#: The reasons a count starts, as the kernel stores them.
+TRIGGERS = ("start", "news", "leave", "join", "r_star", "vertices", "echo")
+_ECHO_TRIGGER = TRIGGERS.index("echo")
+# integer fields
+_TOK, _TOK_P, _STAGE, _CLOCK, _WAVE, _T_FIRST, _ECHO, _N_BASE = range(15, 23)
+_BASE_P, _BASE_S = 11, 12            # vector fields
+_HIT_P, _HIT_S, _OUT_P, _OUT_S = range(3, 7)  # flags
+_SENT_COUNTING = 7  # (scratch) who was counting when an instant's messages went out
+_DISP = 1                            # real fields
+#: Runs stepped side by side by the mission kernel (robot i of each, adjacent in memory).
+_W = 8
+
+if fused.available():  # pragma: no branch
+    from ..robot.jit import compile_step
+
+    njit = fused.numba.njit
+    _token_sent = compile_step(es.token_sent)
+    _token_count = compile_step(es.token_count)
+    _echo_heard = compile_step(es.echo_heard)
+    _echo_round = compile_step(es.echo_round)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _restart(LI, LF, LV, i, w, k, why, virt_x, virt_y):
+        LI[6, i, w] = -1      # nhat
+        LI[7, i, w] = 0       # run
+        LI[8, i, w] = k       # started
+        LI[9, i, w] = 0       # samples
+        LV[4, 0, i, w] = 0.0  # lockin
+        LV[4, 1, i, w] = 0.0
+        LV[1, 0, i, w] = virt_x  # virt
+        LV[1, 1, i, w] = virt_y
+        LI[_STAGE, i, w], LI[_T_FIRST, i, w], LI[_ECHO, i, w], LI[_WAVE, i, w] = 0, -1, 0, 0
+        LI[10, i, w] = why    # trigger
+        LF[0, i, w] = math.nan   # last_x
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _virtual(fp, ip):
+        """The virtual velocity a count starts with (an echo round's: none)."""
+        if ip[14] == 2:
+            return 0.0 * fp[3], 0.0 * fp[4]
+        return fp[3], fp[4]
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _load_echo(LI, LV, LB, LF, i, w):
+        return Echo(LI[_WAVE, i, w], LV[_BASE_P, 0, i, w], LV[_BASE_P, 1, i, w],
+                       LV[_BASE_S, 0, i, w], LV[_BASE_S, 1, i, w], LI[_N_BASE, i, w],
+                       LF[_DISP, i, w], LI[_STAGE, i, w], LI[_CLOCK, i, w],
+                       LI[_T_FIRST, i, w], LI[_ECHO, i, w], LB[_HIT_P, i, w],
+                       LB[_HIT_S, i, w], LB[_OUT_P, i, w], LB[_OUT_S, i, w])
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _store_echo(m, LI, LV, LB, LF, i, w):
+        LI[_WAVE, i, w], LI[_N_BASE, i, w] = m.wave_ver, m.n_base
+        LV[_BASE_P, 0, i, w], LV[_BASE_P, 1, i, w] = m.base_px, m.base_py
+        LV[_BASE_S, 0, i, w], LV[_BASE_S, 1, i, w] = m.base_sx, m.base_sy
+        LF[_DISP, i, w] = m.disp
+        LI[_STAGE, i, w], LI[_CLOCK, i, w] = m.stage, m.clock
+        LI[_T_FIRST, i, w], LI[_ECHO, i, w] = m.t_first, m.echo
+        LB[_HIT_P, i, w], LB[_HIT_S, i, w] = m.hit_p, m.hit_s
+        LB[_OUT_P, i, w], LB[_OUT_S, i, w] = m.out_p, m.out_s
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _pass_token(LI, LB, i, w):
+        """The token a robot passes on (after adopting versions)."""
+        vu = LI[0, i, w]
+        LI[_TOK, i, w] = _token_sent(LB[0, i, w], (vu & 1) == 1, LI[1, i, w], LI[13, i, w],
+                                     vu, LI[_TOK_P, i, w])
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _echo_step(LI, LV, LB, LF, i, w, cnt, rpx, rpy, rsx, rsy, fp):
+        """An echo round's instant for one robot (``event_steps.echo_round``), from the
+        positions it senses relative to its own; returns the relay's velocity (the caller
+        takes it for a robot of a counting chain that is not a vertex robot)."""
+        ex, ey, ee = fp[3], fp[4], fp[18]
+        vu = LI[0, i, w]
+        called = LI[14, i, w] == vu and (LV[8, 0, i, w] * ex + LV[8, 1, i, w] * ey) / ee <= -0.5
+        m, pulse, calls = _echo_round(_load_echo(LI, LV, LB, LF, i, w), cnt, LB[0, i, w], vu,
+                                      rpx, rpy, rsx, rsy, called, ex, ey, fp[19])
+        _store_echo(m, LI, LV, LB, LF, i, w)
+        if calls:
+            LV[1, 0, i, w], LV[1, 1, i, w] = -ex, -ey
+        return pulse * ex, pulse * ey
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _clamp(nx, ny, ms):
+        if ms > 0.0:
+            speed = math.sqrt(nx * nx + ny * ny)
+            scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
+            nx, ny = nx * scale, ny * scale
+        return nx, ny
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx):
+        """A vertex robot whose chains are both counted follows its predecessor by the
+        formation law's ``vx`` (the others hold, as ``_act`` left them)."""
+        noise_q, ms, alpha_f, dt, beta = fp[10], fp[6], fp[1], fp[7], fp[17]
+        old_f, echo = ip[1] == 2, ip[14] == 2
+        for j in range(vlist.size):  # a vertex robot follows its predecessor, or holds
+            i = vlist[j]
+            p_ = pred[i]
+            still = crashed[i] or not alive[i]
+            for w in range(vnew.shape[2]):
+                vu, vd, count = LI[0, i, w], LI[1, i, w], LI[2, i, w]
+                follow = (LB[0, i, w] and not LB[1, i, w] and (vu & 1) == 0
+                          and (vd & 1) == 0 and count > 0)
+                if follow and not still:
+                    qpx, qpy = LQ[0, p_, w], LQ[1, p_, w]
+                    if noise_q > 0.0:
+                        qpx += noise_q * RQ[0, i, w]
+                        qpy += noise_q * RQ[1, i, w]
+                    jv = 9 if old_f else 7
+                    vpx, vpy = LV[jv, 0, i, w], LV[jv, 1, i, w]
+                    if echo and (LI[13, i, w] & 1) == 1:
+                        vpx, vpy = 0.0, 0.0
+                    c = max(count, 1)
+                    nx = vx(LQ[0, i, w], qpx, LV[0, 0, i, w], vpx, LV[2, 0, i, w] / c, dt,
+                            alpha_f, beta)
+                    ny = vx(LQ[1, i, w], qpy, LV[0, 1, i, w], vpy, LV[2, 1, i, w] / c, dt,
+                            alpha_f, beta)
+                    vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _end_round(b, i, w, k, done, capped, LI, LF, LV, fin_i, fin_f, nfin, log):
+        """``program.finish``: the count taken (the rule's, or the last estimate rounded where
+        the cap ended the round), the version on to the next even number, the excitation
+        stopped; the round's end to run b's log (``log``)."""
+        x = LF[0, i, w]
+        if done:
+            LI[2, i, w] = LI[6, i, w]
+        else:
+            guess = np.int64(0)
+            if math.isfinite(x) and x >= 0.5:
+                guess = np.int64(np.rint(x))
+            LI[2, i, w] = guess if guess >= 1 else max(1, LI[2, i, w])
+        LI[0, i, w] += 1
+        LV[1, 0, i, w] = 0.0
+        LV[1, 1, i, w] = 0.0
+        if log:
+            j = nfin[b]
+            if j < fin_i.shape[1]:
+                fin_i[b, j, 0], fin_i[b, j, 1], fin_i[b, j, 2] = k, i, LI[2, i, w]
+                fin_i[b, j, 3], fin_i[b, j, 4] = LI[8, i, w], 1 if capped else 0
+                fin_i[b, j, 5] = LI[10, i, w]
+                fin_f[b, j] = x
+            nfin[b] = j + 1
+
+    @njit(cache=True, error_model="numpy")
+    def _count(b, i, w, k, LI, LF, LV, LB, fp, ip, windows, fin_i, fin_f, nfin, log):
+        """A counting vertex robot measures (demodulated, averaged), applies the stopping
+        rule and ends its round when the estimate is final or the round's cap is reached
+        (``log``: the round's end goes to run b's log); returns whether the round ended."""
+        smoothing, est_cap = ip[3], ip[4]
+        done = False
+        if LB[2, i, w]:  # fresh
+            d_ = k - LI[11, i, w] - LI[8, i, w]
+            sign = 1.0 if (d_ & 1) == 0 else -1.0
+            samples = LI[9, i, w] + 1
+            LI[9, i, w] = samples
+            wt = 1.0 / min(samples, smoothing)
+            hx, hy = LV[5, 0, i, w] * sign, LV[5, 1, i, w] * sign
+            LV[3, 0, i, w], LV[3, 1, i, w] = hx, hy
+            lx = LV[4, 0, i, w] + wt * (hx - LV[4, 0, i, w])
+            ly = LV[4, 1, i, w] + wt * (hy - LV[4, 1, i, w])
+            LV[4, 0, i, w], LV[4, 1, i, w] = lx, ly
+            ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
+            x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
+            LF[0, i, w] = x
+            near = _in_band(x, fp[9])
+            win = _window(windows, near)
+            if smoothing > 1 and 1 <= near < windows.size:  # the average lags by about L steps
+                win += 3 * smoothing
+            nh, rn, _, _, done, _ = _rule_next(k, near, False, LI[6, i, w], LI[7, i, w], False,
+                                               np.int64(-1), win, windows.size, ip[8], False,
+                                               0, 0)
+            LI[7, i, w], LI[6, i, w] = rn, nh
+        capped = (not done) and (k - LI[8, i, w] >= est_cap)
+        if not (done or capped):
+            return False
+        _end_round(b, i, w, k, done, capped, LI, LF, LV, fin_i, fin_f, nfin, log)
+        return True
+
+    @njit(cache=True, error_model="numpy")
+    def _count_events(b, i, w, k, LI, LF, LV, LB, fp, ip, fin_i, fin_f, nfin, log):
+        """A counting vertex robot's count by events (``program._event_count``): the token
+        its predecessor passed, or its echo's reading (a broken echo starts a new round);
+        ends the round when the count is final or the cap is reached. Returns whether the
+        round ended."""
+        vu = LI[0, i, w]
+        if ip[14] == 1:
+            got = _token_count(True, LI[13, i, w], vu, LI[_TOK_P, i, w])
+            x = LI[_TOK_P, i, w]
+        else:
+            m, broken, got = _echo_heard(_load_echo(LI, LV, LB, LF, i, w), True,
+                                         LI[13, i, w], vu, LV[7, 0, i, w], LV[7, 1, i, w],
+                                         fp[3], fp[4], fp[18])
+            _store_echo(m, LI, LV, LB, LF, i, w)
+            if broken:  # a new round: the next odd version, which the chain adopts
+                LI[0, i, w] = vu + 2
+                vx, vy = _virtual(fp, ip)
+                _restart(LI, LF, LV, i, w, k, _ECHO_TRIGGER, vx, vy)
+            x = LI[_ECHO, i, w]
+        if got:
+            LF[0, i, w] = float(x)
+            LI[6, i, w] = x
+        capped = (not got) and (k - LI[8, i, w] >= ip[4])
+        if not (got or capped):
+            return False
+        _end_round(b, i, w, k, got, capped, LI, LF, LV, fin_i, fin_f, nfin, log)
+        return True
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _lanes(g, runs, nl, into, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
+               LV, LB, NV, NI, H):
+        """Copy the runs of group g into its lanes (``into``), or its real lanes back (lane
+        by lane innermost: a run's robots are adjacent in the state, a robot's lanes in the
+        group's memory)."""
+        n, D = Q.shape[1], H.shape[0]
+        nw = _W if into else nl[g]
+        for i in range(n):
+            for w in range(nw):
+                b = runs[g, w]
+                if into:
+                    LQ[0, i, w], LQ[1, i, w] = Q[b, i, 0], Q[b, i, 1]
+                else:
+                    Q[b, i, 0], Q[b, i, 1] = LQ[0, i, w], LQ[1, i, w]
+        _copy(g, runs, nw, into, st_f, LF)
+        _copy(g, runs, nw, into, st_i, LI)
+        _copy(g, runs, nw, into, st_b, LB)
+        for f in range(LV.shape[0]):
+            for a in range(2):
+                for i in range(n):
+                    for w in range(nw):
+                        if into:
+                            LV[f, a, i, w] = st_v[f, runs[g, w], i, a]
+                        else:
+                            st_v[f, runs[g, w], i, a] = LV[f, a, i, w]
+        for s in range(D):
+            for i in range(n):
+                for w in range(nw):
+                    b = runs[g, w]
+                    if into:
+                        H[s, i, w] = h_ok[s, b, i]
+                    else:
+                        h_ok[s, b, i] = H[s, i, w]
+            for a in range(NI.shape[0]):
+                for i in range(n):
+                    for w in range(nw):
+                        if into:
+                            NI[a, s, i, w] = net_i[a, s, runs[g, w], i]
+                        else:
+                            net_i[a, s, runs[g, w], i] = NI[a, s, i, w]
+            for a in range(2):
+                for c in range(2):
+                    for i in range(n):
+                        for w in range(nw):
+                            if into:
+                                NV[a, s, c, i, w] = net_v[a, s, runs[g, w], i, c]
+                            else:
+                                net_v[a, s, runs[g, w], i, c] = NV[a, s, c, i, w]
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _copy(g, runs, nw, into, whole, lanes):
+        """Fields ``whole[f, b, i]`` of the group's runs into ``lanes[f, i, w]``, or back."""
+        for f in range(lanes.shape[0]):
+            for i in range(lanes.shape[1]):
+                for w in range(nw):
+                    if into:
+                        lanes[f, i, w] = whole[f, runs[g, w], i]
+                    else:
+                        whole[f, runs[g, w], i] = lanes[f, i, w]
+
+
+def _pack(st):
+    """The state's arrays stacked by kind, as the kernel reads them."""
+    B, cap = st.vu.shape
+    st_i = np.zeros((len(I_FIELDS), B, cap), dtype=np.int64)
+    codes = {name: c for c, name in enumerate(TRIGGERS)}
+    for j, name in enumerate(I_FIELDS):
+        if name == "trigger":
+            trig = np.zeros((B, cap), dtype=np.int64)
+            for value in set(st.trigger.ravel().tolist()):
+                trig[st.trigger == value] = codes[value]
+            st_i[j] = trig
+        elif name is not None:
+            st_i[j] = getattr(st, name)
+    st_v = np.ascontiguousarray(np.stack([getattr(st, f) for f in V_FIELDS]))
+    st_b = np.ascontiguousarray(np.stack([getattr(st, f) if f else np.zeros((B, cap), bool)
+                                          for f in B_FIELDS]))
+    st_f = np.ascontiguousarray(np.stack([getattr(st, f).astype(float) for f in F_FIELDS]))
+    return st_i, st_f, st_v, st_b
+
+
+def _take_state(st, st_i, st_f, st_v, st_b) -> None:
+    """The kernel's output arrays as the state's fields (views: the pass that made them is
+    the accepted one, and nothing else holds them)."""
+    for j, name in enumerate(I_FIELDS):
+        if name == "trigger":
+            st.trigger = np.asarray(TRIGGERS, dtype=object)[st_i[j]]
+        elif name is not None:
+            setattr(st, name, st_i[j])
+    for j, name in enumerate(V_FIELDS):
+        setattr(st, name, st_v[j])
+    for j, name in enumerate(B_FIELDS):
+        if name is not None:
+            setattr(st, name, st_b[j])
+    for j, name in enumerate(F_FIELDS):
+        setattr(st, name, st_f[j])
