@@ -61,6 +61,8 @@ def test_kills_and_joins_take_effect_at_their_instants_and_the_ring_recovers():
     s = runs[0]
     kill, join = s["events"]
     assert kill["leave"] == 2 and kill["detected_by"] == [1, 3]
+    assert kill["what"] == "robot 2 killed (its thread stopped)"  # no process, no SIGKILL
+    assert (s["threads"], s["processes"]) == (8, 0)  # 7 at the start, and the joiner
     assert kill["fault_instant"] == kill["instant"] == 150 == min(kill["detected_instants"])
     assert join["id"] == 7 and [t["instant"] for t in join["taken_by"]] == [300, 300]
     assert s["vertices"] == [0, 1, 5]  # robot 1, the killed vertex's predecessor, took over

@@ -186,7 +186,8 @@ def _print_swarm(s: dict) -> None:
     if t["middleware"] == "zenoh":
         how = f"{s['processes']} processes over Zenoh ({t['mode']}, {t['endpoints']}, "
     else:
-        how = f"{s['robots']} robots, {t['robots']}, over {t['middleware']} ("
+        started = s.get("threads") or s["robots"]  # (robots: those left at the end)
+        how = f"{started} robots, {t['robots']}, over {t['middleware']} ("
     print(f"swarm: {how}"
           f"{t['time']}{', HMAC' if t['hmac'] else ''}): {s['rounds_per_s']:.0f} rounds/s, "
           f"{s['messages_sent']} messages sent, {s['messages_received']} received, "

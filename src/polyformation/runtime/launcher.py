@@ -504,6 +504,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
             result = _mission_result(sc, ring, r_star, logs, L)
         info = {"transport": _transport(kind, rate, zenoh_config, key_file),
                 "processes": len(ids) if kind.processes else 0,
+                "threads": 0 if kind.processes else len(ids),
                 "pids": [L.procs[i].pid for i in ids] if kind.processes else [],
                 **_counters(logs),
                 "events": _events(L, logs, result), "switch_instant": L.K,

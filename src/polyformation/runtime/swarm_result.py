@@ -273,6 +273,7 @@ def _mission_events(L, logs, dt: float) -> list[dict]:
     neighbours repaired the ring (the same instant in lockstep)."""
     out = []
     joins = iter(L.join_ids)
+    how = "SIGKILL" if L.kind.processes else "its thread stopped"
     for x in L.faults:
         if x.kind == "kill":
             kill = L.killed.get(x.robot, {})
@@ -280,7 +281,7 @@ def _mission_events(L, logs, dt: float) -> list[dict]:
             fault = kill.get("seen_instant", x.step)
             k = min([r["instant"] for r in seen], default=fault)
             out.append({"instant": int(k), "time": k * dt,
-                        "what": f"robot {x.robot} killed (SIGKILL)", "leave": x.robot,
+                        "what": f"robot {x.robot} killed ({how})", "leave": x.robot,
                         "fault_instant": int(fault),
                         "detected_by": sorted(r["robot"] for r in seen),
                         "detected_instants": sorted(r["instant"] for r in seen),
