@@ -120,6 +120,9 @@ if numba is not None:  # pragma: no branch
     _echo_heard = compile_step(event_steps.echo_heard)
     _echo_round = compile_step(event_steps.echo_round)
     _token_sent = compile_step(event_steps.token_sent)
+    _token_count = compile_step(event_steps.token_count)
+    _called_by = compile_step(event_steps.called_by)
+    _along = compile_step(event_steps.along)
 
     @_jit
     def _restart(f, i, k, c):
@@ -215,7 +218,7 @@ if numba is not None:  # pragma: no branch
         ``program._event_count``'s count), after ``adopt_versions``: whether the count of a
         vertex robot is final now."""
         i[14] = _token_sent(i[3] != 0, i[0] % 2 == 1, i[1], i[11], i[0], i[15])
-        got = est_now and i[11] == i[0] and i[15] > 0
+        got = _token_count(est_now, i[11], i[0], i[15])
         if got:
             f[22] = float(i[15])
             i[5] = i[15]
@@ -318,7 +321,7 @@ if numba is not None:  # pragma: no branch
         if c[21] != 0.0 and cnt and not vertex:  # counting by tokens: robots hold still
             nx, ny = 0.0, 0.0
         if echo:  # an echo round: robots hold still but for the echo's steps
-            called = i[12] == i[0] and (f[16] * c[2] + f[17] * c[3]) / c[23] <= -0.5
+            called = _called_by(i[12], i[0], f[16], f[17], c[2], c[3], c[23])
             m, pulse, calls = _echo_round(_load_echo(f, i), cnt, vertex, i[0], qp[0] - q[0],
                                           qp[1] - q[1], qs[0] - q[0], qs[1] - q[1], called,
                                           c[2], c[3], c[24])
@@ -341,7 +344,7 @@ if numba is not None:  # pragma: no branch
             nx, ny = nx * scale, ny * scale
         # advance
         if echo:  # its own displacement in pulses, for the echo's sensing
-            f[27] = f[27] + (f[0] * c[2] + f[1] * c[3]) / c[23]
+            f[27] = f[27] + _along(f[0], f[1], c[2], c[3], c[23])
         f[0], f[1] = nx, ny
         if est_here and c[21] == 0.0 and not echo:  # (events keep their virtual velocity)
             f[2], f[3] = -f[2], -f[3]

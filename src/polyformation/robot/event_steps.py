@@ -30,7 +30,7 @@ from ..model.estimators import ECHO_STEPS_PER_ROBOT
 from ..model.laws import (ECHO_CALL_AFTER, RELAY_BACK, RELAY_CHECK, RELAY_IDLE, RELAY_OUT,
                           RELAY_WAIT)
 
-__all__ = ["Echo", "token_sent", "token_count", "displaced_one", "level_one", "relay_step",
+__all__ = ["Echo", "along", "called_by", "token_sent", "token_count", "displaced_one", "level_one", "relay_step",
            "echo_count_one", "echo_heard", "echo_round", "blank_echo", "echo_restarted"]
 
 
@@ -64,6 +64,30 @@ def blank_echo() -> Echo:
     -1
     """
     return Echo(0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0, 0, -1, 0, False, False, False, False)
+
+
+def along(vx, vy, ex, ey, ee):
+    """A velocity heard, in excitations along the excitation ``(ex, ey)`` (``ee``: its squared
+    norm), as ``program._along`` computes it.
+
+    Examples
+    --------
+    >>> along(-2.0, 1.0, 2.0, 0.0, 4.0)
+    -1.0
+    """
+    return (vx * ex + vy * ey) / ee
+
+
+def called_by(rs_ver, vu, rsx, rsy, ex, ey, ee):
+    """Whether a robot's successor calls it (``program._echo``): in this round, with a
+    velocity against the excitation.
+
+    Examples
+    --------
+    >>> called_by(3, 3, -1.0, 0.0, 1.0, 0.0, 1.0), called_by(1, 3, -1.0, 0.0, 1.0, 0.0, 1.0)
+    (True, False)
+    """
+    return rs_ver == vu and along(rsx, rsy, ex, ey, ee) <= -0.5
 
 
 def echo_restarted(m: Echo) -> Echo:
@@ -193,7 +217,7 @@ def echo_heard(m: Echo, est_now, rp_ver, vu, rpx, rpy, ex, ey, ee):
     (1, False, True)
     """
     alone = (est_now and rp_ver == vu and m.t_first < 0
-             and (rpx * ex + rpy * ey) / ee <= -0.5)
+             and along(rpx, rpy, ex, ey, ee) <= -0.5)
     if alone and m.echo == 0:
         m = _echo_with(m, m.t_first, 1)
     broken = est_now and m.echo < 0

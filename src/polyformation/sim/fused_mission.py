@@ -41,9 +41,9 @@ from ..robot.compiled import law_functions
 from . import fused
 from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .kernel_records import Logs, Memory, Rings, Settings, Wires
-from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _count, _count_events,
-                          _W, _clamp, _echo_step, _follow, _lanes, _pack, _pass_token, _restart, _take_state,
-                          _virtual)
+from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _W, _along, _clamp, _count,
+                          _count_events, _echo_step, _follow, _lanes, _pack, _pass_token,
+                          _restart, _take_state, _virtual)
 from .fused_rule import STRATEGY_CODES, _latest_constants, count_of
 
 __all__ = ["available", "uniform", "normal", "count_of", "TRIGGERS",
@@ -246,7 +246,7 @@ if fused.available():  # pragma: no branch
                     LQ[0, i, w] = _move(LQ[0, i, w], LV[0, 0, i, w], dt)
                     LQ[1, i, w] = _move(LQ[1, i, w], LV[0, 1, i, w], dt)
                 if echo:  # its own displacement in pulses, for the echo's sensing
-                    LF[1, i, w] += (LV[0, 0, i, w] * fp[3] + LV[0, 1, i, w] * fp[4]) / fp[18]
+                    LF[1, i, w] += _along(LV[0, 0, i, w], LV[0, 1, i, w], fp[3], fp[4], fp[18])
                 LV[0, 0, i, w], LV[0, 1, i, w] = vnew[0, i, w], vnew[1, i, w]
         if events:  # an echo round's call and a token round keep their virtual velocity
             return

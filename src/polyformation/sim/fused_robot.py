@@ -60,6 +60,8 @@ if fused.available():  # pragma: no branch
     njit = fused.numba.njit
     _token_sent = compile_step(es.token_sent)
     _token_count = compile_step(es.token_count)
+    _called_by = compile_step(es.called_by)
+    _along = compile_step(es.along)
     _echo_heard = compile_step(es.echo_heard)
     _echo_round = compile_step(es.echo_round)
 
@@ -117,7 +119,7 @@ if fused.available():  # pragma: no branch
         takes it for a robot of a counting chain that is not a vertex robot)."""
         ex, ey, ee = fp[3], fp[4], fp[18]
         vu = LI[0, i, w]
-        called = LI[14, i, w] == vu and (LV[8, 0, i, w] * ex + LV[8, 1, i, w] * ey) / ee <= -0.5
+        called = _called_by(LI[14, i, w], vu, LV[8, 0, i, w], LV[8, 1, i, w], ex, ey, ee)
         m, pulse, calls = _echo_round(_load_echo(LI, LV, LB, LF, i, w), cnt, LB[0, i, w], vu,
                                       rpx, rpy, rsx, rsy, called, ex, ey, fp[19])
         _store_echo(m, LI, LV, LB, LF, i, w)
