@@ -53,6 +53,25 @@ def test_formation_fused_equals_numpy(sigma, alpha, dt, shape):
     np.testing.assert_array_equal(a.converged_step(), b.converged_step())
 
 
+@pytest.mark.parametrize("sigma", [1, 2])
+@pytest.mark.parametrize("shape,history", [((), True), ((3,), False)])
+def test_a_law_without_a_fused_kernel_runs_compiled_bit_equal_to_numpy(sigma, shape, history):
+    """The fast law on the fused engine: its own functions compiled (``sim.fused_laws``),
+    every output equal to the NumPy stepper's to the last bit."""
+    ring = chains_ring([5, 3, 7])
+    q0 = np.random.default_rng(2).uniform(-2, 2, shape + (ring.n, 2))
+    r_star = r_star_from_polygon(np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]))
+    kw = dict(law="fast", alpha=4.0, beta=0.3, dt=0.2, sigma=sigma, max_steps=300,
+              record_every=7, history=history)
+    a, b = (run_formation(ring, r_star, ring.chain_sizes, q0, engine=e, **kw)
+            for e in ("numpy", "fused"))
+    assert (a.engine, b.engine) == ("numpy", "fused")
+    for f in ("q", "v", "vertex_errors", "vertex_speeds", "max_speed", "positions",
+              "velocities", "converged"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert b.vertex_errors[-1].max() < 1e-6
+
+
 @pytest.mark.parametrize("history", [True, False])
 def test_long_ring_uses_several_chunks(history):
     """A ring long enough to be cut into chunks with halos: the chunk edges must not show,
