@@ -11,8 +11,10 @@ hold the same memory to the last bit (``tests/test_compiled.py`` drives both in 
 Between instants (``forget``, ``reconfigure``, a phase switch) a ``FastRobot`` hands its memory
 to the NumPy program as a ``State`` (``edit``). It counts by the velocity ratio (the paper's
 estimators) and by events: tokens (``_tokens``) and the echo (``_echo_count`` and the echo
-round in ``_act``), whose steps are ``robot.event_steps``'s functions compiled as they are
-(``compile_step``), the ones the mission kernel runs.
+round in ``_act``). The steps themselves are ``robot.steps``'s (the velocity ratio's
+instant) and ``robot.event_steps``'s functions, compiled as they are (``compile_step``): the
+ones the mission kernel runs. This module loads a robot's memory, calls them and stores what
+they return.
 
 Without numba ``make_robot`` returns the NumPy ``program.Robot``.
 """
@@ -26,7 +28,7 @@ import numpy as np
 
 from ..model.estimators import estimate_count
 from ..model.formation_laws import ESTIMATION_LAW
-from . import event_steps
+from . import event_steps, steps
 from .event_steps import Echo
 from .jit import compile_step, law_functions
 from .program import Inbox, Params, Robot, State, outbox
@@ -123,6 +125,17 @@ if numba is not None:  # pragma: no branch
     _token_count = compile_step(event_steps.token_count)
     _called_by = compile_step(event_steps.called_by)
     _along = compile_step(event_steps.along)
+    _sent = compile_step(steps.sent)
+    _as_heard = compile_step(steps.as_heard)
+    _adopted = compile_step(steps.adopted)
+    _demodulated = compile_step(steps.demodulated)
+    _in_band = compile_step(steps.in_band)
+    _rule_next = compile_step(steps.rule_next)
+    _capped_at = compile_step(steps.capped_at)
+    _round_count = compile_step(steps.round_count)
+    _follows = compile_step(steps.follows)
+    _late_call = compile_step(steps.late_call)
+    _limited = compile_step(steps.limited)
 
     @_jit
     def _restart(f, i, k, c):
@@ -180,22 +193,13 @@ if numba is not None:  # pragma: no branch
         if box[5] != 0.0:
             f[12], f[13] = box[6], box[7]
             i[10], i[12] = int(box[9]), int(box[8])
-        f[14], f[15], f[16], f[17] = f[10], f[11], f[12], f[13]
-        if c[18] != 0.0 and i[0] % 2 == 1:
-            if i[9] % 2 == 1:
-                f[14], f[15] = -f[10], -f[11]
-            if i[10] % 2 == 1:
-                f[16], f[17] = -f[12], -f[13]
+        alt, cnt = c[18] != 0.0, i[0] % 2 == 1
+        f[14], f[15] = _as_heard(alt, cnt, i[9], f[10], f[11])
+        f[16], f[17] = _as_heard(alt, cnt, i[10], f[12], f[13])
         # adopt_versions
         listening = box[10] != 0.0
-        old_vu = i[0]
-        up = max(i[0], i[11]) if listening else i[0]
-        down = max(i[1], i[12]) if listening else i[1]
-        single = max(up, down)
         vertex = i[3] != 0
-        i[0] = up if vertex else single
-        i[1] = down if vertex else single
-        news = vertex and i[0] > old_vu and i[0] % 2 == 1
+        i[0], i[1], news = _adopted(vertex, listening, i[0], i[1], i[11], i[12])
         if news:
             _restart(f, i, k, c)
         # estimate: the measurement (its count, estimators.estimate_count, is NumPy's)
@@ -203,13 +207,9 @@ if numba is not None:  # pragma: no branch
         ratio = math.nan
         measured = est_now and i[13] != 0 and c[21] == 0.0 and c[22] == 0.0
         if measured:
-            sign = 1.0 if (k - i[9] - i[7]) % 2 == 0 else -1.0
-            f[8], f[9] = f[10] * sign, f[11] * sign
-            i[8] += 1
-            w = 1.0 / min(i[8], int(c[15]))
-            f[6] = f[6] + w * (f[8] - f[6])
-            f[7] = f[7] + w * (f[9] - f[7])
-            ratio = math.sqrt(f[6] * f[6] + f[7] * f[7]) / c[4]
+            f[8], f[9], i[8], f[6], f[7], ratio = _demodulated(k, i[9], i[7], f[10], f[11],
+                                                               i[8], int(c[15]), f[6], f[7],
+                                                               c[4])
         return news, est_now, measured, ratio
 
     @_jit
@@ -223,42 +223,6 @@ if numba is not None:  # pragma: no branch
             f[22] = float(i[15])
             i[5] = i[15]
         return got
-
-    @numba.njit(inline="always", cache=True, error_model="numpy")
-    def _in_band(x, band):
-        """The integer a real-valued estimate ``x`` is within ``band`` of, ``-1`` if none (as
-        ``estimators.stop_update`` decides it)."""
-        if math.isfinite(x):
-            near = np.int64(np.rint(x))
-            if near >= 1 and abs(x - near) <= band:
-                return near
-        return np.int64(-1)
-
-    @numba.njit(inline="always", cache=True, error_model="numpy")
-    def _rule_next(k, near, wrong, nh, rn, dn, lw, win, nw, min_window, keep_wrong,
-                   settle_until_stop, ended):
-        """``estimators.stop_update`` at instant ``k`` for one estimating robot, on numbers
-        only (the callers load and store its arrays: helpers that take arrays cost two
-        atomic reference counts per array and call, more than the rule itself). Its estimate
-        is in band of ``near`` (``-1``: none) and ``wrong`` (rounds to another count than the
-        truth); ``nh``, ``rn``, ``dn``, ``lw`` are its integer, run, whether it stopped and
-        its last wrong instant; ``win`` the window of ``near`` from a table of ``nw``.
-        Returns them updated, whether it stops at ``k``, and the count whose window is beyond
-        the table (``-1``: none; then the caller keeps nothing and calls again)."""
-        if wrong and keep_wrong and not (settle_until_stop == 1 and dn):
-            lw = k
-        if ended == 1:
-            return nh, rn, dn, lw, False, np.int64(-1)
-        r = np.int64(0)
-        if near >= 1:
-            r = rn + 1 if near == nh else np.int64(1)
-        if near >= 1 and r >= max(min_window, 4 * near):
-            if near >= nw:
-                return near, r, dn, lw, False, near
-            if r >= win and not dn:
-                return near, r, True, lw, True, np.int64(-1)
-        return near, r, dn, lw, False, np.int64(-1)
-
 
     @_jit
     def _stop(f, i, k, x, c):
@@ -286,7 +250,7 @@ if numba is not None:  # pragma: no branch
     def _finish(f, i, k, est_now, done, c):
         """``finish`` (with ``until_told``): the end of the rounds the count or the cap
         ended. Returns (done, capped)."""
-        capped = est_now and not done and (k - i[7] >= int(c[16]))
+        capped = est_now and _capped_at(k, i[7], int(c[16]), done)
         if c[19] != 0.0:
             done = done and i[2] == 0
             capped = capped and i[2] == 0
@@ -295,10 +259,7 @@ if numba is not None:  # pragma: no branch
                 if done:
                     i[2] = i[5]
             else:
-                x = f[22]
-                guess = np.int64(np.rint(x)) if (math.isfinite(x) and x >= 0.5) else 0
-                forced = guess if guess >= 1 else max(1, i[2])
-                i[2] = i[5] if done else forced
+                i[2] = _round_count(done, i[5], f[22], i[2])
                 i[0] += 1
                 f[2], f[3] = 0.0, 0.0
         return done, capped
@@ -311,7 +272,7 @@ if numba is not None:  # pragma: no branch
         vpx, vpy = (f[18], f[19]) if old else (f[14], f[15])
         vsx, vsy = (f[20], f[21]) if old else (f[16], f[17])
         echo = c[22] != 0.0
-        if echo and not cnt and i[11] % 2 == 1:  # a call or a relay's step, not a law's
+        if _late_call(echo, cnt, i[11]):  # a call or a relay's step, not a law's
             vpx, vpy = 0.0, 0.0
         law = est_law if cnt else nv
         alpha, beta = (c[0], 0.0) if cnt else (c[1], c[9])
@@ -330,7 +291,7 @@ if numba is not None:  # pragma: no branch
                 f[2], f[3] = -c[2], -c[3]
             if cnt and not vertex:
                 nx, ny = pulse * c[2], pulse * c[3]
-        follow = vertex and not anchor and i[0] % 2 == 0 and i[1] % 2 == 0 and i[2] > 0
+        follow = _follows(vertex, anchor, i[0], i[1], i[2])
         if follow:
             m = float(max(i[2], 1))
             lx, ly = f[4] / m, f[5] / m
@@ -338,10 +299,7 @@ if numba is not None:  # pragma: no branch
             ny = vx(q[1], qp[1], f[1], vpy, ly, c[8], c[1], c[9])
         if (vertex and not follow) or hold:
             nx, ny = 0.0, 0.0
-        if c[20] != 0.0:
-            speed = math.sqrt(nx * nx + ny * ny)
-            scale = min(1.0, c[7] / max(speed, 2.2250738585072014e-308))
-            nx, ny = nx * scale, ny * scale
+        nx, ny = _limited(nx, ny, c[7] if c[20] != 0.0 else 0.0)
         # advance
         if echo:  # its own displacement in pulses, for the echo's sensing
             f[27] = f[27] + _along(f[0], f[1], c[2], c[3], c[23])
@@ -512,10 +470,9 @@ if numba is not None:  # pragma: no branch
         for r in range(N):
             vu, vertex = I[r, 0], I[r, 3] != 0
             here[r] = vertex and vu % 2 == 1
-            out[r, 0], out[r, 1] = F[r, 0], F[r, 1]
-            if c[22] != 0.0 and vertex and I[r, 1] % 2 == 1:  # an echo round's call
-                out[r, 0], out[r, 1] = -c[2], -c[3]
-            out[r, 2], out[r, 3] = (F[r, 2], F[r, 3]) if here[r] else (F[r, 0], F[r, 1])
+            out[r, 0], out[r, 1], out[r, 2], out[r, 3] = _sent(
+                c[22] != 0.0, vertex, vu, I[r, 1], F[r, 0], F[r, 1], F[r, 2], F[r, 3], c[2],
+                c[3])
         ver_s, ver_p, tok = I[:, 1].copy(), I[:, 0].copy(), I[:, 14].copy()
         box = np.zeros(12)
         for r in range(N):

@@ -41,9 +41,10 @@ from ..robot.compiled import law_functions
 from . import fused
 from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .kernel_records import Logs, Memory, Rings, Settings, Wires
-from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _W, _along, _clamp, _count,
-                          _count_events, _echo_step, _follow, _lanes, _pack, _pass_token,
-                          _restart, _take_state, _virtual)
+from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _W, _adopted, _along,
+                          _as_heard, _count, _count_events, _echo_step, _follow, _lanes,
+                          _late_call, _limited, _pack, _pass_token, _restart, _sent,
+                          _take_state, _virtual)
 from .fused_rule import STRATEGY_CODES, _latest_constants, count_of
 
 __all__ = ["available", "uniform", "normal", "count_of", "TRIGGERS",
@@ -71,16 +72,12 @@ if fused.available():  # pragma: no branch
         echo = ip[14] == 2
         for i in range(n):
             for w in range(EH.shape[1]):
-                vu = LI[0, i, w]
-                e = LB[0, i, w] and (vu & 1) == 1
-                EH[i, w] = e
-                vx, vy = LV[0, 0, i, w], LV[0, 1, i, w]
-                if echo and LB[0, i, w] and (LI[1, i, w] & 1) == 1:
-                    NV[0, s, 0, i, w], NV[0, s, 1, i, w] = -fp[3], -fp[4]
-                else:
-                    NV[0, s, 0, i, w], NV[0, s, 1, i, w] = vx, vy
-                NV[1, s, 0, i, w] = LV[1, 0, i, w] if e else vx
-                NV[1, s, 1, i, w] = LV[1, 1, i, w] if e else vy
+                vu, vertex = LI[0, i, w], LB[0, i, w]
+                EH[i, w] = vertex and (vu & 1) == 1
+                (NV[0, s, 0, i, w], NV[0, s, 1, i, w], NV[1, s, 0, i, w],
+                 NV[1, s, 1, i, w]) = _sent(echo, vertex, vu, LI[1, i, w], LV[0, 0, i, w],
+                                            LV[0, 1, i, w], LV[1, 0, i, w], LV[1, 1, i, w],
+                                            fp[3], fp[4])
                 NI[0, s, i, w] = LI[1, i, w]
                 NI[1, s, i, w] = vu
                 NI[2, s, i, w] = LI[15, i, w]
@@ -143,22 +140,11 @@ if fused.available():  # pragma: no branch
                 LI[11, i, w], LI[12, i, w] = age_p, age_s
                 LI[13, i, w], LI[14, i, w], LI[16, i, w] = ver_p, ver_s, tok_p
                 LB[2, i, w] = fresh
-                vu, vd = LI[0, i, w], LI[1, i, w]
-                if alternate == 1 and (vu & 1) == 1:
-                    if (age_p & 1) == 1:
-                        pvx, pvy = -pvx, -pvy
-                    if (age_s & 1) == 1:
-                        svx, svy = -svx, -svy
-                LV[7, 0, i, w], LV[7, 1, i, w] = pvx, pvy
-                LV[8, 0, i, w], LV[8, 1, i, w] = svx, svy
-                old_vu = vu  # adopt versions
-                if listening:
-                    vu, vd = max(vu, ver_p), max(vd, ver_s)
-                vertex = LB[0, i, w]
-                if not vertex:
-                    vu = vd = max(vu, vd)
-                LI[0, i, w], LI[1, i, w] = vu, vd
-                RS[i, w] = vertex and vu > old_vu and (vu & 1) == 1
+                cnt = (LI[0, i, w] & 1) == 1
+                LV[7, 0, i, w], LV[7, 1, i, w] = _as_heard(alternate == 1, cnt, age_p, pvx, pvy)
+                LV[8, 0, i, w], LV[8, 1, i, w] = _as_heard(alternate == 1, cnt, age_s, svx, svy)
+                LI[0, i, w], LI[1, i, w], RS[i, w] = _adopted(  # adopt versions
+                    LB[0, i, w], listening, LI[0, i, w], LI[1, i, w], ver_p, ver_s)
                 if ip[14] == 1:
                     _pass_token(LI, LB, i, w)
         _sense_vertices(g, k, runs, nl, LI, LF, LV, LB, RS, alive, crashed, vlist, fp, ip,
@@ -217,7 +203,7 @@ if fused.available():  # pragma: no branch
                     qsy += noise_q * RQ[3, i, w]
                 jv = 9 if old else 7
                 vpx, vpy = LV[jv, 0, i, w], LV[jv, 1, i, w]
-                if echo and not cnt and (LI[13, i, w] & 1) == 1:
+                if _late_call(echo, cnt, LI[13, i, w]):
                     vpx, vpy = 0.0, 0.0  # a call or a relay's step from a round still on
                 if cnt:  # the estimation's law (3)/(16)
                     nx = _mid(LQ[0, i, w], qpx, qsx, vpx, LV[jv + 1, 0, i, w], alpha)
@@ -237,7 +223,7 @@ if fused.available():  # pragma: no branch
                         nx, ny = sx, sy
                 if LB[0, i, w] or still:
                     nx, ny = 0.0, 0.0
-                vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+                vnew[0, i, w], vnew[1, i, w] = _limited(nx, ny, ms)
         _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx)
         for i in range(n):  # the move
             moves = alive[i] and not crashed[i]

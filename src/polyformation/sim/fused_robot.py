@@ -1,16 +1,17 @@
 """The mission kernel's memory and a robot's own steps in it (numba; ``sim.fused_mission``
 calls them): the state packed for the kernel and back (``_pack``, ``_take_state``), a group's
 lanes filled from it and emptied into it (``_lanes``), a vertex robot following its
-predecessor and the speed limit (``_follow``, ``_clamp``), restarting a count, the velocity
+predecessor (``_follow``), restarting a count, the velocity
 ratio's count and the stopping rule, the counts by events (``token``, ``echo``) and an echo
 round's instant, and the end of a round.
 
 The kernel keeps the runs of a group side by side: field ``f`` of robot ``i`` in lane ``w``
 is ``LI[f, i, w]`` (integers), ``LV[f, :, i, w]`` (vectors), ``LB[f, i, w]`` (flags) and
 ``LF[f, i, w]`` (reals), the fields of ``program.State`` named in ``I_FIELDS``, ``V_FIELDS``,
-``B_FIELDS`` and ``F_FIELDS`` (the kernel's own scratch fields unnamed). The event strategies'
-steps are ``robot.event_steps``'s functions, compiled as they are (``compile_step``): this
-module only loads a robot's memory, calls them and stores what they return.
+``B_FIELDS`` and ``F_FIELDS`` (the kernel's own scratch fields unnamed). A robot's steps are
+``robot.steps``'s (the velocity ratio's instant) and ``robot.event_steps``'s (the counts by
+events) functions, compiled as they are (``compile_step``): this module and the kernel only
+load a robot's memory, call them and store what they return.
 
 Examples
 --------
@@ -25,6 +26,7 @@ import math
 import numpy as np
 
 from ..robot import event_steps as es
+from ..robot import steps
 from ..robot.event_steps import Echo
 from . import fused
 from .fused_rule import _count_in, _in_band, _rule_next, _window
@@ -64,6 +66,15 @@ if fused.available():  # pragma: no branch
     _along = compile_step(es.along)
     _echo_heard = compile_step(es.echo_heard)
     _echo_round = compile_step(es.echo_round)
+    _demodulated = compile_step(steps.demodulated)
+    _capped_at = compile_step(steps.capped_at)
+    _round_count = compile_step(steps.round_count)
+    _follows = compile_step(steps.follows)
+    _late_call = compile_step(steps.late_call)
+    _limited = compile_step(steps.limited)
+    _sent = compile_step(steps.sent)
+    _as_heard = compile_step(steps.as_heard)
+    _adopted = compile_step(steps.adopted)
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _restart(LI, LF, LV, i, w, k, why, virt_x, virt_y):
@@ -128,14 +139,6 @@ if fused.available():  # pragma: no branch
         return pulse * ex, pulse * ey
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _clamp(nx, ny, ms):
-        if ms > 0.0:
-            speed = math.sqrt(nx * nx + ny * ny)
-            scale = min(1.0, ms / max(speed, 2.2250738585072014e-308))
-            nx, ny = nx * scale, ny * scale
-        return nx, ny
-
-    @njit(inline="always", cache=True, error_model="numpy")
     def _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx):
         """A vertex robot whose chains are both counted follows its predecessor by the
         formation law's ``vx`` (the others hold, as ``_act`` left them)."""
@@ -146,9 +149,8 @@ if fused.available():  # pragma: no branch
             p_ = pred[i]
             still = crashed[i] or not alive[i]
             for w in range(vnew.shape[2]):
-                vu, vd, count = LI[0, i, w], LI[1, i, w], LI[2, i, w]
-                follow = (LB[0, i, w] and not LB[1, i, w] and (vu & 1) == 0
-                          and (vd & 1) == 0 and count > 0)
+                count = LI[2, i, w]
+                follow = _follows(LB[0, i, w], LB[1, i, w], LI[0, i, w], LI[1, i, w], count)
                 if follow and not still:
                     qpx, qpy = LQ[0, p_, w], LQ[1, p_, w]
                     if noise_q > 0.0:
@@ -156,14 +158,14 @@ if fused.available():  # pragma: no branch
                         qpy += noise_q * RQ[1, i, w]
                     jv = 9 if old_f else 7
                     vpx, vpy = LV[jv, 0, i, w], LV[jv, 1, i, w]
-                    if echo and (LI[13, i, w] & 1) == 1:
+                    if _late_call(echo, False, LI[13, i, w]):
                         vpx, vpy = 0.0, 0.0
                     c = max(count, 1)
                     nx = vx(LQ[0, i, w], qpx, LV[0, 0, i, w], vpx, LV[2, 0, i, w] / c, dt,
                             alpha_f, beta)
                     ny = vx(LQ[1, i, w], qpy, LV[0, 1, i, w], vpy, LV[2, 1, i, w] / c, dt,
                             alpha_f, beta)
-                    vnew[0, i, w], vnew[1, i, w] = _clamp(nx, ny, ms)
+                    vnew[0, i, w], vnew[1, i, w] = _limited(nx, ny, ms)
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _end_round(b, i, w, k, done, capped, LI, LF, LV, fin_i, fin_f, nfin, log):
@@ -171,13 +173,7 @@ if fused.available():  # pragma: no branch
         the cap ended the round), the version on to the next even number, the excitation
         stopped; the round's end to run b's log (``log``)."""
         x = LF[0, i, w]
-        if done:
-            LI[2, i, w] = LI[6, i, w]
-        else:
-            guess = np.int64(0)
-            if math.isfinite(x) and x >= 0.5:
-                guess = np.int64(np.rint(x))
-            LI[2, i, w] = guess if guess >= 1 else max(1, LI[2, i, w])
+        LI[2, i, w] = _round_count(done, LI[6, i, w], x, LI[2, i, w])
         LI[0, i, w] += 1
         LV[1, 0, i, w] = 0.0
         LV[1, 1, i, w] = 0.0
@@ -198,17 +194,11 @@ if fused.available():  # pragma: no branch
         smoothing, est_cap = ip[3], ip[4]
         done = False
         if LB[2, i, w]:  # fresh
-            d_ = k - LI[11, i, w] - LI[8, i, w]
-            sign = 1.0 if (d_ & 1) == 0 else -1.0
-            samples = LI[9, i, w] + 1
-            LI[9, i, w] = samples
-            wt = 1.0 / min(samples, smoothing)
-            hx, hy = LV[5, 0, i, w] * sign, LV[5, 1, i, w] * sign
+            hx, hy, LI[9, i, w], lx, ly, ratio = _demodulated(
+                k, LI[11, i, w], LI[8, i, w], LV[5, 0, i, w], LV[5, 1, i, w], LI[9, i, w],
+                smoothing, LV[4, 0, i, w], LV[4, 1, i, w], fp[5])
             LV[3, 0, i, w], LV[3, 1, i, w] = hx, hy
-            lx = LV[4, 0, i, w] + wt * (hx - LV[4, 0, i, w])
-            ly = LV[4, 1, i, w] + wt * (hy - LV[4, 1, i, w])
             LV[4, 0, i, w], LV[4, 1, i, w] = lx, ly
-            ratio = math.sqrt(lx * lx + ly * ly) / fp[5]
             x = _count_in(ratio, ip[2], fp[2], fp[13], fp[14], fp[15], fp[16])
             LF[0, i, w] = x
             near = _in_band(x, fp[9])
@@ -219,7 +209,7 @@ if fused.available():  # pragma: no branch
                                                np.int64(-1), win, windows.size, ip[8], False,
                                                0, 0)
             LI[7, i, w], LI[6, i, w] = rn, nh
-        capped = (not done) and (k - LI[8, i, w] >= est_cap)
+        capped = _capped_at(k, LI[8, i, w], est_cap, done)
         if not (done or capped):
             return False
         _end_round(b, i, w, k, done, capped, LI, LF, LV, fin_i, fin_f, nfin, log)
@@ -248,7 +238,7 @@ if fused.available():  # pragma: no branch
         if got:
             LF[0, i, w] = float(x)
             LI[6, i, w] = x
-        capped = (not got) and (k - LI[8, i, w] >= ip[4])
+        capped = _capped_at(k, LI[8, i, w], ip[4], got)
         if not (got or capped):
             return False
         _end_round(b, i, w, k, got, capped, LI, LF, LV, fin_i, fin_f, nfin, log)

@@ -69,7 +69,11 @@ _T = 16
 
 
 if fused.available():  # pragma: no branch
-    from ..robot.compiled import _in_band, _rule_next  # the rule's step, the compiled robot's
+    from ..robot import steps
+    from ..robot.jit import compile_step
+
+    _in_band = compile_step(steps.in_band)  # the rule's step, as every executor runs it
+    _rule_next = compile_step(steps.rule_next)
 
     njit, prange = numba.njit, numba.prange
     _count_scalar = njit(cache=True, error_model="numpy")(_count_of)
