@@ -455,3 +455,41 @@ def test_robot_command_lines_fail_cleanly(extra):
     if p.returncode == 2:
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("polyform: "), (args, p.stderr)
+
+
+def test_ctrl_c_inside_a_cflib_send_leaves_the_link_usable_for_the_landing():
+    """cflib's ``send_packet`` takes a lock that only its last line lets go of: a Ctrl-C
+    inside it would leave the lock held, and the emergency landing's next setpoint would wait
+    for it forever. The interrupt comes once the setpoints are sent, and the landing's
+    setpoints and the stop still go out."""
+    import threading
+
+    import numpy as np
+
+    pytest.importorskip("cflib")
+    from polyformation.interrupts import held_while_compiling
+    from polyformation.runtime.cflib_body import CflibBody
+
+    body = CflibBody([f"radio://0/80/2M/E7E7E7E70{i}" for i in range(3)], dry_run=True)
+    link = body.links[1]
+    send = link.send_packet
+
+    def interrupted_send(pk):  # Ctrl-C pressed while cflib holds its send lock
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+        send(pk)
+
+    link.send_packet = interrupted_send
+    pos, vel = np.zeros((3, 3)), np.zeros((3, 3))
+    with pytest.raises(KeyboardInterrupt):
+        with held_while_compiling(signal.SIGINT):
+            body._setpoint(0.0, pos, vel, "formation")
+            time.sleep(5.0)
+    link.send_packet = send
+    sent = len(link.packets)
+    landing = threading.Thread(target=lambda: (body._setpoint(0.1, pos, vel, "land"),
+                                               body.stop()), daemon=True)
+    landing.start()
+    landing.join(5.0)
+    assert not landing.is_alive(), "the landing's setpoints wait for a lock the interrupt kept"
+    assert len(link.packets) == sent + 3  # a setpoint, the stop and its notice

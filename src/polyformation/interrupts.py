@@ -7,7 +7,10 @@ goes on to its end. One raised inside an import leaves a module half made in ``s
 whose threads wait for it forever. ``raise_interrupt`` is a signal handler that raises
 KeyboardInterrupt at once; inside the compiler, as soon as the compiler lets go of its lock (at
 the end of the compile under way: seconds, on a cold cache); inside an import, once the import
-is done (the signal comes again every 50 ms until then). ``held_while_compiling`` installs it.
+is done (the signal comes again every 50 ms until then), and likewise inside a block marked
+``uninterrupted`` (a library call that a KeyboardInterrupt would leave broken: cflib's
+``send_packet`` takes a lock that only its last line lets go of, so an interrupt there blocks
+the emergency landing's next setpoint forever). ``held_while_compiling`` installs it.
 """
 
 from __future__ import annotations
@@ -18,12 +21,14 @@ import sys
 import threading
 from contextlib import contextmanager
 
-__all__ = ["raise_interrupt", "held_while_compiling"]
+__all__ = ["raise_interrupt", "held_while_compiling", "uninterrupted"]
 
 #: The listener that raises a held interrupt once numba's compiler is done (at most one).
 _HELD: list = []
 #: The signal sent again while an import is under way (at most one pending).
 _AGAIN: list = []
+#: How deep the main thread is in ``uninterrupted`` blocks.
+_CRITICAL = [0]
 
 
 def _compiler_lock():
@@ -103,10 +108,33 @@ def raise_interrupt(signum, frame) -> None:
     if lock is not None and lock.is_locked():
         _raise_when_compiled(lock)
         return
-    if _importing(frame):
+    if _importing(frame) or _CRITICAL[0] > 0:
         _again(signum)
         return
     raise KeyboardInterrupt
+
+
+@contextmanager
+def uninterrupted():
+    """A block that an interrupt (under ``raise_interrupt``) waits for: it comes once the
+    block is done. For calls into a library that a KeyboardInterrupt would leave broken.
+
+    Examples
+    --------
+    >>> with uninterrupted():
+    ...     _CRITICAL[0]
+    1
+    >>> _CRITICAL[0]
+    0
+    """
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        _CRITICAL[0] += 1
+    try:
+        yield
+    finally:
+        if main:
+            _CRITICAL[0] -= 1
 
 
 @contextmanager

@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from ..errors import InputError
+from ..interrupts import uninterrupted
 from .body import Body, BodyError
 
 __all__ = ["CflibBody", "check_uris", "decode_setpoint", "require_cflib", "RecordingLink"]
@@ -283,22 +284,24 @@ class CflibBody(Body):
         for link in self.links:
             link.clock = t
         quat = (0.0, 0.0, 0.0, 1.0)
-        for i, cf in enumerate(self.cfs):
-            if self.uris[i] in self._lost:
-                continue
-            cf.commander.send_full_state_setpoint(pos[i], vel[i], (0.0, 0.0, 0.0), quat,
-                                                  0.0, 0.0, 0.0)
+        with uninterrupted():  # cflib's send_packet holds a lock an interrupt would keep
+            for i, cf in enumerate(self.cfs):
+                if self.uris[i] in self._lost:
+                    continue
+                cf.commander.send_full_state_setpoint(pos[i], vel[i], (0.0, 0.0, 0.0), quat,
+                                                      0.0, 0.0, 0.0)
         return pos if self.dry_run else self._estimate()
 
     def stop(self) -> None:
         for link in self.links:
             link.clock = self.t
-        for cf in self.cfs:
-            try:
-                cf.commander.send_stop_setpoint()
-                cf.commander.send_notify_setpoint_stop()
-            except Exception:  # pragma: no cover - a link already gone
-                pass
+        with uninterrupted():
+            for cf in self.cfs:
+                try:
+                    cf.commander.send_stop_setpoint()
+                    cf.commander.send_notify_setpoint_stop()
+                except Exception:  # pragma: no cover - a link already gone
+                    pass
 
     def close(self) -> None:
         if self._swarm is not None:  # pragma: no cover - needs drones
