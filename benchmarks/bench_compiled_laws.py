@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from polyformation.model.ring import Ring
-from polyformation.sim.engine import run_formation
+from polyformation.sim.formation_phase import run_formation
 
 CASES = [(100_000, 1, 200), (120, 1000, 200)]  # (robots a ring, rings, steps)
 

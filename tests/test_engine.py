@@ -7,7 +7,8 @@ from conftest import chains_ring
 from polyformation.model import stability as S
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.robot.agent import RobotRing
-from polyformation.sim.engine import l_star, run_estimation, run_formation
+from polyformation.sim.engine import l_star, run_estimation
+from polyformation.sim.formation_phase import run_formation
 
 
 def batch_positions(n, seeds, spread=10.0):

@@ -21,7 +21,7 @@ from polyformation.model.stability import (
     transient_peak,
 )
 from polyformation.robot.agent import RobotRing
-from polyformation.sim.engine import run_formation
+from polyformation.sim.formation_phase import run_formation
 from polyformation.sim.simulation import run_scenario
 
 

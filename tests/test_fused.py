@@ -6,7 +6,8 @@ from conftest import chains_ring
 
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.sim import fused
-from polyformation.sim.engine import run_estimation, run_formation
+from polyformation.sim.engine import run_estimation
+from polyformation.sim.formation_phase import run_formation
 
 assert fused.available(), "numba is part of the test extra"
 

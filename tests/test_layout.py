@@ -133,12 +133,9 @@ def test_no_function_is_longer_than_about_80_lines():
 
 #: The size a module should stay under (lines), and the command's modules' (each of them).
 LONGEST_MODULE, LONGEST_COMMAND_MODULE = 600, 500
-#: Modules still over that size, each with the most lines it may have: a ratchet, lowered as
-#: they are split (the robot process into protocol and I/O, the engine's and the mission's
-#: steppers into their own modules), never raised.
-OVERSIZED = {"io.scenario": 725, "sim.fused": 725,
-             "studies.reproduce": 780, "robot.program": 880,
-             "sim.engine": 930, "sim.mission": 730, "runtime.node": 680}
+#: Modules over that size, each with the most lines it may have (a ratchet, only ever
+#: lowered; every module is within the size now, so none is listed).
+OVERSIZED: dict = {}
 
 
 def test_modules_stay_small_and_the_oversized_do_not_grow():

@@ -13,7 +13,8 @@ from polyformation.model.perturb import Event, Perturbations
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.model.shapes import shape_polygon
 from polyformation.model.topology import Topology, check_events
-from polyformation.sim.engine import run_estimation, run_formation
+from polyformation.sim.engine import run_estimation
+from polyformation.sim.formation_phase import run_formation
 from polyformation.sim.mission import run_mission
 
 # a square of 24 robots, chains of 6; quick parameters (alpha*dt = 0.1 and 0.06)

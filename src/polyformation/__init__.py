@@ -18,7 +18,8 @@ from .errors import InputError, PolyformError, UnstableError  # noqa: E402
 from .io.scenario import Scenario, load_scenario  # noqa: E402
 from .model.analysis import check_ring, stability_report  # noqa: E402
 from .model.ring import Ring  # noqa: E402
-from .sim.engine import run_estimation, run_formation  # noqa: E402
+from .sim.engine import run_estimation  # noqa: E402
+from .sim.formation_phase import run_formation  # noqa: E402
 from .runtime.flight import FlightResult, fly  # noqa: E402
 from .sim.simulation import RunResult, load_run, run_scenario  # noqa: E402
 

@@ -60,11 +60,11 @@ from ..model.shapes import (
     auto_vertices,
     check_polygon,
     load_polygon_file,
-    parse_xy_lines,
-    read_text,
     shape_polygon,
 )
 from ..model.topology import check_events
+from .builtin import BUILTIN, BUILTIN_ABOUT, builtin_names
+from .scenario_edit import read_positions, replace_keys, with_formation_law
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -436,94 +436,6 @@ class Scenario(_Strict):
         return rng.uniform(-s, s, size=(self.robots, 2))
 
 
-def read_positions(path, rows: int) -> np.ndarray:
-    """Read ``rows`` lines of ``x,y`` (blank lines and ``#`` comments ignored).
-
-    Examples
-    --------
-    >>> import tempfile, os
-    >>> with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
-    ...     _ = f.write("0,1\\n2.5,-3\\n")
-    >>> read_positions(f.name, 2).tolist()
-    [[0.0, 1.0], [2.5, -3.0]]
-    >>> os.unlink(f.name)
-    """
-    path = Path(path)
-    out = parse_xy_lines(read_text(path, "positions file"), path)
-    if len(out) != rows:
-        raise InputError(f"{path}: expected {rows} rows of 'x,y', found {len(out)}")
-    return out
-
-
-#: Built-in scenarios.
-BUILTIN: dict[str, dict] = {
-    # Section V-B: 120 robots, hexagon, S = {1, 21, ..., 101}, dt = 0.05, alpha = 0.5.
-    # The paper does not state sigma; sigma = 2 is unstable here (chains of 20 need
-    # alpha*dt < 0.00308). Estimation uses Section V-A's alpha = 0.5, dt = 0.01.
-    "hexagon-120": {
-        "name": "hexagon-120",
-        "robots": 120,
-        "vertices": [1, 21, 41, 61, 81, 101],
-        "r_star": [[-4, -8], [-8, 0], [-4, 8], [4, 8], [8, 0], [4, -8]],
-        "estimation": {"strategy": "latest", "alpha": 0.5, "dt": 0.01},
-        "formation": {"sigma": 1, "alpha": 0.5, "dt": 0.05, "tolerance": 1e-3,
-                      "max_steps": 24000},
-        "initial": {"seed": 0, "spread": 10.0},
-    },
-    # Section V-C: 7 Crazyflies, triangle, S = {0, 2, 5}; estimation dt = 1, alpha = 0.1;
-    # formation dt = 0.2, alpha = 0.3 and r* columns (1,-2), (2,2), (-3,0).
-    "triangle-7": {
-        "name": "triangle-7",
-        "robots": 7,
-        "vertices": [0, 2, 5],
-        "r_star": [[1, -2], [2, 2], [-3, 0]],
-        "estimation": {"strategy": "latest", "alpha": 0.1, "dt": 1.0},
-        "formation": {"sigma": 1, "alpha": 0.3, "dt": 0.2, "tolerance": 1e-3,
-                      "max_steps": 1500},
-        "initial": {"seed": 0, "spread": 2.0},
-    },
-    # Section V-C flown on Crazyflies: triangle-7 with a start layout, arena and limits for a
-    # room. The paper's start layout is a photograph not in its source, so the drones start on
-    # a circle of radius 1.49 m in ring order (robot 0, the anchor, where the triangle centred
-    # on the origin needs it); the excitation is 0.5 m/s so that counting stays below 0.4 m/s.
-    "crazyflie-7": {
-        "name": "crazyflie-7",
-        "robots": 7,
-        "vertices": [0, 2, 5],
-        "r_star": [[1, -2], [2, 2], [-3, 0]],
-        "estimation": {"strategy": "latest", "alpha": 0.1, "dt": 1.0, "excitation": [0.5, 0]},
-        "formation": {"sigma": 1, "alpha": 0.3, "dt": 0.2, "tolerance": 0.01,
-                      "max_steps": 1500},
-        "initial": {"positions": [[1.333, -0.667], [1.353, 0.627], [0.353, 1.448],
-                                  [-0.912, 1.179], [-1.491, 0.022], [-0.947, -1.152],
-                                  [0.31, -1.458]]},
-        "flight": {"height": 1.0, "max_speed": 1.0, "arena": [-2.0, 2.0, -2.0, 2.0],
-                   "safety_radius": 0.25,
-                   "uris": [f"radio://0/80/2M/E7E7E7E70{i}" for i in range(7)]},
-    },
-}
-
-
-#: One line on each built-in scenario (``polyform run --help`` and the docs list them all).
-BUILTIN_ABOUT: dict[str, str] = {
-    "hexagon-120": "the paper's Section V-B: 120 robots forming a hexagon",
-    "triangle-7": "the paper's Section V-C experiment: 7 robots forming a triangle",
-    "crazyflie-7": "triangle-7 laid out for 7 Crazyflies in a 4 m room; polyform fly's "
-                   "default",
-}
-
-
-def builtin_names() -> str:
-    """The built-in scenarios, named and described in one line for help texts.
-
-    Examples
-    --------
-    >>> builtin_names().split("; ")[0]
-    "hexagon-120 (the paper's Section V-B: 120 robots forming a hexagon)"
-    """
-    return "; ".join(f"{name} ({BUILTIN_ABOUT[name]})" for name in BUILTIN)
-
-
 def _format_validation_error(err: ValidationError, source: str) -> str:
     e = err.errors()[0]
     loc = ".".join(str(p) for p in e["loc"] if not isinstance(p, int)) or "scenario"
@@ -546,61 +458,6 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         return f"{source}: {msg}"
     at = f"[{idx[0]}]" if idx else ""
     return f"{source}: {loc}{at}: {msg}"
-
-
-def with_formation_law(data: dict, law: str) -> dict:
-    """A scenario table with ``[formation] law`` set; switching laws drops ``alpha`` and
-    ``beta``, since one law's gains do not carry over (the paper's law gets its default, the
-    fast law its fastest gains).
-
-    Examples
-    --------
-    >>> with_formation_law({"formation": {"alpha": 0.3, "dt": 0.2}}, "fast")["formation"]
-    {'dt': 0.2, 'law': 'fast'}
-    """
-    form = dict(data.get("formation") or {})
-    if form.get("law", "paper") != law:
-        form.pop("alpha", None)
-        form.pop("beta", None)
-    form["law"] = law
-    return {**data, "formation": form}
-
-
-def replace_keys(data: dict, changes: dict, source: str = "scenario") -> dict:
-    """A scenario table with keys replaced (``Scenario.replace``): dotted keys reach into
-    tables, a dict merges into the table it names, ``None`` leaves a key alone, a new
-    ``robots`` count makes the vertex robots ``auto`` unless given too, and a new formation
-    law drops the other law's gains (``with_formation_law``). The input is not changed.
-
-    Examples
-    --------
-    >>> replace_keys({"robots": 7, "vertices": [0, 2, 4], "formation": {"dt": 0.2}},
-    ...              {"formation.max_steps": 9, "robots": 8})
-    {'robots': 8, 'vertices': 'auto', 'formation': {'dt': 0.2, 'max_steps': 9}}
-    """
-    out = copy.deepcopy(data)
-    flat = {}
-    for key, value in changes.items():
-        if isinstance(value, dict):
-            flat.update({f"{key}.{k}": v for k, v in value.items()})
-        else:
-            flat[key] = value
-    for key, value in sorted(flat.items(), key=lambda kv: kv[0] != "formation.law"):
-        if value is None:
-            continue
-        *tables, last = key.split(".")
-        target = out
-        for name in tables:
-            target = target.setdefault(name, {})
-            if not isinstance(target, dict):
-                raise InputError(f"{source}: {key}: {name} is not a table")
-        if key == "formation.law":
-            out.update(with_formation_law(out, value))
-        else:
-            target[last] = value
-    if flat.get("robots") is not None and flat.get("vertices") is None:
-        out["vertices"] = "auto"
-    return out
 
 
 def scenario_with_options(scenario=None, shape=None, radius=None, polygon=None, robots=None,

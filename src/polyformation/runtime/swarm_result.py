@@ -12,7 +12,8 @@ import numpy as np
 
 from ..io.summary import CORE, summary_of
 from .node import LOG_COLUMNS, read_log
-from ..sim.engine import first_ok_for_good, law_gains
+from ..sim.engine import first_ok_for_good
+from ..sim.formation_phase import law_gains
 from ..sim.simulation import record_frames
 
 __all__ = ["SwarmResult"]

@@ -98,7 +98,7 @@ def count_by_events(ring: Ring, q: np.ndarray, rec, *, strategy: str, alpha: flo
 
     Examples
     --------
-    >>> from polyformation.sim.engine import _Recorder
+    >>> from polyformation.sim.phase_common import _Recorder
     >>> ring = Ring(7, (0, 2, 5))
     >>> out = count_by_events(ring, np.zeros((7, 2)), _Recorder(None, 1.0), strategy="token")
     >>> out["estimate"].tolist(), out["steps"]

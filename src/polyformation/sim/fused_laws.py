@@ -7,7 +7,7 @@ paper's law has its own time-blocked kernels (``sim.fused``), for rings of a mil
 Examples
 --------
 >>> from polyformation.model.ring import Ring
->>> from polyformation.sim.engine import run_formation
+>>> from polyformation.sim.formation_phase import run_formation
 >>> ring = Ring(7, (0, 2, 5))
 >>> q0 = np.random.default_rng(0).uniform(-2, 2, (7, 2))
 >>> r_star = [[1, -2], [2, 2], [-3, 0]]

@@ -23,8 +23,8 @@ from ..model.estimators import EVENT_STRATEGIES, strategy_sigma
 from ..model.ring import Ring, polygon_corners, vertex_errors
 from ..model.registry import Registry, Variant
 from ..model.topology import check_events
-from .engine import (EstimationPhase, FormationPhase, first_ok_for_good, run_estimation,
-                     run_formation)
+from .engine import EstimationPhase, first_ok_for_good, run_estimation
+from .formation_phase import FormationPhase, run_formation
 from .mission import MissionResult, run_mission
 
 __all__ = ["RunResult", "run_scenario", "target_polygon", "load_run", "BACKENDS"]

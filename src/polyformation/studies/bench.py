@@ -24,7 +24,8 @@ from ..model.estimators import STRATEGIES, StopRule
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..robot.agent import RobotRing
-from ..sim.engine import run_estimation, run_formation
+from ..sim.engine import run_estimation
+from ..sim.formation_phase import run_formation
 
 __all__ = ["measure", "measure_all", "runs_made", "default_cases", "mission_cases",
            "state_bytes"]
