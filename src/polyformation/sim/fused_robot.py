@@ -312,11 +312,10 @@ def _pack(st):
     st_i = np.zeros((len(I_FIELDS), B, cap), dtype=np.int64)
     codes = {name: c for c, name in enumerate(TRIGGERS)}
     for j, name in enumerate(I_FIELDS):
-        if name == "trigger":
-            trig = np.zeros((B, cap), dtype=np.int64)
-            for value in set(st.trigger.ravel().tolist()):
-                trig[st.trigger == value] = codes[value]
-            st_i[j] = trig
+        if name == "trigger":  # most robots never restarted: "start" (code 0) in one compare
+            flat, trig = st.trigger.ravel(), st_i[j].reshape(-1)
+            other = np.flatnonzero(flat != TRIGGERS[0])
+            trig[other] = [codes[v] for v in flat[other].tolist()]
         elif name is not None:
             st_i[j] = getattr(st, name)
     st_v = np.ascontiguousarray(np.stack([getattr(st, f) for f in V_FIELDS]))
