@@ -8,7 +8,7 @@ commands in the same run.
     python benchmarks/bench_safety.py --json
 
 Robots stand at random in a square sized for a few others within each one's sensing
-radius (about three, measured), every one commanded towards a random goal at up to 2 m/s (speed limit 1 m/s). A
+radius (about three, measured), every one commanded at up to 2 m/s (speed limit 1 m/s). A
 step of the filter is every robot's own problem (``safe_velocity``: the robots it senses,
 the arena, the limit), given what each senses; a step of the centralized QP is the
 Robotarium's formulation (barrier gain 100, ``h^3``, the walls, then scaled to the limit).
