@@ -132,3 +132,46 @@ def test_a_command_that_is_safe_passes_unchanged_and_a_pair_too_close_moves_apar
     x, y, acted, blocked = barrier.safe_velocity(1.0, 0.0, rel, 2, 0.3, 0.1, 0.05, 0.0, 0.0,
                                                  none, 0.0, A, b)
     assert blocked and abs(x) <= 1e-12  # it comes no closer to either
+
+
+def _run(q, goal, veer, steps, R=0.3, dt=0.1, vmax=1.0):
+    """Robots filtering their way to ``goal`` (commands at up to twice the limit); with
+    ``veer``, a stuck robot veers to its right. Returns the closest pair met and the
+    farthest robot from its goal at the end."""
+    n = len(q)
+    A, b = np.empty((n + 4, 2)), np.empty(n + 4)
+    stuck, closest = np.zeros(n, dtype=np.int64), np.inf
+    sense, none = barrier.sensing_radius(R, vmax, dt), np.empty(0)
+    for _ in range(steps):
+        d = q[None, :, :] - q[:, None, :]
+        dist = np.linalg.norm(d, axis=-1) + np.eye(n) * 1e9
+        closest = min(closest, dist.min())
+        u = np.empty_like(q)
+        for i in range(n):
+            js = np.flatnonzero(dist[i] <= sense)
+            ref = goal[i] - q[i]
+            ref = ref * min(1.0, 2 * vmax / max(float(np.linalg.norm(ref)), 1e-300))
+            ux, uy = barrier.veered(ref[0], ref[1], stuck[i]) if veer else ref
+            x, y, _, _ = barrier.safe_velocity(ux, uy, d[i, js], js.size, R, dt, vmax, q[i, 0],
+                                               q[i, 1], none, 0.0, A, b)
+            stuck[i] = barrier.stuck_count(stuck[i], ref[0], ref[1], x, y)
+            u[i] = x, y
+        q = q + dt * u
+    return closest, float(np.linalg.norm(q - goal, axis=1).max())
+
+
+def test_robots_head_on_hold_each_other_up_until_a_stuck_one_veers_right():
+    q = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    closest, left = _run(q, q[::-1].copy(), False, 200)
+    assert left > 1.0 and closest >= 0.3 * (1 - 1e-8)  # safe, but they never pass
+    closest, left = _run(q, q[::-1].copy(), True, 200)
+    assert left < 1e-6 and closest >= 0.3 * (1 - 1e-8)  # left to left, each to its goal
+
+
+def test_a_dense_crossing_with_the_veer_gets_every_robot_home():
+    rng = np.random.default_rng(0)
+    q = _dense_start(rng, 16, 0.3, 1.4)
+    closest, left = _run(q, -q, True, 400)
+    assert left < 1e-3 and closest >= 0.3 * (1 - 1e-8)
+    closest, left = _run(q, -q, False, 400)
+    assert left > 1.0  # without it, some stay stuck in the middle

@@ -19,7 +19,9 @@ intersections and the lines' intersections with the circle (an optimum has at mo
 constraints). ``project`` enumerates them: exact, no iteration, no solver. Where no point is
 feasible (robots already closer than ``R``, or cornered), the half-planes that ask to move
 away are relaxed to ``a_k . u >= 0`` (not closer), which holding still satisfies; the robot is
-then reported blocked.
+then reported blocked. Robots that hold each other up (two head on: each may only slide
+sideways, and neither has a reason to) are stuck; a stuck robot veers to its right
+(``stuck_count``, ``veered``), every robot the same way, and the two pass.
 
 The guarantee needs every robot that could come within ``R`` in one instant to be sensed:
 a sensing radius of at least ``sensing_radius(R, v_max, dt)``. Sensing robots that are not
@@ -35,7 +37,7 @@ import math
 TOLERANCE = 1e-9
 
 __all__ = ["project", "pair_share", "wall_shares", "safe_velocity", "sensing_radius",
-           "TOLERANCE"]
+           "stuck_count", "veered", "TOLERANCE", "STUCK_SHARE", "STUCK_AFTER", "VEER"]
 
 
 def _feasible(x, y, A, b, m, vmax):
@@ -185,3 +187,43 @@ def sensing_radius(radius, vmax, dt):
     0.4
     """
     return radius + 2.0 * vmax * dt
+
+
+#: A robot whose filtered speed stays under ``STUCK_SHARE`` of its command's for
+#: ``STUCK_AFTER`` instants is stuck (robots that block each other, e.g. head on).
+STUCK_SHARE, STUCK_AFTER = 0.1, 5
+#: A stuck robot veers by this angle to its right (every robot the same way, so that two that
+#: meet head on pass each other left to left, as a right-hand traffic rule).
+VEER = math.pi / 4
+
+
+def stuck_count(stuck, ux, uy, x, y):
+    """The instants a robot has been stuck, after an instant at which the filter turned its
+    command ``(ux, uy)`` into ``(x, y)``: one more where it kept less than ``STUCK_SHARE`` of
+    the command's speed, else none.
+
+    Examples
+    --------
+    >>> stuck_count(3, 1.0, 0.0, 0.01, 0.0), stuck_count(3, 1.0, 0.0, 0.5, 0.0)
+    (4, 0)
+    """
+    want = math.sqrt(ux * ux + uy * uy)
+    got = math.sqrt(x * x + y * y)
+    if want > 0.0 and got < STUCK_SHARE * want:
+        return stuck + 1
+    return 0
+
+
+def veered(ux, uy, stuck):
+    """The command a robot hands the filter: its own, or, once it has been stuck for
+    ``STUCK_AFTER`` instants, the same turned by ``VEER`` to its right.
+
+    Examples
+    --------
+    >>> [round(v, 6) for v in veered(1.0, 0.0, STUCK_AFTER)]
+    [0.707107, -0.707107]
+    """
+    if stuck < STUCK_AFTER:
+        return ux, uy
+    c, s = math.cos(VEER), math.sin(VEER)
+    return c * ux + s * uy, -s * ux + c * uy
