@@ -3,7 +3,7 @@ QP of the Robotarium's ``create_si_barrier_certificate_with_boundary`` (one QP o
 robot's velocity, a constraint per pair and per wall, solved with CVXOPT), on the same
 commands in the same run.
 
-    pip install '.[bench]'                  # cvxopt, the centralized QP's solver
+    pip install cvxopt                      # the centralized QP's solver (the Robotarium's)
     python benchmarks/bench_safety.py       # 7, 120 and 1,000 robots
     python benchmarks/bench_safety.py --json
 

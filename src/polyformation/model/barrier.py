@@ -31,12 +31,13 @@ ring neighbours is an assumption of this filter, not of the paper.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 #: How far (in velocity) a candidate may miss a constraint and still count as meeting it:
 #: the intersections of nearly parallel lines are rounded.
 TOLERANCE = 1e-9
 
-__all__ = ["project", "pair_share", "wall_shares", "safe_velocity", "sensing_radius",
+__all__ = ["Safety", "project", "pair_share", "wall_shares", "safe_velocity", "sensing_radius",
            "stuck_count", "veered", "TOLERANCE", "STUCK_SHARE", "STUCK_AFTER", "VEER"]
 
 
@@ -227,3 +228,45 @@ def veered(ux, uy, stuck):
         return ux, uy
     c, s = math.cos(VEER), math.sin(VEER)
     return c * ux + s * uy, -s * ux + c * uy
+
+
+@dataclass(frozen=True)
+class Safety:
+    """What every robot's safety filter keeps: ``radius`` from each robot it senses within
+    ``sensing`` (which must reach ``sensing_radius(radius, v_max, dt)`` for the guarantee),
+    plus ``margin`` (a body's lag, an instant's latency), and inside ``arena``
+    (``x0, x1, y0, y1``; ``None``: no walls), each wall ``radius`` away.
+
+    Examples
+    --------
+    >>> Safety(0.3, 0.5).keep
+    0.3
+    >>> Safety(0.3, 0.2)
+    Traceback (most recent call last):
+    ...
+    ValueError: the sensing radius (0.2) must be at least the safety radius (0.3)
+    """
+
+    radius: float
+    sensing: float
+    margin: float = 0.0
+    arena: tuple | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(f"the safety radius must be positive, got {self.radius}")
+        if not self.margin >= 0:
+            raise ValueError(f"the safety margin must be >= 0, got {self.margin}")
+        if not self.sensing >= self.radius + self.margin:
+            raise ValueError(f"the sensing radius ({self.sensing}) must be at least the "
+                             f"safety radius ({self.radius + self.margin})")
+        if self.arena is not None:
+            x0, x1, y0, y1 = (float(v) for v in self.arena)
+            if not (x1 - x0 > 2 * self.keep and y1 - y0 > 2 * self.keep):
+                raise ValueError(f"the arena {self.arena} leaves no room inside its walls "
+                                 f"at {self.keep} from them")
+
+    @property
+    def keep(self) -> float:
+        """The distance kept: the radius and the margin."""
+        return self.radius + self.margin

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import defaults
+from ..model.barrier import Safety
 from ..model.estimators import EVENT_STRATEGIES, STRATEGIES, StopRule, strategy_sigma
 from ..model.formation_laws import FORMATION_LAWS, FormationLaw
 
@@ -57,6 +58,8 @@ class Params:
     until_told: bool = False
     law_f: str = "paper"
     beta_f: float = 0.0
+    #: The safety filter (``model.barrier.Safety``; beyond the paper), or none.
+    safety: Safety | None = None
 
     @classmethod
     def make(cls, *, delta_e: float, dt: float, dt_e: float | None = None,
@@ -65,7 +68,8 @@ class Params:
              smoothing: int = 1, est_cap: int = defaults.ESTIMATION_MAX_STEPS,
              stale_messages: str = "reuse", lossy: bool = False, max_speed=None,
              silence: int = defaults.SILENCE_TIMEOUT, until_told: bool = False,
-             law_f: str = "paper", beta_f: float = 0.0) -> "Params":
+             law_f: str = "paper", beta_f: float = 0.0,
+             safety: Safety | None = None) -> "Params":
         """Parameters from the phases' settings.
 
         ``dt_e`` is the estimation's own sampling interval (the excitation is scaled by
@@ -75,7 +79,8 @@ class Params:
         robot whose estimate is final keeps its count but goes on counting until the phase is
         ended for all (the paper's phases; ``start_formation``). ``law_f``: the formation
         law, ``"paper"`` (22) or ``"fast"`` (``laws.fast_midpoint_law``, gain ``alpha_f`` and
-        momentum ``beta_f``).
+        momentum ``beta_f``). ``safety``: every robot filters the velocity it is about to fly
+        (``robot.safety.guard``).
 
         Examples
         --------
@@ -105,7 +110,7 @@ class Params:
                    rule=rule or StopRule(), smoothing=int(smoothing), est_cap=int(est_cap),
                    alternate=stale_messages == "alternate" and lossy, max_speed=max_speed,
                    silence=int(silence), until_told=bool(until_told), law_f=str(law_f),
-                   beta_f=float(beta_f))
+                   beta_f=float(beta_f), safety=safety)
 
     @property
     def law(self) -> FormationLaw:
@@ -166,7 +171,10 @@ class State:
     over ``n_base`` readings while all is still), ``hit_p``/``hit_s`` (the last reading said
     the neighbour is out) and ``out_p``/``out_s`` (confirmed by two), ``disp`` (its own
     displacement in pulses), ``t_first`` (a vertex robot's clock when its predecessor stepped
-    out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``echo``).
+    out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``echo``). The
+    safety filter (beyond the paper): ``stuck`` (instants it has been held up), ``acted`` and
+    ``blocked`` (instants the filter changed its velocity, and found no velocity that met
+    every constraint).
     """
 
     V: np.ndarray
@@ -211,6 +219,9 @@ class State:
     hit_s: np.ndarray
     out_p: np.ndarray
     out_s: np.ndarray
+    stuck: np.ndarray
+    acted: np.ndarray
+    blocked: np.ndarray
 
     @classmethod
     def blank(cls, shape) -> "State":
@@ -227,7 +238,8 @@ class State:
                    rp_v=z2(), rs_v=z2(), rp_old=z2(), rs_old=z2(), fresh_p=zb(), tok=zi(),
                    tok_p=zi(), stage=zi(), clock=zi(), wave_ver=zi(), base_p=z2(), base_s=z2(),
                    disp=np.zeros(shape), t_first=np.full(shape, -1, dtype=np.int64),
-                   echo=zi(), n_base=zi(), hit_p=zb(), hit_s=zb(), out_p=zb(), out_s=zb())
+                   echo=zi(), n_base=zi(), hit_p=zb(), hit_s=zb(), out_p=zb(), out_s=zb(),
+                   stuck=zi(), acted=zi(), blocked=zi())
 
     def take(self, index) -> "State":
         """A copy of the robots at ``index`` (any NumPy index of the leading axes)."""

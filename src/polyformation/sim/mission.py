@@ -85,16 +85,20 @@ from .. import defaults
 from ..errors import InputError
 from ..model import laws
 from ..model.estimators import StopRule
+from ..model.barrier import Safety
 from ..model.perturb import Event, Perturbations
 from ..model.ring import Ring
 from ..model.topology import Topology, chains_of, sorted_events
 from ..robot import program as prog
-from ..robot.program import STALE_MESSAGES, Params, State
+from ..robot.program import STALE_MESSAGES, State
 from .formation_phase import law_gains
 from .mission_result import MissionResult
-from .mission_robots import _Fused, _Network, _OneByOne, _params, _Together
+from .mission_robots import (AUTO_FUSED_ROBOTS, AUTO_FUSED_WORK, BACKENDS, _backend, _Fused,
+                             _Network, _OneByOne, _params, _Together)
+from .sensing import nearby
 
-__all__ = ["MissionResult", "run_mission", "STALE_MESSAGES"]
+__all__ = ["MissionResult", "run_mission", "STALE_MESSAGES", "BACKENDS", "AUTO_FUSED_ROBOTS",
+           "AUTO_FUSED_WORK"]
 
 
 #: Instants per call of the compiled kernel at most (it returns earlier for events, records,
@@ -102,15 +106,10 @@ __all__ = ["MissionResult", "run_mission", "STALE_MESSAGES"]
 #: round is on or the mission may end, since a stop inside a call runs the call again up to it.
 FUSED_CHUNK = 4096
 FUSED_CHUNK_SHORT = 512
-#: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots, or
-#: when robots times formation steps reach ``AUTO_FUSED_WORK``.
-AUTO_FUSED_ROBOTS = 1000
-AUTO_FUSED_WORK = 2_000_000
 #: A mission ends once every run has stayed within tolerance for this share of the instants
 #: since its last event (or since the formation's start), and for at least ``SETTLE_MIN``.
 SETTLE_FRACTION = 0.1
 SETTLE_MIN = 20
-BACKENDS = ("auto", "numpy", "fused")
 
 
 class _Mission:
@@ -158,6 +157,7 @@ class _Mission:
             self.horizon = est_cap + 1  # the cap ends a round at instant est_cap
         self.pending = list(evs)
         self.new_id = ring.n
+        self.closest = np.full(B, np.inf)
         self.abandoned: set = set()
         self.fused_done = None
         self.settle_from = 0
@@ -359,8 +359,12 @@ class _Mission:
         """Instant k after the measurement: communicate, count, move. Returns False when the
         run ends at this instant (an estimation-only mission whose counts are complete)."""
         topo = self.topo
-        box = self.robots.outbox()
         ok = topo.alive & ~self.crashed
+        if self.pp.safety is not None:  # each robot checks what it is about to fly
+            rel, count, closest = nearby(self.Q, topo.alive, self.pp.safety.sensing)
+            self.closest = np.minimum(self.closest, closest)
+            self.robots.guard(self.Q, rel, count, np.broadcast_to(~ok, (self.B, self.cap)))
+        box = self.robots.outbox()
         self.net.send(k, box, ok)
         inbox = self.net.deliver(k, topo.pred, topo.succ, topo.alive)
         listening = np.broadcast_to(ok, (self.B, self.cap))
@@ -481,7 +485,20 @@ class _Mission:
             frame_counting=np.asarray(self.rec_counting),
             gains=None if self.formation is None else law_gains(
                 self.pp.law_f, self.pp.alpha_f, self.dt, self.pp.sigma_f, self.pp.beta_f),
-            backend=self.backend, strategy=self.pp.strategy)
+            backend=self.backend, strategy=self.pp.strategy, safety=self._safety())
+
+    def _safety(self) -> dict | None:
+        """What the safety filter did: the closest any two robots of each run came (the
+        final positions included), and how many robot-instants it changed a velocity or
+        found every constraint out of reach."""
+        s = self.pp.safety
+        if s is None:
+            return None
+        _, _, closest = nearby(self.Q, self.topo.alive, s.sensing)
+        return {"radius": s.radius, "sensing": s.sensing, "margin": s.margin,
+                "closest": np.minimum(self.closest, closest).tolist(),
+                "acted": int(self.robots.get("acted").sum()),
+                "blocked": int(self.robots.get("blocked").sum())}
 
 
 def run_mission(
@@ -501,6 +518,7 @@ def run_mission(
     stop_when_formed: bool = True,
     per_robot: bool = False,
     backend: str = "auto",
+    safety: Safety | None = None,
     progress=None,
 ) -> MissionResult:
     """Run a mission: every chain estimated (unless ``counts`` are given), then the formation,
@@ -526,14 +544,15 @@ def run_mission(
         event or crash, no chain counting) and every run is within tolerance; ``False``: run
         the formation's ``max_steps``.
     per_robot : bool
-        Step each robot's program on its own memory, one robot at a time (the same result;
-        slower).
+        Each robot's program on its own memory, one robot at a time (the same; slower).
     backend : ``"auto"``, ``"numpy"`` or ``"fused"``
         ``fused``: the compiled kernel (``sim.fused_mission``, needs numba): the same program,
         with its own random numbers (without noise and loss, the same result as ``numpy``).
         ``auto``: ``fused`` when numba is installed and the batch has at least
         ``AUTO_FUSED_ROBOTS`` robots or ``AUTO_FUSED_WORK`` robot-steps of formation, else
         ``numpy``.
+    safety : ``model.barrier.Safety`` or None
+        Every robot filters what it is about to fly (``robot.safety``; beyond the paper).
 
     Examples
     --------
@@ -545,18 +564,16 @@ def run_mission(
     [([0, 10], 10)]
     """
     p = perturbations or Perturbations()
-    if estimation is None:
-        estimation = SimpleNamespace(strategy=defaults.ESTIMATION_STRATEGY,
-                                     alpha=defaults.ESTIMATION_ALPHA, dt=defaults.ESTIMATION_DT,
-                                     max_steps=defaults.ESTIMATION_MAX_STEPS)
-    q0 = _check_start(ring, q0)
-    evs = sorted_events(events)
+    estimation = estimation or SimpleNamespace(
+        strategy=defaults.ESTIMATION_STRATEGY, alpha=defaults.ESTIMATION_ALPHA,
+        dt=defaults.ESTIMATION_DT, max_steps=defaults.ESTIMATION_MAX_STEPS)
+    q0, evs = _check_start(ring, q0), sorted_events(events)
     if formation is None and evs:
         raise ValueError("events need a formation phase")
     for c in p.crashes:
         if not 0 <= c.robot < ring.n:
             raise InputError(f"crash: robot {c.robot} is not in the ring (0..{ring.n - 1})")
-    params = _params(estimation, formation, p, excitation, rule)
+    params = _params(estimation, formation, p, excitation, rule, safety)
     kind = "per_robot" if per_robot else _backend(
         backend, q0.shape[0] * ring.n, getattr(formation, "max_steps", 0), params)
     world = _Mission(ring, r_star, q0, estimation, formation, p, evs, counts, params,
@@ -564,21 +581,6 @@ def run_mission(
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         k = world.run(progress)
     return world.result(k)
-
-
-def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = None) -> str:
-    from . import fused
-
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    # the compiled kernel runs every registered formation law and every counting strategy
-    if backend == "fused" and not fused.available():
-        raise InputError("the fused mission backend needs numba: pip install "
-                         "'polyformation[compiled]'")
-    if backend == "auto":
-        big = robots >= AUTO_FUSED_ROBOTS or robots * steps >= AUTO_FUSED_WORK
-        return "fused" if fused.available() and big else "numpy"
-    return backend
 
 
 def _check_start(ring: Ring, q0) -> np.ndarray:

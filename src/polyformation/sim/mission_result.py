@@ -75,6 +75,9 @@ class MissionResult:
     backend: str | None = None
     #: The counting strategy.
     strategy: str | None = None
+    #: What the safety filter did (``radius``, ``sensing``, ``margin``, each run's
+    #: ``closest`` pair, the robot-instants it ``acted`` and was ``blocked``), or None.
+    safety: dict | None = None
 
     @property
     def time(self) -> np.ndarray:

@@ -10,9 +10,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from ..model.perturb import Perturbations
 from ..robot import program as prog
+from ..robot.safety import guard
 from ..robot.program import Inbox, Outbox, Params, State
+
+#: ``backend="auto"`` picks the compiled kernel for batches of at least this many robots, or
+#: when robots times formation steps reach ``AUTO_FUSED_WORK``.
+AUTO_FUSED_ROBOTS = 1000
+AUTO_FUSED_WORK = 2_000_000
+BACKENDS = ("auto", "numpy", "fused")
 
 
 class _Network:
@@ -79,6 +87,9 @@ class _Together:
     def act(self, Q, qp, qs, hold):
         return prog.act(self.st, Q, qp, qs, self.p, self.est_here, hold=hold)
 
+    def guard(self, Q, rel, count, hold):
+        guard(self.st, Q, rel, count, self.p, hold)
+
     def apply(self, fn, *masks, **kw):
         return fn(self.st, *masks, **kw)
 
@@ -128,6 +139,10 @@ class _OneByOne(_Together):
         return np.stack([prog.act(r, Q[:, i], qp[:, i], qs[:, i], self.p, self.est_here[:, i],
                                   hold=hold[:, i]) for i, r in enumerate(self.robots)], axis=1)
 
+    def guard(self, Q, rel, count, hold):
+        for i, r in enumerate(self.robots):
+            guard(r, Q[:, i], rel[:, i], count[:, i], self.p, hold[:, i])
+
     def apply(self, fn, *masks, **kw):
         outs = [fn(r, *(_slice(m, i) for m in masks), **kw) for i, r in enumerate(self.robots)]
         if outs[0] is None:
@@ -137,7 +152,7 @@ class _OneByOne(_Together):
         return np.stack(outs, axis=1)
 
 
-def _params(estimation, formation, p: Perturbations, excitation, rule) -> Params:
+def _params(estimation, formation, p: Perturbations, excitation, rule, safety=None) -> Params:
     """Every robot's ``Params`` from a mission's phases and perturbations."""
     dt = float(formation.dt if formation is not None else estimation.dt)
     return Params.make(
@@ -150,4 +165,26 @@ def _params(estimation, formation, p: Perturbations, excitation, rule) -> Params
         stale_messages=getattr(estimation, "stale_messages", "reuse"),
         lossy=p.loss > 0 or p.delay > 0, max_speed=p.max_speed, silence=p.silence_timeout,
         law_f=getattr(formation, "law", "paper"),
-        beta_f=float(getattr(formation, "beta", None) or 0.0))
+        beta_f=float(getattr(formation, "beta", None) or 0.0), safety=safety)
+
+
+def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = None) -> str:
+    """The backend that runs a mission: ``auto`` resolved, the compiled kernel's needs and
+    the safety filter's backends checked."""
+    from . import fused
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    # the compiled kernel runs every registered formation law and every counting strategy
+    if backend == "fused" and not fused.available():
+        raise InputError("the fused mission backend needs numba: pip install "
+                         "'polyformation[compiled]'")
+    if params is not None and params.safety is not None:
+        if backend == "fused":
+            raise InputError("the safety filter runs on the numpy and per-robot mission "
+                             "backends, not on fused: use --backend numpy")
+        return "numpy" if backend == "auto" else backend
+    if backend == "auto":
+        big = robots >= AUTO_FUSED_ROBOTS or robots * steps >= AUTO_FUSED_WORK
+        return "fused" if fused.available() and big else "numpy"
+    return backend

@@ -1,0 +1,99 @@
+"""Missions with the safety filter (``robot.safety``, ``run_mission(safety=...)``): the radius
+is kept at every instant from a dense start where the paper's law alone collides, the counts
+stay exact, the walls hold, both NumPy executors agree to the bit, and a filter that never has
+to act changes nothing."""
+
+import numpy as np
+import pytest
+
+from polyformation.errors import InputError
+from polyformation.io.scenario import EstimationConfig, FormationConfig
+from polyformation.model.barrier import Safety, sensing_radius
+from polyformation.model.perturb import Perturbations
+from polyformation.model.ring import Ring, r_star_from_polygon
+from polyformation.model.shapes import shape_polygon
+from polyformation.sim.mission import run_mission
+
+RING = Ring(12, (0, 3, 6, 9))
+R_STAR = r_star_from_polygon(shape_polygon("regular:4", 1.5))
+DT, VMAX, R = 0.05, 1.0, 0.25
+SAFETY = Safety(R, sensing_radius(R, VMAX, DT) + 0.05)
+FORM = FormationConfig(alpha=2.0, dt=DT, max_steps=3000)
+FAST_COUNT = EstimationConfig(alpha=0.5, dt=0.01)
+
+
+def _dense(seed, n=12, spread=1.0, gap=0.3):
+    rng = np.random.default_rng(seed)
+    q = []
+    while len(q) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if all(np.linalg.norm(p - o) >= gap for o in q):
+            q.append(p)
+    return np.array(q)
+
+
+def _closest(res):
+    pos = res.positions[:, 0]
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)
+    return float((d + np.eye(pos.shape[1]) * 1e9).min())
+
+
+def _run(q0, safety, **kw):
+    kw.setdefault("counts", RING.chain_sizes)
+    return run_mission(RING, R_STAR, q0, formation=FORM, safety=safety, record_every=1,
+                       perturbations=Perturbations(max_speed=VMAX), **kw)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_dense_start_forms_without_breaking_the_radius(seed):
+    q0 = _dense(seed)
+    bare = _run(q0, None)
+    assert _closest(bare) < R  # the paper's law alone brings robots closer than R
+    res = _run(q0, SAFETY)
+    assert _closest(res) >= R * (1 - 1e-8)
+    assert res.safety["closest"][0] == pytest.approx(_closest(res))
+    assert res.safety["acted"] > 0 and res.safety["blocked"] == 0
+    assert res.final_error < FORM.tolerance
+    per = _run(q0, SAFETY, per_robot=True)
+    assert np.array_equal(per.positions, res.positions) and per.safety == res.safety
+
+
+def test_counts_stay_exact_with_the_filter_on():
+    """The filter leaves the robots of a chain being counted alone (the counts rest on the
+    estimation law's exact motion): the counts are exact, and once every robot knows its
+    chain is counted no pair comes closer than the radius, or than it already was."""
+    res = _run(_dense(2), SAFETY, counts=None, estimation=FAST_COUNT)
+    got = sorted((tuple(e["chain"]), e["estimate"]) for e in res.estimates)
+    assert got == [((0, 3), 3), ((3, 6), 3), ((6, 9), 3), ((9, 0), 3)]
+    settled = res.formation_start + RING.n  # the counted versions have reached every robot
+    pos = res.positions[res.record_steps >= settled, 0]
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1) + np.eye(12) * 1e9
+    start = np.minimum(d[0], R)
+    assert (d >= start[None] * (1 - 1e-8)).all()
+    assert res.safety["closest"][0] == pytest.approx(_closest(res))
+
+
+def test_a_filter_that_never_has_to_act_changes_nothing():
+    formed = _run(_dense(3), None).q[0]  # robots on the square, 0.5 m apart
+    q0 = formed + np.random.default_rng(3).normal(0, 0.01, formed.shape)
+    res, bare = _run(q0, Safety(0.05, 0.2)), _run(q0, None)
+    assert res.safety["acted"] == 0 and bare.safety is None
+    assert np.array_equal(res.positions, bare.positions)
+
+
+def test_the_walls_hold_when_the_polygon_does_not_fit():
+    arena = (-1.2, 1.2, -1.2, 1.2)  # the 1.5 m square's corners lie outside, with the radius
+    res = _run(_dense(4, spread=0.9), Safety(R, SAFETY.sensing, arena=arena))
+    pos = res.positions[:, 0]
+    keep = R
+    assert (pos[..., 0] >= arena[0] + keep - 1e-9).all()
+    assert (pos[..., 0] <= arena[1] - keep + 1e-9).all()
+    assert (pos[..., 1] >= arena[2] + keep - 1e-9).all()
+    assert (pos[..., 1] <= arena[3] - keep + 1e-9).all()
+    assert _closest(res) >= R * (1 - 1e-8)
+
+
+def test_the_compiled_backend_refuses_the_filter_and_auto_takes_numpy():
+    with pytest.raises(InputError, match="numpy"):
+        _run(_dense(0), SAFETY, backend="fused")
+    assert _run(_dense(0), SAFETY, backend="auto").backend == "numpy"
