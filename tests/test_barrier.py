@@ -123,15 +123,15 @@ def test_a_command_that_is_safe_passes_unchanged_and_a_pair_too_close_moves_apar
     x, y, acted, blocked = barrier.safe_velocity(1.0, 0.0, close, 1, 0.3, 0.1, 3.0, 0.0, 0.0,
                                                  none, 0.0, A, b)
     assert acted and not blocked and (x, y) == (pytest.approx(-2.0), 0.0)
-    # under 0.5 m/s it cannot: blocked, it comes no closer (holds)
+    # under 0.5 m/s it cannot: blocked, it heads away at the limit
     x, y, acted, blocked = barrier.safe_velocity(1.0, 0.0, close, 1, 0.3, 0.1, 0.5, 0.0, 0.0,
                                                  none, 0.0, A, b)
-    assert blocked and abs(x) <= 1e-12
+    assert blocked and (x, y) == (pytest.approx(-0.5), 0.0)
     # cornered: too close to two robots on either side, and a speed limit of 0.05 m/s
     rel = np.array([[0.1, 0.0], [-0.1, 0.0]])
     x, y, acted, blocked = barrier.safe_velocity(1.0, 0.0, rel, 2, 0.3, 0.1, 0.05, 0.0, 0.0,
                                                  none, 0.0, A, b)
-    assert blocked and abs(x) <= 1e-12  # it comes no closer to either
+    assert blocked and abs(x) <= 1e-12  # pulled both ways: it comes no closer to either
 
 
 def _run(q, goal, veer, steps, R=0.3, dt=0.1, vmax=1.0):

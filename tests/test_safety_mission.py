@@ -97,3 +97,52 @@ def test_the_compiled_backend_refuses_the_filter_and_auto_takes_numpy():
     with pytest.raises(InputError, match="numpy"):
         _run(_dense(0), SAFETY, backend="fused")
     assert _run(_dense(0), SAFETY, backend="auto").backend == "numpy"
+
+
+SCENARIO = """name = "dense-12"
+robots = 12
+vertices = [0, 3, 6, 9]
+shape = "regular:4"
+radius = 1.06
+[formation]
+alpha = 2.0
+dt = 0.05
+[initial]
+positions = {positions}
+"""
+
+
+def _cli(capsys, *args):
+    from polyformation.cli import main
+
+    capsys.readouterr()
+    rc = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_polyform_run_with_the_safety_radius_keeps_it_and_says_so(tmp_path, capsys):
+    import json
+
+    path = tmp_path / "dense.toml"
+    path.write_text(SCENARIO.format(positions=_dense(0).round(6).tolist()))
+    rc, out, err = _cli(capsys, "run", path, "--skip-estimation", "--max-speed", 1.0,
+                        "--safety-radius", R, "--json", "--quiet")
+    assert rc == 0, err
+    s = json.loads(out)
+    assert s["kind"] == "mission" and s["backend"]["formation"] == "numpy"
+    assert s["safety"]["radius"] == R and s["safety"]["closest"] >= R * (1 - 1e-8)
+    assert s["safety"]["sensing"] == pytest.approx(R + 2 * 1.0 * DT)
+    assert s["final_vertex_error"] < 1e-3
+    rc, out, err = _cli(capsys, "run", path, "--skip-estimation", "--max-speed", 1.0,
+                        "--safety-radius", R, "--quiet")
+    assert rc == 0 and "safety filter: radius 0.25 m" in out and "closest pair" in out
+    # refused, one line each: no speed limit; a sensing radius under the least it needs
+    rc, out, err = _cli(capsys, "run", path, "--safety-radius", R, "--quiet")
+    assert rc == 2 and "speed limit" in err and len(err.strip().splitlines()) == 1
+    rc, out, err = _cli(capsys, "run", path, "--max-speed", 1.0, "--safety-radius", R,
+                        "--sensing-radius", 0.3, "--quiet")
+    assert rc == 2 and "under 0.35 m" in err and len(err.strip().splitlines()) == 1
+    rc, out, err = _cli(capsys, "run", path, "--max-speed", 1.0, "--safety-radius", R,
+                        "--backend", "fused", "--quiet")
+    assert rc == 2 and "numpy" in err and len(err.strip().splitlines()) == 1

@@ -187,6 +187,26 @@ CRASH = typer.Option(None, "--crash", help="ROBOT@STEP: the robot stops moving a
 PERTURBATION_SEED = typer.Option(None, "--perturbation-seed", help="seed of noise and losses")
 
 
+SAFETY_RADIUS = typer.Option(None, "--safety-radius", help="every robot keeps this far from "
+                            "the robots it senses (the safety filter; needs --max-speed) [m]")
+
+
+SENSING_RADIUS = typer.Option(None, "--sensing-radius", help="the safety filter senses the "
+                              "robots within this (default: the least it needs) [m]")
+
+
+def _safety_changes(safety_radius, sensing_radius) -> dict:
+    """The ``[safety]`` keys given on the command line."""
+    out = {}
+    for flag, key, value in (("--safety-radius", "radius", safety_radius),
+                             ("--sensing-radius", "sensing_radius", sensing_radius)):
+        if value is not None:
+            if not (value > 0 and value < float("inf")):
+                raise InputError(f"{flag} must be a finite number > 0, got {value}")
+            out[key] = value
+    return out
+
+
 STALE_MESSAGES = typer.Option(None, "--stale-messages", help="reuse | alternate: what a robot "
                              "of a chain being counted does with a delayed or stale message")
 

@@ -124,6 +124,11 @@ def _print_mission(result, summary) -> None:
                             f"within tolerance {summary['tolerance']:g} from step {conv} "
                             f"(t = {conv * result.dt:.4g} s) to the end")
           + f"; final vertex error {summary['final_vertex_error']:.3g} m")
+    sf = summary.get("safety")
+    if sf:
+        print(f"safety filter: radius {sf['radius']:g} m, sensing {sf['sensing']:.3g} m; "
+              f"closest pair {sf['closest']:.4g} m; it changed a velocity at "
+              f"{sf['acted']} robot-instants, found none safe at {sf['blocked']}")
 
 
 def _print_run(result, summary, scenario) -> None:

@@ -19,8 +19,9 @@ from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..sim.simulation import BACKENDS
 from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY,
-                     PERTURBATION_SEED, STALE_MESSAGES, _check_stale_messages, _emit_json,
-                     _finite_positive, _perturbation_changes, _progress, app)
+                     PERTURBATION_SEED, SAFETY_RADIUS, SENSING_RADIUS, STALE_MESSAGES,
+                     _check_stale_messages, _emit_json, _finite_positive,
+                     _perturbation_changes, _progress, _safety_changes, app)
 from .printing import _estimate_result, _print_estimate, print_result
 
 
@@ -233,6 +234,8 @@ def run(
     crash: Optional[list[str]] = CRASH,
     perturbation_seed: Optional[int] = PERTURBATION_SEED,
     stale_messages: Optional[str] = STALE_MESSAGES,
+    safety_radius: Optional[float] = SAFETY_RADIUS,
+    sensing_radius: Optional[float] = SENSING_RADIUS,
     law: Optional[str] = typer.Option(None, help="formation law (a new law gets its own "
                                       "gains): " + FORMATION_LAWS.help()),
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
@@ -252,6 +255,9 @@ def run(
         law = FORMATION_LAWS.canonical(law)
     sc = scenario_with_options(scenario, shape, radius, polygon, robots, vertices,
                                changes, stale_messages, max_steps, law, strategy)
+    safety = _safety_changes(safety_radius, sensing_radius)
+    if safety:
+        sc = sc.replace(safety=safety)
     if out is not None:
         check_writable(out)
     with _progress(not quiet, f"running {sc.name or scenario}",

@@ -64,6 +64,7 @@ from ..model.shapes import (
 )
 from ..model.topology import check_events
 from .builtin import BUILTIN, BUILTIN_ABOUT, builtin_names
+from .safety_config import SafetyConfig
 from .scenario_edit import read_positions, replace_keys, with_formation_law
 
 if sys.version_info >= (3, 11):
@@ -79,6 +80,7 @@ __all__ = [
     "PerturbationsConfig",
     "CrashConfig",
     "FlightConfig",
+    "SafetyConfig",
     "BUILTIN",
     "BUILTIN_ABOUT",
     "builtin_names",
@@ -278,6 +280,7 @@ class Scenario(_Strict):
     initial: InitialConfig = Field(default_factory=InitialConfig)
     perturbations: PerturbationsConfig = Field(default_factory=PerturbationsConfig)
     flight: FlightConfig = Field(default_factory=FlightConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
     events: list[dict] = Field(
         default_factory=list,
         description="[[events]] tables, each with a formation `step` and one of `leave = ID`, "
@@ -340,6 +343,7 @@ class Scenario(_Strict):
         self._r_star = check_r_star(r_star, ring.m)
         self._law_gains(ring)
         self.perturbations.model()  # one line for an impossible combination
+        self.safety_model()
         pos = self.initial.positions
         if isinstance(pos, list):
             if len(pos) != self.robots:
@@ -383,8 +387,14 @@ class Scenario(_Strict):
 
     @property
     def is_mission(self) -> bool:
-        """Whether the scenario needs the mission engine (perturbations or events)."""
-        return bool(self._events) or self.perturbations.model().active
+        """Whether the scenario needs the mission engine (perturbations, events or the
+        safety filter)."""
+        return bool(self._events) or self.perturbations.model().active or self.safety.active
+
+    def safety_model(self):
+        """The safety filter (``model.barrier.Safety``) under the scenario's speed limit and
+        clock, or None."""
+        return self.safety.model(self.perturbations.max_speed, self.formation.dt)
 
     def replace(self, changes: Optional[dict] = None, /, **keys) -> "Scenario":
         """A copy with some keys replaced, validated like the file; the one way a scenario is

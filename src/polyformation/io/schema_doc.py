@@ -21,6 +21,7 @@ from .scenario import (
     FormationConfig,
     InitialConfig,
     PerturbationsConfig,
+    SafetyConfig,
     Scenario,
 )
 
@@ -83,13 +84,13 @@ def scenario_reference() -> str:
         "",
         head,
         *_rows(Scenario, skip=("estimation", "formation", "initial", "perturbations",
-                               "flight", "events")),
+                               "flight", "safety", "events")),
         "",
     ]
     for title, model in (("[estimation]", EstimationConfig), ("[formation]", FormationConfig),
                          ("[initial]", InitialConfig), ("[perturbations]", PerturbationsConfig),
                          ("[[perturbations.crashes]]", CrashConfig),
-                         ("[flight]", FlightConfig)):
+                         ("[flight]", FlightConfig), ("[safety]", SafetyConfig)):
         parts += [f"## `{title}`", "", (model.__doc__ or "").strip(), "", head, *_rows(model), ""]
     parts += [
         "## `[[events]]`",

@@ -17,9 +17,9 @@ The problem, ``min |u - u_ref|^2`` over the half-planes ``a_k . u >= b_k`` and t
 reference, its projections onto each boundary line and onto the circle, the lines' pairwise
 intersections and the lines' intersections with the circle (an optimum has at most two active
 constraints). ``project`` enumerates them: exact, no iteration, no solver. Where no point is
-feasible (robots already closer than ``R``, or cornered), the half-planes that ask to move
-away are relaxed to ``a_k . u >= 0`` (not closer), which holding still satisfies; the robot is
-then reported blocked. Robots that hold each other up (two head on: each may only slide
+feasible (robots already closer than ``R``, or cornered), the robot heads away from what it is
+too close to, the half-planes that ask to move away are relaxed to ``a_k . u >= 0`` (not
+closer), which holding still satisfies, and the robot is reported blocked. Robots that hold each other up (two head on: each may only slide
 sideways, and neither has a reason to) are stuck; a stuck robot veers to its right
 (``stuck_count``, ``veered``), every robot the same way, and the two pass.
 
@@ -148,8 +148,9 @@ def safe_velocity(ux, uy, rel, m, radius, dt, vmax, px, py, arena, margin, A, b)
     ``arena`` (``x0, x1, y0, y1``, each wall ``margin`` away; an empty arena: none) and under
     ``vmax`` (``<= 0``: no limit). ``A``, ``b``: scratch for ``m + 4`` half-planes. Returns
     ``(x, y, acted, blocked)``: whether the filter changed the command, and whether no
-    velocity met every constraint (then the pairs that ask it to move away only ask it not
-    to come closer, which holding still meets).
+    velocity met every constraint (then it heads away from the robots already inside the
+    radius and the walls already passed, and the constraints that ask it to move away only
+    ask it not to come closer, which holding still meets).
 
     Examples
     --------
@@ -171,9 +172,17 @@ def safe_velocity(ux, uy, rel, m, radius, dt, vmax, px, py, arena, margin, A, b)
             k += 1
     x, y, ok = project(ux, uy, A, b, k, vmax)
     blocked = not ok
-    if blocked:  # already too close, or cornered: at least come no closer
+    if blocked:  # already too close, or cornered: head away, and come no closer
+        ax, ay = 0.0, 0.0
         for j in range(k):
+            if b[j] > 0.0:  # a pair already inside the radius, a wall already passed
+                n = math.sqrt(A[j, 0] * A[j, 0] + A[j, 1] * A[j, 1])
+                ax, ay = ax + A[j, 0] / n, ay + A[j, 1] / n
             b[j] = min(b[j], 0.0)
+        n = math.sqrt(ax * ax + ay * ay)
+        if n > 0.0:
+            speed = vmax if vmax > 0.0 else math.sqrt(ux * ux + uy * uy)
+            ux, uy = speed * ax / n, speed * ay / n
         x, y, ok = project(ux, uy, A, b, k, vmax)
     return x, y, (x != ux or y != uy), blocked
 
@@ -201,17 +210,22 @@ VEER = math.pi / 4
 def stuck_count(stuck, ux, uy, x, y):
     """The instants a robot has been stuck, after an instant at which the filter turned its
     command ``(ux, uy)`` into ``(x, y)``: one more where it kept less than ``STUCK_SHARE`` of
-    the command's speed, else none.
+    the command's speed; else one less while it veers (it veers about as long as it was held
+    up), or none.
 
     Examples
     --------
     >>> stuck_count(3, 1.0, 0.0, 0.01, 0.0), stuck_count(3, 1.0, 0.0, 0.5, 0.0)
     (4, 0)
+    >>> stuck_count(9, 1.0, 0.0, 0.5, 0.0)  # veering, and moving: it goes on veering
+    8
     """
     want = math.sqrt(ux * ux + uy * uy)
     got = math.sqrt(x * x + y * y)
     if want > 0.0 and got < STUCK_SHARE * want:
         return stuck + 1
+    if stuck >= STUCK_AFTER:  # veering: it goes on a while, as long as it was held up
+        return stuck - 1
     return 0
 
 

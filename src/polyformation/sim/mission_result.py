@@ -178,6 +178,10 @@ class MissionResult:
             "recovery": self.recovery(),
             "converged_instant": None if conv < 0 else conv,
             "tolerance": self.tolerance,
+            "safety": None if self.safety is None else {
+                **{k: self.safety[k] for k in ("radius", "sensing", "margin", "acted",
+                                              "blocked")},
+                "closest": self.safety["closest"][0]},
         })
 
     def plot(self):

@@ -462,7 +462,8 @@ def _mission(sc: Scenario, ring, r_star, q0, checks, skip_estimation, force, rec
                           counts=ring.chain_sizes if skip_estimation else None,
                           record_every=record_every, progress=progress,
                           stop_when_formed=stop_when_formed, per_robot=backend == "per_robot",
-                          backend="auto" if backend == "per_robot" else backend)
+                          backend="auto" if backend == "per_robot" else backend,
+                          safety=sc.safety_model())
     res.name = sc.name
     res.stable = stable[0]
     return res
