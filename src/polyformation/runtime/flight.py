@@ -350,7 +350,7 @@ def _checked(scenario, force: bool) -> tuple[Scenario, list]:
     sc = load_scenario(scenario)
     if sc.is_mission:
         raise InputError("polyform fly flies the paper's two phases: a scenario with "
-                         "perturbations or events runs with polyform run")
+                         "perturbations, events or a [safety] filter runs with polyform run")
     checks = scenario_checks(sc)
     if not force:
         require_stable(sc.ring(), checks)

@@ -168,8 +168,9 @@ def parse_fault(kind: str, text: str) -> Fault:
 
 def _check(sc: Scenario, faults, force: bool):
     if sc.is_mission:
-        raise InputError("swarm runs a scenario without [perturbations] or [[events]] (the "
-                         "network brings its own; faults come from --kill and --join)")
+        raise InputError("swarm runs a scenario without [perturbations], [[events]] or "
+                         "[safety] (the network brings its own perturbations; faults come "
+                         "from --kill and --join; robot processes have no safety filter yet)")
     ring, r_star = sc.ring(), sc.desired_r_star()
     checks = scenario_checks(sc)
     if not force:

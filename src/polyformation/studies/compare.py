@@ -145,7 +145,7 @@ def compare(scenario, *, max_speed: float | None = 1.0, skip_estimation: bool = 
     sc = load_scenario(scenario)
     if sc.is_mission:
         raise InputError("polyform compare compares the laws on a plain scenario: leave out "
-                         "its perturbations and events")
+                         "its perturbations, events and [safety]")
     if max_speed is not None and not (np.isfinite(max_speed) and max_speed > 0):
         raise InputError(f"--max-speed must be a finite number > 0, got {max_speed}")
     q0, places = sc.initial_positions(), final_places(sc)
