@@ -13,6 +13,7 @@ from polyformation.model.perturb import Perturbations
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.model.shapes import shape_polygon
 from polyformation.sim.mission import run_mission
+from test_barrier import _dense_start
 
 RING = Ring(12, (0, 3, 6, 9))
 R_STAR = r_star_from_polygon(shape_polygon("regular:4", 1.5))
@@ -23,13 +24,7 @@ FAST_COUNT = EstimationConfig(alpha=0.5, dt=0.01)
 
 
 def _dense(seed, n=12, spread=1.0, gap=0.3):
-    rng = np.random.default_rng(seed)
-    q = []
-    while len(q) < n:
-        p = rng.uniform(-spread, spread, 2)
-        if all(np.linalg.norm(p - o) >= gap for o in q):
-            q.append(p)
-    return np.array(q)
+    return _dense_start(np.random.default_rng(seed), n, gap, spread)
 
 
 def _closest(res):
