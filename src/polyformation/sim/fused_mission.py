@@ -32,6 +32,7 @@ True
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -498,7 +499,7 @@ class _Passes:
                            np.ascontiguousarray(world.crashed),
                            np.asarray(topo.vertices, dtype=np.int64), vlist,
                            np.ascontiguousarray(topo.r_star, dtype=float))
-        self.windows = world.windows(cap)
+        self.windows = _windows(world.pp.rule, world.pp.delta_e, world.pp.sigma_e, cap)
         self.ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
         self.law = law_functions(world.pp.law)
 
@@ -531,6 +532,17 @@ class _Passes:
               Logs(errs, formed if self.may_stop else np.zeros((1, B), dtype=np.int8),
                    last_bad, last_err, fin_i, fin_f, nfin, self.ignore, marks), *self.law)
         return out
+
+
+@functools.lru_cache(maxsize=16)
+def _windows(rule, delta: float, sigma: int, cap: int) -> np.ndarray:
+    """The stopping rule's window for every integer estimate up to ``4 cap + 64`` (the
+    kernel's table, which it only reads: the same for every mission with this rule, step and
+    ``cap``)."""
+    top = 4 * cap + 64
+    out = np.array([rule.window(c, delta, sigma) if c >= 1 else np.iinfo(np.int64).max
+                    for c in range(top)], dtype=np.int64)
+    return out
 
 
 def _whole(marks, k1: int, k: int, code: int) -> bool:

@@ -345,8 +345,11 @@ class _Mission:
 
     def log_finals(self, k: int, done, capped) -> None:
         view = {name: self.robots.get(name) for name in ("count", "last_x", "started", "trigger")}
+        chains = {}
         for b, r in zip(*np.nonzero(done | capped)):
-            u, size = self.chain_of(int(r))
+            if r not in chains:
+                chains[r] = self.chain_of(int(r))
+            u, size = chains[r]
             val = view["last_x"][b, r]
             self.estimates.append({
                 "run": int(b), "chain": [int(u), int(r)], "robots": int(size),
@@ -387,17 +390,6 @@ class _Mission:
         self.Q = np.where(moving, laws.move(self.Q, box.v, self.dt), self.Q)
         return True
 
-    def windows(self, cap: int) -> np.ndarray:
-        """The stopping rule's window for every integer estimate up to ``4 cap + 64`` (the
-        compiled kernel's table)."""
-        if getattr(self, "_windows", None) is None:
-            pp = self.pp
-            top = 4 * cap + 64
-            self._windows = np.array([pp.rule.window(c, pp.delta_e, pp.sigma_e) if c >= 1
-                                      else np.iinfo(np.int64).max for c in range(top)],
-                                     dtype=np.int64)
-        return self._windows
-
     def _chunk_end(self, k: int) -> int:
         short = self.E is None or self.stop_when_formed
         ends = [self.horizon, (k // self.rec_every + 1) * self.rec_every,
@@ -420,8 +412,11 @@ class _Mission:
             ignore[[self.topo.pred[x], self.topo.succ[x]]] = True
         k2, code, finals = run_chunk(self, k, self._chunk_end(k), may_stop=may_stop,
                                      ignore=ignore)
+        chains = {}  # (the ring does not change within a call)
         for kk, b, r, cnt, val, started, forced, trig in finals:
-            u, size = self.chain_of(r)
+            if r not in chains:
+                chains[r] = self.chain_of(r)
+            u, size = chains[r]
             self.estimates.append({"run": b, "chain": [int(u), r], "robots": int(size),
                                    "estimate": cnt, "value": val, "started": started,
                                    "stopped": kk, "trigger": trig, "forced": forced})
