@@ -295,10 +295,11 @@ def test_crazyflow_after_scipy_without_its_flag_is_one_line(monkeypatch):
 
 
 class _Drifting(Body):
-    """A body whose drones drift away from their setpoints once the formation starts."""
+    """A body whose drones drift away from their setpoints once the formation starts (at
+    0.5 m/s, under the speed limit: the arena is what is broken)."""
 
     def _setpoint(self, t, pos, vel, phase):
-        self.drift = getattr(self, "drift", 0.0) + (0.05 if phase == "formation" else 0.0)
+        self.drift = getattr(self, "drift", 0.0) + (0.01 if phase == "formation" else 0.0)
         return pos + np.array([self.drift, 0.0, 0.0])
 
 

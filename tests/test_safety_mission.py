@@ -143,12 +143,13 @@ def test_polyform_run_with_the_safety_radius_keeps_it_and_says_so(tmp_path, caps
     assert rc == 2 and "numpy" in err and len(err.strip().splitlines()) == 1
 
 
-def test_fly_swarm_and_compare_refuse_a_scenario_with_the_filter(tmp_path, capsys):
-    """They do not run the filter yet: refused with one line naming [safety], not flown or
-    swarmed without it."""
+def test_swarm_and_compare_refuse_a_scenario_with_the_filter(tmp_path, capsys):
+    """They do not run the filter yet: refused with one line naming [safety], not swarmed or
+    compared without it (fly flies it: tests/test_flight_safety.py; not with perturbations)."""
     path = tmp_path / "dense.toml"
     path.write_text(SCENARIO.format(positions=_dense(0).round(6).tolist())
                     + "[perturbations]\nmax_speed = 1.0\n[safety]\nradius = 0.25\n")
-    for cmd in ("fly", "swarm", "compare"):
+    for cmd, word in (("fly", "perturbations"), ("swarm", "[safety]"),
+                      ("compare", "[safety]")):
         rc, out, err = _cli(capsys, cmd, path)
-        assert rc == 2 and "[safety]" in err and len(err.strip().splitlines()) == 1, (cmd, err)
+        assert rc == 2 and word in err and len(err.strip().splitlines()) == 1, (cmd, err)

@@ -154,6 +154,14 @@ def swarm(
         print(f"wrote {len(written)} files to {out}")
 
 
+FLIGHT_FILTER = typer.Option(None, "--filter/--no-filter", help="each drone's safety filter "
+                             "keeps the safety radius (default on)")
+FLIGHT_SENSING = typer.Option(None, "--sensing-radius", help="the filter senses the drones "
+                              "within this [m]")
+FILTER_MARGIN = typer.Option(None, "--filter-margin", help="kept beyond the safety radius [m] "
+                             "(default: the body's lag)")
+
+
 @app.command()
 def fly(
     scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
@@ -167,6 +175,9 @@ def fly(
     arena: Optional[str] = typer.Option(None, help="X0,X1,Y0,Y1 [m]: no drone may leave it"),
     safety_radius: Optional[float] = typer.Option(None, "--safety-radius",
                                                   help="no two drones closer than this [m]"),
+    safety_filter: Optional[bool] = FLIGHT_FILTER,
+    sensing_radius: Optional[float] = FLIGHT_SENSING,
+    filter_margin: Optional[float] = FILTER_MARGIN,
     uris: Optional[str] = typer.Option(None, help="comma-separated Crazyflie URIs, one per "
                                        "robot in ring order (cflib)"),
     strategy: Optional[str] = typer.Option(None, help="estimation strategy: "
@@ -187,9 +198,10 @@ def fly(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Fly a scenario: takeoff, estimation, formation, hover, landing, on simulated or real
-    Crazyflies. The flight is first predicted with the kinematic body and refused (exit 2)
-    when a drone would leave the arena, come closer than the safety radius or pass the speed
-    limit."""
+    Crazyflies. Each drone's safety filter keeps the safety radius (--no-filter: off). The
+    flight is first predicted with the kinematic body and refused (exit 2) when a drone would
+    leave the arena, come closer than the safety radius or pass the speed limit; in flight, a
+    breach of any of them lands every drone (exit 1)."""
     from ..runtime.body import BodyError
     from ..runtime.flight import fly as run_flight
     from ..sim.simulation import expected_steps
@@ -200,6 +212,8 @@ def fly(
         check_writable(out)
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
               "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
+              "safety_filter": safety_filter, "sensing_radius": sensing_radius,
+              "filter_margin": filter_margin,
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
     backend = _flight_body(body, backend)
     sc = _load_any_scenario(scenario).replace(

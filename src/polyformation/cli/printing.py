@@ -183,6 +183,11 @@ def _print_flight(s: dict) -> None:
           f"{s['max_speed_m_s']:.2f} m/s (commanded {s['max_commanded_speed_m_s']:.2f}), "
           f"tracking error up to {s['max_tracking_error_m'] * 100:.1f} cm horizontally and "
           f"{s['max_height_error_m'] * 100:.1f} cm in height")
+    sf = s.get("safety_filter")
+    print("safety filter: off" if not sf else
+          f"safety filter: radius {sf['radius']:g} m + margin {sf['margin']:g} m, sensing "
+          f"{sf['sensing']:.3g} m; it changed a command at {sf['acted']} drone-instants, "
+          f"found none safe at {sf['blocked']}")
 
 
 def _print_swarm(s: dict) -> None:

@@ -57,6 +57,25 @@ BUILTIN: dict[str, dict] = {
                    "safety_radius": 0.25,
                    "uris": [f"radio://0/80/2M/E7E7E7E70{i}" for i in range(7)]},
     },
+    # Beyond the paper: 8 Crazyflies that start on the square they form, but twisted (vertex
+    # robots 2 and 6 swapped, each robot between two vertex robots at their midpoint, so that
+    # counting barely moves them): robots 2 and 6 go head on through the centre, 1 and 7, 3
+    # and 5 swap places. The preflight refuses it without the safety filter (two drones would
+    # come within the safety radius); with it (the default) it flies.
+    "crossing-8": {
+        "name": "crossing-8",
+        "robots": 8,
+        "vertices": [0, 2, 4, 6],
+        "r_star": [[0, -2], [2, 0], [0, 2], [-2, 0]],
+        "estimation": {"strategy": "latest", "alpha": 0.1, "dt": 1.0, "excitation": [0.5, 0]},
+        "formation": {"sigma": 1, "alpha": 0.2, "dt": 0.2, "tolerance": 0.01,
+                      "max_steps": 1500},
+        "initial": {"positions": [[1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1], [0, 1], [1, 1],
+                                  [1, 0]]},
+        "flight": {"height": 1.0, "max_speed": 1.0, "arena": [-2.0, 2.0, -2.0, 2.0],
+                   "safety_radius": 0.25,
+                   "uris": [f"radio://0/80/2M/E7E7E7E70{i}" for i in range(8)]},
+    },
 }
 
 
@@ -66,6 +85,8 @@ BUILTIN_ABOUT: dict[str, str] = {
     "triangle-7": "the paper's Section V-C experiment: 7 robots forming a triangle",
     "crazyflie-7": "triangle-7 laid out for 7 Crazyflies in a 4 m room; polyform fly's "
                    "default",
+    "crossing-8": "8 Crazyflies on a twisted square whose straight paths cross; it flies "
+                  "with the safety filter only",
 }
 
 

@@ -189,14 +189,22 @@ class InitialConfig(_Strict):
 
 class FlightConfig(_Strict):
     """``[flight]``: how ``polyform fly`` flies the scenario (its flags ``--height``,
-    ``--max-speed``, ``--arena``, ``--safety-radius``, ``--uris`` and ``--setpoint-hz`` replace
-    the keys they name)."""
+    ``--max-speed``, ``--arena``, ``--safety-radius``, ``--sensing-radius``, ``--no-filter``,
+    ``--uris`` and ``--setpoint-hz`` replace the keys they name)."""
 
     height: float = Field(1.0, description="flight height in m")
     max_speed: float = Field(1.0, description="largest commanded speed allowed, m/s")
     arena: Optional[tuple[float, float, float, float]] = Field(
         None, description="x0, x1, y0, y1 in m: no drone may leave it (none: unbounded)")
     safety_radius: float = Field(0.25, description="no two drones closer than this, m")
+    safety_filter: bool = Field(True, description="each drone filters its commanded velocity "
+                                "to keep safety_radius + filter_margin from the drones it "
+                                "senses (robot.safety; a [safety] table replaces it)")
+    filter_margin: Optional[float] = Field(None, ge=0, allow_inf_nan=False, description=(
+        "kept beyond the safety radius by the filter, m (default: the body's tracking lag, "
+        "0 kinematic, 0.2 crazyflow and cflib)"))
+    sensing_radius: Optional[float] = Field(None, gt=0, allow_inf_nan=False, description=(
+        "the filter senses the drones within this, m (default: the least for its guarantee)"))
     uris: Optional[list[str]] = Field(None, description="one Crazyflie URI per robot (cflib)")
     setpoint_hz: float = Field(50.0, description="setpoints streamed per second")
     takeoff_s: float = Field(2.0, description="takeoff duration, s")
@@ -343,7 +351,8 @@ class Scenario(_Strict):
         self._r_star = check_r_star(r_star, ring.m)
         self._law_gains(ring)
         self.perturbations.model()  # one line for an impossible combination
-        self.safety_model()
+        if self.perturbations.max_speed is not None or "flight" not in self.model_fields_set:
+            self.safety_model()  # (a flight's [safety] is checked under the flight's limit)
         pos = self.initial.positions
         if isinstance(pos, list):
             if len(pos) != self.robots:

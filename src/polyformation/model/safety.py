@@ -98,7 +98,7 @@ def check_segment(p0, p1, v, lim: Limits) -> Violation | None:
     p1 = np.asarray(p1, dtype=float)
     if lim.max_speed is not None:
         speed = np.linalg.norm(np.asarray(v, dtype=float), axis=-1)
-        bad = np.flatnonzero(speed > lim.max_speed)
+        bad = np.flatnonzero(speed > lim.max_speed * (1 + 1e-9))  # (at the limit: allowed)
         if bad.size:
             i = int(bad[np.argmax(speed[bad])])
             return Violation("speed", i, None, float(speed[i]))

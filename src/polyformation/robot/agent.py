@@ -25,6 +25,7 @@ from .. import defaults
 from ..model import laws
 from ..model.ring import Ring
 from .program import Inbox, Params, Robot, counted
+from .safety import guard
 
 __all__ = ["RobotRing"]
 
@@ -39,8 +40,11 @@ class RobotRing:
 
     def __init__(self, ring: Ring, q0, *, strategy: str = defaults.ESTIMATION_STRATEGY,
                  alpha: float = defaults.ESTIMATION_ALPHA, dt: float = defaults.ESTIMATION_DT,
-                 excitation=defaults.EXCITATION) -> None:
+                 excitation=defaults.EXCITATION, safety=None, max_speed=None) -> None:
         self.ring = ring
+        # the formation phase's safety filter (model.barrier.Safety) and the speed limit
+        # that it and the law keep
+        self.safety, self.max_speed = safety, max_speed
         self.strategy = strategy
         self.alpha, self.dt = alpha, dt
         self.q = np.array(q0, dtype=float)
@@ -50,8 +54,10 @@ class RobotRing:
                              anchor=i == ring.anchor, counting=True) for i in range(ring.n)]
         self.k = 0
 
-    def instant(self, q) -> np.ndarray:
+    def instant(self, q, sensed=None) -> np.ndarray:
         """One instant of every robot's program at the sensed positions ``q`` ``(n, 2)``.
+        ``sensed``: ``(rel, count)``, the robots each one senses for its safety filter
+        (``robot.safety``; ``rel`` ``(n, K, 2)``), which then filters the velocity it flies.
 
         Returns the velocities the bodies fly over the coming interval (each robot's command
         decided at the instant before, the paper's ``v(k)``); the robots decide ``v(k + 1)``
@@ -60,6 +66,13 @@ class RobotRing:
         """
         n = self.ring.n
         q = np.asarray(q, dtype=float)
+        self.filtered = np.zeros(n, dtype=bool)  # whose velocity the filter changed now
+        if sensed is not None:
+            rel, count = sensed
+            for i, r in enumerate(self.robots):
+                before = int(r.state.acted[0])
+                guard(r.state, q[i:i + 1], rel[i:i + 1], count[i:i + 1], r.p)
+                self.filtered[i] = int(r.state.acted[0]) > before
         boxes = [r.outbox() for r in self.robots]
         v_fly = np.array([r.state.V[0] for r in self.robots])
         for i, r in enumerate(self.robots):
@@ -132,15 +145,17 @@ class RobotRing:
             self._formation = key
             fp = Params.make(delta_e=self.params.delta_e, dt=dt, strategy=self.strategy,
                              alpha_f=alpha, sigma_f=sigma, silence=0,
-                             excitation=self.params.exc, law_f=law, beta_f=beta)
+                             excitation=self.params.exc, law_f=law, beta_f=beta,
+                             safety=self.safety, max_speed=self.max_speed)
             for r in self.robots:
                 r.p = fp
 
     def formation_instant(self, q, sigma: int, alpha: float, dt: float, law: str = "paper",
-                          beta: float = 0.0) -> np.ndarray:
-        """``instant`` in the formation phase (after ``start_formation``)."""
+                          beta: float = 0.0, sensed=None) -> np.ndarray:
+        """``instant`` in the formation phase (after ``start_formation``); ``sensed``: what
+        the robots' safety filter senses (with ``safety`` given)."""
         self._use_formation(sigma, alpha, dt, law, beta)
-        return self.instant(q)
+        return self.instant(q, sensed if self.safety is not None else None)
 
     def step_formation(self, sigma: int, alpha: float, dt: float, law: str = "paper",
                        beta: float = 0.0) -> None:

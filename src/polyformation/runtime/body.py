@@ -86,6 +86,9 @@ class Body:
         self.ref = np.zeros((self.n, 3))
         self.flown = np.zeros((self.n, 3))
         self.log = FlightLog()
+        #: Called as ``on_setpoint(t, phase, flown)`` after every setpoint (the flight's
+        #: monitor); what it raises ends the flight.
+        self.on_setpoint = None
 
     def start(self, q0) -> None:
         """The drones stand on the ground at ``q0`` ``(n, 2)``; the clock starts."""
@@ -110,7 +113,9 @@ class Body:
                 pos = p0 + v * tau
             self.flown = self._setpoint(t0 + tau, pos, v, phase)
             self.log.add(t0 + tau, phase, pos, v, self.flown)
-        self.ref, self.t = pos, t0 + duration
+            self.ref, self.t = pos, t0 + tau  # (an error from here on lands from here)
+            if self.on_setpoint is not None:
+                self.on_setpoint(self.t, phase, self.flown)
 
     def position(self) -> np.ndarray:
         """Where the drones are ``(n, 3)``, as the robots sense it."""

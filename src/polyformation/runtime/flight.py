@@ -42,6 +42,7 @@ from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
 from ..robot.agent import RobotRing
 from .body import PHASES, Body, BodyError, KinematicBody
+from .flight_safety import Monitor, flight_filter, sensed
 from ..sim.simulation import RunResult, result_from_instants, scenario_checks
 
 __all__ = ["fly", "predict", "FlightResult", "SafetyError", "BODIES", "BACKENDS",
@@ -63,6 +64,11 @@ class BodyKind(Variant):
     make: Callable = None
     simulated: bool = True
     dry_run: bool = False
+    #: Its closed loop, as the flight's safety filter allows for it: how far a drone goes on
+    #: towards its setpoint once its command stops (m), and how far its flown speed passes
+    #: its command's (a fraction).
+    lag_margin: float = 0.0
+    overshoot: float = 0.0
 
 
 def _kinematic(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
@@ -82,15 +88,24 @@ def _cflib(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
     return CflibBody(sc.flight.uris, sc.flight.setpoint_hz, dry_run=dry_run)
 
 
+#: A Crazyflie's closed loop as the safety filter allows for it, measured in crazyflow on
+#: crossing-8 (drones head on at up to 0.87 m/s; a drone the filter held starts its next path
+#: where it is): with a margin of 0.1 m two drones came 0.225 m apart (radius 0.25 m), with
+#: 0.2 m the closest were 0.336 m apart; the flown speed never passed 0.961 m/s (the takeoff's
+#: overshoot, 0.5 m/s commanded) against the 1 m/s limit, and 10 % is held for overshoot. A
+#: real Crazyflie is taken to be the same.
+CRAZYFLIE_LAG_MARGIN, CRAZYFLIE_OVERSHOOT = 0.2, 0.1
 #: Every body a flight can fly on (``polyform fly --body``).
 BODIES: Registry[BodyKind] = Registry("body")
 BODIES.register(BodyKind("kinematic", "the paper's integrator: each drone is where its "
                                       "setpoints put it", make=_kinematic))
 BODIES.register(BodyKind("crazyflow", "simulated Crazyflie quadrotors (crazyflow physics, the "
-                                      "crazyflie extra)", make=_crazyflow))
+                                      "crazyflie extra)", make=_crazyflow,
+                         lag_margin=CRAZYFLIE_LAG_MARGIN, overshoot=CRAZYFLIE_OVERSHOOT))
 BODIES.register(BodyKind("cflib", "real Crazyflies through Bitcraze's cflib (--uris), or the "
                                   "packets it would send (--dry-run)", make=_cflib,
-                         simulated=False, dry_run=True))
+                         simulated=False, dry_run=True, lag_margin=CRAZYFLIE_LAG_MARGIN,
+                         overshoot=CRAZYFLIE_OVERSHOOT))
 #: The names of ``BODIES`` (the former name of the registry).
 BACKENDS = BODIES.names()
 
@@ -175,6 +190,7 @@ class FlightResult:
             "height_m": self.info.get("height"),
             "mocap_noise_m": self.info.get("mocap_noise"),
             "forced": bool(self.info.get("forced", False)),
+            "safety_filter": self.info.get("safety"),
             "wall_s": self.info.get("wall_s"),
         })
 
@@ -227,28 +243,33 @@ def _estimate_record(swarm: RobotRing):
 
 
 def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int = 0,
-          progress=None, est_cap: int | None = None):
+          progress=None, est_cap: int | None = None, safety=None, speed=None,
+          filtered=None):
     """Takeoff, estimation, formation, hover and landing on ``body``. Returns the arrays
     ``result_from_instants`` takes. On any error every drone lands before it is raised.
 
     ``est_cap``: the ground station ends the estimation at this instant if some vertex robot
-    has not declared its count by then (its chain then uses its latest rounded estimate)."""
+    has not declared its count by then (its chain then uses its latest rounded estimate).
+    ``safety``: the drones' safety filter in the formation (``flight_safety``), which holds
+    their commands under ``speed``; what it did goes into ``filtered`` (a dict: ``acted``,
+    ``blocked``)."""
     ring, r_star, e, f, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.formation, sc.flight
     rng = np.random.default_rng(seed)
     n = ring.n
     swarm = RobotRing(ring, sc.initial_positions(), strategy=e.strategy, alpha=e.alpha, dt=e.dt,
-                  excitation=e.excitation)
+                      excitation=e.excitation, safety=safety,
+                      max_speed=speed if safety is not None else None)
     zero = np.zeros((n, 3))
-    state = {"phase": "ground", "instant": None}
 
-    def go(v, duration, phase, instant=None):
-        state.update(phase=phase, instant=instant)
+    def go(v, duration, phase, instant=None, at=None, which=None):
+        if which is not None and which.any():  # these start where they were sensed
+            body.ref = body.ref.copy()
+            body.ref[which, :2] = at[which]
         p0 = body.ref.copy()
         if guard is not None:
             guard(p0, p0 + v * duration, v, {"phase": phase, "instant": instant,
                                              "t": body.t + duration})
         body.follow(v, duration, phase)
-        _runtime_check(body, fl, state)
 
     def up(vxy):
         return np.column_stack([vxy, np.zeros(n)])
@@ -281,20 +302,8 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
         stopped = np.array([fi["instant"] if fi and not fi["forced"] else -1 for fi in finals])
         use = np.where(counts >= 1, counts, ring.chain_sizes)
         swarm.start_formation(r_star, use)
-        for j in range(int(f.max_steps) + 1):
-            q = _sense(body, noise, rng)
-            err = vertex_errors(ring, q, r_star).max()
-            moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
-            if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
-                Q.append(body.truth()[:, :2])
-                V.append(np.array([r.state.V[0] for r in swarm.robots]))
-                break
-            v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt), f.law,
-                                        float(f.beta or 0.0))
-            Q.append(body.truth()[:, :2]), V.append(v)
-            go(up(v), f.dt, "formation", K + j)
-            if progress is not None:
-                progress(1)
+        _formation(sc, body, swarm, lambda: _sense(body, noise, rng), go, safety, K, Q, V,
+                   progress)
         go(zero, fl.hover_s, "hover")
         z = body.ref[:, 2]
         go(np.column_stack([np.zeros((n, 2)), -z / fl.land_s]), fl.land_s, "land")
@@ -303,7 +312,37 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
         raise
     finally:
         body.stop()
+        if filtered is not None:
+            filtered.update(acted=int(sum(int(r.state.acted[0]) for r in swarm.robots)),
+                            blocked=int(sum(int(r.state.blocked[0]) for r in swarm.robots)))
     return (np.array(Q), np.array(V), np.array(value), np.array(ratio), counts, stopped, K)
+
+
+def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K: int, Q: list,
+               V: list, progress) -> None:
+    """The formation phase of ``_loop`` from instant ``K`` (``go`` flies an instant), with
+    the safety filter ``safety``; the true positions and the velocities flown go into ``Q``
+    and ``V``."""
+    ring, r_star, f = sc.ring(), sc.desired_r_star(), sc.formation
+    for j in range(int(f.max_steps) + 1):
+        q = sense()
+        err = vertex_errors(ring, q, r_star).max()
+        moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
+        if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
+            Q.append(body.truth()[:, :2])
+            V.append(np.array([r.state.V[0] for r in swarm.robots]))
+            break
+        v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt), f.law,
+                                    float(f.beta or 0.0),
+                                    sensed(q, safety) if safety is not None else None)
+        Q.append(body.truth()[:, :2]), V.append(v)
+        # a drone whose command the filter changed starts this instant's path where it is:
+        # lagging its path, it would go on after the filter stopped it (the kinematic body
+        # is where it was sensed: nothing changes there but the noise)
+        go(np.column_stack([v, np.zeros(ring.n)]), f.dt, "formation", K + j, at=q,
+           which=swarm.filtered if safety is not None else None)
+        if progress is not None:
+            progress(1)
 
 
 def _finals_or_latest(swarm: RobotRing, k: int) -> list[dict]:
@@ -320,23 +359,9 @@ def _finals_or_latest(swarm: RobotRing, k: int) -> list[dict]:
     return out
 
 
-def _runtime_check(body: Body, fl, state) -> None:
-    """A flown drone far outside the arena (by more than the safety radius) ends the flight."""
-    if fl.arena is None or isinstance(body, KinematicBody):
-        return
-    x0, x1, y0, y1 = fl.arena
-    m = fl.safety_radius
-    p = body.truth()
-    bad = np.flatnonzero((p[:, 0] < x0 - m) | (p[:, 0] > x1 + m) | (p[:, 1] < y0 - m)
-                         | (p[:, 1] > y1 + m))
-    if bad.size:
-        i = int(bad[0])
-        raise BodyError(f"drone {i} flew out of the arena (at {p[i, 0]:.2f}, {p[i, 1]:.2f}) "
-                        f"in the {state['phase']}; every drone landed")
-
-
 def _emergency_land(body: Body, fl) -> None:
     """Land every drone straight down from where its setpoint is, then stop."""
+    body.on_setpoint = None  # (the landing is not watched: it is what a breach leads to)
     try:
         z = np.maximum(body.ref[:, 2], 0.0)
         if np.any(z > 0):
@@ -348,9 +373,9 @@ def _emergency_land(body: Body, fl) -> None:
 
 def _checked(scenario, force: bool) -> tuple[Scenario, list]:
     sc = load_scenario(scenario)
-    if sc.is_mission:
-        raise InputError("polyform fly flies the paper's two phases: a scenario with "
-                         "perturbations, events or a [safety] filter runs with polyform run")
+    if sc.event_list() or sc.perturbations.model().active:
+        raise InputError("polyform fly flies the paper's two phases (and the safety filter): "
+                         "a scenario with perturbations or events runs with polyform run")
     checks = scenario_checks(sc)
     if not force:
         require_stable(sc.ring(), checks)
@@ -377,15 +402,34 @@ def predict(scenario, *, force: bool = False) -> FlightResult:
     return _predict(*_checked(scenario, force), force)
 
 
-def _predict(sc: Scenario, checks: list, force: bool) -> FlightResult:
+def _predict(sc: Scenario, checks: list, force: bool, kind: BodyKind | None = None
+             ) -> FlightResult:
+    """The kinematic prediction of a flight on ``kind`` (its filter allows for that body)."""
     fl = sc.flight
     body = KinematicBody(sc.robots, fl.setpoint_hz)
     guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
                                              max_speed=fl.max_speed))
-    raw = _loop(sc, body, guard=guard)
+    safety, speed = _filter_of(sc, kind)
+    filtered: dict = {}
+    raw = _loop(sc, body, guard=guard, safety=safety, speed=speed, filtered=filtered)
     return _result(sc, checks, body, raw, None, {"body": "kinematic",
                                                   "setpoint_hz": fl.setpoint_hz,
-                                                  "height": fl.height})
+                                                  "height": fl.height,
+                                                  "safety": _filter_info(safety, filtered)})
+
+
+def _filter_of(sc: Scenario, kind: BodyKind | None):
+    """The flight's safety filter and command speed limit on ``kind`` (``flight_filter``)."""
+    kind = kind or BODIES.get("kinematic")
+    return flight_filter(sc, kind.lag_margin, kind.overshoot)
+
+
+def _filter_info(safety, filtered: dict) -> dict | None:
+    """The summary's ``safety_filter``: what the drones kept and what the filter did."""
+    if safety is None:
+        return None
+    return {"radius": safety.radius, "margin": safety.margin, "sensing": safety.sensing,
+            **filtered}
 
 
 def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: bool = False,
@@ -432,18 +476,25 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
 
         check_uris(fl.uris, sc.robots)
     t0 = time.time()
-    pred = _predict(sc, checks, force)
+    pred = _predict(sc, checks, force, kind)
     if body is None:
         body = kind.make(sc, dry_run=dry_run, seed=seed)
     info = {"body": backend, "dry_run": dry_run,
             "uris": fl.uris if not kind.simulated else None, "setpoint_hz":
             fl.setpoint_hz, "height": fl.height, "mocap_noise": mocap_noise, "forced": force}
     k_pred = int(pred.run.estimation.steps)
+    safety, speed = _filter_of(sc, kind)
+    filtered: dict = {}
+    monitor = Monitor(fl.safety_radius, None if force else fl.max_speed, fl.arena,
+                      pairs=not force)
+    body.on_setpoint = monitor
     try:
         raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress,
-                    est_cap=max(2 * k_pred, k_pred + 100))
+                    est_cap=max(2 * k_pred, k_pred + 100), safety=safety, speed=speed,
+                    filtered=filtered)
     finally:
         body.close()
+    info["safety"] = _filter_info(safety, filtered)
     info["wall_s"] = time.time() - t0
     info.update(getattr(body, "describe", lambda: {})())
     res = _result(sc, checks, body, raw, pred.log, info)
