@@ -51,6 +51,16 @@ def test_a_dense_start_forms_without_breaking_the_radius(seed):
     assert res.final_error < FORM.tolerance
     per = _run(q0, SAFETY, per_robot=True)
     assert np.array_equal(per.positions, res.positions) and per.safety == res.safety
+    assert res.safety["held_up"] == 0  # formed: nobody is held up at the end
+
+
+def test_robots_held_up_at_the_end_are_reported():
+    """A run cut short while the filter holds robots up says how many (a jam is reported)."""
+    form = FormationConfig(alpha=2.0, dt=DT, max_steps=10)
+    res = run_mission(RING, R_STAR, _dense(0), formation=form, safety=SAFETY,
+                      counts=RING.chain_sizes, perturbations=Perturbations(max_speed=VMAX))
+    assert res.final_error > form.tolerance and res.safety["held_up"] == 2
+    assert res.summary()["safety"]["held_up"] == 2
 
 
 def test_counts_stay_exact_with_the_filter_on():

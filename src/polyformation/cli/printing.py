@@ -128,7 +128,9 @@ def _print_mission(result, summary) -> None:
     if sf:
         print(f"safety filter: radius {sf['radius']:g} m, sensing {sf['sensing']:.3g} m; "
               f"closest pair {sf['closest']:.4g} m; it changed a velocity at "
-              f"{sf['acted']} robot-instants, found none safe at {sf['blocked']}")
+              f"{sf['acted']} robot-instants, found none safe at {sf['blocked']}"
+              + (f"; {sf['held_up']} robots held up at the end (a jam)" if sf.get("held_up")
+                 else ""))
 
 
 def _print_run(result, summary, scenario) -> None:

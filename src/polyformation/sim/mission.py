@@ -484,8 +484,8 @@ class _Mission:
 
     def _safety(self) -> dict | None:
         """What the safety filter did: the closest any two robots of each run came (the
-        final positions included), and how many robot-instants it changed a velocity or
-        found every constraint out of reach."""
+        final positions included), how many robot-instants it changed a velocity or found
+        every constraint out of reach, and how many robots it held up at the end (a jam)."""
         s = self.pp.safety
         if s is None:
             return None
@@ -493,7 +493,8 @@ class _Mission:
         return {"radius": s.radius, "sensing": s.sensing, "margin": s.margin,
                 "closest": np.minimum(self.closest, closest).tolist(),
                 "acted": int(self.robots.get("acted").sum()),
-                "blocked": int(self.robots.get("blocked").sum())}
+                "blocked": int(self.robots.get("blocked").sum()),
+                "held_up": int((self.robots.get("stuck") > 0).sum())}
 
 
 def run_mission(

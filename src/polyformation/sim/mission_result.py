@@ -76,7 +76,8 @@ class MissionResult:
     #: The counting strategy.
     strategy: str | None = None
     #: What the safety filter did (``radius``, ``sensing``, ``margin``, each run's
-    #: ``closest`` pair, the robot-instants it ``acted`` and was ``blocked``), or None.
+    #: ``closest`` pair, the robot-instants it ``acted`` and was ``blocked``, the robots it
+    #: ``held_up`` at the end: a jam), or None.
     safety: dict | None = None
 
     @property
@@ -180,7 +181,7 @@ class MissionResult:
             "tolerance": self.tolerance,
             "safety": None if self.safety is None else {
                 **{k: self.safety[k] for k in ("radius", "sensing", "margin", "acted",
-                                              "blocked")},
+                                              "blocked", "held_up")},
                 "closest": self.safety["closest"][0]},
         })
 
