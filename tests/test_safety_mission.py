@@ -153,13 +153,21 @@ def test_polyform_run_with_the_safety_radius_keeps_it_and_says_so(tmp_path, caps
     assert rc == 2 and "numpy" in err and len(err.strip().splitlines()) == 1
 
 
-def test_swarm_and_compare_refuse_a_scenario_with_the_filter(tmp_path, capsys):
-    """They do not run the filter yet: refused with one line naming [safety], not swarmed or
-    compared without it (fly flies it: tests/test_flight_safety.py; not with perturbations)."""
+def test_swarm_refuses_a_scenario_with_the_filter_and_compare_runs_it(tmp_path, capsys):
+    """Robot processes do not run the filter yet: swarm refuses with one line naming
+    [safety], and fly refuses the speed limit's [perturbations] (it flies [safety] alone:
+    tests/test_flight_safety.py); compare runs the robot program's laws with the filter."""
     path = tmp_path / "dense.toml"
     path.write_text(SCENARIO.format(positions=_dense(0).round(6).tolist())
                     + "[perturbations]\nmax_speed = 1.0\n[safety]\nradius = 0.25\n")
-    for cmd, word in (("fly", "perturbations"), ("swarm", "[safety]"),
-                      ("compare", "[safety]")):
+    for cmd, word in (("fly", "perturbations"), ("swarm", "[safety]")):
         rc, out, err = _cli(capsys, cmd, path)
         assert rc == 2 and word in err and len(err.strip().splitlines()) == 1, (cmd, err)
+    rc, out, err = _cli(capsys, "compare", path, "--skip-estimation", "--json", "--quiet")
+    s = __import__("json").loads(out)
+    assert rc == 0 and s["safety"]["radius"] == R
+    rows = {r["law"]: r for r in s["rows"]}
+    assert rows["consensus"]["filtered"] is False and rows["consensus"]["closest_m"] < R
+    for law in ("paper", "fast"):
+        assert rows[law]["filtered"] and rows[law]["closest_m"] >= R * (1 - 1e-8), law
+        assert rows[law]["final_vertex_error"] < 1e-3

@@ -14,7 +14,8 @@ from .._version import __version__
 from ..errors import InputError
 from ..model.registry import notice
 from ..io.files import check_writable, check_writable_file
-from .common import _emit_json, _load_any_scenario, _load_or_run, _progress, app
+from .common import (SAFETY_RADIUS, SENSING_RADIUS, _emit_json, _load_any_scenario,
+                     _load_or_run, _progress, _safety_changes, app)
 from .printing import bench_table
 
 
@@ -90,6 +91,8 @@ def compare(
     scenario: str = typer.Argument("hexagon-120", help="TOML file or built-in name"),
     max_speed: float = typer.Option(1.0, "--max-speed", help="speed limit for every law [m/s]"),
     skip_estimation: bool = typer.Option(False, help="give the vertex robots the true counts"),
+    safety_radius: Optional[float] = SAFETY_RADIUS,
+    sensing_radius: Optional[float] = SENSING_RADIUS,
     out: Optional[Path] = typer.Option(None, help="write compare.json, compare.md and "
                                        "compare.png here"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
@@ -107,7 +110,8 @@ def compare(
     with _progress(not quiet, "comparing the formation laws", total=len(laws_compared()),
                    unit="laws") as prog:
         res = run_compare(_load_any_scenario(scenario), max_speed=max_speed,
-                          skip_estimation=skip_estimation, progress=prog)
+                          skip_estimation=skip_estimation, progress=prog,
+                          safety=_safety_changes(safety_radius, sensing_radius))
     written = write_compare(res, out) if out is not None else []
     if json_out:
         _emit_json(public(res))
@@ -115,6 +119,10 @@ def compare(
     b = res["bound_time_s"]
     print(f"{res['scenario']}: {res['robots']} robots, speed limit {max_speed:g} m/s, "
           f"travel-time bound {b:.1f} s")
+    if res["safety"]:
+        near = ", ".join(f"{r['law']} {r['closest_m']:.3g} m"
+                         + ("" if r["filtered"] else " (no filter)") for r in res["rows"])
+        print(f"safety filter: radius {res['safety']['radius']:g} m; closest pair: {near}")
     print(f"{'law':>10} {'local':>6} {'steps':>7} {'time s':>8} {'x bound':>8} "
           f"{'excursion m':>12} {'final error':>12}")
     for r in res["rows"]:

@@ -82,9 +82,10 @@ def final_places(sc: Scenario) -> np.ndarray:
     return out
 
 
-def _consensus(sc: Scenario, vmax: float | None) -> dict:
+def _consensus(sc: Scenario, vmax: float | None, closest: bool = False) -> dict:
     """The baseline on the paper's discrete model (a command decided at ``k`` is flown from
-    ``k + 1``), every step."""
+    ``k + 1``), every step (with ``closest``: the closest pair over every step, and the row
+    says it ran without the safety filter)."""
     ring, f = sc.ring(), sc.formation
     q = sc.initial_positions().copy()
     d = final_places(sc)
@@ -95,6 +96,7 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
     err = np.empty(f.max_steps + 1)
     c0 = q.mean(axis=0)
     peak, top = float(np.linalg.norm(q - c0, axis=1).max()), 0.0
+    near = _closest_pair(q) if closest else None
     for k in range(f.max_steps + 1):
         err[k] = vertex_errors(ring, q, r_star).max()
         if k == f.max_steps:
@@ -102,13 +104,23 @@ def _consensus(sc: Scenario, vmax: float | None) -> dict:
         new = laws.saturate(laws.displacement_consensus_law(q, q[prev], q[nxt], d, d[prev],
                                                             d[nxt], gain), vmax)
         q = laws.move(q, v, f.dt)
+        if closest:
+            near = min(near, _closest_pair(q))
         top = max(top, float(np.linalg.norm(v, axis=1).max()))
         v = new
         peak = max(peak, float(np.linalg.norm(q - c0, axis=1).max()))
     conv = int(first_ok_for_good(err < f.tolerance))
+    extra = {"filtered": False, "closest_m": near} if closest else {}
     return {"converged_step": None if conv < 0 else conv, "peak_excursion_m": peak,
             "final_vertex_error": float(err[-1]), "max_speed_m_s": top,
-            "estimation_steps": 0, "_error": err}
+            "estimation_steps": 0, "_error": err, **extra}
+
+
+def _closest_pair(q) -> float:
+    """The closest two robots at positions ``q`` ``(n, 2)``."""
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+    d[np.diag_indices_from(d)] = np.inf
+    return float(d.min())
 
 
 def _program(sc: Scenario, law: str, vmax: float | None, skip_estimation: bool) -> dict:
@@ -127,14 +139,22 @@ def _program(sc: Scenario, law: str, vmax: float | None, skip_estimation: bool) 
             "estimation_steps": int(s.get("estimation_steps") or 0),
             "gain_delta": float(one.formation.alpha * one.formation.dt),
             "beta": one.formation.beta,
-            "_error": np.asarray(res.max_error)[:, 0][res.formation_start:]}
+            "_error": np.asarray(res.max_error)[:, 0][res.formation_start:],
+            **({} if s.get("safety") is None else {
+                "filtered": True, "closest_m": s["safety"]["closest"],
+                "filter_acted": s["safety"]["acted"], "held_up": s["safety"]["held_up"]})}
 
 
 def compare(scenario, *, max_speed: float | None = 1.0, skip_estimation: bool = True,
-            progress=None) -> dict:
+            progress=None, safety: dict | None = None) -> dict:
     """Every law of ``LAWS`` on ``scenario``'s formation (the counts estimated first unless
     ``skip_estimation``), under ``max_speed`` (m/s; ``None``: no limit). Returns the JSON
     object of ``polyform compare`` (with each row's error series, ``public`` drops them).
+
+    ``safety``: ``[safety]`` keys (``radius``, ``sensing_radius``, ...) over the scenario's
+    own: the laws of the robot program then run with every robot's safety filter, and each
+    row says the closest pair it reached (the consensus baseline, which is not the robot
+    program, runs without it: its row says ``filtered: false``).
 
     Examples
     --------
@@ -143,18 +163,26 @@ def compare(scenario, *, max_speed: float | None = 1.0, skip_estimation: bool = 
     ('fast', True)
     """
     sc = load_scenario(scenario)
-    if sc.is_mission:
-        raise InputError("polyform compare compares the laws on a plain scenario: leave out "
-                         "its perturbations, events and [safety]")
+    p = sc.perturbations.model()
+    if sc.event_list() or p.noise_position or p.noise_velocity or p.delay or p.loss or p.crashes:
+        raise InputError("polyform compare compares the laws on a plain scenario (a speed "
+                         "limit and [safety] aside): leave out its perturbations and events")
     if max_speed is not None and not (np.isfinite(max_speed) and max_speed > 0):
         raise InputError(f"--max-speed must be a finite number > 0, got {max_speed}")
+    filt = {**sc.safety.model_dump(exclude_none=True), **(safety or {})}
+    if "radius" not in filt:
+        filt = None
+    elif max_speed is None:
+        raise InputError("the safety filter needs a speed limit (--max-speed)")
+    else:
+        sc = sc.replace(perturbations={"max_speed": max_speed}, safety=filt)
     q0, places = sc.initial_positions(), final_places(sc)
     bound = (float(np.linalg.norm(q0 - places, axis=1).max() / max_speed)
              if max_speed is not None else None)
     rows = []
     for law in laws_compared():
         t = time.perf_counter()
-        row = (_consensus(sc, max_speed) if law == "consensus"
+        row = (_consensus(sc, max_speed, filt is not None) if law == "consensus"
                else _program(sc, law, max_speed, skip_estimation))
         conv = row["converged_step"]
         knows, sends = (CONSENSUS_KNOWS if law == "consensus" else
@@ -167,7 +195,9 @@ def compare(scenario, *, max_speed: float | None = 1.0, skip_estimation: bool = 
             progress(1)
     return {"scenario": sc.name, "robots": sc.robots, "dt": sc.formation.dt,
             "tolerance": sc.formation.tolerance, "max_speed": max_speed,
-            "bound_time_s": bound, "skip_estimation": skip_estimation, "rows": rows}
+            "bound_time_s": bound, "skip_estimation": skip_estimation, "rows": rows,
+            "safety": None if filt is None else {
+                "radius": sc.safety_model().radius, "sensing": sc.safety_model().sensing}}
 
 
 def public(out: dict) -> dict:
