@@ -213,7 +213,9 @@ def test_a_flight_runs_the_fast_law_as_the_engine_does():
     from polyformation.runtime.flight import fly
 
     d = _fast_triangle()
-    d["flight"] = {"safety_radius": 0.01, "max_speed": 100.0}
+    # the law as it is (its 6 m/s commands would bring robots within even 0.01 m of each
+    # other, and the flight's safety filter would change them)
+    d["flight"] = {"safety_radius": 0.01, "max_speed": 100.0, "safety_filter": False}
     res = fly(d)
     ref = run_scenario(d, record_every=1)
     form = res.run.formation
