@@ -6,10 +6,11 @@ monitor that lands every drone when what is flown breaks a limit.
   sensing radius: it keeps ``safety_radius + filter_margin`` from each of them (the margin
   covers the body's tracking lag: a drone goes on towards its setpoint after its command
   stops) and ``filter_margin`` inside the flight's arena, and holds its command under the
-  speed limit less the body's overshoot. A ``[safety]`` table, where the scenario has one, sets the filter instead
-  (without an arena of its own it keeps its margin inside the flight's). ``[flight] safety_filter = false`` (``polyform fly --no-filter``) flies
-  the law as it is. Sensing drones that are not ring neighbours is an assumption the paper
-  does not make.
+  speed limit less the body's overshoot. A ``[safety]`` table, where the scenario has one,
+  sets the filter instead (without an arena of its own it keeps its margin inside the
+  flight's). ``[flight] safety_filter = false`` (``polyform fly --no-filter``) flies the law
+  as it is. Sensing drones that are not ring neighbours is an assumption the paper does not
+  make.
 - **The monitor.** At every setpoint, from where the drones are (the simulator's truth, or a
   real drone's own estimate): two drones closer than the safety radius, a drone faster than
   the speed limit (its displacement over the last 0.1 s), or a drone outside the arena by
@@ -104,8 +105,7 @@ class Monitor:
     """Watches every setpoint of a flight (``Body.on_setpoint``) and raises ``BodyError`` at
     the first breach: separation under ``radius``, a drone outside ``arena`` by more than
     ``radius``, a flown speed over ``max_speed`` (``None``: not watched; ``pairs=False``: the
-    separation is not watched either). ``closest`` and
-    ``fastest`` hold the worst seen.
+    separation is not watched either). ``closest`` and ``fastest`` hold the worst seen.
 
     Examples
     --------

@@ -32,6 +32,7 @@ from ..model import laws
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import vertex_errors
 from ..sim.engine import first_ok_for_good
+from ..sim.sensing import nearby
 from ..sim.simulation import run_scenario, target_polygon
 
 __all__ = ["compare", "final_places", "write_compare", "plot_compare", "public", "LAWS",
@@ -117,10 +118,8 @@ def _consensus(sc: Scenario, vmax: float | None, closest: bool = False) -> dict:
 
 
 def _closest_pair(q) -> float:
-    """The closest two robots at positions ``q`` ``(n, 2)``."""
-    d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-    d[np.diag_indices_from(d)] = np.inf
-    return float(d.min())
+    """The closest two robots at positions ``q`` ``(n, 2)`` (``sim.sensing.nearby``'s)."""
+    return float(nearby(q[None], np.ones(q.shape[0], dtype=bool), 0.0)[2][0])
 
 
 def _program(sc: Scenario, law: str, vmax: float | None, skip_estimation: bool) -> dict:
