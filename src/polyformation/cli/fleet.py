@@ -203,7 +203,7 @@ def fly(
     leave the arena, come closer than the safety radius or pass the speed limit; in flight, a
     breach of any of them lands every drone (exit 1)."""
     from ..runtime.body import BodyError
-    from ..runtime.flight import fly as run_flight
+    from ..runtime.flight import fly as run_flight, law_for_flight
     from ..sim.simulation import expected_steps
 
     if packets and not dry_run:
@@ -216,9 +216,8 @@ def fly(
               "filter_margin": filter_margin,
               "uris": [u.strip() for u in uris.split(",")] if uris is not None else None}
     backend = _flight_body(body, backend)
-    sc = _load_any_scenario(scenario).replace(
-        estimation={"strategy": strategy and STRATEGIES.canonical(strategy)},
-        formation={"law": law and FORMATION_LAWS.canonical(law)})
+    sc = law_for_flight(_load_any_scenario(scenario).replace(
+        estimation={"strategy": strategy and STRATEGIES.canonical(strategy)}), law)
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
                        total=sum(expected_steps(sc)) + 2, unit="instants") as prog:

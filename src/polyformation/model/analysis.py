@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 from .. import defaults
 from ..errors import UnstableError
 from .estimators import steady_ratio
+from . import lag
 from .formation_laws import FORMATION_LAWS, chain_checks_of
 from .ring import Ring
 from .stability import (
@@ -33,7 +34,8 @@ from .stability import (
     spectral_radius,
 )
 
-__all__ = ["StabilityReport", "stability_report", "ChainCheck", "check_ring", "require_stable"]
+__all__ = ["StabilityReport", "stability_report", "ChainCheck", "check_ring", "require_stable",
+           "require_stable_on_body"]
 
 PHASES = ("estimation", "formation")
 
@@ -247,6 +249,48 @@ def require_stable(ring: Ring, checks: list[ChainCheck]) -> None:
                 f"alpha*dt={chk.delta:g}; it is stable only for alpha*dt < "
                 f"{chk.max_stable_delta:.6g} (--force runs it anyway)"
             )
+
+
+def require_stable_on_body(ring: Ring, checks: list[ChainCheck], dt: dict, lag_s: float,
+                           body: str, *, setpoints: bool = False) -> None:
+    """``require_stable`` on a body that lags ``lag_s`` seconds (``model.lag``): every chain
+    of ``checks`` (each phase's interval in ``dt``) analysed with the lag, and an
+    ``UnstableError`` naming the first unstable one and its largest stable ``alpha*dt`` there.
+    ``setpoints``: the formation law runs on the drones' setpoints (the body's lag is outside
+    its loop), so only the estimation is checked. Laws without a lag analysis are skipped.
+
+    Examples
+    --------
+    >>> ring = Ring(7, (0, 2, 5))
+    >>> checks = check_ring(ring, estimation_sigma=None, estimation_delta=None,
+    ...                     formation_sigma=1, formation_delta=0.8)
+    >>> require_stable(ring, checks)  # stable on the integrator
+    >>> try:
+    ...     require_stable_on_body(ring, checks, {"formation": 0.2}, 0.2, "crazyflow")
+    ... except UnstableError as e:
+    ...     print(str(e)[:76])
+    unstable on the crazyflow body (lag 0.2 s): chain 0 (robots 0..1, 2 robots)
+    """
+    for chk in checks:
+        law = chk.law if chk.phase == "formation" else "paper"
+        if law not in lag.LAWS or (setpoints and chk.phase == "formation"):
+            continue
+        size = chk.robots
+        if chk.phase == "estimation":
+            c = path_modes(size - 1)
+        else:
+            c = formation_modes(size) if chk.chain < ring.m - 1 else last_chain_modes(size)
+        h = dt[chk.phase]
+        r = lag.lag_spectral_radius(law, c, chk.delta, h, lag_s, beta=chk.beta, sigma=chk.sigma)
+        if r >= 1.0:
+            top = lag.max_stable_delta(law, c, h, lag_s, beta=chk.beta, sigma=chk.sigma)
+            name = (FORMATION_LAWS.get(law).label(chk.sigma, chk.beta)
+                    if chk.phase == "formation" else f"sigma={chk.sigma}")
+            raise UnstableError(
+                f"unstable on the {body} body (lag {lag_s:g} s): "
+                f"{ring.describe_chain(chk.chain)} in the {chk.phase} phase ({name}) has "
+                f"spectral radius {r:.6f} at alpha*dt={chk.delta:g}; with the lag it is stable "
+                f"only for alpha*dt < {top:.6g} (--force flies anyway)")
 
 
 def check_one_chain(robots: int, strategy: str, alpha: float, dt: float, *,

@@ -78,6 +78,14 @@ class FormationLaw(Variant):
                   "count")
     sends: str = "its velocity"
     kernel: Optional[str] = None
+    #: Flying, whether the law runs on the drones' setpoints: each robot adds to what it
+    #: senses of a neighbour the tracking error (setpoint minus position) that neighbour
+    #: reports, so the body's lag is outside the law's loop (on the integrator the two are
+    #: the same). Otherwise it runs on sensed positions and a body's lag is analysed.
+    on_setpoints: bool = False
+    #: ``(dt, alpha, beta)`` it flies with when a flight picks it over the scenario's law
+    #: (``polyform fly --law``); ``None``: the scenario's gains.
+    flight_gains: Optional[tuple] = None
 
     def label(self, sigma: int, beta: float) -> str:
         """The law and its gains in words (refusals, figures).
@@ -137,6 +145,11 @@ def _fast_gains(n_chain: int) -> tuple[float, float]:
     return delta, beta
 
 
+#: The fast law's gains in flight ``(dt, alpha, beta)``: measured best on crazyflie-7 in
+#: crazyflow with its commands held under the flight's speed limit over ``1 + 2 x`` the body's
+#: overshoot (docs/safety.md).
+FAST_FLIGHT_GAINS = (0.08, 8.0, 0.35)
+
 #: Every formation law, by name.
 FORMATION_LAWS: Registry[FormationLaw] = Registry("formation law")
 
@@ -149,7 +162,9 @@ FORMATION_LAWS.register(FormationLaw(
             "docs/beyond-the-paper.md)",
     params=("alpha", "dt", "beta"), non_vertex=laws.fast_midpoint_law, vertex=laws.fast_vertex_law,
     uses_sigma=False, momentum=True, radius=_fast_radius, limit=_fast_limit,
-    best_gains=_fast_gains, knows="the same as the paper's law"))
+    best_gains=_fast_gains, knows="the same as the paper's law",
+    sends="its velocity (flying: and its tracking error)", on_setpoints=True,
+    flight_gains=FAST_FLIGHT_GAINS))
 
 
 #: The estimation phase's law (3)/(16) in a law's form: every robot of a chain being counted

@@ -26,6 +26,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -37,7 +38,9 @@ from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
 from ..io.summary import CORE, summary_of
 from ..model.registry import Registry, Variant
-from ..model.analysis import require_stable
+from ..model.analysis import require_stable, require_stable_on_body
+from ..model.formation_laws import FORMATION_LAWS
+from ..model.lag import BodyResponse
 from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
 from ..robot.agent import RobotRing
@@ -46,7 +49,7 @@ from .flight_safety import Monitor, flight_filter, sensed
 from ..sim.simulation import RunResult, result_from_instants, scenario_checks
 
 __all__ = ["fly", "predict", "FlightResult", "SafetyError", "BODIES", "BACKENDS",
-           "flight_settings"]
+           "flight_settings", "command_overshoot", "law_for_flight"]
 
 #: Bodies ``polyform fly`` can fly.
 @dataclass(frozen=True)
@@ -69,6 +72,8 @@ class BodyKind(Variant):
     #: its command's (a fraction).
     lag_margin: float = 0.0
     overshoot: float = 0.0
+    #: Its closed loop identified from a step and a ramp (``runtime.identify``).
+    response: BodyResponse = BodyResponse(0.0, 0.0, math.inf)
 
 
 def _kinematic(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
@@ -95,17 +100,23 @@ def _cflib(sc: Scenario, *, dry_run: bool, seed: int) -> Body:
 #: overshoot, 0.5 m/s commanded) against the 1 m/s limit, and 10 % is held for overshoot. A
 #: real Crazyflie is taken to be the same.
 CRAZYFLIE_LAG_MARGIN, CRAZYFLIE_OVERSHOOT = 0.2, 0.1
+#: A Crazyflie's closed loop identified in crazyflow (``identify(CrazyflowBody(1))``: a step
+#: of 0.5 m/s, one of 1 m/s and a ramp at 1 m/s^2, setpoints at 50 Hz). A real Crazyflie is
+#: taken to be the same (not identified on hardware here).
+CRAZYFLIE_RESPONSE = BodyResponse(lag_s=0.197, overshoot=0.471, max_accel=5.07, step=1.0,
+                                  ramp_error=0.087)
 #: Every body a flight can fly on (``polyform fly --body``).
 BODIES: Registry[BodyKind] = Registry("body")
 BODIES.register(BodyKind("kinematic", "the paper's integrator: each drone is where its "
                                       "setpoints put it", make=_kinematic))
 BODIES.register(BodyKind("crazyflow", "simulated Crazyflie quadrotors (crazyflow physics, the "
                                       "crazyflie extra)", make=_crazyflow,
-                         lag_margin=CRAZYFLIE_LAG_MARGIN, overshoot=CRAZYFLIE_OVERSHOOT))
+                         lag_margin=CRAZYFLIE_LAG_MARGIN, overshoot=CRAZYFLIE_OVERSHOOT,
+                         response=CRAZYFLIE_RESPONSE))
 BODIES.register(BodyKind("cflib", "real Crazyflies through Bitcraze's cflib (--uris), or the "
                                   "packets it would send (--dry-run)", make=_cflib,
                          simulated=False, dry_run=True, lag_margin=CRAZYFLIE_LAG_MARGIN,
-                         overshoot=CRAZYFLIE_OVERSHOOT))
+                         overshoot=CRAZYFLIE_OVERSHOOT, response=CRAZYFLIE_RESPONSE))
 #: The names of ``BODIES`` (the former name of the registry).
 BACKENDS = BODIES.names()
 
@@ -225,6 +236,27 @@ def flight_settings(sc: Scenario, **given) -> dict:
     return sc.replace(flight=given)
 
 
+def law_for_flight(sc: Scenario, law: str | None) -> Scenario:
+    """``sc`` flying the formation law ``law`` (``None``: its own): a law other than the
+    scenario's flies at its own flight gains (``FormationLaw.flight_gains``) where it has
+    them, since the scenario's are for its own law.
+
+    Examples
+    --------
+    >>> sc = law_for_flight(load_scenario("crazyflie-7"), "fast")
+    >>> f = sc.formation
+    >>> f.law, f.dt, f.alpha, f.beta
+    ('fast', 0.08, 8.0, 0.35)
+    """
+    if law is None:
+        return sc
+    chosen = FORMATION_LAWS.get(law)
+    if chosen.name == sc.formation.law or chosen.flight_gains is None:
+        return sc.replace(formation={"law": chosen.name})
+    dt, alpha, beta = chosen.flight_gains
+    return sc.replace(formation={"law": chosen.name, "dt": dt, "alpha": alpha, "beta": beta})
+
+
 def _sense(body: Body, noise: float, rng) -> np.ndarray:
     q = body.position()[:, :2]
     if noise > 0:
@@ -324,15 +356,19 @@ def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K:
     the safety filter ``safety``; the true positions and the velocities flown go into ``Q``
     and ``V``."""
     ring, r_star, f = sc.ring(), sc.desired_r_star(), sc.formation
+    setpoints = FORMATION_LAWS.get(f.law).on_setpoints
     for j in range(int(f.max_steps) + 1):
         q = sense()
+        # a law on setpoints: each robot adds its neighbours' reported tracking errors
+        # (setpoint minus own position estimate) to what it senses of them
+        q_law = q + (body.ref[:, :2] - body.position()[:, :2]) if setpoints else q
         err = vertex_errors(ring, q, r_star).max()
         moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
         if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
             Q.append(body.truth()[:, :2])
             V.append(np.array([r.state.V[0] for r in swarm.robots]))
             break
-        v = swarm.formation_instant(q, int(f.sigma), float(f.alpha), float(f.dt), f.law,
+        v = swarm.formation_instant(q_law, int(f.sigma), float(f.alpha), float(f.dt), f.law,
                                     float(f.beta or 0.0),
                                     sensed(q, safety) if safety is not None else None)
         Q.append(body.truth()[:, :2]), V.append(v)
@@ -421,7 +457,26 @@ def _predict(sc: Scenario, checks: list, force: bool, kind: BodyKind | None = No
 def _filter_of(sc: Scenario, kind: BodyKind | None):
     """The flight's safety filter and command speed limit on ``kind`` (``flight_filter``)."""
     kind = kind or BODIES.get("kinematic")
-    return flight_filter(sc, kind.lag_margin, kind.overshoot)
+    return flight_filter(sc, kind.lag_margin, command_overshoot(sc, kind))
+
+
+def command_overshoot(sc: Scenario, kind: BodyKind) -> float:
+    """How far the flown speed may pass the commanded one on ``kind`` under the scenario's
+    formation law: the body's ``overshoot`` for a law whose command changes little from one
+    instant to the next (the paper's), twice its identified step overshoot for a law with
+    momentum, whose command may reverse within one instant (a step of twice its size).
+
+    Examples
+    --------
+    >>> sc = load_scenario("crazyflie-7")
+    >>> command_overshoot(sc, BODIES.get("crazyflow"))
+    0.1
+    >>> command_overshoot(sc.replace(formation={"law": "fast"}), BODIES.get("crazyflow"))
+    0.942
+    """
+    if FORMATION_LAWS.get(sc.formation.law).momentum:
+        return 2.0 * kind.response.overshoot
+    return kind.overshoot
 
 
 def _filter_info(safety, filtered: dict) -> dict | None:
@@ -470,6 +525,11 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
                          "positions")
     sc = flight_settings(load_scenario(scenario), **flight)
     sc, checks = _checked(sc, force)
+    if not force and kind.response.lag_s > 0:
+        require_stable_on_body(sc.ring(), checks, {"estimation": sc.estimation.dt,
+                                                   "formation": sc.formation.dt},
+                               kind.response.lag_s, kind.name,
+                               setpoints=FORMATION_LAWS.get(sc.formation.law).on_setpoints)
     fl = sc.flight
     if not kind.simulated:  # the radio's addresses, before anything is predicted
         from .cflib_body import check_uris

@@ -165,6 +165,6 @@ class Monitor:
         v = np.linalg.norm(p - p0, axis=-1) / (t - t0)
         i = int(np.argmax(v))
         self.fastest = max(self.fastest, float(v[i]))
-        if v[i] > self.max_speed:
+        if v[i] > self.max_speed * (1.0 + 1e-9):  # (a command at the limit is in it)
             raise BodyError(f"drone {i} flew at {v[i]:.2f} m/s (limit {self.max_speed:g} m/s) "
                             f"{when}")
