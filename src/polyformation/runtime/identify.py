@@ -49,7 +49,7 @@ def identify(body: Body, *, step: float = 0.5, big: float = 1.0, hold: float = 3
     Examples
     --------
     >>> from polyformation.runtime.body import KinematicBody
-    >>> identify(KinematicBody(1, 50.0), hold=1.0).max_accel  # a step within 40 ms
+    >>> round(identify(KinematicBody(1, 50.0), hold=1.0).max_accel, 6)  # a step in 40 ms
     12.5
     """
     dt = 1.0 / body.hz
