@@ -10,7 +10,7 @@ from polyformation.errors import UnstableError
 from polyformation.io.scenario import load_scenario
 from polyformation.model import lag
 from polyformation.model.analysis import check_ring, require_stable_on_body
-from polyformation.model.lag import BodyResponse
+from polyformation.model.body_model import BodyResponse
 from polyformation.model.stability import formation_modes
 from polyformation.runtime.body import Body, KinematicBody
 from polyformation.runtime.flight import (BODIES, command_overshoot, fly, law_for_flight)
@@ -75,18 +75,25 @@ def test_the_travel_bound_is_the_fastest_rest_to_rest_profile():
         assert r.travel_bound(d, v) == pytest.approx(t, rel=5e-3), (d, v)
 
 
-def test_a_gain_the_lag_makes_unstable_is_refused_with_its_limit():
+def test_a_gain_the_body_makes_unstable_is_refused_with_its_limit():
+    from polyformation.model import body_model
+
     ring = load_scenario("crazyflie-7").ring()
     checks = check_ring(ring, estimation_sigma=None, estimation_delta=None,
                         formation_sigma=1, formation_delta=0.8)
     assert all(c.stable for c in checks)  # the integrator is stable at 0.8
+    lagging = BodyResponse(0.197, 0.0, 5.0)  # a first-order lag
     with pytest.raises(UnstableError) as e:
-        require_stable_on_body(ring, checks, {"formation": 0.2}, 0.197, "crazyflow")
+        require_stable_on_body(ring, checks, {"formation": 0.2}, lagging, "lagging")
     top = lag.max_stable_delta("paper", formation_modes(2), 0.2, 0.197)
     assert f"alpha*dt < {top:.6g}" in str(e.value) and 0.5 < top < 0.6
-    # on setpoints the body's lag is outside the law's loop: nothing refused
-    require_stable_on_body(ring, checks, {"formation": 0.2}, 0.197, "crazyflow",
-                           setpoints=True)
+    cf = BODIES.get("crazyflow").response  # its fitted tracking loop
+    with pytest.raises(UnstableError) as e:
+        require_stable_on_body(ring, checks, {"formation": 0.2}, cf, "crazyflow")
+    top = body_model.max_stable_delta("paper", formation_modes(2), 0.2, cf.tracking)
+    assert f"alpha*dt < {top:.6g}" in str(e.value) and "tracking loop" in str(e.value)
+    # on setpoints the body is outside the law's loop: nothing refused
+    require_stable_on_body(ring, checks, {"formation": 0.2}, cf, "crazyflow", setpoints=True)
 
 
 def test_fly_refuses_the_gain_before_any_drone_is_built():
@@ -132,6 +139,9 @@ def test_identify_crazyflow_gives_the_stored_response():
     r, stored = identify(CrazyflowBody(1, 50.0)), BODIES.get("crazyflow").response
     for name in ("lag_s", "overshoot", "max_accel", "ramp_error"):
         assert getattr(r, name) == pytest.approx(getattr(stored, name), rel=0.05), name
+    for name in ("omega", "zeta", "delay", "feedforward"):
+        assert getattr(r.tracking, name) == pytest.approx(getattr(stored.tracking, name),
+                                                          rel=0.05), name
 
 
 @pytest.mark.crazyflie

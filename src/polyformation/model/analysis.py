@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass
 from .. import defaults
 from ..errors import UnstableError
 from .estimators import steady_ratio
-from . import lag
+from . import body_model, lag
+from .body_model import BodyResponse
 from .formation_laws import FORMATION_LAWS, chain_checks_of
 from .ring import Ring
 from .stability import (
@@ -251,13 +252,16 @@ def require_stable(ring: Ring, checks: list[ChainCheck]) -> None:
             )
 
 
-def require_stable_on_body(ring: Ring, checks: list[ChainCheck], dt: dict, lag_s: float,
-                           body: str, *, setpoints: bool = False) -> None:
-    """``require_stable`` on a body that lags ``lag_s`` seconds (``model.lag``): every chain
-    of ``checks`` (each phase's interval in ``dt``) analysed with the lag, and an
-    ``UnstableError`` naming the first unstable one and its largest stable ``alpha*dt`` there.
-    ``setpoints``: the formation law runs on the drones' setpoints (the body's lag is outside
-    its loop), so only the estimation is checked. Laws without a lag analysis are skipped.
+def require_stable_on_body(ring: Ring, checks: list[ChainCheck], dt: dict,
+                           response: BodyResponse, body: str, *,
+                           setpoints: bool = False) -> None:
+    """``require_stable`` on a body with the closed loop ``response``: every chain of
+    ``checks`` (each phase's interval in ``dt``) analysed with the body's fitted tracking
+    loop (``model.body_model``) or, without one, a first-order lag of ``response.lag_s``
+    (``model.lag``), and an ``UnstableError`` naming the first unstable one and its largest
+    stable ``alpha*dt`` there. ``setpoints``: the formation law runs on the drones' setpoints
+    (the body is outside its loop), so only the estimation is checked. Laws without an
+    analysis on bodies are skipped.
 
     Examples
     --------
@@ -266,11 +270,13 @@ def require_stable_on_body(ring: Ring, checks: list[ChainCheck], dt: dict, lag_s
     ...                     formation_sigma=1, formation_delta=0.8)
     >>> require_stable(ring, checks)  # stable on the integrator
     >>> try:
-    ...     require_stable_on_body(ring, checks, {"formation": 0.2}, 0.2, "crazyflow")
+    ...     require_stable_on_body(ring, checks, {"formation": 0.2},
+    ...                            BodyResponse(0.2, 0.0, 5.0), "lagging")
     ... except UnstableError as e:
-    ...     print(str(e)[:76])
-    unstable on the crazyflow body (lag 0.2 s): chain 0 (robots 0..1, 2 robots)
+    ...     print(str(e)[:73])
+    unstable on the lagging body (lag 0.2 s): chain 0 (robots 0..1, 2 robots)
     """
+    track = response.tracking
     for chk in checks:
         law = chk.law if chk.phase == "formation" else "paper"
         if law not in lag.LAWS or (setpoints and chk.phase == "formation"):
@@ -280,17 +286,24 @@ def require_stable_on_body(ring: Ring, checks: list[ChainCheck], dt: dict, lag_s
             c = path_modes(size - 1)
         else:
             c = formation_modes(size) if chk.chain < ring.m - 1 else last_chain_modes(size)
-        h = dt[chk.phase]
-        r = lag.lag_spectral_radius(law, c, chk.delta, h, lag_s, beta=chk.beta, sigma=chk.sigma)
-        if r >= 1.0:
-            top = lag.max_stable_delta(law, c, h, lag_s, beta=chk.beta, sigma=chk.sigma)
-            name = (FORMATION_LAWS.get(law).label(chk.sigma, chk.beta)
-                    if chk.phase == "formation" else f"sigma={chk.sigma}")
-            raise UnstableError(
-                f"unstable on the {body} body (lag {lag_s:g} s): "
-                f"{ring.describe_chain(chk.chain)} in the {chk.phase} phase ({name}) has "
-                f"spectral radius {r:.6f} at alpha*dt={chk.delta:g}; with the lag it is stable "
-                f"only for alpha*dt < {top:.6g} (--force flies anyway)")
+        h, how = dt[chk.phase], dict(beta=chk.beta, sigma=chk.sigma)
+        if track is not None:
+            r = body_model.spectral_radius(law, c, chk.delta, h, track, **how)
+        else:
+            r = lag.lag_spectral_radius(law, c, chk.delta, h, response.lag_s, **how)
+        if r < 1.0:
+            continue
+        top = (body_model.max_stable_delta(law, c, h, track, **how) if track is not None
+               else lag.max_stable_delta(law, c, h, response.lag_s, **how))
+        name = (FORMATION_LAWS.get(law).label(chk.sigma, chk.beta)
+                if chk.phase == "formation" else f"sigma={chk.sigma}")
+        loop = (f"tracking loop {track.omega:.2f} rad/s, damping {track.zeta:.2f}, delay "
+                f"{track.delay:.2f} s" if track is not None else f"lag {response.lag_s:g} s")
+        raise UnstableError(
+            f"unstable on the {body} body ({loop}): {ring.describe_chain(chk.chain)} in the "
+            f"{chk.phase} phase ({name}) has spectral radius {r:.6f} at alpha*dt="
+            f"{chk.delta:g}; on this body it is stable only for alpha*dt < {top:.6g} "
+            f"(--force flies anyway)")
 
 
 def check_one_chain(robots: int, strategy: str, alpha: float, dt: float, *,

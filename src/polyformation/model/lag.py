@@ -33,53 +33,14 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 #: The laws this module analyses.
 LAWS = ("paper", "fast")
 
-__all__ = ["BodyResponse", "lag_factor", "lagged_matrix", "lag_mode_radii", "lag_spectral_radius",
+__all__ = ["lag_factor", "lagged_matrix", "lag_mode_radii", "lag_spectral_radius",
            "max_stable_delta"]
-
-
-@dataclass(frozen=True)
-class BodyResponse:
-    """A body's closed loop as a velocity command sees it, identified from a step and a ramp
-    (``runtime.identify``): ``lag_s``, the largest tracking error over the size of a velocity
-    step (s; a first-order lag ``tau`` has exactly ``tau``, the model this module analyses);
-    ``overshoot``, how far the flown speed passes the new command, over the step's size;
-    ``max_accel``, the largest acceleration flown in a step of ``step`` m/s (m/s^2);
-    ``ramp_error``, the tracking error while the command ramps at 1 m/s^2 (m).
-
-    Examples
-    --------
-    >>> r = BodyResponse(lag_s=0.2, overshoot=0.47, max_accel=5.2, step=1.0)
-    >>> r.margin(1.0), round(r.travel_bound(0.92, 1.0), 3)
-    (0.2, 1.112)
-    """
-
-    lag_s: float
-    overshoot: float
-    max_accel: float
-    step: float = 1.0
-    ramp_error: float = 0.0
-
-    def margin(self, speed_step: float) -> float:
-        """How far the body falls behind its setpoint when its command jumps by
-        ``speed_step`` m/s (m)."""
-        return self.lag_s * speed_step
-
-    def travel_bound(self, distance: float, speed: float) -> float:
-        """The least time to go ``distance`` from rest to rest at most at ``speed`` and
-        ``max_accel`` (s): the travel-time bound that counts the body's acceleration."""
-        a = self.max_accel
-        if distance <= 0:
-            return 0.0
-        if distance >= speed * speed / a:
-            return distance / speed + speed / a
-        return 2.0 * math.sqrt(distance / a)
 
 
 def lag_factor(dt: float, tau: float) -> float:

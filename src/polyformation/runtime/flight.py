@@ -40,7 +40,7 @@ from ..io.summary import CORE, summary_of
 from ..model.registry import Registry, Variant
 from ..model.analysis import require_stable, require_stable_on_body
 from ..model.formation_laws import FORMATION_LAWS
-from ..model.lag import BodyResponse
+from ..model.body_model import BodyResponse, Tracking
 from ..model.ring import vertex_errors
 from ..model.safety import Limits, Violation, check_segment, segment_min_distance
 from ..robot.agent import RobotRing
@@ -104,7 +104,7 @@ CRAZYFLIE_LAG_MARGIN, CRAZYFLIE_OVERSHOOT = 0.2, 0.1
 #: of 0.5 m/s, one of 1 m/s and a ramp at 1 m/s^2, setpoints at 50 Hz). A real Crazyflie is
 #: taken to be the same (not identified on hardware here).
 CRAZYFLIE_RESPONSE = BodyResponse(lag_s=0.197, overshoot=0.471, max_accel=5.07, step=1.0,
-                                  ramp_error=0.087)
+                                  ramp_error=0.087, tracking=Tracking(4.98, 0.791, 0.15, 1.44))
 #: Every body a flight can fly on (``polyform fly --body``).
 BODIES: Registry[BodyKind] = Registry("body")
 BODIES.register(BodyKind("kinematic", "the paper's integrator: each drone is where its "
@@ -528,7 +528,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     if not force and kind.response.lag_s > 0:
         require_stable_on_body(sc.ring(), checks, {"estimation": sc.estimation.dt,
                                                    "formation": sc.formation.dt},
-                               kind.response.lag_s, kind.name,
+                               kind.response, kind.name,
                                setpoints=FORMATION_LAWS.get(sc.formation.law).on_setpoints)
     fl = sc.flight
     if not kind.simulated:  # the radio's addresses, before anything is predicted

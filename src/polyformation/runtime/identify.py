@@ -1,5 +1,5 @@
 """Identify a body's closed loop from a step and a ramp of its velocity command
-(``model.lag.BodyResponse``): what the flight's checks, its safety filter and the lag-aware
+(``model.body_model.BodyResponse``): what the flight's checks, its safety filter and the lag-aware
 analysis of the formation laws allow for.
 
 One drone takes off and hovers; then its command steps from rest to ``step`` m/s for
@@ -11,7 +11,10 @@ its setpoints:
   size, the lag a first-order model with the same peak error has;
 - ``overshoot``: how far the flown speed passes the command, over the step's size;
 - ``max_accel``: the largest acceleration flown in the ``big`` step;
-- ``ramp_error``: the largest tracking error while the command ramps.
+- ``ramp_error``: the largest tracking error while the command ramps;
+- ``tracking``: the second-order loop with a delay fitted to the small step
+  (``model.body_model.fit_tracking``), what the laws' analysis on the body uses; none for a
+  body that flies its setpoints (no lag).
 
 Flown speed and acceleration are differences over ``window`` seconds (a setpoint's difference
 would turn a real drone's estimation noise into speed).
@@ -28,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.lag import BodyResponse
+from ..model.body_model import BodyResponse, fit_tracking
 from .body import Body
 
 __all__ = ["identify"]
@@ -74,7 +77,10 @@ def identify(body: Body, *, step: float = 0.5, big: float = 1.0, hold: float = 3
     w_large = speed(*large)
     over = (w_small.max() - step) / step
     accel = np.abs(np.diff(w_large[::k])) / (k * dt) if w_large.size > k else np.zeros(1)
+    a, b = small[0] - 1, small[1]  # from the last setpoint at rest
+    track = fit_tracking(t[a:b] - t[a], ref[a:b], flown[a:b])[0] if err_small > 1e-9 else None
     return BodyResponse(
+        tracking=track,
         lag_s=float(err_small / step),
         overshoot=float(over) if over > 1e-9 else 0.0,
         max_accel=float(accel.max()),
