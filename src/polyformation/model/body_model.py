@@ -41,6 +41,8 @@ from typing import Optional
 import numpy as np
 from scipy.linalg import expm
 
+from .lag import largest_stable
+
 __all__ = ["BodyResponse", "Tracking", "mode_radii", "spectral_radius", "max_stable_delta",
            "fit_tracking", "LAWS"]
 
@@ -180,16 +182,7 @@ def max_stable_delta(law: str, c, dt: float, body: Tracking, *, beta: float = 0.
     def stable(d: float) -> bool:
         return spectral_radius(law, c, d, dt, body, beta=beta, sigma=sigma) < 1.0
 
-    prev = 0.0
-    for d in np.linspace(top / grid, top, grid):
-        if not stable(float(d)):
-            lo, hi = prev, float(d)
-            while hi - lo > 1e-6:
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-            return lo
-        prev = float(d)
-    return top
+    return largest_stable(stable, top, grid, 1e-6)
 
 
 def fit_tracking(t, ref, flown) -> tuple[Tracking, float]:

@@ -39,7 +39,7 @@ import numpy as np
 #: The laws this module analyses.
 LAWS = ("paper", "fast")
 
-__all__ = ["lag_factor", "lagged_matrix", "lag_mode_radii", "lag_spectral_radius",
+__all__ = ["largest_stable", "lag_factor", "lagged_matrix", "lag_mode_radii", "lag_spectral_radius",
            "max_stable_delta"]
 
 
@@ -157,11 +157,24 @@ def max_stable_delta(law: str, c, dt: float, tau: float, *, beta: float = 0.0,
     def stable(d):
         return lag_spectral_radius(law, c, d, dt, tau, beta=beta, sigma=sigma) < 1.0
 
+    return largest_stable(stable, top, grid, 1e-9)
+
+
+def largest_stable(stable, top: float, grid: int, tol: float) -> float:
+    """The largest ``delta`` below which ``stable(delta)`` holds: the first ``delta`` of a
+    grid of ``(0, top]`` where it does not, refined by bisection to ``tol`` (``top`` if it
+    holds everywhere).
+
+    Examples
+    --------
+    >>> round(largest_stable(lambda d: d < 0.3, 1.0, 10, 1e-9), 6)
+    0.3
+    """
     prev = 0.0
     for d in np.linspace(top / grid, top, grid):
         if not stable(float(d)):
             lo, hi = prev, float(d)
-            while hi - lo > 1e-9:
+            while hi - lo > tol:
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if stable(mid) else (lo, mid)
             return lo
