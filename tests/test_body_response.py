@@ -13,7 +13,8 @@ from polyformation.model.analysis import check_ring, require_stable_on_body
 from polyformation.model.body_model import BodyResponse
 from polyformation.model.stability import formation_modes
 from polyformation.runtime.body import Body, KinematicBody
-from polyformation.runtime.flight import (BODIES, command_overshoot, fly, law_for_flight)
+from polyformation.runtime.flight import (BODIES, SafetyError, command_overshoot, fly,
+                                          law_for_flight)
 from polyformation.runtime.flight_safety import Monitor
 from polyformation.runtime.identify import identify
 
@@ -152,3 +153,22 @@ def test_the_fast_law_flies_crazyflie_7_four_times_faster_than_the_papers():
     assert fast["formation_time_s"] * 4 <= paper["formation_time_s"]
     assert fast["final_vertex_error"] < 0.02 and fast["max_speed_m_s"] < 1.0
     assert fast["min_separation_m"] > 0.25
+
+
+def test_the_preflight_allows_for_the_bodys_tracking():
+    from polyformation.model.safety import Limits, check_segment
+
+    lim = Limits(safety_radius=0.25, max_speed=1.0)
+    q = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    v = np.array([[0.0, 0.5, 0.0], [0.0, -0.5, 0.0]])  # parallel, 0.5 m apart all along
+    assert check_segment(q, q + 0.1 * v, v, lim) is None  # the integrator: fine
+    bad = check_segment(q, q + 0.1 * v, v, lim, overshoot=0.47, lag_s=0.2, v_prev=-v)
+    # each reversed its command (a step of 1 m/s): each may fall 0.2 m behind its path
+    assert bad.kind == "separation" and bad.allowed == pytest.approx(0.4)
+    assert check_segment(q, q + 0.1 * v, v, lim, overshoot=0.47, lag_s=0.2, v_prev=-v,
+                         separation=False) is None  # (a filter keeps its own margin)
+    # the takeoff (0.5 m/s from rest) under a 0.7 m/s limit: commanded within it, but a
+    # Crazyflie's 47 % overshoot flies it at about 0.74 m/s
+    fly("crazyflie-7", max_speed=0.7)
+    with pytest.raises(SafetyError, match=r"would fly about 0\.74 m/s \(commanded 0\.50"):
+        fly("crazyflie-7", "crazyflow", max_speed=0.7)

@@ -133,11 +133,22 @@ class SafetyError(InputError):
 class _Guard:
     """Checks every segment against the limits; the prediction stops at the first breach."""
 
-    def __init__(self, lim: Limits) -> None:
-        self.lim = lim
+    def __init__(self, lim: Limits, response: BodyResponse | None = None,
+                 filtered: bool = False) -> None:
+        self.lim, self.response, self.filtered = lim, response, filtered
+        self.v_prev = None
 
     def __call__(self, p0, p1, v, where: dict) -> None:
-        bad = check_segment(p0, p1, v, self.lim)
+        r = self.response
+        if r is None:
+            bad = check_segment(p0, p1, v, self.lim)
+        else:  # the body's tracking allowed for; in the formation a filter keeps its margin
+            bad = check_segment(p0, p1, v, self.lim, overshoot=r.overshoot, lag_s=r.lag_s,
+                                v_prev=np.zeros_like(v) if self.v_prev is None
+                                else self.v_prev,
+                                separation=not (self.filtered and where["phase"] ==
+                                                "formation"))
+        self.v_prev = np.array(v, dtype=float)
         if bad is not None:
             if where.get("instant") is not None:
                 when = f"at instant {where['instant']} of the {where['phase']}"
@@ -440,12 +451,16 @@ def predict(scenario, *, force: bool = False) -> FlightResult:
 
 def _predict(sc: Scenario, checks: list, force: bool, kind: BodyKind | None = None
              ) -> FlightResult:
-    """The kinematic prediction of a flight on ``kind`` (its filter allows for that body)."""
+    """The kinematic prediction of a flight on ``kind``: its filter allows for that body, and
+    on a body that lags the checks allow for its identified tracking (``check_segment``)."""
     fl = sc.flight
     body = KinematicBody(sc.robots, fl.setpoint_hz)
-    guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
-                                             max_speed=fl.max_speed))
     safety, speed = _filter_of(sc, kind)
+    lagging = kind is not None and kind.response.lag_s > 0
+    guard = None if force else _Guard(Limits(arena=fl.arena, safety_radius=fl.safety_radius,
+                                             max_speed=fl.max_speed),
+                                      kind.response if lagging else None,
+                                      filtered=safety is not None)
     filtered: dict = {}
     raw = _loop(sc, body, guard=guard, safety=safety, speed=speed, filtered=filtered)
     return _result(sc, checks, body, raw, None, {"body": "kinematic",
