@@ -6,8 +6,8 @@
 
 Each start keeps the anchor (drone 0) where crazyflie-7 has it, so that the polygon fits in
 the arena, and puts the other six drones in ring order around the arena's centre at random
-angles and distances (0.8 m to the arena less 0.2 m), at least 0.6 m apart (the estimation
-has no safety filter, so its excitation must not bring ring neighbours together). The same start flies with the paper's law (the scenario's gains) and with the
+angles and distances (0.8 m to the arena less 0.2 m), at least 0.6 m apart. A start the preflight refuses for either law (the estimation has no safety
+filter, so its excitation can bring drones together) is reported and drawn again. The same start flies with the paper's law (the scenario's gains) and with the
 fast law (``polyform fly --law fast``: its flight gains, on setpoints), each a whole flight
 with the safety filter and the monitor. For each: the formation time, the travel bound that
 counts the body's largest acceleration (the largest distance between a drone's place at the
@@ -45,17 +45,38 @@ def random_start(seed: int, anchor) -> list:
             return q.tolist()
 
 
+def _scenario(seed: int, law: str):
+    from polyformation.io.scenario import load_scenario
+    from polyformation.runtime.flight import law_for_flight
+
+    sc = load_scenario("crazyflie-7")
+    sc = sc.replace(initial={"positions": random_start(seed, sc.initial_positions()[0])})
+    return law_for_flight(sc, law)
+
+
+def _accepted(args) -> str | None:
+    """Why the preflight refuses this start on the body for either law (``None``: it flies)."""
+    seed, body = args
+    import polyformation.runtime.crazyflow_body  # noqa: F401  (crazyflow before scipy)
+    from polyformation.errors import InputError
+    from polyformation.runtime.flight import BODIES, _checked, _predict
+
+    for law in ("paper", "fast"):
+        try:
+            _predict(*_checked(_scenario(seed, law), False), False, BODIES.get(body))
+        except InputError as e:
+            return f"{law}: {e}"
+    return None
+
+
 def _one(args) -> dict:
     seed, law, body, noise = args
     import polyformation.runtime.crazyflow_body  # noqa: F401  (crazyflow before scipy)
     from polyformation.errors import InputError
-    from polyformation.io.scenario import load_scenario
     from polyformation.runtime.body import PHASES, BodyError
-    from polyformation.runtime.flight import BODIES, fly, law_for_flight
+    from polyformation.runtime.flight import BODIES, fly
 
-    sc = load_scenario("crazyflie-7")
-    sc = sc.replace(initial={"positions": random_start(seed, sc.initial_positions()[0])})
-    sc = law_for_flight(sc, law)
+    sc = _scenario(seed, law)
     try:
         res = fly(sc, body, mocap_noise=noise, seed=seed)
     except (InputError, BodyError) as e:
@@ -79,15 +100,26 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    jobs = [(seed, law, a.body, a.noise) for seed in range(a.starts) for law in ("paper", "fast")]
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(a.jobs) as pool:
+        # starts the preflight refuses are drawn again (the estimation has no filter)
+        seeds, refused, nxt = [], {}, 0
+        while len(seeds) < a.starts:
+            batch = list(range(nxt, nxt + a.starts - len(seeds) + 1))
+            for seed, w in zip(batch, pool.map(_accepted, [(s, a.body) for s in batch])):
+                if w is None:
+                    seeds.append(seed)
+                else:
+                    refused[seed] = w
+            nxt = batch[-1] + 1
+        seeds = seeds[:a.starts]
+        jobs = [(seed, law, a.body, a.noise) for seed in seeds for law in ("paper", "fast")]
         rows = pool.map(_one, jobs)
     by = {(r["seed"], r["law"]): r for r in rows}
     met = {"fast_4x": 0, "within_2x_bound": 0, "top_under_1": 0, "error_under_2cm": 0,
            "separation_kept": 0, "formed": 0, "flew": 0}
     lines = []
-    for seed in range(a.starts):
+    for seed in seeds:
         p, f = by[(seed, "paper")], by[(seed, "fast")]
         if "error" in p or "error" in f:
             lines.append({"seed": seed, "paper": p.get("error"), "fast": f.get("error")})
@@ -106,13 +138,16 @@ def main(argv=None) -> int:
                       "top_m_s": round(f["top_m_s"], 3),
                       "error_cm": round(100 * f["vertex_error_m"], 2),
                       "closest_m": round(f["closest_m"], 3)})
-    out = {"body": a.body, "noise_m": a.noise, "starts": a.starts, "met": met, "runs": lines}
+    out = {"body": a.body, "noise_m": a.noise, "starts": a.starts, "met": met,
+           "refused_before_takeoff": refused, "runs": lines}
     if a.json:
         json.dump(out, sys.stdout)
         print()
         return 0
     for row in lines:
         print(" ".join(f"{k}={v}" for k, v in row.items()))
+    for seed, w in refused.items():
+        print(f"seed={seed} refused by the preflight (drawn again): {w}")
     print(f"{a.body}, noise {a.noise:g} m, {a.starts} starts: " +
           ", ".join(f"{k} {v}/{a.starts}" for k, v in met.items()))
     return 0

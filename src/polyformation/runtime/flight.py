@@ -370,9 +370,10 @@ def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K:
     setpoints = FORMATION_LAWS.get(f.law).on_setpoints
     for j in range(int(f.max_steps) + 1):
         q = sense()
-        # a law on setpoints: each robot adds its neighbours' reported tracking errors
-        # (setpoint minus own position estimate) to what it senses of them
-        q_law = q + (body.ref[:, :2] - body.position()[:, :2]) if setpoints else q
+        # a law on setpoints: each robot adds to what it senses of a neighbour the tracking
+        # error that neighbour reports, its setpoint minus its own position estimate; both
+        # come from the same motion-capture measurement, which cancels: the setpoints
+        q_law = body.ref[:, :2].copy() if setpoints else q
         err = vertex_errors(ring, q, r_star).max()
         moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
         if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
