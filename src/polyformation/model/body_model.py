@@ -254,8 +254,8 @@ class BodyResponse:
     Examples
     --------
     >>> r = BodyResponse(lag_s=0.2, overshoot=0.47, max_accel=5.2, step=1.0)
-    >>> r.margin(1.0), round(r.travel_bound(0.92, 1.0), 3)
-    (0.2, 1.112)
+    >>> round(r.travel_bound(0.92, 1.0), 3)
+    1.112
     """
 
     lag_s: float
@@ -264,11 +264,6 @@ class BodyResponse:
     step: float = 1.0
     ramp_error: float = 0.0
     tracking: Optional[Tracking] = None
-
-    def margin(self, speed_step: float) -> float:
-        """How far the body falls behind its setpoint when its command jumps by
-        ``speed_step`` m/s (m)."""
-        return self.lag_s * speed_step
 
     def travel_bound(self, distance: float, speed: float) -> float:
         """The least time to go ``distance`` from rest to rest at most at ``speed`` and
