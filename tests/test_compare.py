@@ -35,14 +35,16 @@ def test_rows_on_triangle():
     bound = np.linalg.norm(sc.initial_positions() - final_places(sc), axis=1).max()
     assert out["bound_time_s"] == pytest.approx(bound)
     rows = {r["law"]: r for r in out["rows"]}
-    assert [r["law"] for r in out["rows"]] == ["consensus", "paper", "fast"]
-    assert not rows["consensus"]["local"] and rows["paper"]["local"] and rows["fast"]["local"]
+    assert [r["law"] for r in out["rows"]] == ["consensus", "paper", "fast", "cascade"]
+    assert not rows["consensus"]["local"]
+    assert rows["paper"]["local"] and rows["fast"]["local"] and rows["cascade"]["local"]
     for r in rows.values():
         assert r["converged_step"] is not None and r["final_vertex_error"] < 1e-3
         assert r["max_speed_m_s"] <= 1.0 + 1e-9
         # no law beats the travel-time bound
         assert r["converged_time_s"] >= out["bound_time_s"] - 1e-9
     assert rows["fast"]["converged_step"] < rows["paper"]["converged_step"]
+    assert rows["cascade"]["converged_step"] < rows["paper"]["converged_step"]
 
 
 def test_cli_compare(tmp_path, capsys):

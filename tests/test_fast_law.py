@@ -174,7 +174,7 @@ def test_cli_law(capsys):
     paper = run_scenario("triangle-7").summary()["formation_converged_step"]
     assert s["formation_law"] == "fast" and s["formation_converged_step"] < paper / 3
     assert main(["run", "triangle-7", "--law", "slow"]) == 2
-    assert "unknown formation law 'slow' (choose from paper, fast)" in capsys.readouterr().err
+    assert "unknown formation law 'slow' (choose from paper, fast, cascade)" in capsys.readouterr().err
 
 
 def test_json_text_and_figures_name_the_law_that_ran_and_its_gains(capsys):

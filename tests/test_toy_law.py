@@ -63,7 +63,7 @@ def _direct(sc, counts, steps):
 
 def test_the_toy_law_is_registered_and_refused_unknown_laws_name_it(toy_law):
     assert LAW in FORMATION_LAWS.names()
-    with pytest.raises(Exception, match="choose from paper, fast, midpoint-only"):
+    with pytest.raises(Exception, match="choose from paper, fast, cascade, midpoint-only"):
         load_scenario("triangle-7").replace(formation={"law": "nope"})
 
 

@@ -375,23 +375,23 @@ class Scenario(_Strict):
         return self
 
     def _law_gains(self, ring: Ring) -> None:
-        """The fast law with gains left unset gets the fastest ones for the longest chain
-        (``stability.fast_best_gains``): alpha = delta / dt and beta."""
+        """A law with gains left unset gets its fastest ones for the longest chain
+        (``best_gains``; the fast law's: ``stability.fast_best_gains``): alpha = delta / dt,
+        and beta for a law with momentum."""
         f = self.formation
         law = FORMATION_LAWS.get(f.law)
-        if not law.momentum:
-            if f.beta is not None:
-                with_beta = [x.name for x in FORMATION_LAWS if x.momentum]
-                raise InputError(f"formation.beta goes with a law with momentum "
-                                 f"({', '.join(with_beta)}), not {f.law!r}")
-            return
+        if not law.momentum and f.beta is not None:
+            with_beta = [x.name for x in FORMATION_LAWS if x.momentum]
+            raise InputError(f"formation.beta goes with a law with momentum "
+                             f"({', '.join(with_beta)}), not {f.law!r}")
         if law.best_gains is None:
-            f.beta = 0.0 if f.beta is None else f.beta
+            if law.momentum:
+                f.beta = 0.0 if f.beta is None else f.beta
             return
         delta, beta = law.best_gains(int(ring.chain_sizes.max()))
         if "alpha" not in f.model_fields_set and f.beta is None:
             f.alpha = delta / f.dt
-        if f.beta is None:
+        if law.momentum and f.beta is None:
             f.beta = beta
 
     @property

@@ -25,7 +25,7 @@ Examples
 ...                np.zeros(2), np.zeros(2), 1.0, 0.5, 0.0)
 array([0.5, 0. ])
 >>> FORMATION_LAWS.names()
-('paper', 'fast')
+('paper', 'fast', 'cascade')
 """
 
 from __future__ import annotations
@@ -86,6 +86,12 @@ class FormationLaw(Variant):
     #: ``(dt, alpha, beta)`` it flies with when a flight picks it over the scenario's law
     #: (``polyform fly --law``); ``None``: the scenario's gains.
     flight_gains: Optional[tuple] = None
+    #: A law that passes targets along the ring instead of velocities (``laws.cascade_law``:
+    #: ``(q, q_prev, v, f_prev, hop_prev, step, dt, gain) -> (command, f_out, hop_out)``):
+    #: every executor runs it in place of ``non_vertex`` and ``vertex`` for every robot of a
+    #: counted chain, sends ``f_out`` and ``hop_out`` to the successor and the chain's step to
+    #: the predecessor.
+    cascade: Optional[Callable] = None
 
     def label(self, sigma: int, beta: float) -> str:
         """The law and its gains in words (refusals, figures).
@@ -140,6 +146,20 @@ def _fast_limit(c, sigma, beta):
     return fast_max_stable_delta(c, beta)
 
 
+def _cascade_radius(c, delta, sigma, beta):
+    # once every place is passed on, each robot's (q, v) follows its own place alone:
+    # eigenvalues 0 and 1 - delta, whatever the chain (tests/test_cascade_law.py)
+    return abs(1.0 - delta)
+
+
+def _cascade_limit(c, sigma, beta):
+    return 2.0
+
+
+def _cascade_gains(n_chain: int) -> tuple[float, float]:
+    return 1.0, 0.0
+
+
 def _fast_gains(n_chain: int) -> tuple[float, float]:
     delta, beta, _ = fast_best_gains(n_chain)
     return delta, beta
@@ -165,6 +185,15 @@ FORMATION_LAWS.register(FormationLaw(
     best_gains=_fast_gains, knows="the same as the paper's law",
     sends="its velocity (flying: and its tracking error)", on_setpoints=True,
     flight_gains=FAST_FLIGHT_GAINS))
+
+FORMATION_LAWS.register(FormationLaw(
+    "cascade", "places passed down the ring from the anchor, one hop an instant (beyond the "
+               "paper; docs/beyond-the-paper.md)",
+    params=("alpha", "dt"), cascade=laws.cascade_law, uses_sigma=False,
+    radius=_cascade_radius, limit=_cascade_limit, best_gains=_cascade_gains,
+    knows="the paper's, and how many hops its place is from the anchor's",
+    sends="its place relative to itself and its hop count (to its successor), its chain's "
+          "step -r*/n (to its predecessor)", on_setpoints=True))
 
 
 #: The estimation phase's law (3)/(16) in a law's form: every robot of a chain being counted

@@ -273,3 +273,43 @@ def token_law(is_vertex, token_pred):
     [1, 2, 0]
     """
     return np.where(is_vertex, 1, np.where(np.asarray(token_pred) > 0, token_pred + 1, 0))
+
+
+# --- beyond the paper: the formation law ``cascade``, targets passed down the ring
+def cascade_law(q, q_prev, v, f_prev, hop_prev, step, dt, gain):
+    """A robot of the ``cascade`` formation law (beyond the paper: a target relayed hop by hop
+    from the anchor). Returns ``(command, f_out, hop_out)``.
+
+    The robot's place is its predecessor's place plus ``step``: for every robot of a chain,
+    ``-r*/n`` of that chain (a vertex robot knows it; the others hear it from their successor).
+    The predecessor sent ``f_prev``, its place relative to where it is at this instant (it
+    moved by its own command since it sent it), and ``hop_prev``, how many hops its place is
+    from the anchor's (0: it knows none yet). With its sensed ``q_prev - q``:
+
+    ``rel = (q_prev - q) + f_prev + step - dt v``
+
+    is the robot's place relative to where it will be after this interval. It commands
+    ``gain * rel`` and passes ``rel`` on with ``hop_prev + 1``. A robot that knows no place yet
+    (``hop_prev == 0`` or no ``step`` heard) holds still and passes 0 with hop 0. The anchor is
+    hop 1 with ``f_out = 0``: it does not move, so every place is exact once passed, and at
+    ``gain dt = 1`` a robot under no speed limit is there one interval later.
+
+    Examples
+    --------
+    >>> cmd, f, h = cascade_law(np.zeros(2), np.array([1.0, 0.0]), np.zeros(2),
+    ...                         np.array([0.5, 0.0]), np.array(2), np.array([1.0, 1.0]),
+    ...                         0.1, 10.0)
+    >>> cmd.tolist(), f.tolist(), int(h)
+    ([25.0, 10.0], [2.5, 1.0], 3)
+    >>> cascade_law(np.zeros(2), np.ones(2), np.zeros(2), np.ones(2), np.array(0),
+    ...             np.ones(2), 0.1, 10.0)[2].tolist()  # nothing heard yet: it holds
+    0
+    """
+    rel = q_prev - q
+    rel = rel + f_prev
+    rel = rel + step
+    rel = rel - dt * v
+    hop_prev = np.asarray(hop_prev)
+    ok = (hop_prev > 0) & ((step[..., 0] != 0.0) | (step[..., 1] != 0.0))
+    f_out = np.where(ok[..., None], rel, 0.0)
+    return gain * f_out, f_out, np.where(ok, hop_prev + 1, 0)

@@ -519,9 +519,11 @@ def _warm() -> None:
     _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
 
 
-def make_robot(params: Params, **kw):
-    """A ``FastRobot`` where numba is installed (any formation law, any counting strategy),
-    else a ``program.Robot``.
+def make_robot(params: Params, later: Params | None = None, **kw):
+    """A ``FastRobot`` where numba is installed (any formation law that sends velocities, any
+    counting strategy), else a ``program.Robot`` (also for a law that passes places on,
+    ``law.cascade``, which the compiled robot does not run yet, in ``params`` or in the
+    parameters it takes ``later``).
 
     Examples
     --------
@@ -529,6 +531,7 @@ def make_robot(params: Params, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    if numba is not None:
+    places = any(x is not None and x.law.cascade is not None for x in (params, later))
+    if numba is not None and not places:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

@@ -174,7 +174,10 @@ class State:
     out) and ``echo`` (the count it read, ``-1``: a broken echo) (strategy ``echo``). The
     safety filter (beyond the paper): ``stuck`` (instants it has been held up), ``acted`` and
     ``blocked`` (instants the filter changed its velocity, and found no velocity that met
-    every constraint).
+    every constraint). A formation law that passes places on (``law.cascade``, beyond the
+    paper): ``f_out`` and ``hop`` (its place relative to where it will be, and how many hops
+    that place is from the anchor's, for its successor), ``s_out`` (its chain's step, for its
+    predecessor).
     """
 
     V: np.ndarray
@@ -222,6 +225,9 @@ class State:
     stuck: np.ndarray
     acted: np.ndarray
     blocked: np.ndarray
+    f_out: np.ndarray = None
+    s_out: np.ndarray = None
+    hop: np.ndarray = None
 
     @classmethod
     def blank(cls, shape) -> "State":
@@ -239,7 +245,7 @@ class State:
                    tok_p=zi(), stage=zi(), clock=zi(), wave_ver=zi(), base_p=z2(), base_s=z2(),
                    disp=np.zeros(shape), t_first=np.full(shape, -1, dtype=np.int64),
                    echo=zi(), n_base=zi(), hit_p=zb(), hit_s=zb(), out_p=zb(), out_s=zb(),
-                   stuck=zi(), acted=zi(), blocked=zi())
+                   stuck=zi(), acted=zi(), blocked=zi(), f_out=z2(), s_out=z2(), hop=zi())
 
     def take(self, index) -> "State":
         """A copy of the robots at ``index`` (any NumPy index of the leading axes)."""

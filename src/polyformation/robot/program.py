@@ -45,6 +45,7 @@ import numpy as np
 from ..model import laws
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.estimators import echo_count, estimate_count, stop_update
+from .cascade import cascade_command, cascade_sent
 from .memory import STALE_MESSAGES, Inbox, Outbox, Params, State
 
 __all__ = ["Params", "State", "Inbox", "Outbox", "Robot", "outbox", "receive", "adopt_versions",
@@ -103,8 +104,11 @@ def outbox(st: State, p: Params | None = None) -> Outbox:
         # the vertex robot at the end of a one-robot chain knows its predecessor is one
         calls = st.is_vertex & (st.vd % 2 == 1)
         v_succ = np.where(calls[..., None], -p.exc, st.V)
-    return Outbox(v_succ=v_succ, v_pred=np.where(est[..., None], st.virt, st.V), ver_succ=st.vd,
-                  ver_pred=st.vu, tok_succ=st.tok, v=st.V)
+    v_pred, tok = np.where(est[..., None], st.virt, st.V), st.tok
+    if p is not None and p.law.cascade is not None:  # places on, in counted chains
+        v_succ, v_pred, tok = cascade_sent(st, v_succ, v_pred, tok)
+    return Outbox(v_succ=v_succ, v_pred=v_pred, ver_succ=st.vd, ver_pred=st.vu, tok_succ=tok,
+                  v=st.V)
 
 
 def receive(st: State, inbox: Inbox | None, p: Params) -> None:
@@ -329,10 +333,9 @@ def act(st: State, q, q_pred, q_succ, p: Params, was_estimating, hold=None) -> n
 def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     """The velocity command for the next interval, from the laws: the midpoint law (with the
     estimation's gain while the chain is counted), the vertex law while both chains of a vertex
-    robot are counted, else hold still; then the speed limit. Robots whose chains are counted
-    run the formation law ``p.law`` (``model.formation_laws``: a law with momentum acts on the
-    robot's own command, after the speed limit). ``hold`` forces robots still
-    (those that do not run, for an executor).
+    robot are counted, else hold still; then the speed limit. Robots whose chains are counted run
+    the formation law ``p.law`` (``model.formation_laws``: one with momentum acts on its own
+    command, after the speed limit; a cascade: ``robot.cascade``); ``hold`` holds robots still.
 
     Examples
     --------
@@ -352,9 +355,9 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
     vp = np.where(use_old, rp_old, rp_v)
     vs = np.where(use_old, st.rs_old, st.rs_v)
     counted_any, forming_any = bool(cnt.any()), not cnt.all()
-    if counted_any:  # the estimation's law (3)/(16)
-        new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, p.alpha_e)
-    if forming_any:  # the formation law, whichever is registered
+    # the estimation's law (3)/(16); a cascade commands the others below
+    new = laws.midpoint_law(q, q_pred, q_succ, vp, vs, p.alpha_e) if counted_any else 0.0 * st.V
+    if forming_any and law.cascade is None:  # the formation law, whichever is registered
         formed = law.non_vertex(q, q_pred, q_succ, st.V, vp, vs, p.dt, p.alpha_f, p.beta_f)
         new = np.where(cnt[..., None], new, formed) if counted_any else formed
     if p.echo or p.token:  # counting by events: robots hold still but for an echo's steps
@@ -362,13 +365,14 @@ def command(st: State, q, q_pred, q_succ, p: Params, hold=None) -> np.ndarray:
         new = np.where((cnt & ~st.is_vertex)[..., None], steps, new)
     follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
               & (st.count > 0))
-    if follow.any():
+    if law.cascade is not None:
+        formed = cascade_command(st, q, q_pred, cnt, follow, p)
+        new = np.where((~cnt | follow)[..., None], formed, new)
+    elif follow.any():
         ls = st.up_r_star / np.maximum(st.count, 1)[..., None]
         tracked = law.vertex(q, q_pred, st.V, vp, ls, p.dt, p.alpha_f, p.beta_f)
         new = np.where(follow[..., None], tracked, new)
-    still = st.is_vertex & ~follow
-    if hold is not None:
-        still = still | hold
+    still = (st.is_vertex & ~follow) | (False if hold is None else hold)
     new = np.where(still[..., None], laws.hold_law(new), new)
     return laws.saturate(new, p.max_speed)
 

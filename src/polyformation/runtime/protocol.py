@@ -121,8 +121,9 @@ class RobotProtocol:
             if vertex:
                 j = list(ring.vertices).index(self.id)
                 up = sc.desired_r_star()[j - 1]
-            self.robot = make_robot(self.p_est, vertex=vertex, anchor=self.id == ring.anchor,
-                                    counting=True, r_star_upstream=up)
+            self.robot = make_robot(self.p_est, self.p_form, vertex=vertex,
+                                    anchor=self.id == ring.anchor, counting=True,
+                                    r_star_upstream=up)
             self.pred, self.succ = _Neighbour((self.id - 1) % n), _Neighbour((self.id + 1) % n)
             self.phase, self.k = 0, 0
         else:
@@ -217,14 +218,15 @@ class RobotProtocol:
         v = r.vec("V")
         pl, sl = self.pred.last, self.succ.last
         p = r.p
-        v_succ = v
-        if p.echo:  # the program's own outbox: a counting vertex robot calls its successor
-            v_succ = tuple(float(x) for x in r.outbox().v_succ[0])
+        v_succ, v_pred = v, r.vec("virt") if vertex and vu % 2 == 1 else v
+        tok = r.num("tok") if p.token else 0
+        if p.echo or p.law.cascade is not None:  # the program's own outbox: an echo's call,
+            box = r.outbox()                     # a cascade's places
+            v_succ, tok = tuple(float(x) for x in box.v_succ[0]), int(box.tok_succ[0])
+            v_pred = tuple(float(x) for x in box.v_pred[0])
         return wire.Instant(
             swarm=self.keys.swarm, sender=self.id, step=k, q=tuple(self.q.tolist()),
-            phase=self.phase, v_succ=v_succ,
-            v_pred=r.vec("virt") if vertex and vu % 2 == 1 else v,
-            tok=r.num("tok") if p.token else 0,
+            phase=self.phase, v_succ=v_succ, v_pred=v_pred, tok=tok,
             ver_succ=vd, ver_pred=vu, pred=self.pred.id, succ=self.succ.id,
             joiner=next((rid for at, rid in self.cfg.join_due if at == k), -1),
             pred_vertex=pl.vertex if pl is not None else False,
@@ -320,6 +322,8 @@ class RobotProtocol:
             v, ver = msg.v_succ, int(prog.counted(ver))
             if self.robot.p.echo and msg.vertex:  # its call ended with the phase
                 v = (0.0, 0.0)
+            if self.robot.p.law.cascade is not None:  # no place is passed on before it
+                v, tok = (0.0, 0.0), 0
         return np.asarray(v, dtype=float), ver, tok
 
     def _inbox(self, k: int, mp, ms, new_p: bool = True, new_s: bool = True) -> Inbox:

@@ -187,6 +187,43 @@ class _NumpyFormation:
         return self.Q[..., 1:-1, :].copy(), self.V[..., 1:-1, :].copy()
 
 
+class _NumpyCascade(_NumpyFormation):
+    """The reference stepper of a law that passes places along the ring (``law.cascade``):
+    what each robot sent at the last instant (its place and hop count to its successor, its
+    chain's step to its predecessor) is what its neighbours hear now; nobody has sent
+    anything at the start."""
+
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta=0.0,
+                 counts=None):
+        super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta)
+        n, shape = ring.n, q.shape[:-2]
+        last = ring.chain_sizes[-1] if counts is None else np.asarray(counts)[-1]
+        self.F, self.S = np.zeros(shape + (n, 2)), np.zeros(shape + (n, 2))
+        self.H = np.zeros(shape + (n,), dtype=np.int64)
+        self.vertex = np.zeros(n, dtype=bool)
+        self.vertex[self.s_idx] = True
+        self.own = np.zeros((n, 2))  # a vertex robot's step: -r*/n of the chain ending at it
+        self.own[self.movers] = -ls
+        self.own[self.anchor] = -self.r_star[-1] / last
+        self.prev, self.next = np.roll(np.arange(n), 1), np.roll(np.arange(n), -1)
+
+    def step(self, steps: int):
+        outs = []
+        for _ in range(steps):
+            qc, vc = self.Q[..., 1:-1, :], self.V[..., 1:-1, :]
+            step = np.where(self.vertex[:, None], self.own, self.S[..., self.next, :])
+            new, f, h = self.law.cascade(qc, qc[..., self.prev, :], vc, self.F[..., self.prev, :],
+                                         self.H[..., self.prev], step, self.dt, self.alpha)
+            new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
+            f[..., self.anchor, :], h[..., self.anchor] = 0.0, 1
+            self.Q[..., 1:-1, :] = laws.move(qc, vc, self.dt)
+            _wrap(self.Q)
+            self.VO, self.V = self.V, _padded(new)
+            self.F, self.H, self.S = f, h, step
+            outs.append(self.measure())
+        return tuple(np.stack(x) for x in zip(*outs))
+
+
 class _FusedFormation:
     """The numba formation stepper (``fused``)."""
 
@@ -307,8 +344,10 @@ def run_formation(
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
+    if the_law.cascade is not None:
+        kind = "numpy"  # its compiled stepper is not written yet: the summary says so
     stepper = _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma,
-                                 history, tolerance, beta, the_law)
+                                 history, tolerance, beta, the_law, counts)
     del v, v_old  # the stepper holds its own copies
     out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
     rec = _Recorder(record_every, dt)
@@ -346,8 +385,12 @@ def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:
 
 
 def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
-                       tolerance, beta=0.0, law=None):
+                       tolerance, beta=0.0, law=None, counts=None):
     zero = np.zeros_like(q)
+    if law is not None and law.cascade is not None:
+        return _NumpyCascade(ring, q, zero if v is None else v,
+                             zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma,
+                             law, float(beta), counts)
     if kind == "fused" and law is not None and law.kernel != "fused":  # the law's own
         from .fused_laws import LawFormation  # functions, compiled
 

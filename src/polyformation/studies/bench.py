@@ -224,7 +224,8 @@ def mission_cases(quick: bool = False, batch: int | None = None,
     hexagon-120 missions under noise and loss on each backend, with the same number of steps
     on both so that the ratio is per step: the estimation under every counting strategy (one
     that counts by events runs until its counts are made, at most ``steps``; its row gives
-    the steps run) and the formation under every registered law. A row is
+    the steps run) and the formation under every registered law (on the kernel, every law
+    that sends velocities). A row is
     ``(engine, phase, sigma, robots, batch, steps, law, strategy)``.
 
     Examples
@@ -232,7 +233,8 @@ def mission_cases(quick: bool = False, batch: int | None = None,
     >>> [c[1] + ":" + (c[6] if c[1] == "formation" else c[7])
     ...  for c in mission_cases(quick=True, engines=("mission-numpy",))]
     ['estimation:latest', 'estimation:two-instant', 'estimation:two-instant-as-printed', \
-'estimation:echo', 'estimation:token', 'formation:paper', 'formation:fast']
+'estimation:echo', 'estimation:token', 'formation:paper', 'formation:fast', \
+'formation:cascade']
     """
     b = batch or (20 if quick else 200)
     steps = max(3, int((2e5 if quick else 5e6) / (b * 120)))
@@ -240,8 +242,9 @@ def mission_cases(quick: bool = False, batch: int | None = None,
     for eng in engines:
         cases += [(eng, "estimation", s.sigma, 120, b, 100 * steps if s.events else steps,
                    "paper", s.name) for s in STRATEGIES]
-        cases += [(eng, "formation", 1, 120, b, steps, law, "latest")
-                  for law in FORMATION_LAWS.names()]
+        cases += [(eng, "formation", 1, 120, b, steps, law.name, "latest")
+                  for law in FORMATION_LAWS  # (the kernel does not pass places on yet)
+                  if eng != "mission-fused" or law.cascade is None]
     return cases
 
 

@@ -14,7 +14,7 @@ Examples
 --------
 >>> out = compare("triangle-7", max_speed=1.0)
 >>> [r["law"] for r in out["rows"]]
-['consensus', 'paper', 'fast']
+['consensus', 'paper', 'fast', 'cascade']
 """
 
 from __future__ import annotations

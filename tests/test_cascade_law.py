@@ -1,0 +1,214 @@
+"""The cascade formation law (beyond the paper: places passed down the ring from the anchor):
+the law against a direct computation, its exact analysis against the assembled map, and the
+executors that run it agreeing with each other."""
+
+import numpy as np
+import pytest
+
+from polyformation.io.scenario import load_scenario
+from polyformation.model import laws
+from polyformation.model.formation_laws import chain_checks_of, formation_law
+from polyformation.model.ring import Ring, r_star_from_polygon
+from polyformation.model.stability import formation_modes
+from polyformation.robot.agent import RobotRing
+from polyformation.sim.formation_phase import run_formation
+from polyformation.sim.simulation import run_scenario
+from polyformation.studies.compare import final_places
+
+LAW = formation_law("cascade")
+
+
+def _direct(ring, r_star, counts, q0, gain, dt, steps):
+    """The law by hand, robot by robot: every robot's place passed on from the anchor."""
+    n = ring.n
+    q, v = np.array(q0, dtype=float), np.zeros((n, 2))
+    f, h, s = np.zeros((n, 2)), np.zeros(n, dtype=int), np.zeros((n, 2))
+    own = {}
+    for j, vtx in enumerate(ring.vertices):  # the chain ending at vtx is chain j - 1
+        own[int(vtx)] = -np.asarray(r_star[j - 1], dtype=float) / counts[j - 1]
+    out = [q.copy()]
+    for _ in range(steps):
+        nf, nh, ns, nv = np.zeros_like(f), np.zeros_like(h), np.zeros_like(s), np.zeros_like(v)
+        for i in range(n):
+            p_, s_ = (i - 1) % n, (i + 1) % n
+            step = own.get(i, s[s_])
+            ns[i] = step
+            if i == ring.anchor:
+                nh[i] = 1
+                continue
+            if h[p_] > 0 and np.any(step != 0):
+                rel = (q[p_] - q[i]) + f[p_] + step - dt * v[i]
+                nv[i], nf[i], nh[i] = gain * rel, rel, h[p_] + 1
+        q = q + dt * v
+        v, f, h, s = nv, nf, nh, ns
+        out.append(q.copy())
+    return np.array(out)
+
+
+def _case(seed=3):
+    ring = Ring(11, (0, 3, 7))
+    r_star = r_star_from_polygon([[0, 0], [3, 0], [1, 2]])
+    q0 = np.random.default_rng(seed).uniform(-2, 2, (ring.n, 2))
+    return ring, r_star, ring.chain_sizes, q0
+
+
+def test_the_law_is_the_place_passed_on_plus_the_step():
+    rng = np.random.default_rng(0)
+    q, qp, v, f, step = rng.normal(size=(5, 4, 2))
+    hop = np.array([0, 1, 3, 2])
+    step[3] = 0.0  # no step heard yet
+    cmd, f_out, h = laws.cascade_law(q, qp, v, f, hop, step, 0.1, 7.0)
+    for i in range(4):
+        if hop[i] > 0 and i != 3:
+            rel = qp[i] - q[i] + f[i] + step[i] - 0.1 * v[i]
+            np.testing.assert_allclose(f_out[i], rel, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(cmd[i], 7.0 * rel, rtol=0, atol=1e-14)
+            assert h[i] == hop[i] + 1
+        else:
+            assert not cmd[i].any() and not f_out[i].any() and h[i] == 0
+
+
+def test_the_phase_engine_runs_the_law_as_written():
+    ring, r_star, counts, q0 = _case()
+    dt, gain = 0.2, 3.0
+    form = run_formation(ring, r_star, counts, q0, law="cascade", alpha=gain, dt=dt,
+                         max_steps=80, record_every=1)
+    np.testing.assert_allclose(form.positions, _direct(ring, r_star, counts, q0, gain, dt, 80),
+                               rtol=0, atol=1e-12)
+    assert form.engine == "numpy" and form.max_error[-1] < 1e-9
+
+
+def test_at_unit_gain_every_robot_is_in_place_two_instants_after_its_place_reaches_it():
+    """A robot knows its place once its predecessor's place has been passed to it and its
+    chain's step has come back from the vertex robot at the chain's end, one hop an instant;
+    it decides its command then, flies it from the next instant, and is there one later."""
+    ring, r_star, counts, q0 = _case(5)
+    dt, n, a = 0.1, ring.n, ring.anchor
+    form = run_formation(ring, r_star, counts, q0, law="cascade", alpha=1.0 / dt, dt=dt,
+                         max_steps=n + 4, record_every=1)
+    sc = load_scenario({"robots": 11, "vertices": [0, 3, 7],
+                        "polygon": [[0, 0], [3, 0], [1, 2]]})
+    places = final_places(sc.replace(initial={"positions": q0.tolist()}))
+    vertex = set(int(x) for x in ring.vertices)
+    known = {a: 0}
+    for h in range(1, n):
+        i = (a + h) % n
+        back = next(d for d in range(n) if (i + d) % n in vertex)  # hops to its chain's end
+        known[i] = max(known[(i - 1) % n] + 1, back)
+    for i in range(n):
+        at = 0 if i == a else known[i] + 2
+        np.testing.assert_allclose(form.positions[at:, i], np.broadcast_to(places[i], (
+            n + 5 - at, 2)), rtol=0, atol=1e-12)
+        if i != a:
+            assert np.linalg.norm(form.positions[at - 1, i] - places[i]) > 1e-6
+
+
+@pytest.mark.parametrize("delta", [0.3, 1.0, 1.6, 1.95, 2.05])
+def test_the_radius_is_that_of_the_assembled_map(delta):
+    """Once every place is passed on, one instant is an affine map of every robot's
+    ``(q, v, f)`` but the anchor's (it stays). Its linear part, assembled column by column
+    from the engine's own step, is block lower triangular in the order of the hops from the
+    anchor (exact zeros above), so its eigenvalues are its 3 x 3 blocks': the radius the law
+    states, and the limit 2 separates decay from growth in the engine itself."""
+    from polyformation.model.ring import vertex_offsets
+    from polyformation.sim.formation_phase import _NumpyCascade
+
+    ring, r_star, counts, q0 = _case(7)
+    dt, n, a = 0.1, ring.n, ring.anchor
+    ls = vertex_offsets(ring, r_star, counts)
+    order = [(a + h) % n for h in range(1, n)]  # hop order, the anchor left out
+
+    def one(x):
+        st = _NumpyCascade(ring, np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), ls,
+                           r_star, delta / dt, dt, 1, LAW, counts=counts)
+        st.step(2 * n)  # every hop count and step known
+        for j, i in enumerate(order):
+            st.Q[1 + i], st.V[1 + i], st.F[i] = x[6 * j:6 * j + 2], x[6 * j + 2:6 * j + 4], \
+                x[6 * j + 4:6 * j + 6]
+        st.Q[1 + a], st.V[1 + a] = 0.0, 0.0
+        st.Q[0], st.Q[-1], st.V[0], st.V[-1] = st.Q[-2], st.Q[1], st.V[-2], st.V[1]
+        st.step(1)
+        return np.concatenate([np.concatenate([st.Q[1 + i], st.V[1 + i], st.F[i]])
+                               for i in order])
+
+    size = 6 * (n - 1)
+    b = one(np.zeros(size))
+    A = np.column_stack([one(e) - b for e in np.eye(size)])
+    for j in range(n - 1):  # nothing of a robot farther from the anchor reaches it
+        assert not A[6 * j:6 * j + 6, 6 * (j + 1):].any()
+    radius = max(np.abs(np.linalg.eigvals(A[6 * j:6 * j + 6, 6 * j:6 * j + 6])).max()
+                 for j in range(n - 1))
+    r, lim = chain_checks_of(LAW, formation_modes(int(counts.max())), delta, 1, 0.0)
+    # (at delta = 1 a block is nilpotent, a Jordan block: its eigenvalues are found to 1e-8)
+    assert radius == pytest.approx(abs(1 - delta), abs=1e-7) and r == pytest.approx(abs(1 - delta))
+    assert lim == 2.0
+    form = run_formation(ring, r_star, counts, q0, law="cascade", alpha=delta / dt, dt=dt,
+                         max_steps=400)
+    assert (form.max_error[-1] < 1e-6) == (delta < lim)
+
+
+def test_the_per_robot_program_runs_the_law_as_the_engine_does():
+    ring, r_star, counts, q0 = _case(4)
+    dt, gain = 0.1, 6.0
+    form = run_formation(ring, r_star, counts, q0, law="cascade", alpha=gain, dt=dt,
+                         max_steps=60, record_every=1)
+    swarm = RobotRing(ring, q0, strategy="latest", alpha=0.5, dt=0.01)
+    swarm.start_formation(r_star, counts)
+    for k in range(61):
+        np.testing.assert_allclose(swarm.positions(), form.positions[k], rtol=0, atol=1e-12)
+        if k < 60:
+            swarm.step_formation(1, gain, dt, law="cascade")
+
+
+def _scenario(**perturbations):
+    # its gains unset: alpha*dt = 1 (``best_gains``)
+    sc = load_scenario("triangle-7").replace(formation={"law": "cascade", "max_steps": 400})
+    return sc.replace(perturbations=perturbations) if perturbations else sc
+
+
+def test_the_mission_backends_that_run_it_agree_and_the_compiled_one_says_it_does_not():
+    from polyformation.errors import InputError
+
+    sc = _scenario(max_speed=0.5)
+    runs = {b: run_scenario(sc, backend=b, record_every=1) for b in ("numpy", "per_robot")}
+    ref = runs["numpy"]
+    s = ref.summary()
+    assert s["formation_law"] == "cascade" and ref.converged[0] > 0
+    assert ref.max_error[-1, 0] < 1e-3
+    for name, res in runs.items():
+        assert res.summary()["backend"] == {"estimation": name, "formation": name}
+        np.testing.assert_allclose(res.positions, ref.positions, rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match="cascade law runs on the numpy and per-robot"):
+        run_scenario(sc, backend="fused")
+
+
+def test_a_run_counts_then_forms_with_the_cascade():
+    res = run_scenario(_scenario())
+    s = res.summary()
+    assert s["formation_law"] == "cascade" and s["formation_converged_step"] is not None
+    assert s["final_vertex_error"] < 1e-9
+
+
+def test_a_kinematic_flight_flies_it():
+    from polyformation.runtime.flight import fly
+
+    sc = load_scenario("crazyflie-7").replace(formation={"law": "cascade", "max_steps": 3000})
+    res = fly(sc, "kinematic")
+    s = res.summary()
+    assert s["formation_law"] == "cascade" and s["formation_converged_step"] is not None
+    assert s["final_vertex_error"] < sc.formation.tolerance
+
+
+@pytest.mark.slow
+def test_robot_processes_run_it_and_equal_the_simulation():
+    pytest.importorskip("zenoh")
+    from polyformation.runtime.launcher import run_swarm
+
+    sc = _scenario()
+    res = run_swarm(sc, timeout=240)
+    ref = run_scenario(sc)
+    a, b = res.summary(), ref.summary()
+    assert a["formation_law"] == "cascade" == b["formation_law"]
+    assert a["formation_converged_step"] == b["formation_converged_step"]
+    np.testing.assert_allclose(res.result.formation.positions, ref.formation.positions,
+                               rtol=0, atol=1e-12)
