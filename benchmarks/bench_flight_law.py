@@ -1,7 +1,9 @@
-"""The fast law against the paper's, flown on crazyflie-7 from random starts.
+"""A faster law (the fast law unless ``--law``) against the paper's, flown on crazyflie-7
+from random starts.
 
     SCIPY_ARRAY_API=1 python benchmarks/bench_flight_law.py                # 20 starts, crazyflow
     SCIPY_ARRAY_API=1 python benchmarks/bench_flight_law.py --noise 0.003  # motion-capture noise
+    SCIPY_ARRAY_API=1 python benchmarks/bench_flight_law.py --law cascade
     python benchmarks/bench_flight_law.py --body kinematic --starts 5 --json
 
 Each start keeps the anchor (drone 0) where crazyflie-7 has it, so that the polygon fits in
@@ -56,12 +58,12 @@ def _scenario(seed: int, law: str):
 
 def _accepted(args) -> str | None:
     """Why the preflight refuses this start on the body for either law (``None``: it flies)."""
-    seed, body = args
+    seed, body, law = args
     import polyformation.runtime.crazyflow_body  # noqa: F401  (crazyflow before scipy)
     from polyformation.errors import InputError
     from polyformation.runtime.flight import BODIES, _checked, _predict
 
-    for law in ("paper", "fast"):
+    for law in ("paper", law):
         try:
             _predict(*_checked(_scenario(seed, law), False), False, BODIES.get(body))
         except InputError as e:
@@ -98,6 +100,7 @@ def main(argv=None) -> int:
     ap.add_argument("--body", default="crazyflow")
     ap.add_argument("--noise", type=float, default=0.0)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--law", default="fast", help="the law flown against the paper's")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     ctx = multiprocessing.get_context("spawn")
@@ -106,23 +109,23 @@ def main(argv=None) -> int:
         seeds, refused, nxt = [], {}, 0
         while len(seeds) < a.starts:
             batch = list(range(nxt, nxt + a.starts - len(seeds) + 1))
-            for seed, w in zip(batch, pool.map(_accepted, [(s, a.body) for s in batch])):
+            for seed, w in zip(batch, pool.map(_accepted, [(s, a.body, a.law) for s in batch])):
                 if w is None:
                     seeds.append(seed)
                 else:
                     refused[seed] = w
             nxt = batch[-1] + 1
         seeds = seeds[:a.starts]
-        jobs = [(seed, law, a.body, a.noise) for seed in seeds for law in ("paper", "fast")]
+        jobs = [(seed, law, a.body, a.noise) for seed in seeds for law in ("paper", a.law)]
         rows = pool.map(_one, jobs)
     by = {(r["seed"], r["law"]): r for r in rows}
     met = {"fast_4x": 0, "within_2x_bound": 0, "top_under_1": 0, "error_under_2cm": 0,
            "separation_kept": 0, "formed": 0, "flew": 0}
     lines = []
     for seed in seeds:
-        p, f = by[(seed, "paper")], by[(seed, "fast")]
+        p, f = by[(seed, "paper")], by[(seed, a.law)]
         if "error" in p or "error" in f:
-            lines.append({"seed": seed, "paper": p.get("error"), "fast": f.get("error")})
+            lines.append({"seed": seed, "paper": p.get("error"), a.law: f.get("error")})
             continue
         met["flew"] += 1
         met["formed"] += f["formed"]
@@ -138,7 +141,7 @@ def main(argv=None) -> int:
                       "top_m_s": round(f["top_m_s"], 3),
                       "error_cm": round(100 * f["vertex_error_m"], 2),
                       "closest_m": round(f["closest_m"], 3)})
-    out = {"body": a.body, "noise_m": a.noise, "starts": a.starts, "met": met,
+    out = {"body": a.body, "law": a.law, "noise_m": a.noise, "starts": a.starts, "met": met,
            "refused_before_takeoff": refused, "runs": lines}
     if a.json:
         json.dump(out, sys.stdout)
@@ -148,7 +151,7 @@ def main(argv=None) -> int:
         print(" ".join(f"{k}={v}" for k, v in row.items()))
     for seed, w in refused.items():
         print(f"seed={seed} refused by the preflight (drawn again): {w}")
-    print(f"{a.body}, noise {a.noise:g} m, {a.starts} starts: " +
+    print(f"{a.law} on {a.body}, noise {a.noise:g} m, {a.starts} starts: " +
           ", ".join(f"{k} {v}/{a.starts}" for k, v in met.items()))
     return 0
 

@@ -146,13 +146,24 @@ def test_identify_crazyflow_gives_the_stored_response():
 
 
 @pytest.mark.crazyflie
-def test_the_fast_law_flies_crazyflie_7_four_times_faster_than_the_papers():
+def test_the_fast_and_cascade_laws_fly_crazyflie_7_four_times_faster_than_the_papers():
     pytest.importorskip("crazyflow")
     paper = fly("crazyflie-7", "crazyflow").summary()
-    fast = fly(law_for_flight(load_scenario("crazyflie-7"), "fast"), "crazyflow").summary()
-    assert fast["formation_time_s"] * 4 <= paper["formation_time_s"]
-    assert fast["final_vertex_error"] < 0.02 and fast["max_speed_m_s"] < 1.0
-    assert fast["min_separation_m"] > 0.25
+    for law in ("fast", "cascade"):
+        got = fly(law_for_flight(load_scenario("crazyflie-7"), law), "crazyflow").summary()
+        assert got["formation_law"] == law
+        assert got["formation_time_s"] * 4 <= paper["formation_time_s"], law
+        assert got["final_vertex_error"] < 0.02 and got["max_speed_m_s"] < 1.0, law
+        assert got["min_separation_m"] > 0.25, law
+
+
+def test_a_cascade_steps_its_command_and_flies_under_the_limit_over_its_overshoot():
+    sc = law_for_flight(load_scenario("crazyflie-7"), "cascade")
+    assert (sc.formation.dt, sc.formation.alpha) == (0.2, 5.0)  # alpha dt = 1
+    kind = BODIES.get("crazyflow")
+    assert command_overshoot(sc, kind) == pytest.approx(kind.response.overshoot)
+    s = fly(sc).summary()
+    assert s["final_vertex_error"] < 1e-9 and s["formation_time_s"] < 3.0
 
 
 def test_the_preflight_allows_for_the_bodys_tracking():

@@ -479,8 +479,9 @@ def _filter_of(sc: Scenario, kind: BodyKind | None):
 def command_overshoot(sc: Scenario, kind: BodyKind) -> float:
     """How far the flown speed may pass the commanded one on ``kind`` under the scenario's
     formation law: the body's ``overshoot`` for a law whose command changes little from one
-    instant to the next (the paper's), twice its identified step overshoot for a law with
-    momentum, whose command may reverse within one instant (a step of twice its size).
+    instant to the next (the paper's), its identified step overshoot for a law whose command
+    steps from rest to full speed (a cascade's), twice that for a law with momentum, whose
+    command may reverse within one instant (a step of twice its size).
 
     Examples
     --------
@@ -490,8 +491,9 @@ def command_overshoot(sc: Scenario, kind: BodyKind) -> float:
     >>> command_overshoot(sc.replace(formation={"law": "fast"}), BODIES.get("crazyflow"))
     0.942
     """
-    if FORMATION_LAWS.get(sc.formation.law).momentum:
-        return 2.0 * kind.response.overshoot
+    law = FORMATION_LAWS.get(sc.formation.law)
+    if law.momentum or law.cascade is not None:
+        return (2.0 if law.momentum else 1.0) * kind.response.overshoot
     return kind.overshoot
 
 
