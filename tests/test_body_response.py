@@ -159,9 +159,9 @@ def test_the_fast_and_cascade_laws_fly_crazyflie_7_four_times_faster_than_the_pa
 
 def test_a_cascade_steps_its_command_and_flies_under_the_limit_over_its_overshoot():
     sc = law_for_flight(load_scenario("crazyflie-7"), "cascade")
-    assert (sc.formation.dt, sc.formation.alpha) == (0.2, 5.0)  # alpha dt = 1
+    assert (sc.formation.dt, sc.formation.alpha) == (0.1, 10.0)  # alpha dt = 1
     kind = BODIES.get("crazyflow")
-    assert command_overshoot(sc, kind) == pytest.approx(kind.response.overshoot)
+    assert command_overshoot(sc, kind) == pytest.approx(2 * kind.response.overshoot)
     s = fly(sc).summary()
     assert s["final_vertex_error"] < 1e-9 and s["formation_time_s"] < 3.0
 

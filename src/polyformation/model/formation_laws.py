@@ -84,7 +84,8 @@ class FormationLaw(Variant):
     #: the same). Otherwise it runs on sensed positions and a body's lag is analysed.
     on_setpoints: bool = False
     #: ``(dt, alpha, beta)`` it flies with when a flight picks it over the scenario's law
-    #: (``polyform fly --law``); ``None``: the scenario's gains.
+    #: (``polyform fly --law``; ``beta`` ``None`` for a law without momentum); ``None``: the
+    #: scenario's gains.
     flight_gains: Optional[tuple] = None
     #: A law that passes targets along the ring instead of velocities (``laws.cascade_law``:
     #: ``(q, q_prev, v, f_prev, hop_prev, step, dt, gain) -> (command, f_out, hop_out)``):
@@ -165,6 +166,9 @@ def _fast_gains(n_chain: int) -> tuple[float, float]:
     return delta, beta
 
 
+#: The cascade law's gains in flight ``(dt, alpha, beta)``: ``alpha*dt = 1`` at 10 Hz (a place
+#: reaches a drone one hop every 0.1 s; measured on crazyflie-7 in crazyflow, docs/safety.md).
+CASCADE_FLIGHT_GAINS = (0.1, 10.0, None)
 #: The fast law's gains in flight ``(dt, alpha, beta)``: measured best on crazyflie-7 in
 #: crazyflow with its commands held under the flight's speed limit over ``1 + 2 x`` the body's
 #: overshoot (docs/safety.md).
@@ -193,7 +197,8 @@ FORMATION_LAWS.register(FormationLaw(
     radius=_cascade_radius, limit=_cascade_limit, best_gains=_cascade_gains,
     knows="the paper's, and how many hops its place is from the anchor's",
     sends="its place relative to itself and its hop count (to its successor), its chain's "
-          "step -r*/n (to its predecessor)", on_setpoints=True))
+          "step -r*/n (to its predecessor)", on_setpoints=True,
+    flight_gains=CASCADE_FLIGHT_GAINS))
 
 
 #: The estimation phase's law (3)/(16) in a law's form: every robot of a chain being counted

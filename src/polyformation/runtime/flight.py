@@ -265,7 +265,8 @@ def law_for_flight(sc: Scenario, law: str | None) -> Scenario:
     if chosen.name == sc.formation.law or chosen.flight_gains is None:
         return sc.replace(formation={"law": chosen.name})
     dt, alpha, beta = chosen.flight_gains
-    return sc.replace(formation={"law": chosen.name, "dt": dt, "alpha": alpha, "beta": beta})
+    gains = {"dt": dt, "alpha": alpha, **({} if beta is None else {"beta": beta})}
+    return sc.replace(formation={"law": chosen.name, **gains})
 
 
 def _sense(body: Body, noise: float, rng) -> np.ndarray:
@@ -479,9 +480,10 @@ def _filter_of(sc: Scenario, kind: BodyKind | None):
 def command_overshoot(sc: Scenario, kind: BodyKind) -> float:
     """How far the flown speed may pass the commanded one on ``kind`` under the scenario's
     formation law: the body's ``overshoot`` for a law whose command changes little from one
-    instant to the next (the paper's), its identified step overshoot for a law whose command
-    steps from rest to full speed (a cascade's), twice that for a law with momentum, whose
-    command may reverse within one instant (a step of twice its size).
+    instant to the next (the paper's), twice its identified step overshoot for a law with
+    momentum, whose command may reverse within one instant (a step of twice its size), and
+    for a cascade, whose command steps from rest to full speed (its step's overshoot alone
+    left no margin: drones flew 1.00 to 1.03 m/s at a 1 m/s limit in 11 of 20 starts).
 
     Examples
     --------
@@ -493,7 +495,7 @@ def command_overshoot(sc: Scenario, kind: BodyKind) -> float:
     """
     law = FORMATION_LAWS.get(sc.formation.law)
     if law.momentum or law.cascade is not None:
-        return (2.0 if law.momentum else 1.0) * kind.response.overshoot
+        return 2.0 * kind.response.overshoot
     return kind.overshoot
 
 
