@@ -212,3 +212,12 @@ def test_robot_processes_run_it_and_equal_the_simulation():
     assert a["formation_converged_step"] == b["formation_converged_step"]
     np.testing.assert_allclose(res.result.formation.positions, ref.formation.positions,
                                rtol=0, atol=1e-12)
+
+
+def test_a_gain_past_the_limit_is_refused_with_the_limit_named():
+    from polyformation.errors import UnstableError
+
+    sc = load_scenario("triangle-7").replace(formation={"law": "cascade", "alpha": 11.0})
+    with pytest.raises(UnstableError, match=r"cascade law.*alpha\*dt=2\.2.*stable only for "
+                                            r"alpha\*dt < 2 "):
+        run_scenario(sc)
