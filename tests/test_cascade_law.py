@@ -78,6 +78,22 @@ def test_the_phase_engine_runs_the_law_as_written():
     assert form.engine == "numpy" and form.max_error[-1] < 1e-9
 
 
+def test_the_compiled_phase_engine_equals_the_numpy_one_to_the_bit():
+    from polyformation.sim import fused
+
+    if not fused.available():
+        pytest.skip("numba is not installed")
+    ring, r_star, counts, q0 = _case(9)
+    q0 = np.stack([q0, q0[::-1]])  # a batch of two rings
+    a, b = (run_formation(ring, r_star, counts, q0, law="cascade", alpha=7.0, dt=0.1,
+                          max_steps=90, record_every=1, engine=e) for e in ("numpy", "fused"))
+    assert (a.engine, b.engine) == ("numpy", "fused")
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.q, b.q)
+    assert np.array_equal(a.vertex_errors, b.vertex_errors)
+    assert np.array_equal(a.max_speed, b.max_speed) and (a.converged == b.converged).all()
+    assert b.max_error[-1].max() < 1e-9
+
+
 def test_at_unit_gain_every_robot_is_in_place_two_instants_after_its_place_reaches_it():
     """A robot knows its place once its predecessor's place has been passed to it and its
     chain's step has come back from the vertex robot at the chain's end, one hop an instant;

@@ -344,8 +344,6 @@ def run_formation(
     r_star = np.asarray(r_star, dtype=float)
     ls = vertex_offsets(ring, r_star, counts)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
-    if the_law.cascade is not None:
-        kind = "numpy"  # its compiled stepper is not written yet: the summary says so
     stepper = _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma,
                                  history, tolerance, beta, the_law, counts)
     del v, v_old  # the stepper holds its own copies
@@ -387,10 +385,12 @@ def _formation_loop(stepper, out, rec, ring, max_steps, every, progress) -> int:
 def _formation_stepper(kind, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, history,
                        tolerance, beta=0.0, law=None, counts=None):
     zero = np.zeros_like(q)
-    if law is not None and law.cascade is not None:
-        return _NumpyCascade(ring, q, zero if v is None else v,
-                             zero if v_old is None else v_old, ls, r_star, alpha, dt, sigma,
-                             law, float(beta), counts)
+    if law is not None and law.cascade is not None:  # places passed on
+        from .fused_laws import CascadeFormation
+
+        make = CascadeFormation if kind == "fused" else _NumpyCascade
+        return make(ring, q, zero if v is None else v, zero if v_old is None else v_old, ls,
+                    r_star, alpha, dt, sigma, law, float(beta), counts)
     if kind == "fused" and law is not None and law.kernel != "fused":  # the law's own
         from .fused_laws import LawFormation  # functions, compiled
 

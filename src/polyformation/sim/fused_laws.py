@@ -25,7 +25,7 @@ import numpy as np
 
 from . import fused
 
-__all__ = ["LawFormation"]
+__all__ = ["LawFormation", "CascadeFormation"]
 
 
 class LawFormation:
@@ -66,7 +66,7 @@ class LawFormation:
         self.r_star = np.ascontiguousarray(np.asarray(r_star, dtype=float))
         self.gains = (float(alpha), float(dt), float(beta),
                       int(sigma == 2 and law.uses_sigma))
-        self.law = law_functions(law)
+        self.law = law_functions(law) if law.cascade is None else None  # (CascadeFormation)
 
     def measure(self):
         err, vs, ms = self._outputs(1)
@@ -144,4 +144,81 @@ if fused.available():  # pragma: no branch
                     for c in range(2):
                         Q[b, i, c] = Q[b, i, c] + dt * V[b, i, c]
                         VO[b, i, c], V[b, i, c] = V[b, i, c], new[b, i, c]
+                _measure_run(Q, V, b, s_idx, s_next, r_star, err[t], vs[t], ms[t])
+
+
+class CascadeFormation(LawFormation):
+    """The compiled stepper of a law that passes places on (``law.cascade``): the NumPy
+    stepper's instant (``formation_phase._NumpyCascade``, ``laws.cascade_law``) robot by robot,
+    in its order of operations, so that the two agree to the last bit.
+
+    Examples
+    --------
+    >>> from polyformation.model.formation_laws import formation_law
+    >>> from polyformation.model.ring import Ring
+    >>> ring, z = Ring(6, (0, 2, 4)), np.zeros((6, 2))
+    >>> st = CascadeFormation(ring, z, z, z, np.ones((2, 2)), np.ones((3, 2)), 5.0, 0.2, 1,
+    ...                       formation_law("cascade"), counts=[2, 2, 2])  # doctest: +SKIP
+    >>> [x.shape for x in st.step(4)]  # doctest: +SKIP
+    [(4, 3), (4, 3), (4,)]
+    """
+
+    def __init__(self, ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta=0.0,
+                 counts=None):
+        super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta)
+        n, B = ring.n, self.Q.shape[0]
+        last = ring.chain_sizes[-1] if counts is None else np.asarray(counts)[-1]
+        s_idx = self.ring[0]
+        self.own = np.zeros((n, 2))  # a vertex robot's step: -r*/n of the chain ending at it
+        self.own[s_idx[1:]] = -self.ls
+        self.own[ring.anchor] = -self.r_star[-1] / last
+        self.vertex = np.zeros(n, dtype=np.bool_)
+        self.vertex[s_idx] = True
+        self.anchor = int(ring.anchor)
+        self.F, self.S = np.zeros((B, n, 2)), np.zeros((B, n, 2))
+        self.H = np.zeros((B, n), dtype=np.int64)
+
+    def step(self, steps: int):
+        err, vs, ms = self._outputs(steps)
+        _cascade_steps(self.Q, self.V, self.F, self.H, self.S, self.own, self.vertex,
+                       self.anchor, self.ring[0], self.ring[1], self.r_star, self.gains[0],
+                       self.gains[1], steps, err, vs, ms)
+        return tuple(x.reshape((steps,) + self.batch + x.shape[2:]) for x in (err, vs, ms))
+
+
+if fused.available():  # pragma: no branch
+
+    @njit(parallel=True, cache=True, error_model="numpy")
+    def _cascade_steps(Q, V, F, H, S, own, vertex, anchor, s_idx, s_next, r_star, alpha, dt,
+                       steps, err, vs, ms):
+        """``steps`` instants of the cascade, each run on its own thread's turn: what each
+        robot sent at the last instant (``F``, ``H`` to its successor, ``S`` to its
+        predecessor) is what its neighbours hear now."""
+        B, n = Q.shape[0], Q.shape[1]
+        for b in prange(B):
+            nV, nF = np.empty((n, 2)), np.empty((n, 2))
+            nH, nS = np.empty(n, dtype=np.int64), np.empty((n, 2))
+            for t in range(steps):
+                for i in range(n):
+                    p = i - 1 if i > 0 else n - 1
+                    s = i + 1 if i < n - 1 else 0
+                    sx, sy = (own[i, 0], own[i, 1]) if vertex[i] else (S[b, s, 0], S[b, s, 1])
+                    ok = H[b, p] > 0 and (sx != 0.0 or sy != 0.0)
+                    for c in range(2):
+                        rel = Q[b, p, c] - Q[b, i, c]
+                        rel = rel + F[b, p, c]
+                        rel = rel + (sx if c == 0 else sy)
+                        rel = rel - dt * V[b, i, c]
+                        nF[i, c] = rel if ok else 0.0
+                        nV[i, c] = alpha * nF[i, c]
+                    nH[i] = H[b, p] + 1 if ok else 0
+                    nS[i, 0], nS[i, 1] = sx, sy
+                for c in range(2):
+                    nV[anchor, c], nF[anchor, c] = 0.0, 0.0
+                nH[anchor] = 1
+                for i in range(n):
+                    H[b, i] = nH[i]
+                    for c in range(2):
+                        Q[b, i, c] = Q[b, i, c] + dt * V[b, i, c]
+                        V[b, i, c], F[b, i, c], S[b, i, c] = nV[i, c], nF[i, c], nS[i, c]
                 _measure_run(Q, V, b, s_idx, s_next, r_star, err[t], vs[t], ms[t])
