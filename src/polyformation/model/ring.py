@@ -25,7 +25,7 @@ from .. import defaults
 from ..errors import InputError
 
 __all__ = ["Ring", "r_star_from_polygon", "polygon_corners", "check_r_star", "vertex_offsets",
-           "l_star", "vertex_errors"]
+           "vertex_steps", "l_star", "vertex_errors"]
 
 
 @dataclass(frozen=True)
@@ -275,4 +275,22 @@ def l_star(ring: Ring, r_star, counts) -> np.ndarray:
     """
     out = np.zeros((ring.n, 2))
     out[list(ring.vertices[1:])] = vertex_offsets(ring, r_star, counts)
+    return out
+
+
+def vertex_steps(ring: Ring, r_star, counts) -> np.ndarray:
+    """Each robot's step from its predecessor's place that it knows itself ``(n, 2)``: for
+    vertex robot ``s_j``, ``-r*_{j-1} / n^s_{j-1}`` (the anchor's from the last chain), zero for
+    the others (they hear theirs; ``laws.cascade_law``).
+
+    Examples
+    --------
+    >>> steps = vertex_steps(Ring(7, (0, 2, 5)), [[1, -2], [2, 2], [-3, 0]], [2, 3, 2])
+    >>> steps[[0, 2, 5]].round(3).tolist(), bool(steps[[1, 3, 4, 6]].any())
+    ([[1.5, -0.0], [-0.5, 1.0], [-0.667, -0.667]], False)
+    """
+    r_star, counts = np.asarray(r_star, dtype=float), np.asarray(counts)
+    out = np.zeros((ring.n, 2))
+    for j, s in enumerate(ring.vertices):
+        out[s] = -(r_star[j - 1] / counts[j - 1])
     return out

@@ -26,7 +26,7 @@ import numpy as np
 from .. import defaults
 from ..model import laws
 from ..model.formation_laws import FORMATION_LAWS
-from ..model.ring import Ring, vertex_offsets
+from ..model.ring import Ring, vertex_offsets, vertex_steps
 from .phase_common import (Progress, _check_q0, _chunk, _engine, _padded, _Recorder, _wrap,
                            first_ok_for_good)
 
@@ -197,14 +197,12 @@ class _NumpyCascade(_NumpyFormation):
                  counts=None):
         super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta)
         n, shape = ring.n, q.shape[:-2]
-        last = ring.chain_sizes[-1] if counts is None else np.asarray(counts)[-1]
         self.F, self.S = np.zeros(shape + (n, 2)), np.zeros(shape + (n, 2))
         self.H = np.zeros(shape + (n,), dtype=np.int64)
         self.vertex = np.zeros(n, dtype=bool)
         self.vertex[self.s_idx] = True
-        self.own = np.zeros((n, 2))  # a vertex robot's step: -r*/n of the chain ending at it
-        self.own[self.movers] = -ls
-        self.own[self.anchor] = -self.r_star[-1] / last
+        self.own = vertex_steps(ring, self.r_star, ring.chain_sizes if counts is None
+                                else counts)  # -r*/n of the chain ending at a vertex robot
         self.prev, self.next = np.roll(np.arange(n), 1), np.roll(np.arange(n), -1)
 
     def step(self, steps: int):

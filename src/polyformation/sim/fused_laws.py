@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..model.ring import vertex_steps
 from . import fused
 
 __all__ = ["LawFormation", "CascadeFormation"]
@@ -167,13 +168,10 @@ class CascadeFormation(LawFormation):
                  counts=None):
         super().__init__(ring, q, v, v_old, ls, r_star, alpha, dt, sigma, law, beta)
         n, B = ring.n, self.Q.shape[0]
-        last = ring.chain_sizes[-1] if counts is None else np.asarray(counts)[-1]
-        s_idx = self.ring[0]
-        self.own = np.zeros((n, 2))  # a vertex robot's step: -r*/n of the chain ending at it
-        self.own[s_idx[1:]] = -self.ls
-        self.own[ring.anchor] = -self.r_star[-1] / last
+        self.own = vertex_steps(ring, self.r_star, ring.chain_sizes if counts is None
+                                else counts)  # -r*/n of the chain ending at a vertex robot
         self.vertex = np.zeros(n, dtype=np.bool_)
-        self.vertex[s_idx] = True
+        self.vertex[self.ring[0]] = True
         self.anchor = int(ring.anchor)
         self.F, self.S = np.zeros((B, n, 2)), np.zeros((B, n, 2))
         self.H = np.zeros((B, n), dtype=np.int64)
