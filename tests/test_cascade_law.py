@@ -2,6 +2,8 @@
 the law against a direct computation, its exact analysis against the assembled map, and the
 executors that run it agreeing with each other."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,10 @@ from polyformation.model.formation_laws import chain_checks_of, formation_law
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.model.stability import formation_modes
 from polyformation.robot.agent import RobotRing
+from polyformation.robot.cascade import (cascade_command, cascade_one, cascade_sent,
+                                         cascade_sent_one)
+from polyformation.robot.memory import Params, State
+from polyformation.sim import fused
 from polyformation.sim.formation_phase import run_formation
 from polyformation.sim.simulation import run_scenario
 from polyformation.studies.compare import final_places
@@ -182,20 +188,60 @@ def _scenario(**perturbations):
     return sc.replace(perturbations=perturbations) if perturbations else sc
 
 
-def test_the_mission_backends_that_run_it_agree_and_the_compiled_one_says_it_does_not():
-    from polyformation.errors import InputError
-
-    sc = _scenario(max_speed=0.5)
-    runs = {b: run_scenario(sc, backend=b, record_every=1) for b in ("numpy", "per_robot")}
+@pytest.mark.parametrize("strategy,more", [
+    ("latest", {}), ("token", {"delay": 2}),
+    ("latest", {"crashes": [{"robot": 3, "step": 40}], "silence_timeout": 4})])
+def test_every_mission_backend_runs_it_and_they_agree(strategy, more):
+    sc = _scenario(max_speed=0.5, **more).replace(estimation={"strategy": strategy})
+    backends = ("numpy", "per_robot") + (("fused",) if fused.available() else ())
+    runs = {b: run_scenario(sc, backend=b, record_every=1) for b in backends}
     ref = runs["numpy"]
     s = ref.summary()
     assert s["formation_law"] == "cascade" and ref.converged[0] > 0
     assert ref.max_error[-1, 0] < 1e-3
     for name, res in runs.items():
         assert res.summary()["backend"] == {"estimation": name, "formation": name}
+        assert res.converged[0] == ref.converged[0]
         np.testing.assert_allclose(res.positions, ref.positions, rtol=0, atol=1e-12)
-    with pytest.raises(InputError, match="cascade law runs on the numpy and per-robot"):
-        run_scenario(sc, backend="fused")
+
+
+def test_the_compiled_steps_equal_the_vectorized_ones_on_random_memories():
+    """``cascade_one`` and ``cascade_sent_one`` (what the compiled executors run) against
+    ``cascade_command`` and ``cascade_sent`` (the NumPy program), robot by robot."""
+    rng = np.random.default_rng(5)
+    n = 400
+    p = Params.make(delta_e=0.1, dt=0.2, alpha_f=4.0, law_f="cascade")
+    st = State.blank((n,))
+    st.is_vertex[:] = rng.random(n) < 0.4
+    st.is_anchor[:] = st.is_vertex & (rng.random(n) < 0.3)
+    for name in ("vu", "vd", "rp_ver", "rs_ver"):
+        getattr(st, name)[:] = rng.integers(1, 5, n)
+    st.count[:] = rng.integers(0, 4, n)
+    st.tok_p[:] = rng.integers(0, 4, n)
+    for name in ("up_r_star", "rp_v", "rs_v", "V", "f_out", "s_out"):
+        getattr(st, name)[:] = rng.normal(size=(n, 2)) * (rng.random((n, 1)) < 0.8)
+    st.hop[:] = rng.integers(0, 5, n)
+    q, qp = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+    cnt = st.vu % 2 == 1
+    follow = (st.is_vertex & ~st.is_anchor & (st.vu % 2 == 0) & (st.vd % 2 == 0)
+              & (st.count > 0))
+    sent = [x.copy() for x in cascade_sent(st, st.V * 3, st.V * 5, st.hop + 7)]
+    assert st.f_out.any() and st.hop.any()
+    b = copy.deepcopy(st)
+    cmd = cascade_command(st, q, qp, cnt, follow, p)
+    for i in range(n):
+        one = cascade_one(bool(b.is_vertex[i]), bool(b.is_anchor[i]), int(b.vu[i]),
+                          int(b.vd[i]), int(b.count[i]), bool(cnt[i]), *b.up_r_star[i],
+                          int(b.rs_ver[i]), *b.rs_v[i], int(b.rp_ver[i]), *b.rp_v[i],
+                          int(b.tok_p[i]), *q[i], *qp[i], *b.V[i], p.dt, p.alpha_f,
+                          laws.cascade_place)
+        if (not cnt[i] and not b.is_vertex[i]) or follow[i]:  # (other vertex robots hold)
+            assert one[:2] == tuple(cmd[i])
+        assert one[2:4] == tuple(st.f_out[i]) and one[4] == st.hop[i]
+        assert one[5:7] == tuple(st.s_out[i]) and one[7] == follow[i]
+        out = cascade_sent_one(int(b.vu[i]), int(b.vd[i]), *b.f_out[i], int(b.hop[i]),
+                               *b.s_out[i], *(3 * b.V[i]), *(5 * b.V[i]), int(b.hop[i]) + 7)
+        assert out == (*sent[0][i], *sent[1][i], sent[2][i])
 
 
 def test_a_run_counts_then_forms_with_the_cascade():

@@ -68,7 +68,7 @@ def cases(draw):
                     stale_messages=draw(hs.sampled_from(["reuse", "alternate"])),
                     lossy=draw(hs.booleans()), max_speed=draw(hs.sampled_from([None, 0.5])),
                     until_told=draw(hs.booleans()), est_cap=draw(hs.sampled_from([30, 30, 10**6])),
-                    law_f=draw(hs.sampled_from(["paper", "paper", "fast"])),
+                    law_f=draw(hs.sampled_from(["paper", "paper", "fast", "cascade"])),
                     beta_f=draw(hs.sampled_from([0.0, 0.85])))
     vertex = draw(hs.sampled_from([True, True, False]))
     role = {"vertex": vertex, "anchor": vertex and draw(hs.booleans()),
@@ -130,6 +130,9 @@ def _lockstep(case):
                                hold=s["hold"]))
         np.testing.assert_array_equal(outs[0], outs[1])
         assert_same(slow.state, fast.state)
+        a, b = prog.outbox(slow.state, slow.p), fast.outbox()  # what each sends
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), f.name)
         assert slow.finals == fast.finals
 
 

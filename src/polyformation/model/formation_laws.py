@@ -87,11 +87,12 @@ class FormationLaw(Variant):
     #: (``polyform fly --law``; ``beta`` ``None`` for a law without momentum); ``None``: the
     #: scenario's gains.
     flight_gains: Optional[tuple] = None
-    #: A law that passes targets along the ring instead of velocities (``laws.cascade_law``:
-    #: ``(q, q_prev, v, f_prev, hop_prev, step, dt, gain) -> (command, f_out, hop_out)``):
-    #: every executor runs it in place of ``non_vertex`` and ``vertex`` for every robot of a
-    #: counted chain, sends ``f_out`` and ``hop_out`` to the successor and the chain's step to
-    #: the predecessor.
+    #: A law that passes places along the ring instead of velocities: its place function
+    #: ``(q, q_prev, v, f_prev, step, dt) -> place`` (``laws.cascade_place``; arithmetic only,
+    #: each coordinate alike, like the two functions above), which every executor runs in place
+    #: of ``non_vertex`` and ``vertex`` for every robot of a counted chain through
+    #: ``laws.cascade_law`` (the hop counts, who knows a place); a robot sends its place and
+    #: hop count to its successor and its chain's step to its predecessor.
     cascade: Optional[Callable] = None
 
     def label(self, sigma: int, beta: float) -> str:
@@ -193,7 +194,7 @@ FORMATION_LAWS.register(FormationLaw(
 FORMATION_LAWS.register(FormationLaw(
     "cascade", "places passed down the ring from the anchor, one hop an instant (beyond the "
                "paper; docs/beyond-the-paper.md)",
-    params=("alpha", "dt"), cascade=laws.cascade_law, uses_sigma=False,
+    params=("alpha", "dt"), cascade=laws.cascade_place, uses_sigma=False,
     radius=_cascade_radius, limit=_cascade_limit, best_gains=_cascade_gains,
     knows="the paper's, and how many hops its place is from the anchor's",
     sends="its place relative to itself and its hop count (to its successor), its chain's "

@@ -276,7 +276,38 @@ def token_law(is_vertex, token_pred):
 
 
 # --- beyond the paper: the formation law ``cascade``, targets passed down the ring
-def cascade_law(q, q_prev, v, f_prev, hop_prev, step, dt, gain):
+def cascade_place(q, q_prev, v, f_prev, step, dt):
+    """The ``cascade`` law's place for a robot (beyond the paper), one coordinate or a whole
+    array alike: its predecessor's place ``f_prev`` (relative to the predecessor), plus what it
+    senses of the predecessor ``q_prev - q``, plus its chain's ``step``, less its own motion
+    over the interval ``dt v``: where it should be, relative to where it will be after the
+    interval. The registered law's ``cascade`` (``model.formation_laws``), which every executor
+    calls (compiled per coordinate, ``robot.jit.place_function``).
+
+    Examples
+    --------
+    >>> cascade_place(0.0, 1.0, 0.0, 0.5, 1.0, 0.1)
+    2.5
+    """
+    rel = q_prev - q
+    rel = rel + f_prev
+    rel = rel + step
+    return rel - dt * v
+
+
+def cascade_knows(hop_prev, step_x, step_y):
+    """Whether a robot of the ``cascade`` law knows its place: its predecessor knows one
+    (``hop_prev > 0``) and it has its chain's step (not zero). Scalars or arrays alike.
+
+    Examples
+    --------
+    >>> bool(cascade_knows(2, 0.0, -1.0)), bool(cascade_knows(0, 0.0, -1.0))
+    (True, False)
+    """
+    return (hop_prev > 0) & ((step_x != 0.0) | (step_y != 0.0))
+
+
+def cascade_law(q, q_prev, v, f_prev, hop_prev, step, dt, gain, place=cascade_place):
     """A robot of the ``cascade`` formation law (beyond the paper: a target relayed hop by hop
     from the anchor). Returns ``(command, f_out, hop_out)``.
 
@@ -292,7 +323,8 @@ def cascade_law(q, q_prev, v, f_prev, hop_prev, step, dt, gain):
     ``gain * rel`` and passes ``rel`` on with ``hop_prev + 1``. A robot that knows no place yet
     (``hop_prev == 0`` or no ``step`` heard) holds still and passes 0 with hop 0. The anchor is
     hop 1 with ``f_out = 0``: it does not move, so every place is exact once passed, and at
-    ``gain dt = 1`` a robot under no speed limit is there one interval later.
+    ``gain dt = 1`` a robot under no speed limit is there one interval later. ``place``: the
+    law's place (``cascade_place``, or a registered law's own).
 
     Examples
     --------
@@ -305,11 +337,8 @@ def cascade_law(q, q_prev, v, f_prev, hop_prev, step, dt, gain):
     ...             np.ones(2), 0.1, 10.0)[2].tolist()  # nothing heard yet: it holds
     0
     """
-    rel = q_prev - q
-    rel = rel + f_prev
-    rel = rel + step
-    rel = rel - dt * v
+    rel = place(q, q_prev, v, f_prev, step, dt)
     hop_prev = np.asarray(hop_prev)
-    ok = (hop_prev > 0) & ((step[..., 0] != 0.0) | (step[..., 1] != 0.0))
+    ok = cascade_knows(hop_prev, step[..., 0], step[..., 1])
     f_out = np.where(ok[..., None], rel, 0.0)
     return gain * f_out, f_out, np.where(ok, hop_prev + 1, 0)

@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model import laws
+from ..model.laws import cascade_knows
 from .memory import Params, State
+from .steps import follows
 
-__all__ = ["cascade_command", "cascade_sent"]
+__all__ = ["cascade_command", "cascade_sent", "cascade_one", "cascade_sent_one"]
 
 
 def cascade_command(st: State, q, q_pred, cnt, follow, p: Params):
@@ -51,7 +54,8 @@ def cascade_command(st: State, q, q_pred, cnt, follow, p: Params):
                     np.where(((st.rs_ver % 2 == 0) & ~st.is_vertex)[..., None], st.rs_v, 0.0))
     f_prev = np.where(heard_p[..., None], st.rp_v, 0.0)
     hop_prev = np.where(heard_p, st.tok_p, 0)
-    new, f_out, hop = p.law.cascade(q, q_pred, st.V, f_prev, hop_prev, step, p.dt, p.alpha_f)
+    new, f_out, hop = laws.cascade_law(q, q_pred, st.V, f_prev, hop_prev, step, p.dt, p.alpha_f,
+                                       place=p.law.cascade)
     runs = (~cnt & ~st.is_vertex) | follow
     anchor = st.is_anchor & known
     st.f_out = np.where(runs[..., None], f_out, 0.0)
@@ -76,3 +80,59 @@ def cascade_sent(st: State, v_succ, v_pred, tok):
     fwd, back = (st.vd % 2 == 0)[..., None], (st.vu % 2 == 0)[..., None]
     return (np.where(fwd, st.f_out, v_succ), np.where(back, st.s_out, v_pred),
             np.where(fwd[..., 0], st.hop, tok))
+
+
+def cascade_one(vertex, anchor, vu, vd, count, cnt, rx, ry, rs_ver, hsx, hsy, rp_ver, hpx,
+                hpy, tok_p, qx, qy, qpx, qpy, vx, vy, dt, gain, place):
+    """``cascade_command`` for one robot's scalars: its roles, versions and count, its
+    chain's ``r*`` (``rx, ry``: a vertex robot's), what it heard from its successor (version
+    ``rs_ver``, the step ``hsx, hsy``) and its predecessor (version ``rp_ver``, the place
+    ``hpx, hpy``, hop ``tok_p``), its position, its predecessor's sensed position, its
+    velocity, and the law's place function ``place``. Returns ``(command_x, command_y, f_out_x,
+    f_out_y, hop, s_out_x, s_out_y, follow)``: the command takes the place of the others where
+    its chain is not counted (``not cnt``) or it is a vertex robot that follows.
+
+    Examples
+    --------
+    >>> one = cascade_one(False, False, 2, 2, 0, False, 0.0, 0.0, 2, 1.0, 0.0, 2, 0.5, 0.0,
+    ...                   2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.1, 10.0, laws.cascade_place)
+    >>> [round(float(x), 9) for x in one[:4]], one[4:7]
+    ([25.0, 0.0, 2.5, 0.0], (3, 1.0, 0.0))
+    """
+    known = vertex and vu % 2 == 0 and count > 0
+    sx, sy = 0.0, 0.0
+    if known:
+        c = max(count, 1)
+        sx, sy = -rx / c, -ry / c
+    elif rs_ver % 2 == 0 and not vertex:
+        sx, sy = hsx, hsy
+    fpx, fpy, hop_prev = 0.0, 0.0, 0
+    if rp_ver % 2 == 0:
+        fpx, fpy, hop_prev = hpx, hpy, tok_p
+    ok = cascade_knows(hop_prev, sx, sy)
+    follow = follows(vertex, anchor, vu, vd, count)
+    fx, fy, hop = 0.0, 0.0, 0
+    if (not cnt and not vertex) or follow:
+        if ok:
+            fx, fy = place(qx, qpx, vx, fpx, sx, dt), place(qy, qpy, vy, fpy, sy, dt)
+            hop = hop_prev + 1
+    elif anchor and known:
+        hop = 1
+    return gain * fx, gain * fy, fx, fy, hop, sx, sy, follow
+
+
+def cascade_sent_one(vu, vd, fx, fy, hop, sx, sy, to_sx, to_sy, to_px, to_py, tok):
+    """``cascade_sent`` for one robot's scalars: what it sends to its successor (``to_sx,
+    to_sy``, token ``tok``) and its predecessor (``to_px, to_py``) under a cascade law, from its
+    place ``fx, fy``, hop and step ``sx, sy``. Returns ``(to_sx, to_sy, to_px, to_py, tok)``.
+
+    Examples
+    --------
+    >>> cascade_sent_one(1, 2, 0.5, 0.0, 2, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+    (0.5, 0.0, 0.0, 0.0, 2)
+    """
+    if vd % 2 == 0:
+        to_sx, to_sy, tok = fx, fy, hop
+    if vu % 2 == 0:
+        to_px, to_py = sx, sy
+    return to_sx, to_sy, to_px, to_py, tok

@@ -30,7 +30,8 @@ from ..model.estimators import estimate_count
 from ..model.formation_laws import ESTIMATION_LAW
 from . import event_steps, steps
 from .event_steps import Echo
-from .jit import compile_step, law_functions
+from .cascade import cascade_one, cascade_sent_one
+from .jit import compile_step, law_functions, place_function
 from .program import Inbox, Params, Robot, State, outbox
 
 try:  # pragma: no cover - numba is an extra
@@ -43,14 +44,15 @@ __all__ = ["available", "FastRobot", "make_robot", "pack", "unpack", "law_functi
 
 #: Float memory: name -> slice in the float vector.
 _F = {"V": 0, "virt": 2, "up_r_star": 4, "lockin": 6, "heard": 8, "raw_p": 10, "raw_s": 12,
-      "rp_v": 14, "rs_v": 16, "rp_old": 18, "rs_old": 20, "base_p": 23, "base_s": 25}
+      "rp_v": 14, "rs_v": 16, "rp_old": 18, "rs_old": 20, "base_p": 23, "base_s": 25,
+      "f_out": 28, "s_out": 30}
 _LAST_X = 22
 _DISP = 27
-_NF = 28
+_NF = 32
 #: Integer memory (booleans as 0/1).
 _I = ("vu", "vd", "count", "is_vertex", "is_anchor", "nhat", "run", "started", "samples",
       "age_p", "age_s", "rp_ver", "rs_ver", "fresh_p", "tok", "tok_p", "wave_ver", "n_base",
-      "stage", "clock", "t_first", "echo", "hit_p", "hit_s", "out_p", "out_s")
+      "stage", "clock", "t_first", "echo", "hit_p", "hit_s", "out_p", "out_s", "hop")
 _NI = len(_I)
 _INDEX = {name: j for j, name in enumerate(_I)}
 
@@ -73,7 +75,7 @@ def pack(st: State) -> tuple[np.ndarray, np.ndarray]:
     --------
     >>> f, i = pack(State.blank((1,)))
     >>> f.shape, i.shape
-    ((28,), (26,))
+    ((32,), (27,))
     """
     f = np.empty(_NF)
     for name, at in _F.items():
@@ -113,7 +115,8 @@ def _consts(p: Params) -> np.ndarray:
                      p.dt, p.beta_f, 0.0, 0.0, 0.0, p.sigma_e, sigma_f,
                      p.smoothing, p.est_cap, p.rule.min_window, float(p.alternate),
                      float(p.until_told), float(p.max_speed is not None), float(p.token),
-                     float(p.echo), float(p.exc @ p.exc), p.pulse * float(np.hypot(*p.exc))])
+                     float(p.echo), float(p.exc @ p.exc), p.pulse * float(np.hypot(*p.exc)),
+                     float(p.law.cascade is not None)])
 
 
 if numba is not None:  # pragma: no branch
@@ -136,6 +139,8 @@ if numba is not None:  # pragma: no branch
     _follows = compile_step(steps.follows)
     _late_call = compile_step(steps.late_call)
     _limited = compile_step(steps.limited)
+    _cascade_one = compile_step(cascade_one)
+    _cascade_sent_one = compile_step(cascade_sent_one)
 
     @_jit
     def _restart(f, i, k, c):
@@ -237,13 +242,14 @@ if numba is not None:  # pragma: no branch
         return due >= 1, due
 
     @_jit
-    def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v, est_law, nv, vx):
+    def _act(f, i, k, est_here, est_now, done, q, qp, qs, hold, c, v, est_law, nv, vx, cp):
         """``finish`` (with ``until_told``), ``command`` and ``advance``; the command into
         ``v``; ``est_law``: the estimation's law, ``nv`` and ``vx``: the formation law's
-        (``law_functions``). Returns (done, capped) as the program's ``sense`` returns
+        (``law_functions``), ``cp`` its place function if it passes places on
+        (``place_function``). Returns (done, capped) as the program's ``sense`` returns
         them."""
         done, capped = _finish(f, i, k, est_now, done, c)
-        _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx)
+        _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx, cp)
         return done, capped
 
     @numba.njit(inline="always", cache=True, error_model="numpy")
@@ -265,7 +271,7 @@ if numba is not None:  # pragma: no branch
         return done, capped
 
     @numba.njit(inline="always", cache=True, error_model="numpy")
-    def _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx):
+    def _command(f, i, est_here, q, qp, qs, hold, c, v, est_law, nv, vx, cp):
         """``command`` and ``advance``: the velocity command into ``v``."""
         cnt = i[0] % 2 == 1
         old = (int(c[13]) == 2) if cnt else (int(c[14]) == 2)
@@ -292,7 +298,13 @@ if numba is not None:  # pragma: no branch
             if cnt and not vertex:
                 nx, ny = pulse * c[2], pulse * c[3]
         follow = _follows(vertex, anchor, i[0], i[1], i[2])
-        if follow:
+        if c[25] != 0.0:  # a law that passes places on (robot.cascade): every robot
+            cx, cy, f[28], f[29], i[26], f[30], f[31], follow = _cascade_one(
+                vertex, anchor, i[0], i[1], i[2], cnt, f[4], f[5], i[12], f[16], f[17], i[11],
+                f[14], f[15], i[15], q[0], q[1], qp[0], qp[1], f[0], f[1], c[8], c[1], cp)
+            if follow or not cnt:
+                nx, ny = cx, cy
+        elif follow:
             m = float(max(i[2], 1))
             lx, ly = f[4] / m, f[5] / m
             nx = vx(q[0], qp[0], f[0], vpx, lx, c[8], c[1], c[9])
@@ -333,7 +345,7 @@ class FastRobot:
         self._p = params
         self._c = _consts(params)
         self._laws = (law_functions(ESTIMATION_LAW)[0],
-                      *law_functions(params.law))
+                      *law_functions(params.law), place_function(params.law))
 
     @property
     def state(self) -> State:
@@ -427,7 +439,7 @@ class RobotRows:
     >>> st = State.blank((2, 3))
     >>> rows = RobotRows(st, Params.make(delta_e=0.1, dt=1.0, strategy="token"))
     >>> rows.F.shape, rows.get("count").shape
-    ((6, 28), (2, 3))
+    ((6, 32), (2, 3))
     """
 
     def __init__(self, st: State, params: Params) -> None:
@@ -441,7 +453,8 @@ class RobotRows:
         for j, name in enumerate(_I):
             self.I[:, j] = getattr(flat, name)
         self.p, self.c = params, _consts(params)
-        self.laws = (law_functions(ESTIMATION_LAW)[0], *law_functions(params.law))
+        self.laws = (law_functions(ESTIMATION_LAW)[0], *law_functions(params.law),
+                     place_function(params.law))
         self.here = np.zeros(N, dtype=np.bool_)
 
     def get(self, name: str) -> np.ndarray:
@@ -474,6 +487,11 @@ if numba is not None:  # pragma: no branch
                 c[22] != 0.0, vertex, vu, I[r, 1], F[r, 0], F[r, 1], F[r, 2], F[r, 3], c[2],
                 c[3])
         ver_s, ver_p, tok = I[:, 1].copy(), I[:, 0].copy(), I[:, 14].copy()
+        if c[25] != 0.0:  # a law that passes places on: its place, hop and step
+            for r in range(N):
+                out[r, 0], out[r, 1], out[r, 2], out[r, 3], tok[r] = _cascade_sent_one(
+                    I[r, 0], I[r, 1], F[r, 28], F[r, 29], I[r, 26], F[r, 30], F[r, 31],
+                    out[r, 0], out[r, 1], out[r, 2], out[r, 3], tok[r])
         box = np.zeros(12)
         for r in range(N):
             b, j = r // n, r % n
@@ -491,12 +509,12 @@ if numba is not None:  # pragma: no branch
             _finish(f, i, k, est_now, done, c)
 
     @_jit
-    def _rows_act(F, I, Q, n, c, here, est, nv, vx):
+    def _rows_act(F, I, Q, n, c, here, est, nv, vx, cp):
         v = np.empty(2)
         for r in range(F.shape[0]):
             b, j = r // n, r % n
             p_, s_ = b * n + (j - 1) % n, b * n + (j + 1) % n
-            _command(F[r], I[r], here[r], Q[r], Q[p_], Q[s_], False, c, v, est, nv, vx)
+            _command(F[r], I[r], here[r], Q[r], Q[p_], Q[s_], False, c, v, est, nv, vx, cp)
 
 
 _WARM = []
@@ -516,14 +534,13 @@ def _warm() -> None:
     _echo_count(f, i, 0, False, c)
     _stop(f, i, 0, 1.0, c)
     est, nv, vx = law_functions(ESTIMATION_LAW)[0], *law_functions(ESTIMATION_LAW)
-    _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx)
+    _act(f, i, 0, False, False, False, z, z, z, False, c, np.empty(2), est, nv, vx,
+         place_function(ESTIMATION_LAW))
 
 
-def make_robot(params: Params, later: Params | None = None, **kw):
-    """A ``FastRobot`` where numba is installed (any formation law that sends velocities, any
-    counting strategy), else a ``program.Robot`` (also for a law that passes places on,
-    ``law.cascade``, which the compiled robot does not run yet, in ``params`` or in the
-    parameters it takes ``later``).
+def make_robot(params: Params, **kw):
+    """A ``FastRobot`` where numba is installed (any registered formation law, any counting
+    strategy), else a ``program.Robot``.
 
     Examples
     --------
@@ -531,7 +548,6 @@ def make_robot(params: Params, later: Params | None = None, **kw):
     >>> r.num("vu"), r.vec("V")
     (1, (0.0, 0.0))
     """
-    places = any(x is not None and x.law.cascade is not None for x in (params, later))
-    if numba is not None and not places:
+    if numba is not None:
         return FastRobot(params, **kw)
     return Robot(params, **kw)

@@ -14,6 +14,7 @@ True
 
 from __future__ import annotations
 
+import math
 import types
 
 try:  # pragma: no cover - numba is an extra
@@ -21,13 +22,17 @@ try:  # pragma: no cover - numba is an extra
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["law_functions", "compile_step", "NON_VERTEX_SIG", "VERTEX_SIG"]
+__all__ = ["law_functions", "place_function", "compile_step", "NON_VERTEX_SIG", "VERTEX_SIG",
+           "PLACE_SIG"]
 
 #: The numba signatures of a formation law's two functions, one coordinate at a time
 #: (``model.formation_laws``): non-vertex ``(q, q_prev, q_next, v, v_prev, v_next, dt, gain,
 #: beta)`` and vertex ``(q, q_prev, v, v_prev, l_star, dt, gain, beta)``.
 NON_VERTEX_SIG = "float64(" + ", ".join(["float64"] * 9) + ")"
 VERTEX_SIG = "float64(" + ", ".join(["float64"] * 8) + ")"
+#: The signature of a law's place function (``FormationLaw.cascade``, a law that passes places
+#: on): ``(q, q_prev, v, f_prev, step, dt)``, one coordinate at a time.
+PLACE_SIG = "float64(" + ", ".join(["float64"] * 6) + ")"
 _CFUNCS: dict = {}
 
 
@@ -89,7 +94,45 @@ def law_functions(law):
     if key not in _CFUNCS:
         memo: dict = {}
         _CFUNCS[key] = tuple(
-            numba.cfunc(sig, cache=_cacheable(fn), error_model="numpy")(
-                _with_jitted_globals(fn, memo))
-            for fn, sig in ((law.non_vertex, NON_VERTEX_SIG), (law.vertex, VERTEX_SIG)))
+            _cfunc(fn if fn is not None else spare, sig, memo)
+            for fn, sig, spare in ((law.non_vertex, NON_VERTEX_SIG, _no_non_vertex),
+                                   (law.vertex, VERTEX_SIG, _no_vertex)))
     return _CFUNCS[key]
+
+
+def place_function(law):
+    """A law's place function (``FormationLaw.cascade``: a law that passes places on)
+    compiled as a first-class function (a numba ``cfunc``), cached per law; for a law without
+    one, a function the executors never call (they run the law's two functions instead).
+
+    Examples
+    --------
+    >>> from polyformation.model.formation_laws import formation_law
+    >>> place_function(formation_law("cascade"))(0.0, 1.0, 0.0, 0.5, 1.0, 0.1)  # doctest: +SKIP
+    2.5
+    """
+    key = ("place", law.name, law.cascade)
+    if key not in _CFUNCS:
+        _CFUNCS[key] = _cfunc(law.cascade if law.cascade is not None else _no_place, PLACE_SIG,
+                              {})
+    return _CFUNCS[key]
+
+
+def _cfunc(fn, sig: str, memo: dict):
+    return numba.cfunc(sig, cache=_cacheable(fn), error_model="numpy")(
+        _with_jitted_globals(fn, memo))
+
+
+def _no_non_vertex(q, q_prev, q_next, v, v_prev, v_next, dt, gain, beta):
+    """(A law that passes places on has no non-vertex function: never called.)"""
+    return math.nan
+
+
+def _no_vertex(q, q_prev, v, v_prev, l_star, dt, gain, beta):
+    """(Nor a vertex function.)"""
+    return math.nan
+
+
+def _no_place(q, q_prev, v, f_prev, step, dt):
+    """(A law that sends velocities has no place function: never called.)"""
+    return math.nan

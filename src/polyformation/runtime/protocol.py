@@ -121,7 +121,7 @@ class RobotProtocol:
             if vertex:
                 j = list(ring.vertices).index(self.id)
                 up = sc.desired_r_star()[j - 1]
-            self.robot = make_robot(self.p_est, self.p_form, vertex=vertex,
+            self.robot = make_robot(self.p_est, vertex=vertex,
                                     anchor=self.id == ring.anchor, counting=True,
                                     r_star_upstream=up)
             self.pred, self.succ = _Neighbour((self.id - 1) % n), _Neighbour((self.id + 1) % n)

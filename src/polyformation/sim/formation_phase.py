@@ -210,8 +210,9 @@ class _NumpyCascade(_NumpyFormation):
         for _ in range(steps):
             qc, vc = self.Q[..., 1:-1, :], self.V[..., 1:-1, :]
             step = np.where(self.vertex[:, None], self.own, self.S[..., self.next, :])
-            new, f, h = self.law.cascade(qc, qc[..., self.prev, :], vc, self.F[..., self.prev, :],
-                                         self.H[..., self.prev], step, self.dt, self.alpha)
+            new, f, h = laws.cascade_law(qc, qc[..., self.prev, :], vc,
+                                         self.F[..., self.prev, :], self.H[..., self.prev],
+                                         step, self.dt, self.alpha, place=self.law.cascade)
             new[..., self.anchor, :] = laws.hold_law(qc[..., self.anchor, :])
             f[..., self.anchor, :], h[..., self.anchor] = 0.0, 1
             self.Q[..., 1:-1, :] = laws.move(qc, vc, self.dt)

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..model import laws
 from ..model.ring import vertex_steps
 from . import fused
 
@@ -67,7 +68,7 @@ class LawFormation:
         self.r_star = np.ascontiguousarray(np.asarray(r_star, dtype=float))
         self.gains = (float(alpha), float(dt), float(beta),
                       int(sigma == 2 and law.uses_sigma))
-        self.law = law_functions(law) if law.cascade is None else None  # (CascadeFormation)
+        self.law = law_functions(law)  # (CascadeFormation: its place function instead)
 
     def measure(self):
         err, vs, ms = self._outputs(1)
@@ -175,23 +176,29 @@ class CascadeFormation(LawFormation):
         self.anchor = int(ring.anchor)
         self.F, self.S = np.zeros((B, n, 2)), np.zeros((B, n, 2))
         self.H = np.zeros((B, n), dtype=np.int64)
+        from ..robot.jit import place_function
+
+        self.place = place_function(law)
 
     def step(self, steps: int):
         err, vs, ms = self._outputs(steps)
         _cascade_steps(self.Q, self.V, self.F, self.H, self.S, self.own, self.vertex,
                        self.anchor, self.ring[0], self.ring[1], self.r_star, self.gains[0],
-                       self.gains[1], steps, err, vs, ms)
+                       self.gains[1], steps, err, vs, ms, self.place)
         return tuple(x.reshape((steps,) + self.batch + x.shape[2:]) for x in (err, vs, ms))
 
 
 if fused.available():  # pragma: no branch
+    from ..robot.jit import compile_step
+
+    _knows = compile_step(laws.cascade_knows)
 
     @njit(parallel=True, cache=True, error_model="numpy")
     def _cascade_steps(Q, V, F, H, S, own, vertex, anchor, s_idx, s_next, r_star, alpha, dt,
-                       steps, err, vs, ms):
+                       steps, err, vs, ms, place):
         """``steps`` instants of the cascade, each run on its own thread's turn: what each
         robot sent at the last instant (``F``, ``H`` to its successor, ``S`` to its
-        predecessor) is what its neighbours hear now."""
+        predecessor) is what its neighbours hear now; ``place``: the law's place function."""
         B, n = Q.shape[0], Q.shape[1]
         for b in prange(B):
             nV, nF = np.empty((n, 2)), np.empty((n, 2))
@@ -201,12 +208,10 @@ if fused.available():  # pragma: no branch
                     p = i - 1 if i > 0 else n - 1
                     s = i + 1 if i < n - 1 else 0
                     sx, sy = (own[i, 0], own[i, 1]) if vertex[i] else (S[b, s, 0], S[b, s, 1])
-                    ok = H[b, p] > 0 and (sx != 0.0 or sy != 0.0)
+                    ok = _knows(H[b, p], sx, sy)
                     for c in range(2):
-                        rel = Q[b, p, c] - Q[b, i, c]
-                        rel = rel + F[b, p, c]
-                        rel = rel + (sx if c == 0 else sy)
-                        rel = rel - dt * V[b, i, c]
+                        rel = place(Q[b, i, c], Q[b, p, c], V[b, i, c], F[b, p, c],
+                                    sx if c == 0 else sy, dt)
                         nF[i, c] = rel if ok else 0.0
                         nV[i, c] = alpha * nF[i, c]
                     nH[i] = H[b, p] + 1 if ok else 0

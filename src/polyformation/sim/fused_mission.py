@@ -39,11 +39,13 @@ import numpy as np
 
 from ..model import laws
 from ..robot.compiled import law_functions
+from ..robot.jit import place_function
 from . import fused
 from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .kernel_records import Logs, Memory, Rings, Settings, Wires
 from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _W, _adopted, _along,
-                          _as_heard, _count, _count_events, _echo_step, _follow, _lanes,
+                          _as_heard, _cascade, _cascade_out, _count, _count_events,
+                          _echo_step, _error, _follow, _lanes,
                           _late_call, _limited, _pack, _pass_token, _restart, _sent,
                           _take_state, _virtual)
 from .fused_rule import STRATEGY_CODES, _latest_constants, count_of
@@ -59,7 +61,6 @@ available = fused.available
 numba = fused.numba
 
 
-
 if fused.available():  # pragma: no branch
     njit, prange, u64 = numba.njit, numba.prange, numba.uint64
     _mid = njit(inline="always", cache=True, error_model="numpy")(laws.midpoint_law)
@@ -69,7 +70,8 @@ if fused.available():  # pragma: no branch
     def _send(s, n, LI, LV, LB, NV, NI, EH, fp, ip):
         """Every robot sends its velocity, versions and token into slot s of the network (a
         counting vertex robot its virtual velocity upstream; in an echo round a vertex robot
-        whose downstream chain counts calls its successor)."""
+        whose downstream chain counts calls its successor; under a law that passes places on,
+        its place, hop and step where its chains are counted)."""
         echo = ip[14] == 2
         for i in range(n):
             for w in range(EH.shape[1]):
@@ -82,6 +84,8 @@ if fused.available():  # pragma: no branch
                 NI[0, s, i, w] = LI[1, i, w]
                 NI[1, s, i, w] = vu
                 NI[2, s, i, w] = LI[15, i, w]
+                if ip[16] == 1:  # a law that passes places on
+                    _cascade_out(NV, NI, LI, LV, s, i, w)
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
@@ -177,15 +181,16 @@ if fused.available():  # pragma: no branch
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _act(LQ, LI, LV, LB, LF, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed, vlist,
-             fp, ip, nv, vx):
+             fp, ip, nv, vx, cp):
         """Stage B of an instant for the lanes of a group: the velocity commands (every
         robot of a counted chain by the midpoint law, every other by the formation law's
-        ``nv``, then the vertex robots by its ``vx``), then the move."""
+        ``nv``, then the vertex robots by its ``vx``; a law that passes places on, ``cp``,
+        for both), then the move."""
         n = pred.size
         noise_q, ms, alpha_e, alpha_f, dt = fp[10], fp[6], fp[0], fp[1], fp[7]
         beta = fp[17]
         old_e, old_f = ip[0] == 2, ip[1] == 2
-        events, echo = ip[14] != 0, ip[14] == 2
+        events, echo, places = ip[14] != 0, ip[14] == 2, ip[16] == 1
         if noise_q > 0.0:
             for j in range(4):
                 _normal_rows(bases, n, 6 + j, RQ, j, slow)
@@ -222,10 +227,16 @@ if fused.available():  # pragma: no branch
                                             qsy - LQ[1, i, w], fp)
                     if cnt and not LB[0, i, w]:
                         nx, ny = sx, sy
-                if LB[0, i, w] or still:
+                fol = False
+                if places:  # a law that passes places on: every robot, the vertex robots too
+                    cx, cy, fol = _cascade(LQ, LI, LV, LB, i, w, cnt, qpx, qpy, fp, cp)
+                    if fol or not cnt:
+                        nx, ny = cx, cy
+                if (LB[0, i, w] and not fol) or still:
                     nx, ny = 0.0, 0.0
                 vnew[0, i, w], vnew[1, i, w] = _limited(nx, ny, ms)
-        _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx)
+        if not places:
+            _follow(LQ, LI, LV, LB, vnew, RQ, pred, alive, crashed, vlist, fp, ip, vx)
         for i in range(n):  # the move
             moves = alive[i] and not crashed[i]
             for w in range(vnew.shape[2]):
@@ -243,19 +254,6 @@ if fused.available():  # pragma: no branch
                 if EH[i, w]:
                     LV[1, 0, i, w] = -LV[1, 0, i, w]
                     LV[1, 1, i, w] = -LV[1, 1, i, w]
-
-    @njit(inline="always", cache=True, error_model="numpy")
-    def _error(LQ, w, verts, r_star):
-        m = verts.size
-        worst = 0.0
-        for j in range(m):
-            v, u = verts[j], verts[(j + 1) % m]
-            dx = (LQ[0, v, w] - LQ[0, u, w]) - r_star[j, 0]
-            dy = (LQ[1, v, w] - LQ[1, u, w]) - r_star[j, 1]
-            e = math.sqrt(dx * dx + dy * dy)
-            if not (e <= worst):  # NaN propagates as NumPy's max does
-                worst = e
-        return worst if math.isfinite(worst) else math.inf
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _needs_world(g, k, runs, nl, LI, nfin, F, alive, crashed, ignore, silence, marks):
@@ -325,11 +323,11 @@ if fused.available():  # pragma: no branch
 
     @njit(cache=True, error_model="numpy")
     def _group(g, runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings, logs, nv,
-               vx):
+               vx, cp):
         """The runs of group g (``_W`` lanes, robot i of every lane side by side) from instant
         k0 to k1 (and stage A of k1 with ``stop_a``), in lockstep, over the records
         (``Memory``, ``Wires``, ``Rings``, ``Settings``, ``Logs``) with the formation law
-        ``nv``, ``vx``. The group stops early where one of its runs needs the world (a
+        ``nv``, ``vx`` (or ``cp``, its place function). The group stops early where one of its runs needs the world (a
         silence, a full log), as the batch would there; it marks the instant each run's first
         round of counts ended, and at each instant whether each run is formed. Where the
         pass may be cut short (``ip[15]``) the group stops after the first half of the
@@ -385,7 +383,7 @@ if fused.available():  # pragma: no branch
             if k == k1:  # stop_a: the first half of instant k1 only
                 break
             _act(LQ, LI, LV, LB, LF, vnew, EH, RQ, slow, bases, pred, succ, alive, crashed,
-                 vlist, fp, ip, nv, vx)
+                 vlist, fp, ip, nv, vx, cp)
             k += 1
             if k == k1 and stop_a == 0:
                 break
@@ -398,11 +396,11 @@ if fused.available():  # pragma: no branch
                LV, LB, NV, NI, H)
 
     @njit(parallel=True, cache=True, error_model="numpy")
-    def _pass(runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings, logs, nv, vx):
+    def _pass(runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings, logs, nv, vx, cp):
         for g in prange(runs.shape[0]):  # the index as int64: prange's is unsigned, and
             # _group would be compiled for both (the parfor's typing sees the signed one)
             _group(np.int64(g), runs, nl, k0, k1, stop_a, starts, mem, wires, rings, settings,
-                   logs, nv, vx)
+                   logs, nv, vx, cp)
 
 
 def _stop(world, k0: int, k1: int, marks, formed, start_bad) -> tuple[int, int, bool]:
@@ -501,7 +499,7 @@ class _Passes:
                            np.ascontiguousarray(topo.r_star, dtype=float))
         self.windows = _windows(world.pp.rule, world.pp.delta_e, world.pp.sigma_e, cap)
         self.ignore = np.ascontiguousarray(ignore, dtype=np.bool_)
-        self.law = law_functions(world.pp.law)
+        self.law = (*law_functions(world.pp.law), place_function(world.pp.law))
 
     def _fresh(self, stop_at: int):
         world, st, net = self.world, self.world.robots.st, self.world.net
@@ -566,7 +564,8 @@ def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
     ip = np.array([pp.sigma_e, sigma_f, STRATEGY_CODES.get(pp.strategy, 0), pp.smoothing,
                    pp.est_cap, int(pp.alternate), pp.silence, p.delay, pp.rule.min_window,
                    p.seed, int(world.E is not None), int(world.formation is not None),
-                   int(may_stop), int(world.history), EVENT_CODES.get(pp.strategy, 0), 0],
+                   int(may_stop), int(world.history), EVENT_CODES.get(pp.strategy, 0), 0,
+                   int(pp.law.cascade is not None)],
                   dtype=np.int64)
     return fp, ip
 

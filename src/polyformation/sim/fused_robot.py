@@ -3,7 +3,8 @@ calls them): the state packed for the kernel and back (``_pack``, ``_take_state`
 lanes filled from it and emptied into it (``_lanes``), a vertex robot following its
 predecessor (``_follow``), restarting a count, the velocity
 ratio's count and the stopping rule, the counts by events (``token``, ``echo``) and an echo
-round's instant, and the end of a round.
+round's instant, a robot's instant under a law that passes places on (``_cascade``,
+``_cascade_out``), the end of a round, and a run's vertex error.
 
 The kernel keeps the runs of a group side by side: field ``f`` of robot ``i`` in lane ``w``
 is ``LI[f, i, w]`` (integers), ``LV[f, :, i, w]`` (vectors), ``LB[f, i, w]`` (flags) and
@@ -25,6 +26,7 @@ import math
 
 import numpy as np
 
+from ..robot import cascade as cs
 from ..robot import event_steps as es
 from ..robot import steps
 from ..robot.event_steps import Echo
@@ -36,9 +38,9 @@ __all__ = ["I_FIELDS", "V_FIELDS", "B_FIELDS", "F_FIELDS", "EVENT_CODES", "TRIGG
 #: The memory's fields by kind (``program.State``'s names; ``None``: the kernel's scratch).
 I_FIELDS = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
             "trigger", "age_p", "age_s", "rp_ver", "rs_ver", "tok", "tok_p", "stage", "clock",
-            "wave_ver", "t_first", "echo", "n_base")
+            "wave_ver", "t_first", "echo", "n_base", "hop")
 V_FIELDS = ("V", "virt", "up_r_star", "heard", "lockin", "raw_p", "raw_s", "rp_v", "rs_v",
-            "rp_old", "rs_old", "base_p", "base_s")
+            "rp_old", "rs_old", "base_p", "base_s", "f_out", "s_out")
 B_FIELDS = ("is_vertex", "is_anchor", "fresh_p", "hit_p", "hit_s", "out_p", "out_s", None)
 F_FIELDS = ("last_x", "disp")
 #: How the kernel counts (its integer parameter ``ip[14]``): by the velocity ratio (0, the
@@ -49,7 +51,8 @@ TRIGGERS = ("start", "news", "leave", "join", "r_star", "vertices", "echo")
 _ECHO_TRIGGER = TRIGGERS.index("echo")
 # integer fields
 _TOK, _TOK_P, _STAGE, _CLOCK, _WAVE, _T_FIRST, _ECHO, _N_BASE = range(15, 23)
-_BASE_P, _BASE_S = 11, 12            # vector fields
+_HOP = 23
+_BASE_P, _BASE_S, _F_OUT, _S_OUT = 11, 12, 13, 14  # vector fields
 _HIT_P, _HIT_S, _OUT_P, _OUT_S = range(3, 7)  # flags
 _SENT_COUNTING = 7  # (scratch) who was counting when an instant's messages went out
 _DISP = 1                            # real fields
@@ -75,6 +78,33 @@ if fused.available():  # pragma: no branch
     _sent = compile_step(steps.sent)
     _as_heard = compile_step(steps.as_heard)
     _adopted = compile_step(steps.adopted)
+    _cascade_one = compile_step(cs.cascade_one)
+    _cascade_sent_one = compile_step(cs.cascade_sent_one)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _cascade(LQ, LI, LV, LB, i, w, cnt, qpx, qpy, fp, cp):
+        """A robot's instant under a law that passes places on (``robot.cascade``), with its
+        predecessor sensed at ``qpx, qpy`` and the law's place function ``cp``: its place, hop
+        and step stored to be sent; returns its command and whether it follows."""
+        cx, cy, fx, fy, hop, sx, sy, fol = _cascade_one(
+            LB[0, i, w], LB[1, i, w], LI[0, i, w], LI[1, i, w], LI[2, i, w], cnt,
+            LV[2, 0, i, w], LV[2, 1, i, w], LI[14, i, w], LV[8, 0, i, w], LV[8, 1, i, w],
+            LI[13, i, w], LV[7, 0, i, w], LV[7, 1, i, w], LI[16, i, w], LQ[0, i, w],
+            LQ[1, i, w], qpx, qpy, LV[0, 0, i, w], LV[0, 1, i, w], fp[7], fp[1], cp)
+        LV[_F_OUT, 0, i, w], LV[_F_OUT, 1, i, w], LI[_HOP, i, w] = fx, fy, hop
+        LV[_S_OUT, 0, i, w], LV[_S_OUT, 1, i, w] = sx, sy
+        return cx, cy, fol
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _cascade_out(NV, NI, LI, LV, s, i, w):
+        """What a robot sends under a law that passes places on, in slot s: its place and hop
+        to its successor, its chain's step to its predecessor, where those chains are
+        counted."""
+        (NV[0, s, 0, i, w], NV[0, s, 1, i, w], NV[1, s, 0, i, w], NV[1, s, 1, i, w],
+         NI[2, s, i, w]) = _cascade_sent_one(
+            LI[0, i, w], LI[1, i, w], LV[_F_OUT, 0, i, w], LV[_F_OUT, 1, i, w], LI[_HOP, i, w],
+            LV[_S_OUT, 0, i, w], LV[_S_OUT, 1, i, w], NV[0, s, 0, i, w], NV[0, s, 1, i, w],
+            NV[1, s, 0, i, w], NV[1, s, 1, i, w], NI[2, s, i, w])
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _restart(LI, LF, LV, i, w, k, why, virt_x, virt_y):
@@ -243,6 +273,20 @@ if fused.available():  # pragma: no branch
             return False
         _end_round(b, i, w, k, got, capped, LI, LF, LV, fin_i, fin_f, nfin, log)
         return True
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _error(LQ, w, verts, r_star):
+        """The vertex error of lane w's run (the largest, NaN as NumPy's max has it)."""
+        m = verts.size
+        worst = 0.0
+        for j in range(m):
+            v, u = verts[j], verts[(j + 1) % m]
+            dx = (LQ[0, v, w] - LQ[0, u, w]) - r_star[j, 0]
+            dy = (LQ[1, v, w] - LQ[1, u, w]) - r_star[j, 1]
+            e = math.sqrt(dx * dx + dy * dy)
+            if not (e <= worst):  # NaN propagates as NumPy's max does
+                worst = e
+        return worst if math.isfinite(worst) else math.inf
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _lanes(g, runs, nl, into, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,

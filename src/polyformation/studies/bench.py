@@ -243,8 +243,7 @@ def mission_cases(quick: bool = False, batch: int | None = None,
         cases += [(eng, "estimation", s.sigma, 120, b, 100 * steps if s.events else steps,
                    "paper", s.name) for s in STRATEGIES]
         cases += [(eng, "formation", 1, 120, b, steps, law.name, "latest")
-                  for law in FORMATION_LAWS  # (the kernel does not pass places on yet)
-                  if eng != "mission-fused" or law.cascade is None]
+                  for law in FORMATION_LAWS]
     return cases
 
 
