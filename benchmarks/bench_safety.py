@@ -15,6 +15,12 @@ Robotarium's formulation (barrier gain 100, ``h^3``, the walls, then scaled to t
 At 1,000 robots the all-pairs QP has half a million constraints; there it is given only the
 pairs within the sensing radius (``--all-pairs`` to insist). Prints the median seconds a
 step, microseconds a robot-step, and the ratio.
+
+Then the filter where missions run it (``--mission``, on by default; ``--no-mission`` to skip):
+the compiled mission kernel (``backend="fused"``, which also finds each robot's neighbours,
+all pairs, as the NumPy backend does) forming the same ring from the same dense start with
+and without the filter, and the NumPy backend with it; the median microseconds a robot-step
+of each and what the filter adds on the compiled path.
 """
 
 from __future__ import annotations
@@ -140,16 +146,59 @@ def measure(n: int, repeats: int, all_pairs: bool) -> dict:
             len(pairs) + 4 * n, "ratio": t_qp / t_filter}
 
 
+def _mission_case(n: int):
+    """A ring of ``n`` robots (four vertex robots, a square of side about the start's) from
+    a dense start of the bench's scene, commanded at up to 2 m/s of formation law."""
+    from polyformation.model.ring import Ring, r_star_from_polygon
+    from polyformation.model.shapes import shape_polygon
+
+    q, _, arena = _scene(n)
+    ring = Ring(n, tuple(int(x) for x in np.linspace(0, n, 4, endpoint=False)))
+    r_star = r_star_from_polygon(shape_polygon("regular:4", 0.35 * float(arena[1])))
+    return ring, r_star, q - arena[1] / 2
+
+
+def measure_mission(n: int, steps: int, repeats: int) -> dict:
+    from polyformation.io.scenario import FormationConfig
+    from polyformation.model.perturb import Perturbations
+    from polyformation.sim.mission import run_mission
+
+    ring, r_star, q0 = _mission_case(n)
+    form = FormationConfig(alpha=2.0, dt=DT, max_steps=steps)
+    safety = barrier.Safety(R, SENSE)
+
+    def run(backend, with_filter):
+        return run_mission(ring, r_star, q0, formation=form, counts=ring.chain_sizes,
+                           perturbations=Perturbations(max_speed=VMAX), backend=backend,
+                           safety=safety if with_filter else None, record_every=steps,
+                           history=False, stop_when_formed=False)
+
+    out = {"robots": n, "steps": steps}
+    for name, backend, on, reps in (("fused_bare", "fused", False, repeats),
+                                    ("fused_filter", "fused", True, repeats),
+                                    ("numpy_filter", "numpy", True, max(1, repeats // 2))):
+        res = run(backend, on)  # compile (or load) first
+        out[name + "_us"] = 1e6 * _median_time(lambda: run(backend, on), reps) / (n * steps)
+        if on:
+            out[name + "_acted"] = res.safety["acted"]
+            out[name + "_closest"] = res.safety["closest"][0]
+    out["filter_added_us"] = out["fused_filter_us"] - out["fused_bare_us"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", type=int, nargs="*", default=[7, 120, 1000])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--all-pairs", action="store_true")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--mission", action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument("--steps", type=int, default=200, help="instants of each mission")
     a = ap.parse_args()
     rows = [measure(n, a.repeats, a.all_pairs) for n in a.robots]
+    missions = [measure_mission(n, a.steps, a.repeats) for n in a.robots] if a.mission else []
     if a.json:
-        print(json.dumps(rows, indent=1))
+        print(json.dumps({"filter": rows, "mission": missions}, indent=1))
         return
     print(f"{'robots':>7} {'sensed':>7} {'filter/step':>12} {'us/robot':>9} "
           f"{'QP/step':>10} {'QP pairs':>15} {'ratio':>8}")
@@ -157,6 +206,14 @@ def main() -> None:
         print(f"{r['robots']:>7} {r['neighbours_mean']:>7.1f} {r['filter_s'] * 1e3:>10.3f}ms "
               f"{r['filter_us_per_robot']:>9.2f} {r['qp_s'] * 1e3:>8.1f}ms "
               f"{r['qp_pairs']:>15} {r['ratio']:>7.0f}x")
+    if missions:
+        print(f"\nmission, us a robot-step ({a.steps} instants from a dense start):")
+        print(f"{'robots':>7} {'fused':>8} {'+filter':>8} {'added':>8} {'numpy+filter':>13} "
+              f"{'acted':>7} {'closest':>8}")
+    for m in missions:
+        print(f"{m['robots']:>7} {m['fused_bare_us']:>8.3f} {m['fused_filter_us']:>8.3f} "
+              f"{m['filter_added_us']:>8.3f} {m['numpy_filter_us']:>13.3f} "
+              f"{m['fused_filter_acted']:>7} {m['fused_filter_closest']:>8.3f}")
 
 
 if __name__ == "__main__":

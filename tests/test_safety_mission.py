@@ -6,12 +6,12 @@ to act changes nothing."""
 import numpy as np
 import pytest
 
-from polyformation.errors import InputError
 from polyformation.io.scenario import EstimationConfig, FormationConfig
 from polyformation.model.barrier import Safety, sensing_radius
-from polyformation.model.perturb import Perturbations
+from polyformation.model.perturb import Crash, Perturbations
 from polyformation.model.ring import Ring, r_star_from_polygon
 from polyformation.model.shapes import shape_polygon
+from polyformation.sim import fused
 from polyformation.sim.mission import run_mission
 from test_barrier import _dense_start
 
@@ -35,8 +35,8 @@ def _closest(res):
 
 def _run(q0, safety, **kw):
     kw.setdefault("counts", RING.chain_sizes)
-    return run_mission(RING, R_STAR, q0, formation=FORM, safety=safety, record_every=1,
-                       perturbations=Perturbations(max_speed=VMAX), **kw)
+    kw.setdefault("perturbations", Perturbations(max_speed=VMAX))
+    return run_mission(RING, R_STAR, q0, formation=FORM, safety=safety, record_every=1, **kw)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -45,7 +45,7 @@ def test_a_dense_start_forms_without_breaking_the_radius(seed):
     bare = _run(q0, None)
     assert _closest(bare) < R  # the paper's law alone brings robots closer than R
     res = _run(q0, SAFETY)
-    assert _closest(res) >= R * (1 - 1e-8)
+    assert res.backend == "numpy" and _closest(res) >= R * (1 - 1e-8)
     assert res.safety["closest"][0] == pytest.approx(_closest(res))
     assert res.safety["acted"] > 0 and res.safety["blocked"] == 0
     assert res.final_error < FORM.tolerance
@@ -98,10 +98,28 @@ def test_the_walls_hold_when_the_polygon_does_not_fit():
     assert _closest(res) >= R * (1 - 1e-8)
 
 
-def test_the_compiled_backend_refuses_the_filter_and_auto_takes_numpy():
-    with pytest.raises(InputError, match="numpy"):
-        _run(_dense(0), SAFETY, backend="fused")
-    assert _run(_dense(0), SAFETY, backend="auto").backend == "numpy"
+@pytest.mark.skipif(not fused.available(), reason="the compiled backend needs numba")
+@pytest.mark.parametrize("case", ["dense", "walls", "counting", "crash"])
+def test_the_compiled_backend_runs_the_filter_as_numpy_does_to_the_bit(case):
+    """The mission kernel's filter (``sim.fused_robot._guard``, the same ``guard_one``) gives
+    the NumPy backend's trajectory, counts and filter figures exactly."""
+    kw, safety = {}, SAFETY
+    if case == "walls":
+        safety = Safety(R, SAFETY.sensing, arena=(-1.2, 1.2, -1.2, 1.2))
+    if case == "counting":
+        kw = {"counts": None, "estimation": FAST_COUNT}
+    runs = []
+    for backend in ("numpy", "fused"):
+        if case == "crash":
+            kw = {"perturbations": Perturbations(max_speed=VMAX,
+                                                 crashes=(Crash(4, 30),))}
+        runs.append(_run(_dense(1), safety, backend=backend, **kw))
+    ref, got = runs
+    assert (ref.backend, got.backend) == ("numpy", "fused")
+    assert ref.safety["acted"] > 0
+    assert np.array_equal(ref.positions, got.positions, equal_nan=True)
+    assert got.safety == ref.safety and got.estimates == ref.estimates
+    assert got.converged == ref.converged
 
 
 SCENARIO = """name = "dense-12"
@@ -148,9 +166,12 @@ def test_polyform_run_with_the_safety_radius_keeps_it_and_says_so(tmp_path, caps
     rc, out, err = _cli(capsys, "run", path, "--max-speed", 1.0, "--safety-radius", R,
                         "--sensing-radius", 0.3, "--quiet")
     assert rc == 2 and "under 0.35 m" in err and len(err.strip().splitlines()) == 1
-    rc, out, err = _cli(capsys, "run", path, "--max-speed", 1.0, "--safety-radius", R,
-                        "--backend", "fused", "--quiet")
-    assert rc == 2 and "numpy" in err and len(err.strip().splitlines()) == 1
+    if fused.available():  # the compiled backend runs it too, and says so
+        rc, out, err = _cli(capsys, "run", path, "--skip-estimation", "--max-speed", 1.0,
+                            "--safety-radius", R, "--backend", "fused", "--json", "--quiet")
+        f = json.loads(out)
+        assert rc == 0 and f["backend"]["formation"] == "fused"
+        assert f["safety"] == s["safety"]
 
 
 def test_swarm_refuses_a_scenario_with_the_filter_and_compare_runs_it(tmp_path, capsys):

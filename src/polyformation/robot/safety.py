@@ -38,7 +38,27 @@ try:  # pragma: no cover - numba is an extra
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["guard"]
+__all__ = ["guard", "guard_one"]
+
+
+def guard_one(ux, uy, rel, m, stuck, radius, dt, vmax, px, py, arena, A, b):
+    """One robot's filter at one instant, on numbers: the velocity ``(ux, uy)`` it is about
+    to fly at ``(px, py)``, with the ``m`` robots it senses at ``rel[:m]`` and the instants it
+    has been held up (``stuck``): veered if it is stuck (``veered``), then the closest safe
+    velocity (``safe_velocity``). ``A``, ``b``: scratch for ``m + 4`` half-planes. Returns
+    ``(x, y, stuck, acted, blocked)``; the rows (``guard_rows``) and the mission kernel call it.
+
+    Examples
+    --------
+    >>> A, b = np.empty((5, 2)), np.empty(5)
+    >>> x, y, stuck, acted, blocked = guard_one(3.0, 0.0, np.array([[1.0, 0.0]]), 1, 0, 0.5,
+    ...                                         0.1, -1.0, 0.0, 0.0, np.empty(0), A, b)
+    >>> float(x), stuck, bool(acted), blocked
+    (1.875, 0, True, False)
+    """
+    rx, ry = veered(ux, uy, stuck)
+    x, y, _, bl = safe_velocity(rx, ry, rel, m, radius, dt, vmax, px, py, arena, radius, A, b)
+    return x, y, stuck_count(stuck, ux, uy, x, y), (x != ux or y != uy), bl
 
 
 def guard_rows(V, Q, rel, count, active, stuck, acted, blocked, radius, dt, vmax, arena):
@@ -50,12 +70,9 @@ def guard_rows(V, Q, rel, count, active, stuck, acted, blocked, radius, dt, vmax
     for r in range(V.shape[0]):
         if not active[r]:
             continue
-        ux, uy = V[r, 0], V[r, 1]
-        rx, ry = veered(ux, uy, stuck[r])
-        x, y, _, bl = safe_velocity(rx, ry, rel[r], count[r], radius, dt, vmax, Q[r, 0],
-                                    Q[r, 1], arena, radius, A, b)
-        stuck[r] = stuck_count(stuck[r], ux, uy, x, y)
-        if x != ux or y != uy:
+        x, y, stuck[r], act, bl = guard_one(V[r, 0], V[r, 1], rel[r], count[r], stuck[r],
+                                            radius, dt, vmax, Q[r, 0], Q[r, 1], arena, A, b)
+        if act:
             acted[r] += 1
         if bl:
             blocked[r] += 1

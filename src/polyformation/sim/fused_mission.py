@@ -45,7 +45,7 @@ from .counter_rng import _base, _normal_rows, _uniform_rows, normal, uniform
 from .kernel_records import Logs, Memory, Rings, Settings, Wires
 from .fused_robot import (_SENT_COUNTING, EVENT_CODES, TRIGGERS, _W, _adopted, _along,
                           _as_heard, _cascade, _cascade_out, _count, _count_events,
-                          _echo_step, _error, _follow, _lanes,
+                          _echo_step, _follow, _formed, _guard, _lanes,
                           _late_call, _limited, _pack, _pass_token, _restart, _sent,
                           _take_state, _virtual)
 from .fused_rule import STRATEGY_CODES, _latest_constants, count_of
@@ -276,28 +276,6 @@ if fused.available():  # pragma: no branch
         return stop
 
     @njit(inline="always", cache=True, error_model="numpy")
-    def _formed(g, k, k0, runs, nl, LQ, LI, alive, verts, r_star, tol, ip, errs, formed,
-                last_bad, last_err):
-        """Each run's vertex error at instant k, its last instant off tolerance and whether it
-        is formed there (bit 0: within tolerance, bit 1: no count on)."""
-        E_known, may_stop, history = ip[10], ip[12], ip[13]
-        for w in range(nl[g]):
-            b = runs[g, w]
-            err = _error(LQ, w, verts, r_star)
-            if history == 1:
-                errs[k - k0 - 1, b] = err
-            last_err[b] = err
-            if E_known == 1:
-                if not (err < tol):
-                    last_bad[b] = k
-                if may_stop == 1 and err < tol:
-                    odd = False
-                    for i in range(alive.size):
-                        if alive[i] and (LI[0, i, w] & 1) == 1:
-                            odd = True
-                    formed[k - k0 - 1, b] = 1 if odd else 3
-
-    @njit(inline="always", cache=True, error_model="numpy")
     def _first_round(g, k, runs, nl, LI, LB, vlist, any_final, marks, cut):
         """Mark the runs of group g whose first round of counts ended at instant k (a round
         ended there and no vertex robot counts). Returns whether the group stops here: it
@@ -337,7 +315,7 @@ if fused.available():  # pragma: no branch
         net_v, net_i, h_ok = wires
         pred, succ, alive, crashed, verts, vlist, r_star = rings
         fp, ip, windows = settings
-        errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks = logs
+        errs, formed, last_bad, last_err, fin_i, fin_f, nfin, ignore, marks, closest = logs
         E_known = ip[10]
         D = ip[7] + 1
         n = pred.size
@@ -355,6 +333,7 @@ if fused.available():  # pragma: no branch
         RU, RN, RQ = np.zeros((2, n, _W)), np.zeros((4, n, _W)), np.zeros((4, n, _W))
         bases = np.zeros(_W, dtype=np.uint64)
         any_final = np.zeros(_W, dtype=np.bool_)
+        REL, A, bb = np.empty((n, 2)), np.empty((n + 4, 2)), np.empty(n + 4)  # the filter's
         if starts[g] == -2:  # (resuming a pass: this group ran to its end)
             return
         _lanes(g, runs, nl, True, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,
@@ -372,6 +351,8 @@ if fused.available():  # pragma: no branch
             for w in range(bases.size):
                 bases[w] = _base(u64(ip[9]), u64(k), u64(runs[g, w]))
             if not resumed:
+                if ip[17] != 0:  # each robot checks what it is about to fly
+                    _guard(g, runs, nl, LQ, LI, LV, alive, crashed, fp, ip, REL, A, bb, closest)
                 _sense(g, k, runs, nl, LI, LF, LV, LB, NV, NI, H, EH, RS, RU, RN, slow, bases,
                        pred, succ, alive, crashed, vlist, fp, ip, windows, fin_i, fin_f, nfin,
                        any_final)
@@ -513,12 +494,13 @@ class _Passes:
                 world.last_err.astype(float), np.zeros((K if world.history else 1, B)),
                 np.zeros((K if self.may_stop else 0, B), dtype=np.int8),
                 np.empty((B, F, 6), dtype=np.int64), np.empty((B, F)),  # nfin read
-                np.zeros(B, dtype=np.int64), np.full((B, 4), -1, dtype=np.int64))
+                np.zeros(B, dtype=np.int64), np.array(world.closest, dtype=float),
+                np.full((B, 4), -1, dtype=np.int64))  # (marks last: out[-1])
 
     def run(self, stop_at: int, stop_a: bool, cut: bool = False, resume=None):
         out = self._fresh(stop_at) if resume is None else resume
         (Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin,
-         marks) = out
+         closest, marks) = out
         first = marks[self.runs[:, 0], 3]
         starts = (np.full(self.runs.shape[0], -1, dtype=np.int64) if resume is None
                   else np.where(first >= 0, first, -2))
@@ -528,7 +510,8 @@ class _Passes:
         _pass(self.runs, self.nl, self.k0, stop_at, int(stop_a), starts, Memory(Q, *packed),
               Wires(net_v, net_i, h), self.rings, Settings(self.fp, ip, self.windows),
               Logs(errs, formed if self.may_stop else np.zeros((1, B), dtype=np.int8),
-                   last_bad, last_err, fin_i, fin_f, nfin, self.ignore, marks), *self.law)
+                   last_bad, last_err, fin_i, fin_f, nfin, self.ignore, marks, closest),
+              *self.law)
         return out
 
 
@@ -559,24 +542,36 @@ def _params(world, may_stop: bool) -> tuple[np.ndarray, np.ndarray]:
                    pp.exc_norm, -1.0 if pp.max_speed is None else pp.max_speed, world.dt,
                    world.tol, pp.rule.band, p.noise_position, p.noise_velocity, p.loss, r1, r2,
                    fb1, logc, pp.beta_f, float(pp.exc @ pp.exc),
-                   pp.pulse * float(np.hypot(*pp.exc))])
+                   pp.pulse * float(np.hypot(*pp.exc)), *_safety_params(pp)])
     sigma_f = pp.sigma_f if pp.law.uses_sigma else 1
     ip = np.array([pp.sigma_e, sigma_f, STRATEGY_CODES.get(pp.strategy, 0), pp.smoothing,
                    pp.est_cap, int(pp.alternate), pp.silence, p.delay, pp.rule.min_window,
                    p.seed, int(world.E is not None), int(world.formation is not None),
                    int(may_stop), int(world.history), EVENT_CODES.get(pp.strategy, 0), 0,
-                   int(pp.law.cascade is not None)],
+                   int(pp.law.cascade is not None),
+                   0 if pp.safety is None else 1 if pp.safety.arena is None else 2],
                   dtype=np.int64)
     return fp, ip
+
+
+def _safety_params(pp) -> list:
+    """The safety filter's numbers (``robot.safety.guard``'s): the radius it keeps, the
+    square of its sensing radius, the interval and the arena (zeros where there is none)."""
+    s = pp.safety
+    if s is None:
+        return [0.0] * 7
+    arena = list(s.arena) if s.arena is not None else [0.0] * 4
+    return [float(s.keep), float(s.sensing) ** 2, float(pp.dt), *map(float, arena)]
 
 
 def _take(world, out, k0: int, k: int, code: int, stop_a: bool):
     """Make the accepted pass the world's state; returns what ``run_chunk`` returns."""
     st, net = world.robots.st, world.net
-    Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin, marks = out
+    (Q, packed, net_v, net_i, h, last_bad, last_err, errs, formed, fin_i, fin_f, nfin, closest,
+     marks) = out
     fresh = (world.fused_done < 0) & (marks[:, 0] >= 0)
     world.fused_done[fresh] = marks[fresh, 0]
-    world.Q = Q
+    world.Q, world.closest = Q, closest
     _take_state(st, *packed)
     net.hs_v, net.hp_v = net_v[0], net_v[1]
     net.hs_ver, net.hp_ver, net.hs_tok = net_i[0], net_i[1], net_i[2]

@@ -4,7 +4,8 @@ lanes filled from it and emptied into it (``_lanes``), a vertex robot following 
 predecessor (``_follow``), restarting a count, the velocity
 ratio's count and the stopping rule, the counts by events (``token``, ``echo``) and an echo
 round's instant, a robot's instant under a law that passes places on (``_cascade``,
-``_cascade_out``), the end of a round, and a run's vertex error.
+``_cascade_out``), the end of a round, a run's vertex error and whether it is formed, and the safety
+filter (``_guard``).
 
 The kernel keeps the runs of a group side by side: field ``f`` of robot ``i`` in lane ``w``
 is ``LI[f, i, w]`` (integers), ``LV[f, :, i, w]`` (vectors), ``LB[f, i, w]`` (flags) and
@@ -28,6 +29,7 @@ import numpy as np
 
 from ..robot import cascade as cs
 from ..robot import event_steps as es
+from ..robot import safety as sf
 from ..robot import steps
 from ..robot.event_steps import Echo
 from . import fused
@@ -38,7 +40,7 @@ __all__ = ["I_FIELDS", "V_FIELDS", "B_FIELDS", "F_FIELDS", "EVENT_CODES", "TRIGG
 #: The memory's fields by kind (``program.State``'s names; ``None``: the kernel's scratch).
 I_FIELDS = ("vu", "vd", "count", None, None, None, "nhat", "run", "started", "samples",
             "trigger", "age_p", "age_s", "rp_ver", "rs_ver", "tok", "tok_p", "stage", "clock",
-            "wave_ver", "t_first", "echo", "n_base", "hop")
+            "wave_ver", "t_first", "echo", "n_base", "hop", "stuck", "acted", "blocked")
 V_FIELDS = ("V", "virt", "up_r_star", "heard", "lockin", "raw_p", "raw_s", "rp_v", "rs_v",
             "rp_old", "rs_old", "base_p", "base_s", "f_out", "s_out")
 B_FIELDS = ("is_vertex", "is_anchor", "fresh_p", "hit_p", "hit_s", "out_p", "out_s", None)
@@ -51,7 +53,7 @@ TRIGGERS = ("start", "news", "leave", "join", "r_star", "vertices", "echo")
 _ECHO_TRIGGER = TRIGGERS.index("echo")
 # integer fields
 _TOK, _TOK_P, _STAGE, _CLOCK, _WAVE, _T_FIRST, _ECHO, _N_BASE = range(15, 23)
-_HOP = 23
+_HOP, _STUCK, _ACTED, _BLOCKED = 23, 24, 25, 26
 _BASE_P, _BASE_S, _F_OUT, _S_OUT = 11, 12, 13, 14  # vector fields
 _HIT_P, _HIT_S, _OUT_P, _OUT_S = range(3, 7)  # flags
 _SENT_COUNTING = 7  # (scratch) who was counting when an instant's messages went out
@@ -80,6 +82,46 @@ if fused.available():  # pragma: no branch
     _adopted = compile_step(steps.adopted)
     _cascade_one = compile_step(cs.cascade_one)
     _cascade_sent_one = compile_step(cs.cascade_sent_one)
+    _guard_one = compile_step(sf.guard_one)
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _guard(g, runs, nl, LQ, LI, LV, alive, crashed, fp, ip, REL, A, bb, closest):
+        """Every robot's safety filter at the top of an instant (``robot.safety.guard``), in
+        the real lanes of group g: the velocity it is about to fly, against the robots present
+        within its sensing radius (a crashed one too), the arena and the limit; a robot of a
+        chain being counted and a robot that does not move are left alone. Each run's closest
+        pair so far into ``closest``."""
+        n = alive.size
+        keep, r2, vmax, dt = fp[20], fp[21], fp[6], fp[22]
+        arena = fp[23:27] if ip[17] == 2 else fp[23:23]
+        for w in range(nl[g]):
+            best = math.inf
+            for i in range(n):
+                if not alive[i]:
+                    continue
+                m = 0
+                px, py = LQ[0, i, w], LQ[1, i, w]
+                for j in range(n):
+                    if j != i and alive[j]:
+                        dx, dy = LQ[0, j, w] - px, LQ[1, j, w] - py
+                        d2 = dx * dx + dy * dy
+                        if d2 < best:
+                            best = d2
+                        if d2 <= r2:
+                            REL[m, 0], REL[m, 1] = dx, dy
+                            m += 1
+                if crashed[i] or (LI[0, i, w] & 1) == 1 or (LI[1, i, w] & 1) == 1:
+                    continue
+                x, y, LI[_STUCK, i, w], act, bl = _guard_one(
+                    LV[0, 0, i, w], LV[0, 1, i, w], REL, m, LI[_STUCK, i, w], keep, dt, vmax,
+                    px, py, arena, A, bb)
+                if act:
+                    LI[_ACTED, i, w] += 1
+                if bl:
+                    LI[_BLOCKED, i, w] += 1
+                LV[0, 0, i, w], LV[0, 1, i, w] = x, y
+            b = runs[g, w]
+            closest[b] = min(closest[b], math.sqrt(best))
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _cascade(LQ, LI, LV, LB, i, w, cnt, qpx, qpy, fp, cp):
@@ -287,6 +329,28 @@ if fused.available():  # pragma: no branch
             if not (e <= worst):  # NaN propagates as NumPy's max does
                 worst = e
         return worst if math.isfinite(worst) else math.inf
+
+    @njit(inline="always", cache=True, error_model="numpy")
+    def _formed(g, k, k0, runs, nl, LQ, LI, alive, verts, r_star, tol, ip, errs, formed,
+                last_bad, last_err):
+        """Each run's vertex error at instant k, its last instant off tolerance and whether it
+        is formed there (bit 0: within tolerance, bit 1: no count on)."""
+        E_known, may_stop, history = ip[10], ip[12], ip[13]
+        for w in range(nl[g]):
+            b = runs[g, w]
+            err = _error(LQ, w, verts, r_star)
+            if history == 1:
+                errs[k - k0 - 1, b] = err
+            last_err[b] = err
+            if E_known == 1:
+                if not (err < tol):
+                    last_bad[b] = k
+                if may_stop == 1 and err < tol:
+                    odd = False
+                    for i in range(alive.size):
+                        if alive[i] and (LI[0, i, w] & 1) == 1:
+                            odd = True
+                    formed[k - k0 - 1, b] = 1 if odd else 3
 
     @njit(inline="always", cache=True, error_model="numpy")
     def _lanes(g, runs, nl, into, Q, st_i, st_f, st_v, st_b, net_v, net_i, h_ok, LQ, LI, LF,

@@ -62,7 +62,8 @@ class Settings(NamedTuple):
 
 class Logs(NamedTuple):
     """What the mission kernel writes for the engine: the errors, the formed instants, the
-    error's state, the rounds ended, the runs to leave alone, the instants that end a call."""
+    error's state, the rounds ended, the runs to leave alone, the instants that end a call,
+    each run's closest pair so far (the safety filter's)."""
     errs: np.ndarray
     formed: np.ndarray
     last_bad: np.ndarray
@@ -72,6 +73,7 @@ class Logs(NamedTuple):
     nfin: np.ndarray
     ignore: np.ndarray
     marks: np.ndarray
+    closest: np.ndarray
 
 
 class RingState(NamedTuple):

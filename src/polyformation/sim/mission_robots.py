@@ -179,11 +179,6 @@ def _backend(backend: str, robots: int, steps: int = 0, params: Params | None = 
     if backend == "fused" and not fused.available():
         raise InputError("the fused mission backend needs numba: pip install "
                          "'polyformation[compiled]'")
-    if params is not None and params.safety is not None:
-        if backend == "fused":
-            raise InputError("the safety filter runs on the numpy and per-robot mission "
-                             "backends, not on fused: use --backend numpy")
-        return "numpy" if backend == "auto" else backend
     if backend == "auto":
         big = robots >= AUTO_FUSED_ROBOTS or robots * steps >= AUTO_FUSED_WORK
         return "fused" if fused.available() and big else "numpy"
