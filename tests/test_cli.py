@@ -355,7 +355,7 @@ def test_bench_mission_rows_name_the_backend_and_the_ratio(capsys, monkeypatch):
         [(e, "estimation", s) for e in ("mission-numpy", "mission-fused")
          for s in ("latest", "two-instant", "two-instant-as-printed", "echo", "token")]
         + [(e, "formation", law) for e in ("mission-numpy", "mission-fused")
-           for law in ("paper", "fast")] + [("mission-numpy", "formation", "cascade")])
+           for law in ("paper", "fast", "cascade")])
     assert all(r["batch"] == 3 and r["robots"] == 120 and r["robot_steps_per_s"] > 0
                for r in rows)
     from polyformation.cli import bench_table
