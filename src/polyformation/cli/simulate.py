@@ -241,6 +241,8 @@ def run(
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
                                            "scenario's): " + STRATEGIES.help()),
     backend: str = typer.Option("auto", help="the executor: " + BACKENDS.help()),
+    record: Optional[Path] = typer.Option(None, help="write the run as an MCAP file of "
+                                          "Foxglove messages (the live extra)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -260,6 +262,10 @@ def run(
         sc = sc.replace(safety=safety)
     if out is not None:
         check_writable(out)
+    if record is not None:
+        from ..viz.record import check_recording
+
+        check_recording(record)
     with _progress(not quiet, f"running {sc.name or scenario}",
                    total=sum(expected_steps(sc, skip_estimation)),
                    at_most=sc.is_mission) as prog:
@@ -269,9 +275,14 @@ def run(
     written = []
     if out is not None:
         written = result.save(out)
+    if record is not None:
+        from ..viz.record import write_mcap
+
+        written.append(write_mcap(result, record))
     if json_out:
         _emit_json(summary)
         return
     print_result(result, summary, scenario)
     if written:
-        print(f"wrote {len(written)} files to {out}")
+        print(f"wrote {len(written)} files" + (f" to {out}" if out is not None else "")
+              + (f" (recording {record})" if record is not None else ""))

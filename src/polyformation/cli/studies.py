@@ -182,6 +182,37 @@ def view(
 
 
 @app.command()
+def export(
+    source: Path = typer.Argument(..., help="run folder (from run --out)"),
+    fmt: str = typer.Option(..., "--format", help="mcap (Foxglove's messages, the live "
+                               "extra) or rosbag2 (a ROS 2 bag, the ros2 extra)"),
+    out: Optional[Path] = typer.Option(None, help="file (mcap) or new folder (rosbag2); "
+                                       "default RUN_DIR/run.mcap or RUN_DIR/rosbag2"),
+    storage: str = typer.Option("mcap", help="rosbag2 storage: mcap or sqlite3"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+) -> None:
+    """Convert a run folder to MCAP or a ROS 2 bag (docs/live.md)."""
+    from ..sim.simulation import load_run
+    from ..viz.record import check_recording, write_mcap, write_rosbag2
+
+    if fmt not in ("mcap", "rosbag2"):
+        raise InputError(f"--format must be mcap or rosbag2, got {fmt!r}")
+    if not source.is_dir():
+        raise InputError(f"{source} is not a run folder (write one with `polyform run "
+                         "SCENARIO --out DIR`)")
+    target = out or source / ("run.mcap" if fmt == "mcap" else "rosbag2")
+    if fmt == "mcap":
+        check_recording(target)
+    elif target.exists():
+        raise InputError(f"{target} exists: a rosbag2 recording is a new folder (--out)")
+    result = load_run(source)
+    with _progress(not quiet, f"writing {target.name}", total=None):
+        path = (write_mcap(result, target) if fmt == "mcap"
+                else write_rosbag2(result, target, storage))
+    print(f"wrote {path}")
+
+
+@app.command()
 def bench(
     robots: Optional[list[int]] = typer.Option(None, "--robots", "-n", help="ring sizes "
                                                "(repeat the option); default 1e3, 1e5, 1e6"),

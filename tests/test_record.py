@@ -1,0 +1,126 @@
+"""Recordings in the field's formats (``viz.record``, ``polyform export``, ``run --record``):
+the MCAP file read back with ``mcap`` and its protobuf decoder, the ROS 2 bag with ``rosbags``,
+each equal to the result's arrays to 1e-6; the vertex errors against the engine's own; bad
+input refused in one line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from polyformation.sim.simulation import load_run, run_scenario
+from polyformation.viz.record import recording_frames, write_mcap, write_rosbag2
+
+pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is not installed")
+pytest.importorskip("rosbags", reason="the ros2 extra (rosbags) is not installed")
+
+
+def _mcap(path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    out = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for schema, channel, message in reader.iter_messages():
+            out.setdefault(channel.topic, []).append((schema, channel, message))
+    dec = DecoderFactory()
+    decoded = {}
+    for topic, items in out.items():
+        rows = []
+        for schema, channel, message in items:
+            if channel.message_encoding == "json":
+                rows.append((message.log_time, json.loads(message.data)))
+            else:
+                rows.append((message.log_time,
+                             dec.decoder_for(channel.message_encoding, schema)(message.data)))
+        decoded[topic] = rows
+    return decoded
+
+
+@pytest.fixture(scope="module")
+def mission():
+    # a mission with a crash: the ring changes, a robot is marked gone, an event is logged
+    return run_scenario("triangle-7", perturbations={
+        "max_speed": 0.5, "crashes": [{"robot": 3, "step": 100}], "silence_timeout": 20})
+
+
+def test_the_vertex_errors_are_the_engines():
+    res = run_scenario("triangle-7")
+    f = recording_frames(res)
+    form = np.asarray(f["phase"]) == "formation"
+    np.testing.assert_allclose(np.array(f["errors"])[form], res.vertex_errors, atol=1e-12)
+
+
+def test_mcap_of_a_mission_reads_back_equal(mission, tmp_path):
+    path = write_mcap(mission, tmp_path / "m.mcap")
+    got = _mcap(path)
+    assert set(got) == {"/robots", "/scene", "/formation", "/estimates", "/log"}
+    t, pos = mission.time, mission.positions[:, 0]
+    poses = got["/robots"]
+    assert [lt for lt, _ in poses] == [int(round(x * 1e9)) for x in t]
+    back = np.array([[[p.position.x, p.position.y] for p in msg.poses] for _, msg in poses])
+    np.testing.assert_allclose(back, recording_frames(mission)["positions"], atol=1e-6)
+    assert np.allclose(back[np.isfinite(pos)].reshape(-1), pos[np.isfinite(pos)], atol=1e-6)
+    # the scene: the crashed robot is grey once it is gone, the ring and the ghost are drawn
+    last = got["/scene"][-1][1].entities[0]
+    assert len(last.lines) == 2 and len(last.spheres) == 7
+    assert sum(s.color.r == s.color.g == s.color.b for s in last.spheres) == 1
+    est = [m for _, m in got["/estimates"]]
+    assert sorted(e["estimate"] for e in est) == sorted(
+        e["estimate"] for e in mission.estimates if e["run"] == 0)
+    assert any("removed from the ring" in m.message for _, m in got["/log"])
+    final = got["/formation"][-1][1]
+    assert final["phase"] == "formation" and final["max_vertex_error"] < 1e-2
+
+
+def test_rosbag2_of_a_run_reads_back_equal(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    res = run_scenario("triangle-7")
+    bag = write_rosbag2(res, tmp_path / "bag")
+    poses, ests = {}, []
+    with AnyReader([bag]) as reader:
+        for conn, stamp, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/estimates":
+                ests.append(json.loads(msg.data))
+            else:
+                poses.setdefault(conn.topic, []).append(
+                    (stamp, msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                     msg.pose.position.x, msg.pose.position.y))
+    assert sorted(poses) == sorted(f"/robot{i}/pose" for i in range(7))
+    for i in range(7):
+        rows = np.array(poses[f"/robot{i}/pose"], dtype=float)
+        assert (rows[:, 0] == rows[:, 1]).all()  # bag time = header stamp
+        np.testing.assert_allclose(rows[:, 0] / 1e9, res.time, atol=1e-9)
+        np.testing.assert_allclose(rows[:, 2:], res.positions[:, i], atol=1e-6)
+    assert sorted(e["estimate"] for e in ests) == sorted(res.estimation.estimate.tolist())
+
+
+def test_polyform_export_and_run_record(tmp_path, capsys):
+    from polyformation.cli import main
+
+    run_dir = tmp_path / "run"
+    assert main(["run", "triangle-7", "--out", str(run_dir), "--quiet",
+                 "--record", str(tmp_path / "live.mcap")]) == 0
+    capsys.readouterr()
+    assert main(["export", str(run_dir), "--format", "mcap", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "run.mcap" in out
+    a, b = _mcap(run_dir / "run.mcap"), _mcap(tmp_path / "live.mcap")
+    assert [lt for lt, _ in a["/robots"]] == [lt for lt, _ in b["/robots"]]
+    res = load_run(run_dir)
+    back = np.array([[[p.position.x, p.position.y] for p in m.poses] for _, m in a["/robots"]])
+    np.testing.assert_allclose(back, res.positions, atol=1e-6)
+    assert main(["export", str(run_dir), "--format", "rosbag2", "--quiet"]) == 0
+    assert (run_dir / "rosbag2" / "metadata.yaml").exists()
+    # refused in one line each: a second bag where one is, an unknown format, no folder
+    for args, words in ((["export", str(run_dir), "--format", "rosbag2"], "exists"),
+                        (["export", str(run_dir), "--format", "bag"], "mcap or rosbag2"),
+                        (["export", str(tmp_path / "nope"), "--format", "mcap"],
+                         "not a run folder")):
+        capsys.readouterr()
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert words in err and len(err.strip().splitlines()) == 1, err
