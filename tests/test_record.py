@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from polyformation.sim.simulation import load_run, run_scenario
-from polyformation.viz.record import recording_frames, write_mcap, write_rosbag2
+from polyformation.viz.record import (POINT, read_points, recording_frames, write_mcap,
+                                     write_rosbag2)
 
 pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is not installed")
 pytest.importorskip("rosbags", reason="the ros2 extra (rosbags) is not installed")
@@ -59,13 +60,17 @@ def test_mcap_of_a_mission_reads_back_equal(mission, tmp_path):
     t, pos = mission.time, mission.positions[:, 0]
     poses = got["/robots"]
     assert [lt for lt, _ in poses] == [int(round(x * 1e9)) for x in t]
-    back = np.array([[[p.position.x, p.position.y] for p in msg.poses] for _, msg in poses])
+    back = np.array([read_points(msg.data) for _, msg in poses])
     np.testing.assert_allclose(back, recording_frames(mission)["positions"], atol=1e-6)
     assert np.allclose(back[np.isfinite(pos)].reshape(-1), pos[np.isfinite(pos)], atol=1e-6)
-    # the scene: the crashed robot is grey once it is gone, the ring and the ghost are drawn
+    # the crashed robot is grey once it is gone; the ring and the ghost are drawn
+    rgba = np.frombuffer(poses[-1][1].data, dtype=POINT)
+    grey = (rgba["red"] == rgba["green"]) & (rgba["green"] == rgba["blue"])
+    assert grey.tolist() == [i == 3 for i in range(7)]
+    assert rgba["red"][mission.vertices[0]] > 200 and rgba["blue"][1] > 150  # anchor, robot
     last = got["/scene"][-1][1].entities[0]
-    assert len(last.lines) == 2 and len(last.spheres) == 7
-    assert sum(s.color.r == s.color.g == s.color.b for s in last.spheres) == 1
+    assert len(last.lines) == 2 and len(last.lines[0].points) == 6
+    assert got["/scene"][-1][0] == poses[-1][0]  # the last frame's scene is sent
     est = [m for _, m in got["/estimates"]]
     assert sorted(e["estimate"] for e in est) == sorted(
         e["estimate"] for e in mission.estimates if e["run"] == 0)
@@ -111,7 +116,7 @@ def test_polyform_export_and_run_record(tmp_path, capsys):
     a, b = _mcap(run_dir / "run.mcap"), _mcap(tmp_path / "live.mcap")
     assert [lt for lt, _ in a["/robots"]] == [lt for lt, _ in b["/robots"]]
     res = load_run(run_dir)
-    back = np.array([[[p.position.x, p.position.y] for p in m.poses] for _, m in a["/robots"]])
+    back = np.array([read_points(m.data) for _, m in a["/robots"]])
     np.testing.assert_allclose(back, res.positions, atol=1e-6)
     assert main(["export", str(run_dir), "--format", "rosbag2", "--quiet"]) == 0
     assert (run_dir / "rosbag2" / "metadata.yaml").exists()

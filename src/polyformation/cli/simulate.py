@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Optional
 
@@ -208,6 +209,39 @@ def stability(
         print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
 
 
+RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove messages (the "
+                      "live extra)")
+LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
+                    "(host 127.0.0.1; the live extra)")
+LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "
+                          "as it runs)")
+
+
+def _live_view(sc, live: str | None, speed: float):
+    """``--live``: the view serving the run (``viz.live``), announced on stderr, or None."""
+    if live is None:
+        return None
+    from ..viz.live import LiveView, parse_endpoint
+
+    host, port = parse_endpoint(live)
+    view = LiveView(sc, host, port, speed)
+    print(f"live view: ws://{host}:{view.port} (Foxglove or Lichtblick: open a connection, "
+          "Foxglove WebSocket)", file=sys.stderr)
+    return view
+
+
+def _watched(view, prog, go):
+    """``go(progress)``, with the live view watching (``view``, or None), closed after."""
+    if view is None:
+        return go(prog)
+    try:
+        result = go(view.progress(prog))
+        view.finish(result)
+        return result
+    finally:
+        view.close()
+
+
 @app.command()
 def run(
     scenario: Optional[str] = typer.Argument(None, help="TOML file or built-in name: "
@@ -241,8 +275,9 @@ def run(
     strategy: Optional[str] = typer.Option(None, help="estimation strategy (replaces the "
                                            "scenario's): " + STRATEGIES.help()),
     backend: str = typer.Option("auto", help="the executor: " + BACKENDS.help()),
-    record: Optional[Path] = typer.Option(None, help="write the run as an MCAP file of "
-                                          "Foxglove messages (the live extra)"),
+    record: Optional[Path] = RECORD,
+    live: Optional[str] = LIVE,
+    live_speed: float = LIVE_SPEED,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -266,11 +301,13 @@ def run(
         from ..viz.record import check_recording
 
         check_recording(record)
+    view = _live_view(sc, live, live_speed)
     with _progress(not quiet, f"running {sc.name or scenario}",
                    total=sum(expected_steps(sc, skip_estimation)),
                    at_most=sc.is_mission) as prog:
-        result = run_scenario(sc, skip_estimation=skip_estimation, force=force, progress=prog,
-                              stop_when_formed=max_steps is None, backend=backend)
+        result = _watched(view, prog, lambda progress: run_scenario(
+            sc, skip_estimation=skip_estimation, force=force, progress=progress,
+            stop_when_formed=max_steps is None, backend=backend))
     summary = result.summary()
     written = []
     if out is not None:

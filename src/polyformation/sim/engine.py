@@ -300,7 +300,7 @@ def run_estimation(
     del q
     books = _Bookkeeping(batch + (ring.m,), rule, alpha * dt, sigma, strategy, history, truth,
                          settle_until_stop, max_steps, continue_for, compiled=kind == "fused")
-    rec = _Recorder(record_every, dt)
+    rec = _Recorder(record_every, dt, progress=progress, phase="estimation")
     end_state, k = _estimation_loop(stepper, books, rec, ring, batch, record_every, rule,
                                     progress)
     if end_state is None:
@@ -321,7 +321,8 @@ def _by_events(ring, q0, strategy, alpha, dt, max_steps, excitation, continue_fo
     q = _check_q0(ring, q0)
     kind = _engine(engine, int(np.prod(q.shape[:-1], dtype=np.int64)))
     return EstimationPhase(**count_by_events(
-        ring, q, _Recorder(record_every, dt), strategy=strategy, alpha=alpha, dt=dt,
+        ring, q, _Recorder(record_every, dt, progress=progress, phase="estimation"),
+        strategy=strategy, alpha=alpha, dt=dt,
         max_steps=max_steps, excitation=excitation, continue_for=continue_for, history=history,
         truth=truth, progress=progress, compiled=kind == "fused"), engine=kind)
 

@@ -347,7 +347,7 @@ def run_formation(
                                  history, tolerance, beta, the_law, counts)
     del v, v_old  # the stepper holds its own copies
     out = _FormationRecord(q.shape[:-2], ring.m, max_steps, history, tolerance)
-    rec = _Recorder(record_every, dt)
+    rec = _Recorder(record_every, dt, progress=progress, phase="formation")
     k = _formation_loop(stepper, out, rec, ring, max_steps, record_every, progress)
     q, v = stepper.release() if hasattr(stepper, "release") else stepper.state()
     rec.add(k, q, v, force=True)

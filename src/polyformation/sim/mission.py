@@ -166,6 +166,7 @@ class _Mission:
             record_every = max(1, (formation.max_steps if formation is not None
                                    else est_cap) // 1500)
         self.rec_every = record_every
+        self.observer = None  # who watches the frames as they are kept (a live view)
         self.rec_steps, self.rec_pos, self.errors = [], [], []
         self.topologies, self.rec_topology, self.rec_counting = [], [], []
         self.last_bad = np.full(B, -1, dtype=np.int64)
@@ -306,6 +307,10 @@ class _Mission:
         self.rec_pos.append(pos)
         self.rec_topology.append(len(self.topologies) - 1)
         self.rec_counting.append(bool((self.robots.get("vu")[0, topo.vertices] % 2 == 1).any()))
+        if self.observer is not None:  # a live view
+            phase = ("estimation" if self.E is None or k < self.E else
+                     "re-counting" if self.rec_counting[-1] else "formation")
+            self.observer(phase, k, self.dt, pos[0], topology=now, mission=True)
 
     def formed(self, k: int) -> bool:
         """Whether the mission may end at instant k: nothing left to happen (no event, no
@@ -432,6 +437,7 @@ class _Mission:
         return k2, False
 
     def run(self, progress=None) -> int:
+        self.observer = getattr(progress, "frame", None)
         k = 0
         fused = isinstance(self.robots, _Fused)
         while True:

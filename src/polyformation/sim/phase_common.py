@@ -26,13 +26,17 @@ Progress = Callable[[int], None]
 class _Recorder:
     """Keeps every ``every``-th state (and always the last one)."""
 
-    def __init__(self, every: int | None, dt: float, t0: float = 0.0) -> None:
+    def __init__(self, every: int | None, dt: float, t0: float = 0.0, progress=None,
+                 phase: str = "") -> None:
         self.every = every
         self.dt = dt
         self.t0 = t0
         self.steps: list[int] = []
         self.q: list[np.ndarray] = []
         self.v: list[np.ndarray] = []
+        # who watches the frames as they are kept (a live view): ``progress.frame``, if any
+        self.observer = getattr(progress, "frame", None)
+        self.phase = phase
 
     def add(self, k: int, q: np.ndarray, v: np.ndarray, force: bool = False) -> None:
         if self.every is None:
@@ -43,6 +47,8 @@ class _Recorder:
             self.steps.append(k)
             self.q.append(q.copy())
             self.v.append(v.copy())
+            if self.observer is not None:
+                self.observer(self.phase, k, self.dt, self.q[-1])
 
     def arrays(self, shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self.steps:

@@ -5,11 +5,12 @@
 The MCAP file has these channels, one message per recorded frame (log time: the frame's time
 from the start, in nanoseconds) unless said otherwise:
 
-- ``/robots`` (``foxglove.PosesInFrame``, frame ``world``): every robot's position, in robot
-  id order (a robot not in the ring yet: NaN);
-- ``/scene`` (``foxglove.SceneUpdate``): the robots as spheres in their role's colour (the
-  anchor red, vertex robots orange, the others blue; a robot gone from the ring grey), the
-  ring's edges and the target polygon as a faint ghost;
+- ``/robots`` (``foxglove.PointCloud``, frame ``world``): every robot, in robot id order, its
+  position (float64 ``x, y, z``; a robot not in the ring yet: NaN, one that left: where it
+  was last seen) and its role's colour (``red, green, blue, alpha``: the anchor red, vertex
+  robots orange, the others blue, a robot gone from the ring grey);
+- ``/scene`` (``foxglove.SceneUpdate``): the ring's edges and the target polygon as a faint
+  ghost, every ``SCENE_EVERY`` frames, when the ring changes and at the last frame;
 - ``/formation`` (JSON): the phase and each vertex pair's error ``|(q_{s_j+1} - q_{s_j}) -
   r*_j|``, and their largest;
 - ``/estimates`` (JSON): each chain's count when a vertex robot finishes it, at that time;
@@ -41,7 +42,8 @@ from ..errors import InputError
 from ..io.files import atomic_target, check_writable_file
 from .view import _frames_of, ring_roles
 
-__all__ = ["recording_frames", "write_mcap", "write_rosbag2", "check_recording"]
+__all__ = ["recording_frames", "write_mcap", "write_rosbag2", "check_recording", "Channels",
+           "vertex_errors", "read_points"]
 
 #: Role colours (RGBA): as the viewer draws them.
 COLOURS = {"anchor": (0.84, 0.15, 0.16, 1.0), "vertex": (1.0, 0.5, 0.05, 1.0),
@@ -62,13 +64,7 @@ def recording_frames(result) -> dict:
     """
     idx = np.arange(result.time.size)
     pos, rings, targets, gone = _frames_of(result, idx)
-    errors = []
-    for k, (order, verts) in enumerate(rings):
-        q, t = pos[k], np.asarray(targets[k], dtype=float)
-        v = [int(x) for x in verts]
-        errors.append(np.array([np.linalg.norm((q[v[(j + 1) % len(v)]] - q[v[j]])
-                                               - (t[(j + 1) % len(v)] - t[j]))
-                                for j in range(len(v))]))
+    errors = [vertex_errors(pos[k], verts, targets[k]) for k, (_, verts) in enumerate(rings)]
     return {"t": np.asarray(result.time, dtype=float), "phase": [str(p) for p in result.phase],
             "positions": np.asarray(pos, dtype=float), "rings": rings, "targets": targets,
             "gone": gone, "errors": errors, "events": _events(result)}
@@ -139,25 +135,41 @@ def write_mcap(result, path) -> Path:
     True
     """
     foxglove = _require("foxglove", "live", "an MCAP recording")
-    from foxglove import channels as ch
-
     f = recording_frames(result)
     path = Path(path)
     with atomic_target(path) as tmp:
         ctx = foxglove.Context()
         writer = foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx)
         try:
-            out = {"poses": ch.PosesInFrameChannel("/robots", context=ctx),
-                   "scene": ch.SceneUpdateChannel("/scene", context=ctx),
-                   "log": ch.LogChannel("/log", context=ctx),
-                   "formation": foxglove.Channel("/formation", context=ctx,
-                                                 schema=_FORMATION_SCHEMA),
-                   "estimates": foxglove.Channel("/estimates", context=ctx,
-                                                 schema=_ESTIMATE_SCHEMA)}
-            _log_frames(f, out)
+            out = Channels(ctx)
+            events = list(f["events"])
+            for k, t in enumerate(f["t"]):
+                while events and events[0]["t"] <= t:
+                    out.event(events.pop(0))
+                order, verts = f["rings"][k]
+                out.frame(float(t), f["phase"][k], f["positions"][k], order, verts,
+                          f["targets"][k], f["gone"][k], scene=True if k == len(f["t"]) - 1
+                          else None, errors=f["errors"][k])
+            for e in events:  # (after the last frame)
+                out.event(e)
         finally:
             writer.close()
     return path
+
+
+def vertex_errors(q, vertices, target) -> np.ndarray:
+    """Each vertex pair's error ``|(q_{s_j+1} - q_{s_j}) - (t_{j+1} - t_j)|`` for positions
+    ``q``, vertex robots ``vertices`` and the target polygon ``target`` (their places).
+
+    Examples
+    --------
+    >>> vertex_errors(np.array([[0.0, 0.0], [1.0, 0.0]]), [0, 1], [[0.0, 0.0], [2.0, 0.0]])
+    array([1., 1.])
+    """
+    q, t = np.asarray(q, dtype=float), np.asarray(target, dtype=float)
+    v = np.asarray(vertices, dtype=np.int64)
+    d = (q[np.roll(v, -1)] - q[v]) - (np.roll(t, -1, axis=0) - t)
+    return np.hypot(d[:, 0], d[:, 1])
 
 
 _FORMATION_SCHEMA = {"type": "object", "properties": {
@@ -168,74 +180,136 @@ _ESTIMATE_SCHEMA = {"type": "object", "properties": {
     "estimate": {"type": "integer"}}}
 
 
-def _log_frames(f: dict, out: dict) -> None:
-    from foxglove import messages as m
+#: A robot in the ``/robots`` point cloud: its position (float64) and its role's colour.
+POINT = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"),
+                  ("blue", "u1"), ("alpha", "u1")])
+#: The scene (ring edges, target ghost) is sent every ``SCENE_EVERY`` frames, whenever the
+#: ring changes, and at the last frame: its lines are the costly part of a frame, and they are
+#: a guide (the robots themselves are in every frame).
+SCENE_EVERY = 10
 
-    events = list(f["events"])
-    for k, t in enumerate(f["t"]):
-        ns = _ns(float(t))
-        while events and events[0]["t"] <= t:
-            e = events.pop(0)
-            _log_event(e, out, m)
+
+class Channels:
+    """The recording's channels on a foxglove ``Context`` (an MCAP file, a live server, or
+    both): ``frame`` logs a frame's robots, scene and errors, ``event`` a count or an event.
+    ``latest`` keeps the last message of each channel (for a client that connects late)."""
+
+    def __init__(self, ctx) -> None:
+        import foxglove
+        from foxglove import channels as ch
+        from foxglove import messages as m
+
+        self.m = m
+        self.robots = ch.PointCloudChannel("/robots", context=ctx)
+        self.scene = ch.SceneUpdateChannel("/scene", context=ctx)
+        self.log = ch.LogChannel("/log", context=ctx)
+        self.formation = foxglove.Channel("/formation", context=ctx, schema=_FORMATION_SCHEMA)
+        self.estimates = foxglove.Channel("/estimates", context=ctx, schema=_ESTIMATE_SCHEMA)
+        f64, u8 = m.PackedElementFieldNumericType.Float64, m.PackedElementFieldNumericType.Uint8
+        self.fields = [m.PackedElementField(name=name, offset=POINT.fields[name][1],
+                                            type=f64 if name in "xyz" else u8)
+                       for name in POINT.names]
+        self.latest: dict = {}
+        self._roles: dict = {}
+        self._since_scene, self._scene_ring = SCENE_EVERY, None
+
+    def _log(self, channel, msg, ns: int) -> None:
+        channel.log(msg, log_time=ns)
+        self.latest[channel.topic()] = (channel, msg, ns)
+
+    def _colours(self, ring, gone, n: int) -> np.ndarray:
+        gone = np.asarray(gone, dtype=bool)
+        key = (ring, n, gone.tobytes())
+        if key not in self._roles:  # (the ring and who is gone seldom change)
+            roles, _ = ring_roles(ring[0], ring[1], n)
+            rgba = np.array([COLOURS.get(r, COLOURS["gone"]) for r in roles])
+            rgba[gone] = COLOURS["gone"]
+            self._roles[key] = np.round(rgba * 255).astype(np.uint8)
+        return self._roles[key]
+
+    def frame(self, t: float, phase: str, q, order, vertices, target, gone,
+              scene: bool | None = None, errors=None) -> None:
+        """Frame at time ``t`` [s]: positions ``q`` ``(n, 2)``, the ring (``order``,
+        ``vertices``), the target polygon, the robots ``gone`` from the ring. ``scene``: send
+        the scene's lines (``None``: every ``SCENE_EVERY`` frames and when the ring changes)."""
+        m = self.m
+        ns = _ns(t)
         stamp = m.Timestamp(ns // 10**9, ns % 10**9)
-        q = f["positions"][k]
-        out["poses"].log(m.PosesInFrame(timestamp=stamp, frame_id="world", poses=[
-            m.Pose(position=m.Vector3(x=float(x), y=float(y), z=0.0),
-                   orientation=m.Quaternion(w=1.0)) for x, y in q]), log_time=ns)
-        out["scene"].log(_scene(f, k, stamp, m), log_time=ns)
-        err = f["errors"][k]
-        out["formation"].log({"phase": f["phase"][k], "vertex_errors": _finite(err),
-                              "max_vertex_error": _finite([float(np.max(err))])[0]},
-                             log_time=ns)
-    for e in events:  # (after the last frame)
-        _log_event(e, out, m)
+        q = np.asarray(q, dtype=float)
+        pts = np.zeros(q.shape[0], dtype=POINT)
+        pts["x"], pts["y"] = q[:, 0], q[:, 1]
+        ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
+        rgba = self._colours(ring, gone, q.shape[0])
+        for j, name in enumerate(("red", "green", "blue", "alpha")):
+            pts[name] = rgba[:, j]
+        self._log(self.robots, m.PointCloud(
+            timestamp=stamp, frame_id="world", point_stride=POINT.itemsize, fields=self.fields,
+            pose=m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0)),
+            data=pts.tobytes()), ns)
+        self._since_scene += 1
+        if scene is None:
+            scene = self._since_scene >= SCENE_EVERY or ring != self._scene_ring
+        if scene:
+            self.scene_now(t, q, order, target)
+            self._scene_ring = ring
+        err = vertex_errors(q, vertices, target) if errors is None else errors
+        self._log(self.formation, {"phase": phase, "vertex_errors": _finite(err),
+                                   "max_vertex_error": _finite([float(np.max(err))])[0]}, ns)
+
+    def scene_now(self, t: float, q, order, target) -> None:
+        """The scene's lines for positions ``q`` at ``t`` [s], now."""
+        ns = _ns(t)
+        self._since_scene, self._scene_ring = 0, None
+        self._log(self.scene, _scene(np.asarray(q, dtype=float), order, target,
+                                     self.m.Timestamp(ns // 10**9, ns % 10**9), self.m), ns)
+
+    def event(self, e: dict) -> None:
+        """A count (``kind`` ``estimate``: ``chain``, ``robots``, ``estimate``) or an event
+        (``what``), at ``e["t"]`` [s]."""
+        m = self.m
+        ns = _ns(e["t"])
+        if e["kind"] == "estimate":
+            self._log(self.estimates, {k: e[k] for k in ("chain", "robots", "estimate")}, ns)
+            text = f"chain {e['chain'][0]} -> {e['chain'][1]} counted: {e['estimate']} robots"
+            if e["estimate"] != e["robots"]:
+                text += f" (it has {e['robots']})"
+        else:
+            text = e["what"]
+        self._log(self.log, m.Log(timestamp=m.Timestamp(ns // 10**9, ns % 10**9),
+                                  level=m.LogLevel.Info, message=text, name="polyformation"),
+                  ns)
+
+
+def read_points(data: bytes) -> np.ndarray:
+    """The positions ``(n, 2)`` of a ``/robots`` point cloud's data.
+
+    Examples
+    --------
+    >>> pts = np.zeros(2, dtype=POINT); pts["x"] = [1.0, 2.0]
+    >>> read_points(pts.tobytes()).tolist()
+    [[1.0, 0.0], [2.0, 0.0]]
+    """
+    pts = np.frombuffer(data, dtype=POINT)
+    return np.stack([pts["x"], pts["y"]], axis=1)
 
 
 def _finite(xs) -> list:
     return [float(x) if math.isfinite(x) else None for x in xs]
 
 
-def _log_event(e: dict, out: dict, m) -> None:
-    ns = _ns(e["t"])
-    stamp = m.Timestamp(ns // 10**9, ns % 10**9)
-    if e["kind"] == "estimate":
-        out["estimates"].log({k: e[k] for k in ("chain", "robots", "estimate")}, log_time=ns)
-        text = f"chain {e['chain'][0]} -> {e['chain'][1]} counted: {e['estimate']} robots"
-        if e["estimate"] != e["robots"]:
-            text += f" (it has {e['robots']})"
-    else:
-        text = e["what"]
-    out["log"].log(m.Log(timestamp=stamp, level=m.LogLevel.Info, message=text,
-                         name="polyformation"), log_time=ns)
-
-
-def _scene(f: dict, k: int, stamp, m):
-    """Frame k as a scene: robots by role, the ring's edges, the target polygon's ghost."""
-    order, verts = f["rings"][k]
-    q, gone = f["positions"][k], f["gone"][k]
-    roles, _ = ring_roles(order, verts, q.shape[0])
-
-    def pose(x, y):
-        return m.Pose(position=m.Vector3(x=float(x), y=float(y), z=0.0),
-                      orientation=m.Quaternion(w=1.0))
-
-    def colour(c):
-        return m.Color(r=c[0], g=c[1], b=c[2], a=c[3])
-
-    spheres = [m.SpherePrimitive(pose=pose(*q[i]), size=m.Vector3(x=0.15, y=0.15, z=0.15),
-                                 color=colour(COLOURS["gone" if gone[i] else roles[i]]))
-               for i in range(q.shape[0]) if np.isfinite(q[i]).all()
-               and (roles[i] != "out" or gone[i])]
+def _scene(q, order, target, stamp, m):
+    """The scene's lines: the ring's edges and the target polygon's ghost."""
     loop = m.LinePrimitiveLineType.LineLoop
-    ring = m.LinePrimitive(type=loop, thickness=0.02, color=colour((0.5, 0.5, 0.5, 0.8)),
+    fin = np.isfinite(q).all(axis=1)
+    ring = m.LinePrimitive(type=loop, thickness=0.02,
+                           color=m.Color(r=0.5, g=0.5, b=0.5, a=0.8),
                            points=[m.Point3(x=float(q[r, 0]), y=float(q[r, 1]), z=0.0)
-                                   for r in order if np.isfinite(q[r]).all()])
-    ghost = m.LinePrimitive(type=loop, thickness=0.03, color=colour((0.2, 0.6, 0.2, 0.35)),
+                                   for r in order if fin[r]])
+    ghost = m.LinePrimitive(type=loop, thickness=0.03, color=m.Color(r=0.2, g=0.6, b=0.2, a=0.35),
                             points=[m.Point3(x=float(x), y=float(y), z=0.0)
-                                    for x, y in np.asarray(f["targets"][k], dtype=float)])
+                                    for x, y in np.asarray(target, dtype=float)])
     return m.SceneUpdate(entities=[m.SceneEntity(timestamp=stamp, frame_id="world",
-                                                 id="swarm", spheres=spheres,
-                                                 lines=[ring, ghost])])
+                                                 id="swarm", lines=[ring, ghost])])
 
 
 def write_rosbag2(result, path, storage: str = "mcap") -> Path:

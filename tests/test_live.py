@@ -1,0 +1,175 @@
+"""The live view (``viz.live``, ``polyform run --live``): a WebSocket client speaking Foxglove's
+protocol connects to a run while it runs, subscribes to every channel and receives each
+frame the engine keeps, equal to the result's positions and times; two clients at once; a
+client that connects after the last frame gets the latest state; bad endpoints refused."""
+
+import asyncio
+import base64
+import json
+import struct
+import threading
+import types
+
+import numpy as np
+import pytest
+
+from polyformation.errors import InputError
+from polyformation.io.scenario import load_scenario
+from polyformation.sim.simulation import run_scenario
+from polyformation.viz.live import LiveView, parse_endpoint
+from polyformation.viz.record import POINT, read_points, recording_frames
+
+pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is not installed")
+websockets = pytest.importorskip("websockets", reason="the test extra's websockets")
+
+
+class Client:
+    """A Foxglove WebSocket client: subscribes to every advertised channel and keeps what
+    arrives, decoded (protobuf through mcap-protobuf-support, JSON as JSON)."""
+
+    def __init__(self, port: int) -> None:
+        self.port, self.channels, self.got = port, {}, {}
+        self.ready, self.stop = threading.Event(), threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self.thread.start()
+        assert self.ready.wait(20), "no advertise from the server"
+
+    async def _run(self) -> None:
+        from mcap_protobuf.decoder import DecoderFactory
+
+        dec = DecoderFactory()
+        async with websockets.connect(f"ws://127.0.0.1:{self.port}",
+                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+            subs = {}
+            while not self.stop.is_set():
+                try:
+                    raw = await asyncio.wait_for(ws.recv(), 0.2)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(raw, str):
+                    msg = json.loads(raw)
+                    if msg.get("op") == "advertise":
+                        for c in msg["channels"]:
+                            sid = len(subs) + 1
+                            subs[sid] = c
+                            schema = types.SimpleNamespace(
+                                id=c["id"], name=c.get("schemaName", ""),
+                                encoding=c.get("schemaEncoding", ""),
+                                data=(base64.b64decode(c["schema"])
+                                      if c.get("encoding") == "protobuf" else b""))
+                            c["decode"] = (json.loads if c["encoding"] == "json" else
+                                           dec.decoder_for("protobuf", schema))
+                            self.channels[c["topic"]] = c
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": sid, "channelId": c["id"]} for sid, c in subs.items()]}))
+                        self.ready.set()
+                elif raw[0] == 1:  # message data: subscription, log time, payload
+                    sid, ns = struct.unpack_from("<IQ", raw, 1)
+                    c = subs[sid]
+                    self.got.setdefault(c["topic"], []).append((ns, c["decode"](raw[13:])))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10)
+
+
+def _positions(msgs):
+    return np.array([read_points(m.data) for _, m in msgs])
+
+
+def _wait_for(cond, timeout=20.0):
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        time.sleep(0.05)
+    return cond()
+
+
+@pytest.mark.parametrize("name,perturb", [("triangle-7", None), (
+    "triangle-7", {"max_speed": 0.5, "crashes": [{"robot": 3, "step": 100}],
+                   "silence_timeout": 20})])
+def test_two_clients_see_every_frame_live_and_a_late_one_the_latest(name, perturb):
+    sc = load_scenario(name)
+    view = LiveView(sc, port=0, speed=0, max_rate=None)  # every frame
+    try:
+        a, b = Client(view.port), Client(view.port)
+        assert set(a.channels) == {"/robots", "/scene", "/formation", "/estimates", "/log"}
+        res = run_scenario(sc, perturbations=perturb, progress=view.progress(None))
+        view.finish(res)
+        t = res.time
+        counts = [e for e in recording_frames(res)["events"] if e["kind"] == "estimate"]
+        assert view.frames == t.size and len(counts) >= 3
+        for c in (a, b):
+            assert _wait_for(lambda: len(c.got.get("/robots", [])) == t.size
+                             and len(c.got.get("/estimates", [])) == len(counts))
+            msgs = c.got["/robots"]
+            assert [ns for ns, _ in msgs] == [int(round(x * 1e9)) for x in t]
+            pos = res.positions if perturb is None else res.positions[:, 0]
+            back = _positions(msgs)
+            seen = np.isfinite(pos)
+            np.testing.assert_allclose(back[seen], pos[seen], atol=1e-6)
+            assert c.got["/formation"][-1][1]["max_vertex_error"] < 1e-2
+            assert len(c.got["/scene"][-1][1].entities[0].lines) == 2
+        if perturb is not None:  # the crash: the robot removed is grey, and the log says so
+            rgba = np.frombuffer(a.got["/robots"][-1][1].data, dtype=POINT)
+            assert ((rgba["red"] == rgba["green"]) & (rgba["green"] == rgba["blue"])).sum() == 1
+            assert any("removed from the ring" in m.message for _, m in a.got["/log"])
+        a.close(), b.close()
+        late = Client(view.port)  # after the last frame: the latest of every channel
+        assert _wait_for(lambda: "/robots" in late.got and "/scene" in late.got)
+        np.testing.assert_allclose(_positions(late.got["/robots"][-1:])[0],
+                                   _positions(a.got["/robots"][-1:])[0], atol=1e-12)
+        late.close()
+    finally:
+        view.close()
+
+
+def test_a_run_faster_than_real_time_sends_at_most_max_rate_frames_and_the_last():
+    sc = load_scenario("hexagon-120")
+    view = LiveView(sc, port=0, speed=0, max_rate=20.0)
+    try:
+        c = Client(view.port)
+        import time
+
+        t0 = time.monotonic()
+        res = run_scenario(sc, progress=view.progress(None))
+        view.finish(res)
+        wall = time.monotonic() - t0
+        assert _wait_for(lambda: len(c.got.get("/estimates", [])) == 6)
+        got = c.got["/robots"]
+        assert 2 <= len(got) <= 20 * wall + 2 < res.time.size
+        assert got[-1][0] == int(round(res.time[-1] * 1e9))  # the last frame is sent
+        np.testing.assert_allclose(_positions(got[-1:])[0], res.positions[-1], atol=1e-6)
+        assert c.got["/scene"][-1][0] == got[-1][0]
+        c.close()
+    finally:
+        view.close()
+
+
+def test_the_run_is_paced_to_its_own_time():
+    import time
+
+    sc = load_scenario("triangle-7").replace(formation={"max_steps": 60})
+    view = LiveView(sc, port=0, speed=200.0)
+    try:
+        t0 = time.monotonic()
+        res = run_scenario(sc, skip_estimation=True, progress=view.progress(None))
+        wall = time.monotonic() - t0
+    finally:
+        view.close()
+    assert wall >= res.time[-1] / 200.0 * 0.95
+
+
+def test_bad_endpoints_are_refused_in_one_line(capsys):
+    from polyformation.cli import main
+
+    for text in ("host:port", "70000"):
+        with pytest.raises(InputError):
+            parse_endpoint(text)
+    capsys.readouterr()
+    assert main(["run", "triangle-7", "--live", "nope:x", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "HOST:PORT" in err and len(err.strip().splitlines()) == 1
+    assert main(["run", "triangle-7", "--live", "0", "--live-speed", "-1", "--quiet"]) == 2
+    assert ">= 0" in capsys.readouterr().err
