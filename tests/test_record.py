@@ -129,3 +129,27 @@ def test_polyform_export_and_run_record(tmp_path, capsys):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_foxglove_layout_shows_the_channels_a_recording_has(tmp_path):
+    """docs/foxglove/polyformation-layout.json: every topic it names is one a recording
+    writes, and the plotted field is in the channel's schema."""
+    from pathlib import Path
+
+    from polyformation.viz.record import _FORMATION_SCHEMA
+
+    layout = json.loads((Path(__file__).parent.parent / "docs" / "foxglove"
+                         / "polyformation-layout.json").read_text())
+    got = _mcap(write_mcap(run_scenario("triangle-7"), tmp_path / "r.mcap"))
+    panels = layout["configById"]
+    named = set(panels["3D!polyform"]["topics"])
+    named |= {panels["RosOut!log"]["topicToRender"], panels["RawMessages!estimates"]["topicPath"]}
+    for p in panels["Plot!vertexerror"]["paths"]:
+        topic, field = p["value"].split(".", 1)
+        named.add(topic)
+        assert field in _FORMATION_SCHEMA["properties"]
+    assert named <= set(got), named - set(got)
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
