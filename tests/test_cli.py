@@ -1,6 +1,7 @@
 """The polyform CLI: JSON contract, files written, and one-line errors with exit code 2."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -331,7 +332,8 @@ def test_bench_rows_and_table(capsys, monkeypatch):
     from polyformation.cli import bench_table
 
     both = bench_table(rows).splitlines()[1:]
-    assert all(line.split()[6].endswith("x") for line in both)
+    # a ratio, either way round (on a loaded machine the fused kernel may lose at 200 robots)
+    assert all(re.fullmatch(r"[\d.]+x|1/[\d.]+", line.split()[6]) for line in both)
     alone = bench_table([r for r in rows if r["backend"] == "fused"]).splitlines()[1:]
     assert len(alone) == 4 and all(line.split()[6] == "-" for line in alone)
     assert_one_line_error(*call(capsys, "bench", "--backend", "gpu"), "unknown backend")

@@ -153,3 +153,32 @@ def test_the_foxglove_layout_shows_the_channels_a_recording_has(tmp_path):
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
     assert sorted(leaves(layout["layout"])) == sorted(panels)
+
+
+def test_a_flight_records_its_setpoints_and_flown_positions_on_its_clock(tmp_path, capsys):
+    from polyformation.cli import main
+    from polyformation.runtime.flight import fly
+
+    path = tmp_path / "flight.mcap"
+    assert main(["fly", "crazyflie-7", "--record", str(path), "--quiet"]) == 0
+    assert "wrote the recording" in capsys.readouterr().out
+    got = _mcap(path)
+    res = fly("crazyflie-7")  # the kinematic body: the same flight again
+    log = res.log
+    sp = got["/flight/setpoints"]
+    assert [lt for lt, _ in sp] == [int(round(t * 1e9)) for t in log["t"]]
+    np.testing.assert_allclose(np.array([np.frombuffer(m.data, dtype=POINT)["z"]
+                                         for _, m in sp]), log["ref"][..., 2], atol=1e-9)
+    flown = np.array([[np.frombuffer(m.data, dtype=POINT)[c] for c in "xy"]
+                      for _, m in got["/flight/flown"]]).transpose(0, 2, 1)
+    np.testing.assert_allclose(flown, log["flown"][..., :2], atol=1e-9)
+    # the program's frames on the flight's clock: the estimation starts after the takeoff
+    robots = got["/robots"]
+    start = (robots[0][0] / 1e9)
+    assert 0 < start < log["t"][-1]
+    np.testing.assert_allclose([lt / 1e9 - start for lt, _ in robots], res.run.time, atol=1e-9)
+    np.testing.assert_allclose(np.array([read_points(m.data) for _, m in robots]),
+                               res.run.positions, atol=1e-6)
+    phases = [m.message for _, m in got["/log"] if m.message.startswith("flight: ")]
+    assert phases[:3] == ["flight: ground", "flight: takeoff", "flight: hover"]
+    assert "flight: land" in phases

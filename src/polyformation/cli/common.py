@@ -125,6 +125,11 @@ class _BarProgress:
         self.prog.update(self.task, advance=n)
 
 
+#: ``--record FILE.mcap``: the run, mission or flight as an MCAP file (``viz.record``).
+RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove messages (the "
+                      "live extra)")
+
+
 @contextmanager
 def _progress(enabled: bool, label: str, total: int | None = None, completed: int = 0,
               unit: str = "steps", at_most: bool = False):

@@ -14,7 +14,7 @@ from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
 from ..runtime.transport import TRANSPORTS
-from .common import (FLIGHT_BODIES, _emit_json, _flight_body, _load_any_scenario,
+from .common import (FLIGHT_BODIES, RECORD, _emit_json, _flight_body, _load_any_scenario,
                      _one_line, _parse_arena, _progress, app)
 from .printing import _print_packets, print_result
 
@@ -162,6 +162,32 @@ FILTER_MARGIN = typer.Option(None, "--filter-margin", help="kept beyond the safe
                              "(default: the body's lag)")
 
 
+def _report_flight(res, scenario, out, record, packets: bool, dry_run: bool,
+                   json_out: bool) -> None:
+    """What ``fly`` writes and prints once the drones have landed."""
+    summary = res.summary()
+    if packets and not json_out:
+        _print_packets(res.body.stream())
+    written = res.save(out) if out is not None else []
+    if record is not None:
+        from ..viz.record import write_mcap
+
+        write_mcap(res, record)
+    if json_out:
+        _emit_json(summary)
+        return
+    print_result(res, summary, scenario)
+    if dry_run:
+        count = sum(1 for _ in res.body.stream())
+        where = (f"written to {out / 'packets.csv'}" if written else
+                 "--out DIR writes them to packets.csv, --packets prints them")
+        print(f"dry run: {count} packets recorded ({where})")
+    if written:
+        print(f"wrote the run and the flight log to {out}")
+    if record is not None:
+        print(f"wrote the recording {record}")
+
+
 @app.command()
 def fly(
     scenario: str = typer.Argument("crazyflie-7", help="TOML file or built-in name"),
@@ -192,6 +218,7 @@ def fly(
     packets: bool = typer.Option(False, "--packets", help="with --dry-run: also print every "
                                  "packet on stdout, one line each, before the summary"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    record: Optional[Path] = RECORD,
     force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
                                "chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
@@ -210,6 +237,10 @@ def fly(
         raise InputError("--packets goes with --dry-run (it prints the recorded packets)")
     if out is not None:
         check_writable(out)
+    if record is not None:
+        from ..viz.record import check_recording
+
+        check_recording(record)
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
               "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
               "safety_filter": safety_filter, "sensing_radius": sensing_radius,
@@ -226,18 +257,4 @@ def fly(
     except BodyError as e:
         sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
         raise typer.Exit(1)
-    summary = res.summary()
-    if packets and not json_out:
-        _print_packets(res.body.stream())
-    written = res.save(out) if out is not None else []
-    if json_out:
-        _emit_json(summary)
-        return
-    print_result(res, summary, scenario)
-    if dry_run:
-        count = sum(1 for _ in res.body.stream())
-        where = (f"written to {out / 'packets.csv'}" if written else
-                 "--out DIR writes them to packets.csv, --packets prints them")
-        print(f"dry run: {count} packets recorded ({where})")
-    if written:
-        print(f"wrote the run and the flight log to {out}")
+    _report_flight(res, scenario, out, record, packets, dry_run, json_out)

@@ -19,7 +19,7 @@ from ..model.estimators import STRATEGIES, strategy_sigma
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..sim.simulation import BACKENDS
-from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY,
+from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY, RECORD,
                      PERTURBATION_SEED, SAFETY_RADIUS, SENSING_RADIUS, STALE_MESSAGES,
                      _check_stale_messages, _emit_json, _finite_positive,
                      _perturbation_changes, _progress, _safety_changes, app)
@@ -209,8 +209,6 @@ def stability(
         print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
 
 
-RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove messages (the "
-                      "live extra)")
 LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
                     "(host 127.0.0.1; the live extra)")
 LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "

@@ -16,6 +16,11 @@ from the start, in nanoseconds) unless said otherwise:
 - ``/estimates`` (JSON): each chain's count when a vertex robot finishes it, at that time;
 - ``/log`` (``foxglove.Log``): the same counts and the mission's events, as log lines.
 
+A flight (``polyform fly --record``) adds ``/flight/setpoints`` and ``/flight/flown``
+(``foxglove.PointCloud``, 3-D) at the setpoint rate, from takeoff to landing, and a log line
+where each phase begins; its frames are on the flight's clock (the robot program starts after
+the takeoff).
+
 The bag has one ``geometry_msgs/msg/PoseStamped`` topic per robot (``/robot<i>/pose``, frame
 ``world``; frames where the robot is not in the ring are left out) and ``/estimates``
 (``std_msgs/msg/String``, the JSON above). Both read back with the field's own readers
@@ -135,15 +140,19 @@ def write_mcap(result, path) -> Path:
     True
     """
     foxglove = _require("foxglove", "live", "an MCAP recording")
-    f = recording_frames(result)
+    flight = result if hasattr(result, "log") and hasattr(result, "run") else None
+    f = recording_frames(result if flight is None else flight.run)
+    offset = 0.0 if flight is None else _program_start(flight.log)
     path = Path(path)
     with atomic_target(path) as tmp:
         ctx = foxglove.Context()
         writer = foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx)
         try:
-            out = Channels(ctx)
-            events = list(f["events"])
-            for k, t in enumerate(f["t"]):
+            out = Channels(ctx, flight=flight is not None)
+            if flight is not None:
+                _log_flight(out, flight.log)
+            events = [{**e, "t": e["t"] + offset} for e in f["events"]]
+            for k, t in enumerate(f["t"] + offset):
                 while events and events[0]["t"] <= t:
                     out.event(events.pop(0))
                 order, verts = f["rings"][k]
@@ -194,7 +203,7 @@ class Channels:
     both): ``frame`` logs a frame's robots, scene and errors, ``event`` a count or an event.
     ``latest`` keeps the last message of each channel (for a client that connects late)."""
 
-    def __init__(self, ctx) -> None:
+    def __init__(self, ctx, flight: bool = False) -> None:
         import foxglove
         from foxglove import channels as ch
         from foxglove import messages as m
@@ -209,6 +218,9 @@ class Channels:
         self.fields = [m.PackedElementField(name=name, offset=POINT.fields[name][1],
                                             type=f64 if name in "xyz" else u8)
                        for name in POINT.names]
+        if flight:  # a flight's setpoints and the positions flown, at the setpoint rate
+            self.setpoints = ch.PointCloudChannel("/flight/setpoints", context=ctx)
+            self.flown = ch.PointCloudChannel("/flight/flown", context=ctx)
         self.latest: dict = {}
         self._roles: dict = {}
         self._since_scene, self._scene_ring = SCENE_EVERY, None
@@ -256,6 +268,19 @@ class Channels:
         self._log(self.formation, {"phase": phase, "vertex_errors": _finite(err),
                                    "max_vertex_error": _finite([float(np.max(err))])[0]}, ns)
 
+    def points(self, channel, t: float, xyz, rgba) -> None:
+        """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
+        channel at ``t`` [s]."""
+        m, ns = self.m, _ns(t)
+        pts = np.zeros(len(xyz), dtype=POINT)
+        pts["x"], pts["y"], pts["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        for j, name in enumerate(("red", "green", "blue", "alpha")):
+            pts[name] = round(rgba[j] * 255)
+        self._log(channel, m.PointCloud(
+            timestamp=m.Timestamp(ns // 10**9, ns % 10**9), frame_id="world",
+            point_stride=POINT.itemsize, fields=self.fields, data=pts.tobytes(),
+            pose=m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))), ns)
+
     def scene_now(self, t: float, q, order, target) -> None:
         """The scene's lines for positions ``q`` at ``t`` [s], now."""
         ns = _ns(t)
@@ -291,6 +316,34 @@ def read_points(data: bytes) -> np.ndarray:
     """
     pts = np.frombuffer(data, dtype=POINT)
     return np.stack([pts["x"], pts["y"]], axis=1)
+
+
+def _program_start(log: dict) -> float:
+    """When a flight's robot program starts in its log's time: the setpoint before the first
+    of the estimation (or, without one, the formation)."""
+    from ..defaults import FLIGHT_PHASES
+
+    phase = np.asarray(log["phase"])
+    for name in ("estimation", "formation"):
+        at = np.flatnonzero(phase == FLIGHT_PHASES.index(name))
+        if at.size:
+            return float(log["t"][at[0] - 1]) if at[0] > 0 else 0.0
+    return 0.0
+
+
+def _log_flight(out: Channels, log: dict) -> None:
+    """A flight's log: every setpoint and the position flown (3-D), and a log line where
+    each phase begins."""
+    from ..defaults import FLIGHT_PHASES
+
+    t, phase = np.asarray(log["t"], dtype=float), np.asarray(log["phase"])
+    ref, flown = np.asarray(log["ref"], dtype=float), np.asarray(log["flown"], dtype=float)
+    for k in range(t.size):
+        if k == 0 or phase[k] != phase[k - 1]:
+            out.event({"kind": "event", "t": float(t[k]),
+                       "what": f"flight: {FLIGHT_PHASES[int(phase[k])]}"})
+        out.points(out.setpoints, float(t[k]), ref[k], (0.55, 0.75, 1.0, 0.6))
+        out.points(out.flown, float(t[k]), flown[k], (0.1, 0.1, 0.4, 1.0))
 
 
 def _finite(xs) -> list:
