@@ -382,8 +382,13 @@ def test_the_event_strategies_in_robot_processes_equal_polyform_run(strategy, tm
 def test_a_swarm_with_kills_and_joins_writes_a_folder_that_view_and_animate_open(tmp_path,
                                                                                 capsys):
     out = tmp_path / "swarm"
-    assert main(["swarm", "triangle-7", "--kill", "3@150", "--join", "5@300", "--out",
-                 str(out)]) == 0
+    args = ["swarm", "triangle-7", "--kill", "3@150", "--join", "5@300", "--out", str(out)]
+    try:
+        import foxglove  # noqa: F401  (the live extra: the recording too)
+        args += ["--record", str(tmp_path / "swarm.mcap")]
+    except ImportError:
+        pass
+    assert main(args) == 0
     with np.load(out / "mission.npz", allow_pickle=False) as z:
         assert all(z[k].dtype != object for k in z.files)
     assert main(["animate", str(out), "--out", str(tmp_path / "x.gif"), "--duration", "1",
@@ -394,6 +399,16 @@ def test_a_swarm_with_kills_and_joins_writes_a_folder_that_view_and_animate_open
     res = load_run(out)
     orders = [t["order"] for t in res.topologies]
     assert 3 in orders[0] and 3 not in orders[-1] and 7 in orders[-1]
+    if "--record" in args:  # the recording's robots are the swarm's, the joined one too
+        from test_record import _mcap
+
+        from polyformation.viz.record import read_points, recording_frames
+
+        got = _mcap(tmp_path / "swarm.mcap")["/robots"]
+        back = np.array([read_points(m.data) for _, m in got])
+        np.testing.assert_allclose(back, recording_frames(res)["positions"], atol=1e-6,
+                                   equal_nan=True)
+        assert np.isnan(back[0, 7]).all() and np.isfinite(back[-1, 7]).all()
 
 
 def _comparable(summary: dict) -> dict:

@@ -111,6 +111,7 @@ def swarm(
     wait_timeout: float = typer.Option(10.0, help="a robot gives up after waiting this long "
                                        "for a neighbour [s]"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    record: Optional[Path] = RECORD,
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -130,6 +131,10 @@ def swarm(
         read_key(key)
     if out is not None:
         check_writable(out)
+    if record is not None:
+        from ..viz.record import check_recording
+
+        check_recording(record)
     faults = ([parse_fault("kill", k) for k in kill or []]
               + [parse_fault("join", j) for j in join or []])
     sc = _load_any_scenario(scenario)
@@ -146,12 +151,17 @@ def swarm(
         raise typer.Exit(1)
     summary = res.summary()
     written = res.save(out) if out is not None else []
+    if record is not None:
+        from ..viz.record import write_mcap
+
+        written.append(write_mcap(res.result, record))
     if json_out:
         _emit_json(summary)
         return
     print_result(res, summary, scenario)
     if written:
-        print(f"wrote {len(written)} files to {out}")
+        print(f"wrote {len(written)} files" + (f" to {out}" if out is not None else "")
+              + (f" (recording {record})" if record is not None else ""))
 
 
 FLIGHT_FILTER = typer.Option(None, "--filter/--no-filter", help="each drone's safety filter "
