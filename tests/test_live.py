@@ -46,6 +46,8 @@ class Client:
                     raw = await asyncio.wait_for(ws.recv(), 0.2)
                 except asyncio.TimeoutError:
                     continue
+                except websockets.ConnectionClosed:  # the server stopped
+                    return
                 if isinstance(raw, str):
                     msg = json.loads(raw)
                     if msg.get("op") == "advertise":

@@ -70,10 +70,12 @@ class LiveView:
     """A Foxglove WebSocket server for one run of ``scenario`` (``port`` 0: any free one,
     then ``port``), paced at ``speed`` times real time; at most ``max_rate`` frames a second
     of wall time are sent (a run faster than real time sends the latest when one is due;
-    ``None``: every frame)."""
+    ``None``: every frame, with room for all of them in each client's queue: the server
+    drops a slow client's oldest messages once its queue of ``backlog`` is full)."""
 
     def __init__(self, scenario, host: str = "127.0.0.1", port: int = 8765,
-                 speed: float = 1.0, max_rate: float | None = 30.0) -> None:
+                 speed: float = 1.0, max_rate: float | None = 30.0,
+                 backlog: int | None = None) -> None:
         foxglove = _require("foxglove", "live", "--live")
         if speed < 0:
             raise InputError(f"--live-speed must be >= 0, got {speed}")
@@ -82,7 +84,8 @@ class LiveView:
         try:
             self.server = foxglove.start_server(
                 name=f"polyformation: {scenario.name or 'run'}", host=host, port=port,
-                context=self.ctx, server_listener=_listener(self.channels))
+                context=self.ctx, server_listener=_listener(self.channels),
+                message_backlog_size=backlog or (1024 if max_rate is not None else 1 << 17))
         except Exception as e:  # the SDK's own error for a port in use or a bad host
             raise InputError(f"cannot serve the live view on {host}:{port}: {e}") from None
         self.host, self.speed = host, float(speed)
