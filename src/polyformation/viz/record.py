@@ -100,6 +100,11 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
+def _stamp(m, ns: int):
+    """A foxglove ``Timestamp`` of ``ns`` nanoseconds (``m``: ``foxglove.messages``)."""
+    return m.Timestamp(ns // 10**9, ns % 10**9)
+
+
 def _require(module: str, extra: str, what: str):
     import importlib
 
@@ -244,20 +249,9 @@ class Channels:
         """Frame at time ``t`` [s]: positions ``q`` ``(n, 2)``, the ring (``order``,
         ``vertices``), the target polygon, the robots ``gone`` from the ring. ``scene``: send
         the scene's lines (``None``: every ``SCENE_EVERY`` frames and when the ring changes)."""
-        m = self.m
-        ns = _ns(t)
-        stamp = m.Timestamp(ns // 10**9, ns % 10**9)
         q = np.asarray(q, dtype=float)
-        pts = np.zeros(q.shape[0], dtype=POINT)
-        pts["x"], pts["y"] = q[:, 0], q[:, 1]
         ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
-        rgba = self._colours(ring, gone, q.shape[0])
-        for j, name in enumerate(("red", "green", "blue", "alpha")):
-            pts[name] = rgba[:, j]
-        self._log(self.robots, m.PointCloud(
-            timestamp=stamp, frame_id="world", point_stride=POINT.itemsize, fields=self.fields,
-            pose=m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0)),
-            data=pts.tobytes()), ns)
+        self._cloud(self.robots, t, q, self._colours(ring, gone, q.shape[0]))
         self._since_scene += 1
         if scene is None:
             scene = self._since_scene >= SCENE_EVERY or ring != self._scene_ring
@@ -266,19 +260,27 @@ class Channels:
             self._scene_ring = ring
         err = vertex_errors(q, vertices, target) if errors is None else errors
         self._log(self.formation, {"phase": phase, "vertex_errors": _finite(err),
-                                   "max_vertex_error": _finite([float(np.max(err))])[0]}, ns)
+                                   "max_vertex_error": _finite([float(np.max(err))])[0]},
+                  _ns(t))
 
     def points(self, channel, t: float, xyz, rgba) -> None:
         """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
         channel at ``t`` [s]."""
+        self._cloud(channel, t, xyz, np.round(np.asarray(rgba) * 255).astype(np.uint8))
+
+    def _cloud(self, channel, t: float, xyz, rgba) -> None:
+        """A point cloud at ``t`` [s]: positions ``(n, 2)`` or ``(n, 3)``, colours ``rgba``
+        (uint8, one per point or one for all)."""
         m, ns = self.m, _ns(t)
         pts = np.zeros(len(xyz), dtype=POINT)
-        pts["x"], pts["y"], pts["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        for j, name in enumerate(("x", "y", "z")[:xyz.shape[1]]):
+            pts[name] = xyz[:, j]
+        rgba = np.broadcast_to(rgba, (len(xyz), 4))
         for j, name in enumerate(("red", "green", "blue", "alpha")):
-            pts[name] = round(rgba[j] * 255)
+            pts[name] = rgba[:, j]
         self._log(channel, m.PointCloud(
-            timestamp=m.Timestamp(ns // 10**9, ns % 10**9), frame_id="world",
-            point_stride=POINT.itemsize, fields=self.fields, data=pts.tobytes(),
+            timestamp=_stamp(m, ns), frame_id="world", point_stride=POINT.itemsize,
+            fields=self.fields, data=pts.tobytes(),
             pose=m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))), ns)
 
     def scene_now(self, t: float, q, order, target) -> None:
@@ -286,7 +288,7 @@ class Channels:
         ns = _ns(t)
         self._since_scene, self._scene_ring = 0, None
         self._log(self.scene, _scene(np.asarray(q, dtype=float), order, target,
-                                     self.m.Timestamp(ns // 10**9, ns % 10**9), self.m), ns)
+                                     _stamp(self.m, ns), self.m), ns)
 
     def event(self, e: dict) -> None:
         """A count (``kind`` ``estimate``: ``chain``, ``robots``, ``estimate``) or an event
@@ -300,9 +302,8 @@ class Channels:
                 text += f" (it has {e['robots']})"
         else:
             text = e["what"]
-        self._log(self.log, m.Log(timestamp=m.Timestamp(ns // 10**9, ns % 10**9),
-                                  level=m.LogLevel.Info, message=text, name="polyformation"),
-                  ns)
+        self._log(self.log, m.Log(timestamp=_stamp(m, ns), level=m.LogLevel.Info, message=text,
+                                  name="polyformation"), ns)
 
 
 def read_points(data: bytes) -> np.ndarray:
