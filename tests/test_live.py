@@ -97,6 +97,8 @@ def test_two_clients_see_every_frame_live_and_a_late_one_the_latest(name, pertur
     try:
         a, b = Client(view.port), Client(view.port)
         assert set(a.channels) == {"/robots", "/scene", "/formation", "/estimates", "/log"}
+        # the server has taken both clients' subscriptions: nothing sent from now on is lost
+        assert _wait_for(lambda: view.subscriptions == 2 * 5), view.subscriptions
         res = run_scenario(sc, perturbations=perturb, progress=view.progress(None))
         view.finish(res)
         t = res.time
@@ -132,6 +134,7 @@ def test_a_run_faster_than_real_time_sends_at_most_max_rate_frames_and_the_last(
     view = LiveView(sc, port=0, speed=0, max_rate=20.0)
     try:
         c = Client(view.port)
+        assert _wait_for(lambda: view.subscriptions == 5)
         import time
 
         t0 = time.monotonic()

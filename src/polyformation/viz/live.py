@@ -53,15 +53,22 @@ def parse_endpoint(text: str | None, default_port: int = 8765) -> tuple[str, int
 
 def _listener(channels: Channels):
     """A server listener that sends a client that subscribes the latest message of the
-    channel (so a client that connects late sees the latest state)."""
+    channel (so a client that connects late sees the latest state), and counts the
+    subscriptions the server holds (``subscriptions``)."""
     import foxglove
 
     class Listener(foxglove.ServerListener):
+        subscriptions = 0
+
         def on_subscribe(self, client, channel) -> None:
+            Listener.subscriptions += 1
             last = channels.latest.get(channel.topic)
             if last is not None:
                 ch, msg, ns = last
                 ch.log(msg, log_time=ns)
+
+        def on_unsubscribe(self, client, channel) -> None:
+            Listener.subscriptions -= 1
 
     return Listener()
 
@@ -81,14 +88,15 @@ class LiveView:
             raise InputError(f"--live-speed must be >= 0, got {speed}")
         self.ctx = foxglove.Context()
         self.channels = Channels(self.ctx)
+        self.listener = _listener(self.channels)
         try:
             self.server = foxglove.start_server(
                 name=f"polyformation: {scenario.name or 'run'}", host=host, port=port,
-                context=self.ctx, server_listener=_listener(self.channels),
+                context=self.ctx, server_listener=self.listener,
                 message_backlog_size=backlog or (1024 if max_rate is not None else 1 << 17))
         except Exception as e:  # the SDK's own error for a port in use or a bad host
             raise InputError(f"cannot serve the live view on {host}:{port}: {e}") from None
-        self.host, self.speed = host, float(speed)
+        self.speed = float(speed)
         ring = scenario.ring()
         self.ring = {"order": list(range(ring.n)), "vertices": list(ring.vertices),
                      "r_star": scenario.desired_r_star().tolist()}
@@ -103,6 +111,11 @@ class LiveView:
     @property
     def port(self) -> int:
         return int(self.server.port)
+
+    @property
+    def subscriptions(self) -> int:
+        """The channel subscriptions the server holds now (every client's, together)."""
+        return self.listener.subscriptions
 
     def progress(self, inner):
         """The progress callback for the engines: ``inner``'s (``None``: none), with this
@@ -162,12 +175,9 @@ class LiveView:
         if self.pending is not None:
             self._send(*self.pending)
             self.pending = None
-        if self.held is not None and self.last_t >= 0:
-            last = self.channels.latest.get("/robots")
-            if last is not None:
-                ring = self.last_ring
-                self.channels.scene_now(self.last_t, self.held, ring["order"],
-                                        self.last_target)
+        if self.held is not None:  # (a frame was sent)
+            self.channels.scene_now(self.last_t, self.held, self.last_ring["order"],
+                                    self.last_target)
         for e in _events(result):
             self.channels.event(e)
 
