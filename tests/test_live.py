@@ -3,13 +3,6 @@ protocol connects to a run while it runs, subscribes to every channel and receiv
 frame the engine keeps, equal to the result's positions and times; two clients at once; a
 client that connects after the last frame gets the latest state; bad endpoints refused."""
 
-import asyncio
-import base64
-import json
-import struct
-import threading
-import types
-
 import numpy as np
 import pytest
 
@@ -17,75 +10,12 @@ from polyformation.errors import InputError
 from polyformation.io.scenario import load_scenario
 from polyformation.sim.simulation import run_scenario
 from polyformation.viz.live import LiveView, parse_endpoint
-from polyformation.viz.record import POINT, read_points, recording_frames
+from polyformation.viz.record import POINT, recording_frames
 
 pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is not installed")
-websockets = pytest.importorskip("websockets", reason="the test extra's websockets")
+pytest.importorskip("websockets", reason="the test extra's websockets")
 
-
-class Client:
-    """A Foxglove WebSocket client: subscribes to every advertised channel and keeps what
-    arrives, decoded (protobuf through mcap-protobuf-support, JSON as JSON)."""
-
-    def __init__(self, port: int) -> None:
-        self.port, self.channels, self.got = port, {}, {}
-        self.ready, self.stop = threading.Event(), threading.Event()
-        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
-        self.thread.start()
-        assert self.ready.wait(20), "no advertise from the server"
-
-    async def _run(self) -> None:
-        from mcap_protobuf.decoder import DecoderFactory
-
-        dec = DecoderFactory()
-        async with websockets.connect(f"ws://127.0.0.1:{self.port}",
-                                      subprotocols=["foxglove.sdk.v1"]) as ws:
-            subs = {}
-            while not self.stop.is_set():
-                try:
-                    raw = await asyncio.wait_for(ws.recv(), 0.2)
-                except asyncio.TimeoutError:
-                    continue
-                except websockets.ConnectionClosed:  # the server stopped
-                    return
-                if isinstance(raw, str):
-                    msg = json.loads(raw)
-                    if msg.get("op") == "advertise":
-                        for c in msg["channels"]:
-                            sid = len(subs) + 1
-                            subs[sid] = c
-                            schema = types.SimpleNamespace(
-                                id=c["id"], name=c.get("schemaName", ""),
-                                encoding=c.get("schemaEncoding", ""),
-                                data=(base64.b64decode(c["schema"])
-                                      if c.get("encoding") == "protobuf" else b""))
-                            c["decode"] = (json.loads if c["encoding"] == "json" else
-                                           dec.decoder_for("protobuf", schema))
-                            self.channels[c["topic"]] = c
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": sid, "channelId": c["id"]} for sid, c in subs.items()]}))
-                        self.ready.set()
-                elif raw[0] == 1:  # message data: subscription, log time, payload
-                    sid, ns = struct.unpack_from("<IQ", raw, 1)
-                    c = subs[sid]
-                    self.got.setdefault(c["topic"], []).append((ns, c["decode"](raw[13:])))
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(10)
-
-
-def _positions(msgs):
-    return np.array([read_points(m.data) for _, m in msgs])
-
-
-def _wait_for(cond, timeout=20.0):
-    import time
-
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not cond():
-        time.sleep(0.05)
-    return cond()
+from foxglove_client import Client, _positions, _wait_for  # noqa: E402
 
 
 @pytest.mark.parametrize("name,perturb", [("triangle-7", None), (
@@ -178,3 +108,39 @@ def test_bad_endpoints_are_refused_in_one_line(capsys):
     assert "HOST:PORT" in err and len(err.strip().splitlines()) == 1
     assert main(["run", "triangle-7", "--live", "0", "--live-speed", "-1", "--quiet"]) == 2
     assert ">= 0" in capsys.readouterr().err
+
+
+def test_a_flight_is_served_live_on_its_clock_with_setpoints_and_flown_positions():
+    from polyformation.runtime.flight import fly
+
+    sc = load_scenario("crazyflie-7")
+    view = LiveView(sc, port=0, speed=0, max_rate=None, flight=True)
+    try:
+        c = Client(view.port)
+        assert {"/flight/setpoints", "/flight/flown"} <= set(c.channels)
+        assert _wait_for(lambda: view.subscriptions == 7)
+        res = fly(sc, progress=view.progress(None))
+        view.finish(res)
+        log, run = res.log, res.run
+        assert _wait_for(lambda: len(c.got.get("/estimates", [])) == 3
+                         and len(c.got.get("/robots", [])) == run.time.size)
+        robots = c.got["/robots"]
+        start = robots[0][0] / 1e9  # the program starts after the takeoff
+        assert 0 < start < log["t"][-1]
+        np.testing.assert_allclose([ns / 1e9 - start for ns, _ in robots], run.time, atol=1e-9)
+        np.testing.assert_allclose(_positions(robots), run.positions, atol=1e-6)
+        sp, flown = c.got["/flight/setpoints"], c.got["/flight/flown"]
+        assert len(sp) == len(flown) == log["t"].size - 1  # every setpoint after the start
+        np.testing.assert_allclose([ns / 1e9 for ns, _ in sp], log["t"][1:], atol=1e-9)
+        xyz = np.array([[np.frombuffer(m.data, dtype=POINT)[k] for k in "xyz"]
+                        for _, m in flown]).transpose(0, 2, 1)
+        np.testing.assert_allclose(xyz, log["flown"][1:], atol=1e-9)
+        phases = [m.message for _, m in c.got["/log"] if m.message.startswith("flight: ")]
+        assert phases[:2] == ["flight: takeoff", "flight: hover"] and "flight: land" in phases
+        # the counts, on the flight's clock too
+        stops = sorted(ch["stopped_step"] for ch in res.summary()["chains"])
+        got = sorted(ns / 1e9 - start for ns, _ in c.got["/estimates"])
+        np.testing.assert_allclose(got, np.array(stops) * sc.estimation.dt, atol=1e-6)
+        c.close()
+    finally:
+        view.close()

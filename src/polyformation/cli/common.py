@@ -130,6 +130,37 @@ RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove mess
                       "live extra)")
 
 
+LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
+                    "(host 127.0.0.1; the live extra)")
+LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "
+                          "as it runs)")
+
+
+def _live_view(sc, live: str | None, speed: float, flight: bool = False):
+    """``--live``: the view serving the run (``viz.live``), announced on stderr, or None."""
+    if live is None:
+        return None
+    from ..viz.live import LiveView, parse_endpoint
+
+    host, port = parse_endpoint(live)
+    view = LiveView(sc, host, port, speed, flight=flight)
+    print(f"live view: ws://{host}:{view.port} (Foxglove or Lichtblick: open a connection, "
+          "Foxglove WebSocket)", file=sys.stderr)
+    return view
+
+
+def _watched(view, prog, go):
+    """``go(progress)``, with the live view watching (``view``, or None), closed after."""
+    if view is None:
+        return go(prog)
+    try:
+        result = go(view.progress(prog))
+        view.finish(result)
+        return result
+    finally:
+        view.close()
+
+
 @contextmanager
 def _progress(enabled: bool, label: str, total: int | None = None, completed: int = 0,
               unit: str = "steps", at_most: bool = False):

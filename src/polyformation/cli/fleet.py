@@ -14,8 +14,9 @@ from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
 from ..runtime.transport import TRANSPORTS
-from .common import (FLIGHT_BODIES, RECORD, _emit_json, _flight_body, _load_any_scenario,
-                     _one_line, _parse_arena, _progress, app)
+from .common import (FLIGHT_BODIES, LIVE, LIVE_SPEED, RECORD, _emit_json, _flight_body,
+                     _live_view, _load_any_scenario, _one_line, _parse_arena, _progress,
+                     _watched, app)
 from .printing import _print_packets, print_result
 
 
@@ -229,6 +230,8 @@ def fly(
                                  "packet on stdout, one line each, before the summary"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
     record: Optional[Path] = RECORD,
+    live: Optional[str] = LIVE,
+    live_speed: float = LIVE_SPEED,
     force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
                                "chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
@@ -259,11 +262,13 @@ def fly(
     backend = _flight_body(body, backend)
     sc = law_for_flight(_load_any_scenario(scenario).replace(
         estimation={"strategy": strategy and STRATEGIES.canonical(strategy)}), law)
+    view = _live_view(sc, live, live_speed, flight=True)
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
                        total=sum(expected_steps(sc)) + 2, unit="instants") as prog:
-            res = run_flight(sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise,
-                             seed=seed, progress=prog, **flight)
+            res = _watched(view, prog, lambda progress: run_flight(
+                sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise, seed=seed,
+                progress=progress, **flight))
     except BodyError as e:
         sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
         raise typer.Exit(1)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -21,8 +20,9 @@ from ..model.ring import Ring
 from ..sim.simulation import BACKENDS
 from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY, RECORD,
                      PERTURBATION_SEED, SAFETY_RADIUS, SENSING_RADIUS, STALE_MESSAGES,
-                     _check_stale_messages, _emit_json, _finite_positive,
-                     _perturbation_changes, _progress, _safety_changes, app)
+                     LIVE, LIVE_SPEED, _check_stale_messages, _emit_json, _finite_positive,
+                     _live_view, _perturbation_changes, _progress, _safety_changes, _watched,
+                     app)
 from .printing import _estimate_result, _print_estimate, print_result
 
 
@@ -207,37 +207,6 @@ def stability(
         print("  predicted steps      none: unstable")
     else:
         print(f"  predicted steps      {rep.predicted_steps} (t = {rep.predicted_steps * dt:.4g} s)")
-
-
-LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
-                    "(host 127.0.0.1; the live extra)")
-LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "
-                          "as it runs)")
-
-
-def _live_view(sc, live: str | None, speed: float):
-    """``--live``: the view serving the run (``viz.live``), announced on stderr, or None."""
-    if live is None:
-        return None
-    from ..viz.live import LiveView, parse_endpoint
-
-    host, port = parse_endpoint(live)
-    view = LiveView(sc, host, port, speed)
-    print(f"live view: ws://{host}:{view.port} (Foxglove or Lichtblick: open a connection, "
-          "Foxglove WebSocket)", file=sys.stderr)
-    return view
-
-
-def _watched(view, prog, go):
-    """``go(progress)``, with the live view watching (``view``, or None), closed after."""
-    if view is None:
-        return go(prog)
-    try:
-        result = go(view.progress(prog))
-        view.finish(result)
-        return result
-    finally:
-        view.close()
 
 
 @app.command()

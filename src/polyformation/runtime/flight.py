@@ -28,25 +28,24 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
-from ..io.summary import CORE, summary_of
 from ..model.registry import Registry, Variant
 from ..model.analysis import require_stable, require_stable_on_body
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.body_model import BodyResponse, Tracking
 from ..model.ring import vertex_errors
-from ..model.safety import Limits, Violation, check_segment, segment_min_distance
+from ..model.safety import Limits, Violation, check_segment
 from ..robot.agent import RobotRing
-from .body import PHASES, Body, BodyError, KinematicBody
+from .body import Body, BodyError, KinematicBody
+from .flight_result import FlightResult
 from .flight_safety import Monitor, flight_filter, sensed
-from ..sim.simulation import RunResult, result_from_instants, scenario_checks
+from ..sim.simulation import result_from_instants, scenario_checks
 
 __all__ = ["fly", "predict", "FlightResult", "SafetyError", "BODIES", "BACKENDS",
            "flight_settings", "command_overshoot", "law_for_flight"]
@@ -160,80 +159,6 @@ class _Guard:
                               f"(t = {where['t']:.1f} s); --force flies anyway", bad, where)
 
 
-@dataclass
-class FlightResult:
-    """A flight: the run (the same object as ``polyform run``'s, from the bodies' true
-    positions), the log of every setpoint, the kinematic prediction's log, and what was
-    flown with what."""
-
-    run: RunResult
-    log: dict
-    predicted: dict | None
-    info: dict = field(default_factory=dict)
-
-    def _airborne(self) -> np.ndarray:
-        ph = self.log["phase"]
-        return (ph != PHASES.index("ground"))
-
-    def summary(self) -> dict:
-        """The JSON object of ``polyform fly --json``."""
-        run, log = self.run.summary(), self.log
-        est, form = self.run.estimation, self.run.formation
-        t, ref, flown = log["t"], log["ref"], log["flown"]
-        air = self._airborne()
-        track = np.linalg.norm(flown[air, :, :2] - ref[air, :, :2], axis=-1)
-        mid = np.isin(log["phase"], [PHASES.index(p) for p in ("hover", "estimation",
-                                                              "formation")])
-        dz = np.abs(flown[mid, :, 2] - ref[mid, :, 2])
-        n = flown.shape[1]
-        # one setpoint at a time: all of them at once would hold T n^2 distances
-        closest = min(float(segment_min_distance(p, p).min()) for p in flown) if n > 1 else None
-        dtk = np.diff(t)
-        ok = dtk > 0
-        vel = np.diff(flown, axis=0)[ok] / dtk[ok, None, None]
-        cmd = np.linalg.norm(log["vel"][:, :, :2], axis=-1)
-        core = {k: run[k] for k in CORE if k not in ("kind", "schema")}
-        return summary_of("flight", core, **{
-            "body": self.info.get("body"),
-            "dry_run": bool(self.info.get("dry_run", False)),
-            "drones": run["robots"],
-            "uris": self.info.get("uris"),
-            "estimation_time_s": float(est.steps * est.dt),
-            "formation_steps": form.steps,
-            "formation_time_s": float(form.steps * form.dt),
-            "min_separation_m": closest,
-            "max_speed_m_s": float(np.linalg.norm(vel, axis=-1).max()) if vel.size else 0.0,
-            "max_commanded_speed_m_s": float(cmd.max()),
-            "max_tracking_error_m": float(track.max()) if track.size else 0.0,
-            "max_height_error_m": float(dz.max()) if dz.size else 0.0,
-            "flight_time_s": float(t[-1]),
-            "setpoints": int(len(t) - 1),
-            "setpoint_hz": self.info.get("setpoint_hz"),
-            "height_m": self.info.get("height"),
-            "mocap_noise_m": self.info.get("mocap_noise"),
-            "forced": bool(self.info.get("forced", False)),
-            "safety_filter": self.info.get("safety"),
-            "wall_s": self.info.get("wall_s"),
-        })
-
-    def save(self, directory, figures: bool = True) -> Path:
-        """The run's folder (``RunResult.save``) plus ``flight.json`` (the summary),
-        ``flight.npz`` (the setpoint log and the prediction's), ``setpoints.csv`` and, with
-        figures, ``flight.png`` and ``flight.gif``."""
-        from ..io.files import write_flight
-
-        out = self.run.save(directory, figures=figures)
-        extra = {}
-        if figures:
-            from ..viz.flight import flight_figure_png, write_flight_animation
-
-            extra["flight.png"] = flight_figure_png(self)
-        write_flight(self, directory, extra)
-        if figures:
-            write_flight_animation(self, Path(directory) / "flight.gif")
-        return out
-
-
 def flight_settings(sc: Scenario, **given) -> dict:
     """The ``[flight]`` keys with the non-``None`` ones of ``given`` put in (validated like the
     file, so a bad value is one line).
@@ -339,6 +264,7 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
                 K = k
                 break
             Q.append(body.truth()[:, :2]), V.append(v)
+            _show(progress, "estimation", k, e.dt, Q[-1], body.t)
             go(up(v), e.dt, "estimation", k)
             if progress is not None:
                 progress(1)
@@ -380,11 +306,13 @@ def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K:
         if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
             Q.append(body.truth()[:, :2])
             V.append(np.array([r.state.V[0] for r in swarm.robots]))
+            _show(progress, "formation", j, f.dt, Q[-1], body.t)
             break
         v = swarm.formation_instant(q_law, int(f.sigma), float(f.alpha), float(f.dt), f.law,
                                     float(f.beta or 0.0),
                                     sensed(q, safety) if safety is not None else None)
         Q.append(body.truth()[:, :2]), V.append(v)
+        _show(progress, "formation", j, f.dt, Q[-1], body.t)
         # a drone whose command the filter changed starts this instant's path where it is:
         # lagging its path, it would go on after the filter stopped it (the kinematic body
         # is where it was sensed: nothing changes there but the noise)
@@ -392,6 +320,27 @@ def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K:
            which=swarm.filtered if safety is not None else None)
         if progress is not None:
             progress(1)
+
+
+def _show(progress, phase: str, k: int, dt: float, q, t: float) -> None:
+    """Hand a live view watching the flight (``progress.frame``) the drones at instant ``k``,
+    on the flight's clock ``t``."""
+    frame = getattr(progress, "frame", None)
+    if frame is not None:
+        frame(phase, k, dt, q, t=t)
+
+
+def _watched(monitor, progress, body: Body):
+    """What watches every setpoint: the flight's ``monitor``, then a live view's
+    ``progress.setpoint`` if one watches."""
+    shown = getattr(progress, "setpoint", None)
+    if shown is None:
+        return monitor
+
+    def both(t, phase, flown):
+        monitor(t, phase, flown)
+        shown(t, phase, body.ref, flown)
+    return both
 
 
 def _finals_or_latest(swarm: RobotRing, k: int) -> list[dict]:
@@ -567,7 +516,7 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     filtered: dict = {}
     monitor = Monitor(fl.safety_radius, None if force else fl.max_speed, fl.arena,
                       pairs=not force)
-    body.on_setpoint = monitor
+    body.on_setpoint = _watched(monitor, progress, body)
     try:
         raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress,
                     est_cap=max(2 * k_pred, k_pred + 100), safety=safety, speed=speed,

@@ -25,7 +25,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.ring import polygon_corners
-from .record import Channels, _events, _require
+from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _events, _program_start,
+                     _require)
 
 __all__ = ["LiveView", "parse_endpoint"]
 
@@ -82,12 +83,12 @@ class LiveView:
 
     def __init__(self, scenario, host: str = "127.0.0.1", port: int = 8765,
                  speed: float = 1.0, max_rate: float | None = 30.0,
-                 backlog: int | None = None) -> None:
+                 backlog: int | None = None, flight: bool = False) -> None:
         foxglove = _require("foxglove", "live", "--live")
         if speed < 0:
             raise InputError(f"--live-speed must be >= 0, got {speed}")
         self.ctx = foxglove.Context()
-        self.channels = Channels(self.ctx)
+        self.channels = Channels(self.ctx, flight=flight)
         self.listener = _listener(self.channels)
         try:
             self.server = foxglove.start_server(
@@ -107,6 +108,7 @@ class LiveView:
         self.wall0 = time.monotonic()
         self.min_gap = 0.0 if max_rate is None else 1.0 / max_rate
         self.sent_at, self.pending = -np.inf, None
+        self.flight_phase, self.setpoint_at = None, -np.inf
 
     @property
     def port(self) -> int:
@@ -123,16 +125,17 @@ class LiveView:
         return _WithFrames(inner, self)
 
     def frame(self, phase: str, k: int, dt: float, q, topology=None,
-              mission: bool = False) -> None:
+              mission: bool = False, t: float | None = None) -> None:
         """A frame the engine keeps: instant ``k`` of ``phase`` (``estimation``,
         ``formation``, ``re-counting``), positions ``q`` ``(n, 2)`` (a batch: its first run),
         the ring as it is (a mission's ``topology``; a mission's instants count from its
-        start)."""
+        start). ``t``: the frame's time [s] where the caller keeps its own clock (a flight)."""
         q = np.asarray(q, dtype=float)
         q = q.reshape(-1, q.shape[-2], 2)[0] if q.ndim > 2 else q
         if not mission and phase == "formation" and self.phase == "estimation":
             self.offset = self.last_est  # the formation starts where the estimation ended
-        t = (0.0 if mission else self.offset) + k * dt
+        if t is None:
+            t = (0.0 if mission else self.offset) + k * dt
         if phase == "estimation":
             self.last_est = t
         self.phase = phase
@@ -169,17 +172,43 @@ class LiveView:
             if wait > 0:
                 time.sleep(wait)
 
-    def finish(self, result) -> None:
-        """The last frame if it was not sent, its scene, and the run's counts and events,
-        once it has ended (with their own times)."""
+    def setpoint(self, t: float, phase: str, ref, flown) -> None:
+        """A flight's setpoint at ``t`` [s] of the flight's clock: where the drones are told
+        to be and where they are ``(n, 3)``; a log line where a phase begins. At most
+        ``max_rate`` a second are sent."""
+        if phase != self.flight_phase:
+            self.flight_phase = phase
+            self.event({"kind": "event", "t": float(t), "what": f"flight: {phase}"})
+        self._pace(t)
+        now = time.monotonic()
+        if now - self.setpoint_at < self.min_gap:
+            return
+        self.setpoint_at = now
+        self.channels.points(self.channels.setpoints, t, np.asarray(ref, dtype=float),
+                             SETPOINT_COLOUR)
+        self.channels.points(self.channels.flown, t, np.asarray(flown, dtype=float),
+                             FLOWN_COLOUR)
+
+    def event(self, e: dict) -> None:
+        """A count or an event (``viz.record.Channels.event``), sent now."""
+        self.channels.event(e)
+
+    def finish(self, result=None) -> None:
+        """The last frame if it was not sent, its scene, and the run's counts and events
+        (a ``result``'s, with their own times), once it has ended."""
         if self.pending is not None:
             self._send(*self.pending)
             self.pending = None
         if self.held is not None:  # (a frame was sent)
             self.channels.scene_now(self.last_t, self.held, self.last_ring["order"],
                                     self.last_target)
+        if result is None:
+            return
+        offset = 0.0
+        if hasattr(result, "log") and hasattr(result, "run"):  # a flight: on its clock
+            result, offset = result.run, _program_start(result.log)
         for e in _events(result):
-            self.channels.event(e)
+            self.channels.event({**e, "t": e["t"] + offset})
 
     def close(self) -> None:
         self.server.stop()
@@ -189,7 +218,7 @@ class _WithFrames:
     """A progress callback that also hands the engines' frames to a live view."""
 
     def __init__(self, inner, view: LiveView) -> None:
-        self.inner, self.frame = inner, view.frame
+        self.inner, self.frame, self.setpoint = inner, view.frame, view.setpoint
 
     def __call__(self, n: int) -> None:
         if self.inner is not None:

@@ -53,6 +53,8 @@ __all__ = ["recording_frames", "write_mcap", "write_rosbag2", "check_recording",
 #: Role colours (RGBA): as the viewer draws them.
 COLOURS = {"anchor": (0.84, 0.15, 0.16, 1.0), "vertex": (1.0, 0.5, 0.05, 1.0),
            "robot": (0.12, 0.47, 0.71, 1.0), "gone": (0.6, 0.6, 0.6, 1.0)}
+#: A flight's setpoints (light blue) and the positions flown (dark blue).
+SETPOINT_COLOUR, FLOWN_COLOUR = (0.55, 0.75, 1.0, 0.6), (0.1, 0.1, 0.4, 1.0)
 
 
 def recording_frames(result) -> dict:
@@ -343,8 +345,8 @@ def _log_flight(out: Channels, log: dict) -> None:
         if k == 0 or phase[k] != phase[k - 1]:
             out.event({"kind": "event", "t": float(t[k]),
                        "what": f"flight: {FLIGHT_PHASES[int(phase[k])]}"})
-        out.points(out.setpoints, float(t[k]), ref[k], (0.55, 0.75, 1.0, 0.6))
-        out.points(out.flown, float(t[k]), flown[k], (0.1, 0.1, 0.4, 1.0))
+        out.points(out.setpoints, float(t[k]), ref[k], SETPOINT_COLOUR)
+        out.points(out.flown, float(t[k]), flown[k], FLOWN_COLOUR)
 
 
 def _finite(xs) -> list:
