@@ -111,7 +111,7 @@ def program_row() -> dict:
 def memory_row() -> dict:
     """The memory of triangle-7's robot processes: each one's largest proportional set size
     (shared pages split among the processes that share them) and resident set size over the
-    run, MB, the smallest and largest of the 7 (what ``runtime.launcher.ROBOT_PROCESS_MB`` stands
+    run, MB, the smallest and largest of the 7 (what ``runtime.capacity.ROBOT_PROCESS_MB`` stands
     for)."""
     import threading
     import time

@@ -10,7 +10,7 @@ from polyformation.errors import InputError
 from polyformation.io.scenario import load_scenario
 from polyformation.sim.simulation import run_scenario
 from polyformation.viz.live import LiveView, parse_endpoint
-from polyformation.viz.record import POINT, recording_frames
+from polyformation.viz.record import POINT, read_points, recording_frames
 
 pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk) is not installed")
 pytest.importorskip("websockets", reason="the test extra's websockets")
@@ -144,3 +144,123 @@ def test_a_flight_is_served_live_on_its_clock_with_setpoints_and_flown_positions
         c.close()
     finally:
         view.close()
+
+
+@pytest.mark.parametrize("transport", ["loopback", pytest.param("zenoh", marks=pytest.mark.slow)])
+def test_a_swarm_is_served_live_from_what_its_robots_publish(transport):
+    """The ground station serves what the robots publish: each frame's robots where the
+    robots said they were, a few instants back at most; the killed robot grey and its fault
+    logged, the joined one in the ring; the counts as the vertex robots report them; and the
+    last frame the last instant the robots publish, equal to the result."""
+    from polyformation.runtime.launcher import parse_fault, run_swarm
+    from polyformation.runtime.watch import STALE
+
+    sc = load_scenario("triangle-7")
+    view = LiveView(sc, port=0, speed=0, max_rate=None)
+    try:
+        c = Client(view.port)
+        assert _wait_for(lambda: view.subscriptions == 5)
+        faults = [parse_fault("kill", "2@150"), parse_fault("join", "5@300")]
+        res = run_swarm(sc, faults=faults, transport=transport, timeout=120,
+                        progress=view.progress(None))
+        view.finish()
+        m = res.result
+        # the last instant a robot publishes is the one before its last (the last it only
+        # logs): the view's last frame
+        last = int(round((m.time[-1] - m.dt) * 1e9))
+        assert _wait_for(lambda: len(c.got.get("/estimates", [])) == 3
+                         and c.got.get("/robots", [(0, 0)])[-1][0] == last)
+        robots = c.got["/robots"]
+        assert len(robots) >= 5
+        times = [ns for ns, _ in robots]
+        assert times == sorted(set(times))
+        pos = m.positions[:, 0]  # every instant (a short mission keeps them all)
+        assert np.array_equal(m.record_steps, np.arange(m.steps + 1))
+        for ns, msg in robots:
+            step = int(round(ns / 1e9 / m.dt))
+            got = read_points(msg.data)
+            for r in range(got.shape[0]):
+                if np.isfinite(got[r]).all():  # where it said it was, lately
+                    # (the killed robot: where it was last seen)
+                    back = pos[max(0, step - STALE if r != 2 else 0):step + 1, r]
+                    assert np.isclose(back, got[r], atol=1e-9).all(axis=1).any(), (step, r)
+        end = read_points(robots[-1][1].data)
+        np.testing.assert_allclose(np.delete(end, 2, 0), np.delete(pos[-2], 2, 0), atol=1e-9)
+        rgba = np.frombuffer(robots[-1][1].data, dtype=POINT)
+        grey = (rgba["red"] == rgba["green"]) & (rgba["green"] == rgba["blue"])
+        assert grey.tolist() == [r == 2 for r in range(8)]  # the killed one, the joiner not
+        assert any("robot 2 gone" in msg.message for _, msg in c.got["/log"])
+        counts = sorted((e["chain"][0], e["estimate"]) for _, e in c.got["/estimates"])
+        assert counts == [(0, 2), (2, 3), (5, 2)]
+        assert c.got["/formation"][-1][1]["max_vertex_error"] < 1e-3
+        c.close()
+    finally:
+        view.close()
+
+
+def _serving(port: int, alive, timeout: float = 60.0) -> bool:
+    """Whether something accepts connections on 127.0.0.1:``port`` before ``alive()`` is
+    false or the time is up."""
+    import socket
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and alive():
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            return True
+        except OSError:
+            time.sleep(0.02)
+    return False
+
+
+def _heard_where_they_were(t, got, res, window):
+    """Each robot of a frame at ``t`` heard where the swarm's result has it within the
+    ``window`` [s] before."""
+    for r in range(got.shape[0]):
+        if np.isfinite(got[r]).all():
+            near = (res.time >= t - window - 1e-9) & (res.time <= t + 1e-9)
+            back = res.positions[near, r]
+            assert np.isclose(back, got[r], atol=1e-9).all(axis=1).any(), (t, r)
+
+
+@pytest.mark.slow
+def test_a_robot_process_serves_and_records_its_swarm_as_it_hears_it(tmp_path):
+    """``polyform robot --live --record``: robot 3 of a swarm serves the swarm it hears on
+    its session to a client that connects while it runs, and records every instant heard;
+    both have the robots where the swarm's result has them."""
+    import threading
+
+    from test_record import _mcap
+
+    from polyformation.runtime.launcher import run_swarm
+    from polyformation.runtime.transport import free_ports
+    from polyformation.runtime.watch import STALE
+    from polyformation.sim.simulation import expected_steps
+
+    sc = load_scenario("triangle-7")  # (its result keeps every instant)
+    port, path, box = free_ports(1)[0], tmp_path / "robot3.mcap", {}
+    args = {3: ["--live", f"127.0.0.1:{port}", "--record", str(path)]}
+    th = threading.Thread(target=lambda: box.update(res=run_swarm(
+        sc, robot_args=args, timeout=180)), daemon=True)
+    th.start()
+    assert _serving(port, th.is_alive), "robot 3 did not serve"
+    c = Client(port)
+    th.join(180)
+    assert not th.is_alive() and "res" in box
+    res = box["res"].result
+    assert res.time.size == sum(expected_steps(sc))
+    window = STALE * max(sc.estimation.dt, sc.formation.dt)
+    assert _wait_for(lambda: len(c.got.get("/estimates", [])) == 3)
+    live = c.got["/robots"]
+    assert len(live) >= 3
+    for ns, m in live:
+        _heard_where_they_were(ns / 1e9, read_points(m.data), res, window)
+    c.close()
+    rec = _mcap(path)
+    frames = rec["/robots"]
+    assert len(frames) == res.time.size - 1  # every instant, but the last (never published)
+    for lt, m in frames:
+        _heard_where_they_were(lt / 1e9, read_points(m.data), res, window)
+    np.testing.assert_allclose([lt / 1e9 for lt, _ in frames], res.time[:-1], atol=1e-9)
+    assert sorted(e["estimate"] for _, e in rec["/estimates"]) == [2, 2, 3]

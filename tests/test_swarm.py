@@ -473,7 +473,9 @@ def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(caps
     assert "100000 robot processes need about" in err and "polyform run" in err
     # 300 processes under a 4 GB memory limit: the limit is named, and how many fit
     big.write_text(big.read_text().replace("100000", "300"))
-    monkeypatch.setattr(swarm_mod, "available_memory",
+    import polyformation.runtime.capacity as capacity
+
+    monkeypatch.setattr(capacity, "available_memory",
                         lambda: (4 * 2**30, "the memory limit of this process's cgroup"))
     rc = main(["swarm", str(big)])
     err = capsys.readouterr().err
@@ -483,7 +485,7 @@ def test_a_swarm_this_machine_cannot_hold_is_refused_before_anything_starts(caps
 
 
 def test_the_memory_left_is_read_from_the_kernel_or_a_cgroup():
-    from polyformation.runtime.launcher import available_memory
+    from polyformation.runtime.capacity import available_memory
 
     left, what = available_memory()
     assert 0 < left < 2**62 and ("memory" in what)

@@ -52,6 +52,11 @@ def robot(
     join_due: Optional[list[str]] = typer.Option(None, hidden=True, help="INSTANT:ID: robot "
                                                  "ID joins behind this one at INSTANT"),
     bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
+    live: Optional[str] = typer.Option(None, help="serve the swarm to Foxglove as this robot "
+                                       "hears it, on PORT or HOST:PORT (host 127.0.0.1; the "
+                                       "live extra)"),
+    record: Optional[Path] = typer.Option(None, help="write the swarm as this robot hears it "
+                                          "as an MCAP file (the live extra)"),
 ) -> None:
     """One robot: the robot program in its own process, talking to its two ring neighbours over
     Zenoh (normally started by `polyform swarm`)."""
@@ -65,13 +70,7 @@ def robot(
         raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
     if startup_timeout is not None and not startup_timeout > 0:
         raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
-    due = []
-    for text in join_due or []:
-        at, _, rid = text.partition(":")
-        try:
-            due.append((int(at), int(rid)))
-        except ValueError:
-            raise InputError(f"--join-due must be INSTANT:ID, got '{text}'") from None
+    due = _join_due(join_due)
     if log_dir is not None:
         check_writable(log_dir)
     cfg = NodeConfig(swarm=swarm, robot=robot_id, scenario=_load_any_scenario(scenario),
@@ -83,12 +82,44 @@ def robot(
                      join_at=join_at, wait_timeout=wait_timeout,
                      startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
                      bare=bare)
-    status = RobotNode(cfg).run()
+    node = RobotNode(cfg)
+    watching = _robot_watching(cfg, live, record)
+    if watching is not None:
+        node.on_open = watching.start
+    status = node.run()
+    if watching is not None:
+        watching.close()
     # Zenoh's callback threads must not keep a finished robot alive (they are not daemons):
     # leave now, with the robot's status
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
+
+
+def _join_due(texts) -> list[tuple[int, int]]:
+    """``--join-due INSTANT:ID`` (repeated) as ``(instant, id)`` pairs."""
+    due = []
+    for text in texts or []:
+        at, _, rid = text.partition(":")
+        try:
+            due.append((int(at), int(rid)))
+        except ValueError:
+            raise InputError(f"--join-due must be INSTANT:ID, got '{text}'") from None
+    return due
+
+
+def _robot_watching(cfg, live: str | None, record: Path | None):
+    """``robot --live/--record``: the watch of the swarm on the robot's session, or None."""
+    if live is None and record is None:
+        return None
+    from ..runtime.watch import Watching
+
+    if record is not None:
+        from ..viz.record import check_recording
+
+        check_recording(record)
+    return Watching(cfg.scenario, cfg.swarm, cfg.key, view=_live_view(cfg.scenario, live, 0.0),
+                    record=record)
 
 
 @app.command()
@@ -113,6 +144,9 @@ def swarm(
                                        "for a neighbour [s]"),
     out: Optional[Path] = typer.Option(None, help="write the result files here"),
     record: Optional[Path] = RECORD,
+    live: Optional[str] = typer.Option(None, help="serve the swarm to Foxglove while it runs, "
+                                       "from what the robots publish, on PORT or HOST:PORT "
+                                       "(host 127.0.0.1; the live extra)"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -140,16 +174,22 @@ def swarm(
               + [parse_fault("join", j) for j in join or []])
     sc = _load_any_scenario(scenario)
     est_steps, form_steps = expected_steps(sc)
+    view = _live_view(sc, live, 0.0)
     try:
         with _progress(not quiet, f"swarm {sc.name or scenario} (the anchor's instant)",
                        total=est_steps + (max_steps or form_steps), unit="instants") as prog:
             res = run_swarm(scenario, rate=rate, faults=faults, formation_steps=max_steps,
                             key_file=key, zenoh_config=zenoh_config, timeout=timeout,
-                            wait_timeout=wait_timeout, force=force, progress=prog,
+                            wait_timeout=wait_timeout, force=force,
+                            progress=prog if view is None else view.progress(prog),
                             transport=TRANSPORTS.canonical(transport))
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)
+    finally:
+        if view is not None:  # (the counts and faults went out as the robots reported them)
+            view.finish()
+            view.close()
     summary = res.summary()
     written = res.save(out) if out is not None else []
     if record is not None:

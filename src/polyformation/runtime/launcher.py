@@ -43,6 +43,8 @@ from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_res
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
     require_zenoh
 from ..sim.simulation import scenario_checks
+from .watch import BusWatch
+from .capacity import check_capacity
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
@@ -52,85 +54,6 @@ RATE_LEAD = 3
 #: Seconds of start-up a robot is allowed per robot process of the swarm (besides the
 #: wait timeout): a first robot waits for the last to start.
 STARTUP_S_PER_ROBOT = 2.0
-
-
-#: Memory of one robot process: its largest proportional set size over a run, 94.4 to 94.9 MB
-#: measured for triangle-7's 7 processes (RSS 189 MB; ``python benchmarks/bench_swarm.py
-#: --memory`` measures it).
-ROBOT_PROCESS_MB = 95
-#: Open files the launcher holds per robot process (a port probed at start, then the robot's
-#: Zenoh link), besides its own.
-LAUNCHER_FILES_PER_ROBOT, LAUNCHER_FILES = 2, 64
-
-
-def available_memory() -> tuple[int, str]:
-    """Bytes of memory this process and its children may still take, and what sets it: the
-    kernel's ``MemAvailable``, or a cgroup's limit less its use when that is smaller."""
-    best, what = None, "this machine's available memory"
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                best = int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    for limit, used in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                        ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                         "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
-        try:
-            text = Path(limit).read_text().strip()
-            if text == "max" or int(text) >= 2**60:
-                continue
-            left = int(text) - int(Path(used).read_text().strip())
-        except (OSError, ValueError):
-            continue
-        if best is None or left < best:
-            best, what = left, f"the memory limit of this process's cgroup ({limit})"
-    return (best if best is not None else 2**62), what
-
-
-def open_files_limit(want: int) -> int:
-    """The launcher's limit on open files, raised towards ``want`` (up to the hard limit)
-    when it is lower."""
-    import resource
-
-    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    if soft != resource.RLIM_INFINITY and soft < want:
-        new = want if hard == resource.RLIM_INFINITY else min(want, hard)
-        try:
-            resource.setrlimit(resource.RLIMIT_NOFILE, (new, hard))
-            soft = new
-        except (ValueError, OSError):
-            pass
-    return sys.maxsize if soft == resource.RLIM_INFINITY else int(soft)
-
-
-def check_capacity(processes: int, memory=None, open_files=None) -> None:
-    """Refuse, before anything starts, a swarm this machine cannot hold: more robot processes
-    than the launcher's open files allow or than the memory left holds
-    (``ROBOT_PROCESS_MB`` each). One line naming the limit and what to do instead.
-
-    Examples
-    --------
-    >>> check_capacity(7)
-    >>> check_capacity(300, memory=(4 * 2**30, "a 4 GB limit"))
-    Traceback (most recent call last):
-    ...
-    polyformation.errors.InputError: 300 robot processes need about 27.8 GB (95 MB each, as measured), but a 4 GB limit leaves 4.0 GB: this machine holds at most 43; run fewer robots, or run the whole ring in one process with `polyform run`
-    """
-    files = LAUNCHER_FILES + LAUNCHER_FILES_PER_ROBOT * processes
-    have = open_files_limit(files) if open_files is None else open_files
-    if files > have:
-        raise InputError(f"{processes} robot processes need about {files} open files in the "
-                         f"launcher, but its limit is {have} (ulimit -n); raise the limit, or "
-                         "run fewer robots (`polyform run` runs the whole ring in one process)")
-    left, what = available_memory() if memory is None else memory
-    per = ROBOT_PROCESS_MB * 2**20
-    if processes * per > left:
-        raise InputError(f"{processes} robot processes need about "
-                         f"{processes * per / 2**30:.1f} GB ({ROBOT_PROCESS_MB} MB each, as "
-                         f"measured), but {what} leaves {left / 2**30:.1f} GB: this machine "
-                         f"holds at most {int(left // per)}; run fewer robots, or run the whole "
-                         "ring in one process with `polyform run`")
 
 
 class SwarmError(RuntimeError):
@@ -186,8 +109,10 @@ class _Launcher:
     """The processes, the ground station and the bookkeeping of one swarm run."""
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
-                 timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None):
+                 timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None,
+                 robot_args=None):
         self.bare = bare
+        self.robot_args = robot_args or {}
         self.kind = transport or TRANSPORTS.get("zenoh")  # a TransportKind
         self.hub = None if self.kind.processes else LoopbackHub()
         self.sc, self.spec, self.rate = sc, spec, rate
@@ -257,7 +182,7 @@ class _Launcher:
             cmd += ["--join-after", str(cfg.join_after), "--join-at", str(cfg.join_at)]
         if cfg.bare:
             cmd += ["--bare"]
-        return cmd
+        return cmd + list(self.robot_args.get(cfg.robot, ()))
 
     def _spawn(self, cfg: NodeConfig) -> None:
         """Start robot ``cfg.robot``: its own process, or a thread on the loopback hub."""
@@ -290,6 +215,11 @@ class _Launcher:
         self.ctl = b.publisher(self.keys.control, lossy=True)
         self.announced: dict[str, bytes] = {}
         self.qbl = b.serve(self.keys.control, lambda: list(self.announced.values()))
+        # a live view watching (``progress.frame`` and ``progress.event``): served from what
+        # the robots publish
+        self.watch = (BusWatch(b, self.keys, self.sc, self.key, keep=False,
+                               mission=bool(self.faults))
+                      if hasattr(self.progress, "frame") else None)
         up = [] if me is None else [me]
         for i in range(self.n):
             self._spawn(self._config(i, eps[i], up + eps[:i], None))
@@ -390,6 +320,8 @@ class _Launcher:
             self._start_clock()
             self._reports(0.02)
             self._kills()
+            if self.watch is not None:
+                self.watch.show(self.progress)
             if self.progress is not None and self._watching[anchor][1] > shown:
                 self.progress(self._watching[anchor][1] - shown)
                 shown = self._watching[anchor][1]
@@ -401,6 +333,8 @@ class _Launcher:
                 why = self._why(i) or f"exit status {rc}"
                 raise SwarmError(f"robot {i} failed: {why}")
             if not running:
+                if self.watch is not None:
+                    self.watch.show(self.progress, last=True)
                 return
             if time.monotonic() > t_end:
                 raise SwarmError(f"the swarm did not finish within {self.timeout:.0f} s")
@@ -441,7 +375,8 @@ class _Launcher:
 def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
-              progress=None, on_start=None, transport: str = "zenoh") -> SwarmResult:
+              progress=None, on_start=None, transport: str = "zenoh",
+              robot_args: dict | None = None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
@@ -451,7 +386,8 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
     Zenoh endpoints (the launcher's last), the robots' pids and the loopback hub (``None``
-    over Zenoh), for tools and tests that join the swarm from outside.
+    over Zenoh), for tools and tests that join the swarm from outside. ``robot_args``: more
+    of ``polyform robot``'s options for some robots (id -> list), e.g. ``--record``.
 
     Raises
     ------
@@ -484,7 +420,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
-                  transport=kind)
+                  transport=kind, robot_args=robot_args)
     t0 = time.time()
     try:
         L.start()

@@ -74,6 +74,7 @@ class LoopbackHub:
         self.servers: dict[str, list] = {}   # key -> [answer]
         self.tokens: dict[str, int] = {}     # key -> how many declared it
         self.watchers: dict[str, list] = {}  # key -> [callback]
+        self.wild = False  # whether some subscription holds a ``*``
 
     def transport(self) -> "LoopbackTransport":
         """A new participant."""
@@ -82,6 +83,7 @@ class LoopbackHub:
     def _add(self, table: dict, key: str, item) -> _Handle:
         with self.lock:
             table.setdefault(key, []).append(item)
+            self.wild = self.wild or (table is self.subs and "*" in key)
 
         def remove():
             with self.lock:
@@ -93,6 +95,9 @@ class LoopbackHub:
     def deliver(self, key: str, payload: bytes, only=None) -> None:
         with self.lock:
             targets = list(self.subs.get(key, ()))
+            for pattern in [k for k in self.subs if "*" in k] if self.wild else ():
+                if _matches(pattern, key):  # (a watcher of every robot's key)
+                    targets += self.subs[pattern]
         for owner, fn in targets:
             if only is None or owner is only:
                 fn(payload)

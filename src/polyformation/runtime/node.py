@@ -104,6 +104,8 @@ class RobotNode(RobotProtocol, Joining):
         self._closing = threading.Event()
         self.late = 0
         self.killed = False
+        #: called with the transport once it is open
+        self.on_open = None
 
     # --- the transport
     def _open(self) -> None:
@@ -125,6 +127,8 @@ class RobotNode(RobotProtocol, Joining):
         self.token = b.token(keys.alive(self.id))
         self._watchdog = threading.Thread(target=self._tick, daemon=True)
         self._watchdog.start()
+        if self.on_open is not None:  # (a watcher on the same session: ``runtime.watch``)
+            self.on_open(b)
 
     # --- waking the robot
     # A neighbour's messages come through a channel that the robot reads itself (a Python

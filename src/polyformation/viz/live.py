@@ -24,9 +24,8 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from ..model.ring import polygon_corners
 from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _events, _program_start,
-                     _require)
+                     _require, placed)
 
 __all__ = ["LiveView", "parse_endpoint"]
 
@@ -156,11 +155,7 @@ class LiveView:
             self.held = q.copy()
         seen = np.isfinite(q).all(axis=1)
         self.held[seen] = q[seen]
-        in_ring = np.zeros(q.shape[0], dtype=bool)
-        in_ring[np.asarray(ring["order"], dtype=np.int64)] = True
-        gone = ~in_ring & np.isfinite(self.held).all(axis=1)
-        target = polygon_corners(np.asarray(ring["r_star"], dtype=float),
-                                 self.held[int(ring["vertices"][0])])
+        gone, target = placed(self.held, ring)
         self.last_ring, self.last_target = ring, target
         self.channels.frame(t, phase, self.held, ring["order"], ring["vertices"], target,
                             gone)
@@ -219,6 +214,7 @@ class _WithFrames:
 
     def __init__(self, inner, view: LiveView) -> None:
         self.inner, self.frame, self.setpoint = inner, view.frame, view.setpoint
+        self.event = view.event
 
     def __call__(self, n: int) -> None:
         if self.inner is not None:

@@ -45,10 +45,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.files import atomic_target, check_writable_file
+from ..model.ring import polygon_corners
 from .view import _frames_of, ring_roles
 
-__all__ = ["recording_frames", "write_mcap", "write_rosbag2", "check_recording", "Channels",
-           "vertex_errors", "read_points"]
+__all__ = ["recording_frames", "write_mcap", "write_frames", "write_rosbag2", "check_recording",
+           "Channels", "vertex_errors", "read_points", "placed"]
 
 #: Role colours (RGBA): as the viewer draws them.
 COLOURS = {"anchor": (0.84, 0.15, 0.16, 1.0), "vertex": (1.0, 0.5, 0.05, 1.0),
@@ -146,9 +147,66 @@ def write_mcap(result, path) -> Path:
     >>> p.stat().st_size > 0  # doctest: +SKIP
     True
     """
-    foxglove = _require("foxglove", "live", "an MCAP recording")
     flight = result if hasattr(result, "log") and hasattr(result, "run") else None
     f = recording_frames(result if flight is None else flight.run)
+    return _write(path, f, flight)
+
+
+def write_frames(frames: list[dict], events: list[dict], path) -> Path:
+    """Write frames kept as they went (``runtime.watch.BusWatch.frames``: each its ``t``,
+    ``phase``, ``q`` and ring ``topology``) and the counts and events as an MCAP file of the
+    same channels as ``write_mcap``; returns the path.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> ring = {"order": [0, 1, 2], "vertices": [0, 1, 2], "r_star": [[1, 0], [-1, 1], [0, -1]]}
+    >>> q = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    >>> p = write_frames([{"t": 0.0, "phase": "formation", "q": q, "topology": ring}], [],
+    ...                  os.path.join(tempfile.mkdtemp(), "w.mcap"))  # doctest: +SKIP
+    """
+    rings, targets, gone, errors = [], [], [], []
+    for fr in frames:
+        g, target = placed(fr["q"], fr["topology"])
+        order, verts = fr["topology"]["order"], fr["topology"]["vertices"]
+        rings.append((order, verts)), targets.append(target), gone.append(g)
+        errors.append(vertex_errors(fr["q"], verts, target))
+    n = max((fr["q"].shape[0] for fr in frames), default=0)
+    pos = np.full((len(frames), n, 2), np.nan)
+    for k, fr in enumerate(frames):
+        pos[k, :fr["q"].shape[0]] = fr["q"]
+    gone = [np.pad(g, (0, n - g.size)) for g in gone]
+    f = {"t": np.array([fr["t"] for fr in frames], dtype=float),
+         "phase": [fr["phase"] for fr in frames], "positions": pos, "rings": rings,
+         "targets": targets, "gone": gone, "errors": errors,
+         "events": sorted(events, key=lambda e: e["t"])}
+    return _write(path, f, None)
+
+
+def placed(q, ring: dict):
+    """Which robots of positions ``q`` ``(n, 2)`` are gone from ``ring`` (seen, not in its
+    ``order``), and the target polygon placed at its first vertex robot.
+
+    Examples
+    --------
+    >>> ring = {"order": [0, 1], "vertices": [0, 1], "r_star": [[-1.0, 0.0], [1.0, 0.0]]}
+    >>> gone, target = placed(np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]]), ring)
+    >>> gone.tolist(), target.tolist()
+    ([False, False, True], [[0.0, 0.0], [1.0, 0.0]])
+    """
+    q = np.asarray(q, dtype=float)
+    in_ring = np.zeros(q.shape[0], dtype=bool)
+    in_ring[np.asarray(ring["order"], dtype=np.int64)] = True
+    gone = ~in_ring & np.isfinite(q).all(axis=1)
+    target = polygon_corners(np.asarray(ring["r_star"], dtype=float),
+                             q[int(ring["vertices"][0])])
+    return gone, target
+
+
+def _write(path, f: dict, flight) -> Path:
+    """The MCAP file of the recording ``f`` (``recording_frames``), with ``flight``'s
+    setpoint log if given (its program frames then on the flight's clock)."""
+    foxglove = _require("foxglove", "live", "an MCAP recording")
     offset = 0.0 if flight is None else _program_start(flight.log)
     path = Path(path)
     with atomic_target(path) as tmp:
