@@ -1,14 +1,17 @@
-"""What the live view and the recording cost a run (``viz.live``, ``viz.record``), measured in
-the same process, alternating, medians of ``--repeats``:
+"""What the live view and the recording cost (``viz.live``, ``viz.record``), measured in the
+same process, alternating, medians of ``--repeats``:
 
-- the run alone (``run_scenario``, its default frames);
-- the run served live as fast as it runs, every frame sent (``max_rate=None``) to one
-  WebSocket client in its own process (as Foxglove is), and at the default 30 frames a
-  second of wall time;
-- the MCAP file of the result (``write_mcap``), which ``run --record`` writes after the run.
+- a 120-robot run (hexagon-120; ``run_scenario``): alone; served live as fast as it runs at
+  the default 30 frames a second of wall time to one WebSocket client in its own process (as
+  Foxglove is); every frame sent (``max_rate=None``); the MCAP file of the result
+  (``write_mcap``, what ``run --record`` writes after the run); and live plus record;
+- the same as commands, what a user waits for: ``polyform run hexagon-120 -q`` against
+  ``... --live 0 --live-speed 0 --record FILE.mcap`` (each a fresh process);
+- a 7-robot flight (crazyflie-7, the kinematic body; ``fly``): alone, and served live (its
+  drones and every setpoint against the position flown) plus its recording.
 
-    python benchmarks/bench_live.py                       # hexagon-120
-    python benchmarks/bench_live.py --scenario triangle-7 --repeats 5
+    python benchmarks/bench_live.py
+    python benchmarks/bench_live.py --repeats 5 --json
 
 Prints the seconds of each and their cost over the run alone.
 """
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -25,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from polyformation.io.scenario import load_scenario
+from polyformation.runtime.flight import fly
 from polyformation.sim.simulation import run_scenario
 from polyformation.viz.live import LiveView
 from polyformation.viz.record import write_mcap
@@ -34,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 def _client(port, ready, stop, out) -> None:
     """A Foxglove client in its own process (as Foxglove is): subscribes, decodes, counts."""
-    from test_live import Client  # the tests' Foxglove WebSocket client
+    from foxglove_client import Client  # the tests' Foxglove WebSocket client
 
     c = Client(port)
     ready.set()
@@ -43,19 +48,24 @@ def _client(port, ready, stop, out) -> None:
     c.close()
 
 
-def _live(sc, max_rate):
+def _served(sc, go, max_rate=30.0, flight=False, record=None):
+    """``go(progress)`` served live to a client in its own process (and its result recorded
+    to ``record``, if given): the wall time and the frames the client got."""
     import multiprocessing as mp
 
-    view = LiveView(sc, port=0, speed=0, max_rate=max_rate)
+    view = LiveView(sc, port=0, speed=0, max_rate=max_rate, flight=flight)
     ctx = mp.get_context("spawn")
     ready, stop, out = ctx.Event(), ctx.Event(), ctx.Queue()
     proc = ctx.Process(target=_client, args=(view.port, ready, stop, out), daemon=True)
     proc.start()
     try:
         ready.wait(60)
+        time.sleep(0.5)
         t = time.perf_counter()
-        res = run_scenario(sc, progress=view.progress(None))
+        res = go(view.progress(None))
         view.finish(res)
+        if record is not None:
+            write_mcap(res, record)
         wall = time.perf_counter() - t
         time.sleep(1.0)
         stop.set()
@@ -65,46 +75,81 @@ def _live(sc, max_rate):
         view.close()
 
 
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def _command(args) -> float:
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "polyformation", *args], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="hexagon-120")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    sc = load_scenario(a.scenario)
-    res = run_scenario(sc)  # warm up (and the frames it keeps)
-    times = {"run": [], "live_every_frame": [], "live_30hz": [], "record": []}
-    out = Path(tempfile.mkdtemp()) / "run.mcap"
+    sc, fsc = load_scenario("hexagon-120"), load_scenario("crazyflie-7")
+    res, flight = run_scenario(sc), fly(fsc)  # warm up (and the frames they keep)
+    tmp = Path(tempfile.mkdtemp())
+    out = tmp / "run.mcap"
+    keys = ("run", "live", "live_every_frame", "record", "live_record", "command",
+            "command_live_record", "flight", "flight_live_record")
+    times = {k: [] for k in keys}
+    got = {}
     for _ in range(a.repeats):
-        t = time.perf_counter()
-        res = run_scenario(sc)
-        times["run"].append(time.perf_counter() - t)
-        wall, got_every = _live(sc, None)
+        times["run"].append(_timed(lambda: run_scenario(sc)))
+        wall, got["live"] = _served(sc, lambda p: run_scenario(sc, progress=p))
+        times["live"].append(wall)
+        wall, got["every"] = _served(sc, lambda p: run_scenario(sc, progress=p), None)
         times["live_every_frame"].append(wall)
-        wall, got_30 = _live(sc, 30.0)
-        times["live_30hz"].append(wall)
-        t = time.perf_counter()
-        write_mcap(res, out)
-        times["record"].append(time.perf_counter() - t)
+        times["record"].append(_timed(lambda: write_mcap(res, out)))
+        wall, _ = _served(sc, lambda p: run_scenario(sc, progress=p), record=out)
+        times["live_record"].append(wall)
+        times["command"].append(_command(["run", "hexagon-120", "-q"]))
+        times["command_live_record"].append(_command(
+            ["run", "hexagon-120", "-q", "--live", "0", "--live-speed", "0", "--record",
+             str(tmp / "cli.mcap")]))
+        times["flight"].append(_timed(lambda: fly(fsc)))
+        wall, got["flight"] = _served(fsc, lambda p: fly(fsc, progress=p), flight=True,
+                                      record=tmp / "flight.mcap")
+        times["flight_live_record"].append(wall)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    row = {"scenario": a.scenario, "robots": sc.robots, "frames": int(res.time.size),
+
+    def cost(k, base):
+        return round(med[k] / med[base] - 1, 3)
+    row = {"robots": sc.robots, "frames": int(res.time.size),
            **{f"{k}_s": round(v, 3) for k, v in med.items()},
-           "live_every_frame_cost": round(med["live_every_frame"] / med["run"] - 1, 3),
-           "live_30hz_cost": round(med["live_30hz"] / med["run"] - 1, 3),
+           "live_cost": cost("live", "run"), "live_every_frame_cost": cost("live_every_frame", "run"),
            "record_cost": round(med["record"] / med["run"], 3),
-           "mcap_bytes": out.stat().st_size, "frames_received_every": got_every,
-           "frames_received_30hz": got_30}
+           "live_record_cost": cost("live_record", "run"),
+           "command_live_record_cost": cost("command_live_record", "command"),
+           "flight_live_record_cost": cost("flight_live_record", "flight"),
+           "mcap_bytes": out.stat().st_size, "frames_received": got}
     if a.json:
         print(json.dumps(row))
         return
-    print(f"{a.scenario}: {row['robots']} robots, {row['frames']} frames")
-    print(f"  run alone             {med['run']:.3f} s")
-    print(f"  live, every frame     {med['live_every_frame']:.3f} s "
-          f"(+{100 * row['live_every_frame_cost']:.1f} %; the client got {got_every} frames)")
-    print(f"  live, 30 frames/s     {med['live_30hz']:.3f} s "
-          f"(+{100 * row['live_30hz_cost']:.1f} %; the client got {got_30} frames)")
-    print(f"  MCAP of the result    {med['record']:.3f} s "
+    pc = lambda k: f"{100 * row[k]:+.1f} %"  # noqa: E731
+    print(f"hexagon-120: {row['robots']} robots, {row['frames']} frames (medians of {a.repeats})")
+    print(f"  run alone                  {med['run']:.3f} s")
+    print(f"  live, 30 frames/s          {med['live']:.3f} s ({pc('live_cost')}; "
+          f"the client got {got['live']} frames)")
+    print(f"  live, every frame          {med['live_every_frame']:.3f} s "
+          f"({pc('live_every_frame_cost')}; the client got {got['every']} frames)")
+    print(f"  MCAP of the result         {med['record']:.3f} s "
           f"({100 * row['record_cost']:.1f} % of the run; {row['mcap_bytes'] / 1e6:.1f} MB)")
+    print(f"  live and record            {med['live_record']:.3f} s ({pc('live_record_cost')})")
+    print(f"  polyform run               {med['command']:.3f} s")
+    print(f"  ... --live --record        {med['command_live_record']:.3f} s "
+          f"({pc('command_live_record_cost')})")
+    print(f"crazyflie-7 flight (kinematic body)")
+    print(f"  flight alone               {med['flight']:.3f} s")
+    print(f"  live and record            {med['flight_live_record']:.3f} s "
+          f"({pc('flight_live_record_cost')}; the client got {got['flight']} frames)")
 
 
 if __name__ == "__main__":

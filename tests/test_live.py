@@ -26,9 +26,10 @@ def test_two_clients_see_every_frame_live_and_a_late_one_the_latest(name, pertur
     view = LiveView(sc, port=0, speed=0, max_rate=None)  # every frame
     try:
         a, b = Client(view.port), Client(view.port)
-        assert set(a.channels) == {"/robots", "/scene", "/formation", "/estimates", "/log"}
+        assert set(a.channels) == {"/robots", "/scene", "/ring", "/formation", "/estimates",
+                                   "/log"}
         # the server has taken both clients' subscriptions: nothing sent from now on is lost
-        assert _wait_for(lambda: view.subscriptions == 2 * 5), view.subscriptions
+        assert _wait_for(lambda: view.subscriptions == 2 * 6), view.subscriptions
         res = run_scenario(sc, perturbations=perturb, progress=view.progress(None))
         view.finish(res)
         t = res.time
@@ -64,7 +65,7 @@ def test_a_run_faster_than_real_time_sends_at_most_max_rate_frames_and_the_last(
     view = LiveView(sc, port=0, speed=0, max_rate=20.0)
     try:
         c = Client(view.port)
-        assert _wait_for(lambda: view.subscriptions == 5)
+        assert _wait_for(lambda: view.subscriptions == 6)
         import time
 
         t0 = time.monotonic()
@@ -118,7 +119,7 @@ def test_a_flight_is_served_live_on_its_clock_with_setpoints_and_flown_positions
     try:
         c = Client(view.port)
         assert {"/flight/setpoints", "/flight/flown"} <= set(c.channels)
-        assert _wait_for(lambda: view.subscriptions == 7)
+        assert _wait_for(lambda: view.subscriptions == 8)
         res = fly(sc, progress=view.progress(None))
         view.finish(res)
         log, run = res.log, res.run
@@ -159,7 +160,7 @@ def test_a_swarm_is_served_live_from_what_its_robots_publish(transport):
     view = LiveView(sc, port=0, speed=0, max_rate=None)
     try:
         c = Client(view.port)
-        assert _wait_for(lambda: view.subscriptions == 5)
+        assert _wait_for(lambda: view.subscriptions == 6)
         faults = [parse_fault("kill", "2@150"), parse_fault("join", "5@300")]
         res = run_swarm(sc, faults=faults, transport=transport, timeout=120,
                         progress=view.progress(None))

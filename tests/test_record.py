@@ -56,7 +56,7 @@ def test_the_vertex_errors_are_the_engines():
 def test_mcap_of_a_mission_reads_back_equal(mission, tmp_path):
     path = write_mcap(mission, tmp_path / "m.mcap")
     got = _mcap(path)
-    assert set(got) == {"/robots", "/scene", "/formation", "/estimates", "/log"}
+    assert set(got) == {"/robots", "/scene", "/ring", "/formation", "/estimates", "/log"}
     t, pos = mission.time, mission.positions[:, 0]
     poses = got["/robots"]
     assert [lt for lt, _ in poses] == [int(round(x * 1e9)) for x in t]
@@ -75,6 +75,13 @@ def test_mcap_of_a_mission_reads_back_equal(mission, tmp_path):
     assert sorted(e["estimate"] for e in est) == sorted(
         e["estimate"] for e in mission.estimates if e["run"] == 0)
     assert any("removed from the ring" in m.message for _, m in got["/log"])
+    # the ring: at the start, and again once robot 3 is removed (before that frame's robots)
+    rings = got["/ring"]
+    assert rings[0][0] == 0 and rings[0][1]["order"] == list(range(7))
+    last_ring = rings[-1][1]
+    assert 3 not in last_ring["order"] and last_ring["roles"][3] == "out"
+    assert last_ring["order"] == mission.order and last_ring["vertices"] == mission.vertices
+    np.testing.assert_allclose(last_ring["target"], recording_frames(mission)["targets"][-1])
     final = got["/formation"][-1][1]
     assert final["phase"] == "formation" and final["max_vertex_error"] < 1e-2
 

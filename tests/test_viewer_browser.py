@@ -5,6 +5,8 @@ Marked ``browser``: deselected in the quick suite, run by ``.ci/run`` (which ins
 
 import shutil
 
+import numpy as np
+
 import pytest
 
 from polyformation.sim.simulation import run_scenario
@@ -94,4 +96,63 @@ def test_the_viewer_plays_a_mission_with_its_crashed_robot_marked(tmp_path):
         assert page.inner_text("#tip").startswith("robot 3: left the ring")
         page.screenshot(path=str(tmp_path / "mission.png"))
         browser.close()
+    assert errors == []
+
+
+def test_the_live_viewer_plays_a_running_mission_as_it_goes(tmp_path):
+    """``polyform view --live``'s page in Chromium, opened before a mission starts: it shows
+    it is waiting, then plays the run as it goes (the scrubber grows), and once the run has
+    ended its last frame is the run's last, robot for robot, the crashed robot marked."""
+    import threading
+
+    from playwright.sync_api import sync_playwright
+
+    from polyformation.io.scenario import load_scenario
+    from polyformation.viz.live import LiveView
+    from polyformation.viz.view import live_viewer_html
+
+    pytest.importorskip("foxglove", reason="the live extra (foxglove-sdk)")
+    sc = load_scenario("hexagon-120")
+    perturb = {"max_speed": 1.0, "crashes": [{"robot": 37, "step": 400}]}
+    view = LiveView(sc, port=0, speed=200.0)  # about 5 s of wall time
+    path = tmp_path / "live.html"
+    path.write_text(live_viewer_html(f"ws://127.0.0.1:{view.port}", "hexagon-120 live"))
+    errors, box = [], {}
+    try:
+        with sync_playwright() as p:
+            browser, page = _open(p, path, errors)
+            page.wait_for_function("window.polyview.live().connected", timeout=10_000)
+            assert "waiting for ws://127.0.0.1" in page.inner_text("#status")
+            assert page.evaluate("window.polyview.frames") == 0
+            run = threading.Thread(target=lambda: box.update(res=run_scenario(
+                sc, perturbations=perturb, progress=view.progress(None))), daemon=True)
+            run.start()
+            page.wait_for_function("window.polyview.frames > 5", timeout=30_000)
+            early = page.evaluate("window.polyview.frames")
+            assert page.inner_text("#status").startswith("live | t = ")
+            page.wait_for_function("window.polyview.frames > " + str(early + 5),
+                                   timeout=30_000)  # it grows as the run goes
+            run.join(120)
+            res = box["res"]
+            view.finish(res)
+            t_end = float(res.time[-1])
+            page.wait_for_function(f"Math.abs(window.polyview.time() - {t_end}) < 1e-6",
+                                   timeout=20_000)
+            last = res.positions[-1, 0]
+            for k in (0, 21, 37, 60, 119):
+                got = page.evaluate(f"window.polyview.position({k})")
+                assert np.allclose(got, last[k], atol=1e-9) if k != 37 else got[0] is not None
+            assert "119 robots in the ring" in page.inner_text("#status")
+            x, y = page.evaluate("window.polyview.screen(37)")
+            b = page.locator("#cv").bounding_box()
+            page.mouse.move(b["x"] + x, b["y"] + y)
+            assert page.inner_text("#tip").startswith("robot 37: left the ring")
+            page.mouse.move(0, 0)
+            page.screenshot(path=str(tmp_path / "live.png"))
+            view.close()
+            page.wait_for_function("window.polyview.live().ended", timeout=10_000)
+            assert page.inner_text("#status").startswith("live (ended)")
+            browser.close()
+    finally:
+        view.close()
     assert errors == []

@@ -161,24 +161,46 @@ def animate(
 
 @app.command()
 def view(
-    source: str = typer.Argument(..., help="run folder (from run --out) or scenario"),
-    out: Optional[Path] = typer.Option(None, help="HTML file (default: RUN_DIR/view.html)"),
+    source: Optional[str] = typer.Argument(None, help="run folder (from run --out) or "
+                                           "scenario"),
+    out: Optional[Path] = typer.Option(None, help="HTML file (default: RUN_DIR/view.html; "
+                                       "with --live: ./live-view.html)"),
     max_frames: int = typer.Option(600, help="frames kept, evenly in time"),
+    live: Optional[str] = typer.Option(None, help="HOST:PORT (or PORT) of a running system "
+                                       "served with --live: the page plays it as it goes"),
+    open_page: bool = typer.Option(False, "--open", help="open the page in the web browser"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
 ) -> None:
-    """Write one self-contained HTML page that plays a run (no network needed)."""
+    """Write one self-contained HTML page that plays a run (no network needed), or, with
+    --live, one that plays a running system (`polyform run/swarm/fly/robot --live`) as it
+    goes."""
     from ..io.files import atomic_write_bytes
-    from ..viz.view import viewer_html
+    from ..viz.view import live_viewer_html, viewer_html
 
+    if (source is None) == (live is None):
+        raise InputError("give a run folder or scenario, or --live HOST:PORT (one of them)")
     if max_frames < 2:
         raise InputError(f"--max-frames must be >= 2, got {max_frames}")
     if out is not None:
         check_writable_file(out)
-    result = _load_or_run(source, quiet)
-    if out is None:
-        out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
-    path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
+    if live is not None:
+        from ..viz.live import parse_endpoint
+
+        host, port = parse_endpoint(live)
+        url = f"ws://{host}:{port}"
+        path = atomic_write_bytes(out or Path("live-view.html"),
+                                  live_viewer_html(url, f"live: {url}").encode())
+        print(f"wrote {path}: it plays {url} as it goes; open it in a browser")
+    else:
+        result = _load_or_run(source, quiet)
+        if out is None:
+            out = (Path(source) if Path(source).is_dir() else Path(".")) / "view.html"
+        path = atomic_write_bytes(out, viewer_html(result, max_frames).encode())
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB); open it in a browser")
+    if open_page:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
 
 
 @app.command()

@@ -157,8 +157,10 @@ class LiveView:
         self.held[seen] = q[seen]
         gone, target = placed(self.held, ring)
         self.last_ring, self.last_target = ring, target
+        # (at most ``max_rate`` frames a second go out: each with its scene, the ring's edges
+        # drawn where the robots are)
         self.channels.frame(t, phase, self.held, ring["order"], ring["vertices"], target,
-                            gone)
+                            gone, scene=True if self.min_gap > 0 else None)
         self.frames += 1
 
     def _pace(self, t: float) -> None:

@@ -11,6 +11,9 @@ from the start, in nanoseconds) unless said otherwise:
   robots orange, the others blue, a robot gone from the ring grey);
 - ``/scene`` (``foxglove.SceneUpdate``): the ring's edges and the target polygon as a faint
   ghost, every ``SCENE_EVERY`` frames, when the ring changes and at the last frame;
+- ``/ring`` (JSON): the ring's order, its vertex robots, the target polygon, and each
+  robot's role and what it does (as the viewer's tooltip says it), at the first frame and
+  whenever one of them changes (logged before that frame's robots);
 - ``/formation`` (JSON): the phase and each vertex pair's error ``|(q_{s_j+1} - q_{s_j}) -
   r*_j|``, and their largest;
 - ``/estimates`` (JSON): each chain's count when a vertex robot finishes it, at that time;
@@ -37,6 +40,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -72,10 +76,27 @@ def recording_frames(result) -> dict:
     """
     idx = np.arange(result.time.size)
     pos, rings, targets, gone = _frames_of(result, idx)
-    errors = [vertex_errors(pos[k], verts, targets[k]) for k, (_, verts) in enumerate(rings)]
+    errors = _all_errors(np.asarray(pos, dtype=float), rings, targets)
     return {"t": np.asarray(result.time, dtype=float), "phase": [str(p) for p in result.phase],
             "positions": np.asarray(pos, dtype=float), "rings": rings, "targets": targets,
             "gone": gone, "errors": errors, "events": _events(result)}
+
+
+def _all_errors(pos, rings, targets) -> list:
+    """``vertex_errors`` of every frame, a stretch of frames with the same ring and target
+    at once."""
+    out, k, T = [], 0, len(rings)
+    while k < T:
+        j = k + 1
+        while j < T and (rings[j] is rings[k] or rings[j] == rings[k]) and (
+                targets[j] is targets[k] or np.array_equal(targets[j], targets[k])):
+            j += 1
+        v = np.asarray(rings[k][1], dtype=np.int64)
+        t = np.asarray(targets[k], dtype=float)
+        d = (pos[k:j][:, np.roll(v, -1)] - pos[k:j][:, v]) - (np.roll(t, -1, axis=0) - t)
+        out.extend(np.hypot(d[..., 0], d[..., 1]))
+        k = j
+    return out
 
 
 def _events(result) -> list[dict]:
@@ -253,6 +274,13 @@ _ESTIMATE_SCHEMA = {"type": "object", "properties": {
     "chain": {"type": "array", "items": {"type": "integer"}}, "robots": {"type": "integer"},
     "estimate": {"type": "integer"}}}
 
+_RING_SCHEMA = {"type": "object", "properties": {
+    "order": {"type": "array", "items": {"type": "integer"}},
+    "vertices": {"type": "array", "items": {"type": "integer"}},
+    "target": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+    "roles": {"type": "array", "items": {"type": "string"}},
+    "info": {"type": "array", "items": {"type": "string"}}}}
+
 
 #: A robot in the ``/robots`` point cloud: its position (float64) and its role's colour.
 POINT = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"),
@@ -260,7 +288,7 @@ POINT = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("gre
 #: The scene (ring edges, target ghost) is sent every ``SCENE_EVERY`` frames, whenever the
 #: ring changes, and at the last frame: its lines are the costly part of a frame, and they are
 #: a guide (the robots themselves are in every frame).
-SCENE_EVERY = 10
+SCENE_EVERY = 20
 
 
 class Channels:
@@ -279,6 +307,7 @@ class Channels:
         self.log = ch.LogChannel("/log", context=ctx)
         self.formation = foxglove.Channel("/formation", context=ctx, schema=_FORMATION_SCHEMA)
         self.estimates = foxglove.Channel("/estimates", context=ctx, schema=_ESTIMATE_SCHEMA)
+        self.ring = foxglove.Channel("/ring", context=ctx, schema=_RING_SCHEMA)
         f64, u8 = m.PackedElementFieldNumericType.Float64, m.PackedElementFieldNumericType.Uint8
         self.fields = [m.PackedElementField(name=name, offset=POINT.fields[name][1],
                                             type=f64 if name in "xyz" else u8)
@@ -289,6 +318,8 @@ class Channels:
         self.latest: dict = {}
         self._roles: dict = {}
         self._since_scene, self._scene_ring = SCENE_EVERY, None
+        self._ring_key, self._given, self._ring_now = None, (None,) * 4, None
+        self.pose = m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))
 
     def _log(self, channel, msg, ns: int) -> None:
         channel.log(msg, log_time=ns)
@@ -310,8 +341,21 @@ class Channels:
         ``vertices``), the target polygon, the robots ``gone`` from the ring. ``scene``: send
         the scene's lines (``None``: every ``SCENE_EVERY`` frames and when the ring changes)."""
         q = np.asarray(q, dtype=float)
-        ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
-        self._cloud(self.robots, t, q, self._colours(ring, gone, q.shape[0]))
+        n = q.shape[0]
+        given = (order, vertices, target, n)
+        if any(a is not b for a, b in zip(given, self._given)) or n != self._given[3]:
+            self._given = given  # (a caller hands over the same ring objects while it holds)
+            ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
+            key = (ring, n, np.round(np.asarray(target, dtype=float), 9).tobytes())
+            self._ring_now = ring
+            if key != self._ring_key:  # (before the robots: a frame's ring is known with it)
+                self._ring_key = key
+                roles, info = ring_roles(ring[0], ring[1], n)
+                self._log(self.ring, {"order": list(ring[0]), "vertices": list(ring[1]),
+                                      "target": np.asarray(target, dtype=float).tolist(),
+                                      "roles": roles, "info": info}, _ns(t))
+        ring = self._ring_now
+        self._cloud(self.robots, t, q, self._colours(ring, gone, n))
         self._since_scene += 1
         if scene is None:
             scene = self._since_scene >= SCENE_EVERY or ring != self._scene_ring
@@ -319,9 +363,7 @@ class Channels:
             self.scene_now(t, q, order, target)
             self._scene_ring = ring
         err = vertex_errors(q, vertices, target) if errors is None else errors
-        self._log(self.formation, {"phase": phase, "vertex_errors": _finite(err),
-                                   "max_vertex_error": _finite([float(np.max(err))])[0]},
-                  _ns(t))
+        self._log(self.formation, _formation_json(phase, err), _ns(t))
 
     def points(self, channel, t: float, xyz, rgba) -> None:
         """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
@@ -330,18 +372,17 @@ class Channels:
 
     def _cloud(self, channel, t: float, xyz, rgba) -> None:
         """A point cloud at ``t`` [s]: positions ``(n, 2)`` or ``(n, 3)``, colours ``rgba``
-        (uint8, one per point or one for all)."""
+        (uint8, one per point or one for all), packed as ``POINT``."""
         m, ns = self.m, _ns(t)
-        pts = np.zeros(len(xyz), dtype=POINT)
-        for j, name in enumerate(("x", "y", "z")[:xyz.shape[1]]):
-            pts[name] = xyz[:, j]
-        rgba = np.broadcast_to(rgba, (len(xyz), 4))
-        for j, name in enumerate(("red", "green", "blue", "alpha")):
-            pts[name] = rgba[:, j]
+        xyz = np.ascontiguousarray(xyz, dtype="<f8")
+        n, k = xyz.shape
+        raw = np.empty((n, POINT.itemsize), dtype=np.uint8)
+        raw[:, :8 * k] = xyz.view(np.uint8).reshape(n, 8 * k)
+        raw[:, 8 * k:24] = 0
+        raw[:, 24:] = rgba
         self._log(channel, m.PointCloud(
             timestamp=_stamp(m, ns), frame_id="world", point_stride=POINT.itemsize,
-            fields=self.fields, data=pts.tobytes(),
-            pose=m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))), ns)
+            fields=self.fields, data=raw.tobytes(), pose=self.pose), ns)
 
     def scene_now(self, t: float, q, order, target) -> None:
         """The scene's lines for positions ``q`` at ``t`` [s], now."""
@@ -411,6 +452,22 @@ def _finite(xs) -> list:
     return [float(x) if math.isfinite(x) else None for x in xs]
 
 
+def _num(x: float) -> str:
+    return repr(x) if math.isfinite(x) else "null"
+
+
+def _formation_json(phase: str, err) -> bytes:
+    """The ``/formation`` message, encoded here (a few times faster than the SDK's dict):
+    the phase, each vertex pair's error and the largest (non-finite: null)."""
+    errs = [float(x) for x in err]
+    if errs and math.isfinite(sum(errs)):  # (all finite: the common case, the quick way)
+        body, top = ",".join(map(repr, errs)), repr(max(errs))
+    else:
+        body, top = ",".join(map(_num, errs)), _num(float(np.max(err)) if errs else math.nan)
+    return ('{"phase":%s,"vertex_errors":[%s],"max_vertex_error":%s}' % (
+        json.dumps(phase), body, top)).encode()
+
+
 def _scene(q, order, target, stamp, m):
     """The scene's lines: the ring's edges and the target polygon's ghost."""
     loop = m.LinePrimitiveLineType.LineLoop
@@ -419,11 +476,18 @@ def _scene(q, order, target, stamp, m):
                            color=m.Color(r=0.5, g=0.5, b=0.5, a=0.8),
                            points=[m.Point3(x=float(q[r, 0]), y=float(q[r, 1]), z=0.0)
                                    for r in order if fin[r]])
-    ghost = m.LinePrimitive(type=loop, thickness=0.03, color=m.Color(r=0.2, g=0.6, b=0.2, a=0.35),
-                            points=[m.Point3(x=float(x), y=float(y), z=0.0)
-                                    for x, y in np.asarray(target, dtype=float)])
+    ghost = _ghost(np.asarray(target, dtype=float).tobytes(), m)
     return m.SceneUpdate(entities=[m.SceneEntity(timestamp=stamp, frame_id="world",
                                                  id="swarm", lines=[ring, ghost])])
+
+
+@functools.lru_cache(maxsize=8)
+def _ghost(target: bytes, m):
+    """The target polygon's faint ghost line (``target``: its corners' float64 bytes)."""
+    xy = np.frombuffer(target, dtype=float).reshape(-1, 2)
+    return m.LinePrimitive(type=m.LinePrimitiveLineType.LineLoop, thickness=0.03,
+                           color=m.Color(r=0.2, g=0.6, b=0.2, a=0.35),
+                           points=[m.Point3(x=float(x), y=float(y), z=0.0) for x, y in xy])
 
 
 def write_rosbag2(result, path, storage: str = "mcap") -> Path:

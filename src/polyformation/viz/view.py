@@ -19,7 +19,7 @@ import numpy as np
 
 from .animate import frame_indices, last_seen, result_name, view_boxes
 
-__all__ = ["ring_roles", "viewer_data", "viewer_html"]
+__all__ = ["ring_roles", "viewer_data", "viewer_html", "live_viewer_html"]
 
 
 def ring_roles(order, vertices, capacity: int) -> tuple[list, list]:
@@ -162,9 +162,10 @@ const cv = document.getElementById("cv"), ctx = cv.getContext("2d");
 const scrub = document.getElementById("scrub"), playBtn = document.getElementById("play");
 const speedSel = document.getElementById("speed"), status = document.getElementById("status");
 const tip = document.getElementById("tip");
-const N = D.t.length;
-scrub.max = String(N - 1);
+let N = D.t.length;
+scrub.max = String(Math.max(0, N - 1));
 let frame = 0, playing = false, last = null, acc = 0;
+const live = D.live ? { url: D.live, connected: false, ended: false } : null;
 const FPS = 30;
 function toScreen(i, x, y) {
   const b = D.box[i], s = Math.min(cv.width, cv.height) / (2 * b[2]);
@@ -173,8 +174,10 @@ function toScreen(i, x, y) {
 function robot(i, k) { const p = D.pos[i]; return [p[2 * k], p[2 * k + 1]]; }
 function ringAt(i) { return D.rings[D.ring_of[i]]; }
 function draw() {
-  const i = frame, R = ringAt(i), T = D.targets[D.target_of[i]];
   ctx.clearRect(0, 0, cv.width, cv.height);
+  if (N === 0) { status.textContent = live.ended ? "live: " + live.url + " sent no frame" :
+    "live: waiting for " + live.url; return; }
+  const i = frame, R = ringAt(i), T = D.targets[D.target_of[i]];
   ctx.setLineDash([6, 4]); ctx.strokeStyle = "#2ca02c"; ctx.lineWidth = 1.5; ctx.beginPath();
   T.forEach((p, j) => { const s = toScreen(i, p[0], p[1]);
     if (j === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]); });
@@ -182,10 +185,12 @@ function draw() {
   ctx.strokeStyle = "#999"; ctx.lineWidth = 1; ctx.beginPath();
   const L = R.order.length;
   for (let p = 0; p <= L; p++) { const q = robot(i, R.order[p % L]), s = toScreen(i, q[0], q[1]);
+    if (q[0] === null) continue;
     if (p === 0) ctx.moveTo(s[0], s[1]); else ctx.lineTo(s[0], s[1]); }
   ctx.stroke();
   for (const k of R.order) {
     const q = robot(i, k), s = toScreen(i, q[0], q[1]), role = R.roles[k];
+    if (q[0] === null) continue;
     ctx.beginPath();
     if (role === "robot") { ctx.fillStyle = "#1f77b4"; ctx.arc(s[0], s[1], 3, 0, 2 * Math.PI); }
     else { ctx.fillStyle = role === "anchor" ? "#000" : "#d62728"; ctx.arc(s[0], s[1], 6, 0, 2 * Math.PI); }
@@ -198,7 +203,8 @@ function draw() {
     ctx.moveTo(s[0] + 5, s[1] - 5); ctx.lineTo(s[0] - 5, s[1] + 5); ctx.stroke();
   }
   const b = D.box[i];
-  status.textContent = "t = " + D.t[i].toFixed(1) + " s  |  " + D.phase[i] + " phase  |  " +
+  status.textContent = (live ? (live.ended ? "live (ended)  |  " : "live  |  ") : "") +
+    "t = " + D.t[i].toFixed(1) + " s  |  " + D.phase[i] + " phase  |  " +
     L + " robots in the ring  |  frame " + (i + 1) + "/" + N + "  |  view " +
     (2 * b[2]).toPrecision(3) + " m wide";
   scrub.value = String(i);
@@ -218,14 +224,87 @@ function setPlaying(p) {
   playing = p; playBtn.textContent = p ? "Pause" : "Play";
   if (p) { if (frame >= N - 1) frame = 0; last = null; requestAnimationFrame(tick); }
 }
+// --- live: frames from a running system over Foxglove's WebSocket protocol
+function cloud(b) {  // a foxglove.PointCloud (protobuf): each point's x, y and whether grey
+  let i = 0, data = null, stride = 28;
+  const varint = () => { let x = 0, s = 0, c; do { c = b[i++]; x += (c & 127) * 2 ** s; s += 7; }
+    while (c & 128); return x; };
+  while (i < b.length) {
+    const key = varint(), f = Math.floor(key / 8), w = key % 8;
+    if (w === 0) varint();
+    else if (w === 1) i += 8;
+    else if (w === 5) { if (f === 4) stride = new DataView(b.buffer, b.byteOffset + i, 4).getUint32(0, true); i += 4; }
+    else if (w === 2) { const len = varint(); if (f === 6) data = b.subarray(i, i + len); i += len; }
+    else break;
+  }
+  const pos = [], grey = [];
+  if (data === null) return { pos, grey };
+  const dv = new DataView(data.buffer, data.byteOffset, data.byteLength);
+  for (let o = 0; o + stride <= data.byteLength; o += stride) {
+    const x = dv.getFloat64(o, true), y = dv.getFloat64(o + 8, true), ok = !isNaN(x) && !isNaN(y);
+    pos.push(ok ? x : null, ok ? y : null);
+    if (ok && data[o + 24] === data[o + 25] && data[o + 25] === data[o + 26]) grey.push(pos.length / 2 - 1);
+  }
+  return { pos, grey };
+}
+let seen = null, waiting = null;
+function grow(pos, T) {  // the view box: every robot and the target seen so far
+  seen = seen || [Infinity, -Infinity, Infinity, -Infinity];
+  const add = (x, y) => { if (x === null) return; seen[0] = Math.min(seen[0], x);
+    seen[1] = Math.max(seen[1], x); seen[2] = Math.min(seen[2], y); seen[3] = Math.max(seen[3], y); };
+  for (let k = 0; k < pos.length; k += 2) add(pos[k], pos[k + 1]);
+  T.forEach((p) => add(p[0], p[1]));
+  return [(seen[0] + seen[1]) / 2, (seen[2] + seen[3]) / 2,
+          Math.max(seen[1] - seen[0], seen[3] - seen[2], 0.1) / 2 * 1.08];
+}
+function addFrame(t, c) {
+  if (D.rings.length === 0) { waiting = [t, c]; return; }  // (its ring comes first)
+  const follow = N === 0 || frame === N - 1;
+  D.t.push(t); D.pos.push(c.pos); D.gone.push(c.grey); D.phase.push(D.phase[N - 1] || "");
+  D.ring_of.push(D.rings.length - 1); D.target_of.push(D.targets.length - 1);
+  D.box.push(grow(c.pos, D.targets[D.targets.length - 1]));
+  N += 1; scrub.max = String(N - 1);
+  if (follow && !playing) { frame = N - 1; draw(); }
+}
+function connect() {
+  const ws = new WebSocket(live.url, ["foxglove.sdk.v1"]);
+  ws.binaryType = "arraybuffer";
+  const subs = {}, want = ["/ring", "/robots", "/formation"];
+  ws.onopen = () => { live.connected = true; draw(); };
+  ws.onmessage = (ev) => {
+    if (typeof ev.data === "string") {
+      const msg = JSON.parse(ev.data);
+      if (msg.op !== "advertise") return;
+      const add = [];
+      for (const c of msg.channels) if (want.includes(c.topic)) {
+        const id = Object.keys(subs).length + 1; subs[id] = c.topic; add.push({ id: id, channelId: c.id }); }
+      if (add.length) ws.send(JSON.stringify({ op: "subscribe", subscriptions: add }));
+      return;
+    }
+    const v = new DataView(ev.data);
+    if (v.getUint8(0) !== 1) return;
+    const topic = subs[v.getUint32(1, true)], t = Number(v.getBigUint64(5, true)) / 1e9;
+    const body = new Uint8Array(ev.data, 13);
+    if (topic === "/ring") {
+      const r = JSON.parse(new TextDecoder().decode(body));
+      D.rings.push({ order: r.order, roles: r.roles, info: r.info }); D.targets.push(r.target);
+      if (waiting) { const w = waiting; waiting = null; addFrame(w[0], w[1]); }
+    } else if (topic === "/robots") addFrame(t, cloud(body));
+    else if (topic === "/formation" && N > 0) {
+      D.phase[N - 1] = JSON.parse(new TextDecoder().decode(body)).phase; if (frame === N - 1) draw(); }
+  };
+  ws.onclose = () => { live.connected = false; live.ended = true; draw(); };
+}
 playBtn.addEventListener("click", () => setPlaying(!playing));
 scrub.addEventListener("input", () => { frame = parseInt(scrub.value, 10); draw(); });
 cv.addEventListener("mousemove", (ev) => {
   const r = cv.getBoundingClientRect(), mx = ev.clientX - r.left, my = ev.clientY - r.top;
   let best = -1, bd = 100;
   const R = ringAt(frame);
+  if (N === 0) return;
   for (const k of R.order.concat(D.gone[frame])) {
     const q = robot(frame, k), s = toScreen(frame, q[0], q[1]);
+    if (q[0] === null) continue;
     const d = (s[0] - mx) ** 2 + (s[1] - my) ** 2; if (d < bd) { bd = d; best = k; } }
   if (best < 0) { tip.style.display = "none"; return; }
   tip.textContent = "robot " + best + ": " + (R.roles[best] === "out" ?
@@ -234,11 +313,38 @@ cv.addEventListener("mousemove", (ev) => {
   tip.style.display = "block";
 });
 cv.addEventListener("mouseleave", () => { tip.style.display = "none"; });
-window.polyview = { frame: () => frame, frames: N, playing: () => playing,
-  screen: (k) => { const q = robot(frame, k); return toScreen(frame, q[0], q[1]); } };
+window.polyview = { frame: () => frame, get frames() { return N; }, playing: () => playing,
+  screen: (k) => { const q = robot(frame, k); return toScreen(frame, q[0], q[1]); },
+  position: (k) => robot(frame, k), time: () => D.t[frame],
+  live: () => live && { connected: live.connected, ended: live.ended } };
 draw();
+if (live) connect();
 </script></body></html>
 """
+
+
+def live_viewer_html(url: str, name: str = "live") -> str:
+    """The viewer page playing a running system as it goes: it connects to ``url``
+    (``ws://HOST:PORT``, a live view's Foxglove WebSocket server: ``polyform run/swarm/fly
+    --live``) and adds each frame as it arrives (``/ring``, ``/robots``, ``/formation``);
+    the scrubber goes back over what has come so far, and the page follows the newest frame
+    while it is at the end.
+
+    Examples
+    --------
+    >>> page = live_viewer_html("ws://127.0.0.1:8765")
+    >>> '"live":"ws://127.0.0.1:8765"' in page and "foxglove.sdk.v1" in page
+    True
+    """
+    d = {"name": name, "live": url, "n": 0, "t": [], "phase": [], "pos": [], "rings": [],
+         "ring_of": [], "targets": [], "target_of": [], "gone": [], "box": []}
+    return _page(d)
+
+
+def _page(d: dict) -> str:
+    data = json.dumps(d, separators=(",", ":")).replace("</", "<\\/")
+    name = d["name"].replace("&", "&amp;").replace("<", "&lt;")
+    return _PAGE.replace("__NAME__", name).replace("__DATA__", data)
 
 
 def viewer_html(result, max_frames: int = 600) -> str:
@@ -250,7 +356,4 @@ def viewer_html(result, max_frames: int = 600) -> str:
     >>> "window.polyview" in viewer_html(run_scenario("triangle-7"), max_frames=20)
     True
     """
-    d = viewer_data(result, max_frames)
-    data = json.dumps(d, separators=(",", ":")).replace("</", "<\\/")
-    name = d["name"].replace("&", "&amp;").replace("<", "&lt;")
-    return _PAGE.replace("__NAME__", name).replace("__DATA__", data)
+    return _page(viewer_data(result, max_frames))
