@@ -130,6 +130,27 @@ RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove mess
                       "live extra)")
 
 
+#: ``--ros2 NAMESPACE``: ROS 2 topics and services in rmw_zenoh's format (``runtime.ros2``).
+ROS2 = typer.Option(None, "--ros2", help="publish every robot's pose and the counts as ROS 2 "
+                    "topics in rmw_zenoh's format under this namespace (e.g. /polyform), and "
+                    "serve its start and land (std_srvs/srv/Trigger); the ros2 extra")
+ROS2_CONNECT = typer.Option(None, "--ros2-connect", help="with --ros2: the Zenoh router of "
+                            "the ROS 2 graph (default tcp/127.0.0.1:7447, rmw_zenoh's)")
+
+
+def _check_outputs(out, record) -> None:
+    """Refuse, before any work, a result folder (``--out``) or a recording (``--record``)
+    that cannot be written (one line)."""
+    from ..io.files import check_writable
+
+    if out is not None:
+        check_writable(out)
+    if record is not None:
+        from ..viz.record import check_recording
+
+        check_recording(record)
+
+
 LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
                     "(host 127.0.0.1; the live extra)")
 LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "

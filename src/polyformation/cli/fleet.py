@@ -14,10 +14,12 @@ from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
 from ..runtime.transport import TRANSPORTS
-from .common import (FLIGHT_BODIES, LIVE, LIVE_SPEED, RECORD, _emit_json, _flight_body,
+from .common import (FLIGHT_BODIES, _check_outputs, LIVE, LIVE_SPEED, RECORD, ROS2, ROS2_CONNECT, _emit_json,
+                     _flight_body,
                      _live_view, _load_any_scenario, _one_line, _parse_arena, _progress,
-                     _watched, app)
+                     app)
 from .printing import _print_packets, print_result
+from ..viz.live import Watched
 
 
 @app.command()
@@ -57,6 +59,9 @@ def robot(
                                        "live extra)"),
     record: Optional[Path] = typer.Option(None, help="write the swarm as this robot hears it "
                                           "as an MCAP file (the live extra)"),
+    ros2: Optional[str] = typer.Option(None, "--ros2", help="publish this robot's pose and the "
+                                       "counts as ROS 2 topics in rmw_zenoh's format under "
+                                       "this namespace, on its own session (the ros2 extra)"),
 ) -> None:
     """One robot: the robot program in its own process, talking to its two ring neighbours over
     Zenoh (normally started by `polyform swarm`)."""
@@ -83,17 +88,39 @@ def robot(
                      startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
                      bare=bare)
     node = RobotNode(cfg)
-    watching = _robot_watching(cfg, live, record)
-    if watching is not None:
-        node.on_open = watching.start
+    watching = _robot_watching(cfg, live, record, ros2)
+    if watching is not None:  # (closed before the robot's session is)
+        node.on_open, node.on_close = watching.start, watching.close
     status = node.run()
-    if watching is not None:
-        watching.close()
     # Zenoh's callback threads must not keep a finished robot alive (they are not daemons):
     # leave now, with the robot's status
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
+
+
+def _ros2_bridge(ros2: str | None, connect, wait: bool = False, only=None, session=None,
+                 name: str = "polyform"):
+    """``--ros2 NAMESPACE``: the bridge to the ROS 2 graph (``runtime.ros2``), on ``session``
+    or a new Zenoh session connected to ``connect`` (rmw_zenoh's router by default), announced
+    on stderr; or None."""
+    if ros2 is None:
+        return None
+    from ..runtime.ros2 import Ros2Bridge, check_namespace, typestore
+    from ..runtime.transport import open_session
+
+    ns = check_namespace(ros2)
+    typestore()  # (the extra, or one line)
+    own = session is None
+    if own:
+        session = open_session(None, list(connect or ["tcp/127.0.0.1:7447"]))
+    bridge = Ros2Bridge(session, ns, name=name, wait=wait, only=only, own_session=own,
+                        services=only is None)
+    if only is None:
+        print(f"ROS 2: {ns}/robot<i>/pose, {ns}/estimates; services {ns}/start, {ns}/land "
+              f"(std_srvs/srv/Trigger)" + (f"; waiting for {ns}/start" if wait else ""),
+              file=sys.stderr)
+    return bridge
 
 
 def _join_due(texts) -> list[tuple[int, int]]:
@@ -108,9 +135,10 @@ def _join_due(texts) -> list[tuple[int, int]]:
     return due
 
 
-def _robot_watching(cfg, live: str | None, record: Path | None):
-    """``robot --live/--record``: the watch of the swarm on the robot's session, or None."""
-    if live is None and record is None:
+def _robot_watching(cfg, live: str | None, record: Path | None, ros2: str | None):
+    """``robot --live/--record/--ros2``: the watch of the swarm on the robot's session (a
+    robot's ROS 2 node publishes its own pose and the counts it hears), or None."""
+    if live is None and record is None and ros2 is None:
         return None
     from ..runtime.watch import Watching
 
@@ -118,8 +146,14 @@ def _robot_watching(cfg, live: str | None, record: Path | None):
         from ..viz.record import check_recording
 
         check_recording(record)
-    return Watching(cfg.scenario, cfg.swarm, cfg.key, view=_live_view(cfg.scenario, live, 0.0),
-                    record=record)
+    if ros2 is not None:
+        from ..runtime.ros2 import check_namespace, typestore
+
+        check_namespace(ros2), typestore()  # (before the robot starts: one line if not)
+    make = None if ros2 is None else (lambda bus: _ros2_bridge(
+        ros2, None, only={cfg.robot}, session=bus.session, name=f"polyform_robot{cfg.robot}"))
+    return Watching(cfg.scenario, cfg.swarm, cfg.key,
+                    views=[_live_view(cfg.scenario, live, 0.0)], record=record, make=make)
 
 
 @app.command()
@@ -147,6 +181,7 @@ def swarm(
     live: Optional[str] = typer.Option(None, help="serve the swarm to Foxglove while it runs, "
                                        "from what the robots publish, on PORT or HOST:PORT "
                                        "(host 127.0.0.1; the live extra)"),
+    ros2: Optional[str] = ROS2,
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -164,12 +199,7 @@ def swarm(
         raise InputError(f"--rate must be > 0, got {rate}")
     if key is not None:
         read_key(key)
-    if out is not None:
-        check_writable(out)
-    if record is not None:
-        from ..viz.record import check_recording
-
-        check_recording(record)
+    _check_outputs(out, record)
     faults = ([parse_fault("kill", k) for k in kill or []]
               + [parse_fault("join", j) for j in join or []])
     sc = _load_any_scenario(scenario)
@@ -182,7 +212,7 @@ def swarm(
                             key_file=key, zenoh_config=zenoh_config, timeout=timeout,
                             wait_timeout=wait_timeout, force=force,
                             progress=prog if view is None else view.progress(prog),
-                            transport=TRANSPORTS.canonical(transport))
+                            transport=TRANSPORTS.canonical(transport), ros2=ros2)
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)
@@ -272,6 +302,10 @@ def fly(
     record: Optional[Path] = RECORD,
     live: Optional[str] = LIVE,
     live_speed: float = LIVE_SPEED,
+    ros2: Optional[str] = ROS2,
+    ros2_connect: Optional[list[str]] = ROS2_CONNECT,
+    wait_start: bool = typer.Option(False, "--wait-start", help="with --ros2: stay on the "
+                                    "ground until NAMESPACE/start is called"),
     force: bool = typer.Option(False, help="fly even if the prediction breaks a limit or a "
                                "chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
@@ -288,12 +322,7 @@ def fly(
 
     if packets and not dry_run:
         raise InputError("--packets goes with --dry-run (it prints the recorded packets)")
-    if out is not None:
-        check_writable(out)
-    if record is not None:
-        from ..viz.record import check_recording
-
-        check_recording(record)
+    _check_outputs(out, record)
     flight = {"height": height, "max_speed": max_speed, "arena": _parse_arena(arena),
               "safety_radius": safety_radius, "setpoint_hz": setpoint_hz,
               "safety_filter": safety_filter, "sensing_radius": sensing_radius,
@@ -302,14 +331,22 @@ def fly(
     backend = _flight_body(body, backend)
     sc = law_for_flight(_load_any_scenario(scenario).replace(
         estimation={"strategy": strategy and STRATEGIES.canonical(strategy)}), law)
-    view = _live_view(sc, live, live_speed, flight=True)
+    if wait_start and ros2 is None:
+        raise InputError("--wait-start goes with --ros2 (it waits for NAMESPACE/start)")
+    bridge = _ros2_bridge(ros2, ros2_connect, wait_start)
+    views = [v for v in (_live_view(sc, live, live_speed, flight=True), bridge) if v]
     try:
         with _progress(not quiet, f"flying {sc.name or scenario} ({backend})",
                        total=sum(expected_steps(sc)) + 2, unit="instants") as prog:
-            res = _watched(view, prog, lambda progress: run_flight(
-                sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise, seed=seed,
-                progress=progress, **flight))
+            res = run_flight(sc, backend, force=force, dry_run=dry_run, mocap_noise=mocap_noise,
+                             seed=seed, progress=Watched(prog, views) if views else prog,
+                             **flight)
+        for v in views:
+            v.finish(res)
     except BodyError as e:
         sys.stderr.write(f"polyform: flight ended: {_one_line(e)}\n")
         raise typer.Exit(1)
+    finally:
+        for v in views:
+            v.close()
     _report_flight(res, scenario, out, record, packets, dry_run, json_out)

@@ -12,13 +12,12 @@ import typer
 from .. import defaults
 from ..errors import InputError
 from ..io.scenario import builtin_names, scenario_with_options
-from ..io.files import check_writable
 from ..model.analysis import PHASES, check_one_chain, stability_report
 from ..model.estimators import STRATEGIES, strategy_sigma
 from ..model.formation_laws import FORMATION_LAWS
 from ..model.ring import Ring
 from ..sim.simulation import BACKENDS
-from .common import (CRASH, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY, RECORD,
+from .common import (CRASH, _check_outputs, DELAY, LOSS, MAX_SPEED, NOISE_POSITION, NOISE_VELOCITY, RECORD,
                      PERTURBATION_SEED, SAFETY_RADIUS, SENSING_RADIUS, STALE_MESSAGES,
                      LIVE, LIVE_SPEED, _check_stale_messages, _emit_json, _finite_positive,
                      _live_view, _perturbation_changes, _progress, _safety_changes, _watched,
@@ -262,12 +261,7 @@ def run(
     safety = _safety_changes(safety_radius, sensing_radius)
     if safety:
         sc = sc.replace(safety=safety)
-    if out is not None:
-        check_writable(out)
-    if record is not None:
-        from ..viz.record import check_recording
-
-        check_recording(record)
+    _check_outputs(out, record)
     view = _live_view(sc, live, live_speed)
     with _progress(not quiet, f"running {sc.name or scenario}",
                    total=sum(expected_steps(sc, skip_estimation)),

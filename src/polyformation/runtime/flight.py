@@ -258,6 +258,9 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
             v = swarm.instant(q)
             val, rat = _estimate_record(swarm)
             value.append(val), ratio.append(rat)
+            if _landing(progress) and not swarm.counted():
+                raise BodyError(f"asked to land during the estimation (instant {k}): every "
+                                "drone landed")
             if swarm.counted() or k == cap:
                 finals = _finals_or_latest(swarm, k)
                 swarm.restore(snap)
@@ -303,7 +306,8 @@ def _formation(sc: Scenario, body: Body, swarm: RobotRing, sense, go, safety, K:
         q_law = body.ref[:, :2].copy() if setpoints else q
         err = vertex_errors(ring, q, r_star).max()
         moving = max(float(np.linalg.norm(r.state.V[0])) for r in swarm.robots)
-        if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps):
+        if (err < f.tolerance and moving < f.tolerance) or j == int(f.max_steps) or \
+                _landing(progress):
             Q.append(body.truth()[:, :2])
             V.append(np.array([r.state.V[0] for r in swarm.robots]))
             _show(progress, "formation", j, f.dt, Q[-1], body.t)
@@ -328,6 +332,14 @@ def _show(progress, phase: str, k: int, dt: float, q, t: float) -> None:
     frame = getattr(progress, "frame", None)
     if frame is not None:
         frame(phase, k, dt, q, t=t)
+
+
+def _landing(progress) -> bool:
+    """Whether whoever watches the flight asked it to land (ROS 2 ``land``): the program
+    then ends at this instant (an unfinished count with its latest estimate), and the drones
+    hover and land."""
+    asked = getattr(progress, "stop_requested", None)
+    return bool(asked is not None and asked())
 
 
 def _watched(monitor, progress, body: Body):
@@ -517,6 +529,8 @@ def fly(scenario, backend: str = "kinematic", *, force: bool = False, dry_run: b
     monitor = Monitor(fl.safety_radius, None if force else fl.max_speed, fl.arena,
                       pairs=not force)
     body.on_setpoint = _watched(monitor, progress, body)
+    if getattr(progress, "waits_for_start", False):  # (ROS 2 ``start``; ``land`` ends it)
+        progress.wait_start()
     try:
         raw = _loop(sc, body, noise=mocap_noise, seed=seed, progress=progress,
                     est_cap=max(2 * k_pred, k_pred + 100), safety=safety, speed=speed,

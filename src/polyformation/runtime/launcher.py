@@ -51,6 +51,8 @@ __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains",
 
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
 RATE_LEAD = 3
+#: Instants ahead of the newest that a swarm told to land (ROS 2 ``land``) stops at.
+STOP_LEAD = 8
 #: Seconds of start-up a robot is allowed per robot process of the swarm (besides the
 #: wait timeout): a first robot waits for the last to start.
 STARTUP_S_PER_ROBOT = 2.0
@@ -110,9 +112,11 @@ class _Launcher:
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
                  timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None,
-                 robot_args=None):
+                 robot_args=None, ros2=None):
         self.bare = bare
         self.robot_args = robot_args or {}
+        self.ros2, self.bridge, self.stopping = ros2, None, False
+        self.started_at = time.monotonic()
         self.kind = transport or TRANSPORTS.get("zenoh")  # a TransportKind
         self.hub = None if self.kind.processes else LoopbackHub()
         self.sc, self.spec, self.rate = sc, spec, rate
@@ -217,9 +221,14 @@ class _Launcher:
         self.qbl = b.serve(self.keys.control, lambda: list(self.announced.values()))
         # a live view watching (``progress.frame`` and ``progress.event``): served from what
         # the robots publish
+        self.views = [self.progress] if hasattr(self.progress, "frame") else []
+        if self.ros2 is not None:  # ROS 2 topics and services on the same session
+            from .ros2 import Ros2Bridge
+
+            self.bridge = Ros2Bridge(b.session, self.ros2, name="polyform_ground")
+            self.views.append(self.bridge)
         self.watch = (BusWatch(b, self.keys, self.sc, self.key, keep=False,
-                               mission=bool(self.faults))
-                      if hasattr(self.progress, "frame") else None)
+                               mission=bool(self.faults)) if self.views else None)
         up = [] if me is None else [me]
         for i in range(self.n):
             self._spawn(self._config(i, eps[i], up + eps[:i], None))
@@ -320,8 +329,7 @@ class _Launcher:
             self._start_clock()
             self._reports(0.02)
             self._kills()
-            if self.watch is not None:
-                self.watch.show(self.progress)
+            self._show()
             if self.progress is not None and self._watching[anchor][1] > shown:
                 self.progress(self._watching[anchor][1] - shown)
                 shown = self._watching[anchor][1]
@@ -333,11 +341,24 @@ class _Launcher:
                 why = self._why(i) or f"exit status {rc}"
                 raise SwarmError(f"robot {i} failed: {why}")
             if not running:
-                if self.watch is not None:
-                    self.watch.show(self.progress, last=True)
+                self._show(last=True)
                 return
             if time.monotonic() > t_end:
                 raise SwarmError(f"the swarm did not finish within {self.timeout:.0f} s")
+
+    def _show(self, last: bool = False) -> None:
+        """The watchers' newest frame and events; a ROS 2 ``land`` ends the swarm a few
+        instants ahead (every robot stops at that instant)."""
+        if self.watch is None:
+            return
+        self.watch.show(self.views, last)
+        if self.bridge is not None and self.bridge.stop_requested() and not self.stopping:
+            # far enough ahead that no robot is past it when the word comes: half a second
+            # of the swarm's pace so far
+            self.stopping = True
+            now, k = time.monotonic(), max(self.watch.newest, 0)
+            pace = k / max(now - self.started_at, 1e-3)
+            self._announce("stop", k + STOP_LEAD + int(0.5 * pace))
 
     def _why(self, rid: int) -> str | None:
         """A failed robot's last word: its stderr's last line (a process), or why its summary
@@ -364,6 +385,9 @@ class _Launcher:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if self.bridge is not None:
+            self.bridge.close()
+            self.bridge = None
         if self.bus is not None:
             try:
                 self.bus.close()
@@ -376,7 +400,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
               progress=None, on_start=None, transport: str = "zenoh",
-              robot_args: dict | None = None) -> SwarmResult:
+              robot_args: dict | None = None, ros2: str | None = None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
@@ -388,6 +412,8 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     Zenoh endpoints (the launcher's last), the robots' pids and the loopback hub (``None``
     over Zenoh), for tools and tests that join the swarm from outside. ``robot_args``: more
     of ``polyform robot``'s options for some robots (id -> list), e.g. ``--record``.
+    ``ros2``: a namespace: the ground station publishes every robot's pose and the counts as
+    ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``).
 
     Raises
     ------
@@ -407,20 +433,16 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         sc = sc.replace(formation={"max_steps": int(formation_steps)})
     faults = list(faults)
     kind = TRANSPORTS.get(transport)
+    ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults, force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
-    spec = scenario if isinstance(scenario, str) else None
-    if spec is not None and Path(spec).exists():
-        spec = str(Path(spec).resolve())
-    if spec is None:
-        spec = str(log_dir / "scenario.json")
-        Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
+    spec = _spec(scenario, sc, log_dir)
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
-                  transport=kind, robot_args=robot_args)
+                  transport=kind, robot_args=robot_args, ros2=ros2)
     t0 = time.time()
     try:
         L.start()
@@ -452,6 +474,31 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         return out
     finally:
         shutil.rmtree(log_dir, ignore_errors=True)
+
+
+def _spec(scenario, sc, log_dir: Path) -> str:
+    """What every robot is given as its scenario: the file's absolute path, a built-in name,
+    or the scenario written as JSON into the swarm's folder."""
+    spec = scenario if isinstance(scenario, str) else None
+    if spec is not None and Path(spec).exists():
+        spec = str(Path(spec).resolve())
+    if spec is None:
+        spec = str(log_dir / "scenario.json")
+        Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
+    return spec
+
+
+def _check_ros2(ros2: str | None, kind) -> str | None:
+    """``--ros2``'s namespace, checked (one line: a bad name, the extra missing, a transport
+    that is not Zenoh)."""
+    if ros2 is None:
+        return None
+    from .ros2 import check_namespace, typestore
+
+    if not kind.processes:
+        raise InputError("--ros2 goes with --transport zenoh (ROS 2 speaks Zenoh)")
+    typestore()  # (the ros2 extra, or one line saying so)
+    return check_namespace(ros2)
 
 
 def _check_transport(kind, robots: int, rate, zenoh_config) -> None:

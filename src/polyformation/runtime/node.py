@@ -104,8 +104,8 @@ class RobotNode(RobotProtocol, Joining):
         self._closing = threading.Event()
         self.late = 0
         self.killed = False
-        #: called with the transport once it is open
-        self.on_open = None
+        #: called with the transport once it is open, and before it closes
+        self.on_open = self.on_close = None
 
     # --- the transport
     def _open(self) -> None:
@@ -540,6 +540,11 @@ class RobotNode(RobotProtocol, Joining):
         if self.log_fd is not None:
             os.close(self.log_fd)
             self.log_fd = None
+        if self.on_close is not None:
+            try:
+                self.on_close()
+            except Exception as e:  # noqa: BLE001 - the robot must still close
+                print(f"robot {self.id}: its watcher failed: {e}", file=sys.stderr)
         if self.bus is not None:
             try:
                 self.bus.close()

@@ -117,14 +117,15 @@ class BusWatch:
             self._events.append(e)
             self.reported.append(e)
 
-    def show(self, view, last: bool = False) -> None:
-        """Hand ``view`` (``viz.live.LiveView``, or what has its ``frame`` and ``event``) the
-        newest frame, if new, and the events reported since the last call."""
-        f = self.frame(last)
-        if f is not None:
-            view.frame(f["phase"], f["k"], 0.0, f["q"], topology=f["topology"], t=f["t"])
-        for e in self.events():
-            view.event(e)
+    def show(self, views, last: bool = False) -> None:
+        """Hand every one of ``views`` (``viz.live.LiveView``, or what has its ``frame`` and
+        ``event``) the newest frame, if new, and the events reported since the last call."""
+        f, events = self.frame(last), self.events()
+        for view in views:
+            if f is not None:
+                view.frame(f["phase"], f["k"], 0.0, f["q"], topology=f["topology"], t=f["t"])
+            for e in events:
+                view.event(e)
 
     def time(self, step: int) -> float:
         """The run's time [s] of instant ``step`` (counted from the start)."""
@@ -198,38 +199,43 @@ class BusWatch:
 
 class Watching:
     """A robot process watching its swarm on its own session (``polyform robot --live``,
-    ``--record``): ``start(bus)`` once the robot's transport is open (``RobotNode.on_open``),
-    then a thread hands ``view`` the newest frame ``rate`` times a second; ``stop()`` sends
-    the last and writes the recording ``record`` (every instant heard) if asked."""
+    ``--record``, ``--ros2``): ``start(bus)`` once the robot's transport is open
+    (``RobotNode.on_open``), then a thread hands every one of ``views`` (a live view, a ROS 2
+    bridge: ``make(bus)`` for one that needs the session) the newest frame ``rate`` times a
+    second; ``stop()`` sends the last and writes the recording ``record`` (every instant
+    heard) if asked."""
 
-    def __init__(self, scenario, swarm: str, key: bytes | None = None, view=None,
-                 record=None, rate: float = 30.0) -> None:
+    def __init__(self, scenario, swarm: str, key: bytes | None = None, views=(),
+                 record=None, rate: float = 30.0, make=None) -> None:
         self.sc, self.keys, self.key = scenario, Keys(swarm), key
-        self.view, self.record, self.gap = view, record, 1.0 / rate
-        self.watch, self.thread = None, None
+        self.views, self.record, self.gap = [v for v in views if v], record, 1.0 / rate
+        self.make = make
+        self.watch, self.thread, self.closed = None, None, False
         self.done = threading.Event()
 
     def start(self, bus) -> None:
+        if self.make is not None:
+            self.views.append(self.make(bus))
         self.watch = BusWatch(bus, self.keys, self.sc, self.key, keep=self.record is not None)
-        if self.view is not None:
+        if self.views:
             self.thread = threading.Thread(target=self._serve, daemon=True)
             self.thread.start()
 
     def _serve(self) -> None:
         while not self.done.wait(self.gap):
-            self.watch.show(self.view)
+            self.watch.show(self.views)
 
     def stop(self):
-        """End the watch: the last frame and the counts to the view, the recording written
+        """End the watch: the last frame and the counts to the views, the recording written
         (its path, or None)."""
         self.done.set()
         if self.thread is not None:
             self.thread.join(5.0)
         if self.watch is None:  # (the robot ended before its session opened)
             return None
-        if self.view is not None:
-            self.watch.show(self.view, last=True)
-            self.view.finish()
+        self.watch.show(self.views, last=True)
+        for view in self.views:
+            view.finish()
         if self.record is None:
             return None
         from ..viz.record import write_frames
@@ -237,9 +243,13 @@ class Watching:
         return write_frames(self.watch.frames(), list(self.watch.reported), self.record)
 
     def close(self) -> None:
-        """``stop``, then the view's server stopped, whatever ``stop`` raised."""
+        """``stop``, then every view closed (a live view's server stopped), whatever
+        ``stop`` raised; once."""
+        if self.closed:
+            return
+        self.closed = True
         try:
             self.stop()
         finally:
-            if self.view is not None:
-                self.view.close()
+            for view in self.views:
+                view.close()

@@ -27,7 +27,7 @@ from ..errors import InputError
 from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _events, _program_start,
                      _require, placed)
 
-__all__ = ["LiveView", "parse_endpoint"]
+__all__ = ["LiveView", "Watched", "parse_endpoint"]
 
 
 def parse_endpoint(text: str | None, default_port: int = 8765) -> tuple[str, int]:
@@ -121,7 +121,7 @@ class LiveView:
     def progress(self, inner):
         """The progress callback for the engines: ``inner``'s (``None``: none), with this
         view's ``frame``."""
-        return _WithFrames(inner, self)
+        return Watched(inner, [self])
 
     def frame(self, phase: str, k: int, dt: float, q, topology=None,
               mission: bool = False, t: float | None = None) -> None:
@@ -211,18 +211,46 @@ class LiveView:
         self.server.stop()
 
 
-class _WithFrames:
-    """A progress callback that also hands the engines' frames to a live view."""
+class Watched:
+    """A progress callback (``inner``'s, or none) that also hands the engines' frames, a
+    flight's setpoints and events to every one of ``views`` that has them (a live view, a
+    ROS 2 bridge); what a view offers besides (``stop_requested``, ``wait_start``) is reached
+    through it.
 
-    def __init__(self, inner, view: LiveView) -> None:
-        self.inner, self.frame, self.setpoint = inner, view.frame, view.setpoint
-        self.event = view.event
+    Examples
+    --------
+    >>> class Count:
+    ...     frames = 0
+    ...     def frame(self, *a, **k): Count.frames += 1
+    >>> w = Watched(None, [Count(), None])
+    >>> w.frame("formation", 0, 0.1, [[0.0, 0.0]]); Count.frames
+    1
+    """
+
+    def __init__(self, inner, views) -> None:
+        self.inner, self.views = inner, [v for v in views if v is not None]
 
     def __call__(self, n: int) -> None:
         if self.inner is not None:
             self.inner(n)
 
-    def __getattr__(self, name):  # ``set_total`` and the like, where the inner one has them
+    def frame(self, *args, **kwargs) -> None:
+        for v in self.views:
+            v.frame(*args, **kwargs)
+
+    def setpoint(self, *args) -> None:
+        for v in self.views:
+            if hasattr(v, "setpoint"):
+                v.setpoint(*args)
+
+    def event(self, e: dict) -> None:
+        for v in self.views:
+            v.event(e)
+
+    def __getattr__(self, name):  # ``set_total`` of the inner one, ``stop_requested``, ...
+        for v in self.views:
+            if hasattr(v, name):
+                return getattr(v, name)
         if self.inner is None:
             raise AttributeError(name)
         return getattr(self.inner, name)
