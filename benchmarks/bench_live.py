@@ -8,10 +8,11 @@ same process, alternating, medians of ``--repeats``:
 - the same as commands, what a user waits for: ``polyform run hexagon-120 -q`` against
   ``... --live 0 --live-speed 0 --record FILE.mcap`` (each a fresh process);
 - a 7-robot flight (crazyflie-7, the kinematic body; ``fly``): alone, and served live (its
-  drones and every setpoint against the position flown) plus its recording.
+  drones and every setpoint against the position flown) plus its recording; with
+  ``--crazyflow``, the same flown in crazyflow's physics (about 15 s a flight).
 
     python benchmarks/bench_live.py
-    python benchmarks/bench_live.py --repeats 5 --json
+    SCIPY_ARRAY_API=1 python benchmarks/bench_live.py --crazyflow --repeats 3 --json
 
 Prints the seconds of each and their cost over the run alone.
 """
@@ -92,13 +93,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--crazyflow", action="store_true", help="also a flight in crazyflow")
     a = ap.parse_args()
     sc, fsc = load_scenario("hexagon-120"), load_scenario("crazyflie-7")
     res, flight = run_scenario(sc), fly(fsc)  # warm up (and the frames they keep)
     tmp = Path(tempfile.mkdtemp())
     out = tmp / "run.mcap"
     keys = ("run", "live", "live_every_frame", "record", "live_record", "command",
-            "command_live_record", "flight", "flight_live_record")
+            "command_live_record", "flight", "flight_live_record", "crazyflow",
+            "crazyflow_live_record")
+    if a.crazyflow:
+        fly(fsc, backend="crazyflow")  # (its compile)
     times = {k: [] for k in keys}
     got = {}
     for _ in range(a.repeats):
@@ -118,7 +123,13 @@ def main() -> None:
         wall, got["flight"] = _served(fsc, lambda p: fly(fsc, progress=p), flight=True,
                                       record=tmp / "flight.mcap")
         times["flight_live_record"].append(wall)
-    med = {k: float(np.median(v)) for k, v in times.items()}
+        if a.crazyflow:
+            times["crazyflow"].append(_timed(lambda: fly(fsc, backend="crazyflow")))
+            wall, got["crazyflow"] = _served(
+                fsc, lambda p: fly(fsc, backend="crazyflow", progress=p), flight=True,
+                record=tmp / "crazyflow.mcap")
+            times["crazyflow_live_record"].append(wall)
+    med = {k: float(np.median(v)) for k, v in times.items() if v}
 
     def cost(k, base):
         return round(med[k] / med[base] - 1, 3)
@@ -129,6 +140,8 @@ def main() -> None:
            "live_record_cost": cost("live_record", "run"),
            "command_live_record_cost": cost("command_live_record", "command"),
            "flight_live_record_cost": cost("flight_live_record", "flight"),
+           **({"crazyflow_live_record_cost": cost("crazyflow_live_record", "crazyflow")}
+              if a.crazyflow else {}),
            "mcap_bytes": out.stat().st_size, "frames_received": got}
     if a.json:
         print(json.dumps(row))
@@ -150,6 +163,11 @@ def main() -> None:
     print(f"  flight alone               {med['flight']:.3f} s")
     print(f"  live and record            {med['flight_live_record']:.3f} s "
           f"({pc('flight_live_record_cost')}; the client got {got['flight']} frames)")
+    if a.crazyflow:
+        print("crazyflie-7 flight (crazyflow)")
+        print(f"  flight alone               {med['crazyflow']:.3f} s")
+        print(f"  live and record            {med['crazyflow_live_record']:.3f} s "
+              f"({pc('crazyflow_live_record_cost')}; the client got {got['crazyflow']} frames)")
 
 
 if __name__ == "__main__":

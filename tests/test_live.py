@@ -265,3 +265,18 @@ def test_a_robot_process_serves_and_records_its_swarm_as_it_hears_it(tmp_path):
         _heard_where_they_were(lt / 1e9, read_points(m.data), res, window)
     np.testing.assert_allclose([lt / 1e9 for lt, _ in frames], res.time[:-1], atol=1e-9)
     assert sorted(e["estimate"] for _, e in rec["/estimates"]) == [2, 2, 3]
+
+
+def test_polyform_view_live_writes_the_page_for_an_endpoint(tmp_path, capsys):
+    from polyformation.cli import main
+
+    page = tmp_path / "live.html"
+    assert main(["view", "--live", "127.0.0.1:9123", "--out", str(page)]) == 0
+    assert "plays ws://127.0.0.1:9123" in capsys.readouterr().out
+    text = page.read_text()
+    assert '"live":"ws://127.0.0.1:9123"' in text and "foxglove.sdk.v1" in text
+    for args in (["view"], ["view", "triangle-7", "--live", "9000"],
+                 ["view", "--live", "x:y"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
