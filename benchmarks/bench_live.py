@@ -14,7 +14,10 @@ same process, alternating, medians of ``--repeats``:
     python benchmarks/bench_live.py
     SCIPY_ARRAY_API=1 python benchmarks/bench_live.py --crazyflow --repeats 3 --json
 
-Prints the seconds of each and their cost over the run alone.
+Prints the seconds of each and their cost over the run alone, in CPU seconds of this process
+(all its threads: the run, the server's and the MCAP writer's; the client's process is not
+counted), which a shared machine disturbs far less than wall time; the wall times are in
+``--json``.
 """
 
 from __future__ import annotations
@@ -62,31 +65,44 @@ def _served(sc, go, max_rate=30.0, flight=False, record=None):
     try:
         ready.wait(60)
         time.sleep(0.5)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = go(view.progress(None))
         view.finish(res)
         if record is not None:
             write_mcap(res, record)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         time.sleep(1.0)
         stop.set()
-        return wall, out.get(timeout=60)
+        WALL.append(wall)
+        return cpu, out.get(timeout=60)
     finally:
         proc.join(30)
         view.close()
 
 
+#: the wall times of the last measurement of each kind, in order (for ``--json``)
+WALL: list = []
+
+
 def _timed(fn) -> float:
-    t = time.perf_counter()
+    """CPU seconds of this process that ``fn()`` takes (its wall time goes to ``WALL``)."""
+    t, c = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t
+    WALL.append(time.perf_counter() - t)
+    return time.process_time() - c
 
 
 def _command(args) -> float:
+    """CPU seconds of ``polyform ARGS`` (user and system, the child's), its wall to ``WALL``."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run([sys.executable, "-m", "polyformation", *args], check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    WALL.append(time.perf_counter() - t)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -96,7 +112,8 @@ def main() -> None:
     ap.add_argument("--crazyflow", action="store_true", help="also a flight in crazyflow")
     a = ap.parse_args()
     sc, fsc = load_scenario("hexagon-120"), load_scenario("crazyflie-7")
-    res, flight = run_scenario(sc), fly(fsc)  # warm up (and the frames they keep)
+    res = run_scenario(sc)  # warm up (and the frames it keeps)
+    fly(fsc)
     tmp = Path(tempfile.mkdtemp())
     out = tmp / "run.mcap"
     keys = ("run", "live", "live_every_frame", "record", "live_record", "command",
@@ -142,12 +159,14 @@ def main() -> None:
            "flight_live_record_cost": cost("flight_live_record", "flight"),
            **({"crazyflow_live_record_cost": cost("crazyflow_live_record", "crazyflow")}
               if a.crazyflow else {}),
-           "mcap_bytes": out.stat().st_size, "frames_received": got}
+           "mcap_bytes": out.stat().st_size, "frames_received": got, "unit": "cpu_s",
+           "wall_s": [round(w, 3) for w in WALL]}
     if a.json:
         print(json.dumps(row))
         return
     pc = lambda k: f"{100 * row[k]:+.1f} %"  # noqa: E731
-    print(f"hexagon-120: {row['robots']} robots, {row['frames']} frames (medians of {a.repeats})")
+    print(f"hexagon-120: {row['robots']} robots, {row['frames']} frames (CPU seconds of the "
+          f"process, medians of {a.repeats})")
     print(f"  run alone                  {med['run']:.3f} s")
     print(f"  live, 30 frames/s          {med['live']:.3f} s ({pc('live_cost')}; "
           f"the client got {got['live']} frames)")

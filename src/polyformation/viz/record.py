@@ -232,7 +232,13 @@ def _write(path, f: dict, flight) -> Path:
     path = Path(path)
     with atomic_target(path) as tmp:
         ctx = foxglove.Context()
-        writer = foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx)
+        # LZ4 chunks: half the CPU of zstd for files about a quarter larger (2.7 MB zstd, 3.5 MB
+        # LZ4 for hexagon-120's 1,666 frames); every MCAP reader reads both
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        writer = foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx,
+                                    writer_options=MCAPWriteOptions(
+                                        compression=MCAPCompression.Lz4))
         try:
             out = Channels(ctx, flight=flight is not None)
             if flight is not None:
