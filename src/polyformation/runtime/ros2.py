@@ -351,8 +351,9 @@ class Ros2Bridge:
     def frame(self, phase, k, dt, q, topology=None, mission=False, t=None) -> None:
         """The robots at an instant (2-D: ``z`` 0)."""
         if self._due():
-            q = np.asarray(q, dtype=float)
-            q = q.reshape(-1, q.shape[-2], 2)[0] if q.ndim > 2 else q
+            from ..viz.record import first_run
+
+            q = first_run(q)
             self._publish(np.column_stack([q, np.zeros(len(q))]))
 
     def setpoint(self, t, phase, ref, flown) -> None:
@@ -368,12 +369,9 @@ class Ros2Bridge:
 
     def finish(self, result=None) -> None:
         """A run's counts, once it has ended (a swarm's went out as they were reported)."""
-        if result is None:
-            return
-        from ..viz.record import _events
+        from ..viz.record import program_events
 
-        res = result.run if hasattr(result, "log") and hasattr(result, "run") else result
-        for e in _events(res):
+        for e in program_events(result) if result is not None else ():
             self.event(e)
 
     def close(self) -> None:

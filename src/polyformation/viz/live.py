@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _events, _program_start,
-                     _require, placed)
+from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _require, first_run, placed,
+                     program_events)
 
 __all__ = ["LiveView", "Watched", "parse_endpoint"]
 
@@ -129,8 +129,7 @@ class LiveView:
         ``formation``, ``re-counting``), positions ``q`` ``(n, 2)`` (a batch: its first run),
         the ring as it is (a mission's ``topology``; a mission's instants count from its
         start). ``t``: the frame's time [s] where the caller keeps its own clock (a flight)."""
-        q = np.asarray(q, dtype=float)
-        q = q.reshape(-1, q.shape[-2], 2)[0] if q.ndim > 2 else q
+        q = first_run(q)
         if not mission and phase == "formation" and self.phase == "estimation":
             self.offset = self.last_est  # the formation starts where the estimation ended
         if t is None:
@@ -199,13 +198,8 @@ class LiveView:
         if self.held is not None:  # (a frame was sent)
             self.channels.scene_now(self.last_t, self.held, self.last_ring["order"],
                                     self.last_target)
-        if result is None:
-            return
-        offset = 0.0
-        if hasattr(result, "log") and hasattr(result, "run"):  # a flight: on its clock
-            result, offset = result.run, _program_start(result.log)
-        for e in _events(result):
-            self.channels.event({**e, "t": e["t"] + offset})
+        for e in program_events(result) if result is not None else ():
+            self.channels.event(e)
 
     def close(self) -> None:
         self.server.stop()

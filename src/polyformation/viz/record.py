@@ -53,7 +53,7 @@ from ..model.ring import polygon_corners
 from .view import _frames_of, ring_roles
 
 __all__ = ["recording_frames", "write_mcap", "write_frames", "write_rosbag2", "check_recording",
-           "Channels", "vertex_errors", "read_points", "placed"]
+           "Channels", "vertex_errors", "read_points", "placed", "program_events", "first_run"]
 
 #: Role colours (RGBA): as the viewer draws them.
 COLOURS = {"anchor": (0.84, 0.15, 0.16, 1.0), "vertex": (1.0, 0.5, 0.05, 1.0),
@@ -120,6 +120,38 @@ def _events(result) -> list[dict]:
     return sorted(out, key=lambda e: e["t"])
 
 
+def program_events(result) -> list[dict]:
+    """The counts and events of a run, a mission or a flight (a flight's on its own clock:
+    its robot program starts after the takeoff), in time order.
+
+    Examples
+    --------
+    >>> from polyformation.runtime.flight import fly
+    >>> [round(e["t"], 1) for e in program_events(fly("crazyflie-7"))]
+    [58.0, 64.0, 73.0]
+    """
+    if _is_flight(result):
+        offset = _program_start(result.log)
+        return [{**e, "t": e["t"] + offset} for e in _events(result.run)]
+    return _events(result)
+
+
+def _is_flight(result) -> bool:
+    return hasattr(result, "log") and hasattr(result, "run")
+
+
+def first_run(q) -> np.ndarray:
+    """Positions ``(n, 2)`` of a frame, a batch's ``(..., n, 2)`` first run.
+
+    Examples
+    --------
+    >>> first_run(np.zeros((3, 5, 2))).shape
+    (5, 2)
+    """
+    q = np.asarray(q, dtype=float)
+    return q.reshape(-1, q.shape[-2], 2)[0] if q.ndim > 2 else q
+
+
 def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
@@ -168,7 +200,7 @@ def write_mcap(result, path) -> Path:
     >>> p.stat().st_size > 0  # doctest: +SKIP
     True
     """
-    flight = result if hasattr(result, "log") and hasattr(result, "run") else None
+    flight = result if _is_flight(result) else None
     f = recording_frames(result if flight is None else flight.run)
     return _write(path, f, flight)
 
