@@ -14,12 +14,11 @@ from ..io.files import check_writable
 from ..model.estimators import STRATEGIES
 from ..model.formation_laws import FORMATION_LAWS
 from ..runtime.transport import TRANSPORTS
-from .common import (FLIGHT_BODIES, _check_outputs, LIVE, LIVE_SPEED, RECORD, ROS2, ROS2_CONNECT, _emit_json,
-                     _flight_body,
-                     _live_view, _load_any_scenario, _one_line, _parse_arena, _progress,
-                     app)
-from .printing import _print_packets, print_result
 from ..viz.live import Watched
+from .common import (FLIGHT_BODIES, LIVE, LIVE_SPEED, RECORD, ROS2, ROS2_CONNECT, _check_outputs,
+                     _emit_json, _flight_body, _live_view, _load_any_scenario, _one_line,
+                     _parse_arena, _progress, app)
+from .printing import _print_packets, print_result
 
 
 @app.command()
@@ -106,11 +105,10 @@ def _ros2_bridge(ros2: str | None, connect, wait: bool = False, only=None, sessi
     on stderr; or None."""
     if ros2 is None:
         return None
-    from ..runtime.ros2 import Ros2Bridge, check_namespace, typestore
+    from ..runtime.ros2 import Ros2Bridge, ready
     from ..runtime.transport import open_session
 
-    ns = check_namespace(ros2)
-    typestore()  # (the extra, or one line)
+    ns = ready(ros2)
     own = session is None
     if own:
         session = open_session(None, list(connect or ["tcp/127.0.0.1:7447"]))
@@ -142,14 +140,11 @@ def _robot_watching(cfg, live: str | None, record: Path | None, ros2: str | None
         return None
     from ..runtime.watch import Watching
 
-    if record is not None:
-        from ..viz.record import check_recording
+    _check_outputs(None, record)
+    if ros2 is not None:  # (before the robot starts: one line if it cannot)
+        from ..runtime.ros2 import ready
 
-        check_recording(record)
-    if ros2 is not None:
-        from ..runtime.ros2 import check_namespace, typestore
-
-        check_namespace(ros2), typestore()  # (before the robot starts: one line if not)
+        ready(ros2)
     make = None if ros2 is None else (lambda bus: _ros2_bridge(
         ros2, None, only={cfg.robot}, session=bus.session, name=f"polyform_robot{cfg.robot}"))
     return Watching(cfg.scenario, cfg.swarm, cfg.key,

@@ -493,12 +493,11 @@ def _check_ros2(ros2: str | None, kind) -> str | None:
     that is not Zenoh)."""
     if ros2 is None:
         return None
-    from .ros2 import check_namespace, typestore
+    from .ros2 import ready
 
     if not kind.processes:
         raise InputError("--ros2 goes with --transport zenoh (ROS 2 speaks Zenoh)")
-    typestore()  # (the ros2 extra, or one line saying so)
-    return check_namespace(ros2)
+    return ready(ros2)
 
 
 def _check_transport(kind, robots: int, rate, zenoh_config) -> None:

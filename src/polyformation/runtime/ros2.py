@@ -46,7 +46,7 @@ import numpy as np
 from ..errors import InputError
 
 __all__ = ["Ros2Node", "Ros2Bridge", "dds_type", "type_hash", "typestore", "attachment", "read_attachment",
-           "POSE", "STRING", "TRIGGER", "QOS", "check_namespace"]
+           "POSE", "STRING", "TRIGGER", "QOS", "check_namespace", "ready"]
 
 POSE, STRING, TRIGGER = "geometry_msgs/msg/PoseStamped", "std_msgs/msg/String", \
     "std_srvs/srv/Trigger"
@@ -84,6 +84,19 @@ def check_namespace(ns: str) -> str:
         raise InputError(f"--ros2: {ns!r} is not a ROS 2 namespace (parts of letters, "
                          "digits and _, not starting with a digit)")
     return "/" + "/".join(parts)
+
+
+def ready(namespace: str) -> str:
+    """``--ros2``'s namespace checked (``check_namespace``) and the ros2 extra present: one
+    line if not, before anything starts.
+
+    Examples
+    --------
+    >>> ready("cf")
+    '/cf'
+    """
+    typestore()
+    return check_namespace(namespace)
 
 
 def dds_type(ros_type: str) -> str:
@@ -207,7 +220,8 @@ class _Publisher:
 
 class Ros2Node:
     """One ROS 2 node ``name`` in ``namespace`` on a Zenoh ``session`` (ROS domain
-    ``domain``): ``publisher(topic, type)``, ``pose(topic)``, ``trigger(service, handler)``."""
+    ``domain``): ``publisher(topic, type)``, ``trigger(service, handler)``, and the messages
+    it sends (``pose_message``, ``string_message``)."""
 
     def __init__(self, session, namespace: str = "/polyform", name: str = "polyform",
                  domain: int = 0) -> None:
@@ -256,7 +270,6 @@ class Ros2Node:
         name = self.topic(relative)
         key = f"{self.domain}/{name.strip('/')}/{dds_type(TRIGGER)}/{type_hash(TRIGGER)}"
         token = self._entity("SS", name, TRIGGER)
-        gid = _gid(token)
         Response = self.ts.types["std_srvs/srv/Trigger_Response"]
 
         def answer(query) -> None:
@@ -270,7 +283,6 @@ class Ros2Node:
             query.reply(key, payload, attachment=attachment(seq, time.time_ns(), client))
         self.entities += [self.session.declare_queryable(key, answer),
                           self.session.liveliness().declare_token(token)]
-        self.gids = getattr(self, "gids", {}) | {name: gid}
         return key
 
     def close(self) -> None:
