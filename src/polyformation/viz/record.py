@@ -357,6 +357,8 @@ class Channels:
         self._roles: dict = {}
         self._since_scene, self._scene_ring = SCENE_EVERY, None
         self._ring_key, self._given, self._ring_now = None, (None,) * 4, None
+        self._packed: dict = {}
+        self._rgba: dict = {}
         self.pose = m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))
 
     def _log(self, channel, msg, ns: int) -> None:
@@ -380,9 +382,10 @@ class Channels:
         the scene's lines (``None``: every ``SCENE_EVERY`` frames and when the ring changes)."""
         q = np.asarray(q, dtype=float)
         n = q.shape[0]
-        given = (order, vertices, target, n)
-        if any(a is not b for a, b in zip(given, self._given)) or n != self._given[3]:
-            self._given = given  # (a caller hands over the same ring objects while it holds)
+        g = self._given
+        if order is not g[0] or vertices is not g[1] or target is not g[2] or n != g[3]:
+            self._given = (order, vertices, target, n)  # (a caller hands over the same ring
+            # objects while it holds)
             ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
             key = (ring, n, np.round(np.asarray(target, dtype=float), 9).tobytes())
             self._ring_now = ring
@@ -406,7 +409,10 @@ class Channels:
     def points(self, channel, t: float, xyz, rgba) -> None:
         """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
         channel at ``t`` [s]."""
-        self._cloud(channel, t, xyz, np.round(np.asarray(rgba) * 255).astype(np.uint8))
+        key = tuple(rgba)
+        if key not in self._rgba:
+            self._rgba[key] = np.round(np.asarray(rgba) * 255).astype(np.uint8)
+        self._cloud(channel, t, xyz, self._rgba[key])
 
     def _cloud(self, channel, t: float, xyz, rgba) -> None:
         """A point cloud at ``t`` [s]: positions ``(n, 2)`` or ``(n, 3)``, colours ``rgba``
@@ -414,10 +420,14 @@ class Channels:
         m, ns = self.m, _ns(t)
         xyz = np.ascontiguousarray(xyz, dtype="<f8")
         n, k = xyz.shape
-        raw = np.empty((n, POINT.itemsize), dtype=np.uint8)
+        key = (channel.topic(), n, k)
+        raw, colours = self._packed.get(key, (None, None))
+        if raw is None:  # (a buffer per channel and shape, z zero for a 2-D cloud)
+            raw = np.zeros((n, POINT.itemsize), dtype=np.uint8)
+        if colours is not rgba:  # (the colours change with the ring: seldom)
+            raw[:, 24:] = rgba
+        self._packed[key] = (raw, rgba)
         raw[:, :8 * k] = xyz.view(np.uint8).reshape(n, 8 * k)
-        raw[:, 8 * k:24] = 0
-        raw[:, 24:] = rgba
         self._log(channel, m.PointCloud(
             timestamp=_stamp(m, ns), frame_id="world", point_stride=POINT.itemsize,
             fields=self.fields, data=raw.tobytes(), pose=self.pose), ns)
@@ -497,7 +507,7 @@ def _num(x: float) -> str:
 def _formation_json(phase: str, err) -> bytes:
     """The ``/formation`` message, encoded here (a few times faster than the SDK's dict):
     the phase, each vertex pair's error and the largest (non-finite: null)."""
-    errs = [float(x) for x in err]
+    errs = err.tolist() if isinstance(err, np.ndarray) else [float(x) for x in err]
     if errs and math.isfinite(sum(errs)):  # (all finite: the common case, the quick way)
         body, top = ",".join(map(repr, errs)), repr(max(errs))
     else:
