@@ -78,7 +78,7 @@ def test_a_bridge_publishes_poses_and_counts_and_answers_land_and_start():
     got = []
     sub = b.declare_subscriber("0/polyform/**", lambda s: got.append(
         (str(s.key_expr), s.payload.to_bytes(), s.attachment.to_bytes())))
-    bridge = Ros2Bridge(a, "/polyform", max_rate=1e9)
+    bridge = Ros2Bridge(a, "/polyform", max_rate=1e9, wait=True)
     try:
         tokens = _tokens(b)
         zid = str(a.info.zid())

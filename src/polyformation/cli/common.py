@@ -133,7 +133,8 @@ RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove mess
 #: ``--ros2 NAMESPACE``: ROS 2 topics and services in rmw_zenoh's format (``runtime.ros2``).
 ROS2 = typer.Option(None, "--ros2", help="publish every robot's pose and the counts as ROS 2 "
                     "topics in rmw_zenoh's format under this namespace (e.g. /polyform), and "
-                    "serve its start and land (std_srvs/srv/Trigger); the ros2 extra")
+                    "serve its land (and a flight's start: --wait-start), std_srvs/srv/Trigger; "
+                    "the ros2 extra")
 ROS2_CONNECT = typer.Option(None, "--ros2-connect", help="with --ros2: the Zenoh router of "
                             "the ROS 2 graph (default tcp/127.0.0.1:7447, rmw_zenoh's)")
 

@@ -115,9 +115,9 @@ def _ros2_bridge(ros2: str | None, connect, wait: bool = False, only=None, sessi
     bridge = Ros2Bridge(session, ns, name=name, wait=wait, only=only, own_session=own,
                         services=only is None)
     if only is None:
-        print(f"ROS 2: {ns}/robot<i>/pose, {ns}/estimates; services {ns}/start, {ns}/land "
-              f"(std_srvs/srv/Trigger)" + (f"; waiting for {ns}/start" if wait else ""),
-              file=sys.stderr)
+        print(f"ROS 2: {ns}/robot<i>/pose, {ns}/estimates; services {ns}/land"
+              + (f" and {ns}/start (std_srvs/srv/Trigger); waiting for {ns}/start" if wait
+                 else " (std_srvs/srv/Trigger)"), file=sys.stderr)
     return bridge
 
 

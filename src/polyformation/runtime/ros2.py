@@ -300,9 +300,9 @@ class Ros2Bridge:
     ``<namespace>/robot<i>/pose`` (``geometry_msgs/msg/PoseStamped``, frame ``world``, stamped
     with the wall clock; a flight's drones where they are flown, 3-D, at most ``max_rate`` a
     second), the counts on ``<namespace>/estimates`` (``std_msgs/msg/String``, JSON), and
-    two ``std_srvs/srv/Trigger`` services: ``<namespace>/land`` (the run ends: a flight lands,
-    a swarm stops) and ``<namespace>/start`` (what waits for it begins: ``wait_start``; a
-    flight takes off then when ``wait``).
+    the ``std_srvs/srv/Trigger`` services ``<namespace>/land`` (the run ends: a flight lands,
+    a swarm stops) and, with ``wait``, ``<namespace>/start`` (a flight waits on the ground for
+    it: ``wait_start``).
     ``only``: publish the pose of these robots only (a robot process: its own, without the
     services: ``services=False``)."""
 
@@ -318,9 +318,10 @@ class Ros2Bridge:
         self.only = None if only is None else set(only)
         self.gap, self.sent = 1.0 / max_rate, -np.inf
         self.landing, self.started = threading.Event(), threading.Event()
-        if services:
+        if services:  # (``start`` only where something waits for it)
             self.node.trigger("land", self._land)
-            self.node.trigger("start", self._start)
+            if wait:
+                self.node.trigger("start", self._start)
 
     def _land(self):
         first = not self.landing.is_set()
