@@ -82,11 +82,35 @@ def main(argv=None) -> int:
         MADE_FOLDERS.clear()
 
 
+#: Options whose value may be left out (typer has no such options): ``--live`` alone serves on
+#: 127.0.0.1:8765, ``--ros2`` alone under ``/polyform``.
+OPTIONAL_VALUES = {"--live": "127.0.0.1:8765", "--ros2": "/polyform"}
+
+
+def _optional_values(argv: list[str]) -> list[str]:
+    """``argv`` with each of ``OPTIONAL_VALUES`` given its default where no value follows it
+    (it is last, or an option comes next).
+
+    Examples
+    --------
+    >>> _optional_values(["run", "t7", "--live", "-q"])
+    ['run', 't7', '--live=127.0.0.1:8765', '-q']
+    >>> _optional_values(["swarm", "--ros2", "/lab", "--ros2"])
+    ['swarm', '--ros2', '/lab', '--ros2=/polyform']
+    """
+    out = list(argv)
+    for i, a in enumerate(out):
+        if a in OPTIONAL_VALUES and (i + 1 == len(out) or out[i + 1].startswith("-")):
+            out[i] = f"{a}={OPTIONAL_VALUES[a]}"
+    return out
+
+
 def _main(argv) -> int:
     command = typer.main.get_command(app)
     try:
         if _PLUGIN_ERROR is not None:
             raise _PLUGIN_ERROR
+        argv = _optional_values(sys.argv[1:] if argv is None else list(argv))
         rv = command.main(args=argv, prog_name="polyform", standalone_mode=False)
     except PolyformError as e:
         sys.stderr.write(f"polyform: error: {_one_line(e)}\n")

@@ -132,7 +132,8 @@ RECORD = typer.Option(None, help="write the run as an MCAP file of Foxglove mess
 
 #: ``--ros2 NAMESPACE``: ROS 2 topics and services in rmw_zenoh's format (``runtime.ros2``).
 ROS2 = typer.Option(None, "--ros2", help="publish every robot's pose and the counts as ROS 2 "
-                    "topics in rmw_zenoh's format under this namespace (e.g. /polyform), and "
+                    "topics in rmw_zenoh's format under this namespace (--ros2 alone: "
+                    "/polyform), and "
                     "serve its land (and a flight's start: --wait-start), std_srvs/srv/Trigger; "
                     "the ros2 extra")
 ROS2_CONNECT = typer.Option(None, "--ros2-connect", help="with --ros2: the Zenoh router of "
@@ -153,7 +154,7 @@ def _check_outputs(out, record) -> None:
 
 
 LIVE = typer.Option(None, help="serve the run to Foxglove while it runs, on PORT or HOST:PORT "
-                    "(host 127.0.0.1; the live extra)")
+                    "(host 127.0.0.1; --live alone: 127.0.0.1:8765; the live extra)")
 LIVE_SPEED = typer.Option(1.0, help="with --live: the run's pace, times real time (0: as fast "
                           "as it runs)")
 
