@@ -152,6 +152,11 @@ def _option_names(command_name):
     return [n for n in names if n not in ("--help", "-h")]
 
 
+#: The lines a command writes on stderr before it runs: where a live view or a ROS 2 node
+#: serves (``--live``, ``--ros2``).
+ANNOUNCEMENTS = ("live view: ws://", "ROS 2: ")
+
+
 class _Timeout(Exception):
     pass
 
@@ -196,7 +201,8 @@ def _fails_cleanly(args, capsys, alarm: float) -> None:
     assert "Traceback" not in err
     assert rc in (0, 2, 130), (args, rc, err)
     if rc != 0:
-        lines = err.strip().splitlines()
+        # (what a command announces before it runs, where it serves: not an error line)
+        lines = [ln for ln in err.strip().splitlines() if not ln.startswith(ANNOUNCEMENTS)]
         assert len(lines) == 1, (args, err)
         assert lines[0].startswith("polyform: "), lines[0]
 
@@ -286,6 +292,24 @@ def test_ctrl_c_inside_numbas_compiler_is_raised_once_the_compile_is_done():
             signal.raise_signal(signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert numba.njit(lambda x: x + 1)(1) == 2  # later compiles are left alone
+
+
+def test_ctrl_c_inside_numbas_own_python_code_comes_once_it_is_done():
+    """Compiled code calls back into numba's Python code to unbox its arguments (a cfunc's
+    address, a signature unpickled); an interrupt there leaves a NULL argument and the kernel
+    call fails with an unrelated TypeError: it is raised once that code is done."""
+    import time
+
+    from polyformation.interrupts import held_while_compiling
+
+    glue = compile("import signal\nsignal.raise_signal(signal.SIGINT)\ndone = True\n",
+                   os.path.join(os.sep, "site", "numba", "core", "serialize.py"), "exec")
+    ns: dict = {}
+    with held_while_compiling(signal.SIGINT):
+        with pytest.raises(KeyboardInterrupt):
+            exec(glue, ns)  # not raised inside it
+            time.sleep(2.0)  # (it comes again 50 ms later, here)
+    assert ns.get("done") is True
 
 
 def test_ctrl_c_inside_an_import_comes_once_the_import_is_done(tmp_path, monkeypatch):

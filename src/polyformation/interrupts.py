@@ -7,7 +7,8 @@ goes on to its end. One raised inside an import leaves a module half made in ``s
 whose threads wait for it forever. ``raise_interrupt`` is a signal handler that raises
 KeyboardInterrupt at once; inside the compiler, as soon as the compiler lets go of its lock (at
 the end of the compile under way: seconds, on a cold cache); inside an import, once the import
-is done (the signal comes again every 50 ms until then), and likewise inside a block marked
+is done (the signal comes again every 50 ms until then), and likewise inside numba's own
+Python code (what its compiled code calls back into while it unboxes arguments) and a block marked
 ``uninterrupted`` (a library call that a KeyboardInterrupt would leave broken: cflib's
 ``send_packet`` takes a lock that only its last line lets go of, so an interrupt there blocks
 the emergency landing's next setpoint forever). ``held_while_compiling`` installs it.
@@ -69,13 +70,22 @@ def _let_go() -> None:
         event.unregister("numba:compiler_lock", _HELD.pop())
 
 
-def _importing(frame) -> bool:
-    """Whether ``frame`` or a frame that called it is running an import."""
+def _must_wait(frame) -> bool:
+    """Whether ``frame`` or a frame that called it is running an import, or numba's own
+    Python code: the glue that compiled code calls back into when it unboxes its arguments
+    (a first-class function's address, an unpickled signature), where a KeyboardInterrupt
+    leaves a NULL argument behind and the call fails with an unrelated TypeError
+    (``_get_wrapper_address() missing 1 required positional argument: 'sig'``)."""
     while frame is not None:
-        if frame.f_code.co_filename.startswith("<frozen importlib"):
+        name = frame.f_code.co_filename
+        if name.startswith("<frozen importlib") or _NUMBA_DIR in name:
             return True
         frame = frame.f_back
     return False
+
+
+#: What a file of numba's own package has in its path.
+_NUMBA_DIR = os.sep + "numba" + os.sep
 
 
 def _again(signum: int) -> None:
@@ -108,7 +118,7 @@ def raise_interrupt(signum, frame) -> None:
     if lock is not None and lock.is_locked():
         _raise_when_compiled(lock)
         return
-    if _importing(frame) or _CRITICAL[0] > 0:
+    if _must_wait(frame) or _CRITICAL[0] > 0:
         _again(signum)
         return
     raise KeyboardInterrupt
