@@ -265,3 +265,21 @@ def test_a_robot_process_publishes_its_own_pose_on_its_own_session():
     counts = sorted(json.loads(ts.deserialize_cdr(p, STRING).data)["estimate"]
                     for k, p in got if "/estimates/" in k)
     assert counts == [2, 2, 3]
+
+
+def test_land_asked_during_the_estimation_lands_every_drone_and_says_so():
+    """``land`` before the counts are in: nothing to form, so every drone lands straight down
+    and the flight ends with one line naming the instant (``fly`` exits 1)."""
+    from polyformation.runtime.body import BodyError
+    from polyformation.runtime.flight import fly
+    from polyformation.viz.live import Watched
+
+    a, b = _pair()
+    bridge = Ros2Bridge(a, "/cf")
+    try:
+        bridge._land()  # (as the service does when called)
+        with pytest.raises(BodyError, match=r"asked to land during the estimation \(instant 0\)"):
+            fly("crazyflie-7", progress=Watched(None, [bridge]))
+    finally:
+        bridge.close()
+        b.close(), a.close()
