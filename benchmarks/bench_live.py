@@ -178,7 +178,7 @@ def main() -> None:
     print(f"  polyform run               {med['command']:.3f} s")
     print(f"  ... --live --record        {med['command_live_record']:.3f} s "
           f"({pc('command_live_record_cost')})")
-    print(f"crazyflie-7 flight (kinematic body)")
+    print("crazyflie-7 flight (kinematic body)")
     print(f"  flight alone               {med['flight']:.3f} s")
     print(f"  live and record            {med['flight_live_record']:.3f} s "
           f"({pc('flight_live_record_cost')}; the client got {got['flight']} frames)")

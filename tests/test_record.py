@@ -143,7 +143,7 @@ def test_the_foxglove_layout_shows_the_channels_a_recording_has(tmp_path):
     writes, and the plotted field is in the channel's schema."""
     from pathlib import Path
 
-    from polyformation.viz.record import _FORMATION_SCHEMA
+    from polyformation.viz.channels import _FORMATION_SCHEMA
 
     layout = json.loads((Path(__file__).parent.parent / "docs" / "foxglove"
                          / "polyformation-layout.json").read_text())
@@ -189,3 +189,62 @@ def test_a_flight_records_its_setpoints_and_flown_positions_on_its_clock(tmp_pat
     phases = [m.message for _, m in got["/log"] if m.message.startswith("flight: ")]
     assert phases[:3] == ["flight: ground", "flight: takeoff", "flight: hover"]
     assert "flight: land" in phases
+
+
+def _decoder(sdk_type):
+    """A protobuf decoder of a foxglove message type, from the SDK's own schema."""
+    from mcap.records import Schema
+    from mcap_protobuf.decoder import DecoderFactory
+
+    s = sdk_type.get_schema()
+    return DecoderFactory().decoder_for("protobuf", Schema(id=1, name=s.name, encoding=s.encoding,
+                                                           data=s.data))
+
+
+def test_encoded_point_clouds_and_scenes_are_the_sdks():
+    from foxglove import messages as m
+
+    from polyformation.viz.encode import (CloudEncoder, SceneEncoder, packed, timestamp_field,
+                                          timestamp_fields)
+
+    rng = np.random.default_rng(5)
+    stamps = [0, 1, 127, 128, 16383, 16384, 999_999_999, 10**9, 10**9 + 1, 2**31 * 10**9 + 7,
+              int(rng.integers(0, 10**12))]
+    assert timestamp_fields(stamps) == [timestamp_field(s) for s in stamps]
+    for s in stamps:  # the SDK's own Timestamp, as the first field of a message
+        sdk = m.Log(timestamp=m.Timestamp(s // 10**9, s % 10**9)).encode()
+        assert sdk.startswith(timestamp_field(s)) or (s == 0 and sdk == b"")
+    enc = CloudEncoder(m)
+    xyz = rng.uniform(-3, 3, (4, 9, 3))
+    rgba = np.array([10, 20, 30, 255], dtype=np.uint8)
+    raw = packed(xyz, rgba)
+    mine = enc.encode_all(stamps[1:5], raw)
+    for ns, r, b, want in zip(stamps[1:5], raw, mine, xyz):
+        sdk = m.PointCloud(timestamp=m.Timestamp(ns // 10**9, ns % 10**9), frame_id="world",
+                           point_stride=POINT.itemsize, fields=enc.fields, data=r.tobytes(),
+                           pose=enc.pose).encode()
+        assert b == sdk == enc.encode(ns, r.tobytes())
+        pts = np.frombuffer(_decoder(m.PointCloud)(b).data, dtype=POINT)
+        assert np.array_equal(np.stack([pts[k] for k in "xyz"], axis=1), want)
+        assert np.array_equal(np.stack([pts[k] for k in ("red", "green", "blue", "alpha")],
+                                       axis=1), np.broadcast_to(rgba, (9, 4)))
+    line = {"type": m.LinePrimitiveLineType.LineLoop, "thickness": 0.02,
+            "color": m.Color(r=0.5, g=0.5, b=0.5, a=0.8)}
+    ghost = {"type": m.LinePrimitiveLineType.LineStrip, "thickness": 0.03}
+    xy, corners = rng.uniform(-3, 3, (7, 2)), rng.uniform(-3, 3, (3, 2))
+
+    def sdk_scene(ns, xy):
+        return m.SceneUpdate(entities=[m.SceneEntity(
+            timestamp=m.Timestamp(ns // 10**9, ns % 10**9), frame_id="world", id="swarm",
+            lines=[m.LinePrimitive(**kw, points=[m.Point3(x=float(x), y=float(y), z=0.0)
+                                                 for x, y in p])
+                   for kw, p in ((line, xy), (ghost, corners))])]).encode()
+    scene = SceneEncoder(m, [line, ghost])
+
+    def mine(ns, xy):
+        return scene.encode(ns, [scene.line(0, xy), scene.line(1, corners)])
+    assert mine(1_500_000_000, xy) == sdk_scene(1_500_000_000, xy)
+    xy[2] = 0.0  # (the SDK leaves a zero out, these bytes keep it: the same message)
+    dec = _decoder(m.SceneUpdate)
+    assert dec(mine(3, xy)) == dec(sdk_scene(3, xy)) != dec(mine(3, xy[1:]))
+    assert dec(mine(3, xy[:0])) == dec(sdk_scene(3, xy[:0]))

@@ -500,5 +500,5 @@ def test_a_lonely_robot_honours_its_wait_timeout_at_start_up_and_says_whom_it_wa
     took = time.monotonic() - t0
     assert p.returncode == 3 and took < 30, (p.returncode, took, p.stderr)
     lines = p.stderr.strip().splitlines()
-    assert lines[0].startswith(f"robot 0: waiting for robot 1 and robot 6 of swarm 'lonely")
+    assert lines[0].startswith("robot 0: waiting for robot 1 and robot 6 of swarm 'lonely")
     assert "did not appear within 2 s; giving up" in lines[-1]

@@ -222,7 +222,7 @@ def _loop(sc: Scenario, body: Body, *, guard=None, noise: float = 0.0, seed: int
     ``safety``: the drones' safety filter in the formation (``flight_safety``), which holds
     their commands under ``speed``; what it did goes into ``filtered`` (a dict: ``acted``,
     ``blocked``)."""
-    ring, r_star, e, f, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.formation, sc.flight
+    ring, r_star, e, fl = sc.ring(), sc.desired_r_star(), sc.estimation, sc.flight
     rng = np.random.default_rng(seed)
     n = ring.n
     swarm = RobotRing(ring, sc.initial_positions(), strategy=e.strategy, alpha=e.alpha, dt=e.dt,

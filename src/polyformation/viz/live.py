@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from .record import (FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _require, first_run, placed,
-                     program_events)
+from .channels import FLOWN_COLOUR, SETPOINT_COLOUR, Channels
+from .record import _require, first_run, placed, program_events
 
 __all__ = ["LiveView", "Watched", "parse_endpoint"]
 
@@ -223,6 +223,8 @@ class Watched:
 
     def __init__(self, inner, views) -> None:
         self.inner, self.views = inner, [v for v in views if v is not None]
+        if len(self.views) == 1:  # (the engines call it at every frame they keep)
+            self.frame = self.views[0].frame
 
     def __call__(self, n: int) -> None:
         if self.inner is not None:

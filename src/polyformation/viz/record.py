@@ -40,9 +40,7 @@ Examples
 
 from __future__ import annotations
 
-import functools
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -50,17 +48,12 @@ import numpy as np
 from ..errors import InputError
 from ..io.files import atomic_target, check_writable_file
 from ..model.ring import polygon_corners
-from .view import _frames_of, ring_roles
+from .channels import FLOWN_COLOUR, SETPOINT_COLOUR, Channels, _ns, vertex_errors
+from .encode import POINT
+from .view import _frames_of
 
 __all__ = ["recording_frames", "write_mcap", "write_frames", "write_rosbag2", "check_recording",
-           "Channels", "vertex_errors", "read_points", "placed", "program_events", "first_run"]
-
-#: Role colours (RGBA): as the viewer draws them.
-COLOURS = {"anchor": (0.84, 0.15, 0.16, 1.0), "vertex": (1.0, 0.5, 0.05, 1.0),
-           "robot": (0.12, 0.47, 0.71, 1.0), "gone": (0.6, 0.6, 0.6, 1.0)}
-#: A flight's setpoints (light blue) and the positions flown (dark blue).
-SETPOINT_COLOUR, FLOWN_COLOUR = (0.55, 0.75, 1.0, 0.6), (0.1, 0.1, 0.4, 1.0)
-
+           "read_points", "placed", "program_events", "first_run"]
 
 def recording_frames(result) -> dict:
     """What a recording holds, from a ``RunResult`` or a ``MissionResult`` (its run 0): per
@@ -150,15 +143,6 @@ def first_run(q) -> np.ndarray:
     """
     q = np.asarray(q, dtype=float)
     return q.reshape(-1, q.shape[-2], 2)[0] if q.ndim > 2 else q
-
-
-def _ns(t: float) -> int:
-    return int(round(t * 1e9))
-
-
-def _stamp(m, ns: int):
-    """A foxglove ``Timestamp`` of ``ns`` nanoseconds (``m``: ``foxglove.messages``)."""
-    return m.Timestamp(ns // 10**9, ns % 10**9)
 
 
 def _require(module: str, extra: str, what: str):
@@ -272,187 +256,23 @@ def _write(path, f: dict, flight) -> Path:
                                     writer_options=MCAPWriteOptions(
                                         compression=MCAPCompression.Lz4))
         try:
-            out = Channels(ctx, flight=flight is not None)
+            out = Channels(ctx, flight=flight is not None, keep_latest=False)
             if flight is not None:
                 _log_flight(out, flight.log)
             events = [{**e, "t": e["t"] + offset} for e in f["events"]]
+            clouds = out.robot_clouds(f["t"] + offset, f["positions"], f["rings"], f["gone"])
             for k, t in enumerate(f["t"] + offset):
                 while events and events[0]["t"] <= t:
                     out.event(events.pop(0))
                 order, verts = f["rings"][k]
                 out.frame(float(t), f["phase"][k], f["positions"][k], order, verts,
                           f["targets"][k], f["gone"][k], scene=True if k == len(f["t"]) - 1
-                          else None, errors=f["errors"][k])
+                          else None, errors=f["errors"][k], cloud=clouds[k])
             for e in events:  # (after the last frame)
                 out.event(e)
         finally:
             writer.close()
     return path
-
-
-def vertex_errors(q, vertices, target) -> np.ndarray:
-    """Each vertex pair's error ``|(q_{s_j+1} - q_{s_j}) - (t_{j+1} - t_j)|`` for positions
-    ``q``, vertex robots ``vertices`` and the target polygon ``target`` (their places).
-
-    Examples
-    --------
-    >>> vertex_errors(np.array([[0.0, 0.0], [1.0, 0.0]]), [0, 1], [[0.0, 0.0], [2.0, 0.0]])
-    array([1., 1.])
-    """
-    q, t = np.asarray(q, dtype=float), np.asarray(target, dtype=float)
-    v = np.asarray(vertices, dtype=np.int64)
-    d = (q[np.roll(v, -1)] - q[v]) - (np.roll(t, -1, axis=0) - t)
-    return np.hypot(d[:, 0], d[:, 1])
-
-
-_FORMATION_SCHEMA = {"type": "object", "properties": {
-    "phase": {"type": "string"}, "vertex_errors": {"type": "array", "items": {"type": "number"}},
-    "max_vertex_error": {"type": "number"}}}
-_ESTIMATE_SCHEMA = {"type": "object", "properties": {
-    "chain": {"type": "array", "items": {"type": "integer"}}, "robots": {"type": "integer"},
-    "estimate": {"type": "integer"}}}
-
-_RING_SCHEMA = {"type": "object", "properties": {
-    "order": {"type": "array", "items": {"type": "integer"}},
-    "vertices": {"type": "array", "items": {"type": "integer"}},
-    "target": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-    "roles": {"type": "array", "items": {"type": "string"}},
-    "info": {"type": "array", "items": {"type": "string"}}}}
-
-
-#: A robot in the ``/robots`` point cloud: its position (float64) and its role's colour.
-POINT = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"),
-                  ("blue", "u1"), ("alpha", "u1")])
-#: The scene (ring edges, target ghost) is sent every ``SCENE_EVERY`` frames, whenever the
-#: ring changes, and at the last frame: its lines are the costly part of a frame, and they are
-#: a guide (the robots themselves are in every frame).
-SCENE_EVERY = 20
-
-
-class Channels:
-    """The recording's channels on a foxglove ``Context`` (an MCAP file, a live server, or
-    both): ``frame`` logs a frame's robots, scene and errors, ``event`` a count or an event.
-    ``latest`` keeps the last message of each channel (for a client that connects late)."""
-
-    def __init__(self, ctx, flight: bool = False) -> None:
-        import foxglove
-        from foxglove import channels as ch
-        from foxglove import messages as m
-
-        self.m = m
-        self.robots = ch.PointCloudChannel("/robots", context=ctx)
-        self.scene = ch.SceneUpdateChannel("/scene", context=ctx)
-        self.log = ch.LogChannel("/log", context=ctx)
-        self.formation = foxglove.Channel("/formation", context=ctx, schema=_FORMATION_SCHEMA)
-        self.estimates = foxglove.Channel("/estimates", context=ctx, schema=_ESTIMATE_SCHEMA)
-        self.ring = foxglove.Channel("/ring", context=ctx, schema=_RING_SCHEMA)
-        f64, u8 = m.PackedElementFieldNumericType.Float64, m.PackedElementFieldNumericType.Uint8
-        self.fields = [m.PackedElementField(name=name, offset=POINT.fields[name][1],
-                                            type=f64 if name in "xyz" else u8)
-                       for name in POINT.names]
-        if flight:  # a flight's setpoints and the positions flown, at the setpoint rate
-            self.setpoints = ch.PointCloudChannel("/flight/setpoints", context=ctx)
-            self.flown = ch.PointCloudChannel("/flight/flown", context=ctx)
-        self.latest: dict = {}
-        self._roles: dict = {}
-        self._since_scene, self._scene_ring = SCENE_EVERY, None
-        self._ring_key, self._given, self._ring_now = None, (None,) * 4, None
-        self._packed: dict = {}
-        self._rgba: dict = {}
-        self.pose = m.Pose(position=m.Vector3(), orientation=m.Quaternion(w=1.0))
-
-    def _log(self, channel, msg, ns: int) -> None:
-        channel.log(msg, log_time=ns)
-        self.latest[channel.topic()] = (channel, msg, ns)
-
-    def _colours(self, ring, gone, n: int) -> np.ndarray:
-        gone = np.asarray(gone, dtype=bool)
-        key = (ring, n, gone.tobytes())
-        if key not in self._roles:  # (the ring and who is gone seldom change)
-            roles, _ = ring_roles(ring[0], ring[1], n)
-            rgba = np.array([COLOURS.get(r, COLOURS["gone"]) for r in roles])
-            rgba[gone] = COLOURS["gone"]
-            self._roles[key] = np.round(rgba * 255).astype(np.uint8)
-        return self._roles[key]
-
-    def frame(self, t: float, phase: str, q, order, vertices, target, gone,
-              scene: bool | None = None, errors=None) -> None:
-        """Frame at time ``t`` [s]: positions ``q`` ``(n, 2)``, the ring (``order``,
-        ``vertices``), the target polygon, the robots ``gone`` from the ring. ``scene``: send
-        the scene's lines (``None``: every ``SCENE_EVERY`` frames and when the ring changes)."""
-        q = np.asarray(q, dtype=float)
-        n = q.shape[0]
-        g = self._given
-        if order is not g[0] or vertices is not g[1] or target is not g[2] or n != g[3]:
-            self._given = (order, vertices, target, n)  # (a caller hands over the same ring
-            # objects while it holds)
-            ring = (tuple(int(r) for r in order), tuple(int(v) for v in vertices))
-            key = (ring, n, np.round(np.asarray(target, dtype=float), 9).tobytes())
-            self._ring_now = ring
-            if key != self._ring_key:  # (before the robots: a frame's ring is known with it)
-                self._ring_key = key
-                roles, info = ring_roles(ring[0], ring[1], n)
-                self._log(self.ring, {"order": list(ring[0]), "vertices": list(ring[1]),
-                                      "target": np.asarray(target, dtype=float).tolist(),
-                                      "roles": roles, "info": info}, _ns(t))
-        ring = self._ring_now
-        self._cloud(self.robots, t, q, self._colours(ring, gone, n))
-        self._since_scene += 1
-        if scene is None:
-            scene = self._since_scene >= SCENE_EVERY or ring != self._scene_ring
-        if scene:
-            self.scene_now(t, q, order, target)
-            self._scene_ring = ring
-        err = vertex_errors(q, vertices, target) if errors is None else errors
-        self._log(self.formation, _formation_json(phase, err), _ns(t))
-
-    def points(self, channel, t: float, xyz, rgba) -> None:
-        """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
-        channel at ``t`` [s]."""
-        key = tuple(rgba)
-        if key not in self._rgba:
-            self._rgba[key] = np.round(np.asarray(rgba) * 255).astype(np.uint8)
-        self._cloud(channel, t, xyz, self._rgba[key])
-
-    def _cloud(self, channel, t: float, xyz, rgba) -> None:
-        """A point cloud at ``t`` [s]: positions ``(n, 2)`` or ``(n, 3)``, colours ``rgba``
-        (uint8, one per point or one for all), packed as ``POINT``."""
-        m, ns = self.m, _ns(t)
-        xyz = np.ascontiguousarray(xyz, dtype="<f8")
-        n, k = xyz.shape
-        key = (channel.topic(), n, k)
-        raw, colours = self._packed.get(key, (None, None))
-        if raw is None:  # (a buffer per channel and shape, z zero for a 2-D cloud)
-            raw = np.zeros((n, POINT.itemsize), dtype=np.uint8)
-        if colours is not rgba:  # (the colours change with the ring: seldom)
-            raw[:, 24:] = rgba
-        self._packed[key] = (raw, rgba)
-        raw[:, :8 * k] = xyz.view(np.uint8).reshape(n, 8 * k)
-        self._log(channel, m.PointCloud(
-            timestamp=_stamp(m, ns), frame_id="world", point_stride=POINT.itemsize,
-            fields=self.fields, data=raw.tobytes(), pose=self.pose), ns)
-
-    def scene_now(self, t: float, q, order, target) -> None:
-        """The scene's lines for positions ``q`` at ``t`` [s], now."""
-        ns = _ns(t)
-        self._since_scene, self._scene_ring = 0, None
-        self._log(self.scene, _scene(np.asarray(q, dtype=float), order, target,
-                                     _stamp(self.m, ns), self.m), ns)
-
-    def event(self, e: dict) -> None:
-        """A count (``kind`` ``estimate``: ``chain``, ``robots``, ``estimate``) or an event
-        (``what``), at ``e["t"]`` [s]."""
-        m = self.m
-        ns = _ns(e["t"])
-        if e["kind"] == "estimate":
-            self._log(self.estimates, {k: e[k] for k in ("chain", "robots", "estimate")}, ns)
-            text = f"chain {e['chain'][0]} -> {e['chain'][1]} counted: {e['estimate']} robots"
-            if e["estimate"] != e["robots"]:
-                text += f" (it has {e['robots']})"
-        else:
-            text = e["what"]
-        self._log(self.log, m.Log(timestamp=_stamp(m, ns), level=m.LogLevel.Info, message=text,
-                                  name="polyformation"), ns)
 
 
 def read_points(data: bytes) -> np.ndarray:
@@ -488,54 +308,11 @@ def _log_flight(out: Channels, log: dict) -> None:
 
     t, phase = np.asarray(log["t"], dtype=float), np.asarray(log["phase"])
     ref, flown = np.asarray(log["ref"], dtype=float), np.asarray(log["flown"], dtype=float)
-    for k in range(t.size):
-        if k == 0 or phase[k] != phase[k - 1]:
-            out.event({"kind": "event", "t": float(t[k]),
-                       "what": f"flight: {FLIGHT_PHASES[int(phase[k])]}"})
-        out.points(out.setpoints, float(t[k]), ref[k], SETPOINT_COLOUR)
-        out.points(out.flown, float(t[k]), flown[k], FLOWN_COLOUR)
-
-
-def _finite(xs) -> list:
-    return [float(x) if math.isfinite(x) else None for x in xs]
-
-
-def _num(x: float) -> str:
-    return repr(x) if math.isfinite(x) else "null"
-
-
-def _formation_json(phase: str, err) -> bytes:
-    """The ``/formation`` message, encoded here (a few times faster than the SDK's dict):
-    the phase, each vertex pair's error and the largest (non-finite: null)."""
-    errs = err.tolist() if isinstance(err, np.ndarray) else [float(x) for x in err]
-    if errs and math.isfinite(sum(errs)):  # (all finite: the common case, the quick way)
-        body, top = ",".join(map(repr, errs)), repr(max(errs))
-    else:
-        body, top = ",".join(map(_num, errs)), _num(float(np.max(err)) if errs else math.nan)
-    return ('{"phase":%s,"vertex_errors":[%s],"max_vertex_error":%s}' % (
-        json.dumps(phase), body, top)).encode()
-
-
-def _scene(q, order, target, stamp, m):
-    """The scene's lines: the ring's edges and the target polygon's ghost."""
-    loop = m.LinePrimitiveLineType.LineLoop
-    fin = np.isfinite(q).all(axis=1)
-    ring = m.LinePrimitive(type=loop, thickness=0.02,
-                           color=m.Color(r=0.5, g=0.5, b=0.5, a=0.8),
-                           points=[m.Point3(x=float(q[r, 0]), y=float(q[r, 1]), z=0.0)
-                                   for r in order if fin[r]])
-    ghost = _ghost(np.asarray(target, dtype=float).tobytes(), m)
-    return m.SceneUpdate(entities=[m.SceneEntity(timestamp=stamp, frame_id="world",
-                                                 id="swarm", lines=[ring, ghost])])
-
-
-@functools.lru_cache(maxsize=8)
-def _ghost(target: bytes, m):
-    """The target polygon's faint ghost line (``target``: its corners' float64 bytes)."""
-    xy = np.frombuffer(target, dtype=float).reshape(-1, 2)
-    return m.LinePrimitive(type=m.LinePrimitiveLineType.LineLoop, thickness=0.03,
-                           color=m.Color(r=0.2, g=0.6, b=0.2, a=0.35),
-                           points=[m.Point3(x=float(x), y=float(y), z=0.0) for x, y in xy])
+    for k in np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]] if t.size else []):
+        out.event({"kind": "event", "t": float(t[k]),
+                   "what": f"flight: {FLIGHT_PHASES[int(phase[k])]}"})
+    out.clouds(out.setpoints, t, ref, SETPOINT_COLOUR)
+    out.clouds(out.flown, t, flown, FLOWN_COLOUR)
 
 
 def write_rosbag2(result, path, storage: str = "mcap") -> Path:
