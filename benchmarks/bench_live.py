@@ -1,23 +1,26 @@
-"""What the live view and the recording cost (``viz.live``, ``viz.record``), measured in the
-same process, alternating, medians of ``--repeats``:
+"""What the live view and the recording cost (``viz.live``, ``viz.record``), measured in
+pairs: each repeat runs the thing alone and with live and record back to back (in turn first
+and second), and the cost is the median over the repeats of each pair's ratio, with its
+quartiles (a shared machine moves one run's CPU time by a quarter from one minute to the next;
+a pair, measured within seconds, moves far less):
 
-- a 120-robot run (hexagon-120; ``run_scenario``): alone; served live as fast as it runs at
-  the default 30 frames a second of wall time to one WebSocket client in its own process (as
-  Foxglove is); every frame sent (``max_rate=None``); the MCAP file of the result
-  (``write_mcap``, what ``run --record`` writes after the run); and live plus record;
+- a 120-robot run (hexagon-120; ``run_scenario``): served live as fast as it runs, at the
+  default 30 frames a second of wall time, to one WebSocket client in its own process (as
+  Foxglove is), and its MCAP file written (what ``run --live --record`` does); the two apart
+  (live alone; the MCAP of the result, ``write_mcap``); and every frame sent
+  (``max_rate=None``, no target: what a client asking for everything costs);
 - the same as commands, what a user waits for: ``polyform run hexagon-120 -q`` against
   ``... --live 0 --live-speed 0 --record FILE.mcap`` (each a fresh process);
-- a 7-robot flight (crazyflie-7, the kinematic body; ``fly``): alone, and served live (its
-  drones and every setpoint against the position flown) plus its recording; with
-  ``--crazyflow``, the same flown in crazyflow's physics (about 15 s a flight).
+- a 7-robot flight (crazyflie-7, the kinematic body; ``fly``): served live (its drones and
+  every setpoint against the position flown) and recorded; with ``--crazyflow``, the same
+  flown in crazyflow's physics (about 15 s a flight).
 
     python benchmarks/bench_live.py
     SCIPY_ARRAY_API=1 python benchmarks/bench_live.py --crazyflow --repeats 3 --json
 
-Prints the seconds of each and their cost over the run alone, in CPU seconds of this process
-(all its threads: the run, the server's and the MCAP writer's; the client's process is not
-counted), which a shared machine disturbs far less than wall time; the wall times are in
-``--json``.
+Prints CPU seconds of this process (all its threads: the run, the server's and the MCAP
+writer's; the client's process is not counted) and of the commands' processes, medians, and
+each cost with its quartiles; ``--json`` adds the wall times.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def _client(port, ready, stop, out) -> None:
 
 def _served(sc, go, max_rate=30.0, flight=False, record=None):
     """``go(progress)`` served live to a client in its own process (and its result recorded
-    to ``record``, if given): the wall time and the frames the client got."""
+    to ``record``, if given): the CPU seconds and the frames the client got."""
     import multiprocessing as mp
 
     view = LiveView(sc, port=0, speed=0, max_rate=max_rate, flight=flight)
@@ -105,9 +108,25 @@ def _command(args) -> float:
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def _pair(k: int, alone, costly) -> tuple[float, float]:
+    """``alone()`` and ``costly()`` (each returning CPU seconds) in turn first on odd ``k``."""
+    if k % 2:
+        b = costly()
+        return alone(), b
+    a = alone()
+    return a, costly()
+
+
+def _cost(pairs) -> dict:
+    """The median of the pairs' ratios less one, and its quartiles."""
+    r = np.array([b / a - 1 for a, b in pairs])
+    return {"cost": round(float(np.median(r)), 4), "q1": round(float(np.percentile(r, 25)), 4),
+            "q3": round(float(np.percentile(r, 75)), 4)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--crazyflow", action="store_true", help="also a flight in crazyflow")
     a = ap.parse_args()
@@ -116,77 +135,66 @@ def main() -> None:
     fly(fsc)
     tmp = Path(tempfile.mkdtemp())
     out = tmp / "run.mcap"
-    keys = ("run", "live", "live_every_frame", "record", "live_record", "command",
-            "command_live_record", "flight", "flight_live_record", "crazyflow",
-            "crazyflow_live_record")
     if a.crazyflow:
         fly(fsc, backend="crazyflow")  # (its compile)
-    times = {k: [] for k in keys}
+    run = lambda: _timed(lambda: run_scenario(sc))  # noqa: E731
+    flight = lambda: _timed(lambda: fly(fsc))  # noqa: E731
+    command = lambda: _command(["run", "hexagon-120", "-q"])  # noqa: E731
+    pairs = {k: [] for k in ("live_record", "live", "record", "live_every_frame", "command",
+                             "flight", "crazyflow")}
     got = {}
-    for _ in range(a.repeats):
-        times["run"].append(_timed(lambda: run_scenario(sc)))
-        wall, got["live"] = _served(sc, lambda p: run_scenario(sc, progress=p))
-        times["live"].append(wall)
-        wall, got["every"] = _served(sc, lambda p: run_scenario(sc, progress=p), None)
-        times["live_every_frame"].append(wall)
-        times["record"].append(_timed(lambda: write_mcap(res, out)))
-        wall, _ = _served(sc, lambda p: run_scenario(sc, progress=p), record=out)
-        times["live_record"].append(wall)
-        times["command"].append(_command(["run", "hexagon-120", "-q"]))
-        times["command_live_record"].append(_command(
-            ["run", "hexagon-120", "-q", "--live", "0", "--live-speed", "0", "--record",
-             str(tmp / "cli.mcap")]))
-        times["flight"].append(_timed(lambda: fly(fsc)))
-        wall, got["flight"] = _served(fsc, lambda p: fly(fsc, progress=p), flight=True,
-                                      record=tmp / "flight.mcap")
-        times["flight_live_record"].append(wall)
-        if a.crazyflow:
-            times["crazyflow"].append(_timed(lambda: fly(fsc, backend="crazyflow")))
-            wall, got["crazyflow"] = _served(
-                fsc, lambda p: fly(fsc, backend="crazyflow", progress=p), flight=True,
-                record=tmp / "crazyflow.mcap")
-            times["crazyflow_live_record"].append(wall)
-    med = {k: float(np.median(v)) for k, v in times.items() if v}
 
-    def cost(k, base):
-        return round(med[k] / med[base] - 1, 3)
-    row = {"robots": sc.robots, "frames": int(res.time.size),
-           **{f"{k}_s": round(v, 3) for k, v in med.items()},
-           "live_cost": cost("live", "run"), "live_every_frame_cost": cost("live_every_frame", "run"),
-           "record_cost": round(med["record"] / med["run"], 3),
-           "live_record_cost": cost("live_record", "run"),
-           "command_live_record_cost": cost("command_live_record", "command"),
-           "flight_live_record_cost": cost("flight_live_record", "flight"),
-           **({"crazyflow_live_record_cost": cost("crazyflow_live_record", "crazyflow")}
-              if a.crazyflow else {}),
-           "mcap_bytes": out.stat().st_size, "frames_received": got, "unit": "cpu_s",
-           "wall_s": [round(w, 3) for w in WALL]}
+    def served(key, scenario, go, **kw):
+        def f():
+            cpu, got[key] = _served(scenario, go, **kw)
+            return cpu
+        return f
+    runs = lambda p: run_scenario(sc, progress=p)  # noqa: E731
+    for k in range(a.repeats):
+        pairs["live_record"].append(_pair(k, run, served("live", sc, runs, record=out)))
+        pairs["live"].append(_pair(k, run, served("live", sc, runs)))
+        pairs["record"].append(_pair(k, run, lambda: run() + _timed(lambda: write_mcap(res, out))))
+        pairs["live_every_frame"].append(_pair(k, run, served("every", sc, runs, max_rate=None)))
+        pairs["command"].append(_pair(k, command, lambda: _command(
+            ["run", "hexagon-120", "-q", "--live", "0", "--live-speed", "0", "--record",
+             str(tmp / "cli.mcap")])))
+        pairs["flight"].append(_pair(k, flight, served(
+            "flight", fsc, lambda p: fly(fsc, progress=p), flight=True,
+            record=tmp / "flight.mcap")))
+        if a.crazyflow:
+            pairs["crazyflow"].append(_pair(k, lambda: _timed(
+                lambda: fly(fsc, backend="crazyflow")), served(
+                "crazyflow", fsc, lambda p: fly(fsc, backend="crazyflow", progress=p),
+                flight=True, record=tmp / "crazyflow.mcap")))
+    row = {"robots": sc.robots, "frames": int(res.time.size), "repeats": a.repeats,
+           "unit": "cpu_s", "mcap_bytes": out.stat().st_size, "frames_received": got}
+    for key, p in pairs.items():
+        if p:
+            row[key] = {"alone_s": round(float(np.median([x for x, _ in p])), 4),
+                        "with_s": round(float(np.median([y for _, y in p])), 4), **_cost(p)}
+    row["wall_s"] = [round(w, 3) for w in WALL]
     if a.json:
         print(json.dumps(row))
         return
-    pc = lambda k: f"{100 * row[k]:+.1f} %"  # noqa: E731
-    print(f"hexagon-120: {row['robots']} robots, {row['frames']} frames (CPU seconds of the "
-          f"process, medians of {a.repeats})")
-    print(f"  run alone                  {med['run']:.3f} s")
-    print(f"  live, 30 frames/s          {med['live']:.3f} s ({pc('live_cost')}; "
-          f"the client got {got['live']} frames)")
-    print(f"  live, every frame          {med['live_every_frame']:.3f} s "
-          f"({pc('live_every_frame_cost')}; the client got {got['every']} frames)")
-    print(f"  MCAP of the result         {med['record']:.3f} s "
-          f"({100 * row['record_cost']:.1f} % of the run; {row['mcap_bytes'] / 1e6:.1f} MB)")
-    print(f"  live and record            {med['live_record']:.3f} s ({pc('live_record_cost')})")
-    print(f"  polyform run               {med['command']:.3f} s")
-    print(f"  ... --live --record        {med['command_live_record']:.3f} s "
-          f"({pc('command_live_record_cost')})")
-    print("crazyflie-7 flight (kinematic body)")
-    print(f"  flight alone               {med['flight']:.3f} s")
-    print(f"  live and record            {med['flight_live_record']:.3f} s "
-          f"({pc('flight_live_record_cost')}; the client got {got['flight']} frames)")
+
+    def line(label, key, what=""):
+        r = row[key]
+        print(f"  {label:<34} {r['alone_s']:7.3f} s -> {r['with_s']:7.3f} s  "
+              f"{100 * r['cost']:+5.1f} % (quartiles {100 * r['q1']:+.1f} to "
+              f"{100 * r['q3']:+.1f} %){what}")
+    print(f"hexagon-120: {row['robots']} robots, {row['frames']} frames; CPU seconds, medians "
+          f"of {a.repeats} pairs (alone -> with)")
+    line("live (30 frames/s) and record", "live_record",
+         f"; the client got {got['live']} frames")
+    line("live alone", "live")
+    line("the MCAP of the result alone", "record", f"; {row['mcap_bytes'] / 1e6:.1f} MB")
+    line("live, every frame", "live_every_frame", f"; the client got {got['every']} frames")
+    line("polyform run ... --live --record", "command")
+    print("crazyflie-7 flight")
+    line("kinematic body, live and record", "flight", f"; the client got {got['flight']} frames")
     if a.crazyflow:
-        print("crazyflie-7 flight (crazyflow)")
-        print(f"  flight alone               {med['crazyflow']:.3f} s")
-        print(f"  live and record            {med['crazyflow_live_record']:.3f} s "
-              f"({pc('crazyflow_live_record_cost')}; the client got {got['crazyflow']} frames)")
+        line("crazyflow, live and record", "crazyflow",
+             f"; the client got {got['crazyflow']} frames")
 
 
 if __name__ == "__main__":

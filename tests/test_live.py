@@ -46,6 +46,19 @@ def test_two_clients_see_every_frame_live_and_a_late_one_the_latest(name, pertur
             np.testing.assert_allclose(back[seen], pos[seen], atol=1e-6)
             assert c.got["/formation"][-1][1]["max_vertex_error"] < 1e-2
             assert len(c.got["/scene"][-1][1].entities[0].lines) == 2
+            # /ring where the ring changes (once; twice with the crash), and the target
+            # placed at the frame's first vertex robot: /ring's, then /formation's if it moves
+            assert len(c.got["/ring"]) == (1 if perturb is None else 2)
+            sent = sorted([(ns, 0, m) for ns, m in c.got["/ring"]]
+                          + [(ns, 1, m) for ns, m in c.got["/formation"] if "target" in m],
+                          key=lambda x: x[:2])
+            at, ring, target = 0, None, None
+            for k, (ns, _) in enumerate(msgs):
+                while at < len(sent) and sent[at][0] <= ns:
+                    ring = sent[at][2] if sent[at][1] == 0 else ring
+                    target = np.asarray(sent[at][2]["target"])
+                    at += 1
+                np.testing.assert_allclose(target[0], back[k][ring["vertices"][0]], atol=1e-6)
         if perturb is not None:  # the crash: the robot removed is grey, and the log says so
             rgba = np.frombuffer(a.got["/robots"][-1][1].data, dtype=POINT)
             assert ((rgba["red"] == rgba["green"]) & (rgba["green"] == rgba["blue"])).sum() == 1

@@ -248,3 +248,22 @@ def test_encoded_point_clouds_and_scenes_are_the_sdks():
     dec = _decoder(m.SceneUpdate)
     assert dec(mine(3, xy)) == dec(sdk_scene(3, xy)) != dec(mine(3, xy[1:]))
     assert dec(mine(3, xy[:0])) == dec(sdk_scene(3, xy[:0]))
+
+
+def test_a_target_that_moves_goes_with_the_frames_formation_and_the_ring_once(tmp_path):
+    """Frames whose first vertex robot moves (as a live view's or a swarm's target does):
+    ``/ring`` at the first frame only, each later frame's ``/formation`` with the target
+    placed there, each equal to ``placed``."""
+    from polyformation.viz.record import placed, write_frames
+
+    ring = {"order": [0, 1, 2], "vertices": [0, 1, 2], "r_star": [[-1, 0], [1, -1], [0, 1]]}
+    frames = [{"t": 0.1 * k, "phase": "formation", "topology": ring,
+               "q": np.array([[0.1 * k, 0.0], [1.0, 0.0], [0.0, 1.0]])} for k in range(5)]
+    got = _mcap(write_frames(frames, [], tmp_path / "w.mcap"))
+    assert [ns for ns, _ in got["/ring"]] == [0]
+    np.testing.assert_allclose(got["/ring"][0][1]["target"], placed(frames[0]["q"], ring)[1])
+    form = got["/formation"]
+    assert "target" not in form[0][1] and all("target" in m for _, m in form[1:])
+    for (ns, m), fr in zip(form[1:], frames[1:]):
+        assert ns == int(round(fr["t"] * 1e9))
+        np.testing.assert_allclose(m["target"], placed(fr["q"], ring)[1], atol=1e-15)

@@ -50,7 +50,8 @@ def vertex_errors(q, vertices, target) -> np.ndarray:
 
 _FORMATION_SCHEMA = {"type": "object", "properties": {
     "phase": {"type": "string"}, "vertex_errors": {"type": "array", "items": {"type": "number"}},
-    "max_vertex_error": {"type": "number"}}}
+    "max_vertex_error": {"type": "number"},
+    "target": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}}}}
 _ESTIMATE_SCHEMA = {"type": "object", "properties": {
     "chain": {"type": "array", "items": {"type": "integer"}}, "robots": {"type": "integer"},
     "estimate": {"type": "integer"}}}
@@ -131,9 +132,9 @@ class Channels:
         ``cloud``: the frame's ``/robots`` message, if encoded already (``robot_clouds``)."""
         q = np.asarray(q, dtype=float)
         n = q.shape[0]
-        g = self._given
+        g, moved = self._given, None
         if order is not g[0] or vertices is not g[1] or target is not g[2] or n != g[3]:
-            self._ring_message(t, order, vertices, target, n)
+            moved = self._ring_message(t, order, vertices, target, n)
         ring = self._ring_now
         if cloud is None:
             self._cloud(self.robots, t, q, self._colours(ring, gone, n))
@@ -146,12 +147,12 @@ class Channels:
             self.scene_now(t, q, order, target)
             self._scene_ring = ring
         err = vertex_errors(q, vertices, target) if errors is None else errors
-        self._log(self.formation, _formation_json(phase, err), _ns(t))
+        self._log(self.formation, _formation_json(phase, err, moved), _ns(t))
 
-    def _ring_message(self, t: float, order, vertices, target, n: int) -> None:
-        """``/ring`` where the ring or its placed target changed (a caller hands over the same
-        objects while they hold: a live view's target moves with its first vertex robot, and
-        only the target's text is made again then)."""
+    def _ring_message(self, t: float, order, vertices, target, n: int):
+        """``/ring`` where the ring changed (with the target placed then); where only the
+        target moved (a live view's moves with its first vertex robot), the target, for this
+        frame's ``/formation``. A caller hands over the same objects while they hold."""
         g = self._given
         self._given = (order, vertices, target, n)
         if order is not g[0] or vertices is not g[1] or n != g[3]:
@@ -164,10 +165,15 @@ class Channels:
             self._ring_now = ring
         target = np.asarray(target, dtype=float)
         key = (self._ring_now, n, np.round(target, 9).tobytes())
-        if key != self._ring_key:  # (before the robots: a frame's ring is known with it)
-            self._ring_key = key
-            head, tail = self._ring_text
-            self._log(self.ring, (head + json.dumps(target.tolist()) + tail).encode(), _ns(t))
+        if key == self._ring_key:
+            return None
+        moved = key[:2] == self._ring_key[:2]
+        self._ring_key = key
+        if moved:
+            return target
+        head, tail = self._ring_text  # (before the robots: a frame's ring is known with it)
+        self._log(self.ring, (head + json.dumps(target.tolist()) + tail).encode(), _ns(t))
+        return None
 
     def points(self, channel, t: float, xyz, rgba) -> None:
         """Positions ``xyz`` ``(n, 3)`` in one colour ``rgba`` (0..1) on a point-cloud
@@ -262,16 +268,18 @@ def _num(x: float) -> str:
     return repr(x) if math.isfinite(x) else "null"
 
 
-def _formation_json(phase: str, err) -> bytes:
+def _formation_json(phase: str, err, target=None) -> bytes:
     """The ``/formation`` message, encoded here (a few times faster than the SDK's dict):
     the phase, each vertex pair's error and the largest (17 significant digits: the same
-    float read back; non-finite: null)."""
+    float read back; non-finite: null), and the ``target`` polygon where it moved."""
     errs = err.tolist() if isinstance(err, np.ndarray) else [float(x) for x in err]
     if errs and math.isfinite(sum(errs)):  # (all finite: the common case, the quick way)
         body = _formats(len(errs)) % (*errs, max(errs))
     else:
         body = "%s],\"max_vertex_error\":%s" % (",".join(map(_num, errs)), _num(
             float(np.max(err)) if errs else math.nan))
+    if target is not None:
+        body += ',"target":%s' % json.dumps(np.asarray(target, dtype=float).tolist())
     return ('{"phase":%s,"vertex_errors":[%s}' % (json.dumps(phase), body)).encode()
 
 

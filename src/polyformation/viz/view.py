@@ -291,7 +291,12 @@ function connect() {
       if (waiting) { const w = waiting; waiting = null; addFrame(w[0], w[1]); }
     } else if (topic === "/robots") addFrame(t, cloud(body));
     else if (topic === "/formation" && N > 0) {
-      D.phase[N - 1] = JSON.parse(new TextDecoder().decode(body)).phase; if (frame === N - 1) draw(); }
+      const f = JSON.parse(new TextDecoder().decode(body));
+      D.phase[N - 1] = f.phase;
+      if (f.target) {  // (the target moved: it holds from this frame on)
+        D.targets.push(f.target); D.target_of[N - 1] = D.targets.length - 1;
+        D.box[N - 1] = grow(D.pos[N - 1], f.target); }
+      if (frame === N - 1) draw(); }
   };
   ws.onclose = () => { live.connected = false; live.ended = true; draw(); };
 }
