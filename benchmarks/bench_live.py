@@ -12,8 +12,9 @@ a pair, measured within seconds, moves far less):
 - the same as commands, what a user waits for: ``polyform run hexagon-120 -q`` against
   ``... --live 0 --live-speed 0 --record FILE.mcap`` (each a fresh process);
 - a 7-robot flight (crazyflie-7, the kinematic body; ``fly``): served live (its drones and
-  every setpoint against the position flown) and recorded; with ``--crazyflow``, the same
-  flown in crazyflow's physics (about 15 s a flight).
+  every setpoint against the position flown) and recorded; the same as commands (``polyform
+  fly crazyflie-7 -q`` against ``... --live 0 --live-speed 0 --record FILE.mcap``); with
+  ``--crazyflow``, the same flown in crazyflow's physics (about 15 s a flight).
 
     python benchmarks/bench_live.py
     SCIPY_ARRAY_API=1 python benchmarks/bench_live.py --crazyflow --repeats 3 --json
@@ -141,7 +142,7 @@ def main() -> None:
     flight = lambda: _timed(lambda: fly(fsc))  # noqa: E731
     command = lambda: _command(["run", "hexagon-120", "-q"])  # noqa: E731
     pairs = {k: [] for k in ("live_record", "live", "record", "live_every_frame", "command",
-                             "flight", "crazyflow")}
+                             "flight", "fly_command", "crazyflow")}
     got = {}
 
     def served(key, scenario, go, **kw):
@@ -161,6 +162,10 @@ def main() -> None:
         pairs["flight"].append(_pair(k, flight, served(
             "flight", fsc, lambda p: fly(fsc, progress=p), flight=True,
             record=tmp / "flight.mcap")))
+        pairs["fly_command"].append(_pair(k, lambda: _command(["fly", "crazyflie-7", "-q"]),
+                                          lambda: _command(
+            ["fly", "crazyflie-7", "-q", "--live", "0", "--live-speed", "0", "--record",
+             str(tmp / "fly.mcap")])))
         if a.crazyflow:
             pairs["crazyflow"].append(_pair(k, lambda: _timed(
                 lambda: fly(fsc, backend="crazyflow")), served(
@@ -192,6 +197,7 @@ def main() -> None:
     line("polyform run ... --live --record", "command")
     print("crazyflie-7 flight")
     line("kinematic body, live and record", "flight", f"; the client got {got['flight']} frames")
+    line("polyform fly ... --live --record", "fly_command")
     if a.crazyflow:
         line("crazyflow, live and record", "crazyflow",
              f"; the client got {got['crazyflow']} frames")

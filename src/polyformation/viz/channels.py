@@ -280,7 +280,12 @@ def _formation_json(phase: str, err, target=None) -> bytes:
             float(np.max(err)) if errs else math.nan))
     if target is not None:
         body += ',"target":%s' % json.dumps(np.asarray(target, dtype=float).tolist())
-    return ('{"phase":%s,"vertex_errors":[%s}' % (json.dumps(phase), body)).encode()
+    return ('{"phase":%s,"vertex_errors":[%s}' % (_quoted(phase), body)).encode()
+
+
+@functools.lru_cache(maxsize=16)
+def _quoted(phase: str) -> str:
+    return json.dumps(phase)
 
 
 @functools.lru_cache(maxsize=64)
