@@ -3,6 +3,7 @@ detect a kill, and the recovery against the mission engine's.
 
     python benchmarks/bench_swarm.py            # 7, 20 and 50 robot processes
     python benchmarks/bench_swarm.py --quick    # 7 and 20
+    python benchmarks/bench_swarm.py --router   # also each size through one Zenoh router
     python benchmarks/bench_swarm.py --json     # one JSON object
     python benchmarks/bench_swarm.py --rates 50,200,500,1000   # the clock-driven table
     python benchmarks/bench_swarm.py --program  # one robot's instant, NumPy and compiled
@@ -35,18 +36,18 @@ from polyformation.sim.simulation import run_scenario
 from polyformation.runtime.launcher import equal_chains, parse_fault, run_bare_ring, run_swarm
 
 
-def sizes_row(n: int, steps: int, repeat: int) -> dict:
+def sizes_row(n: int, steps: int, repeat: int, router: str | None = None) -> dict:
     bare, robot, lat, cpu_b, cpu_r = [], [], [], [], []
     for _ in range(repeat):
-        b = run_bare_ring(n, steps)
-        r = run_swarm(equal_chains(n, 4, steps), timeout=900).info
+        b = run_bare_ring(n, steps, router=router)
+        r = run_swarm(equal_chains(n, 4, steps), timeout=900, router=router).info
         bare.append(b["rounds_per_s"])
         robot.append(r["rounds_per_s"])
         lat.append(r["latency_mean_ms"])
         cpu_b.append(b["cpu_per_instant_us"])
         cpu_r.append(r["cpu_per_instant_us"])
     med = statistics.median
-    return {"processes": n, "bare_rounds_per_s": med(bare), "robot_rounds_per_s": med(robot),
+    return {"processes": n, "router": router is not None, "bare_rounds_per_s": med(bare), "robot_rounds_per_s": med(robot),
             "ratio": med(robot) / med(bare), "latency_mean_ms": med(lat),
             "bare_cpu_us_per_instant": med(cpu_b), "robot_cpu_us_per_instant": med(cpu_r)}
 
@@ -163,6 +164,8 @@ def main(argv=None) -> int:
                     "against compiled, and a process's start")
     ap.add_argument("--memory", action="store_true", help="only the memory of a robot "
                     "process")
+    ap.add_argument("--router", action="store_true", help="also every size with the robots "
+                    "clients of one Zenoh router (the bare ring too)")
     a = ap.parse_args(argv)
     if a.memory:
         print(json.dumps(memory_row()))
@@ -176,14 +179,17 @@ def main(argv=None) -> int:
         return 0
     sizes = (7, 20) if a.quick else (7, 20, 50)
     rows = [sizes_row(n, a.steps, a.repeat) for n in sizes]
+    if a.router:
+        rows += [sizes_row(n, a.steps, a.repeat, router="") for n in sizes]
     kill = kill_row()
     if a.json:
         print(json.dumps({"sizes": rows, "kill": kill}))
         return 0
-    print(f"{'processes':>9} {'bare r/s':>9} {'robot r/s':>9} {'ratio':>6} {'latency ms':>10} "
+    print(f"{'processes':>9} {'router':>6} {'bare r/s':>9} {'robot r/s':>9} {'ratio':>6} {'latency ms':>10} "
           f"{'cpu us/inst bare':>16} {'robot':>6}")
     for r in rows:
-        print(f"{r['processes']:>9} {r['bare_rounds_per_s']:>9.0f} {r['robot_rounds_per_s']:>9.0f} "
+        print(f"{r['processes']:>9} {'yes' if r['router'] else 'no':>6} "
+              f"{r['bare_rounds_per_s']:>9.0f} {r['robot_rounds_per_s']:>9.0f} "
               f"{r['ratio']:>6.2f} {r['latency_mean_ms']:>10.2f} "
               f"{r['bare_cpu_us_per_instant']:>16.0f} {r['robot_cpu_us_per_instant']:>6.0f}")
     print(f"kill of robot 3 (triangle-7, instant 215, 150 after the switch): detected by robots "

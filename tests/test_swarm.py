@@ -502,3 +502,79 @@ def test_a_lonely_robot_honours_its_wait_timeout_at_start_up_and_says_whom_it_wa
     lines = p.stderr.strip().splitlines()
     assert lines[0].startswith("robot 0: waiting for robot 1 and robot 6 of swarm 'lonely")
     assert "did not appear within 2 s; giving up" in lines[-1]
+
+
+def _router(port):
+    """``polyform router`` on a loopback port, as its own process (its stderr piped)."""
+    p = subprocess.Popen([sys.executable, "-m", "polyformation", "router", "--listen",
+                          f"tcp/127.0.0.1:{port}"], stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    first = p.stderr.readline()
+    assert first == f"router: listening on tcp/127.0.0.1:{port} (Ctrl-C to stop)\n", first
+    return p
+
+
+def test_polyform_router_carries_messages_and_tokens_between_clients_and_stops_cleanly():
+    from polyformation.runtime.transport import ZenohTransport, free_ports
+
+    port = free_ports(1)[0]
+    p = _router(port)
+    try:
+        a = ZenohTransport(None, [f"tcp/127.0.0.1:{port}"])  # (listening nowhere: clients)
+        b = ZenohTransport(None, [f"tcp/127.0.0.1:{port}"])
+        ch = b.channel("demo/x")
+        tok = a.token("demo/alive/a")
+        time.sleep(0.3)
+        a.put("demo/x", b"through the router")
+        t_end, got = time.monotonic() + 5, None
+        while got is None and time.monotonic() < t_end:
+            got = ch.try_recv() or time.sleep(0.05)
+        assert got == b"through the router"
+        assert b.alive("demo/alive/**", timeout=2.0)
+        tok.undeclare()
+        a.close(), b.close()
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(10) == 0
+        assert p.stderr.read() == "router: stopped\n"
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    busy = _router(free_ports(1)[0])  # a port in use: one line, exit 2
+    try:
+        port = busy.args[-1].rsplit(":", 1)[1]
+        q = subprocess.run([sys.executable, "-m", "polyformation", "router", "--listen",
+                            f"tcp/127.0.0.1:{port}"], capture_output=True, text=True,
+                           timeout=30)
+        assert q.returncode == 2 and len(q.stderr.strip().splitlines()) == 1, q.stderr
+        assert q.stderr.startswith("polyform: error: cannot start a Zenoh router on tcp/")
+    finally:
+        busy.kill()
+        busy.wait()
+
+
+@pytest.mark.slow
+def test_a_swarm_through_a_router_equals_polyform_run_and_repairs_a_kill():
+    """Every robot and the ground station a client of one router: of the launcher's own
+    (lockstep equal to the simulation), and of ``polyform router`` in its own process, where
+    a killed robot is repaired around through it."""
+    res = run_swarm("triangle-7", router="", timeout=TIMEOUT)
+    s = assert_equals_simulation(res, load_scenario("triangle-7"))
+    assert s["transport"]["mode"] == "client of the router"
+    from polyformation.runtime.transport import free_ports
+
+    port = free_ports(1)[0]
+    p = _router(port)
+    try:
+        sc = ring_scenario(20)
+        ep = f"tcp/127.0.0.1:{port}"
+        res = run_swarm(sc, router=ep, faults=[parse_fault("kill", "7@300")], timeout=TIMEOUT)
+        s = res.summary()
+        assert s["transport"]["endpoints"] == ep
+        _recovered(s)
+        (ev,) = s["events"]
+        assert ev["leave"] == 7 and ev["detected_by"] == [6, 8] and s["robots"] == 19
+    finally:
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(10) == 0

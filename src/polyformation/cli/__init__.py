@@ -84,7 +84,7 @@ def main(argv=None) -> int:
 
 #: Options whose value may be left out (typer has no such options): ``--live`` alone serves on
 #: 127.0.0.1:8765, ``--ros2`` alone under ``/polyform``.
-OPTIONAL_VALUES = {"--live": "127.0.0.1:8765", "--ros2": "/polyform"}
+OPTIONAL_VALUES = {"--live": "127.0.0.1:8765", "--ros2": "/polyform", "--router": "start"}
 
 
 def _optional_values(argv: list[str]) -> list[str]:

@@ -29,7 +29,8 @@ def robot(
     robot_id: int = typer.Option(..., "--id", help="this robot's id in the ring"),
     endpoint: Optional[str] = typer.Option(None, help="listen here, e.g. tcp/127.0.0.1:7447"),
     connect: Optional[list[str]] = typer.Option(None, help="connect to this endpoint "
-                                                "(repeat)"),
+                                                "(repeat); with no --endpoint, this robot is "
+                                                "a client of the router it connects to"),
     key: Optional[Path] = typer.Option(None, help="shared key file: HMAC-SHA256 on every "
                                        "message, drop what fails it"),
     zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration (TLS, "
@@ -152,6 +153,36 @@ def _robot_watching(cfg, live: str | None, record: Path | None, ros2: str | None
 
 
 @app.command()
+def router(
+    listen: Optional[list[str]] = typer.Option(None, "--listen", help="listen here "
+                                               "(tcp/HOST:PORT, repeat; default "
+                                               "tcp/127.0.0.1:7447)"),
+) -> None:
+    """A Zenoh router: robots and ground stations that connect to it, on this host or others,
+    exchange through it (`polyform robot --connect`, `polyform swarm --router`). Runs until
+    Ctrl-C or SIGTERM."""
+    import signal
+    import threading
+
+    from ..runtime.transport import open_router
+
+    listen = list(listen or ["tcp/127.0.0.1:7447"])
+    session = open_router(listen)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    sys.stderr.write(f"router: listening on {', '.join(listen)} (Ctrl-C to stop)\n")
+    sys.stderr.flush()
+    try:
+        while not done.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    sys.stderr.write("router: stopped\n")
+
+
+@app.command()
 def swarm(
     scenario: str = typer.Argument("triangle-7", help="TOML file or built-in name"),
     lockstep: bool = typer.Option(False, "--lockstep", help="each instant waits for both "
@@ -177,6 +208,10 @@ def swarm(
                                        "from what the robots publish, on PORT or HOST:PORT "
                                        "(host 127.0.0.1; the live extra)"),
     ros2: Optional[str] = ROS2,
+    router: Optional[str] = typer.Option(None, help="the robots and the ground station are "
+                                         "clients of this Zenoh router (tcp/HOST:PORT; "
+                                         "--router alone: one started here on loopback) "
+                                         "instead of a mesh of peers"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -207,7 +242,8 @@ def swarm(
                             key_file=key, zenoh_config=zenoh_config, timeout=timeout,
                             wait_timeout=wait_timeout, force=force,
                             progress=prog if view is None else view.progress(prog),
-                            transport=TRANSPORTS.canonical(transport), ros2=ros2)
+                            transport=TRANSPORTS.canonical(transport), ros2=ros2,
+                            router="" if router == "start" else router)
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)

@@ -41,7 +41,7 @@ from .node import NodeConfig
 from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
     _plain_result
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
-    require_zenoh
+    open_router, require_zenoh
 from ..sim.simulation import scenario_checks
 from .watch import BusWatch
 from .capacity import check_capacity
@@ -112,8 +112,10 @@ class _Launcher:
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
                  timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None,
-                 robot_args=None, ros2=None):
+                 robot_args=None, ros2=None, router=None):
         self.bare = bare
+        # ``router``: None, a mesh of peers; "": a router of its own; an endpoint: that one
+        self.router, self.router_session = router, None
         self.robot_args = robot_args or {}
         self.ros2, self.bridge, self.stopping = ros2, None, False
         self.started_at = time.monotonic()
@@ -165,9 +167,11 @@ class _Launcher:
     def _command(self, cfg: NodeConfig) -> list[str]:
         """``polyform robot``'s command line for ``cfg``."""
         cmd = [sys.executable, "-m", "polyformation", "robot", "--swarm", cfg.swarm,
-               "--id", str(cfg.robot), str(self.spec), "--endpoint", cfg.listen,
-               "--log-dir", cfg.log_dir, "--wait-timeout", str(cfg.wait_timeout),
-               "--startup-timeout", str(cfg.startup_timeout)]
+               "--id", str(cfg.robot), str(self.spec), "--log-dir", cfg.log_dir,
+               "--wait-timeout", str(cfg.wait_timeout), "--startup-timeout",
+               str(cfg.startup_timeout)]
+        if cfg.listen is not None:  # (none: a client of the router)
+            cmd += ["--endpoint", cfg.listen]
         if cfg.halt_at is not None:
             cmd += ["--halt-at", str(cfg.halt_at)]
         for at, jid in cfg.join_due:
@@ -208,6 +212,12 @@ class _Launcher:
         if self.hub is not None:
             eps, me = [None] * count, None
             self.bus = self.hub.transport()
+        elif self.router is not None:  # everyone a client of one router
+            ep = self.router or f"tcp/{LOOPBACK}:{free_ports(1)[0]}"
+            if not self.router:
+                self.router_session = open_router([ep])
+            eps, me, self.router = [None] * count, None, ep
+            self.bus = ZenohTransport(None, [ep], self.zenoh_config)
         else:
             eps = [f"tcp/{LOOPBACK}:{p}" for p in free_ports(count + 1)]
             me = eps.pop()
@@ -229,12 +239,13 @@ class _Launcher:
             self.views.append(self.bridge)
         self.watch = (BusWatch(b, self.keys, self.sc, self.key, keep=False,
                                mission=bool(self.faults)) if self.views else None)
-        up = [] if me is None else [me]
+        up = [me] if me is not None else [self.router] if self.router else []
         for i in range(self.n):
-            self._spawn(self._config(i, eps[i], up + eps[:i], None))
+            self._spawn(self._config(i, eps[i], up + [e for e in eps[:i] if e], None))
         for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
-            self._spawn(self._config(rid, eps[self.n + j], up + eps[:self.n + j], x))
-        self.endpoints = eps + up if me is not None else []
+            self._spawn(self._config(rid, eps[self.n + j],
+                                     up + [e for e in eps[:self.n + j] if e], x))
+        self.endpoints = eps + up if me is not None else up if self.hub is None else []
 
     def _announce(self, kind: str, step: int) -> None:
         payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
@@ -394,13 +405,17 @@ class _Launcher:
             except Exception:  # noqa: BLE001 - already closed
                 pass
             self.bus = None
+        if self.router_session is not None:
+            self.router_session.close()
+            self.router_session = None
 
 
 def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
               progress=None, on_start=None, transport: str = "zenoh",
-              robot_args: dict | None = None, ros2: str | None = None) -> SwarmResult:
+              robot_args: dict | None = None, ros2: str | None = None,
+              router: str | None = None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
@@ -413,7 +428,9 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     over Zenoh), for tools and tests that join the swarm from outside. ``robot_args``: more
     of ``polyform robot``'s options for some robots (id -> list), e.g. ``--record``.
     ``ros2``: a namespace: the ground station publishes every robot's pose and the counts as
-    ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``).
+    ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``). ``router``: the
+    robots and the ground station are clients of a Zenoh router, this endpoint's (``""``: one
+    the launcher starts on loopback), instead of a mesh of peers.
 
     Raises
     ------
@@ -435,14 +452,15 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     kind = TRANSPORTS.get(transport)
     ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults, force)
-    _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config)
+    _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
+                     router)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
     spec = _spec(scenario, sc, log_dir)
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
-                  transport=kind, robot_args=robot_args, ros2=ros2)
+                  transport=kind, robot_args=robot_args, ros2=ros2, router=router)
     t0 = time.time()
     try:
         L.start()
@@ -461,7 +479,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
             result = _plain_result(sc, ring, r_star, checks, logs, L.K)
         else:
             result = _mission_result(sc, ring, r_star, logs, L)
-        info = {"transport": _transport(kind, rate, zenoh_config, key_file),
+        info = {"transport": _transport(kind, rate, zenoh_config, key_file, L.router),
                 "processes": len(ids) if kind.processes else 0,
                 "threads": 0 if kind.processes else len(ids),
                 "pids": [L.procs[i].pid for i in ids] if kind.processes else [],
@@ -500,25 +518,29 @@ def _check_ros2(ros2: str | None, kind) -> str | None:
     return ready(ros2)
 
 
-def _check_transport(kind, robots: int, rate, zenoh_config) -> None:
+def _check_transport(kind, robots: int, rate, zenoh_config, router=None) -> None:
     """Whether this transport can run these robots so (one line if not)."""
     if kind.processes:
         check_capacity(robots)
         require_zenoh()
+        if router is not None and zenoh_config is not None:
+            raise InputError("--router and --zenoh-config: give the router in the file")
         return
-    for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config)):
+    for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config),
+                        ("--router", router)):
         if given is not None:
             raise InputError(f"{what} is not for --transport {kind.name} (its robots run in "
                              "lockstep in this process)")
 
 
-def _transport(kind, rate, zenoh_config, key_file) -> dict:
+def _transport(kind, rate, zenoh_config, key_file, router=None) -> dict:
     if not kind.processes:
         return {"middleware": kind.name, "robots": "threads of one process",
                 "time": "lockstep", "hmac": key_file is not None,
                 "serializer": "msgpack (msgspec)", "schema": wire.SCHEMA}
-    return {"middleware": "zenoh", "mode": "peer" if zenoh_config is None else "config file",
-            "endpoints": f"tcp/{LOOPBACK}" if zenoh_config is None else "from the file",
+    mode = "peer" if router is None else "client of the router"
+    return {"middleware": "zenoh", "mode": mode if zenoh_config is None else "config file",
+            "endpoints": "from the file" if zenoh_config else router or f"tcp/{LOOPBACK}",
             "scouting": "off" if zenoh_config is None else "from the file",
             "time": "lockstep" if not rate else f"rate {rate:g} Hz",
             "hmac": key_file is not None, "serializer": "msgpack (msgspec)",
@@ -546,9 +568,10 @@ def equal_chains(robots: int, chains: int = 4, formation_steps: int = 2000, radi
     return scenario_from_dict(data, source=f"ring-{robots}")
 
 
-def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0) -> dict:
-    """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration and
-    messages as a swarm, each only forwarding a number (no robot program): the yardstick of
+def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0,
+                  router: str | None = None) -> dict:
+    """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration (and
+    ``router``) and messages as a swarm, each forwarding a number: the yardstick of
     ``benchmarks/bench_swarm.py``. Returns the runtime's counters (``rounds_per_s``, ...).
 
     Examples
@@ -564,7 +587,7 @@ def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float 
     L = _Launcher(sc, spec, rate=None, faults=[], formation_steps=steps, key_file=None,
                   zenoh_config=zenoh_config, timeout=timeout, wait_timeout=10.0,
                   name=f"bare{os.getpid()}x{int(time.time() * 1e3) % 10**8}", log_dir=log_dir,
-                  progress=None, bare=True)
+                  progress=None, bare=True, router=router)
     try:
         L.start()
         L.wait()

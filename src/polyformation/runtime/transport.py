@@ -7,7 +7,9 @@ By default every session is a Zenoh *peer* with multicast and gossip scouting of
 one explicit ``tcp/127.0.0.1:PORT`` endpoint and connecting to explicit endpoints: nothing
 leaves the machine and nothing is discovered that was not named. ``--zenoh-config FILE`` gives a
 Zenoh JSON5 configuration instead (TLS, user/password, routers: Zenoh's own settings), to which
-only the endpoints named on the command line are added.
+only the endpoints named on the command line are added. A session that listens nowhere and
+connects is a Zenoh *client* of what it connects to: a router (``open_router``, ``polyform
+router``), through which the swarm's robots and its ground station then exchange everything.
 
 Keys of swarm ``S`` (one robot ``I`` publishes on its own key only):
 
@@ -32,8 +34,8 @@ from typing import Callable, Iterable
 from ..errors import InputError
 from ..model.registry import Registry, Variant
 
-__all__ = ["require_zenoh", "session_config", "open_session", "free_ports", "Keys", "Mailbox",
-           "LOOPBACK", "Transport", "ZenohTransport", "TRANSPORTS", "TransportKind"]
+__all__ = ["require_zenoh", "session_config", "open_session", "open_router", "free_ports", "Keys",
+           "Mailbox", "LOOPBACK", "Transport", "ZenohTransport", "TRANSPORTS", "TransportKind"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -65,15 +67,23 @@ def _check_endpoint(e: str) -> str:
     return e
 
 
-def session_config(listen: str | None, connect=(), config_file: str | Path | None = None):
-    """A Zenoh configuration: peer mode, no scouting, the given endpoints (or the user's
-    configuration file, plus the endpoints).
+MODES = ("peer", "client", "router")
+
+
+def session_config(listen: str | None, connect=(), config_file: str | Path | None = None,
+                   mode: str = "peer"):
+    """A Zenoh configuration: ``mode`` (``peer``; a ``client`` reaches the others only
+    through the router it connects to; a ``router`` routes for its clients), no scouting,
+    the given endpoints (or the user's configuration file, plus the endpoints).
 
     Examples
     --------
     >>> conf = session_config("tcp/127.0.0.1:7447", ["tcp/127.0.0.1:7448"])
     >>> "127.0.0.1:7447" in conf.get_json("listen/endpoints")
     True
+    >>> session_config(None, ["tcp/127.0.0.1:7447"], mode="client").get_json("mode")
+    '"client"'
+
     >>> session_config("http://x")
     Traceback (most recent call last):
     ...
@@ -81,6 +91,8 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
     """
     zenoh = require_zenoh()
     connect = [_check_endpoint(c) for c in connect]
+    if mode not in MODES:
+        raise InputError(f"a Zenoh session is a peer, client or router, not {mode!r}")
     if config_file is not None:
         if not Path(config_file).is_file():
             raise InputError(f"--zenoh-config {config_file}: no such file")
@@ -92,7 +104,7 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
             raise InputError(f"--zenoh-config {config_file}: {why}") from None
     else:
         conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("peer"))
+        conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "false")
     if listen is not None:
@@ -104,8 +116,8 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
     return conf
 
 
-def open_session(listen: str | None, connect=(), config_file=None):
-    """An open Zenoh session (one clear line if the endpoint cannot be opened).
+def open_session(listen: str | None, connect=(), config_file=None, mode: str = "peer"):
+    """An open Zenoh session (``session_config``; one clear line if it cannot be opened).
 
     Examples
     --------
@@ -113,11 +125,39 @@ def open_session(listen: str | None, connect=(), config_file=None):
     >>> s.close()
     """
     zenoh = require_zenoh()
-    conf = session_config(listen, connect, config_file)
+    conf = session_config(listen, connect, config_file, mode)
     try:
         return zenoh.open(conf)
     except Exception as e:
-        raise InputError(f"cannot open a Zenoh session on {listen}: {e}") from None
+        where = listen if listen is not None else ", ".join(connect) or "no endpoint"
+        why = " ".join(str(e).split(" at /")[0].split())
+        raise InputError(f"cannot open a Zenoh {mode} session on {where}: {why}") from None
+
+
+def open_router(listen) -> object:
+    """A Zenoh router session listening on the endpoints ``listen`` (no scouting): robots,
+    ground stations and other routers that connect to it exchange through it (``polyform
+    router``; ``polyform swarm --router``).
+
+    Examples
+    --------
+    >>> r = open_router([f"tcp/127.0.0.1:{free_ports(1)[0]}"])
+    >>> r.close()
+    """
+    zenoh = require_zenoh()
+    listen = [_check_endpoint(e) for e in listen]
+    if not listen:
+        raise InputError("a router listens somewhere: give --listen tcp/HOST:PORT")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("router"))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    try:
+        return zenoh.open(conf)
+    except Exception as e:
+        why = " ".join(str(e).split(" at /")[0].split())
+        raise InputError(f"cannot start a Zenoh router on {', '.join(listen)}: {why}") from None
 
 
 def free_ports(count: int) -> list[int]:
@@ -260,9 +300,12 @@ class ZenohTransport(Transport):
     >>> t.close()
     """
 
-    def __init__(self, listen: str | None, connect=(), config_file=None) -> None:
+    def __init__(self, listen: str | None, connect=(), config_file=None,
+                 mode: str | None = None) -> None:
         self.zenoh = z = require_zenoh()
-        self.session = open_session(listen, connect, config_file)
+        if mode is None:  # listening nowhere and connecting: a client of that router (or peer)
+            mode = "client" if listen is None and connect and config_file is None else "peer"
+        self.session = open_session(listen, connect, config_file, mode)
         self._block, self._reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE
 
     def publisher(self, key, *, lossy=False):
