@@ -169,7 +169,7 @@ def router(
     listen = list(listen or ["tcp/127.0.0.1:7447"])
     session = open_router(listen)
     done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    before = signal.signal(signal.SIGTERM, lambda *_: done.set())
     sys.stderr.write(f"router: listening on {', '.join(listen)} (Ctrl-C to stop)\n")
     sys.stderr.flush()
     try:
@@ -178,6 +178,7 @@ def router(
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGTERM, before)
         session.close()
     sys.stderr.write("router: stopped\n")
 
