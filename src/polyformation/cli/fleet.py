@@ -210,9 +210,8 @@ def swarm(
                                        "(host 127.0.0.1; the live extra)"),
     ros2: Optional[str] = ROS2,
     router: Optional[str] = typer.Option(None, help="the robots and the ground station are "
-                                         "clients of this Zenoh router (tcp/HOST:PORT; "
-                                         "--router alone: one started here on loopback) "
-                                         "instead of a mesh of peers"),
+                                         "clients of this Zenoh router (tcp/HOST:PORT; alone:"
+                                         " one started here) instead of a mesh of peers"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),

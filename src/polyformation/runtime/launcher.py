@@ -414,13 +414,13 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
               progress=None, on_start=None, transport: str = "zenoh",
-              robot_args: dict | None = None, ros2: str | None = None,
-              router: str | None = None) -> SwarmResult:
+              robot_args: dict | None = None, ros2=None, router=None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
-    robot a thread of this process, the same robot program, in lockstep).
-
+    robot a thread of this process, the same robot program, in lockstep). ``router``: the
+    robots and the ground station are clients of a Zenoh router, this endpoint's (``""``: one
+    the launcher starts on loopback), instead of a mesh of peers.
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
@@ -428,9 +428,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     over Zenoh), for tools and tests that join the swarm from outside. ``robot_args``: more
     of ``polyform robot``'s options for some robots (id -> list), e.g. ``--record``.
     ``ros2``: a namespace: the ground station publishes every robot's pose and the counts as
-    ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``). ``router``: the
-    robots and the ground station are clients of a Zenoh router, this endpoint's (``""``: one
-    the launcher starts on loopback), instead of a mesh of peers.
+    ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``).
 
     Raises
     ------
