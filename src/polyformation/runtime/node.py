@@ -114,8 +114,9 @@ class RobotNode(RobotProtocol, Joining):
             self.bus = ZenohTransport(cfg.listen, cfg.connect, cfg.zenoh_config)
         b = self.bus
         # a neighbour that stops reading must not stop this robot: what cannot be sent is
-        # dropped (and asked for again by the neighbour, from this robot's recent history)
-        self.pub = b.publisher(keys.robot(self.id), lossy=True)
+        # dropped (asked for again from this robot's recent history); a router's client sends
+        # reliably: a router drops under load, and every drop costs a query through it
+        self.pub = b.publisher(keys.robot(self.id), lossy=getattr(b, "mode", "peer") != "client")
         self.rep = b.publisher(keys.report)
         self.subs = [b.subscribe(keys.control, lambda p: self._event_in(("control", None, p))),
                      b.subscribe(keys.join(self.id), lambda p: self._event_in(("join", None, p))),

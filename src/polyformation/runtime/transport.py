@@ -305,6 +305,7 @@ class ZenohTransport(Transport):
         self.zenoh = z = require_zenoh()
         if mode is None:  # listening nowhere and connecting: a client of that router (or peer)
             mode = "client" if listen is None and connect and config_file is None else "peer"
+        self.mode = mode
         self.session = open_session(listen, connect, config_file, mode)
         self._block, self._reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE
 
