@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .encode import POINT, CloudEncoder, SceneEncoder, packed
+from .encode import CloudEncoder, SceneEncoder, packed
 from .view import ring_roles
 
 __all__ = ["Channels", "vertex_errors"]
@@ -25,6 +25,11 @@ SETPOINT_COLOUR, FLOWN_COLOUR = (0.55, 0.75, 1.0, 0.6), (0.1, 0.1, 0.4, 1.0)
 
 def _ns(t: float) -> int:
     return int(round(t * 1e9))
+
+
+def _ns_all(t) -> np.ndarray:
+    """``_ns`` of each of the times ``t`` (NumPy rounds halves to even, as Python does)."""
+    return np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
 
 
 def _stamp(m, ns: int):
@@ -106,7 +111,6 @@ class Channels:
         self._since_scene, self._scene_ring = SCENE_EVERY, None
         self._ring_key, self._given, self._ring_now = (None,) * 3, (None,) * 4, None
         self._ring_text = ('', '')
-        self._packed: dict = {}
         self._rgba: dict = {}
 
     def _log(self, channel, msg, ns: int) -> None:
@@ -187,17 +191,7 @@ class Channels:
         """A point cloud at ``t`` [s]: positions ``(n, 2)`` or ``(n, 3)``, colours ``rgba``
         (uint8, one per point or one for all), packed as ``POINT``."""
         ns = _ns(t)
-        xyz = np.ascontiguousarray(xyz, dtype="<f8")
-        n, k = xyz.shape
-        key = (channel.topic(), n, k)
-        raw, colours = self._packed.get(key, (None, None))
-        if raw is None:  # (a buffer per channel and shape, z zero for a 2-D cloud)
-            raw = np.zeros((n, POINT.itemsize), dtype=np.uint8)
-        if colours is not rgba:  # (the colours change with the ring: seldom)
-            raw[:, 24:] = rgba
-        self._packed[key] = (raw, rgba)
-        raw[:, :8 * k] = xyz.view(np.uint8).reshape(n, 8 * k)
-        self._log(channel, self.cloud.encode(ns, raw.tobytes()), ns)
+        self._log(channel, self.cloud.encode(ns, packed(xyz, rgba).tobytes()), ns)
 
     def robot_clouds(self, t, q, rings, gone) -> list:
         """The ``/robots`` messages of frames at times ``t`` ``(T,)`` [s], encoded at once:
@@ -216,14 +210,14 @@ class Channels:
             if key not in colours:
                 colours[key] = self._colours(held[2], g, q.shape[1])
             rgba[k] = colours[key]
-        ns = np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)  # (as _ns)
+        ns = _ns_all(t)
         return self.cloud.encode_all(ns, packed(q, rgba))
 
     def clouds(self, channel, t, xyz, rgba) -> None:
         """Point clouds at times ``t`` ``(T,)`` [s], positions ``(T, n, 3)``, in one colour
         ``rgba`` (0..1): packed at once (a flight's setpoints)."""
         raw = packed(xyz, np.round(np.asarray(rgba) * 255).astype(np.uint8))
-        ns = np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)  # (as _ns)
+        ns = _ns_all(t)
         log = channel.log
         for k, msg in zip(ns.tolist(), self.cloud.encode_all(ns, raw)):
             log(msg, log_time=k)
