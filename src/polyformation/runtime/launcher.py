@@ -245,7 +245,7 @@ class _Launcher:
         for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
             self._spawn(self._config(rid, eps[self.n + j],
                                      up + [e for e in eps[:self.n + j] if e], x))
-        self.endpoints = eps + up if me is not None else up if self.hub is None else []
+        self.endpoints = eps + up if me is not None else up
 
     def _announce(self, kind: str, step: int) -> None:
         payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
