@@ -578,3 +578,26 @@ def test_a_swarm_through_a_router_equals_polyform_run_and_repairs_a_kill():
     finally:
         p.send_signal(signal.SIGTERM)
         assert p.wait(10) == 0
+
+
+def test_an_endpoint_off_loopback_needs_a_key_or_a_zenoh_configuration(capsys, tmp_path):
+    """Off loopback, a robot or a swarm's router is refused unless every message is signed
+    (--key) or the Zenoh configuration file secures the link; one line naming the endpoint."""
+    for args in (["robot", "triangle-7", "--swarm", "x", "--id", "0", "--connect",
+                  "tcp/10.1.2.3:7447"],
+                 ["robot", "triangle-7", "--swarm", "x", "--id", "0", "--endpoint",
+                  "tcp/[fd00::2]:7447"],
+                 ["swarm", "triangle-7", "--router", "tcp/192.168.7.1:7447", "-q"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and " is off loopback: give --key FILE" in err, err
+    from polyformation.errors import InputError
+    from polyformation.runtime.transport import require_secured
+
+    key = tmp_path / "k"
+    key.write_bytes(b"0123456789abcdef")
+    require_secured(["tcp/10.1.2.3:7447"], key, None)  # signed: allowed
+    require_secured(["tcp/10.1.2.3:7447"], None, tmp_path / "tls.json5")
+    require_secured(["tcp/127.0.0.5:1", "tcp/[::1]:2", "tcp/localhost:3", None], None, None)
+    with pytest.raises(InputError, match="tcp/8.8.8.8:7447 is off loopback"):
+        require_secured(["tcp/127.0.0.1:1", "tcp/8.8.8.8:7447"], None, None)

@@ -66,6 +66,7 @@ def robot(
     """One robot: the robot program in its own process, talking to its two ring neighbours over
     Zenoh (normally started by `polyform swarm`)."""
     from ..runtime.node import NodeConfig, RobotNode, die_with_parent
+    from ..runtime.transport import require_secured
     from ..runtime.wire import read_key
 
     die_with_parent()
@@ -76,6 +77,7 @@ def robot(
     if startup_timeout is not None and not startup_timeout > 0:
         raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
     due = _join_due(join_due)
+    require_secured([endpoint, *(connect or [])], key, zenoh_config)
     if log_dir is not None:
         check_writable(log_dir)
     cfg = NodeConfig(swarm=swarm, robot=robot_id, scenario=_load_any_scenario(scenario),

@@ -41,7 +41,7 @@ from .node import NodeConfig
 from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
     _plain_result
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
-    open_router, require_zenoh
+    open_router, require_secured, require_zenoh
 from ..sim.simulation import scenario_checks
 from .watch import BusWatch
 from .capacity import check_capacity
@@ -451,7 +451,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults, force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
-                     router)
+                     router, key_file)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
     spec = _spec(scenario, sc, log_dir)
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
@@ -516,13 +516,14 @@ def _check_ros2(ros2: str | None, kind) -> str | None:
     return ready(ros2)
 
 
-def _check_transport(kind, robots: int, rate, zenoh_config, router=None) -> None:
+def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=None) -> None:
     """Whether this transport can run these robots so (one line if not)."""
     if kind.processes:
         check_capacity(robots)
         require_zenoh()
         if router is not None and zenoh_config is not None:
             raise InputError("--router and --zenoh-config: give the router in the file")
+        require_secured([router], key, zenoh_config)
         return
     for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config),
                         ("--router", router)):

@@ -34,8 +34,8 @@ from typing import Callable, Iterable
 from ..errors import InputError
 from ..model.registry import Registry, Variant
 
-__all__ = ["require_zenoh", "session_config", "open_session", "open_router", "free_ports", "Keys",
-           "Mailbox", "LOOPBACK", "Transport", "ZenohTransport", "TRANSPORTS", "TransportKind"]
+__all__ = ["require_zenoh", "session_config", "open_session", "open_router", "require_secured",
+           "free_ports", "Keys", "Mailbox", "LOOPBACK", "Transport", "ZenohTransport", "TRANSPORTS", "TransportKind"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -132,6 +132,36 @@ def open_session(listen: str | None, connect=(), config_file=None, mode: str = "
         where = listen if listen is not None else ", ".join(connect) or "no endpoint"
         why = " ".join(str(e).split(" at /")[0].split())
         raise InputError(f"cannot open a Zenoh {mode} session on {where}: {why}") from None
+
+
+def require_secured(endpoints, key, config_file) -> None:
+    """Refuse an endpoint off loopback unless every message is signed (``--key``) or the
+    Zenoh configuration file says how the link is secured (``--zenoh-config``: TLS,
+    authentication): one line naming the endpoint.
+
+    Examples
+    --------
+    >>> require_secured(["tcp/127.0.0.1:7447", None, "tcp/localhost:7448"], None, None)
+    >>> require_secured(["tcp/10.0.0.2:7447"], None, None)
+    Traceback (most recent call last):
+    ...
+    polyformation.errors.InputError: tcp/10.0.0.2:7447 is off loopback: give --key FILE (HMAC on every message) or --zenoh-config FILE (TLS)
+    """
+    import ipaddress
+
+    if key is not None or config_file is not None:
+        return
+    for e in endpoints:
+        if not e:
+            continue
+        host = _check_endpoint(e).split("/", 1)[1].rpartition(":")[0].strip("[]")
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = host == "localhost"
+        if not loopback:
+            raise InputError(f"{e} is off loopback: give --key FILE (HMAC on every message) "
+                             "or --zenoh-config FILE (TLS)")
 
 
 def open_router(listen) -> object:
