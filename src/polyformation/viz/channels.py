@@ -221,7 +221,7 @@ class Channels:
         log = channel.log
         for k, msg in zip(ns.tolist(), self.cloud.encode_all(ns, raw)):
             log(msg, log_time=k)
-        if raw.shape[0]:
+        if raw.shape[0] and self.keep_latest:
             self.latest[channel.topic()] = (channel, msg, k)
 
     def scene_now(self, t: float, q, order, target) -> None:
