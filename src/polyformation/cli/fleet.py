@@ -159,6 +159,9 @@ def router(
     listen: Optional[list[str]] = typer.Option(None, "--listen", help="listen here "
                                                "(tcp/HOST:PORT, repeat; default "
                                                "tcp/127.0.0.1:7447)"),
+    connect: Optional[list[str]] = typer.Option(None, "--connect", help="link to the router "
+                                                "at this endpoint (repeat): robots of both "
+                                                "find each other"),
 ) -> None:
     """A Zenoh router: robots and ground stations that connect to it, on this host or others,
     exchange through it (`polyform robot --connect`, `polyform swarm --router`). Runs until
@@ -169,10 +172,11 @@ def router(
     from ..runtime.transport import open_router
 
     listen = list(listen or ["tcp/127.0.0.1:7447"])
-    session = open_router(listen)
+    session = open_router(listen, list(connect or []))
     done = threading.Event()
     before = signal.signal(signal.SIGTERM, lambda *_: done.set())
-    sys.stderr.write(f"router: listening on {', '.join(listen)} (Ctrl-C to stop)\n")
+    linked = f", linked to {', '.join(connect)}" if connect else ""
+    sys.stderr.write(f"router: listening on {', '.join(listen)}{linked} (Ctrl-C to stop)\n")
     sys.stderr.flush()
     try:
         while not done.wait(0.2):
@@ -214,6 +218,9 @@ def swarm(
     router: Optional[str] = typer.Option(None, help="the robots and the ground station are "
                                          "clients of this Zenoh router (tcp/HOST:PORT; alone:"
                                          " one started here) instead of a mesh of peers"),
+    hosts: Optional[int] = typer.Option(None, "--hosts", help="run the robots on K simulated "
+                                        "hosts (network namespaces on a bridge; root), a "
+                                        "router on each, every message signed"),
     force: bool = typer.Option(False, help="run even if some chain is unstable"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -245,7 +252,7 @@ def swarm(
                             wait_timeout=wait_timeout, force=force,
                             progress=prog if view is None else view.progress(prog),
                             transport=TRANSPORTS.canonical(transport), ros2=ros2,
-                            router="" if router == "start" else router)
+                            router="" if router == "start" else router, hosts=hosts)
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)

@@ -196,7 +196,9 @@ def _print_swarm(s: dict) -> None:
     t = s["transport"]
     drops = sum(s["messages_dropped"].values())
     if t["middleware"] == "zenoh":
-        how = f"{s['processes']} processes over Zenoh ({t['mode']}, {t['endpoints']}, "
+        eps = t["endpoints"]
+        eps = ", ".join(eps) if isinstance(eps, list) else eps
+        how = f"{s['processes']} processes over Zenoh ({t['mode']}: {eps}; "
     else:
         started = s.get("threads") or s["robots"]  # (robots: those left at the end)
         how = f"{started} robots, {t['robots']}, over {t['middleware']} ("

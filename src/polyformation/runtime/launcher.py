@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -28,8 +29,6 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from ..errors import InputError
 from ..io.scenario import Scenario, load_scenario
@@ -41,10 +40,10 @@ from .node import NodeConfig
 from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
     _plain_result
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
-    open_router, require_secured, require_zenoh
+    open_router, require_zenoh
 from ..sim.simulation import scenario_checks
+from .swarm_setup import _check_ros2, _check_transport, _spec, _transport, equal_chains
 from .watch import BusWatch
-from .capacity import check_capacity
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
            "SwarmError"]
@@ -112,10 +111,12 @@ class _Launcher:
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
                  timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None,
-                 robot_args=None, ros2=None, router=None):
+                 robot_args=None, ros2=None, router=None, hosts=None):
         self.bare = bare
         # ``router``: None, a mesh of peers; "": a router of its own; an endpoint: that one
         self.router, self.router_session = router, None
+        # ``hosts``: K simulated hosts (network namespaces), a router on each
+        self.hosts, self.sim_hosts, self.routers = hosts, None, []
         self.robot_args = robot_args or {}
         self.ros2, self.bridge, self.stopping = ros2, None, False
         self.started_at = time.monotonic()
@@ -199,6 +200,8 @@ class _Launcher:
             self.procs[rid] = RobotThread(cfg, self.hub)
             return
         cmd = self._command(cfg)
+        if self.sim_hosts is not None:  # (``ip netns exec`` execs it: the same pid)
+            cmd = self.sim_hosts.prefix(self._host(rid)) + cmd
         env = {**os.environ, "POLYFORM_LAUNCHER_PID": str(os.getpid())}
         err = open(self.log_dir / f"robot-{rid}.stderr", "wb")
         self.procs[rid] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
@@ -206,12 +209,34 @@ class _Launcher:
                                            start_new_session=True)
         err.close()
 
+    def _host(self, rid: int) -> int:
+        """The simulated host of robot ``rid``: the ring cut into ``hosts`` segments (a
+        joiner on its predecessor's)."""
+        if rid >= self.n:
+            rid = self.joins[self.join_ids.index(rid)].robot
+        return rid * self.hosts // self.n
+
+    def _up(self, rid: int) -> list:
+        """Where robot ``rid`` connects first: its host's router, the router, or the
+        launcher (a mesh)."""
+        if self.sim_hosts is not None:
+            return [self.sim_hosts.router(self._host(rid))]
+        return [self.me] if self.me is not None else [self.router] if self.router else []
+
     def start(self) -> None:
         joins = self.joins
         count = self.n + len(joins)
+        self.me = None
         if self.hub is not None:
             eps, me = [None] * count, None
             self.bus = self.hub.transport()
+        elif self.hosts:  # every host its own router, its robots its clients
+            from .hosts import SimulatedHosts
+
+            self.sim_hosts = SimulatedHosts(self.hosts).open()
+            self.routers = self.sim_hosts.start_routers(self.log_dir)
+            eps, me, self.router = [None] * count, None, self.sim_hosts.router(0)
+            self.bus = ZenohTransport(None, [self.router], self.zenoh_config)
         elif self.router is not None:  # everyone a client of one router
             ep = self.router or f"tcp/{LOOPBACK}:{free_ports(1)[0]}"
             if not self.router:
@@ -222,6 +247,7 @@ class _Launcher:
             eps = [f"tcp/{LOOPBACK}:{p}" for p in free_ports(count + 1)]
             me = eps.pop()
             self.bus = ZenohTransport(me, [], self.zenoh_config)
+        self.me = me
         b = self.bus
         self.token = b.token(self.keys.alive("launcher"))
         self.sub = b.subscribe(self.keys.report, self.box.put)
@@ -239,13 +265,15 @@ class _Launcher:
             self.views.append(self.bridge)
         self.watch = (BusWatch(b, self.keys, self.sc, self.key, keep=False,
                                mission=bool(self.faults)) if self.views else None)
-        up = [me] if me is not None else [self.router] if self.router else []
         for i in range(self.n):
-            self._spawn(self._config(i, eps[i], up + [e for e in eps[:i] if e], None))
+            self._spawn(self._config(i, eps[i], self._up(i) + [e for e in eps[:i] if e], None))
         for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
             self._spawn(self._config(rid, eps[self.n + j],
-                                     up + [e for e in eps[:self.n + j] if e], x))
-        self.endpoints = eps + up if me is not None else up
+                                     self._up(rid) + [e for e in eps[:self.n + j] if e], x))
+        self.endpoints = (eps + [me] if me is not None else
+                          [self.sim_hosts.router(h) for h in range(self.hosts)]
+                          if self.sim_hosts is not None else [self.router] if self.router
+                          else [])
 
     def _announce(self, kind: str, step: int) -> None:
         payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
@@ -408,25 +436,46 @@ class _Launcher:
         if self.router_session is not None:
             self.router_session.close()
             self.router_session = None
+        self._stop_hosts()
+
+    def _stop_hosts(self) -> None:
+        """The hosts' routers ended, then the hosts removed."""
+        for p in self.routers:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.routers:
+            try:
+                p.wait(3.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.routers = []
+        if self.sim_hosts is not None:
+            self.sim_hosts.close()
+            self.sim_hosts = None
 
 
 def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps=None,
               key_file=None, zenoh_config=None, timeout: float = 600.0,
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
               progress=None, on_start=None, transport: str = "zenoh",
-              robot_args: dict | None = None, ros2=None, router=None) -> SwarmResult:
+              robot_args: dict | None = None, ros2=None, router=None,
+              hosts: int | None = None) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
     robot a thread of this process, the same robot program, in lockstep). ``router``: the
     robots and the ground station are clients of a Zenoh router, this endpoint's (``""``: one
-    the launcher starts on loopback), instead of a mesh of peers.
+    the launcher starts on loopback), instead of a mesh of peers. ``hosts``: the robots run
+    on that many simulated hosts (network namespaces, ``runtime.hosts``; root), a router on
+    each, every message between hosts signed (a key of the run's own unless ``key_file``).
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
-    Zenoh endpoints (the launcher's last), the robots' pids and the loopback hub (``None``
-    over Zenoh), for tools and tests that join the swarm from outside. ``robot_args``: more
-    of ``polyform robot``'s options for some robots (id -> list), e.g. ``--record``.
+    Zenoh endpoints (the launcher's last), the robots' pids, the hosts' routers' pids and
+    the loopback hub (``None`` over Zenoh), for tools and tests that join the swarm from
+    outside. ``robot_args``: more of ``polyform robot``'s options for some robots (id ->
+    list), e.g. ``--record``.
     ``ros2``: a namespace: the ground station publishes every robot's pose and the counts as
     ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``).
 
@@ -451,20 +500,25 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults, force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
-                     router, key_file)
+                     router, key_file, hosts, ring.n)
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
+    if hosts and key_file is None:  # off loopback: signed, under a key of the run's own
+        key_file = log_dir / "swarm.key"
+        key_file.write_text(secrets.token_hex(32))
     spec = _spec(scenario, sc, log_dir)
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
-                  transport=kind, robot_args=robot_args, ros2=ros2, router=router)
+                  transport=kind, robot_args=robot_args, ros2=ros2, router=router,
+                  hosts=hosts)
     t0 = time.time()
     try:
         L.start()
         if on_start is not None:
             on_start({"swarm": L.keys.swarm, "endpoints": list(L.endpoints),
-                      "pids": {i: p.pid for i, p in L.procs.items()}, "hub": L.hub})
+                      "pids": {i: p.pid for i, p in L.procs.items()}, "hub": L.hub,
+                      "routers": [p.pid for p in L.routers]})
         L.wait()
     finally:
         L.stop()
@@ -477,7 +531,8 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
             result = _plain_result(sc, ring, r_star, checks, logs, L.K)
         else:
             result = _mission_result(sc, ring, r_star, logs, L)
-        info = {"transport": _transport(kind, rate, zenoh_config, key_file, L.router),
+        info = {"transport": _transport(kind, rate, zenoh_config, key_file, L.router,
+                                        L.endpoints if hosts else None),
                 "processes": len(ids) if kind.processes else 0,
                 "threads": 0 if kind.processes else len(ids),
                 "pids": [L.procs[i].pid for i in ids] if kind.processes else [],
@@ -490,81 +545,6 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         return out
     finally:
         shutil.rmtree(log_dir, ignore_errors=True)
-
-
-def _spec(scenario, sc, log_dir: Path) -> str:
-    """What every robot is given as its scenario: the file's absolute path, a built-in name,
-    or the scenario written as JSON into the swarm's folder."""
-    spec = scenario if isinstance(scenario, str) else None
-    if spec is not None and Path(spec).exists():
-        spec = str(Path(spec).resolve())
-    if spec is None:
-        spec = str(log_dir / "scenario.json")
-        Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
-    return spec
-
-
-def _check_ros2(ros2: str | None, kind) -> str | None:
-    """``--ros2``'s namespace, checked (one line: a bad name, the extra missing, a transport
-    that is not Zenoh)."""
-    if ros2 is None:
-        return None
-    from .ros2 import ready
-
-    if not kind.processes:
-        raise InputError("--ros2 goes with --transport zenoh (ROS 2 speaks Zenoh)")
-    return ready(ros2)
-
-
-def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=None) -> None:
-    """Whether this transport can run these robots so (one line if not)."""
-    if kind.processes:
-        check_capacity(robots)
-        require_zenoh()
-        if router is not None and zenoh_config is not None:
-            raise InputError("--router and --zenoh-config: give the router in the file")
-        require_secured([router], key, zenoh_config)
-        return
-    for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config),
-                        ("--router", router)):
-        if given is not None:
-            raise InputError(f"{what} is not for --transport {kind.name} (its robots run in "
-                             "lockstep in this process)")
-
-
-def _transport(kind, rate, zenoh_config, key_file, router=None) -> dict:
-    if not kind.processes:
-        return {"middleware": kind.name, "robots": "threads of one process",
-                "time": "lockstep", "hmac": key_file is not None,
-                "serializer": "msgpack (msgspec)", "schema": wire.SCHEMA}
-    mode = "peer" if router is None else "client of the router"
-    return {"middleware": "zenoh", "mode": mode if zenoh_config is None else "config file",
-            "endpoints": "from the file" if zenoh_config else router or f"tcp/{LOOPBACK}",
-            "scouting": "off" if zenoh_config is None else "from the file",
-            "time": "lockstep" if not rate else f"rate {rate:g} Hz",
-            "hmac": key_file is not None, "serializer": "msgpack (msgspec)",
-            "schema": wire.SCHEMA}
-
-
-def equal_chains(robots: int, chains: int = 4, formation_steps: int = 2000, radius=3.0):
-    """A scenario of ``robots`` robots in ``chains`` equal chains on a regular polygon
-    (triangle-7's gains and spread): the rings of the swarm's tests and benchmarks.
-
-    Examples
-    --------
-    >>> equal_chains(20).ring().chain_sizes.tolist()
-    [5, 5, 5, 5]
-    """
-    from ..io.scenario import scenario_from_dict
-
-    data = load_scenario("triangle-7").model_dump(mode="json", exclude_none=True)
-    ang = np.arange(chains) * 2 * np.pi / chains
-    poly = np.c_[np.cos(ang), np.sin(ang)] * radius
-    data.update(name=f"ring-{robots}", robots=int(robots),
-                vertices=[j * robots // chains for j in range(chains)],
-                r_star=[list(poly[j] - poly[(j + 1) % chains]) for j in range(chains)])
-    data["formation"]["max_steps"] = int(formation_steps)
-    return scenario_from_dict(data, source=f"ring-{robots}")
 
 
 def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0,

@@ -164,10 +164,11 @@ def require_secured(endpoints, key, config_file) -> None:
                              "or --zenoh-config FILE (TLS)")
 
 
-def open_router(listen) -> object:
-    """A Zenoh router session listening on the endpoints ``listen`` (no scouting): robots,
-    ground stations and other routers that connect to it exchange through it (``polyform
-    router``; ``polyform swarm --router``).
+def open_router(listen, connect=()) -> object:
+    """A Zenoh router session listening on the endpoints ``listen`` and linked to the routers
+    at ``connect`` (no scouting): robots, ground stations and other routers that connect to
+    it exchange through it (``polyform router``; ``polyform swarm --router`` and
+    ``--hosts``).
 
     Examples
     --------
@@ -183,6 +184,9 @@ def open_router(listen) -> object:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints",
+                          json.dumps([_check_endpoint(e) for e in connect]))
     try:
         return zenoh.open(conf)
     except Exception as e:

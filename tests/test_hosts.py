@@ -1,0 +1,123 @@
+"""A swarm across simulated hosts: network namespaces on a bridge, made and removed by the
+test itself (root and iproute2; without them the tests that make hosts are skipped with the
+reason), a Zenoh router on each host, its robots its clients, the routers linked. Every
+message between hosts crosses the bridge, to the namespaces' own addresses only. No
+namespace, bridge or process is left behind, also when a run fails."""
+
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("zenoh")
+pytest.importorskip("msgspec")
+
+from polyformation.cli import main  # noqa: E402
+from polyformation.io.scenario import load_scenario  # noqa: E402
+from polyformation.runtime.hosts import SimulatedHosts, hosts_available  # noqa: E402
+from polyformation.runtime.launcher import SwarmError, parse_fault, run_swarm  # noqa: E402
+
+from test_swarm import TIMEOUT, _recovered, assert_equals_simulation, ring_scenario  # noqa: E402
+
+WHY = hosts_available()
+needs_hosts = pytest.mark.skipif(WHY is not None, reason=str(WHY))
+
+
+def _ours() -> list[str]:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return [ln.split()[0] for ln in out.splitlines()
+            if ln.startswith(f"polyform-{os.getpid()}-")]
+
+
+def _bridges() -> list[str]:
+    out = subprocess.run(["ip", "-o", "link", "show", "type", "bridge"], capture_output=True,
+                         text=True).stdout
+    return [ln.split(":")[1].strip() for ln in out.splitlines()
+            if ln.split(":")[1].strip().startswith("pf")]
+
+
+@pytest.fixture
+def hosts_cleaned():
+    """Whatever a test leaves of its hosts is removed after it, and the test fails for it."""
+    before = set(_bridges())
+    yield
+    left, bridges = _ours(), sorted(set(_bridges()) - before)
+    for ns in left:
+        subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+    for br in bridges:
+        subprocess.run(["ip", "link", "delete", br], capture_output=True)
+    assert not left and not bridges, (left, bridges)
+
+
+@needs_hosts
+def test_simulated_hosts_reach_each_other_and_are_removed(hosts_cleaned):
+    with SimulatedHosts(2) as H:
+        assert len(_ours()) == 2 and H.bridge in _bridges()
+        # a listener on host 1 is reached from host 0, at host 1's own address
+        listen = subprocess.Popen(
+            [*H.prefix(1), sys.executable, "-c",
+             "import socket; s = socket.socket(); s.bind(('%s', 7999)); s.listen(); "
+             "print('up', flush=True); c, _ = s.accept(); c.sendall(b'hi')" % H.address(1)],
+            stdout=subprocess.PIPE, text=True)
+        try:
+            assert listen.stdout.readline() == "up\n"
+            got = subprocess.run(
+                [*H.prefix(0), sys.executable, "-c",
+                 "import socket; print(socket.create_connection(('%s', 7999), 5).recv(2))"
+                 % H.address(1)], capture_output=True, text=True, timeout=20)
+            assert got.stdout.strip() == "b'hi'", got.stderr
+        finally:
+            listen.kill()
+            listen.wait()
+        # this process reaches a host through the bridge; nothing else is on that subnet
+        with pytest.raises(OSError):
+            socket.create_connection((H.address(0), 7999), 0.5)
+    assert _ours() == [] and H.bridge not in _bridges()
+
+
+def test_hosts_refusals_are_one_line(capsys):
+    for args, says in ((["--hosts", "0"], "--hosts must be between 1 and the 7 robots"),
+                       (["--hosts", "8"], "--hosts must be between 1 and the 7 robots"),
+                       (["--hosts", "2", "--router"], "--hosts makes a router on every host"),
+                       (["--hosts", "2", "--transport", "loopback"],
+                        "--hosts is not for --transport loopback")):
+        assert main(["swarm", "triangle-7", "-q", *args]) == 2, args
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and says in err, err
+
+
+@needs_hosts
+@pytest.mark.slow
+def test_three_hosts_through_routers_equal_polyform_run_and_repair_a_kill(hosts_cleaned):
+    """triangle-7 on three hosts (robots 0-2, 3-4 and 5-6): lockstep equals the simulation;
+    a 12-robot ring on three hosts, robot 4 (host 1, beside host 0's robot 3) killed: its
+    neighbours, on two hosts, detect it through their routers and the ring recovers."""
+    res = run_swarm("triangle-7", hosts=3, timeout=TIMEOUT)
+    s = assert_equals_simulation(res, load_scenario("triangle-7"))
+    t = s["transport"]
+    assert t["hmac"] and t["mode"] == "client of its host's router (3 simulated hosts)"
+    assert [e.rsplit(".", 1)[1] for e in t["endpoints"]] == ["1:7447", "2:7447", "3:7447"]
+    assert _ours() == []
+    res = run_swarm(ring_scenario(12, 3, 800), hosts=3, timeout=TIMEOUT,
+                    faults=[parse_fault("kill", "4@250")])
+    s = res.summary()
+    _recovered(s)
+    (ev,) = s["events"]
+    assert ev["leave"] == 4 and ev["detected_by"] == [3, 5] and s["robots"] == 11
+
+
+@needs_hosts
+@pytest.mark.slow
+def test_a_failed_swarm_on_hosts_leaves_no_namespace_or_process(hosts_cleaned):
+    started = {}
+    with pytest.raises(SwarmError, match="robot 3 failed"):
+        run_swarm("triangle-7", hosts=2, timeout=TIMEOUT, robot_args={3: ["--rate", "-1"]},
+                  on_start=started.update)
+    assert _ours() == []
+    pids = [*started["pids"].values(), *started["routers"]]
+    assert len(pids) == 9
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
