@@ -33,7 +33,8 @@ import numpy as np
 
 from polyformation.io.scenario import load_scenario, scenario_from_dict
 from polyformation.sim.simulation import run_scenario
-from polyformation.runtime.launcher import equal_chains, parse_fault, run_bare_ring, run_swarm
+from polyformation.runtime.bare import run_bare_ring
+from polyformation.runtime.launcher import equal_chains, parse_fault, run_swarm
 
 
 def sizes_row(n: int, steps: int, repeat: int, router: str | None = None) -> dict:

@@ -79,6 +79,12 @@ def test_swarm_refuses_bad_input_in_one_line(capsys, tmp_path):
     refused("swarm", "triangle-7", "--kill", "99@5", fragment="robot 99 is not in the ring")
     refused("swarm", "triangle-7", "--kill", "0@5", "--kill", "1@5", "--kill", "2@5",
             "--kill", "3@5", "--kill", "4@6", fragment="at least 3 robots")
+    refused("swarm", "triangle-7", "--freeze", "3@150+x", fragment="ROBOT@STEP[+SECONDS]")
+    refused("swarm", "triangle-7", "--freeze", "3@150+0", fragment="0 < SECONDS < 3600")
+    refused("swarm", "triangle-7", "--silence", "0.1", fragment="--silence must be at least")
+    refused("swarm", "triangle-7", "--silence", "12", fragment="under --wait-timeout (10 s)")
+    refused("robot", "triangle-7", "--swarm", "s", "--id", "0", "--silence", "0",
+            fragment="--silence must be at least 0.5 s")
     refused("swarm", "triangle-7", "--rate", "0", fragment="--rate")
     refused("swarm", "triangle-7", "--rate", "10", "--lockstep", fragment="not both")
     short = tmp_path / "k"
@@ -114,7 +120,10 @@ def _recovered(s, tolerance=1e-3):
 
 
 @pytest.mark.slow
-def test_a_killed_robot_is_detected_by_both_neighbours_and_the_formation_recovers():
+def test_a_killed_or_frozen_robot_is_detected_by_both_neighbours_and_the_formation_recovers():
+    """A kill, and a freeze (SIGSTOP) detected by its silence: the same run to the last bit
+    in lockstep; the freeze seen within the silence limit + 50 ms, the swarm going on; the
+    frozen robot, woken after 3 s, leaves with one line (exit status 3)."""
     res = run_swarm("triangle-7", faults=[parse_fault("kill", "3@150")], timeout=TIMEOUT)
     s = res.summary()
     _recovered(s)
@@ -123,6 +132,19 @@ def test_a_killed_robot_is_detected_by_both_neighbours_and_the_formation_recover
     assert ev["instant"] >= 150 and ev["detected_after_ms"] is not None
     assert s["robots"] == 6
     assert [c["robots"] for c in s["chains"]] == [2, 2, 2]
+    frozen = run_swarm("triangle-7", faults=[parse_fault("freeze", "3@150+3")], silence=1.0,
+                       timeout=TIMEOUT)
+    f = frozen.summary()
+    (fe,) = f["events"]
+    assert fe["what"] == "robot 3 frozen (SIGSTOP)" and fe["detected_by"] == [2, 4]
+    # (the robot's word that it stops leaves 50 ms before it does)
+    assert max(fe["detected_after_ms"]) - 50 <= 1000 + 50, fe
+    np.testing.assert_array_equal(frozen.result.positions, res.result.positions)
+    assert f["final_vertex_error"] == s["final_vertex_error"]
+    end = frozen.logs[3]["end"]
+    assert end["status"] == 3 and end["why"].startswith("robot 3: silent for 3.") and \
+        end["why"].endswith("its neighbours close the ring without it; stopping")
+    assert [e["what"] for e in frozen.logs[3]["events"]][-2:] == ["frozen", "dropped"]
 
 
 @pytest.mark.slow

@@ -54,6 +54,10 @@ def robot(
     join_due: Optional[list[str]] = typer.Option(None, hidden=True, help="INSTANT:ID: robot "
                                                  "ID joins behind this one at INSTANT"),
     bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
+    freeze_at: Optional[int] = typer.Option(None, hidden=True, help="lockstep: stop this "
+                                            "process (SIGSTOP) before this instant"),
+    silence: float = typer.Option(2.0, help="the silence limit [s]: this robot silent that "
+                                  "long (a frozen process) is taken as gone by the others"),
     live: Optional[str] = typer.Option(None, help="serve the swarm to Foxglove as this robot "
                                        "hears it, on PORT or HOST:PORT (host 127.0.0.1; the "
                                        "live extra)"),
@@ -76,6 +80,9 @@ def robot(
         raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
     if startup_timeout is not None and not startup_timeout > 0:
         raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
+    if not 0.5 <= silence < wait_timeout:
+        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
+                         f"({wait_timeout:g} s), got {silence:g}")
     due = _join_due(join_due)
     require_secured([endpoint, *(connect or [])], key, zenoh_config)
     if log_dir is not None:
@@ -88,7 +95,7 @@ def robot(
                      start_at=start_at, formation_steps=max_steps, join_after=join_after,
                      join_at=join_at, wait_timeout=wait_timeout,
                      startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
-                     bare=bare)
+                     bare=bare, silence_s=silence, freeze_at=freeze_at)
     node = RobotNode(cfg)
     watching = _robot_watching(cfg, live, record, ros2)
     if watching is not None:  # (closed before the robot's session is)
@@ -198,6 +205,11 @@ def swarm(
     kill: Optional[list[str]] = typer.Option(None, help="ROBOT@STEP: SIGKILL that robot's "
                                              "process at instant STEP (counted from the start, "
                                              "as --crash; after the phase switch)"),
+    freeze: Optional[list[str]] = typer.Option(None, help="ROBOT@STEP[+SECONDS]: SIGSTOP "
+                                               "that robot's process at instant STEP (and "
+                                               "SIGCONT it SECONDS later)"),
+    silence: float = typer.Option(2.0, help="the silence limit [s]: a robot silent that long "
+                                  "(frozen) is taken as gone and repaired around"),
     join: Optional[list[str]] = typer.Option(None, help="AFTER@STEP: a new robot joins "
                                              "behind AFTER at instant STEP (from the start; "
                                              "after the phase switch)"),
@@ -240,6 +252,7 @@ def swarm(
         read_key(key)
     _check_outputs(out, record)
     faults = ([parse_fault("kill", k) for k in kill or []]
+              + [parse_fault("freeze", f) for f in freeze or []]
               + [parse_fault("join", j) for j in join or []])
     sc = _load_any_scenario(scenario)
     est_steps, form_steps = expected_steps(sc)
@@ -252,7 +265,8 @@ def swarm(
                             wait_timeout=wait_timeout, force=force,
                             progress=prog if view is None else view.progress(prog),
                             transport=TRANSPORTS.canonical(transport), ros2=ros2,
-                            router="" if router == "start" else router, hosts=hosts)
+                            router="" if router == "start" else router, hosts=hosts,
+                            silence=silence)
     except SwarmError as e:
         sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
         raise typer.Exit(1)

@@ -40,13 +40,12 @@ from .node import NodeConfig
 from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
     _plain_result
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
-    open_router, require_zenoh
+    open_router
 from ..sim.simulation import scenario_checks
 from .swarm_setup import _check_ros2, _check_transport, _spec, _transport, equal_chains
 from .watch import BusWatch
 
-__all__ = ["Fault", "parse_fault", "run_swarm", "run_bare_ring", "equal_chains", "SwarmResult",
-           "SwarmError"]
+__all__ = ["Fault", "parse_fault", "run_swarm", "equal_chains", "SwarmResult", "SwarmError"]
 
 #: Instants of lead the launcher gives a rate-driven swarm for the phase switch.
 RATE_LEAD = 3
@@ -63,13 +62,15 @@ class SwarmError(RuntimeError):
 
 @dataclass(frozen=True)
 class Fault:
-    """``--kill ROBOT@STEP`` or ``--join AFTER@STEP``. STEP is an instant counted from the
-    start (instant 0 is the first of the estimation phase), as ``run --crash`` counts; it must
-    come after the phase switch."""
+    """``--kill ROBOT@STEP``, ``--freeze ROBOT@STEP[+SECONDS]`` or ``--join AFTER@STEP``.
+    STEP is an instant counted from the start (instant 0 is the first of the estimation
+    phase), as ``run --crash`` counts; it must come after the phase switch. ``wake``: a frozen
+    robot is woken (``SIGCONT``) that many seconds after it froze."""
 
     kind: str
     robot: int
     step: int
+    wake: float | None = None
 
 
 def parse_fault(kind: str, text: str) -> Fault:
@@ -78,16 +79,22 @@ def parse_fault(kind: str, text: str) -> Fault:
     Examples
     --------
     >>> parse_fault("kill", "3@200")
-    Fault(kind='kill', robot=3, step=200)
+    Fault(kind='kill', robot=3, step=200, wake=None)
+    >>> parse_fault("freeze", "3@200+4.5").wake
+    4.5
     """
     robot, at, step = text.partition("@")
+    form = "ROBOT@STEP[+SECONDS]" if kind == "freeze" else "ROBOT@STEP"
+    step, plus, wake = step.partition("+") if kind == "freeze" else (step, "", "")
     try:
         r, s = int(robot), int(step)
+        w = float(wake) if plus else None
     except ValueError:
-        raise InputError(f"--{kind} must be ROBOT@STEP with integers, got {text!r}") from None
-    if not at or r < 0 or s < 0:
-        raise InputError(f"--{kind} must be ROBOT@STEP with ROBOT, STEP >= 0, got {text!r}")
-    return Fault(kind, r, s)
+        raise InputError(f"--{kind} must be {form} with integers, got {text!r}") from None
+    if not at or r < 0 or s < 0 or (w is not None and not 0 < w < 3600):
+        raise InputError(f"--{kind} must be {form} with ROBOT, STEP >= 0 (and 0 < SECONDS < "
+                         f"3600), got {text!r}")
+    return Fault(kind, r, s, w)
 
 
 def _check(sc: Scenario, faults, force: bool):
@@ -99,7 +106,7 @@ def _check(sc: Scenario, faults, force: bool):
     checks = scenario_checks(sc)
     if not force:
         require_stable(ring, checks)
-    events = [{"step": x.step, "leave": x.robot} if x.kind == "kill" else
+    events = [{"step": x.step, "leave": x.robot} if x.kind in ("kill", "freeze") else
               {"step": x.step, "join": {"after": x.robot, "position": [0.0, 0.0]}}
               for x in faults]
     check_events(ring, r_star, events)  # an impossible kill or join: one line, up front
@@ -111,12 +118,13 @@ class _Launcher:
 
     def __init__(self, sc, spec, *, rate, faults, formation_steps, key_file, zenoh_config,
                  timeout, wait_timeout, name, log_dir, progress, bare=False, transport=None,
-                 robot_args=None, ros2=None, router=None, hosts=None):
+                 robot_args=None, ros2=None, router=None, hosts=None, silence=None):
         self.bare = bare
         # ``router``: None, a mesh of peers; "": a router of its own; an endpoint: that one
         self.router, self.router_session = router, None
         # ``hosts``: K simulated hosts (network namespaces), a router on each
         self.hosts, self.sim_hosts, self.routers = hosts, None, []
+        self.silence, self.frozen = silence, {}  # frozen: id -> {"t", "seen_instant", ...}
         self.robot_args = robot_args or {}
         self.ros2, self.bridge, self.stopping = ros2, None, False
         self.started_at = time.monotonic()
@@ -151,10 +159,10 @@ class _Launcher:
     # --- robots
     def _config(self, rid: int, endpoint, connect, join: Fault | None) -> NodeConfig:
         """What robot ``rid`` is told (a process gets it as its command line)."""
-        halt, due = None, ()
+        halt, due, freeze = None, (), None
         if not self.rate:  # lockstep: every fault takes effect at exactly its instant
-            halt = next((x.step for x in self.faults if x.kind == "kill" and x.robot == rid),
-                        None)
+            halt, freeze = (next((x.step for x in self.faults if x.kind == kind and
+                                  x.robot == rid), None) for kind in ("kill", "freeze"))
             due = tuple((x.step, jid) for x, jid in zip(self.joins, self.join_ids)
                         if x.robot == rid)
         return NodeConfig(
@@ -163,7 +171,8 @@ class _Launcher:
             log_dir=str(self.log_dir), rate_hz=self.rate, formation_steps=self.formation_steps,
             join_after=None if join is None else join.robot,
             join_at=0 if join is None else join.step, wait_timeout=self.wait_timeout,
-            startup_timeout=self.startup_timeout, halt_at=halt, join_due=due, bare=self.bare)
+            startup_timeout=self.startup_timeout, halt_at=halt, join_due=due, bare=self.bare,
+            silence_s=self.silence, freeze_at=freeze)
 
     def _command(self, cfg: NodeConfig) -> list[str]:
         """``polyform robot``'s command line for ``cfg``."""
@@ -175,6 +184,10 @@ class _Launcher:
             cmd += ["--endpoint", cfg.listen]
         if cfg.halt_at is not None:
             cmd += ["--halt-at", str(cfg.halt_at)]
+        if cfg.freeze_at is not None:
+            cmd += ["--freeze-at", str(cfg.freeze_at)]
+        if cfg.silence_s is not None:
+            cmd += ["--silence", str(cfg.silence_s)]
         for at, jid in cfg.join_due:
             cmd += ["--join-due", f"{at}:{jid}"]
         for c in cfg.connect:
@@ -307,6 +320,8 @@ class _Launcher:
                         self._too_early(early[0], K)
             elif msg.kind == "halted":
                 self._halted(msg.sender, msg.step)
+            elif msg.kind == "frozen" and msg.sender not in self.frozen:
+                self._froze(msg.sender, msg.step, msg.t)
             elif msg.kind == "early" and msg.sender in self.join_ids:
                 self._too_early(self.joins[self.join_ids.index(msg.sender)], self.K)
 
@@ -327,18 +342,37 @@ class _Launcher:
         self.procs[rid].kill()  # SIGKILL
         self.killed[rid] = {"t": time.time(), "seen_instant": k}
 
+    def _froze(self, rid: int, k: int, t: float) -> None:
+        """Robot ``rid`` stopped itself (lockstep) or was stopped before instant ``k``."""
+        if self.K is None or k <= self.K:
+            self._too_early(next(x for x in self.faults if x.kind == "freeze" and
+                                 x.robot == rid), self.K)
+        wake = next(x.wake for x in self.faults if x.kind == "freeze" and x.robot == rid)
+        self.frozen[rid] = {"t": t, "seen_instant": k, "wake": wake, "woken": None}
+
     def _kills(self) -> None:
-        """On the wall clock: kill each robot whose kill is due, once its messages reach the
-        instant (in lockstep the robot halts at its instant itself, ``_halted``)."""
+        """On the wall clock: kill (or stop) each robot whose kill (or freeze) is due, once
+        its messages reach the instant (in lockstep the robot halts or stops at its instant
+        itself, ``_halted``, ``_froze``); and wake each frozen robot whose time has come."""
+        for rid, f in self.frozen.items():
+            if f["wake"] is not None and f["woken"] is None and \
+                    time.time() >= f["t"] + f["wake"]:
+                self.procs[rid].send_signal(signal.SIGCONT)
+                f["woken"] = time.time()
         if self.K is None or not self.rate:
             return
         for x in self.faults:
-            if x.kind != "kill" or x.robot in self.killed:
+            if x.kind not in ("kill", "freeze") or x.robot in self.killed or \
+                    x.robot in self.frozen:
                 continue
             seen = self._watching.setdefault(x.robot, [self._watch(x.robot), -1])
             if seen[1] >= x.step:
-                self.procs[x.robot].kill()
-                self.killed[x.robot] = {"t": time.time(), "seen_instant": seen[1]}
+                if x.kind == "kill":
+                    self.procs[x.robot].kill()
+                    self.killed[x.robot] = {"t": time.time(), "seen_instant": seen[1]}
+                else:
+                    self.procs[x.robot].send_signal(signal.SIGSTOP)
+                    self._froze(x.robot, seen[1] + 1, time.time())
 
     def _watch(self, rid: int):
         def seen(payload, rid=rid):
@@ -372,9 +406,12 @@ class _Launcher:
             if self.progress is not None and self._watching[anchor][1] > shown:
                 self.progress(self._watching[anchor][1] - shown)
                 shown = self._watching[anchor][1]
-            running = {i: p for i, p in self.procs.items() if p.poll() is None}
+            # a frozen robot is out of the run (once woken, it leaves of itself)
+            running = {i: p for i, p in self.procs.items() if p.poll() is None and
+                       (i not in self.frozen or self.frozen[i]["woken"])}
             failed = {i: p.returncode for i, p in self.procs.items()
-                      if p.returncode not in (None, 0) and i not in self.killed}
+                      if p.returncode not in (None, 0) and i not in self.killed
+                      and i not in self.frozen}
             if failed:
                 i, rc = sorted(failed.items())[0]
                 why = self._why(i) or f"exit status {rc}"
@@ -414,9 +451,9 @@ class _Launcher:
 
     def stop(self) -> None:
         """End every robot still running (SIGTERM, then SIGKILL) and the transport."""
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+        for i, p in self.procs.items():
+            if p.poll() is None:  # (a stopped process takes only SIGKILL at once)
+                p.send_signal(signal.SIGKILL if i in self.frozen else signal.SIGTERM)
         t_end = time.monotonic() + 3.0
         for p in self.procs.values():
             try:
@@ -460,7 +497,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
               wait_timeout: float = 10.0, name: str | None = None, force: bool = False,
               progress=None, on_start=None, transport: str = "zenoh",
               robot_args: dict | None = None, ros2=None, router=None,
-              hosts: int | None = None) -> SwarmResult:
+              hosts: int | None = None, silence: float = 2.0) -> SwarmResult:
     """Run a scenario with one process per robot (lockstep unless ``rate`` Hz is given).
 
     ``transport``: one of ``TRANSPORTS`` (``zenoh``: a process per robot; ``loopback``: every
@@ -469,6 +506,8 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     the launcher starts on loopback), instead of a mesh of peers. ``hosts``: the robots run
     on that many simulated hosts (network namespaces, ``runtime.hosts``; root), a router on
     each, every message between hosts signed (a key of the run's own unless ``key_file``).
+    ``silence``: the silence limit [s]: a robot silent that long (frozen) is taken as gone
+    and repaired around (the lease of its Zenoh session).
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
@@ -500,7 +539,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults, force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
-                     router, key_file, hosts, ring.n)
+                     router, key_file, hosts, ring.n, (silence, wait_timeout))
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
     if hosts and key_file is None:  # off loopback: signed, under a key of the run's own
         key_file = log_dir / "swarm.key"
@@ -511,7 +550,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
                   key_file=key_file, zenoh_config=zenoh_config, timeout=timeout,
                   wait_timeout=wait_timeout, name=name, log_dir=log_dir, progress=progress,
                   transport=kind, robot_args=robot_args, ros2=ros2, router=router,
-                  hosts=hosts)
+                  hosts=hosts, silence=silence)
     t0 = time.time()
     try:
         L.start()
@@ -543,37 +582,5 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         out = SwarmResult(result, info, executor=kind.executor)
         out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
         return out
-    finally:
-        shutil.rmtree(log_dir, ignore_errors=True)
-
-
-def run_bare_ring(robots: int, steps: int, *, zenoh_config=None, timeout: float = 600.0,
-                  router: str | None = None) -> dict:
-    """A bare lockstep ring of ``robots`` processes over the same Zenoh configuration (and
-    ``router``) and messages as a swarm, each forwarding a number: the yardstick of
-    ``benchmarks/bench_swarm.py``. Returns the runtime's counters (``rounds_per_s``, ...).
-
-    Examples
-    --------
-    >>> run_bare_ring(7, 1000)["processes"]  # doctest: +SKIP
-    7
-    """
-    require_zenoh()
-    sc = equal_chains(robots, 3)
-    log_dir = Path(tempfile.mkdtemp(prefix="polyform-bare-"))
-    spec = str(log_dir / "scenario.json")
-    Path(spec).write_text(json.dumps(sc.model_dump(mode="json", exclude_none=True)))
-    L = _Launcher(sc, spec, rate=None, faults=[], formation_steps=steps, key_file=None,
-                  zenoh_config=zenoh_config, timeout=timeout, wait_timeout=10.0,
-                  name=f"bare{os.getpid()}x{int(time.time() * 1e3) % 10**8}", log_dir=log_dir,
-                  progress=None, bare=True, router=router)
-    try:
-        L.start()
-        L.wait()
-    finally:
-        L.stop()
-    try:
-        logs = _gather(log_dir, list(L.procs))
-        return {"processes": len(L.procs), **_counters(logs)}
     finally:
         shutil.rmtree(log_dir, ignore_errors=True)

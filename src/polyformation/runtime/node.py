@@ -38,6 +38,7 @@ import numpy as np
 
 from ..interrupts import raise_interrupt
 from . import wire
+from .node_freeze import Freezing
 from .node_join import Joining
 from .protocol import RobotProtocol, _Abort, _Neighbour, phase_params
 from .transport import Mailbox, Transport, ZenohTransport
@@ -80,13 +81,17 @@ class NodeConfig:
     #: there for it (lockstep)
     join_due: tuple = ()
     bare: bool = False
+    #: the silence limit [s]: the lease of this robot's session (``runtime.node_freeze``)
+    silence_s: float | None = None
+    #: lockstep: stop this process (``SIGSTOP``) before it sends this instant
+    freeze_at: int | None = None
 
     @property
     def startup_s(self) -> float:
         return self.wait_timeout if self.startup_timeout is None else self.startup_timeout
 
 
-class RobotNode(RobotProtocol, Joining):
+class RobotNode(RobotProtocol, Joining, Freezing):
     """One robot process (``run`` returns its exit status)."""
 
     def __init__(self, cfg: NodeConfig, transport: Transport | None = None) -> None:
@@ -111,7 +116,8 @@ class RobotNode(RobotProtocol, Joining):
     def _open(self) -> None:
         cfg, keys = self.cfg, self.keys
         if self.bus is None:
-            self.bus = ZenohTransport(cfg.listen, cfg.connect, cfg.zenoh_config)
+            self.bus = ZenohTransport(cfg.listen, cfg.connect, cfg.zenoh_config,
+                                      lease_s=cfg.silence_s)
         b = self.bus
         # a neighbour that stops reading must not stop this robot: what cannot be sent is
         # dropped (asked for again from this robot's recent history); a router's client sends
@@ -155,10 +161,6 @@ class RobotNode(RobotProtocol, Joining):
         robot on a thread of the launcher's own, ``runtime.loopback``)."""
         self.killed = True
         self._event_in(("launcher", None, None))
-
-    def _tick(self) -> None:
-        while not self._closing.wait(0.25):
-            self._poke_now()
 
     def _launcher(self, up: bool) -> None:
         if not up:
@@ -223,7 +225,9 @@ class RobotNode(RobotProtocol, Joining):
         self._drain()
 
     def _events(self, timeout: float) -> bool:
+        self._check_awake()
         items = self.box.take(timeout)
+        self._check_awake()  # (a process woken after its neighbours let it go)
         for kind, rid, data in items:
             if kind == "msg":
                 self._take_state(rid, data)
@@ -323,23 +327,9 @@ class RobotNode(RobotProtocol, Joining):
 
     # --- the loops
 
-    def _halt(self, k: int) -> None:
-        """A kill in lockstep: take no part in instant ``k`` or later; tell the launcher and
-        wait for its ``SIGKILL``."""
-        self._report("halted", k)
-        self._event(what="halted", instant=k)
-        t0 = time.monotonic()
-        while not self.launcher_gone:
-            if time.monotonic() - t0 > self.cfg.wait_timeout:
-                raise _Abort(f"robot {self.id}: halted at instant {k} and was not killed "
-                             f"within {self.cfg.wait_timeout:g} s")
-            self._pump(0.05)
-        raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
-
     def _lockstep(self) -> None:
         k = self.k
-        if k == self.cfg.halt_at:
-            self._halt(k)
+        self._fault_at(k)
         self._publish(k)
         first = k
         while True:
@@ -359,8 +349,7 @@ class RobotNode(RobotProtocol, Joining):
             self._started(k)
             if k >= self._end():
                 return self._log(k)
-            if k == self.cfg.halt_at:
-                self._halt(k)
+            self._fault_at(k)
             self._publish(k)
             self._pump(0)
 

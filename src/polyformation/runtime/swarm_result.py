@@ -276,13 +276,14 @@ def _mission_events(L, logs, dt: float) -> list[dict]:
     joins = iter(L.join_ids)
     how = "SIGKILL" if L.kind.processes else "its thread stopped"
     for x in L.faults:
-        if x.kind == "kill":
-            kill = L.killed.get(x.robot, {})
+        if x.kind in ("kill", "freeze"):
+            kill = (L.killed if x.kind == "kill" else L.frozen).get(x.robot, {})
             seen = [r for r in L.reports if r["kind"] == "fault" and r["value"] == x.robot]
             fault = kill.get("seen_instant", x.step)
             k = min([r["instant"] for r in seen], default=fault)
             out.append({"instant": int(k), "time": k * dt,
-                        "what": f"robot {x.robot} killed ({how})", "leave": x.robot,
+                        "what": f"robot {x.robot} killed ({how})" if x.kind == "kill" else
+                        f"robot {x.robot} frozen (SIGSTOP)", "leave": x.robot,
                         "fault_instant": int(fault),
                         "detected_by": sorted(r["robot"] for r in seen),
                         "detected_instants": sorted(r["instant"] for r in seen),

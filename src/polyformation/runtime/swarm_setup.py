@@ -42,8 +42,12 @@ def _check_ros2(ros2: str | None, kind) -> str | None:
 
 
 def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=None,
-                     hosts=None, ring_n: int = 0) -> None:
+                     hosts=None, ring_n: int = 0, silence=(None, None)) -> None:
     """Whether this transport can run these robots so (one line if not)."""
+    limit, wait = silence
+    if limit is not None and not 0.5 <= limit < wait:
+        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
+                         f"({wait:g} s), got {limit:g}")
     if kind.processes:
         check_capacity(robots)
         require_zenoh()

@@ -71,10 +71,13 @@ MODES = ("peer", "client", "router")
 
 
 def session_config(listen: str | None, connect=(), config_file: str | Path | None = None,
-                   mode: str = "peer"):
+                   mode: str = "peer", lease_s: float | None = None):
     """A Zenoh configuration: ``mode`` (``peer``; a ``client`` reaches the others only
     through the router it connects to; a ``router`` routes for its clients), no scouting,
-    the given endpoints (or the user's configuration file, plus the endpoints).
+    the given endpoints (or the user's configuration file, plus the endpoints). ``lease_s``:
+    the lease this session declares: a session silent that long (a frozen process) is taken
+    as gone by the others, its links closed and its liveliness tokens undeclared (Zenoh's
+    default: 10 s); it sends a keep-alive every quarter of it.
 
     Examples
     --------
@@ -113,10 +116,14 @@ def session_config(listen: str | None, connect=(), config_file: str | Path | Non
         conf.insert_json5("listen/endpoints", "[]")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if lease_s is not None:
+        conf.insert_json5("transport/link/tx/lease", str(max(1, round(1e3 * lease_s))))
+        conf.insert_json5("transport/link/tx/keep_alive", "4")
     return conf
 
 
-def open_session(listen: str | None, connect=(), config_file=None, mode: str = "peer"):
+def open_session(listen: str | None, connect=(), config_file=None, mode: str = "peer",
+                 lease_s: float | None = None):
     """An open Zenoh session (``session_config``; one clear line if it cannot be opened).
 
     Examples
@@ -125,7 +132,7 @@ def open_session(listen: str | None, connect=(), config_file=None, mode: str = "
     >>> s.close()
     """
     zenoh = require_zenoh()
-    conf = session_config(listen, connect, config_file, mode)
+    conf = session_config(listen, connect, config_file, mode, lease_s)
     try:
         return zenoh.open(conf)
     except Exception as e:
@@ -335,12 +342,12 @@ class ZenohTransport(Transport):
     """
 
     def __init__(self, listen: str | None, connect=(), config_file=None,
-                 mode: str | None = None) -> None:
+                 mode: str | None = None, lease_s: float | None = None) -> None:
         self.zenoh = z = require_zenoh()
         if mode is None:  # listening nowhere and connecting: a client of that router (or peer)
             mode = "client" if listen is None and connect and config_file is None else "peer"
         self.mode = mode
-        self.session = open_session(listen, connect, config_file, mode)
+        self.session = open_session(listen, connect, config_file, mode, lease_s)
         self._block, self._reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE
 
     def publisher(self, key, *, lossy=False):

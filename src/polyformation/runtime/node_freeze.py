@@ -1,0 +1,100 @@
+"""A robot process that freezes, and one that finds it was frozen: the part of
+``runtime.node.RobotNode`` behind ``polyform swarm --freeze`` (and the halt before a
+lockstep kill, ``--kill``: both take effect at exactly their instant).
+
+A frozen process (``SIGSTOP``) sends nothing, not even Zenoh's keep-alives: once it has
+been silent for the *silence limit* (the lease its session declares, ``NodeConfig.silence_s``)
+the others' sessions close its links and its liveliness token vanishes, and its neighbours
+repair the ring around it as they do around a killed robot. A robot that wakes after that
+(``SIGCONT``) finds it was silent for 3/4 of the limit or more, from when the others may
+have closed its links (its watchdog, which ticks four times a second, did not tick), and
+ends with one line and exit status 3: its neighbours close the ring without it, and nothing
+it says is taken by them.
+
+Examples
+--------
+>>> from polyformation.runtime.node import RobotNode
+>>> issubclass(RobotNode, Freezing)
+True
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from .protocol import _Abort
+
+__all__ = ["Freezing"]
+
+#: How often a robot's watchdog ticks [s] (and pokes the robot awake).
+TICK_S = 0.25
+#: A session sends a keep-alive every quarter of its lease, so the others close its links
+#: from 3/4 of the lease after its last word: a robot silent that long leaves the ring.
+SILENT = 0.75
+
+
+class Freezing:
+    """``RobotNode``'s freezes and halts (it mixes this in): the node's ``cfg``,
+    ``_report``, ``_event``, ``_pump``, ``_poke_now`` and ``_closing``."""
+
+    _tick_at: float | None = None
+    _slept: float = 0.0
+
+    def _tick(self) -> None:
+        """The watchdog: poke the robot every ``TICK_S``; a tick that comes more than the
+        silence limit after the one before means the process was stopped."""
+        self._tick_at = time.monotonic()
+        while not self._closing.wait(TICK_S):
+            now = time.monotonic()
+            limit = self.cfg.silence_s
+            if limit and now - self._tick_at > SILENT * limit:
+                self._slept = max(self._slept, now - self._tick_at)
+            self._tick_at = now
+            self._poke_now()
+
+    def _check_awake(self) -> None:
+        """End (``_Abort``, one line) if this process was stopped past the silence limit:
+        seen by the watchdog, or the watchdog has not ticked for that long (it has not run
+        since the process woke)."""
+        limit = self.cfg.silence_s
+        if not limit or self._tick_at is None:
+            return
+        gap = max(self._slept, time.monotonic() - self._tick_at)
+        if gap > SILENT * limit:
+            self._slept = 0.0
+            self._tick_at = time.monotonic()
+            self._event(what="dropped", instant=self.k, silent_s=round(gap, 3))
+            raise _Abort(f"robot {self.id}: silent for {gap:.1f} s (its silence limit is "
+                         f"{limit:g} s): its neighbours close the ring without it; stopping")
+
+    def _fault_at(self, k: int) -> None:
+        """Lockstep faults that take effect at exactly instant ``k``: a halt (for a kill)
+        or a freeze."""
+        if k == self.cfg.halt_at:
+            self._halt(k)
+        if k == self.cfg.freeze_at:
+            self._freeze(k)
+
+    def _halt(self, k: int) -> None:
+        """A kill in lockstep: take no part in instant ``k`` or later; tell the launcher and
+        wait for its ``SIGKILL``."""
+        self._report("halted", k)
+        self._event(what="halted", instant=k)
+        t0 = time.monotonic()
+        while not self.launcher_gone:
+            if time.monotonic() - t0 > self.cfg.wait_timeout:
+                raise _Abort(f"robot {self.id}: halted at instant {k} and was not killed "
+                             f"within {self.cfg.wait_timeout:g} s")
+            self._pump(0.05)
+        raise _Abort(f"robot {self.id}: the launcher is gone; stopping")
+
+    def _freeze(self, k: int) -> None:
+        """Stop this process (``SIGSTOP``) before it sends instant ``k``, as ``kill -STOP``
+        would, once the launcher has heard so; it goes on only if woken (``SIGCONT``)."""
+        self._report("frozen", k, t=time.time())
+        self._event(what="frozen", instant=k)
+        time.sleep(0.05)  # (the report leaves before every thread stops)
+        os.kill(os.getpid(), signal.SIGSTOP)
+        self._check_awake()
