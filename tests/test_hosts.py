@@ -4,11 +4,13 @@ reason), a Zenoh router on each host, its robots its clients, the routers linked
 message between hosts crosses the bridge, to the namespaces' own addresses only. No
 namespace, bridge or process is left behind, also when a run fails."""
 
+import json
 import os
 import socket
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pytest.importorskip("zenoh")
@@ -121,3 +123,42 @@ def test_a_failed_swarm_on_hosts_leaves_no_namespace_or_process(hosts_cleaned):
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+@needs_hosts
+@pytest.mark.slow
+def test_robots_by_hand_on_three_hosts_and_a_ground_station_equal_polyform_run(
+        hosts_cleaned, tmp_path):
+    """As a user deploys: a ``polyform router`` on each of three hosts (linked), each robot
+    started by hand on its host as a client of that host's router, every message signed,
+    and ``polyform ground`` on this side of the bridge: its result files are
+    ``polyform run``'s to 1e-12."""
+    from test_ground import end_all, ground, start_by_hand
+
+    key = tmp_path / "swarm.key"
+    key.write_text("0123456789abcdef0123456789abcdef")
+    procs = []
+    with SimulatedHosts(3) as H:
+        try:
+            procs += H.start_routers(tmp_path)
+            g = ground("triangle-7", "lab3", [H.router(0)], out=tmp_path / "ground", key=key)
+            procs.append(g)
+            host = {i: i * 3 // 7 for i in range(7)}
+            robots = start_by_hand("triangle-7", "lab3", lambda i: H.router(host[i]), range(7),
+                                   prefix=lambda i: H.prefix(host[i]), key=key)
+            procs += robots.values()
+            out, err = g.communicate(timeout=TIMEOUT)
+            assert g.returncode == 0, err
+            s = json.loads(out)
+            assert s["processes"] == 7 and s["transport"]["hmac"]
+            for p in robots.values():
+                assert p.wait(30) == 0, p.stderr.read()
+        finally:
+            end_all(procs)
+    assert main(["run", "triangle-7", "-q", "--out", str(tmp_path / "run")]) == 0
+    ref = json.loads((tmp_path / "run" / "summary.json").read_text())
+    for k in ("chains", "estimation_steps", "formation_converged_step", "robots"):
+        assert s[k] == ref[k], k
+    a, b = (np.load(tmp_path / d / "result.npz") for d in ("ground", "run"))
+    for k in ("est.positions", "form.positions", "form.velocities", "est.estimate"):
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)

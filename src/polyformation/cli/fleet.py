@@ -54,6 +54,8 @@ def robot(
     join_due: Optional[list[str]] = typer.Option(None, hidden=True, help="INSTANT:ID: robot "
                                                  "ID joins behind this one at INSTANT"),
     bare: bool = typer.Option(False, hidden=True, help="bare ring for benchmarks"),
+    gathered: bool = typer.Option(False, hidden=True, help="the launcher reads --log-dir: "
+                                  "no hand-over to a ground station"),
     freeze_at: Optional[int] = typer.Option(None, hidden=True, help="lockstep: stop this "
                                             "process (SIGSTOP) before this instant"),
     silence: float = typer.Option(2.0, help="the silence limit [s]: this robot silent that "
@@ -74,15 +76,7 @@ def robot(
     from ..runtime.wire import read_key
 
     die_with_parent()
-    if rate is not None and not rate > 0:
-        raise InputError(f"--rate must be > 0, got {rate}")
-    if not wait_timeout > 0:
-        raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
-    if startup_timeout is not None and not startup_timeout > 0:
-        raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
-    if not 0.5 <= silence < wait_timeout:
-        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
-                         f"({wait_timeout:g} s), got {silence:g}")
+    _check_times(rate, wait_timeout, startup_timeout, silence)
     due = _join_due(join_due)
     require_secured([endpoint, *(connect or [])], key, zenoh_config)
     if log_dir is not None:
@@ -95,7 +89,8 @@ def robot(
                      start_at=start_at, formation_steps=max_steps, join_after=join_after,
                      join_at=join_at, wait_timeout=wait_timeout,
                      startup_timeout=startup_timeout, halt_at=halt_at, join_due=tuple(due),
-                     bare=bare, silence_s=silence, freeze_at=freeze_at)
+                     bare=bare, silence_s=silence, freeze_at=freeze_at,
+                     hand_over=not gathered)
     node = RobotNode(cfg)
     watching = _robot_watching(cfg, live, record, ros2)
     if watching is not None:  # (closed before the robot's session is)
@@ -106,6 +101,19 @@ def robot(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
+
+
+def _check_times(rate, wait_timeout: float, startup_timeout, silence: float) -> None:
+    """``robot``'s clocks, checked (one line each)."""
+    if rate is not None and not rate > 0:
+        raise InputError(f"--rate must be > 0, got {rate}")
+    if not wait_timeout > 0:
+        raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
+    if startup_timeout is not None and not startup_timeout > 0:
+        raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
+    if not 0.5 <= silence < wait_timeout:
+        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
+                         f"({wait_timeout:g} s), got {silence:g}")
 
 
 def _ros2_bridge(ros2: str | None, connect, wait: bool = False, only=None, session=None,
@@ -274,6 +282,11 @@ def swarm(
         if view is not None:  # (the counts and faults went out as the robots reported them)
             view.finish()
             view.close()
+    _swarm_output(res, scenario, out, record, json_out)
+
+
+def _swarm_output(res, scenario, out, record, json_out: bool) -> None:
+    """What ``swarm`` and ``ground`` write and print at the end."""
     summary = res.summary()
     written = res.save(out) if out is not None else []
     if record is not None:
@@ -287,6 +300,52 @@ def swarm(
     if written:
         print(f"wrote {len(written)} files" + (f" to {out}" if out is not None else "")
               + (f" (recording {record})" if record is not None else ""))
+
+
+@app.command()
+def ground(
+    scenario: str = typer.Argument(..., help="TOML file or built-in name (the robots' own)"),
+    swarm_name: str = typer.Option(..., "--swarm", help="the swarm's name (its Zenoh keys)"),
+    connect: Optional[list[str]] = typer.Option(None, help="the router the robots use "
+                                                "(tcp/HOST:PORT, repeat): the ground "
+                                                "station is its client"),
+    listen: Optional[str] = typer.Option(None, help="listen here too (a peer, not a client)"),
+    key: Optional[Path] = typer.Option(None, help="the swarm's shared key file (HMAC)"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration"),
+    rate: Optional[float] = typer.Option(None, help="the robots run on the wall clock at this "
+                                         "rate [Hz] (as their --rate): announce instant 0"),
+    timeout: float = typer.Option(600.0, help="give up after this long [s]"),
+    out: Optional[Path] = typer.Option(None, help="write the result files here"),
+    record: Optional[Path] = RECORD,
+    force: bool = typer.Option(False, help="run even if some chain is unstable"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress display"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """The ground station alone, for robots started by hand on any hosts (`polyform robot
+    --swarm NAME --id I --connect ENDPOINT`): the phase switch, and at the end every robot's
+    record gathered over the bus into the result, JSON and files of `polyform swarm`."""
+    from ..runtime.ground import run_ground
+    from ..runtime.launcher import SwarmError
+    from ..runtime.wire import read_key
+    from ..sim.simulation import expected_steps
+
+    if not connect and listen is None and zenoh_config is None:
+        raise InputError("give --connect ENDPOINT (the router the robots use), --listen or "
+                         "--zenoh-config")
+    if key is not None:
+        read_key(key)
+    _check_outputs(out, record)
+    sc = _load_any_scenario(scenario)
+    try:
+        with _progress(not quiet, f"ground station of {swarm_name} (the anchor's instant)",
+                       total=sum(expected_steps(sc)), unit="instants") as prog:
+            res = run_ground(scenario, swarm=swarm_name, connect=list(connect or []),
+                             listen=listen, key_file=key, zenoh_config=zenoh_config,
+                             rate=rate, timeout=timeout, force=force, progress=prog)
+    except SwarmError as e:
+        sys.stderr.write(f"polyform: swarm failed: {_one_line(e)}\n")
+        raise typer.Exit(1)
+    _swarm_output(res, scenario, out, record, json_out)
 
 
 FLIGHT_FILTER = typer.Option(None, "--filter/--no-filter", help="each drone's safety filter "

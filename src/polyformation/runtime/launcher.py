@@ -27,7 +27,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
@@ -37,12 +36,12 @@ from ..model.topology import check_events
 from . import wire
 from .loopback import LoopbackHub, RobotThread
 from .node import NodeConfig
-from .swarm_result import SwarmResult, _counters, _events, _gather, _mission_result, \
-    _plain_result
+from .swarm_result import SwarmResult, _gather, assemble
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
     open_router
 from ..sim.simulation import scenario_checks
-from .swarm_setup import _check_ros2, _check_transport, _spec, _transport, equal_chains
+from .swarm_setup import Fault, _check_ros2, _check_transport, _spec, _transport, equal_chains, \
+    parse_fault
 from .watch import BusWatch
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "equal_chains", "SwarmResult", "SwarmError"]
@@ -58,43 +57,6 @@ STARTUP_S_PER_ROBOT = 2.0
 
 class SwarmError(RuntimeError):
     """The swarm did not finish (a robot gave up, the run timed out)."""
-
-
-@dataclass(frozen=True)
-class Fault:
-    """``--kill ROBOT@STEP``, ``--freeze ROBOT@STEP[+SECONDS]`` or ``--join AFTER@STEP``.
-    STEP is an instant counted from the start (instant 0 is the first of the estimation
-    phase), as ``run --crash`` counts; it must come after the phase switch. ``wake``: a frozen
-    robot is woken (``SIGCONT``) that many seconds after it froze."""
-
-    kind: str
-    robot: int
-    step: int
-    wake: float | None = None
-
-
-def parse_fault(kind: str, text: str) -> Fault:
-    """``"3@200"`` -> ``Fault(kind, 3, 200)`` (one clear line if malformed).
-
-    Examples
-    --------
-    >>> parse_fault("kill", "3@200")
-    Fault(kind='kill', robot=3, step=200, wake=None)
-    >>> parse_fault("freeze", "3@200+4.5").wake
-    4.5
-    """
-    robot, at, step = text.partition("@")
-    form = "ROBOT@STEP[+SECONDS]" if kind == "freeze" else "ROBOT@STEP"
-    step, plus, wake = step.partition("+") if kind == "freeze" else (step, "", "")
-    try:
-        r, s = int(robot), int(step)
-        w = float(wake) if plus else None
-    except ValueError:
-        raise InputError(f"--{kind} must be {form} with integers, got {text!r}") from None
-    if not at or r < 0 or s < 0 or (w is not None and not 0 < w < 3600):
-        raise InputError(f"--{kind} must be {form} with ROBOT, STEP >= 0 (and 0 < SECONDS < "
-                         f"3600), got {text!r}")
-    return Fault(kind, r, s, w)
 
 
 def _check(sc: Scenario, faults, force: bool):
@@ -204,6 +166,7 @@ class _Launcher:
             cmd += ["--join-after", str(cfg.join_after), "--join-at", str(cfg.join_at)]
         if cfg.bare:
             cmd += ["--bare"]
+        cmd += ["--gathered"]  # (this launcher reads their logs)
         return cmd + list(self.robot_args.get(cfg.robot, ()))
 
     def _spawn(self, cfg: NodeConfig) -> None:
@@ -261,6 +224,20 @@ class _Launcher:
             me = eps.pop()
             self.bus = ZenohTransport(me, [], self.zenoh_config)
         self.me = me
+        self._station()
+        for i in range(self.n):
+            self._spawn(self._config(i, eps[i], self._up(i) + [e for e in eps[:i] if e], None))
+        for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
+            self._spawn(self._config(rid, eps[self.n + j],
+                                     self._up(rid) + [e for e in eps[:self.n + j] if e], x))
+        self.endpoints = (eps + [me] if me is not None else
+                          [self.sim_hosts.router(h) for h in range(self.hosts)]
+                          if self.sim_hosts is not None else [self.router] if self.router
+                          else [])
+
+    def _station(self) -> None:
+        """The ground station on the open bus: its token, the reports it reads, what it
+        announces (and answers for late robots), a live view's watch."""
         b = self.bus
         self.token = b.token(self.keys.alive("launcher"))
         self.sub = b.subscribe(self.keys.report, self.box.put)
@@ -278,15 +255,6 @@ class _Launcher:
             self.views.append(self.bridge)
         self.watch = (BusWatch(b, self.keys, self.sc, self.key, keep=False,
                                mission=bool(self.faults)) if self.views else None)
-        for i in range(self.n):
-            self._spawn(self._config(i, eps[i], self._up(i) + [e for e in eps[:i] if e], None))
-        for j, (x, rid) in enumerate(zip(joins, self.join_ids)):
-            self._spawn(self._config(rid, eps[self.n + j],
-                                     self._up(rid) + [e for e in eps[:self.n + j] if e], x))
-        self.endpoints = (eps + [me] if me is not None else
-                          [self.sim_hosts.router(h) for h in range(self.hosts)]
-                          if self.sim_hosts is not None else [self.router] if self.router
-                          else [])
 
     def _announce(self, kind: str, step: int) -> None:
         payload = wire.encode(wire.Control(swarm=self.keys.swarm, kind=kind, step=int(step)),
@@ -324,6 +292,11 @@ class _Launcher:
                 self._froze(msg.sender, msg.step, msg.t)
             elif msg.kind == "early" and msg.sender in self.join_ids:
                 self._too_early(self.joins[self.join_ids.index(msg.sender)], self.K)
+            else:
+                self._other(msg)
+
+    def _other(self, msg) -> None:
+        """A report the launcher itself does not act on (a ground station alone does)."""
 
     def _too_early(self, x: Fault, K: int | None) -> None:
         when = (f"which came at instant {K}" if K is not None else
@@ -387,9 +360,13 @@ class _Launcher:
         if not self.rate or self.start_at is not None:
             return
         up = self.bus.alive(self.keys.alive("*"), 0.5)
-        if len(up) >= len(self.procs) + 1:  # and the launcher's own
+        if len(up) >= self._expected() + 1:  # and the launcher's own
             self.start_at = time.time() + 0.5
             self._announce("start", int(self.start_at * 1000))
+
+    def _expected(self) -> int:
+        """How many robots this swarm starts with."""
+        return len(self.procs)
 
     def wait(self) -> None:
         """Run the ground station until every robot process has ended."""
@@ -507,7 +484,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     on that many simulated hosts (network namespaces, ``runtime.hosts``; root), a router on
     each, every message between hosts signed (a key of the run's own unless ``key_file``).
     ``silence``: the silence limit [s]: a robot silent that long (frozen) is taken as gone
-    and repaired around (the lease of its Zenoh session).
+    (the lease of its Zenoh session).
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
@@ -534,10 +511,9 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         if formation_steps < 1:
             raise InputError(f"--max-steps must be >= 1, got {formation_steps}")
         sc = sc.replace(formation={"max_steps": int(formation_steps)})
-    faults = list(faults)
     kind = TRANSPORTS.get(transport)
     ros2 = _check_ros2(ros2, kind)
-    ring, r_star, checks = _check(sc, faults, force)
+    ring, r_star, checks = _check(sc, faults := list(faults), force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
                      router, key_file, hosts, ring.n, (silence, wait_timeout))
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
@@ -566,21 +542,10 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         logs = _gather(log_dir, ids)
         if L.K is None:
             raise SwarmError("the robots ended before the phase switch")
-        if not faults:
-            result = _plain_result(sc, ring, r_star, checks, logs, L.K)
-        else:
-            result = _mission_result(sc, ring, r_star, logs, L)
-        info = {"transport": _transport(kind, rate, zenoh_config, key_file, L.router,
-                                        L.endpoints if hosts else None),
-                "processes": len(ids) if kind.processes else 0,
-                "threads": 0 if kind.processes else len(ids),
-                "pids": [L.procs[i].pid for i in ids] if kind.processes else [],
-                **_counters(logs),
-                "events": _events(L, logs, result), "switch_instant": L.K,
-                "estimation_steps": L.K,
-                "wall_s": time.time() - t0}
-        out = SwarmResult(result, info, executor=kind.executor)
-        out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
-        return out
+        pids = [L.procs[i].pid for i in ids] if kind.processes else []
+        return assemble(sc, ring, r_star, checks, logs, L,
+                        _transport(kind, rate, zenoh_config, key_file, L.router,
+                                   L.endpoints if hosts else None),
+                        pids, 0 if kind.processes else len(ids), t0)
     finally:
         shutil.rmtree(log_dir, ignore_errors=True)

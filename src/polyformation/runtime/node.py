@@ -40,6 +40,7 @@ from ..interrupts import raise_interrupt
 from . import wire
 from .node_freeze import Freezing
 from .node_join import Joining
+from .node_log import HandOver
 from .protocol import RobotProtocol, _Abort, _Neighbour, phase_params
 from .transport import Mailbox, Transport, ZenohTransport
 
@@ -85,13 +86,15 @@ class NodeConfig:
     silence_s: float | None = None
     #: lockstep: stop this process (``SIGSTOP``) before it sends this instant
     freeze_at: int | None = None
+    #: hand the record to a ground station at the end (``runtime.node_log``)
+    hand_over: bool = False
 
     @property
     def startup_s(self) -> float:
         return self.wait_timeout if self.startup_timeout is None else self.startup_timeout
 
 
-class RobotNode(RobotProtocol, Joining, Freezing):
+class RobotNode(RobotProtocol, Joining, Freezing, HandOver):
     """One robot process (``run`` returns its exit status)."""
 
     def __init__(self, cfg: NodeConfig, transport: Transport | None = None) -> None:
@@ -267,7 +270,7 @@ class RobotNode(RobotProtocol, Joining, Freezing):
             fh.write(json.dumps(obj) + "\n")
 
     def _log(self, k: int) -> None:
-        if self.log_fd is None:
+        if self.log_fd is None and self._rows is None:
             return
         r = self.robot
         measured = self.p_est if self.K is None or k <= self.K else self.p_form
@@ -278,7 +281,10 @@ class RobotNode(RobotProtocol, Joining, Freezing):
         row = np.array([k, self.phase, self.q[0], self.q[1], v[0], v[1], vertex,
                         r.num("is_anchor"), r.num("last_x"), ratio, r.num("count"),
                         r.num("vu"), r.num("vd"), self.pred.id, self.succ.id], dtype=float)
-        os.write(self.log_fd, row.tobytes())
+        if self.log_fd is not None:
+            os.write(self.log_fd, row.tobytes())
+        if self._rows is not None:
+            self._rows += row.tobytes()
         self._v_old = None
 
     # --- the ring changes
@@ -485,6 +491,7 @@ class RobotNode(RobotProtocol, Joining, Freezing):
             if self.cfg.log_dir is not None:
                 path = Path(self.cfg.log_dir) / f"robot-{self.id}.log"
                 self.log_fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            self._keep_rows()
             self._open()
             if self.cfg.join_after is not None:
                 self._join()
@@ -523,10 +530,13 @@ class RobotNode(RobotProtocol, Joining, Freezing):
     def _close(self, status: int, why) -> None:
         """Write the end summary and close everything, whatever fails on the way."""
         self._closing.set()
+        summary = self._summary(status, why)
         try:
-            self._write_json("json", self._summary(status, why))
+            self._write_json("json", summary)
         except Exception as e:  # noqa: BLE001 - the robot must still close
             print(f"robot {self.id}: could not write its summary: {e}", file=sys.stderr)
+        if status != 130 and not self.killed:
+            self._hand_over(status, summary)
         if self.log_fd is not None:
             os.close(self.log_fd)
             self.log_fd = None

@@ -5,6 +5,7 @@ makes (no fault) or a ``MissionResult`` (kills and joins), with the runtime's co
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from ..sim.engine import first_ok_for_good
 from ..sim.formation_phase import law_gains
 from ..sim.simulation import record_frames
 
-__all__ = ["SwarmResult"]
+__all__ = ["SwarmResult", "assemble"]
 
 C = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
@@ -57,6 +58,28 @@ class SwarmResult:
                                                default=str) + "\n").encode())
         return [*written, robots]
 
+
+
+def assemble(sc, ring, r_star, checks, logs: dict, L, transport: dict, pids: list,
+             threads: int, t0: float) -> SwarmResult:
+    """The ``SwarmResult`` of a swarm whose robots left ``logs`` (``_gather``), run by
+    launcher or ground station ``L`` (its phase switch ``K``, faults and reports) since
+    wall-clock ``t0``: ``polyform run``'s ``RunResult`` without faults, else a mission's.
+
+    Examples
+    --------
+    >>> assemble(sc, ring, r_star, checks, logs, L, {}, [], 7, 0.0)  # doctest: +SKIP
+    """
+    if not L.faults:
+        result = _plain_result(sc, ring, r_star, checks, logs, L.K)
+    else:
+        result = _mission_result(sc, ring, r_star, logs, L)
+    info = {"transport": transport, "processes": len(pids), "threads": threads, "pids": pids,
+            **_counters(logs), "events": _events(L, logs, result), "switch_instant": L.K,
+            "estimation_steps": L.K, "wall_s": time.time() - t0}
+    out = SwarmResult(result, info, executor=L.kind.executor)
+    out.logs = {i: {"events": g["events"], "end": g["end"]} for i, g in logs.items()}
+    return out
 
 
 # --- what the robots left
@@ -276,14 +299,15 @@ def _mission_events(L, logs, dt: float) -> list[dict]:
     joins = iter(L.join_ids)
     how = "SIGKILL" if L.kind.processes else "its thread stopped"
     for x in L.faults:
-        if x.kind in ("kill", "freeze"):
-            kill = (L.killed if x.kind == "kill" else L.frozen).get(x.robot, {})
+        if x.kind in ("kill", "freeze", "gone"):
+            kill = (L.frozen if x.kind == "freeze" else L.killed).get(x.robot, {})
             seen = [r for r in L.reports if r["kind"] == "fault" and r["value"] == x.robot]
             fault = kill.get("seen_instant", x.step)
             k = min([r["instant"] for r in seen], default=fault)
             out.append({"instant": int(k), "time": k * dt,
-                        "what": f"robot {x.robot} killed ({how})" if x.kind == "kill" else
-                        f"robot {x.robot} frozen (SIGSTOP)", "leave": x.robot,
+                        "what": {"kill": f"robot {x.robot} killed ({how})",
+                                 "freeze": f"robot {x.robot} frozen (SIGSTOP)",
+                                 "gone": f"robot {x.robot} gone"}[x.kind], "leave": x.robot,
                         "fault_instant": int(fault),
                         "detected_by": sorted(r["robot"] for r in seen),
                         "detected_instants": sorted(r["instant"] for r in seen),

@@ -5,6 +5,7 @@ transport, and the equal-chain rings of the tests and benchmarks."""
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,44 @@ from . import wire
 from .capacity import check_capacity
 from .transport import LOOPBACK, require_secured, require_zenoh
 
-__all__ = ["equal_chains"]
+__all__ = ["Fault", "parse_fault", "equal_chains"]
+
+
+@dataclass(frozen=True)
+class Fault:
+    """``--kill ROBOT@STEP``, ``--freeze ROBOT@STEP[+SECONDS]`` or ``--join AFTER@STEP``.
+    STEP is an instant counted from the start (instant 0 is the first of the estimation
+    phase), as ``run --crash`` counts; it must come after the phase switch. ``wake``: a frozen
+    robot is woken (``SIGCONT``) that many seconds after it froze."""
+
+    kind: str
+    robot: int
+    step: int
+    wake: float | None = None
+
+
+def parse_fault(kind: str, text: str) -> Fault:
+    """``"3@200"`` -> ``Fault(kind, 3, 200)`` (one clear line if malformed).
+
+    Examples
+    --------
+    >>> parse_fault("kill", "3@200")
+    Fault(kind='kill', robot=3, step=200, wake=None)
+    >>> parse_fault("freeze", "3@200+4.5").wake
+    4.5
+    """
+    robot, at, step = text.partition("@")
+    form = "ROBOT@STEP[+SECONDS]" if kind == "freeze" else "ROBOT@STEP"
+    step, plus, wake = step.partition("+") if kind == "freeze" else (step, "", "")
+    try:
+        r, s = int(robot), int(step)
+        w = float(wake) if plus else None
+    except ValueError:
+        raise InputError(f"--{kind} must be {form} with integers, got {text!r}") from None
+    if not at or r < 0 or s < 0 or (w is not None and not 0 < w < 3600):
+        raise InputError(f"--{kind} must be {form} with ROBOT, STEP >= 0 (and 0 < SECONDS < "
+                         f"3600), got {text!r}")
+    return Fault(kind, r, s, w)
 
 def _spec(scenario, sc, log_dir: Path) -> str:
     """What every robot is given as its scenario: the file's absolute path, a built-in name,

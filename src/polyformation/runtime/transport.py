@@ -242,6 +242,9 @@ class Keys:
     def join(self, i) -> str:
         return f"{self.base}/join/{i}"
 
+    def log(self, i) -> str:
+        return f"{self.base}/log/{i}"
+
     @property
     def report(self) -> str:
         return f"{self.base}/report"

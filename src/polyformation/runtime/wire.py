@@ -39,7 +39,7 @@ import msgspec
 from ..errors import InputError
 
 __all__ = ["SCHEMA", "STEP_WINDOW", "DROP_REASONS", "Instant", "Join", "Report", "Control",
-           "encode", "decode", "check", "read_key"]
+           "Log", "encode", "decode", "check", "read_key"]
 
 #: The version of these messages; a robot drops messages of any other.
 SCHEMA = 1
@@ -120,7 +120,20 @@ class Control(msgspec.Struct, array_like=True, tag="c"):
     sender: int = -1
 
 
-Message = Union[Instant, Join, Report, Control]
+class Log(msgspec.Struct, array_like=True, tag="l"):
+    """A robot's record of the run, handed to a ground station elsewhere at the end
+    (``polyform ground``): its log rows (``runtime.node.LOG_COLUMNS``, float64 bytes), its
+    events and its end summary (JSON)."""
+
+    swarm: str
+    sender: int
+    rows: bytes
+    events: str
+    end: str
+    schema: int = SCHEMA
+
+
+Message = Union[Instant, Join, Report, Control, Log]
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
 
