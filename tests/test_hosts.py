@@ -9,6 +9,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -162,3 +163,26 @@ def test_robots_by_hand_on_three_hosts_and_a_ground_station_equal_polyform_run(
     a, b = (np.load(tmp_path / d / "result.npz") for d in ("ground", "run"))
     for k in ("est.positions", "form.positions", "form.velocities", "est.estimate"):
         np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
+
+
+@needs_hosts
+@pytest.mark.slow
+def test_a_host_cut_off_for_less_than_the_silence_limit_resumes(hosts_cleaned):
+    """Host 1 (robots 4 to 7 of a 12-robot ring on three hosts) cut off the bridge for 0.8 s
+    at the anchor's instant 250, then mended: what was on the way waits in the sockets, no
+    robot is taken as gone, and the lockstep run is still ``polyform run``'s."""
+    made, state = {}, {"seen": 0, "cut": None}
+
+    def progress(k):
+        state["seen"] += k
+        if state["seen"] >= 250 and state["cut"] is None:
+            state["cut"] = state["seen"]
+            H = made["hosts"]
+            H.cut(1)
+            threading.Timer(0.8, H.cut, (1, False)).start()
+
+    sc = ring_scenario(12, 3, 600)
+    res = run_swarm(sc, hosts=3, timeout=TIMEOUT, progress=progress, on_start=made.update)
+    assert state["cut"] is not None
+    s = assert_equals_simulation(res, sc)
+    assert s["events"] == [] and s["robots"] == 12

@@ -623,3 +623,44 @@ def test_an_endpoint_off_loopback_needs_a_key_or_a_zenoh_configuration(capsys, t
     require_secured(["tcp/127.0.0.5:1", "tcp/[::1]:2", "tcp/localhost:3", None], None, None)
     with pytest.raises(InputError, match="tcp/8.8.8.8:7447 is off loopback"):
         require_secured(["tcp/127.0.0.1:1", "tcp/8.8.8.8:7447"], None, None)
+
+
+@pytest.mark.slow
+def test_a_router_killed_and_restarted_mid_run_the_robots_reconnect_and_go_on():
+    """Every robot a client of a ``polyform router`` process that is killed at the anchor's
+    instant 300 and started again on the same port half a second later: every token went
+    with it and came back, nobody is taken as gone, and the lockstep run is still
+    ``polyform run``'s."""
+    from polyformation.runtime.transport import free_ports
+
+    port = free_ports(1)[0]
+    state = {"router": _router(port), "seen": 0, "down_s": None, "at": None}
+
+    def restart():
+        t0 = time.monotonic()
+        state["router"].kill()
+        state["router"].wait()
+        time.sleep(0.5)
+        state["router"] = _router(port)
+        state["down_s"] = time.monotonic() - t0
+
+    def progress(k):
+        state["seen"] += k
+        if state["seen"] >= 300 and state["at"] is None:
+            state["at"] = state["seen"]
+            threading.Thread(target=restart).start()
+
+    sc = ring_scenario(12, 3, 600)
+    try:
+        res = run_swarm(sc, router=f"tcp/127.0.0.1:{port}", progress=progress,
+                        timeout=TIMEOUT)
+    finally:
+        for _ in range(50):  # (the restart may still be under way)
+            if state["down_s"] is not None:
+                break
+            time.sleep(0.1)
+        state["router"].kill()
+        state["router"].wait()
+    assert state["down_s"] >= 0.5 and state["at"] < 665, state
+    s = assert_equals_simulation(res, sc)
+    assert s["events"] == [] and s["robots"] == 12

@@ -171,6 +171,11 @@ class SimulatedHosts:
                                      f"{timeout:g} s") from None
                 time.sleep(0.05)
 
+    def cut(self, i: int, down: bool = True) -> None:
+        """Cut host ``i`` off the bridge (its link down; ``down=False``: mend it). What is on
+        the way waits in its sockets, as when a cable is pulled."""
+        _ip("link", "set", f"pf{self.tag}v{i}", "down" if down else "up")
+
     def _free_subnet(self) -> str:
         used = _ip("-4", "-o", "addr", "show", check=False)
         for _ in range(64):

@@ -488,9 +488,9 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ``faults``: ``Fault`` kills and joins (``parse_fault``). ``formation_steps`` replaces the
     formation's ``max_steps``. ``key_file``: every message carries an HMAC under that key.
     ``on_start``: called once every process is started, with a dict of the swarm's name, its
-    Zenoh endpoints (the launcher's last), the robots' pids, the hosts' routers' pids and
-    the loopback hub (``None`` over Zenoh), for tools and tests that join the swarm from
-    outside. ``robot_args``: more of ``polyform robot``'s options for some robots (id ->
+    Zenoh endpoints (the launcher's last), the robots' pids, the hosts' routers' pids, the
+    ``SimulatedHosts`` and the loopback hub (``None`` over Zenoh), for tools and tests that
+    join the swarm from outside. ``robot_args``: more of ``polyform robot``'s options for some robots (id ->
     list), e.g. ``--record``.
     ``ros2``: a namespace: the ground station publishes every robot's pose and the counts as
     ROS 2 topics there and serves ``land`` (``runtime.ros2.Ros2Bridge``).
@@ -533,7 +533,7 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
         if on_start is not None:
             on_start({"swarm": L.keys.swarm, "endpoints": list(L.endpoints),
                       "pids": {i: p.pid for i, p in L.procs.items()}, "hub": L.hub,
-                      "routers": [p.pid for p in L.routers]})
+                      "routers": [p.pid for p in L.routers], "hosts": L.sim_hosts})
         L.wait()
     finally:
         L.stop()

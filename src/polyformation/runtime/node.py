@@ -107,7 +107,7 @@ class RobotNode(RobotProtocol, Joining, Freezing, HandOver):
         self.events: list[dict] = []
         self.launcher_gone = False
         self.log_fd = None
-        self._seen: set = set()
+        self._seen, self._pending_gone = set(), {}  # (tokens seen; gone, not yet believed)
         self._poke = b"poke:" + os.urandom(16)
         self._closing = threading.Event()
         self.late = 0
@@ -166,8 +166,7 @@ class RobotNode(RobotProtocol, Joining, Freezing, HandOver):
         self._event_in(("launcher", None, None))
 
     def _launcher(self, up: bool) -> None:
-        if not up:
-            self._event_in(("launcher", None, None))
+        self._event_in(("here" if up else "gone", "launcher", time.time()))
 
     def _watch(self, nb: _Neighbour) -> None:
         """Subscribe to a neighbour's messages and its liveliness token."""
@@ -229,6 +228,7 @@ class RobotNode(RobotProtocol, Joining, Freezing, HandOver):
 
     def _events(self, timeout: float) -> bool:
         self._check_awake()
+        self._due_gone()
         items = self.box.take(timeout)
         self._check_awake()  # (a process woken after its neighbours let it go)
         for kind, rid, data in items:
@@ -239,9 +239,10 @@ class RobotNode(RobotProtocol, Joining, Freezing, HandOver):
             elif kind == "join":
                 self._take_join(data)
             elif kind == "gone":
-                self._gone(rid, data)
+                self._maybe_gone(rid, data)
             elif kind == "here":
                 self._seen.add(rid)
+                self._pending_gone.pop(rid, None)
             elif kind == "launcher":
                 self.launcher_gone = True
         return bool(items)

@@ -33,6 +33,12 @@ TICK_S = 0.25
 #: A session sends a keep-alive every quarter of its lease, so the others close its links
 #: from 3/4 of the lease after its last word: a robot silent that long leaves the ring.
 SILENT = 0.75
+#: A router's client takes a token's end as a robot's (or the ground station's) only this
+#: long after, once it knows it still holds its router: a router that went takes every
+#: token with it, and they come back when it does [s].
+GRACE_S = 0.1
+#: How long a client waits, once its router is back, for the tokens it took with it [s].
+BACK_S = 3.0
 
 
 class Freezing:
@@ -41,6 +47,42 @@ class Freezing:
 
     _tick_at: float | None = None
     _slept: float = 0.0
+    _pending_gone: dict
+
+    def _maybe_gone(self, rid, t: float) -> None:
+        """A neighbour's token (or the ground station's, ``rid == "launcher"``) went: at once
+        for a peer; for a router's client, once ``_due_gone`` has checked that it is not
+        the router that went."""
+        if getattr(self.bus, "mode", "peer") != "client":
+            return self._went(rid, t)
+        self._pending_gone.setdefault(rid, [t, time.monotonic(), False, None])
+
+    def _due_gone(self) -> None:
+        """The tokens gone ``GRACE_S`` ago. One that went while this client still held its
+        router is gone. One that went with the router is waited for while the router is
+        away (at most ``wait_timeout``) and for ``BACK_S`` once it is back (the others
+        reconnect too; a token back, ``here``, is no loss); then it is gone."""
+        now = time.monotonic()
+        for rid, p in list(self._pending_gone.items()):
+            t, since, lost, back = p
+            if now - since < GRACE_S:
+                continue
+            if not self.bus.connected():
+                p[2] = True
+                if now - since < self.cfg.wait_timeout:
+                    continue
+            elif lost:
+                p[3] = back = now if back is None else back
+                if now - back < BACK_S:
+                    continue
+            self._pending_gone.pop(rid, None)
+            self._went(rid, t)
+
+    def _went(self, rid, t: float) -> None:
+        if rid == "launcher":
+            self.launcher_gone = True
+        else:
+            self._gone(rid, t)
 
     def _tick(self) -> None:
         """The watchdog: poke the robot every ``TICK_S``; a tick that comes more than the

@@ -61,8 +61,8 @@ class HandOver:
             return
         t_end = time.monotonic() + self.cfg.wait_timeout
         while not asked.is_set() and not self.launcher_gone and time.monotonic() < t_end:
-            for kind, _, _ in self.box.take(0.05):
-                self.launcher_gone |= kind == "launcher"
+            for kind, rid, _ in self.box.take(0.05):
+                self.launcher_gone |= kind == "gone" and rid == "launcher"
         if asked.is_set():
             time.sleep(AFTER_ASKED_S)
         try:

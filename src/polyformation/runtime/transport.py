@@ -330,6 +330,11 @@ class Transport(ABC):
     def close(self) -> None:
         """Close everything; a closed transport's tokens vanish."""
 
+    def connected(self) -> bool:
+        """Whether this transport reaches the others now (a client: whether it holds a link
+        to a router)."""
+        return True
+
 
 class ZenohTransport(Transport):
     """``Transport`` over one Zenoh session (``open_session``'s configuration).
@@ -399,6 +404,9 @@ class ZenohTransport(Transport):
 
     def close(self):
         self.session.close()
+
+    def connected(self):
+        return self.mode != "client" or any(True for _ in self.session.info.routers_zid())
 
 
 class _ZenohChannel:
