@@ -6,6 +6,7 @@ namespace, bridge or process is left behind, also when a run fails."""
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -23,6 +24,8 @@ from polyformation.runtime.hosts import SimulatedHosts, hosts_available  # noqa:
 from polyformation.runtime.launcher import SwarmError, parse_fault, run_swarm  # noqa: E402
 
 from test_swarm import TIMEOUT, _recovered, assert_equals_simulation, ring_scenario  # noqa: E402
+
+PY = [sys.executable, "-m", "polyformation"]
 
 WHY = hosts_available()
 needs_hosts = pytest.mark.skipif(WHY is not None, reason=str(WHY))
@@ -156,11 +159,17 @@ def test_robots_by_hand_on_three_hosts_and_a_ground_station_equal_polyform_run(
                 assert p.wait(30) == 0, p.stderr.read()
         finally:
             end_all(procs)
+    _same_as_run(s, tmp_path / "ground", tmp_path)
+
+
+def _same_as_run(s: dict, written, tmp_path) -> None:
+    """A ground station's summary ``s`` and the files it wrote in ``written`` are
+    ``polyform run triangle-7``'s, to 1e-12."""
     assert main(["run", "triangle-7", "-q", "--out", str(tmp_path / "run")]) == 0
     ref = json.loads((tmp_path / "run" / "summary.json").read_text())
     for k in ("chains", "estimation_steps", "formation_converged_step", "robots"):
         assert s[k] == ref[k], k
-    a, b = (np.load(tmp_path / d / "result.npz") for d in ("ground", "run"))
+    a, b = np.load(written / "result.npz"), np.load(tmp_path / "run" / "result.npz")
     for k in ("est.positions", "form.positions", "form.velocities", "est.estimate"):
         np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
 
@@ -186,3 +195,71 @@ def test_a_host_cut_off_for_less_than_the_silence_limit_resumes(hosts_cleaned):
     assert state["cut"] is not None
     s = assert_equals_simulation(res, sc)
     assert s["events"] == [] and s["robots"] == 12
+
+
+def _certificates(d, addresses):
+    """A certificate authority of the test's own, and one router certificate for every
+    host address (openssl); the paths."""
+    def run(*args):
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=d)
+
+    run("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+        "-keyout", "ca.key", "-out", "ca.crt", "-days", "1", "-subj", "/CN=polyform test CA")
+    run("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+        "-keyout", "router.key", "-out", "router.csr", "-subj", "/CN=polyform router")
+    (d / "ext.cnf").write_text(
+        "subjectAltName=" + ",".join(f"IP:{a}" for a in addresses) + "\n"
+        "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"
+        "extendedKeyUsage=serverAuth,clientAuth\n")
+    run("x509", "-req", "-in", "router.csr", "-CA", "ca.crt", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "router.crt", "-days", "1", "-extfile", "ext.cnf")
+    return d / "ca.crt", d / "router.crt", d / "router.key"
+
+
+@needs_hosts
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="no openssl to make certificates")
+def test_tls_between_three_hosts_with_certificates_the_test_makes(hosts_cleaned, tmp_path):
+    """Routers on three hosts speaking TLS only, under a certificate authority the test
+    makes; robots started by hand and the ground station trust that authority (no --key):
+    the run is ``polyform run``'s; a plain TCP client is not let in."""
+    from polyformation.errors import InputError
+    from polyformation.runtime.transport import ZenohTransport
+    from test_ground import end_all, start_by_hand
+
+    procs = []
+    with SimulatedHosts(3) as H:
+        try:
+            ca, crt, key = _certificates(tmp_path, [H.address(i) for i in range(3)])
+            router_conf, client_conf = tmp_path / "router.json5", tmp_path / "client.json5"
+            router_conf.write_text(json.dumps({"transport": {"link": {"tls": {
+                "listen_private_key": str(key), "listen_certificate": str(crt),
+                "root_ca_certificate": str(ca)}}}}))
+            client_conf.write_text(json.dumps({"mode": "client", "transport": {"link": {
+                "tls": {"root_ca_certificate": str(ca)}}}}))
+            procs += H.start_routers(tmp_path, zenoh_config=router_conf, proto="tls")
+            assert H.router(0).startswith("tls/")
+            with pytest.raises(InputError, match="Unable to connect"):
+                ZenohTransport(None, [f"tcp/{H.address(0)}:7447"])
+            g = subprocess.Popen(
+                [*PY, "ground", "triangle-7", "--swarm", "tls3", "--json", "-q", "--timeout",
+                 str(TIMEOUT), "--connect", H.router(0), "--zenoh-config", str(client_conf),
+                 "--out", str(tmp_path / "ground")],
+                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True, start_new_session=True)
+            procs.append(g)
+            host = {i: i * 3 // 7 for i in range(7)}
+            robots = start_by_hand("triangle-7", "tls3", lambda i: H.router(host[i]), range(7),
+                                   {i: ["--zenoh-config", str(client_conf)] for i in range(7)},
+                                   prefix=lambda i: H.prefix(host[i]))
+            procs += robots.values()
+            out, err = g.communicate(timeout=TIMEOUT)
+            assert g.returncode == 0, err
+            s = json.loads(out)
+            for p in robots.values():
+                assert p.wait(30) == 0, p.stderr.read()
+        finally:
+            end_all(procs)
+    assert s["processes"] == 7 and not s["transport"]["hmac"]
+    assert s["transport"]["mode"] == "config file"
+    _same_as_run(s, tmp_path / "ground", tmp_path)

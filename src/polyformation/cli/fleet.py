@@ -177,6 +177,8 @@ def router(
     connect: Optional[list[str]] = typer.Option(None, "--connect", help="link to the router "
                                                 "at this endpoint (repeat): robots of both "
                                                 "find each other"),
+    zenoh_config: Optional[Path] = typer.Option(None, help="Zenoh JSON5 configuration to "
+                                                "start from (TLS certificates)"),
 ) -> None:
     """A Zenoh router: robots and ground stations that connect to it, on this host or others,
     exchange through it (`polyform robot --connect`, `polyform swarm --router`). Runs until
@@ -187,7 +189,7 @@ def router(
     from ..runtime.transport import open_router
 
     listen = list(listen or ["tcp/127.0.0.1:7447"])
-    session = open_router(listen, list(connect or []))
+    session = open_router(listen, list(connect or []), zenoh_config)
     done = threading.Event()
     before = signal.signal(signal.SIGTERM, lambda *_: done.set())
     linked = f", linked to {', '.join(connect)}" if connect else ""

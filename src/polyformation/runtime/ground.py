@@ -93,6 +93,9 @@ class _Ground(_Launcher):
                     rows = np.frombuffer(msg.rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
                     self.records[rid] = {"rows": rows, "events": json.loads(msg.events),
                                          "end": json.loads(msg.end)}
+                    # (reliably: the robot stays until it hears this, at most its wait)
+                    self.bus.put(self.keys.control, wire.encode(wire.Control(
+                        swarm=self.keys.swarm, kind="collected", step=rid), self.key))
 
     def wait(self) -> None:
         """Until every robot of the ring (and every one heard) has handed its record over

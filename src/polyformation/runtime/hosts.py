@@ -116,6 +116,7 @@ class SimulatedHosts:
         self.names = [f"polyform-{os.getpid()}-{self.tag}-h{i}" for i in range(count)]
         self.subnet = None
         self.made: list[str] = []
+        self.proto = "tcp"  # the routers' (``start_routers``)
 
     def address(self, i: int) -> str:
         """Host ``i``'s address."""
@@ -132,11 +133,15 @@ class SimulatedHosts:
 
     def router(self, i: int) -> str:
         """The endpoint of host ``i``'s router."""
-        return f"tcp/{self.address(i)}:{ROUTER_PORT}"
+        return f"{self.proto}/{self.address(i)}:{ROUTER_PORT}"
 
-    def start_routers(self, log_dir, timeout: float = 15.0) -> list:
+    def start_routers(self, log_dir, timeout: float = 15.0, zenoh_config=None,
+                      proto: str = "tcp") -> list:
         """A ``polyform router`` on every host, linked to every host's router before it,
-        each started once the one before listens; the processes (stderr in ``log_dir``)."""
+        each started once the one before listens; the processes (stderr in ``log_dir``).
+        ``zenoh_config`` and ``proto``: the routers' configuration file and link (``tls``
+        with the certificates the file names)."""
+        self.proto = proto
         procs: list = []
         try:
             for i in range(self.count):
@@ -144,6 +149,8 @@ class SimulatedHosts:
                        "--listen", self.router(i)]
                 for j in range(i):
                     cmd += ["--connect", self.router(j)]
+                if zenoh_config is not None:
+                    cmd += ["--zenoh-config", str(zenoh_config)]
                 with open(Path(log_dir) / f"router-h{i}.stderr", "wb") as err:
                     procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
                                                   stdout=subprocess.DEVNULL, stderr=err,

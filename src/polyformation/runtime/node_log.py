@@ -5,8 +5,8 @@ gathers it from its robots' log files.
 A robot started by hand (``polyform robot``, not by a launcher that reads its log folder)
 keeps its log rows in memory too. At the end it answers for its record (``wire.Log``,
 signed like every message) on its own log key, says it is ready (a ``record`` report with
-its exit status), and stays until the ground station has asked for it, the ground station
-is gone, or ``wait_timeout`` has passed.
+its exit status), and stays until the ground station says it has it (a ``collected``
+announcement naming it), the ground station is gone, or ``wait_timeout`` has passed.
 
 Examples
 --------
@@ -18,15 +18,12 @@ True
 from __future__ import annotations
 
 import json
-import threading
 import time
 
 from . import wire
 
 __all__ = ["HandOver"]
 
-#: Seconds a robot stays after its record was asked for (the answer on its way).
-AFTER_ASKED_S = 0.3
 
 
 class HandOver:
@@ -48,23 +45,20 @@ class HandOver:
                                       rows=bytes(self._rows or b""),
                                       events=json.dumps(self.events), end=json.dumps(summary)),
                              self.cfg.key)
-        asked = threading.Event()
-
-        def answer():
-            asked.set()
-            return [record]
-
         try:
-            q = self.bus.serve(self.keys.log(self.id), answer)
+            q = self.bus.serve(self.keys.log(self.id), lambda: [record])
             self._report("record", self.k, status)
         except Exception:  # noqa: BLE001 - the session is already broken
             return
         t_end = time.monotonic() + self.cfg.wait_timeout
-        while not asked.is_set() and not self.launcher_gone and time.monotonic() < t_end:
-            for kind, rid, _ in self.box.take(0.05):
+        collected = False
+        while not collected and not self.launcher_gone and time.monotonic() < t_end:
+            for kind, rid, data in self.box.take(0.05):
                 self.launcher_gone |= kind == "gone" and rid == "launcher"
-        if asked.is_set():
-            time.sleep(AFTER_ASKED_S)
+                if kind == "control":
+                    msg = wire.decode(data, self.cfg.key)
+                    collected |= (isinstance(msg, wire.Control) and msg.kind == "collected"
+                                  and msg.step == self.id and msg.swarm == self.keys.swarm)
         try:
             q.undeclare()
         except Exception:  # noqa: BLE001 - closing anyway

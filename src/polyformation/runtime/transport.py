@@ -171,11 +171,12 @@ def require_secured(endpoints, key, config_file) -> None:
                              "or --zenoh-config FILE (TLS)")
 
 
-def open_router(listen, connect=()) -> object:
+def open_router(listen, connect=(), config_file=None) -> object:
     """A Zenoh router session listening on the endpoints ``listen`` and linked to the routers
     at ``connect`` (no scouting): robots, ground stations and other routers that connect to
     it exchange through it (``polyform router``; ``polyform swarm --router`` and
-    ``--hosts``).
+    ``--hosts``). ``config_file``: a Zenoh configuration to start from (TLS: the router's
+    certificate and key, and the authority it trusts for the routers it links to).
 
     Examples
     --------
@@ -186,10 +187,13 @@ def open_router(listen, connect=()) -> object:
     listen = [_check_endpoint(e) for e in listen]
     if not listen:
         raise InputError("a router listens somewhere: give --listen tcp/HOST:PORT")
-    conf = zenoh.Config()
+    if config_file is not None:
+        conf = session_config(None, (), config_file)
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints",
@@ -352,8 +356,10 @@ class ZenohTransport(Transport):
     def __init__(self, listen: str | None, connect=(), config_file=None,
                  mode: str | None = None, lease_s: float | None = None) -> None:
         self.zenoh = z = require_zenoh()
+        if mode is None and config_file is not None:  # the file's own
+            mode = json.loads(session_config(None, (), config_file).get_json("mode"))
         if mode is None:  # listening nowhere and connecting: a client of that router (or peer)
-            mode = "client" if listen is None and connect and config_file is None else "peer"
+            mode = "client" if listen is None and connect else "peer"
         self.mode = mode
         self.session = open_session(listen, connect, config_file, mode, lease_s)
         self._block, self._reliable = z.CongestionControl.BLOCK, z.Reliability.RELIABLE

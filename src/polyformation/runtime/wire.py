@@ -111,7 +111,9 @@ class Report(msgspec.Struct, array_like=True, tag="r"):
 
 class Control(msgspec.Struct, array_like=True, tag="c"):
     """The launcher's announcement: ``horizon`` (the paper's phase switch is at no instant
-    before ``step``), ``switch`` (it is at ``step``) or ``stop`` (end at ``step``)."""
+    before ``step``), ``switch`` (it is at ``step``), ``stop`` (end at ``step``), ``start``
+    (instant 0's wall-clock time in ms) or ``collected`` (a ground station has robot
+    ``step``'s record)."""
 
     swarm: str
     kind: str
