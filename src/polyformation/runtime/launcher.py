@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 import shutil
 import signal
 import subprocess
@@ -40,8 +39,8 @@ from .swarm_result import SwarmResult, _gather, assemble
 from .transport import LOOPBACK, TRANSPORTS, Keys, Mailbox, ZenohTransport, free_ports, \
     open_router
 from ..sim.simulation import scenario_checks
-from .swarm_setup import Fault, _check_ros2, _check_transport, _spec, _transport, equal_chains, \
-    parse_fault
+from .swarm_setup import Fault, _check_ros2, _check_transport, _run_key, _spec, _transport, \
+    equal_chains, parse_fault
 from .watch import BusWatch
 
 __all__ = ["Fault", "parse_fault", "run_swarm", "equal_chains", "SwarmResult", "SwarmError"]
@@ -515,11 +514,10 @@ def run_swarm(scenario, *, rate: float | None = None, faults=(), formation_steps
     ros2 = _check_ros2(ros2, kind)
     ring, r_star, checks = _check(sc, faults := list(faults), force)
     _check_transport(kind, ring.n + sum(x.kind == "join" for x in faults), rate, zenoh_config,
-                     router, key_file, hosts, ring.n, (silence, wait_timeout))
+                     router, key_file, hosts, ring.n, (silence, wait_timeout),
+                     any(x.kind == "freeze" for x in faults))
     log_dir = Path(tempfile.mkdtemp(prefix="polyform-swarm-"))
-    if hosts and key_file is None:  # off loopback: signed, under a key of the run's own
-        key_file = log_dir / "swarm.key"
-        key_file.write_text(secrets.token_hex(32))
+    key_file = _run_key(key_file, log_dir) if hosts else key_file  # off loopback: signed
     spec = _spec(scenario, sc, log_dir)
     name = name or f"s{os.getpid()}x{int(time.time() * 1e3) % 10**8}"
     L = _Launcher(sc, spec, rate=rate, faults=faults, formation_steps=formation_steps,

@@ -6,10 +6,11 @@ A frozen process (``SIGSTOP``) sends nothing, not even Zenoh's keep-alives: once
 been silent for the *silence limit* (the lease its session declares, ``NodeConfig.silence_s``)
 the others' sessions close its links and its liveliness token vanishes, and its neighbours
 repair the ring around it as they do around a killed robot. A robot that wakes after that
-(``SIGCONT``) finds it was silent for 3/4 of the limit or more, from when the others may
-have closed its links (its watchdog, which ticks four times a second, did not tick), and
-ends with one line and exit status 3: its neighbours close the ring without it, and nothing
-it says is taken by them.
+(``SIGCONT``, which it catches) finds it was stopped for 3/4 of the limit or more, from when
+the others may have closed its links (since its watchdog, which ticks four times a second,
+last ran), and ends with one line and exit status 3: its neighbours close the ring without
+it, and nothing it says is taken by them. A process merely starved of CPU is not taken for a
+stopped one.
 
 Examples
 --------
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 
 from .protocol import _Abort
@@ -47,6 +49,7 @@ class Freezing:
 
     _tick_at: float | None = None
     _slept: float = 0.0
+    _armed: bool = False
     _pending_gone: dict
 
     def _maybe_gone(self, rid, t: float) -> None:
@@ -85,28 +88,32 @@ class Freezing:
             self._gone(rid, t)
 
     def _tick(self) -> None:
-        """The watchdog: poke the robot every ``TICK_S``; a tick that comes more than the
-        silence limit after the one before means the process was stopped."""
+        """The watchdog: poke the robot every ``TICK_S`` (and note when it last ran: a
+        process stopped and continued was stopped from about then)."""
         self._tick_at = time.monotonic()
         while not self._closing.wait(TICK_S):
-            now = time.monotonic()
-            limit = self.cfg.silence_s
-            if limit and now - self._tick_at > SILENT * limit:
-                self._slept = max(self._slept, now - self._tick_at)
-            self._tick_at = now
+            self._tick_at = time.monotonic()
             self._poke_now()
 
+    def _continued(self, *_) -> None:
+        """``SIGCONT``: this process was stopped; for how long, from the watchdog's last
+        tick before the stop."""
+        if self._tick_at is not None:
+            self._slept = max(self._slept, time.monotonic() - self._tick_at)
+
     def _check_awake(self) -> None:
-        """End (``_Abort``, one line) if this process was stopped past the silence limit:
-        seen by the watchdog, or the watchdog has not ticked for that long (it has not run
-        since the process woke)."""
+        """End (``_Abort``, one line) if this process was stopped (``SIGSTOP``, then
+        ``SIGCONT``) for 3/4 of the silence limit or more. (Only a stop is taken for one: a
+        process merely starved of CPU is not.)"""
         limit = self.cfg.silence_s
-        if not limit or self._tick_at is None:
+        if not limit:
             return
-        gap = max(self._slept, time.monotonic() - self._tick_at)
+        if not self._armed and threading.current_thread() is threading.main_thread():
+            self._armed = True
+            signal.signal(signal.SIGCONT, self._continued)
+        gap = self._slept
         if gap > SILENT * limit:
             self._slept = 0.0
-            self._tick_at = time.monotonic()
             self._event(what="dropped", instant=self.k, silent_s=round(gap, 3))
             raise _Abort(f"robot {self.id}: silent for {gap:.1f} s (its silence limit is "
                          f"{limit:g} s): its neighbours close the ring without it; stopping")

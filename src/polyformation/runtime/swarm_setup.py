@@ -5,6 +5,7 @@ transport, and the equal-chain rings of the tests and benchmarks."""
 from __future__ import annotations
 
 import json
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,7 +81,8 @@ def _check_ros2(ros2: str | None, kind) -> str | None:
 
 
 def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=None,
-                     hosts=None, ring_n: int = 0, silence=(None, None)) -> None:
+                     hosts=None, ring_n: int = 0, silence=(None, None),
+                     freeze: bool = False) -> None:
     """Whether this transport can run these robots so (one line if not)."""
     limit, wait = silence
     if limit is not None and not 0.5 <= limit < wait:
@@ -96,10 +98,20 @@ def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=Non
         require_secured([router], key, zenoh_config)
         return
     for what, given in (("--rate", rate), ("--zenoh-config", zenoh_config),
-                        ("--router", router), ("--hosts", hosts)):
+                        ("--router", router), ("--hosts", hosts),
+                        ("--freeze", True if freeze else None)):
         if given is not None:
             raise InputError(f"{what} is not for --transport {kind.name} (its robots run in "
                              "lockstep in this process)")
+
+
+def _run_key(key_file, log_dir: Path):
+    """``key_file``, or a key of the run's own written into ``log_dir``."""
+    if key_file is not None:
+        return key_file
+    path = Path(log_dir) / "swarm.key"
+    path.write_text(secrets.token_hex(32))
+    return path
 
 
 def _check_hosts(hosts: int, n: int, router, zenoh_config) -> None:
