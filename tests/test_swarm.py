@@ -82,7 +82,6 @@ def test_swarm_refuses_bad_input_in_one_line(capsys, tmp_path):
     refused("swarm", "triangle-7", "--freeze", "3@150+x", fragment="ROBOT@STEP[+SECONDS]")
     refused("swarm", "triangle-7", "--freeze", "3@150+0", fragment="0 < SECONDS < 3600")
     refused("swarm", "triangle-7", "--silence", "0.1", fragment="--silence must be at least")
-    refused("swarm", "triangle-7", "--silence", "12", fragment="under --wait-timeout (10 s)")
     refused("robot", "triangle-7", "--swarm", "s", "--id", "0", "--silence", "0",
             fragment="--silence must be at least 0.5 s")
     refused("swarm", "triangle-7", "--rate", "0", fragment="--rate")
@@ -351,6 +350,8 @@ def test_a_terminated_launcher_of_a_clock_driven_swarm_leaves_no_robot_behind():
 
 @pytest.mark.slow
 def test_a_stopped_neighbour_is_waited_for_with_a_bound_and_said_so():
+    """With a silence limit (5 s) longer than the wait (2 s), a stopped robot is not yet
+    taken as gone when its neighbours' wait runs out: they give up, saying for whom."""
     holder = {}
 
     def on_start(info):
@@ -367,7 +368,7 @@ def test_a_stopped_neighbour_is_waited_for_with_a_bound_and_said_so():
     # the robots beside it wait first; whoever's bound runs out first says whom it waited for
     with pytest.raises(SwarmError, match=r"waited \d+\.\d s for robot \d+'s instant \d+"):
         run_swarm("triangle-7", formation_steps=10**6, wait_timeout=2.0, on_start=on_start,
-                  timeout=TIMEOUT)
+                  timeout=TIMEOUT, silence=5.0)
     assert holder.get("stopped") and time.monotonic() - t0 < 60
     assert _gone(holder["pids"], within=5.0) == []
 

@@ -351,8 +351,8 @@ def _flight_body(body: Optional[str], former: Optional[str]) -> str:
     if former is not None:
         if body is not None:
             raise InputError("give --body (--backend is its former name), not both")
+        body = FLIGHT_BODIES.canonical(former)  # (a bad one: its one error line alone)
         notice("fly --backend is now called --body")
-        body = former
     return FLIGHT_BODIES.canonical(body or "kinematic")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -111,9 +112,8 @@ def _check_times(rate, wait_timeout: float, startup_timeout, silence: float) -> 
         raise InputError(f"--wait-timeout must be > 0, got {wait_timeout}")
     if startup_timeout is not None and not startup_timeout > 0:
         raise InputError(f"--startup-timeout must be > 0, got {startup_timeout}")
-    if not 0.5 <= silence < wait_timeout:
-        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
-                         f"({wait_timeout:g} s), got {silence:g}")
+    if not 0.5 <= silence < math.inf:
+        raise InputError(f"--silence must be at least 0.5 s, got {silence:g}")
 
 
 def _ros2_bridge(ros2: str | None, connect, wait: bool = False, only=None, session=None,

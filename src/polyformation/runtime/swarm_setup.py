@@ -84,10 +84,9 @@ def _check_transport(kind, robots: int, rate, zenoh_config, router=None, key=Non
                      hosts=None, ring_n: int = 0, silence=(None, None),
                      freeze: bool = False) -> None:
     """Whether this transport can run these robots so (one line if not)."""
-    limit, wait = silence
-    if limit is not None and not 0.5 <= limit < wait:
-        raise InputError(f"--silence must be at least 0.5 s and under --wait-timeout "
-                         f"({wait:g} s), got {limit:g}")
+    limit, _ = silence
+    if limit is not None and not 0.5 <= limit < float("inf"):
+        raise InputError(f"--silence must be at least 0.5 s, got {limit:g}")
     if kind.processes:
         check_capacity(robots)
         require_zenoh()
