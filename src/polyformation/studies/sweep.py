@@ -425,10 +425,11 @@ def _quiet_workers():
     child, and Python then leaves it so): a terminal's Ctrl-C reaches the whole process
     group, and only this process should act on it, by closing the cluster. A Ctrl-C pressed
     in the seconds the cluster takes to start is ignored (an interrupt in the middle of its
-    start would leave its threads waiting for it forever). The workers log errors only (not
-    their tasks cancelled when the cluster closes early)."""
+    start would leave its threads waiting for it forever). The workers log nothing short of
+    critical: not their tasks cancelled when the cluster closes early, nor a heartbeat that
+    finds the scheduler gone (a task's own error reaches this process with its result)."""
     env = os.environ.get("DASK_LOGGING__DISTRIBUTED")
-    os.environ["DASK_LOGGING__DISTRIBUTED"] = "error"
+    os.environ["DASK_LOGGING__DISTRIBUTED"] = "critical"
     try:
         old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread: leave the signal as it is
